@@ -1,0 +1,73 @@
+"""Exceptions raised by stochsynth.
+
+Every user mistake raises a subclass of :class:`ValueError` or :class:`TypeError` with a
+message naming the offending object and what was expected.
+"""
+
+from __future__ import annotations
+
+
+class StochsynthError(Exception):
+    """Base class of every error raised on purpose by stochsynth."""
+
+
+class ShapeError(StochsynthError, ValueError):
+    """A matrix or vector has the wrong shape (the message names it and both shapes)."""
+
+
+class InvalidValueError(StochsynthError, ValueError):
+    """A value is out of its allowed range (NaN, inf, lower > upper, not PSD, ...)."""
+
+
+class SpecificationError(StochsynthError, ValueError):
+    """A formula or automaton is malformed or outside the supported fragment."""
+
+
+class ScLTLSyntaxError(SpecificationError):
+    """A formula does not parse; ``position`` is the 0-based offset of the problem."""
+
+    def __init__(self, message: str, *, formula: str, position: int, expected: str):
+        self.formula = formula
+        self.position = position
+        self.expected = expected
+        pointer = " " * position + "^"
+        super().__init__(
+            f"{message} at position {position}: expected {expected}\n  {formula}\n  {pointer}"
+        )
+
+
+class NotCoSafeError(SpecificationError):
+    """The formula uses an operator outside scLTL (syntactically co-safe LTL)."""
+
+
+class InfeasiblePrecisionError(StochsynthError, ValueError):
+    """No delta < 1 achieves the requested precision; ``smallest_feasible`` says which does."""
+
+    def __init__(self, message: str, *, eps: float, smallest_feasible: float):
+        self.eps = eps
+        self.smallest_feasible = smallest_feasible
+        super().__init__(message)
+
+
+class SolverError(StochsynthError, RuntimeError):
+    """A numerical solver failed; the message carries the solver's status."""
+
+
+class CaseFileError(StochsynthError, ValueError):
+    """A case file is invalid; the message names the file, the key and what was expected."""
+
+
+class MemoryBudgetError(StochsynthError, MemoryError):
+    """A computation would need more memory than is available."""
+
+
+def require_finite(name: str, array) -> None:
+    """Raise :class:`InvalidValueError` when ``array`` holds NaN or inf."""
+    import numpy as np
+
+    a = np.asarray(array)
+    if a.dtype.kind in "fc" and not np.all(np.isfinite(a)):
+        bad = np.argwhere(~np.isfinite(a))[0]
+        raise InvalidValueError(
+            f"{name} must be finite, but entry {tuple(int(i) for i in bad)} is {a[tuple(bad)]}"
+        )

@@ -1,0 +1,267 @@
+"""Output regions bound to atomic propositions.
+
+A region is a set in the output space ``y = C x``; the atomic proposition of the same name is
+true at ``y`` iff ``y`` lies in the region (closed sets).  A *letter* is the set of true
+propositions; in vectorised code it is an integer bit mask over ``RegionSet.atoms``
+(bit ``i`` set iff ``atoms[i]`` is true).
+
+Geometric predicates are vectorised over points (last axis = coordinates):
+
+* ``contains(y)``: membership;
+* ``ball_meets(y, eps)``: the closed Euclidean ball of radius ``eps`` around ``y`` meets the
+  region.  Exact for boxes; for polytopes an over-approximation (each half-space is met by
+  the ball, which does not imply the intersection is met).  Over-approximating "meets" only
+  adds possible letters, which is conservative for the robust synthesis;
+* ``ball_inside(y, eps)``: the ball lies inside the region.  Exact for boxes and polytopes.
+"""
+
+from __future__ import annotations
+
+import re
+from dataclasses import dataclass, field
+from typing import Iterable, Mapping
+
+import numpy as np
+
+from ..errors import InvalidValueError, ShapeError
+from .system import Box, as_matrix, as_vector
+
+__all__ = ["BoxRegion", "PolytopeRegion", "RegionSet", "Region"]
+
+_ATOM_NAME = re.compile(r"^[A-Za-z_][A-Za-z0-9_]*$")
+
+
+def _check_name(name: str) -> str:
+    if not isinstance(name, str) or not _ATOM_NAME.match(name) or name in {"true", "false"}:
+        raise InvalidValueError(
+            f"region name {name!r} is not a valid atomic proposition "
+            "(letters, digits and _, not starting with a digit, not 'true'/'false')"
+        )
+    if len(name) == 1 and name in "XUFGRWM":
+        raise InvalidValueError(f"region name {name!r} clashes with a temporal operator")
+    return name
+
+
+def _points(name: str, y, dim: int) -> np.ndarray:
+    p = np.asarray(y, dtype=float)
+    if p.ndim == 0 or p.shape[-1] != dim:
+        raise ShapeError(
+            f"points for region {name!r} must have last dimension {dim}, got shape {p.shape}"
+        )
+    return p
+
+
+def _eps(eps) -> np.ndarray:
+    e = np.asarray(eps, dtype=float)
+    if np.any(e < 0) or not np.all(np.isfinite(e)):
+        raise InvalidValueError(f"eps must be finite and >= 0, got {eps!r}")
+    return e
+
+
+@dataclass(frozen=True, eq=False)
+class BoxRegion:
+    """The box ``{y : lower <= y <= upper}`` bound to the proposition ``name``."""
+
+    name: str
+    lower: np.ndarray
+    upper: np.ndarray
+
+    def __post_init__(self):
+        _check_name(self.name)
+        box = Box(self.lower, self.upper, name=f"region {self.name!r}")
+        object.__setattr__(self, "lower", box.lower)
+        object.__setattr__(self, "upper", box.upper)
+
+    @property
+    def dim(self) -> int:
+        return int(self.lower.shape[0])
+
+    def contains(self, y) -> np.ndarray:
+        p = _points(self.name, y, self.dim)
+        return np.all((p >= self.lower) & (p <= self.upper), axis=-1)
+
+    def distance(self, y) -> np.ndarray:
+        """Euclidean distance from each point to the box (0 inside)."""
+        p = _points(self.name, y, self.dim)
+        gap = np.maximum(np.maximum(self.lower - p, p - self.upper), 0.0)
+        return np.sqrt(np.sum(gap * gap, axis=-1))
+
+    def ball_meets(self, y, eps) -> np.ndarray:
+        return self.distance(y) <= _eps(eps)
+
+    def ball_inside(self, y, eps) -> np.ndarray:
+        p = _points(self.name, y, self.dim)
+        e = _eps(eps)[..., None]
+        return np.all((p - e >= self.lower) & (p + e <= self.upper), axis=-1)
+
+    def as_polytope(self) -> "PolytopeRegion":
+        d = self.dim
+        H = np.vstack([np.eye(d), -np.eye(d)])
+        h = np.concatenate([self.upper, -self.lower])
+        return PolytopeRegion(self.name, H, h)
+
+    def bounding_box(self) -> tuple[np.ndarray, np.ndarray]:
+        return self.lower, self.upper
+
+
+@dataclass(frozen=True, eq=False)
+class PolytopeRegion:
+    """The convex polytope ``{y : H y <= h}`` bound to the proposition ``name``."""
+
+    name: str
+    H: np.ndarray
+    h: np.ndarray
+
+    def __post_init__(self):
+        _check_name(self.name)
+        H = as_matrix(f"region {self.name!r} H", self.H)
+        h = as_vector(f"region {self.name!r} h", self.h, H.shape[0])
+        norms = np.linalg.norm(H, axis=1)
+        if np.any(norms == 0):
+            raise InvalidValueError(f"region {self.name!r}: H has a zero row")
+        object.__setattr__(self, "H", H)
+        object.__setattr__(self, "h", h)
+
+    @property
+    def dim(self) -> int:
+        return int(self.H.shape[1])
+
+    @property
+    def _row_norms(self) -> np.ndarray:
+        return np.linalg.norm(self.H, axis=1)
+
+    def _slack(self, y) -> np.ndarray:
+        p = _points(self.name, y, self.dim)
+        return p @ self.H.T - self.h  # <= 0 inside each half-space
+
+    def contains(self, y) -> np.ndarray:
+        return np.all(self._slack(y) <= 1e-12, axis=-1)
+
+    def ball_meets(self, y, eps) -> np.ndarray:
+        e = _eps(eps)[..., None]
+        return np.all(self._slack(y) <= e * self._row_norms + 1e-12, axis=-1)
+
+    def ball_inside(self, y, eps) -> np.ndarray:
+        e = _eps(eps)[..., None]
+        return np.all(self._slack(y) + e * self._row_norms <= 1e-12, axis=-1)
+
+    def bounding_box(self) -> tuple[np.ndarray, np.ndarray]:
+        """Axis-aligned bounding box (by LP); infinite where unbounded."""
+        from scipy.optimize import linprog
+
+        d = self.dim
+        lo, hi = np.full(d, -np.inf), np.full(d, np.inf)
+        for k in range(d):
+            c = np.zeros(d)
+            c[k] = 1.0
+            for sign, store in ((1.0, lo), (-1.0, hi)):
+                res = linprog(sign * c, A_ub=self.H, b_ub=self.h, bounds=[(None, None)] * d)
+                if res.status == 0:
+                    store[k] = sign * res.fun
+        return lo, hi
+
+
+Region = BoxRegion | PolytopeRegion
+
+
+def region_from_spec(name: str, spec) -> Region:
+    """Build a region from a mapping with ``lower``/``upper`` or ``H``/``h``."""
+    if isinstance(spec, (BoxRegion, PolytopeRegion)):
+        return spec
+    if not isinstance(spec, Mapping):
+        raise InvalidValueError(
+            f"region {name!r} must be a mapping with keys lower/upper or H/h, got {spec!r}"
+        )
+    keys = set(spec)
+    if keys == {"lower", "upper"}:
+        return BoxRegion(name, spec["lower"], spec["upper"])
+    if keys == {"H", "h"}:
+        return PolytopeRegion(name, spec["H"], spec["h"])
+    raise InvalidValueError(
+        f"region {name!r} has keys {sorted(keys)}; expected ['lower', 'upper'] or ['H', 'h']"
+    )
+
+
+@dataclass(frozen=True, eq=False, init=False)
+class RegionSet:
+    """An ordered set of regions; ``atoms[i]`` is bit ``i`` of a letter mask.
+
+    Parameters
+    ----------
+    regions : iterable of BoxRegion / PolytopeRegion, or mapping name -> region spec
+    dim : int, optional
+        Output dimension to check every region against.
+    """
+
+    regions: tuple
+    atoms: tuple = field(default=())
+
+    def __init__(self, regions, *, dim: int | None = None):
+        if isinstance(regions, Mapping):
+            regs = tuple(region_from_spec(k, v) for k, v in regions.items())
+        else:
+            regs = tuple(regions)
+        names = [r.name for r in regs]
+        if len(set(names)) != len(names):
+            dup = sorted({n for n in names if names.count(n) > 1})
+            raise InvalidValueError(f"duplicate region names: {dup}")
+        if len(regs) > 16:
+            raise InvalidValueError(f"at most 16 atomic propositions are supported, got {len(regs)}")
+        dims = {r.dim for r in regs}
+        if dim is not None:
+            for r in regs:
+                if r.dim != dim:
+                    raise ShapeError(
+                        f"region {r.name!r} has dimension {r.dim}, but the output space has "
+                        f"dimension {dim}"
+                    )
+        elif len(dims) > 1:
+            raise ShapeError(f"regions have different dimensions: { {r.name: r.dim for r in regs} }")
+        object.__setattr__(self, "regions", regs)
+        object.__setattr__(self, "atoms", tuple(names))
+
+    def __len__(self):
+        return len(self.regions)
+
+    def __iter__(self):
+        return iter(self.regions)
+
+    def __getitem__(self, name: str) -> Region:
+        for r in self.regions:
+            if r.name == name:
+                return r
+        raise KeyError(f"no region named {name!r}; regions are {list(self.atoms)}")
+
+    @property
+    def n_letters(self) -> int:
+        return 1 << len(self.regions)
+
+    def label(self, y) -> np.ndarray:
+        """Letter mask (int) of each point: bit i set iff the point is in region i."""
+        y = np.asarray(y, dtype=float)
+        mask = np.zeros(y.shape[:-1], dtype=np.int64)
+        for i, r in enumerate(self.regions):
+            mask |= r.contains(y).astype(np.int64) << i
+        return mask
+
+    def letter_to_set(self, mask: int) -> frozenset:
+        return frozenset(a for i, a in enumerate(self.atoms) if (int(mask) >> i) & 1)
+
+    def set_to_letter(self, letter: Iterable[str]) -> int:
+        mask = 0
+        for a in letter:
+            try:
+                mask |= 1 << self.atoms.index(a)
+            except ValueError:
+                raise InvalidValueError(
+                    f"unknown atomic proposition {a!r}; known are {list(self.atoms)}"
+                ) from None
+        return mask
+
+    def possibly_true(self, y, eps) -> np.ndarray:
+        """Bool array (..., n_atoms): the eps-ball around y meets region i."""
+        return np.stack([r.ball_meets(y, eps) for r in self.regions], axis=-1)
+
+    def possibly_false(self, y, eps) -> np.ndarray:
+        """Bool array (..., n_atoms): the eps-ball around y is not inside region i."""
+        return np.stack([~r.ball_inside(y, eps) for r in self.regions], axis=-1)

@@ -1,0 +1,275 @@
+"""Linear stochastic systems ``x+ = A x + B u + Bw w``, ``y = C x``, ``w ~ N(0, I)``.
+
+The paper's model eq:model_MLLTI. State and input spaces are axis-aligned boxes.
+All data types are immutable: arrays are copied at construction and made read-only.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from ..errors import InvalidValueError, ShapeError, require_finite
+
+__all__ = ["Box", "LinearStochasticSystem", "as_matrix", "as_vector"]
+
+
+def _readonly(a: np.ndarray) -> np.ndarray:
+    a = np.array(a, dtype=float, copy=True)
+    a.setflags(write=False)
+    return a
+
+
+def as_matrix(name: str, value, shape: tuple[int | None, int | None] | None = None) -> np.ndarray:
+    """Convert ``value`` to a read-only 2-D float array, checking its shape.
+
+    ``shape`` entries that are ``None`` are not checked.  Scalars and 1-D arrays are *not*
+    promoted silently: a matrix must be given as a matrix.
+    """
+    try:
+        a = np.array(value, dtype=float)
+    except (TypeError, ValueError) as exc:
+        raise ShapeError(f"{name} must be a numeric matrix, got {value!r}") from exc
+    if a.ndim != 2:
+        want = "(rows, cols)" if shape is None else f"({_dim(shape[0])}, {_dim(shape[1])})"
+        raise ShapeError(f"{name} must be a 2-D matrix of shape {want}, got shape {a.shape}")
+    if shape is not None:
+        for axis, expected in enumerate(shape):
+            if expected is not None and a.shape[axis] != expected:
+                raise ShapeError(
+                    f"{name} must have shape ({_dim(shape[0])}, {_dim(shape[1])}), "
+                    f"got shape {a.shape}"
+                )
+    require_finite(name, a)
+    return _readonly(a)
+
+
+def as_vector(name: str, value, length: int | None = None) -> np.ndarray:
+    """Convert ``value`` to a read-only 1-D float array of the given length."""
+    try:
+        a = np.array(value, dtype=float)
+    except (TypeError, ValueError) as exc:
+        raise ShapeError(f"{name} must be a numeric vector, got {value!r}") from exc
+    if a.ndim == 0:
+        a = a.reshape(1)
+    if a.ndim != 1:
+        raise ShapeError(f"{name} must be a 1-D vector, got shape {a.shape}")
+    if length is not None and a.shape[0] != length:
+        raise ShapeError(f"{name} must have length {length}, got length {a.shape[0]}")
+    require_finite(name, a)
+    return _readonly(a)
+
+
+def _dim(d: int | None) -> str:
+    return "*" if d is None else str(d)
+
+
+@dataclass(frozen=True, eq=False)
+class Box:
+    """An axis-aligned box ``{x : lower <= x <= upper}``.
+
+    Parameters
+    ----------
+    lower, upper : array_like, shape (d,)
+        Corner coordinates; ``lower <= upper`` entrywise.
+    name : str, optional
+        Used in error messages (``"states"``, ``"inputs"``).
+    """
+
+    lower: np.ndarray
+    upper: np.ndarray
+    name: str = field(default="box", compare=False)
+
+    def __post_init__(self):
+        lower = as_vector(f"{self.name}.lower", self.lower)
+        upper = as_vector(f"{self.name}.upper", self.upper)
+        if lower.shape != upper.shape:
+            raise ShapeError(
+                f"{self.name}: lower has dimension {lower.shape[0]} but upper has "
+                f"dimension {upper.shape[0]}"
+            )
+        bad = np.flatnonzero(lower > upper)
+        if bad.size:
+            i = int(bad[0])
+            raise InvalidValueError(
+                f"{self.name}: lower[{i}] = {lower[i]} is greater than upper[{i}] = {upper[i]}"
+            )
+        object.__setattr__(self, "lower", lower)
+        object.__setattr__(self, "upper", upper)
+
+    @property
+    def dim(self) -> int:
+        return int(self.lower.shape[0])
+
+    @property
+    def width(self) -> np.ndarray:
+        return self.upper - self.lower
+
+    @property
+    def center(self) -> np.ndarray:
+        return 0.5 * (self.lower + self.upper)
+
+    def vertices(self) -> np.ndarray:
+        """All ``2**d`` corners, shape ``(2**d, d)``."""
+        d = self.dim
+        bits = (np.arange(2**d)[:, None] >> np.arange(d)) & 1
+        return np.where(bits == 1, self.upper, self.lower)
+
+    def contains(self, points, *, margin=0.0) -> np.ndarray:
+        """Whether each point (last axis = coordinates) lies in the box shrunk by ``margin``."""
+        p = np.asarray(points, dtype=float)
+        if p.shape[-1] != self.dim:
+            raise ShapeError(
+                f"points for {self.name} must have last dimension {self.dim}, got shape {p.shape}"
+            )
+        return np.all((p >= self.lower + margin) & (p <= self.upper - margin), axis=-1)
+
+    def sub_box_of(self, other: "Box") -> bool:
+        return bool(np.all(self.lower >= other.lower) and np.all(self.upper <= other.upper))
+
+    def __eq__(self, other):
+        return (
+            isinstance(other, Box)
+            and np.array_equal(self.lower, other.lower)
+            and np.array_equal(self.upper, other.upper)
+        )
+
+    def __hash__(self):
+        return hash((self.lower.tobytes(), self.upper.tobytes()))
+
+    def __repr__(self):
+        return f"Box(lower={self.lower.tolist()}, upper={self.upper.tolist()})"
+
+
+def _as_box(name: str, value, dim: int) -> Box:
+    if isinstance(value, Box):
+        box = Box(value.lower, value.upper, name=name)
+    elif isinstance(value, dict):
+        try:
+            box = Box(value["lower"], value["upper"], name=name)
+        except KeyError as exc:
+            raise ShapeError(f"{name} must have keys 'lower' and 'upper'") from exc
+    else:
+        try:
+            lower, upper = value
+        except (TypeError, ValueError) as exc:
+            raise ShapeError(
+                f"{name} must be a Box, a dict with lower/upper or a pair (lower, upper)"
+            ) from exc
+        box = Box(lower, upper, name=name)
+    if box.dim != dim:
+        raise ShapeError(f"{name} must have dimension {dim}, got dimension {box.dim}")
+    return box
+
+
+def _noise_matrix_from_covariance(cov: np.ndarray) -> np.ndarray:
+    """A factor ``Bw`` with ``Bw Bw^T = cov`` (Cholesky, or eigen-factor when singular)."""
+    if not np.allclose(cov, cov.T, rtol=1e-10, atol=1e-12):
+        raise InvalidValueError("noise_cov must be symmetric, got an asymmetric matrix")
+    eigvals, eigvecs = np.linalg.eigh(cov)
+    tol = 1e-12 * max(1.0, float(np.max(np.abs(eigvals))))
+    if eigvals.min() < -tol:
+        raise InvalidValueError(
+            f"noise_cov must be positive semi-definite, its smallest eigenvalue is {eigvals.min():.3g}"
+        )
+    try:
+        return np.linalg.cholesky(cov)
+    except np.linalg.LinAlgError:
+        keep = eigvals > tol
+        return eigvecs[:, keep] * np.sqrt(eigvals[keep])
+
+
+@dataclass(frozen=True, eq=False, init=False)
+class LinearStochasticSystem:
+    """``x+ = A x + B u + Bw w``, ``y = C x`` with ``w ~ N(0, I)`` i.i.d. (eq:model_MLLTI).
+
+    Parameters
+    ----------
+    A : array_like, shape (n, n)
+    B : array_like, shape (n, m)
+    Bw : array_like, shape (n, nw), optional
+        Noise input matrix.  Give either ``Bw`` or ``noise_cov``.
+    C : array_like, shape (p, n), optional
+        Output matrix; identity by default.
+    noise_cov : array_like, shape (n, n), optional
+        Covariance of the additive noise ``Bw w``; converted to ``Bw`` by Cholesky.
+    states, inputs : Box or dict or (lower, upper)
+        State space X and input space U.
+
+    Raises
+    ------
+    ShapeError, InvalidValueError
+        With the matrix's name and the expected and actual shapes.
+    """
+
+    A: np.ndarray
+    B: np.ndarray
+    Bw: np.ndarray
+    C: np.ndarray
+    states: Box
+    inputs: Box
+
+    def __init__(self, A, B, Bw=None, *, C=None, noise_cov=None, states, inputs):
+        A = as_matrix("A", A)
+        if A.shape[0] != A.shape[1]:
+            raise ShapeError(f"A must be square, got shape {A.shape}")
+        n = A.shape[0]
+        B = as_matrix("B", B, (n, None))
+        if (Bw is None) == (noise_cov is None):
+            raise InvalidValueError("give exactly one of Bw and noise_cov")
+        if Bw is not None:
+            Bw = as_matrix("Bw", Bw, (n, None))
+        else:
+            cov = as_matrix("noise_cov", noise_cov, (n, n))
+            Bw = _readonly(_noise_matrix_from_covariance(cov))
+        C = _readonly(np.eye(n)) if C is None else as_matrix("C", C, (None, n))
+        object.__setattr__(self, "A", A)
+        object.__setattr__(self, "B", B)
+        object.__setattr__(self, "Bw", Bw)
+        object.__setattr__(self, "C", C)
+        object.__setattr__(self, "states", _as_box("states", states, n))
+        object.__setattr__(self, "inputs", _as_box("inputs", inputs, B.shape[1]))
+
+    @property
+    def n(self) -> int:
+        """State dimension."""
+        return int(self.A.shape[0])
+
+    @property
+    def m(self) -> int:
+        """Input dimension."""
+        return int(self.B.shape[1])
+
+    @property
+    def nw(self) -> int:
+        """Noise dimension."""
+        return int(self.Bw.shape[1])
+
+    @property
+    def p(self) -> int:
+        """Output dimension."""
+        return int(self.C.shape[0])
+
+    @property
+    def noise_cov(self) -> np.ndarray:
+        """Covariance ``Bw Bw^T`` of the additive noise."""
+        return self.Bw @ self.Bw.T
+
+    def mean_next(self, x, u) -> np.ndarray:
+        """``A x + B u`` for batches (last axis = coordinates)."""
+        return np.asarray(x, float) @ self.A.T + np.asarray(u, float) @ self.B.T
+
+    def step(self, x, u, w) -> np.ndarray:
+        """``A x + B u + Bw w`` for batches."""
+        return self.mean_next(x, u) + np.asarray(w, float) @ self.Bw.T
+
+    def output(self, x) -> np.ndarray:
+        """``C x`` for batches."""
+        return np.asarray(x, float) @ self.C.T
+
+    def __repr__(self):
+        return (
+            f"LinearStochasticSystem(n={self.n}, m={self.m}, nw={self.nw}, p={self.p}, "
+            f"states={self.states!r}, inputs={self.inputs!r})"
+        )

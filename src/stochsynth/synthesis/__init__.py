@@ -1,0 +1,1 @@
+"""stochsynth.synthesis"""
