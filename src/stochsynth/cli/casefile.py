@@ -1,0 +1,792 @@
+"""Case files: TOML descriptions of a system, its regions, a specification and the layers.
+
+A case file is read into a frozen :class:`Case`.  Every mistake raises
+:class:`~stochsynth.errors.CaseFileError` whose message starts with the file, then the section
+and key, then what was expected, e.g.::
+
+    cases/mine.toml: [system] B: B must have shape (2, *), got shape (3, 2)
+
+Layout (section and key names are fixed; see ``docs`` and the shipped cases)::
+
+    name = "car-park"            # required
+    description = "..."          # optional, shown by ``stochsynth cases``
+    x0 = [-4.0, 4.0]             # optional initial state
+    [system]      A, B, Bw | noise_cov, C, states, inputs
+    [regions]     one table per atomic proposition: {lower, upper} or {H, h}
+    [spec]        formula, horizon
+    [grid]        cells, inputs, region, kernel, eps, delta, deviation, switching,
+                  surrogate_cells, sublattice
+    [waypoints]   samples, steps, delta, K, seed, operator, eps_w
+    [synthesis]   tolerance, max_iterations, progress
+    [simulate]    runs, horizon, seed
+
+``[grid]`` and ``[waypoints]`` are both optional, but at least one is required.
+"""
+
+from __future__ import annotations
+
+import re
+import tomllib
+from dataclasses import dataclass
+from importlib import resources
+from pathlib import Path
+from typing import Any, Mapping
+
+import numpy as np
+
+from ..errors import CaseFileError, SpecificationError, StochsynthError
+from ..model.regions import RegionSet
+from ..model.system import Box, LinearStochasticSystem, as_matrix
+
+__all__ = [
+    "Case",
+    "GridConfig",
+    "WaypointConfig",
+    "SynthesisConfig",
+    "SimulateConfig",
+    "ShippedCase",
+    "DEFAULT_CASE",
+    "load_case",
+    "parse_case",
+    "shipped_cases",
+    "shipped_case_path",
+]
+
+#: The case that ``stochsynth run`` runs when no CASE is given.
+DEFAULT_CASE = "car_park"
+
+KERNELS = ("tensor", "exact")
+SWITCHINGS = ("optimal", "surrogate")
+WAYPOINT_OPERATORS = ("subtractive", "multiplicative")
+
+# --------------------------------------------------------------------------------------------
+# Schema: section -> key -> (expected type, required).  The order is the order of the docs.
+# --------------------------------------------------------------------------------------------
+
+_TOP = {
+    "name": ("string", True),
+    "description": ("string", False),
+    "x0": ("vector", False),
+    "system": ("table", True),
+    "regions": ("table", True),
+    "spec": ("table", True),
+    "grid": ("table", False),
+    "waypoints": ("table", False),
+    "synthesis": ("table", False),
+    "simulate": ("table", False),
+}
+_SYSTEM = {
+    "A": ("matrix", True),
+    "B": ("matrix", True),
+    "Bw": ("matrix", False),
+    "noise_cov": ("matrix", False),
+    "C": ("matrix", False),
+    "states": ("box", True),
+    "inputs": ("box", True),
+}
+_SPEC = {"formula": ("string", True), "horizon": ("integer", False)}
+_GRID = {
+    "cells": ("int_vector", True),
+    "inputs": ("int_vector", True),
+    "region": ("box", False),
+    "kernel": ("string", False),
+    "eps": ("vector", True),
+    "delta": ("matrix", False),
+    "deviation": ("vector", False),
+    "switching": ("string", False),
+    "surrogate_cells": ("int_vector", False),
+    "sublattice": ("integer", False),
+}
+_WAYPOINTS = {
+    "samples": ("integer", True),
+    "steps": ("integer", True),
+    "delta": ("number", True),
+    "K": ("matrix", False),
+    "seed": ("integer", False),
+    "operator": ("string", False),
+    "eps_w": ("number", False),
+}
+_SYNTHESIS = {
+    "tolerance": ("number", False),
+    "max_iterations": ("integer", False),
+    "progress": ("boolean", False),
+}
+_SIMULATE = {"runs": ("integer", False), "horizon": ("integer", False), "seed": ("integer", False)}
+_BOX = {"lower": ("vector", True), "upper": ("vector", True)}
+
+_TYPE_NAMES = {
+    "string": "a string",
+    "integer": "an integer",
+    "number": "a number",
+    "boolean": "a boolean (true or false)",
+    "vector": "an array of numbers",
+    "int_vector": "an array of integers",
+    "matrix": "a matrix (an array of rows, each an array of numbers)",
+    "table": "a table",
+    "box": "a table { lower = [...], upper = [...] }",
+}
+
+
+# --------------------------------------------------------------------------------------------
+# Configuration objects
+# --------------------------------------------------------------------------------------------
+
+
+def _frozen_array(value, dtype=float) -> np.ndarray:
+    a = np.array(value, dtype=dtype, copy=True)
+    a.setflags(write=False)
+    return a
+
+
+@dataclass(frozen=True, eq=False)
+class GridConfig:
+    """Discretization-based layers (``[grid]``).
+
+    Attributes
+    ----------
+    cells : tuple of int
+        Grid cells per state axis.
+    inputs : tuple of int
+        Input grid points per input axis.
+    region : Box
+        The gridded box (the whole state space unless ``[grid] region`` is given).
+    kernel : {"tensor", "exact"}
+    eps : ndarray, shape (NR,)
+        One output precision per homogeneous layer.
+    delta : ndarray, shape (NR, NR) or None
+        Override of the computed probability deviations; ``None``: compute them.
+    deviation : ndarray, shape (n,) or None
+        Override of the kernel's per-axis deviation bound; ``None``: the kernel's own.
+    switching : {"optimal", "surrogate"}
+    surrogate_cells : tuple of int or None
+        Cells of the surrogate grid (required for ``switching = "surrogate"``).
+    sublattice : int
+        Sub-lattice refinement of the tensor kernel (1 = the paper's kernel).
+    guaranteed : bool
+        False when some precision is 0 (plain abstraction with a given delta: no guarantee).
+    """
+
+    cells: tuple
+    inputs: tuple
+    region: Box
+    kernel: str
+    eps: np.ndarray
+    delta: np.ndarray | None
+    deviation: np.ndarray | None
+    switching: str
+    surrogate_cells: tuple | None
+    sublattice: int
+    guaranteed: bool
+
+    @property
+    def n_layers(self) -> int:
+        """Number of homogeneous grid layers ``NR``."""
+        return int(self.eps.shape[0])
+
+    @property
+    def n_cells(self) -> int:
+        """Total number of grid cells."""
+        return int(np.prod(self.cells))
+
+
+@dataclass(frozen=True, eq=False)
+class WaypointConfig:
+    """The discretization-free waypoint layer (``[waypoints]``).
+
+    Attributes
+    ----------
+    samples : int
+        Number of initially sampled waypoints.
+    steps : int
+        Steps ``n_s`` of a nominal path between waypoints.
+    delta : float
+        ``Delta_w``: probability that a one-step tube is left.
+    K : ndarray, shape (m, n)
+        Feedback of the interface ``u = u_w + K (x - x_w)``.
+    seed : int
+        Seed of the waypoint sampler.
+    operator : {"subtractive", "multiplicative"}
+        Bellman operator of the waypoint layer: the paper's ``L(V - (1 - p))`` or the tighter
+        ``p * V``.
+    eps_w : float or None
+        Override of the computed waypoint precision.
+    """
+
+    samples: int
+    steps: int
+    delta: float
+    K: np.ndarray
+    seed: int
+    operator: str
+    eps_w: float | None
+
+
+@dataclass(frozen=True)
+class SynthesisConfig:
+    """Value-iteration options (``[synthesis]``)."""
+
+    tolerance: float = 1e-6
+    max_iterations: int = 1000
+    progress: bool = False
+
+
+@dataclass(frozen=True)
+class SimulateConfig:
+    """Closed-loop Monte-Carlo from ``x0`` (``[simulate]``)."""
+
+    runs: int = 1000
+    horizon: int = 200
+    seed: int = 0
+
+
+@dataclass(frozen=True, eq=False)
+class Case:
+    """A validated case file.
+
+    Attributes
+    ----------
+    name : str
+    path : pathlib.Path or None
+        The file read, ``None`` for :func:`parse_case` on an in-memory dict.
+    x0 : ndarray, shape (n,) or None
+        Initial state for the probability at ``x0`` and the simulation.
+    system : LinearStochasticSystem
+    regions : RegionSet
+        In the order of the ``[regions]`` table (this order defines the letter bits).
+    formula : str
+        scLTL specification over the region names.
+    horizon : int or None
+        Bounded horizon of the probability; ``None``: unbounded (value iteration to convergence).
+    grid : GridConfig or None
+    waypoints : WaypointConfig or None
+    synthesis : SynthesisConfig
+    simulate : SimulateConfig or None
+    description : str
+    """
+
+    name: str
+    path: Path | None
+    x0: np.ndarray | None
+    system: LinearStochasticSystem
+    regions: RegionSet
+    formula: str
+    horizon: int | None
+    grid: GridConfig | None
+    waypoints: WaypointConfig | None
+    synthesis: SynthesisConfig
+    simulate: SimulateConfig | None
+    description: str = ""
+
+    @property
+    def guaranteed(self) -> bool:
+        """Whether the computed bound is a certified lower bound (False for eps = 0 layers)."""
+        return self.grid is None or self.grid.guaranteed
+
+    def __repr__(self):
+        layers = []
+        if self.grid is not None:
+            layers.append(f"grid {list(self.grid.cells)} eps={self.grid.eps.tolist()}")
+        if self.waypoints is not None:
+            layers.append(f"waypoints {self.waypoints.samples}")
+        return f"Case({self.name!r}, formula={self.formula!r}, layers={layers})"
+
+
+@dataclass(frozen=True)
+class ShippedCase:
+    """A case file shipped with stochsynth (see :func:`shipped_cases`)."""
+
+    name: str
+    description: str
+    path: Path
+
+
+# --------------------------------------------------------------------------------------------
+# Error context and typed readers
+# --------------------------------------------------------------------------------------------
+
+
+@dataclass(frozen=True)
+class _Where:
+    """Where a value comes from: the file and the section (``""`` at top level)."""
+
+    source: str
+    section: str = ""
+
+    def sub(self, section: str) -> "_Where":
+        return _Where(self.source, section if not self.section else f"{self.section}.{section}")
+
+    def label(self, key: str | None = None) -> str:
+        text = self.source
+        if self.section:
+            text += f": [{self.section}]"
+        if key is not None:
+            text += f" {key}" if self.section else f": {key}"
+        return text
+
+    def error(self, key: str | None, message: str) -> CaseFileError:
+        return CaseFileError(f"{self.label(key)}: {message}")
+
+
+def _describe(value) -> str:
+    if isinstance(value, bool):
+        return f"boolean {str(value).lower()}"
+    if isinstance(value, str):
+        return f"string {value!r}"
+    if isinstance(value, dict):
+        return "a table"
+    if isinstance(value, list):
+        return f"array {value!r}"
+    return f"{type(value).__name__} {value!r}"
+
+
+def _type_error(where: _Where, key: str, kind: str, value) -> CaseFileError:
+    return where.error(key, f"expected {_TYPE_NAMES[kind]}, got {_describe(value)}")
+
+
+def _is_number(value) -> bool:
+    return isinstance(value, (int, float)) and not isinstance(value, bool)
+
+
+def _is_integer(value) -> bool:
+    return isinstance(value, int) and not isinstance(value, bool)
+
+
+def _check_keys(table: Mapping, schema: Mapping, where: _Where) -> None:
+    """Reject unknown keys (listing the valid ones) and report missing required keys."""
+    unknown = [k for k in table if k not in schema]
+    if unknown:
+        valid = ", ".join(schema)
+        what = "key" if len(unknown) == 1 else "keys"
+        raise where.error(
+            None, f"unknown {what} {', '.join(repr(k) for k in unknown)}; valid keys are: {valid}"
+        )
+    missing = [k for k, (_, required) in schema.items() if required and k not in table]
+    if missing:
+        raise where.error(None, f"missing required key(s) {', '.join(repr(k) for k in missing)}")
+
+
+def _check_kind(value, kind: str, where: _Where, key: str) -> None:
+    """Check the TOML type of ``value`` against the schema kind (not the shape)."""
+    ok = {
+        "string": lambda v: isinstance(v, str),
+        "integer": _is_integer,
+        "number": _is_number,
+        "boolean": lambda v: isinstance(v, bool),
+        "table": lambda v: isinstance(v, dict),
+        "box": lambda v: isinstance(v, dict),
+        "vector": lambda v: isinstance(v, list) and all(_is_number(x) for x in v),
+        "int_vector": lambda v: isinstance(v, list) and all(_is_integer(x) for x in v),
+        "matrix": _is_matrix_literal,
+    }[kind]
+    if not ok(value):
+        raise _type_error(where, key, kind, value)
+    if kind == "matrix":
+        lengths = [len(row) for row in value]
+        if len(set(lengths)) > 1:
+            raise where.error(key, f"rows of {key} have different lengths {lengths}")
+
+
+def _is_matrix_literal(value) -> bool:
+    return (
+        isinstance(value, list)
+        and len(value) > 0
+        and all(isinstance(row, list) and all(_is_number(x) for x in row) for row in value)
+    )
+
+
+def _read_section(table: Mapping, schema: Mapping, where: _Where) -> dict:
+    """Check keys and the type of every present value; return a plain dict."""
+    _check_keys(table, schema, where)
+    for key, value in table.items():
+        _check_kind(value, schema[key][0], where, key)
+    return dict(table)
+
+
+def _read_box(value: Mapping, where: _Where, key: str, *, dim: int) -> Box:
+    sub = where.sub(key)
+    _read_section(value, _BOX, sub)
+    try:
+        box = Box(value["lower"], value["upper"], name=key)
+    except StochsynthError as exc:
+        raise where.error(key, str(exc)) from exc
+    if box.dim != dim:
+        raise where.error(key, f"expected dimension {dim}, got dimension {box.dim}")
+    return box
+
+
+def _positive_int(table: Mapping, key: str, where: _Where, default=None, *, minimum=1):
+    value = table.get(key, default)
+    if value is not None and value < minimum:
+        raise where.error(key, f"expected an integer >= {minimum}, got {value}")
+    return value
+
+
+def _int_vector(table: Mapping, key: str, where: _Where, *, length: int, what: str) -> tuple:
+    value = table[key]
+    if len(value) != length:
+        raise where.error(key, f"expected {length} entries (one per {what}), got {len(value)}")
+    if any(v < 1 for v in value):
+        raise where.error(key, f"expected integers >= 1, got {value}")
+    return tuple(int(v) for v in value)
+
+
+def _choice(table: Mapping, key: str, where: _Where, choices: tuple, default: str) -> str:
+    value = table.get(key, default)
+    if value not in choices:
+        options = " or ".join(repr(c) for c in choices)
+        raise where.error(key, f"expected {options}, got {value!r}")
+    return value
+
+
+# --------------------------------------------------------------------------------------------
+# Sections
+# --------------------------------------------------------------------------------------------
+
+
+def _matrix(where: _Where, key: str, value, shape) -> np.ndarray:
+    try:
+        return as_matrix(key, value, shape)
+    except StochsynthError as exc:
+        raise where.error(key, str(exc)) from exc
+
+
+def _parse_system(table: Mapping, where: _Where) -> LinearStochasticSystem:
+    sec = _read_section(table, _SYSTEM, where)
+    if ("Bw" in sec) == ("noise_cov" in sec):
+        raise where.error(None, "give exactly one of 'Bw' and 'noise_cov'")
+    A = _matrix(where, "A", sec["A"], None)
+    if A.shape[0] != A.shape[1]:
+        raise where.error("A", f"A must be square, got shape {A.shape}")
+    n = A.shape[0]
+    B = _matrix(where, "B", sec["B"], (n, None))
+    noise_key = "Bw" if "Bw" in sec else "noise_cov"
+    noise = _matrix(where, noise_key, sec[noise_key], (n, None) if noise_key == "Bw" else (n, n))
+    C = _matrix(where, "C", sec["C"], (None, n)) if "C" in sec else None
+    states = _read_box(sec["states"], where, "states", dim=n)
+    inputs = _read_box(sec["inputs"], where, "inputs", dim=B.shape[1])
+    try:
+        return LinearStochasticSystem(
+            A, B, **{noise_key: noise}, C=C, states=states, inputs=inputs
+        )
+    except StochsynthError as exc:
+        raise where.error(noise_key, str(exc)) from exc
+
+
+def _parse_regions(table: Mapping, where: _Where, *, dim: int) -> RegionSet:
+    if not table:
+        raise where.error(None, "expected at least one region (one per atomic proposition)")
+    specs = {}
+    for name, value in table.items():
+        if not isinstance(value, dict):
+            raise where.error(
+                name, f"expected a table {{ lower, upper }} or {{ H, h }}, got {_describe(value)}"
+            )
+        schema = _REGION_POLYTOPE if ("H" in value or "h" in value) else _BOX
+        specs[name] = _read_section(value, schema, where.sub(name))
+    try:
+        return RegionSet(specs, dim=dim)
+    except StochsynthError as exc:
+        raise where.error(None, str(exc)) from exc
+
+
+_REGION_POLYTOPE = {"H": ("matrix", True), "h": ("vector", True)}
+
+
+def _parse_spec(table: Mapping, where: _Where) -> tuple[str, int | None]:
+    sec = _read_section(table, _SPEC, where)
+    formula = sec["formula"].strip()
+    if not formula:
+        raise where.error("formula", "expected a non-empty scLTL formula")
+    return formula, _positive_int(sec, "horizon", where)
+
+
+def _parse_grid(table: Mapping, where: _Where, system: LinearStochasticSystem) -> GridConfig:
+    sec = _read_section(table, _GRID, where)
+    n, m = system.n, system.m
+    cells = _int_vector(sec, "cells", where, length=n, what="state axis")
+    inputs = _int_vector(sec, "inputs", where, length=m, what="input axis")
+    region = _grid_region(sec, where, system)
+    eps = _frozen_array(sec["eps"])
+    if eps.size == 0 or np.any(eps < 0):
+        raise where.error("eps", f"expected one precision >= 0 per layer, got {sec['eps']}")
+    delta = _grid_delta(sec, where, n_layers=eps.size)
+    if delta is None and np.any(eps == 0):
+        raise where.error(
+            "eps", "a precision of 0 needs an explicit [grid] delta (no guarantee is computed)"
+        )
+    deviation = None
+    if "deviation" in sec:
+        deviation = _frozen_array(sec["deviation"])
+        if deviation.size != n or np.any(deviation < 0):
+            raise where.error("deviation", f"expected {n} entries >= 0, got {sec['deviation']}")
+    switching = _choice(sec, "switching", where, SWITCHINGS, "optimal")
+    surrogate = None
+    if "surrogate_cells" in sec:
+        surrogate = _int_vector(sec, "surrogate_cells", where, length=n, what="state axis")
+    if switching == "surrogate" and surrogate is None:
+        raise where.error("surrogate_cells", "required when switching = 'surrogate'")
+    return GridConfig(
+        cells=cells,
+        inputs=inputs,
+        region=region,
+        kernel=_choice(sec, "kernel", where, KERNELS, "tensor"),
+        eps=eps,
+        delta=delta,
+        deviation=deviation,
+        switching=switching,
+        surrogate_cells=surrogate,
+        sublattice=_positive_int(sec, "sublattice", where, 1),
+        guaranteed=bool(np.all(eps > 0)),
+    )
+
+
+def _grid_region(sec: Mapping, where: _Where, system: LinearStochasticSystem) -> Box:
+    if "region" not in sec:
+        return system.states
+    region = _read_box(sec["region"], where, "region", dim=system.n)
+    if not region.sub_box_of(system.states):
+        raise where.error(
+            "region", f"expected a sub-box of the state space {system.states!r}, got {region!r}"
+        )
+    return region
+
+
+def _grid_delta(sec: Mapping, where: _Where, *, n_layers: int) -> np.ndarray | None:
+    if "delta" not in sec:
+        return None
+    delta = _matrix(where, "delta", sec["delta"], (n_layers, n_layers))
+    if np.any(delta < 0) or np.any(delta >= 1):
+        raise where.error("delta", f"expected entries in [0, 1), got {sec['delta']}")
+    return delta
+
+
+def _parse_waypoints(
+    table: Mapping, where: _Where, system: LinearStochasticSystem
+) -> WaypointConfig:
+    sec = _read_section(table, _WAYPOINTS, where)
+    delta = float(sec["delta"])
+    if not 0 < delta < 1:
+        raise where.error("delta", f"expected Delta_w in (0, 1), got {delta}")
+    K = (
+        _matrix(where, "K", sec["K"], (system.m, system.n))
+        if "K" in sec
+        else _frozen_array(np.zeros((system.m, system.n)))
+    )
+    eps_w = sec.get("eps_w")
+    if eps_w is not None and eps_w <= 0:
+        raise where.error("eps_w", f"expected a number > 0, got {eps_w}")
+    return WaypointConfig(
+        samples=_positive_int(sec, "samples", where),
+        steps=_positive_int(sec, "steps", where),
+        delta=delta,
+        K=K,
+        seed=_positive_int(sec, "seed", where, 0, minimum=0),
+        operator=_choice(sec, "operator", where, WAYPOINT_OPERATORS, "subtractive"),
+        eps_w=None if eps_w is None else float(eps_w),
+    )
+
+
+def _parse_synthesis(table: Mapping, where: _Where) -> SynthesisConfig:
+    sec = _read_section(table, _SYNTHESIS, where)
+    tolerance = float(sec.get("tolerance", SynthesisConfig.tolerance))
+    if not tolerance > 0:
+        raise where.error("tolerance", f"expected a number > 0, got {tolerance}")
+    return SynthesisConfig(
+        tolerance=tolerance,
+        max_iterations=_positive_int(sec, "max_iterations", where, SynthesisConfig.max_iterations),
+        progress=bool(sec.get("progress", False)),
+    )
+
+
+def _parse_simulate(table: Mapping, where: _Where) -> SimulateConfig:
+    sec = _read_section(table, _SIMULATE, where)
+    return SimulateConfig(
+        runs=_positive_int(sec, "runs", where, SimulateConfig.runs),
+        horizon=_positive_int(sec, "horizon", where, SimulateConfig.horizon),
+        seed=_positive_int(sec, "seed", where, SimulateConfig.seed, minimum=0),
+    )
+
+
+def _parse_x0(value, where: _Where, system: LinearStochasticSystem) -> np.ndarray | None:
+    if value is None:
+        return None
+    x0 = _frozen_array(value)
+    if x0.shape != (system.n,):
+        raise where.error("x0", f"expected {system.n} entries (the state dimension), got {len(value)}")
+    if not system.states.contains(x0):
+        raise where.error("x0", f"expected a point of the state space {system.states!r}, got {value}")
+    return x0
+
+
+# --------------------------------------------------------------------------------------------
+# Formula check (uses stochsynth.spec when it is available)
+# --------------------------------------------------------------------------------------------
+
+_IDENTIFIER = re.compile(r"[A-Za-z_][A-Za-z0-9_]*")
+_NOT_ATOMS = {"true", "false", "X", "U", "F", "G", "R", "W", "M"}
+
+
+def _check_formula(formula: str, regions: RegionSet, where: _Where) -> None:
+    """Check that ``formula`` is scLTL over the region names.
+
+    Uses :func:`stochsynth.spec.parse_scltl` (syntax, co-safety and atoms); without it only the
+    identifiers are checked against the regions.
+    """
+    try:
+        from ..spec import parse_scltl
+    except ImportError:
+        _check_identifiers(formula, regions, where)
+        return
+    try:
+        parse_scltl(formula, atoms=regions.atoms)
+    except SpecificationError as exc:
+        raise where.error("formula", _one_line(str(exc))) from exc
+
+
+def _check_identifiers(formula: str, regions: RegionSet, where: _Where) -> None:
+    unknown = sorted(
+        {w for w in _IDENTIFIER.findall(formula) if w not in _NOT_ATOMS} - set(regions.atoms)
+    )
+    if unknown:
+        raise where.error(
+            "formula",
+            f"unknown atomic proposition(s) {unknown}; the regions are {list(regions.atoms)}",
+        )
+
+
+def _one_line(message: str) -> str:
+    lines = [line.strip() for line in message.splitlines()]
+    return " ".join(line for line in lines if line and set(line) != {"^"})
+
+
+# --------------------------------------------------------------------------------------------
+# Public entry points
+# --------------------------------------------------------------------------------------------
+
+
+def parse_case(data: Mapping[str, Any], *, source: str = "<string>", path: Path | None = None) -> Case:
+    """Validate a case given as a dict (as read from TOML) and build a :class:`Case`.
+
+    Parameters
+    ----------
+    data : mapping
+        The decoded TOML document.
+    source : str, optional
+        Name of the origin used in error messages.
+    path : pathlib.Path, optional
+        Stored as ``Case.path``.
+
+    Raises
+    ------
+    CaseFileError
+        Naming the source, the section and key, and what was expected.
+    """
+    top = _Where(source)
+    doc = _read_section(data, _TOP, top)
+    system = _parse_system(doc["system"], top.sub("system"))
+    regions = _parse_regions(doc["regions"], top.sub("regions"), dim=system.p)
+    formula, horizon = _parse_spec(doc["spec"], top.sub("spec"))
+    _check_formula(formula, regions, top.sub("spec"))
+    if "grid" not in doc and "waypoints" not in doc:
+        raise top.error(None, "expected at least one of the sections [grid] and [waypoints]")
+    grid = _parse_grid(doc["grid"], top.sub("grid"), system) if "grid" in doc else None
+    waypoints = (
+        _parse_waypoints(doc["waypoints"], top.sub("waypoints"), system)
+        if "waypoints" in doc
+        else None
+    )
+    x0 = _parse_x0(doc.get("x0"), top, system)
+    simulate = _parse_simulate(doc["simulate"], top.sub("simulate")) if "simulate" in doc else None
+    if simulate is not None and x0 is None:
+        raise top.error("x0", "required by the [simulate] section (the initial state of the runs)")
+    return Case(
+        name=doc["name"],
+        path=path,
+        x0=x0,
+        system=system,
+        regions=regions,
+        formula=formula,
+        horizon=horizon,
+        grid=grid,
+        waypoints=waypoints,
+        synthesis=_parse_synthesis(doc.get("synthesis", {}), top.sub("synthesis")),
+        simulate=simulate,
+        description=doc.get("description", ""),
+    )
+
+
+def _cases_dir():
+    return resources.files("stochsynth").joinpath("cases")
+
+
+def _normalise_name(name: str) -> str:
+    stem = name[:-5] if name.endswith(".toml") else name
+    return stem.replace("-", "_")
+
+
+def shipped_case_path(name: str) -> Path | None:
+    """Path of the shipped case ``name`` (``car_park`` or ``car-park``), ``None`` if unknown."""
+    candidate = _cases_dir().joinpath(_normalise_name(name) + ".toml")
+    return Path(str(candidate)) if candidate.is_file() else None
+
+
+def shipped_cases() -> list[ShippedCase]:
+    """The cases shipped with stochsynth, sorted by name.
+
+    Returns
+    -------
+    list of ShippedCase
+        ``name`` (file stem, usable with :func:`load_case`), ``description``, ``path``.
+    """
+    found = []
+    for entry in sorted(_cases_dir().iterdir(), key=lambda e: e.name):
+        if entry.name.endswith(".toml"):
+            try:
+                description = tomllib.loads(entry.read_text(encoding="utf-8")).get("description", "")
+            except tomllib.TOMLDecodeError:
+                description = "(invalid TOML)"
+            found.append(ShippedCase(entry.name[:-5], str(description), Path(str(entry))))
+    return found
+
+
+def _resolve(path_or_name) -> Path:
+    path = Path(path_or_name)
+    if path.is_file():
+        return path
+    shipped = None if isinstance(path_or_name, Path) else shipped_case_path(str(path_or_name))
+    if shipped is not None:
+        return shipped
+    names = ", ".join(c.name for c in shipped_cases())
+    raise CaseFileError(
+        f"{path_or_name}: no such case file, and not a shipped case (shipped: {names})"
+    )
+
+
+def load_case(path_or_name) -> Case:
+    """Read and validate a case file.
+
+    Parameters
+    ----------
+    path_or_name : str or os.PathLike
+        A path to a TOML file, or the name of a shipped case (``"car_park"``, ``"car-park"``).
+
+    Returns
+    -------
+    Case
+
+    Raises
+    ------
+    CaseFileError
+        When the file does not exist, is not valid TOML (the message has the line number) or
+        does not follow the schema.
+    """
+    path = _resolve(path_or_name)
+    try:
+        text = path.read_text(encoding="utf-8")
+    except OSError as exc:
+        raise CaseFileError(f"{path}: cannot read the case file: {exc.strerror or exc}") from exc
+    try:
+        data = tomllib.loads(text)
+    except tomllib.TOMLDecodeError as exc:
+        raise CaseFileError(f"{path}: invalid TOML: {exc}") from exc
+    return parse_case(data, source=str(path), path=path)
