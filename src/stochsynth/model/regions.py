@@ -260,8 +260,21 @@ class RegionSet:
 
     def possibly_true(self, y, eps) -> np.ndarray:
         """Bool array (..., n_atoms): the eps-ball around y meets region i."""
+        if not self.regions:
+            return _no_atoms(y, eps)
         return np.stack([r.ball_meets(y, eps) for r in self.regions], axis=-1)
 
     def possibly_false(self, y, eps) -> np.ndarray:
         """Bool array (..., n_atoms): the eps-ball around y is not inside region i."""
+        if not self.regions:
+            return _no_atoms(y, eps)
         return np.stack([~r.ball_inside(y, eps) for r in self.regions], axis=-1)
+
+
+def _no_atoms(y, eps) -> np.ndarray:
+    """The (..., 0) bool array of a RegionSet without regions (eps is still checked)."""
+    _eps(eps)
+    p = np.asarray(y, dtype=float)
+    if p.ndim == 0:
+        raise ShapeError(f"points must have a last axis of coordinates, got shape {p.shape}")
+    return np.zeros(p.shape[:-1] + (0,), dtype=bool)

@@ -1,0 +1,142 @@
+"""Labels of output points under a precision ``eps`` (paper eq:Qplus-orig).
+
+When the abstract output ``yhat`` is known only up to ``||y - yhat|| <= eps``, the concrete
+label ``L(y)`` can be any letter of the eps-ball.  :func:`possible_letters` over-approximates
+that set atom by atom: a letter is possible iff, for each atom ``i``,
+
+* bit ``i`` set   => the ball meets region ``i`` (:meth:`RegionSet.possibly_true`),
+* bit ``i`` clear => the ball is not inside region ``i`` (:meth:`RegionSet.possibly_false`).
+
+Taking every combination is sound (more letters only make the robust synthesis more
+conservative).  With ``eps = 0`` exactly one letter is possible: the true label.
+:func:`successor_sets` turns possible letters into the DFA successor sets
+``Q+_eps(q, yhat) = {tau(q, L(y)) : ||y - yhat|| <= eps}``.
+
+Everything is vectorised over points; loops run only over atoms, DFA states and letters.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from ..errors import ShapeError, SpecificationError
+from .dfa import DFA
+
+__all__ = [
+    "possible_letters",
+    "true_letters",
+    "successor_sets",
+    "successor_sets_at",
+    "check_same_atoms",
+]
+
+
+def check_same_atoms(dfa: DFA, regions) -> None:
+    """Raise :class:`SpecificationError` unless ``dfa.atoms == regions.atoms`` (same order).
+
+    Build the DFA with ``scltl_to_dfa(formula, atoms=regions.atoms)`` to get matching bits.
+    """
+    if tuple(dfa.atoms) != tuple(regions.atoms):
+        raise SpecificationError(
+            f"the DFA's atoms {list(dfa.atoms)} differ from the regions' atoms "
+            f"{list(regions.atoms)} (letter bits must agree, in the same order); build the DFA "
+            "with scltl_to_dfa(formula, atoms=regions.atoms)"
+        )
+
+
+def _combine_atom_bounds(may_be_true: np.ndarray, may_be_false: np.ndarray) -> np.ndarray:
+    """All letters compatible with per-atom possibilities, shape (..., 2**k).
+
+    Built by doubling: after atom ``i`` the last axis indexes the masks over atoms ``0..i``,
+    the masks with bit ``i`` clear coming first.
+    """
+    possible = np.ones(may_be_true.shape[:-1] + (1,), dtype=bool)
+    for i in range(may_be_true.shape[-1]):
+        bit_clear = possible & may_be_false[..., i, None]
+        bit_set = possible & may_be_true[..., i, None]
+        possible = np.concatenate([bit_clear, bit_set], axis=-1)
+    return possible
+
+
+def _as_points(regions, y) -> np.ndarray:
+    points = np.asarray(y, dtype=float)
+    if points.ndim == 0:
+        raise ShapeError(f"points y must have a last axis of coordinates, got a scalar {y!r}")
+    dims = {r.dim for r in regions}
+    if dims and points.shape[-1] not in dims:
+        raise ShapeError(
+            f"points y must have last dimension {dims.pop()} (the output dimension of the "
+            f"regions), got shape {points.shape}"
+        )
+    return points
+
+
+def possible_letters(regions, y, eps) -> np.ndarray:
+    """Letters possible within the closed eps-ball around each point.
+
+    Parameters
+    ----------
+    regions : RegionSet
+    y : array_like, shape (N, p) (or any (..., p))
+        Output points.
+    eps : float or array_like broadcastable to (N,)
+        Ball radius (>= 0).
+
+    Returns
+    -------
+    numpy.ndarray of bool, shape (N, 2**k)
+        ``[n, mask]`` is True iff the letter ``mask`` may be the label of some point of the
+        ball around ``y[n]`` (a sound over-approximation; exact for ``eps = 0``).
+    """
+    points = _as_points(regions, y)
+    may_be_true = regions.possibly_true(points, eps)
+    may_be_false = regions.possibly_false(points, eps)
+    return _combine_atom_bounds(may_be_true, may_be_false)
+
+
+def true_letters(regions, y) -> np.ndarray:
+    """The exact letter mask (int) of each point: ``regions.label(y)``."""
+    return regions.label(_as_points(regions, y))
+
+
+def successor_sets(dfa: DFA, possible, *, regions=None) -> np.ndarray:
+    """DFA successor sets from possible letters.
+
+    Parameters
+    ----------
+    dfa : DFA
+    possible : bool array, shape (N, 2**n_atoms) (or (..., 2**n_atoms))
+        Output of :func:`possible_letters` with the same atom order as the DFA.
+    regions : RegionSet, optional
+        When given, ``dfa.atoms == regions.atoms`` is checked.
+
+    Returns
+    -------
+    numpy.ndarray of bool, shape (n_states, N, n_states)
+        ``[q, n, q']`` is True iff ``q'`` is ``tau(q, a)`` for a possible letter ``a`` of
+        point ``n``, i.e. ``q' in Q+_eps(q, y_n)``.
+    """
+    if regions is not None:
+        check_same_atoms(dfa, regions)
+    possible = np.asarray(possible)
+    if possible.dtype != bool:
+        raise SpecificationError(f"possible letters must be a bool array, got dtype {possible.dtype}")
+    if possible.ndim == 0 or possible.shape[-1] != dfa.n_letters:
+        raise ShapeError(
+            f"possible letters must have last dimension 2**n_atoms = {dfa.n_letters} for the "
+            f"DFA's atoms {list(dfa.atoms)}, got shape {possible.shape}"
+        )
+    batch = possible.shape[:-1]
+    result = np.zeros((dfa.n_states,) + batch + (dfa.n_states,), dtype=bool)
+    for qi in range(dfa.n_states):
+        row = dfa.table[qi]
+        for target in np.unique(row):
+            letters_to_target = row == target
+            result[qi, ..., target] = possible[..., letters_to_target].any(axis=-1)
+    return result
+
+
+def successor_sets_at(dfa: DFA, regions, y, eps) -> np.ndarray:
+    """:func:`successor_sets` of :func:`possible_letters`, checking the atoms agree."""
+    check_same_atoms(dfa, regions)
+    return successor_sets(dfa, possible_letters(regions, y, eps))

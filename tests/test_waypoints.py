@@ -1,0 +1,449 @@
+"""Tests of the waypoint layer: roadmap construction (Alg. 1) and waypoint value iteration."""
+
+from __future__ import annotations
+
+import time
+
+import networkx as nx
+import numpy as np
+import pytest
+
+from stochsynth.errors import InvalidValueError, SpecificationError
+from stochsynth.layers.waypoints import (
+    build_roadmap,
+    ellipsoid_in_box,
+    ellipsoid_letters,
+    shrunk_input_box,
+)
+from stochsynth.model.regions import BoxRegion, PolytopeRegion, RegionSet
+from stochsynth.model.system import Box, LinearStochasticSystem
+from stochsynth.spec.dfa import scltl_to_dfa
+from stochsynth.synthesis.waypoint_vi import roadmap_probability, waypoint_value_iteration
+
+PHI_PD = "!p4 U (p1 & (!(p4 | p2) U p3))"
+
+
+# ---------------------------------------------------------------------------------------------
+# helpers
+# ---------------------------------------------------------------------------------------------
+
+
+def points_in_ellipsoid(rng, center, eps, Dw, count, *, boundary_share=0.5):
+    """Points of {x : (x-c)^T Dw (x-c) <= eps^2}; a share of them on the boundary."""
+    n = len(center)
+    d = rng.standard_normal((count, n))
+    d /= np.linalg.norm(d, axis=1, keepdims=True)
+    radius = rng.uniform(size=count) ** (1.0 / n)
+    radius[: int(boundary_share * count)] = 1.0
+    L = np.linalg.cholesky(np.linalg.inv(Dw))  # x = c + eps L s, |s| <= 1
+    return np.asarray(center) + eps * (radius[:, None] * d) @ L.T
+
+
+def integrator_1d(*, upper=30.0, u_bound=10.0):
+    return LinearStochasticSystem(
+        [[1.0]], [[1.0]], [[0.1]], states=([0.0], [upper]), inputs=([-u_bound], [u_bound])
+    )
+
+
+@pytest.fixture(scope="module")
+def delivery_system():
+    """Section 7.3: enlarged package delivery case."""
+    return LinearStochasticSystem(
+        0.9 * np.eye(2),
+        0.5 * np.eye(2),
+        0.5 * np.eye(2),
+        states=([-20, -20], [5, 5]),
+        inputs=([-5, -5], [5, 5]),
+    )
+
+
+@pytest.fixture(scope="module")
+def delivery_regions():
+    return RegionSet(
+        [
+            BoxRegion("p1", [-4, -4], [-3, -3]),
+            BoxRegion("p2", [0, 0], [1, 2.5]),
+            BoxRegion("p3", [3, -2], [5, -0.5]),
+            BoxRegion("p4", [0, -4], [1, 0]),
+        ]
+    )
+
+
+@pytest.fixture(scope="module")
+def delivery_roadmap(delivery_system, delivery_regions):
+    dfa = scltl_to_dfa(PHI_PD, atoms=delivery_regions.atoms)
+    start = time.perf_counter()
+    roadmap = build_roadmap(
+        delivery_system,
+        delivery_regions,
+        dfa,
+        eps_w=2.6825,
+        K=-1.4 * np.eye(2),
+        samples=48,
+        steps=3,
+        delta_w=1e-4,
+        rng=np.random.default_rng(7),
+        max_rounds=3,
+    )
+    return roadmap, dfa, time.perf_counter() - start
+
+
+# ---------------------------------------------------------------------------------------------
+# well-posedness of ellipsoids
+# ---------------------------------------------------------------------------------------------
+
+
+def test_ellipsoid_crossing_a_region_boundary_is_rejected():
+    system = integrator_1d()
+    regions = RegionSet([BoxRegion("p", [20.0], [30.0])])
+    letters, ok = ellipsoid_letters([[19.5], [21.5], [15.0]], 1.0, None, system.C, regions)
+    assert ok.tolist() == [False, True, True]
+    assert letters[1:].tolist() == [1, 0]
+    with pytest.raises(InvalidValueError, match=r"extra waypoint 0 at \[19.5\]"):
+        build_roadmap(
+            system, regions, eps_w=1.0, K=[[-0.5]], samples=0, steps=1, delta_w=0.1,
+            rng=np.random.default_rng(0), extra_waypoints=[[19.5]],
+        )
+
+
+def test_sampled_waypoints_carry_one_letter(delivery_roadmap, delivery_regions):
+    roadmap, _, _ = delivery_roadmap
+    rng = np.random.default_rng(1)
+    box = Box([-20, -20], [5, 5])
+    assert roadmap.n_waypoints > 0
+    for w in range(roadmap.n_waypoints):
+        pts = points_in_ellipsoid(rng, roadmap.points[w], roadmap.eps_w, roadmap.Dw, 200)
+        assert np.all(box.contains(pts))
+        assert np.all(delivery_regions.label(pts) == roadmap.letters[w])
+
+
+def test_rejection_of_crossing_samples_is_effective(delivery_system, delivery_regions):
+    """Candidates whose ellipsoid crosses a region or leaves X are really dropped."""
+    centers = np.array([[-3.5, -3.5], [0.5, -2.0], [-10.0, -10.0], [4.0, 4.0]])
+    letters, ok = ellipsoid_letters(centers, 2.6825, None, delivery_system.C, delivery_regions)
+    inside_x = ellipsoid_in_box(centers, 2.6825, np.eye(2), delivery_system.states)
+    assert (ok & inside_x).tolist() == [False, False, True, False]
+
+
+def test_one_letter_test_is_sound_for_general_shapes():
+    """Random centres, non-identity Dw and C, box and polytope regions: declared well-posed
+    ellipsoids never contain two labels."""
+    rng = np.random.default_rng(3)
+    C = np.array([[1.0, 0.3], [-0.2, 0.8]])
+    Dw = np.array([[2.0, 0.4], [0.4, 0.7]])
+    regions = RegionSet(
+        [
+            BoxRegion("a", [0, 0], [2, 1]),
+            PolytopeRegion("b", [[1, 1], [-1, 0], [0, -1]], [3.0, 1.0, 1.0]),
+        ]
+    )
+    centers = rng.uniform(-4, 5, size=(400, 2))
+    letters, ok = ellipsoid_letters(centers, 0.4, Dw, C, regions)
+    assert 50 < ok.sum() < 400  # both outcomes occur
+    for c, letter in zip(centers[ok], letters[ok]):
+        pts = points_in_ellipsoid(rng, c, 0.4, Dw, 100)
+        assert np.all(regions.label(pts @ C.T) == letter)
+
+
+def test_exact_ball_box_disjointness_beats_face_normals():
+    """Near a corner the face-normal test cannot separate, the exact distance test can."""
+    C = np.eye(2)
+    center = [[1.8, 1.8]]  # distance to the corner (1, 1) is 1.131 > 1
+    box = RegionSet([BoxRegion("a", [0, 0], [1, 1])])
+    poly = RegionSet([BoxRegion("a", [0, 0], [1, 1]).as_polytope()])
+    assert ellipsoid_letters(center, 1.0, None, C, box)[1].tolist() == [True]
+    assert ellipsoid_letters(center, 1.0, None, C, poly)[1].tolist() == [False]
+
+
+# ---------------------------------------------------------------------------------------------
+# input shrinking
+# ---------------------------------------------------------------------------------------------
+
+
+def test_shrunk_inputs_keep_tracking_input_in_u():
+    rng = np.random.default_rng(5)
+    U = Box([-2.0, -1.0], [3.0, 1.5])
+    K = np.array([[-0.8, 0.3], [0.1, -0.5]])
+    Dw = np.array([[1.5, 0.2], [0.2, 0.9]])
+    eps = 0.7
+    V = shrunk_input_box(U, K, eps, Dw)
+    devs = points_in_ellipsoid(rng, [0.0, 0.0], eps, Dw, 2000)
+    corners = V.vertices()
+    u = corners[:, None, :] + devs @ K.T
+    assert np.all(U.contains(u.reshape(-1, 2), margin=-1e-12))
+    # tight: some boundary deviation reaches the border of U from a corner of V
+    assert np.max(u[..., 0]) > U.upper[0] - 1e-2
+
+
+def test_tracking_inputs_along_edges_stay_in_u(delivery_roadmap):
+    roadmap, _, _ = delivery_roadmap
+    rng = np.random.default_rng(11)
+    U = Box([-5, -5], [5, 5])
+    edges = roadmap.edges
+    assert len(edges) > 0
+    for e in range(len(edges)):
+        for k in range(roadmap.steps):
+            x = points_in_ellipsoid(rng, edges.states[e, k], roadmap.eps_w, roadmap.Dw, 100)
+            u = edges.inputs[e, k] + (x - edges.states[e, k]) @ roadmap.K.T
+            assert np.all(U.contains(u, margin=-1e-9))
+
+
+def test_edges_are_nominal_paths(delivery_roadmap, delivery_system):
+    roadmap, _, _ = delivery_roadmap
+    e = roadmap.edges
+    z_next = e.states[:, :-1] @ delivery_system.A.T + e.inputs @ delivery_system.B.T
+    np.testing.assert_allclose(z_next, e.states[:, 1:], atol=1e-9)
+    np.testing.assert_allclose(e.states[:, 0], roadmap.points[e.source], atol=1e-12)
+    np.testing.assert_allclose(e.states[:, -1], roadmap.points[e.target], atol=1e-6)
+    np.testing.assert_array_equal(e.letters[:, -1], roadmap.letters[e.target])
+    assert set(roadmap.graph.edges) == set(zip(e.source.tolist(), e.target.tolist()))
+
+
+def test_edge_tubes_carry_their_letters(delivery_roadmap, delivery_regions, delivery_system):
+    roadmap, _, _ = delivery_roadmap
+    rng = np.random.default_rng(12)
+    e = roadmap.edges
+    for i in range(len(e)):
+        for k in range(1, roadmap.steps + 1):
+            x = points_in_ellipsoid(rng, e.states[i, k], roadmap.eps_w, roadmap.Dw, 60)
+            assert np.all(delivery_system.states.contains(x))
+            assert np.all(delivery_regions.label(x) == e.letters[i, k - 1])
+
+
+def test_qp_fallback_only_adds_edges(delivery_system, delivery_regions):
+    kwargs = dict(
+        eps_w=2.6825, K=-1.4 * np.eye(2), samples=400, steps=3, delta_w=1e-4, max_rounds=1
+    )
+    with_qp = build_roadmap(delivery_system, delivery_regions, rng=np.random.default_rng(4), **kwargs)
+    lp_only = build_roadmap(
+        delivery_system, delivery_regions, rng=np.random.default_rng(4), qp_fallback=False, **kwargs
+    )
+    pairs = lambda r: set(zip(r.edges.source.tolist(), r.edges.target.tolist()))  # noqa: E731
+    assert pairs(lp_only) < pairs(with_qp)
+    extra = [i for i, st in enumerate(zip(with_qp.edges.source, with_qp.edges.target))
+             if tuple(int(a) for a in st) not in pairs(lp_only)]
+    e = with_qp.edges
+    z_next = e.states[extra, :-1] @ delivery_system.A.T + e.inputs[extra] @ delivery_system.B.T
+    np.testing.assert_allclose(z_next, e.states[extra, 1:], atol=1e-9)
+    assert np.all(np.abs(e.inputs[extra]) <= 5 - 1.4 * 2.6825 + 1e-9)
+
+
+# ---------------------------------------------------------------------------------------------
+# edges through regions and hand-checkable values
+# ---------------------------------------------------------------------------------------------
+
+
+def crossing_roadmap():
+    """Waypoints 5 and 25; the 2-step path between them passes z_1 = 15 inside p = [13.5, 16.5]."""
+    system = integrator_1d(upper=40.0, u_bound=12.0)
+    regions = RegionSet([BoxRegion("p", [13.5], [16.5]), BoxRegion("g", [23.5], [40.0])])
+    roadmap = build_roadmap(
+        system, regions, eps_w=1.0, K=[[-0.5]], samples=0, steps=2, delta_w=0.1,
+        rng=np.random.default_rng(0), extra_waypoints=[[5.0], [25.0]],
+    )
+    return regions, roadmap
+
+
+def test_edge_through_a_region_carries_its_letter():
+    regions, roadmap = crossing_roadmap()
+    p, g = 1 << regions.atoms.index("p"), 1 << regions.atoms.index("g")
+    e = roadmap.edges
+    forward = np.flatnonzero((e.source == 0) & (e.target == 1))
+    assert forward.size == 1
+    np.testing.assert_allclose(e.states[forward[0], :, 0], [5.0, 15.0, 25.0], atol=1e-9)
+    assert e.letters[forward[0]].tolist() == [p, g]
+    backward = np.flatnonzero((e.source == 1) & (e.target == 0))
+    assert e.letters[backward[0]].tolist() == [p, 0]
+
+
+def test_acceptance_mid_edge_and_trap_mid_edge():
+    regions, roadmap = crossing_roadmap()
+    reach_p = scltl_to_dfa("F p", atoms=regions.atoms)
+    vals = waypoint_value_iteration(roadmap, reach_p)
+    q0 = reach_p.initial_index
+    # acceptance after the first letter of the 2-step edge: (1 - delta)^1
+    assert vals.values[q0, 0] == pytest.approx(0.9)
+    avoid = scltl_to_dfa("!p U g", atoms=regions.atoms)
+    vals = waypoint_value_iteration(roadmap, avoid)
+    assert vals.values[avoid.initial_index, 0] == 0.0  # the only way to g crosses p
+    reach_g = scltl_to_dfa("F g", atoms=regions.atoms)
+    vals = waypoint_value_iteration(roadmap, reach_g)
+    assert vals.values[reach_g.initial_index, 0] == pytest.approx(0.81)  # accepted after 2
+
+
+@pytest.fixture(scope="module")
+def chain():
+    """1-D integrator, waypoints 5 -> 13 -> 21.5 (one step each), goal p = [20, 30]."""
+    system = integrator_1d()
+    regions = RegionSet([BoxRegion("p", [20.0], [30.0])])
+    dfa = scltl_to_dfa("F p", atoms=regions.atoms)
+    roadmap = build_roadmap(
+        system, regions, dfa, eps_w=1.0, K=[[-0.5]], samples=0, steps=1, delta_w=0.1,
+        rng=np.random.default_rng(0), extra_waypoints=[[5.0], [13.0], [21.5]],
+    )
+    return roadmap, dfa
+
+
+def test_chain_edges(chain):
+    roadmap, _ = chain
+    pairs = set(zip(roadmap.edges.source.tolist(), roadmap.edges.target.tolist()))
+    assert (0, 1) in pairs and (1, 2) in pairs
+    assert (0, 2) not in pairs and (2, 0) not in pairs  # 16.5 > 9.5 = shrunk input bound
+    assert roadmap.letters.tolist() == [0, 0, 1]
+    assert roadmap.edge_probability == pytest.approx(0.9)
+
+
+@pytest.mark.parametrize(
+    "operator, expected", [("multiplicative", [0.81, 0.9]), ("subtractive", [0.8, 0.9])]
+)
+def test_chain_values_by_hand(chain, operator, expected):
+    roadmap, dfa = chain
+    vals = waypoint_value_iteration(roadmap, dfa, operator=operator)
+    q0 = dfa.initial_index
+    np.testing.assert_allclose(vals.values[q0, :2], expected, atol=1e-12)
+    assert vals.converged
+    best = vals.best_edge[q0]
+    assert roadmap.edges.target[best[0]] == 1 and roadmap.edges.target[best[1]] == 2
+
+
+def test_chain_horizon(chain):
+    roadmap, dfa = chain
+    vals = waypoint_value_iteration(roadmap, dfa, horizon=1)
+    np.testing.assert_allclose(vals.values[dfa.initial_index, :2], [0.0, 0.9])
+    assert vals.iterations == 1
+
+
+def test_chain_initial_probability(chain):
+    roadmap, dfa = chain
+    vals = waypoint_value_iteration(roadmap, dfa)
+    x0 = np.array([[5.9], [12.2], [21.0], [9.0]])
+    prob, w = roadmap_probability(roadmap, vals, dfa, x0, return_waypoint=True)
+    np.testing.assert_allclose(prob, [0.81, 0.9, 1.0, 0.0])
+    assert w.tolist() == [0, 1, 2, -1]
+    assert roadmap.contains(x0).sum(axis=1).tolist() == [1, 1, 1, 0]
+
+
+def test_wrong_dfa_atoms_are_rejected(chain):
+    roadmap, _ = chain
+    other = scltl_to_dfa("F q", atoms=("q",))
+    with pytest.raises(SpecificationError, match="atoms"):
+        waypoint_value_iteration(roadmap, other)
+    with pytest.raises(InvalidValueError, match="operator"):
+        waypoint_value_iteration(roadmap, chain[1], operator="additive")
+
+
+# ---------------------------------------------------------------------------------------------
+# resampling and connectivity
+# ---------------------------------------------------------------------------------------------
+
+
+def free_integrator_2d():
+    system = LinearStochasticSystem(
+        np.eye(2), np.eye(2), 0.1 * np.eye(2), states=([0, 0], [10, 10]), inputs=([-3, -3], [3, 3])
+    )
+    return system, RegionSet([BoxRegion("p", [8, 8], [10, 10])])
+
+
+def test_resampling_reaches_strong_connectivity_within_bound():
+    system, regions = free_integrator_2d()
+    kwargs = dict(eps_w=0.3, K=-0.5 * np.eye(2), samples=4, steps=1, delta_w=0.01)
+    one = build_roadmap(system, regions, rng=np.random.default_rng(2), max_rounds=1, **kwargs)
+    assert one.rounds == 1 and not one.strongly_connected and one.n_components > 1
+    many = build_roadmap(system, regions, rng=np.random.default_rng(2), max_rounds=30, **kwargs)
+    assert 1 < many.rounds <= 30
+    assert many.strongly_connected and many.n_components == 1
+    assert nx.is_strongly_connected(many.graph)
+    assert many.n_candidates == 4 * many.rounds
+    # the first round's waypoints are kept: the same rng gives the same first samples
+    np.testing.assert_array_equal(many.points[: one.n_waypoints], one.points)
+
+
+def test_connectivity_is_reported_not_forced(delivery_system, delivery_regions, delivery_roadmap):
+    roadmap, _, _ = delivery_roadmap
+    # the paper: "due to the large set E, we cannot obtain a strongly connected graph"
+    assert roadmap.rounds == 3 and not roadmap.strongly_connected
+    assert roadmap.n_components == nx.number_strongly_connected_components(roadmap.graph) > 1
+    once = build_roadmap(
+        delivery_system, delivery_regions, eps_w=2.6825, K=-1.4 * np.eye(2), samples=48,
+        steps=3, delta_w=1e-4, rng=np.random.default_rng(7), max_rounds=3,
+        require_strongly_connected=False,
+    )
+    assert once.rounds == 1
+
+
+# ---------------------------------------------------------------------------------------------
+# the paper's waypoints-only result (sec. 7.3)
+# ---------------------------------------------------------------------------------------------
+
+
+def test_delivery_waypoints_only_bound_is_zero(delivery_roadmap, delivery_regions):
+    roadmap, dfa, seconds = delivery_roadmap
+    assert seconds < 10.0
+    # no ellipsoid fits in a region (the regions are smaller than the ellipsoids) ...
+    assert np.all(roadmap.letters == 0)
+    for operator in ("multiplicative", "subtractive"):
+        vals = waypoint_value_iteration(roadmap, dfa, operator=operator)
+        # ... so p1 is never certainly visited and the bound is 0 everywhere (the values of
+        # the accepting state, already satisfied, are never used for a bound)
+        assert np.all(vals.values[~dfa.accepting_mask] == 0.0)
+        assert vals.converged
+        x0 = np.random.default_rng(0).uniform(-20, 5, size=(500, 2))
+        assert np.all(roadmap_probability(roadmap, vals, dfa, x0) == 0.0)
+
+
+def test_multiplicative_dominates_subtractive():
+    system, regions = free_integrator_2d()
+    dfa = scltl_to_dfa("F p", atoms=regions.atoms)
+    roadmap = build_roadmap(
+        system, regions, dfa, eps_w=0.3, K=-0.5 * np.eye(2), samples=30, steps=2, delta_w=0.05,
+        rng=np.random.default_rng(4), max_rounds=1,
+    )
+    mult = waypoint_value_iteration(roadmap, dfa).values
+    sub = waypoint_value_iteration(roadmap, dfa, operator="subtractive").values
+    assert np.any(sub > 0) and np.any(mult > sub + 1e-6)
+    assert np.all(mult >= sub - 1e-12) and np.all(mult <= 1.0)
+
+
+def test_closed_loop_monte_carlo_respects_the_bound():
+    """Track the best edges on the true noisy model: acceptance is at least the bound."""
+    from scipy.stats import chi2
+
+    system, regions = free_integrator_2d()
+    K, delta_w = -0.5 * np.eye(2), 0.05
+    # Appendix B with Dw = I: eps_w = ||Bw|| sqrt(r_w) / (1 - ||A + B K||)
+    eps_w = 0.1 * np.sqrt(chi2.ppf(1 - delta_w, 2)) / (1 - 0.5)
+    dfa = scltl_to_dfa("F p", atoms=regions.atoms)
+    roadmap = build_roadmap(
+        system, regions, dfa, eps_w=eps_w, K=K, samples=40, steps=2, delta_w=delta_w,
+        rng=np.random.default_rng(8), max_rounds=1, extra_waypoints=[[9.0, 9.0]],
+    )
+    vals = waypoint_value_iteration(roadmap, dfa)
+    q0 = dfa.table[dfa.initial_index, roadmap.letters]
+    start_values = np.where(dfa.accepting_mask[q0], -1.0, vals.values[q0, np.arange(roadmap.n_waypoints)])
+    start = int(np.argmin(np.where(start_values > 0, start_values, 2.0)))  # longest useful route
+    x0 = roadmap.points[start] + np.array([0.2, -0.2]) * eps_w
+    bound = float(roadmap_probability(roadmap, vals, dfa, x0[None])[0])
+    assert 0.5 < bound < 0.95
+
+    rng = np.random.default_rng(9)
+    runs = 4000
+    x = np.tile(x0, (runs, 1))
+    q = dfa.table[dfa.initial_index, regions.label(x)]
+    w = np.full(runs, start)
+    U = system.inputs
+    for _ in range(40):  # edges
+        edge = vals.best_edge[q, w]
+        active = ~dfa.accepting_mask[q] & ~dfa.trap_mask[q] & (edge >= 0)
+        if not active.any():
+            break
+        e = np.where(active, edge, 0)
+        for k in range(roadmap.steps):
+            z, v = roadmap.edges.states[e, k], roadmap.edges.inputs[e, k]
+            u = np.clip(v + (x - z) @ K.T, U.lower, U.upper)
+            x_next = system.step(x, u, rng.standard_normal((runs, 2)))
+            x = np.where(active[:, None], x_next, x)
+            q_next = dfa.table[q, regions.label(x)]
+            q = np.where(active & ~dfa.accepting_mask[q], q_next, q)
+        w = np.where(active, roadmap.edges.target[e], w)
+    empirical = dfa.accepting_mask[q].mean()
+    assert empirical >= bound - 3 * np.sqrt(bound * (1 - bound) / runs)
