@@ -25,7 +25,7 @@ from ..errors import InvalidValueError, ShapeError
 from ..spec.labelling import possible_letters, successor_sets
 from .result import SynthesisResult
 
-__all__ = ["synthesize", "SuccessorTables", "robust_backup"]
+__all__ = ["synthesize", "SuccessorTables", "GridLayerProgram", "robust_backup", "nearest_cells"]
 
 
 @dataclass(frozen=True, eq=False)
@@ -103,15 +103,29 @@ def _apply_switching(M, delta, *, fixed_layer=None):
     """``V'(i) = max_j L(M_j - delta_ij)``, or with the layer j fixed per (i, q, cell).
 
     M : (NR, n_live, N); returns values (NR, n_live, N) and chosen j (NR, n_live, N).
+    ``L`` is monotone, so the maximiser of ``M_j - delta_ij`` also maximises the clipped value.
     """
     nr = M.shape[0]
-    cand = np.clip(M[None, :, :, :] - delta[:, :, None, None], 0.0, 1.0)  # (i, j, live, N)
-    if fixed_layer is None:
-        choice = np.argmax(cand, axis=1)
-    else:
-        choice = fixed_layer
-    new = np.take_along_axis(cand, choice[:, None], axis=1)[:, 0]
-    return new, choice.astype(np.uint8 if nr < 256 else np.uint16)
+    dtype = np.uint8 if nr < 256 else np.uint16
+    if fixed_layer is not None:
+        out = np.empty(M.shape)
+        for i in range(nr):
+            picked = np.take_along_axis(M, fixed_layer[i][None], axis=0)[0]
+            out[i] = picked - delta[i][fixed_layer[i]]
+        np.clip(out, 0.0, 1.0, out=out)
+        return out, fixed_layer.astype(dtype)
+    out = np.empty(M.shape)
+    choice = np.zeros(M.shape, dtype=dtype)
+    for i in range(nr):
+        best = M[0] - delta[i, 0]
+        for j in range(1, nr):
+            cand = M[j] - delta[i, j]
+            better = cand > best
+            np.copyto(best, cand, where=better)
+            choice[i][better] = j
+        out[i] = best
+    np.clip(out, 0.0, 1.0, out=out)
+    return out, choice
 
 
 def _input_dtype(n_inputs: int):
@@ -137,6 +151,33 @@ def _check_masks(masks, nr, n_cells):
     if masks.shape != (nr, n_cells):
         raise ShapeError(f"masks must have shape ({nr}, {n_cells}) (layers, cells), got {masks.shape}")
     return masks
+
+
+@dataclass(frozen=True, eq=False)
+class GridLayerProgram:
+    """One sweep of eq:Tmu-epsdel over all grid layers of one abstraction.
+
+    Holds what does not change between sweeps: the successor tables, the live DFA states,
+    delta, the partial-iteration masks and (for surrogate switching) the fixed layer choice.
+    """
+
+    abstraction: object
+    succ: SuccessorTables
+    live: np.ndarray
+    delta: np.ndarray
+    masks: np.ndarray | None = None
+    fixed_live: np.ndarray | None = None
+
+    def sweep(self, values, *, return_policy: bool):
+        """New values of the live states ``(NR, n_live, N)`` [and inputs, layers chosen]."""
+        M, arg = robust_backup(self.abstraction, values, self.succ, self.live, return_argmax=return_policy)
+        new_live, choice = _apply_switching(M, self.delta, fixed_layer=self.fixed_live)
+        if self.masks is not None:
+            new_live = np.where(self.masks[:, None, :], new_live, 0.0)
+        if not return_policy:
+            return new_live, None, None
+        chosen_u = np.take_along_axis(arg, choice.astype(np.int64), axis=0)
+        return new_live, chosen_u, choice
 
 
 def synthesize(
@@ -252,11 +293,9 @@ def synthesize(
     bar = _progress_bar(steps, progress, "value iteration")
     iterations, change, converged = 0, np.inf, False
     want_argmax = horizon is not None
+    program = GridLayerProgram(abstraction, succ, live, delta, masks, fixed_live)
     while iterations < steps and live.size:
-        M, arg = robust_backup(abstraction, values, succ, live, return_argmax=want_argmax)
-        new_live, choice = _apply_switching(M, delta, fixed_layer=fixed_live)
-        if masks is not None:
-            new_live = np.where(masks[:, None, :], new_live, 0.0)
+        new_live, chosen_u, choice = program.sweep(values, return_policy=want_argmax)
         change = float(np.max(np.abs(new_live - values[:, live, :]))) if new_live.size else 0.0
         values[:, live, :] = new_live
         iterations += 1
@@ -264,7 +303,6 @@ def synthesize(
             bar.update(1)
             bar.set_postfix(change=f"{change:.1e}")
         if want_argmax:
-            chosen_u = np.take_along_axis(arg, choice.astype(np.int64), axis=0)
             policy_input[:, live, :] = chosen_u
             policy_layer[:, live, :] = choice
             if horizon is not None:
@@ -281,9 +319,8 @@ def synthesize(
     elif not converged:
         converged = change < tolerance
         # Ran out of sweeps: record the greedy policy of the last values without changing them.
-        M, arg = robust_backup(abstraction, values, succ, live, return_argmax=True)
-        _, choice = _apply_switching(M, delta, fixed_layer=fixed_live)
-        policy_input[:, live, :] = np.take_along_axis(arg, choice.astype(np.int64), axis=0)
+        _, chosen_u, choice = program.sweep(values, return_policy=True)
+        policy_input[:, live, :] = chosen_u
         policy_layer[:, live, :] = choice
     if bar is not None:
         bar.close()

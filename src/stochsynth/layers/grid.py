@@ -1,0 +1,303 @@
+"""Uniform state grids and finite input sets (the discretization-based layer, notes section 2).
+
+A :class:`Grid` partitions a box (the state space X or a sub-box of it) into
+``cells[0] x ... x cells[d-1]`` equal cells; the abstract states are the cell centres, in C
+(row-major) order.  Everything outside the box maps to one extra *sink* index ``n_cells``.
+
+Cells are half-open ``[lower + j h, lower + (j+1) h)`` except the last cell of each axis, which
+also contains the upper face, so that the closed box is covered exactly once.
+
+An :class:`InputGrid` is a finite set of inputs ``points (M, m)``; when built by
+:meth:`InputGrid.from_box` it is a product grid and keeps its per-axis ``factors`` (the
+separable max fast path of the tensor kernel needs them).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from numbers import Integral
+
+import numpy as np
+
+from ..errors import InvalidValueError, ShapeError
+from ..model.system import Box, as_matrix
+
+__all__ = ["Grid", "InputGrid"]
+
+
+def _readonly(a, dtype=float) -> np.ndarray:
+    a = np.array(a, dtype=dtype, copy=True)
+    a.setflags(write=False)
+    return a
+
+
+def _check_counts(name: str, counts, dim: int) -> tuple[int, ...]:
+    """Validate per-axis cell counts: ``dim`` positive integers (a scalar is broadcast)."""
+    if isinstance(counts, Integral) and not isinstance(counts, bool):
+        counts = (int(counts),) * dim
+    try:
+        items = tuple(counts)
+    except TypeError:
+        raise ShapeError(f"{name} must be an int or a sequence of {dim} ints, got {counts!r}") from None
+    if len(items) != dim:
+        raise ShapeError(f"{name} must have {dim} entries (one per axis), got {len(items)}: {items!r}")
+    out = []
+    for i, c in enumerate(items):
+        if isinstance(c, bool) or not isinstance(c, (Integral, np.integer)):
+            raise InvalidValueError(f"{name}[{i}] must be a positive int, got {c!r}")
+        if int(c) < 1:
+            raise InvalidValueError(f"{name}[{i}] must be a positive int, got {int(c)}")
+        out.append(int(c))
+    return tuple(out)
+
+
+def _as_box(name: str, box) -> Box:
+    if isinstance(box, Box):
+        return box
+    try:
+        lower, upper = box
+    except (TypeError, ValueError):
+        raise ShapeError(f"{name} must be a Box or a pair (lower, upper), got {box!r}") from None
+    return Box(lower, upper, name=name)
+
+
+@dataclass(frozen=True, eq=False, init=False)
+class Grid:
+    """Uniform grid of a box; abstract states are the cell centres (C order).
+
+    Parameters
+    ----------
+    box : Box or (lower, upper)
+        The gridded box; every axis must have positive width.
+    cells : int or sequence of int
+        Number of cells per axis (an int is used for every axis).
+
+    Attributes
+    ----------
+    box : Box
+    cells : tuple of int
+        Cell counts per axis (also available as ``shape``).
+    h : ndarray, shape (d,)
+        Cell widths.
+    axes : tuple of ndarray
+        Cell-centre coordinates per axis.
+    n_cells : int
+        ``N = prod(cells)``; also the :attr:`sink` index.
+
+    Raises
+    ------
+    ShapeError, InvalidValueError
+        For a malformed box or cell counts.
+    """
+
+    box: Box
+    cells: tuple
+    h: np.ndarray = field(repr=False)
+    axes: tuple = field(repr=False)
+
+    def __init__(self, box, cells):
+        box = _as_box("grid box", box)
+        counts = _check_counts("grid cells", cells, box.dim)
+        flat = np.flatnonzero(box.width <= 0)
+        if flat.size:
+            i = int(flat[0])
+            raise InvalidValueError(
+                f"grid box must have positive width on every axis, axis {i} has width {box.width[i]}"
+            )
+        h = box.width / np.asarray(counts, dtype=float)
+        axes = tuple(
+            _readonly(box.lower[i] + (np.arange(c) + 0.5) * h[i]) for i, c in enumerate(counts)
+        )
+        object.__setattr__(self, "box", box)
+        object.__setattr__(self, "cells", counts)
+        object.__setattr__(self, "h", _readonly(h))
+        object.__setattr__(self, "axes", axes)
+
+    # ------------------------------------------------------------------ sizes
+    @property
+    def dim(self) -> int:
+        """State dimension d."""
+        return len(self.cells)
+
+    @property
+    def shape(self) -> tuple[int, ...]:
+        """Cell counts per axis (same as ``cells``)."""
+        return self.cells
+
+    @property
+    def n_cells(self) -> int:
+        """Number of cells N."""
+        return int(np.prod(self.cells, dtype=np.int64))
+
+    @property
+    def sink(self) -> int:
+        """Flat index of the sink (everything outside the grid): ``n_cells``."""
+        return self.n_cells
+
+    @property
+    def lower(self) -> np.ndarray:
+        return self.box.lower
+
+    @property
+    def upper(self) -> np.ndarray:
+        return self.box.upper
+
+    # ---------------------------------------------------------------- geometry
+    def centers(self) -> np.ndarray:
+        """Cell centres, shape ``(N, d)``, in C order of the multi-index."""
+        mesh = np.meshgrid(*self.axes, indexing="ij")
+        return np.stack([m.ravel() for m in mesh], axis=-1)
+
+    def lattice_index(self, x) -> np.ndarray:
+        """Per-axis index of the cell containing ``x`` on the infinite lattice extending the grid.
+
+        ``floor((x - lower) / h)``, unbounded (negative or ``>= cells`` outside the grid);
+        points on the upper face of the box belong to the last cell.  Shape ``(..., d)``, int64.
+        """
+        p = self._points(x)
+        j = np.floor((p - self.lower) / self.h).astype(np.int64)
+        on_upper = (p == self.upper) & (j == np.asarray(self.cells))
+        return np.where(on_upper, j - 1, j)
+
+    def project(self, x) -> np.ndarray:
+        """Flat index of the cell containing each point; ``sink`` (= N) outside the grid.
+
+        Parameters
+        ----------
+        x : array_like, shape (..., d)
+
+        Returns
+        -------
+        ndarray of int64, shape (...)
+        """
+        j = self.lattice_index(x)
+        inside = np.all((j >= 0) & (j < np.asarray(self.cells)), axis=-1)
+        flat = np.ravel_multi_index(tuple(np.moveaxis(np.where(inside[..., None], j, 0), -1, 0)),
+                                    self.cells)
+        return np.where(inside, flat, self.sink).astype(np.int64)
+
+    def to_multi(self, flat) -> np.ndarray:
+        """Multi-index ``(..., d)`` of flat cell indices (sink not allowed)."""
+        f = np.asarray(flat)
+        if f.dtype.kind not in "iu":
+            raise InvalidValueError(f"flat cell indices must be integers, got dtype {f.dtype}")
+        bad = (f < 0) | (f >= self.n_cells)
+        if np.any(bad):
+            raise InvalidValueError(
+                f"flat cell index {int(f[bad].ravel()[0])} is outside 0..{self.n_cells - 1}"
+            )
+        return np.stack(np.unravel_index(f, self.cells), axis=-1).astype(np.int64)
+
+    def to_flat(self, multi) -> np.ndarray:
+        """Flat index of multi-indices ``(..., d)``; raises for indices outside the grid."""
+        mi = np.asarray(multi)
+        if mi.ndim == 0 or mi.shape[-1] != self.dim:
+            raise ShapeError(f"multi-indices must have last dimension {self.dim}, got shape {mi.shape}")
+        if mi.dtype.kind not in "iu":
+            raise InvalidValueError(f"multi-indices must be integers, got dtype {mi.dtype}")
+        bad = np.any((mi < 0) | (mi >= np.asarray(self.cells)), axis=-1)
+        if np.any(bad):
+            where = tuple(int(v) for v in mi[bad][0])
+            raise InvalidValueError(f"multi-index {where} is outside the grid of shape {self.cells}")
+        return np.ravel_multi_index(tuple(np.moveaxis(mi, -1, 0)), self.cells).astype(np.int64)
+
+    def cell_bounds(self, flat) -> tuple[np.ndarray, np.ndarray]:
+        """Lower and upper corners ``(..., d)`` of the given cells."""
+        j = self.to_multi(flat)
+        lo = self.lower + j * self.h
+        return lo, lo + self.h
+
+    def _points(self, x) -> np.ndarray:
+        p = np.asarray(x, dtype=float)
+        if p.ndim == 0 or p.shape[-1] != self.dim:
+            raise ShapeError(f"points for the grid must have last dimension {self.dim}, got shape {p.shape}")
+        return p
+
+    def __repr__(self):
+        return f"Grid(box={self.box!r}, cells={self.cells})"
+
+
+@dataclass(frozen=True, eq=False, init=False)
+class InputGrid:
+    """A finite set of inputs.
+
+    Parameters
+    ----------
+    points : array_like, shape (M, m)
+        The inputs (a 1-D array is read as M scalar inputs).
+    factors : tuple of 1-D arrays, optional
+        Set by :meth:`from_box`: the per-axis values when ``points`` is their product grid
+        in C order.  Leave it ``None`` for an explicit list.
+
+    Attributes
+    ----------
+    points : ndarray (M, m), read-only
+    factors : tuple of ndarray or None
+    """
+
+    points: np.ndarray
+    factors: tuple | None = None
+
+    def __init__(self, points, factors=None):
+        p = np.array(points, dtype=float)
+        if p.ndim == 1:
+            p = p[:, None]
+        pts = as_matrix("input points", p)
+        if pts.shape[0] == 0:
+            raise ShapeError("input points must hold at least one input, got shape (0, m)")
+        if factors is not None:
+            factors = tuple(_readonly(np.asarray(f, dtype=float).ravel()) for f in factors)
+            if len(factors) != pts.shape[1]:
+                raise ShapeError(
+                    f"input factors must have one entry per input axis ({pts.shape[1]}), got {len(factors)}"
+                )
+            product = np.stack([m.ravel() for m in np.meshgrid(*factors, indexing="ij")], axis=-1)
+            if product.shape != pts.shape or not np.array_equal(product, pts):
+                raise InvalidValueError("input points are not the C-order product of the given factors")
+        object.__setattr__(self, "points", pts)
+        object.__setattr__(self, "factors", factors)
+
+    @classmethod
+    def from_box(cls, box, counts) -> "InputGrid":
+        """Product grid of the centres of a uniform partition of ``box`` (``counts`` per axis).
+
+        Parameters
+        ----------
+        box : Box or (lower, upper)
+        counts : int or sequence of int
+            Values per input axis (an int is used for every axis).
+        """
+        box = _as_box("input box", box)
+        counts = _check_counts("input counts", counts, box.dim)
+        factors = tuple(
+            box.lower[i] + (np.arange(c) + 0.5) * (box.width[i] / c) for i, c in enumerate(counts)
+        )
+        product = np.stack([m.ravel() for m in np.meshgrid(*factors, indexing="ij")], axis=-1)
+        return cls(product, factors=factors)
+
+    @property
+    def n_inputs(self) -> int:
+        """Number of inputs M."""
+        return int(self.points.shape[0])
+
+    @property
+    def dim(self) -> int:
+        """Input dimension m."""
+        return int(self.points.shape[1])
+
+    @property
+    def is_product(self) -> bool:
+        """Whether the per-axis factors are known (product grid in C order)."""
+        return self.factors is not None
+
+    @property
+    def counts(self) -> tuple[int, ...] | None:
+        """Values per axis of a product grid, else ``None``."""
+        return None if self.factors is None else tuple(len(f) for f in self.factors)
+
+    def __len__(self):
+        return self.n_inputs
+
+    def __repr__(self):
+        kind = f"product {self.counts}" if self.is_product else "explicit"
+        return f"InputGrid(M={self.n_inputs}, m={self.dim}, {kind})"

@@ -1,0 +1,367 @@
+"""Heterogeneous layers: grid layers and a waypoint roadmap in one robust programme (section 6).
+
+Switching conditions (Def. 6.1), for grid layer ``i`` with relation
+``R_i = {(xhat, x) : ||x - xhat||_D <= eps_i}`` and waypoint ellipsoids
+``E(x_w) = {x : ||x - x_w||_Dw <= eps_w}``:
+
+1. grid -> waypoint at ``xhat`` to ``x_w`` when ``R_i(xhat)`` lies inside ``E(x_w)``.  Checked
+   by the sufficient condition ``||xhat - x_w||_Dw + eps_i kappa <= eps_w`` with
+   ``kappa = ||Dw^{1/2} D^{-1/2}||_2`` (triangle inequality);
+2. waypoint -> grid at ``x_w`` onto ``A_i(x_w)``, the cells that may relate to some
+   ``x in E(x_w)``.  ``A_i`` is over-approximated by ``||xhat - x_w||_Dw <= eps_w + eps_i kappa``
+   (a superset, so the minimum over it is conservative).  The switch is allowed only when
+   every ``x in E(x_w)`` has its own cell ``Pi(x)`` in the grid and related to it: ``E(x_w)``
+   lies in the gridded box and the half cell diagonal in the D-norm is at most ``eps_i``.
+
+Switches take no time and do not move the DFA.  After one sweep of each layer
+(eq:V_switch1, eq:V_switch2)::
+
+    V_w(x_w, q)      = max( V_w_next(x_w, q), max_i min_{xhat in A_i(x_w)} V_i_next(xhat, q) )
+    V_i(xhat, q)     = max( V_i_next(xhat, q), max_{w : R_i(xhat) in E(x_w)} V_w_next(x_w, q) )
+
+Each switch is followed by a real step of the target layer (the ``next`` values are those of a
+step in the target layer), so the controller never chains switches.
+"""
+
+from __future__ import annotations
+
+import sys
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from ..errors import InvalidValueError, ShapeError
+from .result import SynthesisResult
+from .value_iteration import (
+    GridLayerProgram,
+    SuccessorTables,
+    _as_eps_delta,
+    _initial_values,
+    _input_dtype,
+    _live_states,
+    _progress_bar,
+)
+from .waypoint_vi import (
+    WaypointValues,
+    _best_edges,
+    _check_dfa,
+    _edge_values,
+    _max_over_sources,
+    edge_outcomes,
+    roadmap_probability,
+)
+
+__all__ = ["HeterogeneousResult", "SwitchSets", "synthesize_heterogeneous"]
+
+
+def _sqrtm_psd(M: np.ndarray) -> np.ndarray:
+    w, V = np.linalg.eigh(M)
+    return (V * np.sqrt(np.maximum(w, 0.0))) @ V.T
+
+
+def norm_ratio(D: np.ndarray, Dw: np.ndarray) -> float:
+    """``kappa = max_{e != 0} ||e||_Dw / ||e||_D = ||Dw^{1/2} D^{-1/2}||_2``."""
+    D_inv_half = np.linalg.inv(_sqrtm_psd(D))
+    return float(np.linalg.norm(_sqrtm_psd(Dw) @ D_inv_half, 2))
+
+
+def _dw_distances(points: np.ndarray, centres: np.ndarray, Dw: np.ndarray) -> np.ndarray:
+    """``||centres_c - points_w||_Dw`` as an array ``(N, W)``."""
+    L = np.linalg.cholesky(Dw)  # ||v||_Dw = ||L^T v||_2
+    a = centres @ L
+    b = points @ L
+    diff = a[:, None, :] - b[None, :, :]
+    return np.sqrt(np.einsum("cwi,cwi->cw", diff, diff))
+
+
+def _ellipsoid_in_box(points, eps_w, Dw, lower, upper) -> np.ndarray:
+    """Whether each ellipsoid ``||x - p||_Dw <= eps_w`` lies in the box (support function)."""
+    reach = eps_w * np.sqrt(np.diag(np.linalg.inv(Dw)))
+    return np.all((points - reach >= lower) & (points + reach <= upper), axis=1)
+
+
+@dataclass(frozen=True, eq=False)
+class SwitchSets:
+    """The switching sets of Def. 6.1 for every grid layer.
+
+    Attributes
+    ----------
+    to_waypoint : tuple of (cells, waypoint) sparse pairs per layer
+        ``cells[k]`` may switch to waypoint ``waypoint[k]`` (condition 1).
+    to_grid : ndarray of bool, shape (NR, W)
+        Waypoint ``w`` may switch into grid layer ``i`` (condition 2).
+    related : tuple of (waypoint, cells) pairs per layer
+        ``A_i(x_w)`` over-approximated, as flat arrays sorted by waypoint.
+    """
+
+    to_waypoint: tuple
+    to_grid: np.ndarray
+    related: tuple
+
+    @classmethod
+    def build(cls, grid, roadmap, eps, D, *, chunk_elements: int = 4_000_000) -> "SwitchSets":
+        eps = np.asarray(eps, dtype=float)
+        kappa = norm_ratio(D, roadmap.Dw)
+        inside_grid = _ellipsoid_in_box(roadmap.points, roadmap.eps_w, roadmap.Dw, grid.box.lower, grid.box.upper)
+        # ||x - Pi(x)||_D is at most the largest D-norm of a cell corner offset.
+        corners = (((np.arange(2**grid.dim)[:, None] >> np.arange(grid.dim)) & 1) - 0.5) * grid.h
+        half_diag = float(np.sqrt(np.max(np.einsum("ki,ij,kj->k", corners, D, corners))))
+        to_wp = [([], []) for _ in eps]
+        related = [([], []) for _ in eps]
+        n_w = max(1, roadmap.n_waypoints)
+        step = max(1, chunk_elements // n_w)
+        for start in range(0, grid.n_cells, step):
+            cells = np.arange(start, min(grid.n_cells, start + step))
+            dist = _dw_distances(roadmap.points, grid.lower + (grid.to_multi(cells) + 0.5) * grid.h, roadmap.Dw)  # (chunk, W)
+            for k, e in enumerate(eps):
+                c, w = np.nonzero(dist + e * kappa <= roadmap.eps_w)
+                to_wp[k][0].append(cells[c])
+                to_wp[k][1].append(w)
+                c, w = np.nonzero(dist <= roadmap.eps_w + e * kappa)
+                related[k][0].append(w)
+                related[k][1].append(cells[c])
+
+        def _cat(parts):
+            return np.concatenate(parts).astype(np.int64) if parts else np.zeros(0, np.int64)
+
+        to_wp = tuple((_cat(c), _cat(w)) for c, w in to_wp)
+        rel = []
+        for w, c in related:
+            w, c = _cat(w), _cat(c)
+            order = np.argsort(w, kind="stable")
+            rel.append((w[order], c[order]))
+        to_grid = np.array([inside_grid & (half_diag <= e) for e in eps], dtype=bool)
+        return cls(to_wp, to_grid, tuple(rel))
+
+
+def _max_waypoint_value(Vw_live, pairs, n_cells):
+    """``max_{w in S(c)} Vw[q, w]`` per live q and cell (-1 where no waypoint), with argmax."""
+    cells, wps = pairs
+    n_live = Vw_live.shape[0]
+    best = np.full((n_live, n_cells), -1.0)
+    arg = np.full((n_live, n_cells), -1, dtype=np.int64)
+    if cells.size == 0:
+        return best, arg
+    vals = Vw_live[:, wps]  # (n_live, K)
+    for a in range(n_live):
+        v = vals[a]
+        o = np.lexsort((v, cells))  # within each cell ascending value: the last is the max
+        c_sorted = cells[o]
+        last = np.r_[c_sorted[1:] != c_sorted[:-1], True]
+        best[a, c_sorted[last]] = v[o][last]
+        arg[a, c_sorted[last]] = wps[o][last]
+    return best, arg
+
+
+def _min_grid_value(Vg_live_i, related, n_waypoints):
+    """``min_{xhat in A_i(x_w)} V_i[q, xhat]`` per live q and waypoint (inf where A is empty)."""
+    wps, cells = related
+    out = np.full((Vg_live_i.shape[0], n_waypoints), np.inf)
+    if wps.size == 0:
+        return out
+    starts = np.flatnonzero(np.r_[True, wps[1:] != wps[:-1]])
+    out[:, wps[starts]] = np.minimum.reduceat(Vg_live_i[:, cells], starts, axis=1)
+    return out
+
+
+@dataclass(frozen=True, eq=False)
+class HeterogeneousResult:
+    """Grid layers and a waypoint layer synthesised together.
+
+    Attributes
+    ----------
+    grid : SynthesisResult
+        Values and policy of the grid layers (values include the switches to waypoints).
+    roadmap : WaypointRoadmap
+    waypoint : WaypointValues
+        Values of the waypoint layer (including the switches into the grid), best edges.
+    switches : SwitchSets
+    grid_to_waypoint : ndarray of int, shape (NR, n_states, N)
+        Waypoint to switch to before acting (-1: stay in the grid).
+    waypoint_to_grid : ndarray of int, shape (n_states, W)
+        Grid layer to switch to at the waypoint (-1: follow ``waypoint.best_edge``).
+    iterations, converged, timings
+    """
+
+    grid: SynthesisResult
+    roadmap: object
+    waypoint: WaypointValues
+    switches: SwitchSets
+    grid_to_waypoint: np.ndarray
+    waypoint_to_grid: np.ndarray
+    iterations: int
+    converged: bool
+    timings: dict = field(default_factory=dict)
+
+    @property
+    def dfa(self):
+        return self.grid.dfa
+
+    def probability(self, x0) -> float:
+        """Best layer containing ``x0`` (eq:R_hetero): grid layers or waypoints."""
+        p_grid = self.grid.probability(x0)
+        p_wp = float(roadmap_probability(self.roadmap, self.waypoint, self.dfa, np.asarray(x0, float)))
+        return max(p_grid, p_wp)
+
+    def summary(self) -> str:
+        return (
+            self.grid.summary()
+            + f"\n  waypoints: {self.roadmap.n_waypoints}, edges: {len(self.roadmap.edges)}, "
+            f"eps_w = {self.roadmap.eps_w:.4f}; waypoint bound max "
+            f"{float(self.waypoint.values.max(initial=0.0)):.4f}"
+        )
+
+    def __str__(self):
+        return self.summary()
+
+
+def synthesize_heterogeneous(
+    abstraction,
+    roadmap,
+    dfa,
+    regions,
+    *,
+    eps,
+    delta,
+    D=None,
+    operator: str = "multiplicative",
+    tolerance: float = 1e-6,
+    max_iterations: int = 1000,
+    progress: bool | None = None,
+) -> HeterogeneousResult:
+    """Coupled value iteration of grid layers and a waypoint roadmap (eq:overallBell).
+
+    Parameters
+    ----------
+    abstraction : GridAbstraction
+        Grid layers' abstraction (may cover a sub-box of the state space).
+    roadmap : WaypointRoadmap
+    dfa : DFA
+    regions : RegionSet
+    eps, delta : precisions and deviation matrix of the grid layers (as in ``synthesize``).
+    D : array_like, optional
+        Weighting matrix of the grid relations (identity by default).
+    operator : {"multiplicative", "subtractive"}
+        Waypoint operator (``stochsynth.synthesis.waypoint_vi``).
+    tolerance, max_iterations, progress : as in ``synthesize``.
+
+    Returns
+    -------
+    HeterogeneousResult
+    """
+    t_start = time.perf_counter()
+    eps, delta = _as_eps_delta(eps, delta)
+    nr = eps.size
+    grid = abstraction.grid
+    n = abstraction.system.n
+    D = np.eye(n) if D is None else np.asarray(D, dtype=float)
+    if D.shape != (n, n):
+        raise ShapeError(f"D must have shape ({n}, {n}), got shape {D.shape}")
+    if tuple(dfa.atoms) != tuple(regions.atoms):
+        raise InvalidValueError(
+            f"the DFA's atoms {list(dfa.atoms)} differ from the regions' {list(regions.atoms)}"
+        )
+    if operator not in ("multiplicative", "subtractive"):
+        raise InvalidValueError(f"operator must be 'multiplicative' or 'subtractive', got {operator!r}")
+    _check_dfa(roadmap, dfa)
+    if progress is None:
+        progress = sys.stderr.isatty()
+
+    timings = {}
+    t0 = time.perf_counter()
+    succ = SuccessorTables.build(abstraction, dfa, regions, eps)
+    live = _live_states(dfa)
+    switches = SwitchSets.build(grid, roadmap, eps, D)
+    outcome = edge_outcomes(roadmap, dfa)
+    timings["labelling"] = time.perf_counter() - t0
+
+    n_states, n_cells, n_w = len(dfa.states), grid.n_cells, roadmap.n_waypoints
+    source, target, p_edge = roadmap.edges.source, roadmap.edges.target, roadmap.edge_probability
+    program = GridLayerProgram(abstraction, succ, live, delta)
+    Vg = _initial_values(dfa, nr, n_cells)
+    Vw = np.zeros((n_states, n_w))
+
+    t0 = time.perf_counter()
+    bar = _progress_bar(max_iterations, progress, "heterogeneous value iteration")
+    iterations, change, converged, want_policy = 0, np.inf, False, False
+    chosen_u = choice = None
+    while iterations < max_iterations and live.size:
+        g_next, chosen_u, choice = program.sweep(Vg, return_policy=want_policy)
+        w_next = _max_over_sources(_edge_values(Vw, outcome, target, p_edge, operator), source, n_w)
+        # eq:V_switch1: waypoint -> grid layer i (minimum over A_i(x_w)).
+        w_new = w_next.copy()
+        w_from_grid = np.full((live.size, n_w), -1.0)
+        w_grid_layer = np.full((live.size, n_w), -1, dtype=np.int64)
+        for i in range(nr):
+            via = _min_grid_value(g_next[i], switches.related[i], n_w)
+            via = np.where(switches.to_grid[i][None, :] & np.isfinite(via), via, -1.0)
+            better = via > w_from_grid
+            w_from_grid = np.where(better, via, w_from_grid)
+            w_grid_layer = np.where(better, i, w_grid_layer)
+        use_grid = w_from_grid > w_next[live]
+        w_new[live] = np.maximum(w_next[live], w_from_grid)
+        # eq:V_switch2: grid layer i -> waypoint.
+        g_new = g_next.copy()
+        g_to_wp = np.full(g_next.shape, -1, dtype=np.int64)
+        for i in range(nr):
+            via, arg = _max_waypoint_value(w_next[live], switches.to_waypoint[i], n_cells)
+            better = via > g_next[i]
+            g_new[i] = np.where(better, via, g_next[i])
+            g_to_wp[i] = np.where(better, arg, -1)
+        change = max(
+            float(np.max(np.abs(g_new - Vg[:, live, :]), initial=0.0)),
+            float(np.max(np.abs(w_new[live] - Vw[live]), initial=0.0)),
+        )
+        Vg[:, live, :] = g_new
+        Vw = w_new
+        iterations += 1
+        if bar is not None:
+            bar.update(1)
+            bar.set_postfix(change=f"{change:.1e}")
+        if want_policy:
+            converged = True
+            break
+        if change < tolerance:
+            want_policy = True
+    if bar is not None:
+        bar.close()
+    if not want_policy or chosen_u is None:
+        # Out of sweeps (or nothing live): record the greedy policy without changing the values.
+        _, chosen_u, choice = program.sweep(Vg, return_policy=True)
+        g_to_wp = np.full((nr, live.size, n_cells), -1, dtype=np.int64)
+        use_grid = np.zeros((live.size, n_w), dtype=bool)
+        w_grid_layer = np.full((live.size, n_w), -1, dtype=np.int64)
+        converged = converged or change < tolerance
+    timings["sweeps"] = time.perf_counter() - t0
+
+    policy_input = np.zeros((nr, n_states, n_cells), dtype=_input_dtype(abstraction.inputs.n_inputs))
+    policy_layer = np.repeat(np.arange(nr, dtype=np.uint8)[:, None, None], n_states, 1).repeat(n_cells, 2)
+    grid_to_waypoint = np.full((nr, n_states, n_cells), -1, dtype=np.int64)
+    waypoint_to_grid = np.full((n_states, n_w), -1, dtype=np.int64)
+    if live.size:
+        policy_input[:, live, :] = chosen_u
+        policy_layer[:, live, :] = choice
+        grid_to_waypoint[:, live, :] = g_to_wp
+        waypoint_to_grid[live] = np.where(use_grid, w_grid_layer, -1)
+    edge_vals = _edge_values(Vw, outcome, target, p_edge, operator)
+    waypoint_values = WaypointValues(
+        values=Vw, best_edge=_best_edges(edge_vals, source, Vw, n_w),
+        iterations=iterations, converged=bool(converged), operator=operator,
+    )
+    timings["total"] = time.perf_counter() - t_start
+    for arr in (Vg, policy_input, policy_layer, grid_to_waypoint, waypoint_to_grid, Vw):
+        arr.setflags(write=False)
+    grid_result = SynthesisResult(
+        abstraction=abstraction, dfa=dfa, regions=regions, eps=eps, delta=delta, D=D,
+        values=Vg, policy_input=policy_input, policy_layer=policy_layer,
+        iterations=iterations, converged=bool(converged),
+        final_change=float(change) if np.isfinite(change) else 0.0,
+        tolerance=float(tolerance), horizon=None,
+        switching="heterogeneous", timings=dict(timings),
+    )
+    return HeterogeneousResult(
+        grid=grid_result, roadmap=roadmap, waypoint=waypoint_values, switches=switches,
+        grid_to_waypoint=grid_to_waypoint, waypoint_to_grid=waypoint_to_grid,
+        iterations=iterations, converged=bool(converged), timings=timings,
+    )
