@@ -11,6 +11,7 @@ import numpy as np
 import pytest
 
 from stochsynth.cli.casefile import load_case, shipped_case_path
+from stochsynth.spec import scltl_to_dfa
 from stochsynth.cli.main import EXIT_USER_ERROR, main
 from stochsynth.cli.pipeline import (
     RunReport,
@@ -132,37 +133,109 @@ def test_toml_syntax_error_and_bad_formula_are_one_line(tmp_path, capsys):
     assert_one_line_error(capsys.readouterr().err, "[spec] formula")
 
 
-def test_run_writes_json_with_all_keys(tmp_path, capsys):
+SMALL_CAR_PARK = """
+name = "small-car-park"
+x0 = [4.0, -1.6]
+[system]
+A = [[0.9, 0.0], [0.0, 0.9]]
+B = [[0.5, 0.0], [0.0, 0.5]]
+Bw = [[0.7071068, 0.0], [0.0, 0.7071068]]
+states = { lower = [-5, -5], upper = [5, 5] }
+inputs = { lower = [-1, -1], upper = [1, 1] }
+[regions]
+p1 = { lower = [3, -1], upper = [5, 0] }
+p2 = { lower = [3, 0], upper = [5, 1] }
+[spec]
+formula = "!p2 U p1"
+[grid]
+cells = [61, 61]
+inputs = [3, 3]
+kernel = "exact"
+eps = [0.6, 0.3]
+switching = "surrogate"
+surrogate_cells = [15, 15]
+[simulate]
+runs = 400
+horizon = 100
+seed = 1
+"""
+
+
+@pytest.fixture
+def small_case(tmp_path):
+    path = tmp_path / "small.toml"
+    path.write_text(SMALL_CAR_PARK, encoding="utf-8")
+    return path
+
+
+def test_run_writes_json_with_all_keys(small_case, tmp_path, capsys):
     target = tmp_path / "report.json"
-    assert main(["run", "car_park", "--quiet", "--json", str(target)]) == 0
+    assert main(["run", str(small_case), "--quiet", "--json", str(target)]) == 0
     assert capsys.readouterr().out == ""
     data = json.loads(target.read_text(encoding="utf-8"))
     assert REQUIRED_JSON_KEYS <= set(data)
     assert {"abstraction", "quantification", "synthesis", "total"} <= set(data["timings_s"])
-    assert data["case"] == "car-park" and data["eps"] == [0.5, 0.2]
+    assert data["case"] == "small-car-park" and data["eps"] == [0.6, 0.3]
     assert data["timings_s"]["total"] >= 0 and data["peak_memory_mb"] > 0
+    assert data["converged"] is True and data["iterations"] > 0
+    assert 0.0 < data["probability_x0"] < 1.0
+    sim = data["simulation"]
+    assert sim["runs"] == 400 and sim["ci_low"] <= sim["rate"] <= sim["ci_high"]
+    # The certified bound is a lower bound: not above the empirical interval.
+    assert data["probability_x0"] <= sim["ci_high"]
+    assert len(data["delta"]) == 2 and data["delta"][1][0] == 0.0  # switching to the coarser layer is free
 
 
-def test_run_out_dir_and_save_values_without_values(tmp_path, capsys):
+def test_run_out_dir_plots_and_save_values(small_case, tmp_path, capsys):
     out = tmp_path / "demo"
     values = tmp_path / "v.npz"
-    assert main(["run", "--out", str(out), "--save-values", str(values)]) == 0
+    assert main(["run", str(small_case), "--out", str(out), "--save-values", str(values)]) == 0
     captured = capsys.readouterr()
-    assert "stochsynth run: car-park" in captured.out
+    assert "stochsynth run: small-car-park" in captured.out
     assert (out / "summary.txt").is_file() and (out / "report.json").is_file()
-    assert not values.exists() and "values not computed" in captured.err
+    for name in ("values.png", "switching.png", "trajectories.png"):
+        assert (out / name).stat().st_size > 10_000
+    data = np.load(values)
+    assert data["values"].shape == (2, 3, 61, 61)
+    assert data["certified_values"].shape == (2, 3, 61, 61)
+    assert np.all(data["certified_values"] <= data["values"] + 1e-12)
+    assert data["axis0"].shape == (61,) and np.isclose(data["axis0"][0], -5 + 5 / 61)
+    case = load_case(small_case)
+    dfa = scltl_to_dfa(case.formula, atoms=case.regions.atoms)
+    assert list(data["dfa_states"]) == list(dfa.states)
+    accepting = [dfa.index(q) for q in dfa.accepting]
+    assert np.all(data["values"][:, accepting] == 1.0)
 
 
-def test_run_report_fields_not_computed_are_none():
+def test_run_heterogeneous_case_reports_each_layer():
     report = run_case(load_case("package_delivery_heterogeneous"), quiet=True)
-    assert report.delta == ((0.1217,),) and report.delta_source == "case file"
-    assert report.timings_s.quantification is None and report.timings_s.total >= 0
+    assert report.delta_source == "computed"
+    assert report.delta[0][0] == pytest.approx(0.0355, abs=5e-4)  # notes sec. 4; the paper has 0.1217
+    assert report.eps_w == pytest.approx(2.6825, abs=1e-4) and report.eps_w_source == "computed"
+    assert report.waypoints > 0 and report.edges >= 0
+    assert report.converged
     summary = format_summary(report)
-    assert "skipped (delta from the case file)" in summary
-    if "synthesis" in report.not_computed:  # until the lead wires the stage in
-        assert report.probability_x0 is None and report.value_stats is None
-        assert report.iterations is None and report.converged is None
-        assert "not computed" in summary
+    assert "heterogeneous refined controller is not implemented" in summary or report.simulation is None
+
+
+def test_export_writes_storm_model(tmp_path):
+    case = tmp_path / "tiny.toml"
+    case.write_text(SMALL_CAR_PARK.replace("[61, 61]", "[6, 6]"), encoding="utf-8")
+    assert main(["export", str(case), "--storm", str(tmp_path / "m")]) == 0
+    tra = (tmp_path / "m" / "model.tra").read_text().splitlines()
+    assert tra[0].strip() == "mdp"
+    assert (tmp_path / "m" / "model.lab").is_file() and (tmp_path / "m" / "model.sta").is_file()
+
+
+@pytest.mark.slow
+def test_default_case_is_the_car_park(tmp_path, capsys):
+    """What ``make demo`` runs: the embedded car park (sec. 7.1)."""
+    target = tmp_path / "r.json"
+    assert main(["run", "--quiet", "--json", str(target)]) == 0
+    data = json.loads(target.read_text(encoding="utf-8"))
+    assert data["case"] == "car-park"
+    assert data["delta"][0][1] == pytest.approx(0.168, abs=1e-3)
+    assert data["probability_x0"] <= data["simulation"]["ci_high"]
 
 
 def test_export_needs_a_grid_and_fails_cleanly(tmp_path, capsys):

@@ -176,6 +176,9 @@ class RunReport:
     simulation: SimulationSummary | None
     not_computed: tuple = ()
     values: np.ndarray | None = field(default=None, repr=False)
+    skip_reasons: dict = field(default_factory=dict)
+    result: Any = field(default=None, repr=False, compare=False)
+    simulation_result: Any = field(default=None, repr=False, compare=False)
 
 
 # --------------------------------------------------------------------------------------------
@@ -244,6 +247,9 @@ class _RunState:
     simulation: SimulationSummary | None = None
     timings: dict = field(default_factory=dict)
     not_computed: list = field(default_factory=list)
+    skip_reasons: dict = field(default_factory=dict)
+    trajectories: Any = None
+    plots: list = field(default_factory=list)
 
 
 @contextmanager
@@ -271,74 +277,176 @@ def stage_dfa(case: Case):
 
 
 def stage_abstraction(case: Case):
-    """Grid abstraction of ``case.system`` on ``case.grid`` (``stochsynth.layers``).
+    """Grid abstraction of ``case.system`` on ``case.grid`` (``stochsynth.layers``)."""
+    from ..layers import Grid, InputGrid, build_abstraction
 
-    To wire in (contract of docs/architecture.md)::
+    grid = Grid(case.grid.region, case.grid.cells)
+    inputs = InputGrid.from_box(case.system.inputs, case.grid.inputs)
+    return build_abstraction(
+        case.system, grid, inputs, kernel=case.grid.kernel, sublattice=case.grid.sublattice
+    )
 
-        grid = Grid(case.grid.region, case.grid.cells)
-        inputs = InputGrid.from_box(case.system.inputs, case.grid.inputs)
-        return build_abstraction(case.system, grid, inputs,
-                                 kernel=case.grid.kernel, sublattice=case.grid.sublattice)
-    """
-    return None
+
+def _surrogate_abstraction(case: Case):
+    from ..layers import Grid, InputGrid, build_abstraction
+
+    grid = Grid(case.grid.region, case.grid.surrogate_cells)
+    inputs = InputGrid.from_box(case.system.inputs, case.grid.inputs)
+    return build_abstraction(case.system, grid, inputs, kernel=case.grid.kernel, sublattice=case.grid.sublattice)
 
 
 def stage_quantification(case: Case, abstraction):
-    """(eps, delta) of the grid layers (``stochsynth.similarity.quantify``).
+    """(eps, delta) of the grid layers (``stochsynth.similarity.quantify``, Lemma A.1).
 
-    Skipped when the case file gives ``[grid] delta``.  To wire in::
-
-        deviation = case.grid.deviation if case.grid.deviation is not None
-                    else abstraction.deviation
-        return quantify(case.system, deviation, case.grid.eps)
+    Skipped when the case file gives ``[grid] delta``.
     """
-    return None
+    from ..similarity import quantify
+
+    deviation = case.grid.deviation if case.grid.deviation is not None else abstraction.deviation
+    return quantify(case.system, deviation, case.grid.eps)
+
+
+def _waypoint_eps(case: Case) -> float:
+    from ..similarity import waypoint_precision
+
+    wp = case.waypoints
+    return float(wp.eps_w) if wp.eps_w is not None else float(waypoint_precision(case.system, wp.K, wp.delta))
 
 
 def stage_waypoints(case: Case, dfa):
-    """Waypoint roadmap (``stochsynth.layers.waypoints.build_roadmap``, Alg. 1).
+    """Waypoint roadmap (``stochsynth.layers.waypoints.build_roadmap``, Alg. 1)."""
+    from ..layers.waypoints import build_roadmap
 
-    To wire in::
+    wp = case.waypoints
+    return build_roadmap(
+        case.system, case.regions, dfa, eps_w=_waypoint_eps(case), K=wp.K,
+        samples=wp.samples, steps=wp.steps, delta_w=wp.delta,
+        rng=np.random.default_rng(wp.seed), require_strongly_connected=False,
+    )
 
-        wp = case.waypoints
-        eps_w = wp.eps_w if wp.eps_w is not None else waypoint_precision(case.system, wp.K, wp.delta)
-        return build_roadmap(case.system, case.regions, dfa, eps_w=eps_w, K=wp.K,
-                             samples=wp.samples, steps=wp.steps, delta_w=wp.delta,
-                             rng=np.random.default_rng(wp.seed))
 
-    The result must have ``eps_w``, ``n_waypoints`` and ``edges`` (see :func:`_roadmap_counts`).
-    """
-    return None
+@dataclass(frozen=True)
+class WaypointOnlyResult:
+    """Synthesis result of a case with the waypoint layer alone."""
+
+    roadmap: Any
+    waypoint: Any
+    dfa: Any
+
+    @property
+    def iterations(self) -> int:
+        return self.waypoint.iterations
+
+    @property
+    def converged(self) -> bool:
+        return self.waypoint.converged
+
+    values = None
+
+    def probability(self, x0) -> float:
+        from ..synthesis import roadmap_probability
+
+        return float(roadmap_probability(self.roadmap, self.waypoint, self.dfa, np.asarray(x0, float)))
+
+
+def grid_part(result):
+    """The grid-layer ``SynthesisResult`` of any synthesis result (None for waypoints only)."""
+    from ..synthesis import HeterogeneousResult, SynthesisResult
+
+    if isinstance(result, HeterogeneousResult):
+        return result.grid
+    return result if isinstance(result, SynthesisResult) else None
+
+
+def _grid_delta(case: Case, similarity):
+    return case.grid.delta if case.grid.delta is not None else similarity.delta
 
 
 def stage_synthesis(case: Case, dfa, abstraction, similarity, waypoint_model):
-    """Robust value iteration (``stochsynth.synthesis.synthesize``).
+    """Robust value iteration: grid layers, waypoints, or both (``stochsynth.synthesis``)."""
+    from ..synthesis import synthesize, synthesize_heterogeneous, waypoint_value_iteration
 
-    To wire in::
+    cfg = case.synthesis
+    common = dict(tolerance=cfg.tolerance, max_iterations=cfg.max_iterations, progress=cfg.progress)
+    if case.grid is None:
+        values = waypoint_value_iteration(
+            waypoint_model, dfa, operator=case.waypoints.operator, horizon=case.horizon,
+            tolerance=cfg.tolerance, max_iterations=cfg.max_iterations,
+        )
+        return WaypointOnlyResult(waypoint_model, values, dfa)
+    delta = _grid_delta(case, similarity)
+    D = None if similarity is None else similarity.D
+    if case.waypoints is not None:
+        return synthesize_heterogeneous(
+            abstraction, waypoint_model, dfa, case.regions, eps=case.grid.eps, delta=delta, D=D,
+            operator=case.waypoints.operator, **common,
+        )
+    surrogate = None
+    if case.grid.switching == "surrogate" and len(case.grid.eps) > 1:
+        surrogate = _surrogate_abstraction(case)
+    return synthesize(
+        abstraction, dfa, case.regions, eps=case.grid.eps, delta=delta, D=D,
+        switching=case.grid.switching if len(case.grid.eps) > 1 else "optimal",
+        surrogate=surrogate, horizon=case.horizon, **common,
+    )
 
-        delta = case.grid.delta if case.grid.delta is not None else similarity.delta
-        return synthesize(abstraction, dfa, case.regions, eps=case.grid.eps, delta=delta,
-                          switching=case.grid.switching, ...tolerance/max_iterations...)
 
-    The result must have ``values (NR, n_states, N)``, ``iterations``, ``converged`` and
-    ``probability(x0)``.
-    """
-    return None
+def _controller(case: Case, state: "_RunState"):
+    """The refined controller of the synthesis result, or None with the reason."""
+    from ..controller import RefinedController
+    from ..similarity import quantify
+
+    result = state.synthesis
+    if isinstance(result, WaypointOnlyResult):
+        return RefinedController.for_roadmap(case.system, result.roadmap, result.waypoint, result.dfa, case.regions), None
+    if hasattr(result, "roadmap"):
+        return None, "the heterogeneous refined controller is not implemented yet"
+    sim = state.similarity
+    if sim is None and np.all(np.asarray(case.grid.eps) > 0):
+        # delta was given in the case file: the coupling still needs the F_ij of Lemma A.1.
+        sim = quantify(case.system, state.abstraction.deviation, case.grid.eps)
+    if sim is None:
+        n, nw, nr = case.system.n, case.system.nw, len(case.grid.eps)
+        return RefinedController(result, F=np.zeros((nr, nr, nw, n))), None
+    return RefinedController.from_similarity(result, sim), None
 
 
-def stage_simulation(case: Case, dfa, synthesis) -> SimulationSummary | None:
-    """Closed-loop Monte-Carlo from ``case.x0`` (``stochsynth.simulation.simulate``).
+def stage_simulation(case: Case, dfa, synthesis, state=None) -> SimulationSummary | None:
+    """Closed-loop Monte-Carlo from ``case.x0`` (``stochsynth.simulation.simulate``)."""
+    from ..simulation import simulate
 
-    To wire in: run ``case.simulate.runs`` runs of ``case.simulate.horizon`` steps with
-    ``numpy.random.default_rng(case.simulate.seed)`` and return
-    ``SimulationSummary.from_counts(successes, runs)``.
-    """
-    return None
+    controller, reason = _controller(case, state)
+    if controller is None:
+        state.skip_reasons["simulation"] = reason
+        return None
+    sim = case.simulate
+    outcome = simulate(
+        case.system, controller, case.x0, runs=sim.runs, horizon=sim.horizon,
+        rng=np.random.default_rng(sim.seed), keep_trajectories=True,
+    )
+    state.trajectories = outcome
+    summary = SimulationSummary.from_counts(int(np.sum(outcome.satisfied)), int(sim.runs))
+    return summary
 
 
-def stage_plots(case: Case, report: RunReport, out: Path, state: _RunState) -> None:
-    """Figures under ``out`` (``stochsynth.report``); nothing yet."""
-    return None
+def stage_plots(case: Case, report: RunReport, out: Path, state: "_RunState") -> None:
+    """Figures under ``out`` (``stochsynth.report.save_all``)."""
+    from ..report import save_all
+
+    result = state.synthesis
+    grid_result = grid_part(result)
+    if grid_result is not None and grid_result.grid.dim > 2:
+        return
+    traj = state.trajectories
+    state.plots = save_all(
+        out,
+        result=grid_result,
+        roadmap=state.waypoint_model,
+        waypoint_values=getattr(result, "waypoint", None),
+        trajectories=None if traj is None else traj.trajectories,
+        satisfied=None if traj is None else traj.satisfied,
+        regions=case.regions,
+    )
 
 
 # --------------------------------------------------------------------------------------------
@@ -396,7 +504,7 @@ def _run_stages(case: Case, state: _RunState, log: Callable[[str], None]) -> Non
     _finish(state, state.synthesis, "synthesis", log)
     if case.simulate is not None:
         with _timed(state, "simulation"):
-            state.simulation = stage_simulation(case, state.dfa, state.synthesis)
+            state.simulation = stage_simulation(case, state.dfa, state.synthesis, state)
         _finish(state, state.simulation, "simulation", log)
 
 
@@ -405,7 +513,7 @@ def _finish(state: _RunState, result, phase: str, log: Callable[[str], None]) ->
     if result is None:
         state.timings.pop(phase, None)
         state.not_computed.append(phase)
-        log(f"{phase}: {NOT_COMPUTED} (stage not wired in yet)")
+        log(f"{phase}: {NOT_COMPUTED} ({state.skip_reasons.get(phase, 'stage not available')})")
     else:
         log(f"{phase}: {state.timings[phase]:.2f} s")
 
@@ -435,10 +543,12 @@ def _synthesis_fields(case: Case, state: _RunState) -> dict:
     result = state.synthesis
     if result is None:
         return dict(iterations=None, converged=None, probability_x0=None, value_stats=None, values=None)
-    values = getattr(result, "values", None)
+    grid_result = grid_part(result)
+    values = None if grid_result is None else grid_result.values
+    certified = None if grid_result is None else grid_result.certified_values
     stats = None
-    if values is not None and state.dfa is not None:
-        stats = value_statistics(values, initial_index=state.dfa.initial_index)
+    if certified is not None and state.dfa is not None:
+        stats = value_statistics(certified, initial_index=state.dfa.initial_index)
     probability = None
     if case.x0 is not None:
         probability = float(result.probability(case.x0))
@@ -483,6 +593,9 @@ def _build_report(case: Case, state: _RunState) -> RunReport:
         peak_memory_mb=peak_memory_mb(),
         simulation=state.simulation,
         not_computed=tuple(state.not_computed),
+        skip_reasons=dict(state.skip_reasons),
+        result=state.synthesis,
+        simulation_result=state.trajectories,
         **_synthesis_fields(case, state),
     )
 
@@ -509,9 +622,13 @@ def export_case(case: Case, *, prism=None, storm=None) -> Path:
         raise ValueError("give exactly one of prism and storm")
     if case.grid is None:
         raise CaseFileError(f"{case.path or case.name}: export needs a [grid] section")
-    raise StageUnavailableError(
-        "export is not wired in yet (needs stochsynth.layers.export_prism)"
-    )
+    from ..layers.prism import export_prism
+
+    abstraction = stage_abstraction(case)
+    dfa = stage_dfa(case)
+    directory = Path(prism if prism is not None else storm)
+    export_prism(abstraction, dfa, case.regions, directory, flavour="prism" if prism is not None else "storm")
+    return directory
 
 
 # --------------------------------------------------------------------------------------------
@@ -559,7 +676,10 @@ def _fmt_stats(stats: ValueStats | None, report: RunReport) -> str:
 def _fmt_simulation(report: RunReport) -> str:
     sim = report.simulation
     if sim is None:
-        return NOT_COMPUTED if "simulation" in report.not_computed else "not requested"
+        if "simulation" not in report.not_computed:
+            return "not requested"
+        reason = report.skip_reasons.get("simulation")
+        return f"{NOT_COMPUTED} ({reason})" if reason else NOT_COMPUTED
     return (
         f"{sim.rate:.4f} over {sim.runs} runs, {100 * sim.confidence:g}% CI "
         f"[{sim.ci_low:.4f}, {sim.ci_high:.4f}]"
@@ -683,10 +803,33 @@ def write_json(report: RunReport, path) -> Path:
 
 
 def save_values(report: RunReport, path) -> Path | None:
-    """Save ``report.values`` to an ``.npz`` file; ``None`` (nothing written) when not computed."""
-    if report.values is None:
+    """Save the values to an ``.npz`` file; ``None`` (nothing written) when not computed.
+
+    Keys: ``values`` (grid layers, DFA states, *cells) of eq:Tmu-epsdel, ``certified_values``
+    (the stored controller's bound, same shape), ``axis0``, ``axis1``, ... (cell centres per
+    axis), ``dfa_states`` (names in ``DFA.states`` order), and with waypoints ``waypoints``
+    and ``waypoint_values`` (DFA states, W).
+    """
+    arrays = {}
+    synthesis = report.result
+    grid_result = grid_part(synthesis)
+    if grid_result is not None:
+        cells = tuple(grid_result.grid.cells)
+        arrays["values"] = np.asarray(grid_result.values).reshape(grid_result.values.shape[:2] + cells)
+        arrays["certified_values"] = np.asarray(grid_result.certified_values).reshape(arrays["values"].shape)
+        for i, axis in enumerate(grid_result.grid.axes):
+            arrays[f"axis{i}"] = np.asarray(axis)
+        arrays["dfa_states"] = np.asarray(grid_result.dfa.states)
+    elif report.values is not None and synthesis is None:
+        arrays["values"] = np.asarray(report.values)
+    waypoint = getattr(synthesis, "waypoint", None)
+    if waypoint is not None:
+        arrays["waypoints"] = np.asarray(synthesis.roadmap.points)
+        arrays["waypoint_values"] = np.asarray(waypoint.values)
+        arrays.setdefault("dfa_states", np.asarray(synthesis.dfa.states))
+    if not arrays:
         return None
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
-    np.savez_compressed(path, values=np.asarray(report.values))
+    np.savez_compressed(path, **arrays)
     return path

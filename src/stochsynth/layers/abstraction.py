@@ -91,6 +91,8 @@ MATRIX_BUDGET = 20_000_000
 #: Largest total size of the dense per-axis matrices of the exact Kronecker path.
 KRONECKER_CACHE_BUDGET = 25_000_000
 _FFT_SAFETY = 16.0
+#: Per-block cost (entries) when choosing the height of the banded blur blocks.
+_BLOCK_OVERHEAD = 4096
 
 
 class AbstractionSizeError(MemoryBudgetError):
@@ -281,6 +283,22 @@ class GridAbstraction:
         P.sort_indices()
         return P
 
+    def fixed_input_operator(self, inputs) -> "FixedInputOperator":
+        """The linear map ``W -> E_{u(c)}[W](c)`` for a fixed input index per cell.
+
+        Used to evaluate a stored policy (policy evaluation).  ``inputs`` has shape
+        ``(..., N)``; the operator maps values of the same shape to expectations of that shape.
+        For the tensor kernel it costs one blur plus one gather per call.
+        """
+        U = np.asarray(inputs)
+        if U.dtype.kind not in "iu" or U.ndim == 0 or U.shape[-1] != self.n_cells:
+            raise ShapeError(
+                f"inputs must be integer indices of shape (..., {self.n_cells}), got {U.dtype} {U.shape}"
+            )
+        if U.size and (U.min() < 0 or U.max() >= self.n_inputs):
+            raise InvalidValueError(f"input indices must lie in 0..{self.n_inputs - 1}")
+        return FixedInputOperator(self, U.astype(np.int64))
+
     def _check_values(self, W) -> np.ndarray:
         w = np.asarray(W, dtype=float)
         if w.ndim == 0 or w.shape[-1] != self.n_cells:
@@ -296,6 +314,52 @@ class GridAbstraction:
             f"GridAbstraction(kernel={self.kernel!r}, sublattice={self.sublattice}, "
             f"grid={self.grid!r}, inputs={self.inputs!r}, halfwidth={self.halfwidth})"
         )
+
+
+class FixedInputOperator:
+    """``W -> E_{u(c)}[W](c)`` with one input per cell (see ``GridAbstraction.fixed_input_operator``)."""
+
+    def __init__(self, abstraction: GridAbstraction, inputs: np.ndarray):
+        self.abstraction = abstraction
+        self.inputs = inputs
+        impl = abstraction._impl
+        self._gather = None
+        if isinstance(impl, _TensorKernel):
+            idx = np.empty(inputs.shape, dtype=np.int64)
+            for u in np.unique(inputs):
+                mask = inputs == u
+                idx[mask] = np.broadcast_to(impl.gather_index(int(u)), inputs.shape)[mask]
+            self._gather = idx
+        self._used = [int(u) for u in np.unique(inputs)]
+
+    def __call__(self, W) -> np.ndarray:
+        return self.finish(self.prepare(W))
+
+    def prepare(self, W):
+        """The input-independent part of the expectation of ``W`` (the blur for the tensor
+        kernel); it can be shared by operators of the same abstraction."""
+        W = self.abstraction._check_values(W)
+        if self._gather is not None:
+            return self.abstraction._impl.blur(W).reshape(W.shape[:-1] + (-1,))
+        return W
+
+    def finish(self, prepared) -> np.ndarray:
+        """``E_{u(c)}[W](c)`` from ``prepare(W)``."""
+        if self._gather is not None:
+            return np.take_along_axis(prepared, self._gather, axis=-1)
+        impl = self.abstraction._impl
+        W = np.broadcast_to(prepared, self.inputs.shape)
+        out = np.zeros(W.shape)
+        for u in self._used:
+            mask = self.inputs == u
+            if isinstance(impl, _ExactKroneckerKernel):
+                X = W.reshape(W.shape[:-1] + self.abstraction.grid.cells)
+                vals = impl._apply(X, u).reshape(W.shape)
+            else:
+                flat = W.reshape(-1, W.shape[-1])
+                vals = (impl.matrices[u] @ flat.T).T.reshape(W.shape)
+            out[mask] = vals[mask]
+        return out
 
 
 def _check_index(name: str, value, size: int) -> int:
@@ -389,6 +453,8 @@ class _TensorKernel:
             means.diagonal and inputs.is_product and inputs.dim == d
         )
         self._gather = self._build_gather_cache()
+        if convolution == "separable":
+            self._prepare_separable_blur()
 
     # --- kernels -----------------------------------------------------------------------------
     def _axis_kernel(self, sigma: float, axis: int) -> np.ndarray:
@@ -530,28 +596,79 @@ class _TensorKernel:
         mats = []
         for i in range(self.grid.dim):
             rows = self._read_rows(i)
-            S, L, n = self.S[i], self.L[i], self.grid.cells[i]
-            r, e = np.divmod(rows, S)
-            j = e - L  # lattice cell of the snapped mean
-            t = np.arange(n)[None, :] - j[:, None] + L  # kernel tap for each (row, source cell)
-            valid = (t >= 0) & (t <= 2 * L)
-            K = self.axis_kernels[i]
-            T = np.where(valid, K[r[:, None], np.clip(t, 0, 2 * L)], 0.0)
-            mats.append((rows, T))
+            mats.append((rows, self._axis_blur_rows(i, rows, 0, self.grid.cells[i])))
         return mats
 
+    def _axis_blur_rows(self, axis: int, rows: np.ndarray, c0: int, c1: int) -> np.ndarray:
+        """Blur matrix of axis ``axis`` on the combined ``rows`` and source cells ``c0..c1-1``.
+
+        Entry ``[row, b - c0]`` is ``K_r[b - j + L]`` (0 outside the kernel window) for the row
+        ``r S + e`` with ``j = e - L``.
+        """
+        S, L = self.S[axis], self.L[axis]
+        r, e = np.divmod(rows, S)
+        j = e - L  # lattice cell of the snapped mean
+        t = np.arange(c0, c1)[None, :] - j[:, None] + L  # kernel tap for each (row, source cell)
+        valid = (t >= 0) & (t <= 2 * L)
+        K = self.axis_kernels[axis]
+        return np.where(valid, K[r[:, None], np.clip(t, 0, 2 * L)], 0.0)
+
+    def _band_blocks(self, axis: int, rows: np.ndarray) -> list:
+        """Split the blur matrix of one axis into row blocks with their column band.
+
+        Returns ``(r0, r1, c0, c1, T_block)`` tuples: rows ``r0..r1-1`` of the restricted
+        matrix only touch source cells ``c0..c1-1`` (the band ``j - L .. j + L``).  Blocks do
+        not mix sub-lattice offsets; the block height minimises the stored entries plus a
+        per-block overhead (about one 64 x 64 block).
+        """
+        S, L, n = self.S[axis], self.L[axis], self.grid.cells[axis]
+        r_of_row, e = np.divmod(rows, S)
+        j = e - L
+        groups = np.split(np.arange(rows.size), np.flatnonzero(np.diff(r_of_row)) + 1)
+
+        def spans(height):
+            out = []
+            for grp in groups:
+                for start in range(0, grp.size, height):
+                    blk = grp[start:start + height]
+                    c0 = int(max(0, j[blk].min() - L))
+                    c1 = int(min(n, j[blk].max() + L + 1))
+                    out.append((int(blk[0]), int(blk[-1]) + 1, c0, max(c0, c1)))
+            return out
+
+        candidates = [spans(hgt) for hgt in (16, 32, 64, 128, 256, max(1, rows.size))]
+        best = min(candidates, key=lambda sp: sum((r1 - r0) * (c1 - c0) + _BLOCK_OVERHEAD for r0, r1, c0, c1 in sp))
+        return [(r0, r1, c0, c1, self._axis_blur_rows(axis, rows[r0:r1], c0, c1)) for r0, r1, c0, c1 in best]
+
+    def _prepare_separable_blur(self) -> None:
+        """Read rows and band blocks per axis (built once, at construction)."""
+        self._mats = [(rows, None) for rows in (self._read_rows(i) for i in range(self.grid.dim))]
+        self._bands = [self._band_blocks(i, rows) for i, (rows, _) in enumerate(self._mats)]
+
+    def _blur_compact(self, W: np.ndarray, pad: bool = False) -> np.ndarray:
+        """Separable blur on the read rows only: shape ``(..., R_1, ..., R_d)``.
+
+        Entry ``[..., a_1, .., a_d]`` is the blur at the combined indices ``rows_i[a_i]``.  With
+        ``pad`` every axis gets one extra trailing entry that is exactly 0 (``R_i + 1``): the
+        target of gathers that read a row outside the read rows (the sentinel).
+        """
+        if getattr(self, "_bands", None) is None:
+            self._prepare_separable_blur()
+        d = self.grid.dim
+        batch = W.shape[:-1]
+        Z = W.reshape((-1,) + self.grid.cells)
+        for i in range(d):
+            Z = _banded_axis_product(Z, 1 + i, self._bands[i], self._mats[i][0].size, pad=pad)
+        return Z.reshape(batch + Z.shape[1:])
+
     def _blur_matmul(self, W: np.ndarray) -> np.ndarray:
-        """Separable blur as dense banded products, only on the rows that gathers read.
+        """Separable blur as banded products, only on the rows that gathers read.
 
         Entry ``(r S_i + e)`` along axis i is ``sum_b K_r[b - j + L] X[b]`` with ``j = e - L``,
-        identical to the ``correlate1d`` blur of the padded array; rows never read stay 0.
+        identical (up to summation order) to the ``correlate1d`` blur of the padded array;
+        rows never read stay 0.
         """
-        if getattr(self, "_mats", None) is None:
-            self._mats = self._blur_matrices()
-        d, b = self.grid.dim, W.ndim - 1
-        Z = W.reshape(W.shape[:-1] + self.grid.cells)
-        for i, (rows, T) in enumerate(self._mats):
-            Z = np.moveaxis(np.moveaxis(Z, b + i, -1) @ T.T, -1, b + i)
+        Z = self._blur_compact(W)
         out = np.zeros(W.shape[:-1] + self.G)
         out[(Ellipsis,) + np.ix_(*[rows for rows, _ in self._mats])] = Z
         return out
@@ -592,6 +709,8 @@ class _TensorKernel:
         return out
 
     def max_expectation(self, W: np.ndarray, return_argmax: bool):
+        if self.separable_max and self.convolution == "separable":
+            return self._separable_max_compact(self._blur_compact(W, pad=True), return_argmax)
         Wb = self.blur(W)
         if self.separable_max:
             return self._separable_max(Wb, return_argmax)
@@ -613,6 +732,53 @@ class _TensorKernel:
         x = self.grid.axes[axis][:, None]
         u = self.inputs.factors[axis][None, :]
         return self.snap_axis(axis, self.means.axis_mean(axis, x, u))
+
+    def _compact_gathers(self) -> list:
+        """Per axis ``(n_i, M_i)`` positions of ``g_i(x_i, u_i)`` in the read rows (``R_i``: the 0 pad)."""
+        if getattr(self, "_compact_idx", None) is None:
+            if getattr(self, "_bands", None) is None:
+                self._prepare_separable_blur()
+            out = []
+            for i in range(self.grid.dim):
+                rows = self._mats[i][0]
+                lookup = np.full(self.G[i], rows.size, dtype=np.intp)
+                lookup[rows] = np.arange(rows.size)
+                out.append(lookup[self._axis_gather(i)])
+            self._compact_idx = out
+        return self._compact_idx
+
+    def _separable_max_compact(self, Z: np.ndarray, return_argmax: bool):
+        """Separable max on the padded compact blur ``(..., R_1 + 1, ..., R_d + 1)`` (last axis first).
+
+        The same values as :meth:`_separable_max` on the full blurred array (the pad entries
+        are 0 like the sentinel and the rows never read); ties go to the smallest input index
+        (strict ``>`` while scanning inputs in increasing order, as ``argmax`` does).
+        """
+        d = self.grid.dim
+        b = Z.ndim - d
+        gathers = self._compact_gathers()
+        stage_arg = [None] * d
+        T = Z
+        for i in reversed(range(d)):
+            T, stage_arg[i] = _max_over_axis_gathers(T, b + i, gathers[i], return_argmax)
+        best = T.reshape(T.shape[:b] + (-1,))
+        if not return_argmax:
+            return best
+        return best, self._chosen_inputs(stage_arg, gathers, best.shape[:-1])
+
+    def _chosen_inputs(self, stage_arg, gathers, bshape) -> np.ndarray:
+        """Flat input index from the per-stage argmaxes (stage i: ``(.., n_<=i, R_>i + 1)``)."""
+        d = self.grid.dim
+        n_batch = int(np.prod(bshape, dtype=np.int64))
+        x_idx = tuple(np.indices(self.grid.cells))
+        b_idx = np.arange(n_batch).reshape((n_batch,) + (1,) * d)
+        chosen = []
+        for i in range(d):
+            stage = stage_arg[i].reshape((n_batch,) + stage_arg[i].shape[-d:])
+            prefix = tuple(gathers[a][x_idx[a], chosen[a]] for a in range(i))
+            chosen.append(stage[(b_idx,) + prefix + x_idx[i:]])  # (n_batch, n_1..n_d)
+        flat_u = np.ravel_multi_index(tuple(chosen), self.inputs.counts)
+        return flat_u.reshape(bshape + (-1,)).astype(np.int64)
 
     def _separable_max(self, Wb: np.ndarray, return_argmax: bool):
         """``max_u1 .. max_ud Wb[g_1(x_1,u_1), .., g_d(x_d,u_d)]`` one axis at a time (last first)."""
@@ -680,6 +846,53 @@ class _TensorKernel:
         flat = np.ravel_multi_index(tuple(target[inside].T), self.grid.cells)
         return flat, K.ravel()[inside]
 
+
+def _banded_axis_product(Z: np.ndarray, axis: int, blocks: list, n_rows: int, *, pad: bool) -> np.ndarray:
+    """``out[.., r, ..] = sum_b T[r, b] Z[.., b, ..]`` along ``axis`` with ``T`` given by band blocks.
+
+    ``Z`` is C-contiguous; the product is done on the ``(P, n, Q)`` view (``Q = 1`` for the
+    last axis: one GEMM ``Z[:, band] @ T_block^T`` per block, else ``T_block @ Z[p, band, :]``).
+    With ``pad`` the result gets one extra trailing entry along ``axis`` (and keeps the pads of
+    the axes before it), set to 0.
+    """
+    shape = Z.shape
+    P = int(np.prod(shape[:axis], dtype=np.int64))
+    Q = int(np.prod(shape[axis + 1:], dtype=np.int64))
+    R = n_rows + (1 if pad else 0)
+    out = np.empty((P, R, Q))
+    if pad:
+        out[:, n_rows, :] = 0.0
+    Z3 = Z.reshape(P, shape[axis], Q)
+    if Q == 1:
+        Z2, out2 = Z3[:, :, 0], out[:, :, 0]
+        for r0, r1, c0, c1, Tb in blocks:
+            out2[:, r0:r1] = Z2[:, c0:c1] @ Tb.T
+    else:
+        for r0, r1, c0, c1, Tb in blocks:
+            np.matmul(Tb, Z3[:, c0:c1, :], out=out[:, r0:r1, :])
+    return out.reshape(shape[:axis] + (R,) + shape[axis + 1:])
+
+
+def _max_over_axis_gathers(T: np.ndarray, axis: int, idx: np.ndarray, return_argmax: bool):
+    """``max_u T[.., idx[x, u], ..]`` along ``axis`` (shape ``n`` replaces that axis) [and argmax].
+
+    One ``take`` into a reused buffer and one in-place maximum per input; no temporary of size
+    ``n * M``.  The argmax is the first maximising ``u`` (strict ``>``).  The indices are in
+    range by construction, so ``mode="clip"`` changes nothing but avoids numpy buffering ``out``.
+    """
+    best = np.take(T, idx[:, 0], axis=axis, mode="clip")
+    buf = np.empty_like(best)
+    arg = np.zeros(best.shape, dtype=np.intp) if return_argmax else None
+    better = np.empty(best.shape, dtype=bool) if return_argmax else None
+    for u in range(1, idx.shape[1]):
+        np.take(T, idx[:, u], axis=axis, out=buf, mode="clip")
+        if return_argmax:
+            np.greater(buf, best, out=better)
+            np.copyto(arg, u, where=better)
+            np.copyto(best, buf, where=better)
+        else:
+            np.maximum(best, buf, out=best)
+    return best, arg
 
 # --------------------------------------------------------------------------------------------
 # exact kernel

@@ -41,6 +41,9 @@ class SynthesisResult:
         Weighting matrix of the relations ``||x - xhat||_D <= eps_i``.
     values : ndarray, shape (NR, n_states, N)
         ``V(xhat, q, i)`` of eq:Tmu-epsdel; 1 on accepting DFA states, 0 on traps.
+    policy_values : ndarray or None, shape (NR, n_states, N)
+        The stored stationary policy evaluated by its own operator (infinite horizon): the
+        bound certified for the refined controller; ``probability`` and ``value_stats`` use it.
     policy_input : ndarray, shape (NR, n_states, N)
         Index into ``abstraction.inputs.points`` of the abstract input.
     policy_layer : ndarray, shape (NR, n_states, N)
@@ -81,6 +84,17 @@ class SynthesisResult:
     masks: np.ndarray | None = None
     policy_input_by_step: np.ndarray | None = None
     policy_layer_by_step: np.ndarray | None = None
+    policy_values: np.ndarray | None = None
+    policy_iterations: int = 0
+
+    @property
+    def certified_values(self) -> np.ndarray:
+        """Bound certified for the stored controller: ``policy_values`` when evaluated.
+
+        For a finite horizon the time-varying policy attains ``values`` exactly; for an infinite
+        horizon the stationary policy is evaluated by its own operator (see ``synthesize``).
+        """
+        return self.values if self.policy_values is None else self.policy_values
 
     @property
     def grid(self):
@@ -145,7 +159,7 @@ class SynthesisResult:
             cells = self.related_cells(x0, i)
             if cells.size == 0:
                 continue
-            vals = self.values[i, q, cells]
+            vals = self.certified_values[i, q, cells]
             k = int(np.argmax(vals))
             if vals[k] > best[3] or best[0] < 0:
                 best = (int(cells[k]), q, i, float(vals[k]))
@@ -158,7 +172,8 @@ class SynthesisResult:
     def value_stats(self, q: int | None = None, layer: int | None = None) -> ValueStats:
         """Statistics of the best-layer bound over cells for DFA state ``q`` (default: q0)."""
         q = self.dfa.initial_index if q is None else q
-        v = self.values[:, q, :].max(axis=0) if layer is None else self.values[layer, q, :]
+        V = self.certified_values
+        v = V[:, q, :].max(axis=0) if layer is None else V[layer, q, :]
         nz = v[v > 0]
         return ValueStats(
             max=float(v.max()),
@@ -174,6 +189,12 @@ class SynthesisResult:
             f"  sweeps = {self.iterations}, converged = {self.converged} "
             f"(last change {self.final_change:.2e}, tolerance {self.tolerance:.1e})",
         ]
+        if self.policy_values is not None:
+            gap = float(np.max(self.values - self.policy_values))
+            lines.append(
+                f"  stored policy evaluated in {self.policy_iterations} sweeps; "
+                f"largest gap to the fixed point {gap:.2e}"
+            )
         s = self.value_stats()
         lines.append(
             f"  bound over cells for q0: max {s.max:.4f}, mean {s.mean:.4f}, "

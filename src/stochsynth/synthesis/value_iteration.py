@@ -195,6 +195,7 @@ def synthesize(
     max_iterations: int = 1000,
     horizon: int | None = None,
     progress: bool | None = None,
+    evaluate_policy: bool = True,
 ) -> SynthesisResult:
     """Robust value iteration with one or several homogeneous layers.
 
@@ -228,6 +229,12 @@ def synthesize(
         Run exactly ``horizon`` sweeps: the exact N-step bound (time-varying policy stored).
     progress : bool, optional
         Progress bar on stderr; default: when stderr is a terminal.
+    evaluate_policy : bool
+        Evaluate the stored stationary policy with its own operator, from 0 (infinite horizon
+        only).  Undiscounted reachability does not guarantee that a policy greedy with respect
+        to the fixed point attains it (it may circle where staying costs no delta), so the
+        certified bound of the *stored controller* is this evaluation, ``policy_values``;
+        ``values`` is the fixed point of eq:Tmu-epsdel.
 
     Returns
     -------
@@ -325,6 +332,16 @@ def synthesize(
     if bar is not None:
         bar.close()
     timings["sweeps"] = time.perf_counter() - t0
+
+    policy_values, policy_sweeps = None, 0
+    if evaluate_policy and horizon is None and live.size:
+        t0 = time.perf_counter()
+        policy_values, policy_sweeps = evaluate_stationary_policy(
+            program, policy_input, policy_layer, _initial_values(dfa, nr, n_cells),
+            tolerance=tolerance, max_iterations=max_iterations,
+        )
+        policy_values.setflags(write=False)
+        timings["policy_evaluation"] = time.perf_counter() - t0
     timings["total"] = time.perf_counter() - t_start
 
     for arr in (values, policy_input, policy_layer):
@@ -349,7 +366,40 @@ def synthesize(
         masks=masks,
         policy_input_by_step=by_step_u,
         policy_layer_by_step=by_step_s,
+        policy_values=policy_values,
+        policy_iterations=policy_sweeps,
     )
+
+
+def evaluate_stationary_policy(program, policy_input, policy_layer, values, *, tolerance, max_iterations):
+    """Iterate the operator of a fixed (input, switch) policy from ``values`` (0 on live states).
+
+    Every iterate is a lower bound on the policy's robust value (monotone from below), so
+    stopping after ``max_iterations`` is sound.  Returns the values and the sweeps done.
+    """
+    live, delta, abstraction = program.live, program.delta, program.abstraction
+    nr = values.shape[0]
+    operators = [abstraction.fixed_input_operator(np.asarray(policy_input[i][live], np.int64)) for i in range(nr)]
+    layers = [np.asarray(policy_layer[i][live], np.int64) for i in range(nr)]
+    sweeps = 0
+    for sweeps in range(1, max_iterations + 1):
+        prepared = [
+            operators[0].prepare(worst_case_successor_values(values[j], program.succ.per_layer[j], live))
+            for j in range(nr)
+        ]
+        new = np.zeros((nr, live.size, values.shape[2]))
+        for i in range(nr):
+            for j in np.unique(layers[i]):
+                chosen = layers[i] == j
+                np.copyto(new[i], operators[i].finish(prepared[j]) - delta[i, j], where=chosen)
+        np.clip(new, 0.0, 1.0, out=new)
+        if program.masks is not None:
+            new = np.where(program.masks[:, None, :], new, 0.0)
+        change = float(np.max(np.abs(new - values[:, live, :]))) if new.size else 0.0
+        values[:, live, :] = new
+        if change < tolerance:
+            break
+    return values, sweeps
 
 
 def nearest_cells(grid, points) -> np.ndarray:
