@@ -151,3 +151,37 @@ def test_partial_value_iteration_mask(line_case):
     # Layer 0 may switch into layer 1 only where it is computed; never better than the full one.
     assert np.all(part.values <= full.values + 1e-15)
     np.testing.assert_allclose(part.values[0], full.values[0], atol=1e-12)  # both layers are identical here
+
+
+def test_values_equal_storm_on_the_exported_product(tmp_path):
+    """eps = 0, delta = 0: V equals Storm's Pmax=? [F "accept"] on every product state (issue 5)."""
+    stormpy = pytest.importorskip("stormpy")
+    from stormpy import environments
+
+    from stochsynth.layers import export_prism
+
+    system = LinearStochasticSystem(
+        0.9 * np.eye(2), 0.5 * np.eye(2), 0.5 * np.eye(2),
+        states=Box([-5, -5], [5, 5]), inputs=Box([-1.25, -1.25], [1.25, 1.25]),
+    )
+    regions = RegionSet({
+        "p1": {"lower": [-4, -4], "upper": [-3, -3]},
+        "p2": {"lower": [0, 0], "upper": [1, 2.5]},
+        "p3": {"lower": [3, -2], "upper": [5, -0.5]},
+        "p4": {"lower": [0, -4], "upper": [1, 0]},
+    })
+    dfa = scltl_to_dfa("!p4 U (p1 & (!(p4 | p2) U p3))", atoms=regions.atoms)
+    assert len(dfa.states) >= 3
+    grid = Grid(system.states, (14, 14))
+    abstraction = build_abstraction(system, grid, InputGrid.from_box(system.inputs, (3, 3)), kernel="tensor")
+    out = export_prism(abstraction, dfa, regions, tmp_path / "pd", flavour="storm", threshold=0.0)
+    model = stormpy.build_model_from_explicit(str(out.tra), str(out.lab))
+    prop = stormpy.parse_properties('Pmax=? [F "accept"]')[0]
+    storm = np.array(stormpy.model_checking(model, prop, environment=environments.sound()).get_value_vector())
+
+    result = synthesize(abstraction, dfa, regions, eps=0.0, delta=0.0, tolerance=1e-12, max_iterations=20000)
+    ours = result.values[0].T.ravel()  # product state s = cell * n_states + q
+    np.testing.assert_allclose(storm[: out.sink], ours, atol=1e-6)
+    assert storm[out.sink] == 0.0
+    q1 = [q for q in range(len(dfa.states)) if not dfa.accepting_mask[q] and not dfa.trap_mask[q]]
+    assert all(result.values[0, q].max() > 0.3 for q in q1)  # both live DFA states are non-trivial
