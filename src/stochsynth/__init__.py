@@ -1,8 +1,28 @@
 """stochsynth: certified temporal-logic control of linear stochastic systems.
 
-Pipeline: model -> spec -> layers -> similarity -> synthesis -> controller -> simulation -> report.
+The pipeline, one sub-package per stage::
+
+    model -> spec -> layers -> similarity -> synthesis -> controller -> simulation -> report
+
+A minimal session (the car park of the paper's section 7.1)::
+
+    import numpy as np
+    import stochsynth as ss
+
+    system = ss.LinearStochasticSystem(0.9 * np.eye(2), 0.5 * np.eye(2), np.sqrt(0.5) * np.eye(2),
+                                       states=([-5, -5], [5, 5]), inputs=([-1, -1], [1, 1]))
+    regions = ss.RegionSet({"p1": {"lower": [3, -1], "upper": [5, 0]},
+                            "p2": {"lower": [3, 0], "upper": [5, 1]}})
+    dfa = ss.scltl_to_dfa("!p2 U p1", atoms=regions.atoms)
+    abstraction = ss.build_abstraction(system, ss.Grid(system.states, (283, 283)),
+                                       ss.InputGrid.from_box(system.inputs, (3, 3)))
+    similarity = ss.quantify(system, abstraction.deviation, [0.5, 0.2])
+    result = ss.synthesize(abstraction, dfa, regions, eps=similarity.eps, delta=similarity.delta)
+    result.probability([-4.0, 4.0])
 """
 
+from .cli import Case, RunReport, load_case, run_case
+from .controller import RefinedController
 from .errors import (
     CaseFileError,
     InfeasiblePrecisionError,
@@ -15,24 +35,64 @@ from .errors import (
     SpecificationError,
     StochsynthError,
 )
+from .layers import Grid, GridAbstraction, InputGrid, build_abstraction, export_prism
+from .layers.waypoints import WaypointRoadmap, build_roadmap
 from .model import Box, BoxRegion, LinearStochasticSystem, PolytopeRegion, RegionSet
+from .similarity import SimilarityResult, precision_for_delta, quantify, waypoint_precision
+from .simulation import SimulationResult, simulate
+from .spec import DFA, parse_scltl, scltl_to_dfa
+from .synthesis import (
+    HeterogeneousResult,
+    SynthesisResult,
+    WaypointValues,
+    synthesize,
+    synthesize_heterogeneous,
+    waypoint_value_iteration,
+)
 
 __version__ = "0.1.0"
 
 __all__ = [
     "Box",
     "BoxRegion",
+    "Case",
     "CaseFileError",
+    "DFA",
+    "Grid",
+    "GridAbstraction",
+    "HeterogeneousResult",
     "InfeasiblePrecisionError",
+    "InputGrid",
     "InvalidValueError",
     "LinearStochasticSystem",
     "MemoryBudgetError",
     "NotCoSafeError",
     "PolytopeRegion",
+    "RefinedController",
     "RegionSet",
+    "RunReport",
     "ScLTLSyntaxError",
     "ShapeError",
+    "SimilarityResult",
+    "SimulationResult",
     "SolverError",
     "SpecificationError",
     "StochsynthError",
+    "SynthesisResult",
+    "WaypointRoadmap",
+    "WaypointValues",
+    "build_abstraction",
+    "build_roadmap",
+    "export_prism",
+    "load_case",
+    "parse_scltl",
+    "precision_for_delta",
+    "quantify",
+    "run_case",
+    "scltl_to_dfa",
+    "simulate",
+    "synthesize",
+    "synthesize_heterogeneous",
+    "waypoint_precision",
+    "waypoint_value_iteration",
 ]
