@@ -214,8 +214,12 @@ def test_run_heterogeneous_case_reports_each_layer():
     assert report.eps_w == pytest.approx(2.6825, abs=1e-4) and report.eps_w_source == "computed"
     assert report.waypoints > 0 and report.edges >= 0
     assert report.converged
-    summary = format_summary(report)
-    assert "heterogeneous refined controller is not implemented" in summary or report.simulation is None
+    # The heterogeneous refined controller runs: a simulation is reported and the certified
+    # bound at x0 is consistent with it.
+    assert report.simulation is not None and report.simulation.runs > 0
+    assert report.probability_x0 is not None
+    assert report.probability_x0 <= report.simulation.ci_high
+    assert "simulation" in format_summary(report)
 
 
 def test_export_writes_storm_model(tmp_path):

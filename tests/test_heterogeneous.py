@@ -40,12 +40,20 @@ def case73():
     return system, regions, dfa, abstraction, roadmap
 
 
-def test_heterogeneous_dominates_grid_only_and_reaches_outside(case73):
+@pytest.fixture(scope="module")
+def het73(case73):
+    """(delta, grid-only result, heterogeneous result) of the sec. 7.3 case with eps = 0.18."""
     system, regions, dfa, abstraction, roadmap = case73
     eps = 0.18
     delta = quantify(system, abstraction.deviation, eps).delta  # 0.0355; the paper reports 0.1217
     grid_only = synthesize(abstraction, dfa, regions, eps=eps, delta=delta, progress=False)
     het = synthesize_heterogeneous(abstraction, roadmap, dfa, regions, eps=eps, delta=delta, progress=False)
+    return delta, grid_only, het
+
+
+def test_heterogeneous_dominates_grid_only_and_reaches_outside(case73, het73):
+    system, regions, dfa, abstraction, roadmap = case73
+    delta, grid_only, het = het73
     assert het.converged
     # On the gridded sub-box the heterogeneous bound is at least the grid-only bound.
     assert np.all(het.grid.values >= grid_only.values - 1e-12)
@@ -59,6 +67,37 @@ def test_heterogeneous_dominates_grid_only_and_reaches_outside(case73):
     q0 = dfa.initial_index
     v = het.waypoint.values[q0, :3]
     assert v[0] >= v[1] >= v[2] > 0
+
+
+def test_stored_policy_is_evaluated_by_its_own_operator(case73, het73):
+    system, regions, dfa, abstraction, roadmap = case73
+    delta, grid_only, het = het73
+    live = ~(np.asarray(dfa.accepting_mask) | np.asarray(dfa.trap_mask))
+    Pg, Pw = het.grid.policy_values, het.waypoint_policy_values
+    assert Pg is not None and Pw is not None and het.policy_iterations > 0
+    assert het.grid.certified_values is Pg
+    # Every iterate of the policy's operator from 0 is below the optimal value; the stored fixed
+    # point is itself an iterate from below (within the tolerance of it).
+    tol = het.grid.tolerance
+    assert np.all(Pg <= het.grid.values + tol) and np.all(Pw[live] <= het.waypoint.values[live] + tol)
+    gap = het.policy_gap()
+    assert gap < 1e-4, f"the stored policy loses {gap:.2e} against the fixed point"  # 1.1e-6 measured
+    # The bounds reported are the policy's.
+    x0 = np.array([-12.0, 0.0])
+    p, w = het.waypoint_start(x0)
+    q = int(dfa.table[dfa.initial_index, roadmap.letters[w]])
+    assert het.probability(x0) == pytest.approx(Pw[q, w])
+    assert het.probability(x0) <= het.waypoint.values[q, w] + tol
+    # Out of sweeps the recorded policy is still evaluated (soundly); evaluation can be switched off.
+    short = synthesize_heterogeneous(abstraction, roadmap, dfa, regions, eps=0.18, delta=delta,
+                                     max_iterations=3, progress=False)
+    assert not short.converged
+    assert np.all(short.grid.policy_values <= short.grid.values + 1e-12)
+    assert np.all(short.waypoint_policy_values[live] <= short.waypoint.values[live] + 1e-12)
+    off = synthesize_heterogeneous(abstraction, roadmap, dfa, regions, eps=0.18, delta=delta,
+                                   max_iterations=3, progress=False, evaluate_policy=False)
+    assert off.grid.policy_values is None and off.waypoint_policy_values is None
+    assert off.certified_waypoint is off.waypoint
 
 
 def test_switch_sets_follow_def_6_1(case73):

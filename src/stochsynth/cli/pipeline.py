@@ -399,15 +399,19 @@ def _controller(case: Case, state: "_RunState"):
     result = state.synthesis
     if isinstance(result, WaypointOnlyResult):
         return RefinedController.for_roadmap(case.system, result.roadmap, result.waypoint, result.dfa, case.regions), None
-    if hasattr(result, "roadmap"):
-        return None, "the heterogeneous refined controller is not implemented yet"
     sim = state.similarity
     if sim is None and np.all(np.asarray(case.grid.eps) > 0):
         # delta was given in the case file: the coupling still needs the F_ij of Lemma A.1.
         sim = quantify(case.system, state.abstraction.deviation, case.grid.eps)
+    heterogeneous = hasattr(result, "roadmap")
     if sim is None:
         n, nw, nr = case.system.n, case.system.nw, len(case.grid.eps)
-        return RefinedController(result, F=np.zeros((nr, nr, nw, n))), None
+        F = np.zeros((nr, nr, nw, n))
+        if heterogeneous:
+            return RefinedController.for_heterogeneous(result, F=F), None
+        return RefinedController(result, F=F), None
+    if heterogeneous:
+        return RefinedController.from_heterogeneous(result, sim), None
     return RefinedController.from_similarity(result, sim), None
 
 

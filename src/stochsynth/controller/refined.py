@@ -34,9 +34,12 @@ Modes
 -----
 Runs are driven by *modes* (a small protocol, :class:`ControlMode`): each run carries a mode
 index and the controller delegates ``start``/``control``/``advance`` to the mode on the runs it
-owns.  :class:`GridMode` is the grid-layer refinement above.  A waypoint mode (nominal path
-tracking ``u = v_k + K (x - z_k)``) and heterogeneous switching between modes fit the same
-protocol: a mode may move runs to another mode by changing ``state.mode`` in ``advance``.
+owns.  :class:`GridMode` is the grid-layer refinement above, :class:`WaypointMode` the nominal
+path tracking ``u = v_k + K (x - z_k)`` of a roadmap.  A heterogeneous controller
+(:meth:`RefinedController.for_heterogeneous`) holds both and a *switching* object
+(:class:`stochsynth.controller.heterogeneous.HeterogeneousSwitching`) that chooses the start
+mode (eq:R_hetero) and moves runs between the modes (changing ``state.mode``) before the inputs
+are computed, at most once between two steps.
 """
 
 from __future__ import annotations
@@ -338,7 +341,7 @@ class GridMode:
         for i in range(self.nr):
             cells = self.result.related_cells(point, i)
             if cells.size:
-                vals = self.result.values[i, q, cells]
+                vals = self.result.certified_values[i, q, cells]
                 k = int(np.argmax(vals))
                 if vals[k] > best[3] or best[0] < 0:
                     best = (int(cells[k]), q, i, float(vals[k]))
@@ -584,6 +587,14 @@ def _dfa_state_index(dfa, q) -> int:
     return q
 
 
+def _check_same_D(similarity, result) -> None:
+    if not np.allclose(np.asarray(similarity.D), np.asarray(result.D), rtol=1e-12, atol=1e-12):
+        raise InvalidValueError(
+            "the similarity result's D differs from the synthesis result's D; pass D=sim.D to "
+            "synthesize"
+        )
+
+
 class RefinedController:
     """Refined controller for the real model, vectorised over runs.
 
@@ -617,8 +628,9 @@ class RefinedController:
         mode = GridMode(result, F=F, K=K, r=r, relation_tolerance=relation_tolerance)
         self._setup((mode,), result.abstraction.system, result.dfa, result.regions, dfa_state)
 
-    def _setup(self, modes, system, dfa, regions, dfa_state) -> None:
+    def _setup(self, modes, system, dfa, regions, dfa_state, switching=None) -> None:
         self.modes = tuple(modes)
+        self.switching = switching
         self.system, self.dfa, self.regions = system, dfa, regions
         self.dfa_state = None if dfa_state is None else _dfa_state_index(dfa, dfa_state)
         self._C = np.asarray(system.C, dtype=float)
@@ -651,6 +663,57 @@ class RefinedController:
         return controller
 
     @classmethod
+    def for_heterogeneous(cls, result, *, F, K=None, r=None, dfa_state=None,
+                          relation_tolerance: float = RELATION_TOLERANCE) -> "RefinedController":
+        """Controller of grid layers and a waypoint roadmap together (section 6).
+
+        Combines a :class:`GridMode` on ``result.grid`` and a :class:`WaypointMode` on the
+        certified waypoint values, switching as stored in ``result``
+        (:mod:`stochsynth.controller.heterogeneous`): runs start per eq:R_hetero (the best of the
+        grid start and the best containing waypoint), switch grid -> waypoint before acting
+        where ``grid_to_waypoint`` says so, and waypoint -> grid on arrival (or at the start)
+        where ``waypoint_to_grid`` says so, never twice between two steps.
+
+        Parameters
+        ----------
+        result : HeterogeneousResult
+            From :func:`stochsynth.synthesis.synthesize_heterogeneous`.
+        F, K, r : as for the grid controller (``SimilarityResult.F``, interface gain, radii).
+        dfa_state : str or int, optional
+        relation_tolerance : float
+
+        Returns
+        -------
+        RefinedController
+            ``modes = (GridMode, WaypointMode)``; ``state.mode`` 0 is the grid, 1 the waypoints.
+        """
+        from .heterogeneous import HeterogeneousSwitching
+
+        grid_mode = GridMode(result.grid, F=F, K=K, r=r, relation_tolerance=relation_tolerance)
+        system = result.grid.abstraction.system
+        waypoint_mode = WaypointMode(system, result.roadmap, result.certified_waypoint, result.dfa,
+                                     result.grid.regions, relation_tolerance=relation_tolerance)
+        controller = cls.__new__(cls)
+        controller.result = result
+        switching = HeterogeneousSwitching(result, grid_mode, waypoint_mode)
+        controller._setup((grid_mode, waypoint_mode), system, result.dfa, result.grid.regions, dfa_state,
+                          switching)
+        return controller
+
+    @classmethod
+    def from_heterogeneous(cls, result, similarity, **options) -> "RefinedController":
+        """:meth:`for_heterogeneous` with ``F``, ``r`` and ``K`` of a ``SimilarityResult``.
+
+        Raises
+        ------
+        InvalidValueError
+            When the similarity's ``D`` differs from the grid result's ``D``.
+        """
+        _check_same_D(similarity, result.grid)
+        return cls.for_heterogeneous(result, F=similarity.F, K=getattr(similarity, "K", None),
+                                     r=getattr(similarity, "r", None), **options)
+
+    @classmethod
     def from_similarity(cls, result, similarity, **options) -> "RefinedController":
         """Build from a ``SimilarityResult``: its ``F``, ``r`` and interface gain ``K``.
 
@@ -660,11 +723,7 @@ class RefinedController:
             When the similarity's weighting matrix ``D`` differs from ``result.D`` (the
             relations of the synthesis and of the coupling would not be the same).
         """
-        if not np.allclose(np.asarray(similarity.D), np.asarray(result.D), rtol=1e-12, atol=1e-12):
-            raise InvalidValueError(
-                "the similarity result's D differs from the synthesis result's D; pass D=sim.D to "
-                "synthesize"
-            )
+        _check_same_D(similarity, result)
         return cls(result, F=similarity.F, K=getattr(similarity, "K", None),
                    r=getattr(similarity, "r", None), **options)
 
@@ -684,10 +743,14 @@ class RefinedController:
             violations=np.zeros(runs, np.int64),
             first_violation=np.full(runs, -1, np.int64),
         )
-        for mode in self.modes:
-            state.data.update(mode.allocate(runs))
-            state.stats.update(mode.allocate_stats())
-        self.modes[0].start(state, np.arange(runs), x0, self.dfa_state)
+        parts = self.modes if self.switching is None else self.modes + (self.switching,)
+        for part in parts:
+            state.data.update(part.allocate(runs))
+            state.stats.update(part.allocate_stats())
+        if self.switching is None:
+            self.modes[0].start(state, np.arange(runs), x0, self.dfa_state)
+        else:
+            self.switching.start(state, np.arange(runs), x0, self.dfa_state)
         return state
 
     def _by_mode(self, state: LoopState, idx: np.ndarray):
@@ -703,6 +766,8 @@ class RefinedController:
     def control(self, state: LoopState, idx, t: int, x) -> np.ndarray:
         """Inputs ``(len(idx), m)`` for the runs ``idx`` at time ``t`` in states ``x``."""
         idx = np.asarray(idx, dtype=np.int64)
+        if self.switching is not None:
+            self.switching.before_control(state, idx, t, np.asarray(x, dtype=float))
         u = np.empty((idx.size, self.system.m))
         for mode, sel in self._by_mode(state, idx):
             u[sel] = mode.control(state, idx[sel], t, x[sel])
@@ -717,6 +782,8 @@ class RefinedController:
         state.q[idx] = q_next
         for mode, sel in self._by_mode(state, idx):
             mode.advance(state, idx[sel], t, x[sel], u[sel], x_next[sel], q_next[sel], rng=rng)
+        if self.switching is not None:
+            self.switching.after_step(state, idx)
 
     def diagnostics(self, state: LoopState) -> dict:
         """Counters over all runs and steps.

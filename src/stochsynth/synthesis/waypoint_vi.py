@@ -41,7 +41,13 @@ import numpy as np
 
 from ..errors import InvalidValueError, ShapeError, SpecificationError
 
-__all__ = ["WaypointValues", "waypoint_value_iteration", "roadmap_probability", "edge_outcomes"]
+__all__ = [
+    "WaypointValues",
+    "edge_outcomes",
+    "fixed_edge_sweep",
+    "roadmap_probability",
+    "waypoint_value_iteration",
+]
 
 _OPERATORS = ("multiplicative", "subtractive")
 
@@ -136,6 +142,40 @@ def _max_over_sources(edge_values, source, n_waypoints):
     starts = np.flatnonzero(np.r_[True, source[1:] != source[:-1]])
     out[:, source[starts]] = np.maximum.reduceat(edge_values, starts, axis=1)
     return np.maximum(out, 0.0)
+
+
+def fixed_edge_sweep(V, outcome, target, p_edge, operator, edges):
+    """One sweep of the waypoint operator with the edge fixed per (DFA state, waypoint).
+
+    Parameters
+    ----------
+    V : ndarray, shape (n_dfa_states, W)
+        Current waypoint values.
+    outcome : tuple
+        :func:`edge_outcomes` of the roadmap and the DFA.
+    target : ndarray of int, shape (E,)
+        Target waypoint of each edge.
+    p_edge : float
+        ``(1 - delta_w)**n_s``.
+    operator : {"multiplicative", "subtractive"}
+    edges : ndarray of int, shape (n_dfa_states, W)
+        Edge followed from each ``(q, w)`` (e.g. ``WaypointValues.best_edge``); -1: none (0).
+
+    Returns
+    -------
+    ndarray, shape (n_dfa_states, W)
+        ``T_e V``: the value of following ``edges[q, w]`` once and then ``V`` at its target.
+        Monotone in ``V``; iterated from 0 every iterate is a sound lower bound for the
+        stationary edge policy.
+    """
+    edges = np.asarray(edges, dtype=np.int64)
+    if edges.shape != V.shape:
+        raise ShapeError(f"edges must have shape {V.shape} (n_dfa_states, W), got {edges.shape}")
+    if edges.size == 0 or outcome[0].shape[1] == 0:
+        return np.zeros(V.shape)
+    edge_vals = _edge_values(V, outcome, target, p_edge, operator)
+    picked = np.take_along_axis(edge_vals, np.maximum(edges, 0), axis=1)
+    return np.where(edges >= 0, np.maximum(picked, 0.0), 0.0)
 
 
 def _best_edges(edge_values, source, values, n_waypoints):
