@@ -7,10 +7,12 @@ from .coupling import (
     recover_noise,
     sample_coupled_noise,
 )
+from .heterogeneous import HeterogeneousSwitching
 from .refined import ControlMode, GridMode, LoopState, RefinedController, WaypointMode
 
 __all__ = [
     "RefinedController",
+    "HeterogeneousSwitching",
     "GridMode",
     "ControlMode",
     "LoopState",
