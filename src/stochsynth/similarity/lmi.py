@@ -1053,13 +1053,8 @@ def quantify(system, deviation, eps, *, D=None, K=None, input_share: float | Non
     )
 
 
-def smallest_feasible_precision(system, deviation, *, D=None, K=None, solver=None,
-                                margin: float = DEFAULT_MARGIN) -> float:
-    """Smallest single-layer precision for which some delta < 1 exists (bisection, rtol 1e-5).
-
-    Bracketed below by ``max_l ||beta_l||_D`` (necessary).  The returned precision is feasible
-    (certified); ``inf`` when none is.
-    """
+def _single_layer_problem(system, deviation, *, D, K, solver, margin):
+    """Checked inputs and the pair solver of a single layer (shared by the inverse questions)."""
     system = _check_system(system)
     deviation = _check_deviation(system, deviation)
     K = _check_K(system, K)
@@ -1067,7 +1062,17 @@ def smallest_feasible_precision(system, deviation, *, D=None, K=None, solver=Non
     if D is None:
         raise InvalidValueError("C^T C is singular: give D explicitly")
     Abar = system.A if K is None else system.A + system.B @ K
-    pair = _PairSolver(Abar, system.Bw, D, deviation, _solver_order(solver), margin)
+    return _PairSolver(Abar, system.Bw, D, deviation, _solver_order(solver), margin), D, deviation
+
+
+def smallest_feasible_precision(system, deviation, *, D=None, K=None, solver=None,
+                                margin: float = DEFAULT_MARGIN) -> float:
+    """Smallest single-layer precision for which some delta < 1 exists (bisection, rtol 1e-5).
+
+    Bracketed below by ``max_l ||beta_l||_D`` (necessary).  The returned precision is feasible
+    (certified); ``inf`` when none is.
+    """
+    pair, D, deviation = _single_layer_problem(system, deviation, D=D, K=K, solver=solver, margin=margin)
     return _single_layer_smallest(pair, D, deviation, _largest_deviation_norm(D, deviation))
 
 
@@ -1102,14 +1107,7 @@ def precision_for_delta(system, deviation, delta: float, *, D=None, K=None, solv
     """
     if not 0 <= float(delta) < 1:
         raise InvalidValueError(f"delta must lie in [0, 1), got {delta}")
-    system = _check_system(system)
-    deviation = _check_deviation(system, deviation)
-    K = _check_K(system, K)
-    D = _check_D(system, D) if D is not None else _default_D(system)
-    if D is None:
-        raise InvalidValueError("C^T C is singular: give D explicitly")
-    Abar = system.A if K is None else system.A + system.B @ K
-    pair = _PairSolver(Abar, system.Bw, D, deviation, _solver_order(solver), margin)
+    pair, D, deviation = _single_layer_problem(system, deviation, D=D, K=K, solver=solver, margin=margin)
     lower = _largest_deviation_norm(D, deviation)
 
     def meets(e: float) -> bool:

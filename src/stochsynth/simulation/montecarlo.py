@@ -42,6 +42,15 @@ def _check_level(level: float) -> float:
     return level
 
 
+def _check_interval_arguments(successes: int, trials: int, level: float) -> float:
+    level = _check_level(level)
+    if trials <= 0:
+        raise InvalidValueError(f"trials must be positive, got {trials}")
+    if not 0 <= successes <= trials:
+        raise InvalidValueError(f"successes must lie in 0..{trials}, got {successes}")
+    return level
+
+
 def wilson_interval(successes: int, trials: int, *, level: float = 0.99) -> tuple[float, float]:
     """Wilson score interval for a binomial proportion.
 
@@ -55,9 +64,7 @@ def wilson_interval(successes: int, trials: int, *, level: float = 0.99) -> tupl
     -------
     (lower, upper) : tuple of float
     """
-    level = _check_level(level)
-    if trials <= 0:
-        raise InvalidValueError(f"trials must be positive, got {trials}")
+    level = _check_interval_arguments(successes, trials, level)
     z = float(norm.ppf(0.5 + level / 2.0))
     p = successes / trials
     denom = 1.0 + z * z / trials
@@ -79,9 +86,7 @@ def clopper_pearson_interval(successes: int, trials: int, *, level: float = 0.99
     -------
     (lower, upper) : tuple of float
     """
-    level = _check_level(level)
-    if trials <= 0:
-        raise InvalidValueError(f"trials must be positive, got {trials}")
+    level = _check_interval_arguments(successes, trials, level)
     alpha = 1.0 - level
     k, n = int(successes), int(trials)
     lower = 0.0 if k == 0 else float(beta_distribution.ppf(alpha / 2, k, n - k + 1))
