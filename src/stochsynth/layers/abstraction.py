@@ -62,6 +62,7 @@ from scipy.sparse.csgraph import connected_components
 
 from ..errors import InvalidValueError, MemoryBudgetError, ShapeError, require_finite
 from .grid import Grid, InputGrid
+from .memory import check_memory, estimate_abstraction_bytes
 
 __all__ = [
     "GridAbstraction",
@@ -227,6 +228,14 @@ class GridAbstraction:
     @property
     def n_inputs(self) -> int:
         return self.inputs.n_inputs
+
+    @property
+    def blurred_shape(self) -> tuple:
+        """Shape of one blurred value array (tensor kernel), the grid cells otherwise.
+
+        Used for memory estimates (:mod:`stochsynth.layers.memory`).
+        """
+        return tuple(int(v) for v in getattr(self._impl, "G", self.grid.cells))
 
     @property
     def uses_separable_max(self) -> bool:
@@ -591,14 +600,6 @@ class _TensorKernel:
         u = np.unique(self.inputs.points[:, axis])[None, :]
         return self.snap_axis(axis, self.means.axis_mean(axis, x, u))
 
-    def _blur_matrices(self):
-        """Per axis: the read rows and the banded blur matrix restricted to them (rows, n_i)."""
-        mats = []
-        for i in range(self.grid.dim):
-            rows = self._read_rows(i)
-            mats.append((rows, self._axis_blur_rows(i, rows, 0, self.grid.cells[i])))
-        return mats
-
     def _axis_blur_rows(self, axis: int, rows: np.ndarray, c0: int, c1: int) -> np.ndarray:
         """Blur matrix of axis ``axis`` on the combined ``rows`` and source cells ``c0..c1-1``.
 
@@ -670,8 +671,18 @@ class _TensorKernel:
         """
         Z = self._blur_compact(W)
         out = np.zeros(W.shape[:-1] + self.G)
-        out[(Ellipsis,) + np.ix_(*[rows for rows, _ in self._mats])] = Z
+        out[(Ellipsis,) + self._scatter_index()] = Z
         return out
+
+    def _scatter_index(self) -> tuple:
+        """Index of the read rows in the full blurred array: slices where they are contiguous."""
+        if getattr(self, "_scatter", None) is None:
+            rows = [r for r, _ in self._mats]
+            if all(r.size and r[-1] - r[0] + 1 == r.size for r in rows):
+                self._scatter = tuple(slice(int(r[0]), int(r[-1]) + 1) for r in rows)
+            else:
+                self._scatter = np.ix_(*rows)
+        return self._scatter
 
     def _blur_fft(self, X: np.ndarray, W: np.ndarray) -> np.ndarray:
         d, k = self.grid.dim, self.k
@@ -1149,6 +1160,7 @@ def build_abstraction(
         Naming the offending argument.
     """
     _check_build_arguments(system, grid, inputs, kernel, sublattice, truncation, dynamics, convolution)
+    _check_abstraction_memory(system, grid, inputs, kernel, float(truncation), dynamics)
     cov = np.asarray(system.Bw, dtype=float) @ np.asarray(system.Bw, dtype=float).T
     means = _Means(system, grid, inputs, dynamics)
     h = grid.h
@@ -1178,6 +1190,29 @@ def build_abstraction(
         halfwidth=tuple(int(v) for v in halfwidth),
         _impl=impl,
     )
+
+
+def _check_abstraction_memory(system, grid, inputs, kernel, truncation, dynamics) -> None:
+    """Raise :class:`MemoryBudgetError` before allocating when the kernel would not fit in memory."""
+    N, M, d = grid.n_cells, inputs.n_inputs, grid.dim
+    A, B = np.asarray(system.A), np.asarray(system.B)
+    cov = np.asarray(system.Bw, dtype=float) @ np.asarray(system.Bw, dtype=float).T
+    diagonal = dynamics is None and _is_diagonal(A) and _is_diagonal(B)
+    window, kron = 1, 0
+    if kernel == "exact":
+        if not np.any(cov - np.diag(np.diag(cov))) and _is_diagonal(A):
+            kron = min(sum(M * n * n for n in grid.cells), KRONECKER_CACHE_BUDGET)
+        else:
+            sig = np.sqrt(np.clip(np.diag(cov), 0.0, None))
+            window = int(np.prod([2 * tail_halfwidth(float(sig[i]), float(grid.h[i]), truncation) + 1
+                                  for i in range(d)], dtype=np.int64))
+            if N * M * window > EXACT_SPARSE_BUDGET:
+                window = 1  # the kernel refuses it with its own, more specific AbstractionSizeError
+    estimate = estimate_abstraction_bytes(
+        N, M, d, kernel=kernel, window=window, kronecker_entries=kron,
+        gather_cache=kernel == "tensor" and not diagonal and N * M <= GATHER_CACHE_BUDGET,
+    )
+    check_memory(estimate, what=f"build_abstraction(kernel={kernel!r}) on {N} cells x {M} inputs")
 
 
 def _check_build_arguments(system, grid, inputs, kernel, sublattice, truncation, dynamics, convolution):

@@ -22,6 +22,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from ..errors import InvalidValueError, ShapeError
+from ..layers.memory import check_memory, estimate_synthesis_bytes
 from ..spec.labelling import possible_letters, successor_sets
 from .result import SynthesisResult
 
@@ -67,6 +68,17 @@ def _initial_values(dfa, nr: int, n_cells: int) -> np.ndarray:
     return values
 
 
+def _check_synthesis_memory(abstraction, dfa, nr: int, horizon) -> None:
+    """Stop with :class:`MemoryBudgetError` before allocating when the programme cannot fit."""
+    n_cells, n_states = abstraction.grid.n_cells, len(dfa.states)
+    estimate = estimate_synthesis_bytes(
+        n_cells, abstraction.inputs.n_inputs, nr, n_states, kernel=abstraction.kernel,
+        blurred_shape=getattr(abstraction, "blurred_shape", abstraction.grid.cells), horizon=horizon,
+        n_live=int(_live_states(dfa).size),
+    )
+    check_memory(estimate, what=f"synthesize on {n_cells} cells x {n_states} DFA states x {nr} layer(s)")
+
+
 def worst_case_successor_values(values_j: np.ndarray, succ: np.ndarray, live: np.ndarray) -> np.ndarray:
     """``W_j(xhat+, q)`` for the live states ``q``: the minimum over ``Q+_eps(q, yhat+)``.
 
@@ -80,7 +92,7 @@ def worst_case_successor_values(values_j: np.ndarray, succ: np.ndarray, live: np
     out = np.full((live.size, n_cells), np.inf)
     for a, q in enumerate(live):
         for qn in range(n_states):
-            np.minimum(out[a], np.where(succ[q, :, qn], values_j[qn], np.inf), out=out[a])
+            np.minimum(out[a], values_j[qn], out=out[a], where=succ[q, :, qn])  # no temporary
     out[~np.isfinite(out)] = 0.0
     return out
 
@@ -256,6 +268,7 @@ def synthesize(
         raise InvalidValueError(f"horizon must be a non-negative integer, got {horizon!r}")
     if max_iterations < 1:
         raise InvalidValueError(f"max_iterations must be >= 1, got {max_iterations}")
+    _check_synthesis_memory(abstraction, dfa, nr, horizon)
     n = abstraction.system.n
     D = np.eye(n) if D is None else np.asarray(D, dtype=float)
     if D.shape != (n, n):

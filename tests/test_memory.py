@@ -1,0 +1,128 @@
+"""Memory budget (issue 9): estimates before allocating, clear errors instead of swap death."""
+
+import json
+import os
+import subprocess
+import sys
+import textwrap
+
+import numpy as np
+import pytest
+
+from stochsynth import Box, LinearStochasticSystem, RegionSet
+from stochsynth.errors import MemoryBudgetError
+from stochsynth.layers import Grid, InputGrid, build_abstraction
+from stochsynth.layers import memory
+from stochsynth.layers.memory import (
+    MB,
+    available_memory_bytes,
+    check_memory,
+    estimate_abstraction_bytes,
+    estimate_synthesis_bytes,
+)
+from stochsynth.spec import scltl_to_dfa
+from stochsynth.synthesis import synthesize
+
+
+def _system():
+    return LinearStochasticSystem(0.9 * np.eye(2), 0.5 * np.eye(2), 0.5 * np.eye(2),
+                                  states=Box([-5, -5], [5, 5]), inputs=Box([-1, -1], [1, 1]))
+
+
+def test_available_memory_is_positive_and_below_total():
+    avail = available_memory_bytes()
+    assert avail > 0
+    total = None
+    for line in open("/proc/meminfo"):
+        if line.startswith("MemTotal:"):
+            total = int(line.split()[1]) * 1024
+    assert total is None or avail <= total
+
+
+def test_available_memory_falls_back_to_sysconf(monkeypatch):
+    monkeypatch.setattr(memory, "_meminfo_available", lambda path="/proc/meminfo": None)
+    monkeypatch.setattr(memory, "_cgroup_available", lambda root="/sys/fs/cgroup": None)
+    assert available_memory_bytes() > 0
+
+
+def test_absurd_grid_raises_before_allocating():
+    system = LinearStochasticSystem(0.9 * np.eye(2), 0.5 * np.eye(2), 0.5 * np.eye(2),
+                                    states=Box([-5, -5], [5, 5]), inputs=Box([-1, -1], [1, 1]))
+    grid = Grid(system.states, (10**6, 10**6))  # 1e12 cells: only the axes are stored
+    with pytest.raises(MemoryBudgetError, match=r"needs an estimated [\d,.]+ MB, but only [\d,.]+ MB") as info:
+        build_abstraction(system, grid, InputGrid.from_box(system.inputs, 3))
+    message = str(info.value)
+    assert "build_abstraction" in message and "1000000000000 cells" in message
+    estimate = estimate_abstraction_bytes(grid.n_cells, 9, 2, kernel="tensor")
+    assert f"{estimate / MB:,.1f} MB" in message
+    # the synthesis estimate of the same grid is absurd too
+    syn = estimate_synthesis_bytes(grid.n_cells, 9, 1, 2, kernel="tensor", blurred_shape=(10**6 + 80,) * 2)
+    with pytest.raises(MemoryBudgetError, match="synthesize"):
+        check_memory(syn, what="synthesize on 1e12 cells")
+
+
+def test_check_memory_message_names_both_numbers():
+    with pytest.raises(MemoryBudgetError, match=r"case X needs an estimated 3.0 MB, but only 2.0 MB"):
+        check_memory(3 * MB, what="case X", available=2 * MB)
+    assert check_memory(MB, what="small", available=2 * MB) == 2 * MB
+
+
+def test_synthesize_checks_the_budget_first(monkeypatch):
+    system = _system()
+    regions = RegionSet({"p": {"lower": [3, 3], "upper": [5, 5]}})
+    dfa = scltl_to_dfa("F p", atoms=regions.atoms)
+    ab = build_abstraction(system, Grid(system.states, (20, 20)), InputGrid.from_box(system.inputs, 3))
+    monkeypatch.setattr(memory, "available_memory_bytes", lambda: 1000)
+    with pytest.raises(MemoryBudgetError, match=r"synthesize on 400 cells x 2 DFA states x 1 layer\(s\)"):
+        synthesize(ab, dfa, regions, eps=0.0, delta=0.0, progress=False)
+
+
+def test_estimates_grow_with_the_problem():
+    small = estimate_synthesis_bytes(10**4, 9, 1, 2, kernel="tensor", blurred_shape=(150, 150))
+    big = estimate_synthesis_bytes(10**5, 9, 1, 2, kernel="tensor", blurred_shape=(400, 400))
+    assert 5 * small < big
+    assert estimate_synthesis_bytes(10**4, 9, 2, 2, kernel="tensor", blurred_shape=(150, 150)) > small
+    assert estimate_synthesis_bytes(10**4, 9, 1, 2, kernel="tensor", blurred_shape=(150, 150), horizon=50) > small
+    with pytest.raises(ValueError, match="kernel must be"):
+        estimate_synthesis_bytes(10, 1, 1, 1, kernel="fast", blurred_shape=(4,))
+
+
+_MEASURE = textwrap.dedent("""
+    import json, resource, sys
+    from stochsynth.cli.casefile import load_case
+    from stochsynth.layers import Grid, InputGrid, build_abstraction
+    from stochsynth.layers.memory import estimate_abstraction_bytes, estimate_synthesis_bytes
+    from stochsynth.spec import scltl_to_dfa
+    from stochsynth.synthesis import synthesize
+    from stochsynth.synthesis.value_iteration import _live_states
+
+    def rss():
+        for line in open("/proc/self/status"):
+            if line.startswith("VmRSS:"):
+                return int(line.split()[1]) * 1024
+
+    case = load_case("package_delivery_grid_only")
+    dfa = scltl_to_dfa(case.formula, atoms=case.regions.atoms)
+    grid = Grid(case.grid.region, case.grid.cells)
+    inputs = InputGrid.from_box(case.system.inputs, case.grid.inputs)
+    base = rss()
+    ab = build_abstraction(case.system, grid, inputs)
+    synthesize(ab, dfa, case.regions, eps=0.18, delta=0.0355, max_iterations=4, progress=False)
+    peak = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss * 1024
+    est = estimate_abstraction_bytes(grid.n_cells, inputs.n_inputs, 2, kernel="tensor") + estimate_synthesis_bytes(
+        grid.n_cells, inputs.n_inputs, 1, len(dfa.states), kernel="tensor", blurred_shape=ab.blurred_shape,
+        n_live=len(_live_states(dfa)))
+    print(json.dumps({"base": base, "peak": peak, "estimate": est}))
+""")
+
+
+@pytest.mark.slow
+def test_estimate_is_within_a_factor_3_of_the_measured_peak():
+    """Grid-only case (568 x 563 cells, 14 x 14 inputs), measured in a fresh interpreter."""
+    proc = subprocess.run([sys.executable, "-c", _MEASURE], capture_output=True, text=True, timeout=300,
+                          env={**os.environ, "OPENBLAS_NUM_THREADS": "1"})
+    assert proc.returncode == 0, proc.stderr
+    r = json.loads(proc.stdout.strip().splitlines()[-1])
+    used = r["peak"] - r["base"]  # what the abstraction and the synthesis allocated
+    assert used > 0
+    assert used / 3 <= r["estimate"] <= 3 * used, (r["estimate"] / MB, used / MB)
