@@ -246,6 +246,37 @@ def test_expectation_equals_row_sums(case, kernel, k):
     np.testing.assert_array_equal(ab.max_expectation(Wb), best)
 
 
+@pytest.mark.parametrize("case", sorted(CASES))
+@pytest.mark.parametrize("kernel, k", [("tensor", 1), ("tensor", 2), ("exact", 1)])
+def test_fixed_input_operator_picks_the_policy_column(case, kernel, k):
+    """Policy evaluation's operator: E_{u(c)}[W](c) equals column u(c) of expectation(W)."""
+    A, B, Bw, cells = CASES[case]
+    sys = _system(A, B, Bw)
+    g = Grid(sys.states, cells)
+    U = InputGrid.from_box(sys.inputs, 2)
+    ab = build_abstraction(sys, g, U, kernel=kernel, sublattice=k)
+    rng = np.random.default_rng(5)
+    W = rng.uniform(size=(2, g.n_cells))
+    policy = rng.integers(0, U.n_inputs, size=(2, g.n_cells))
+    op = ab.fixed_input_operator(policy)
+    expected = np.take_along_axis(ab.expectation(W), policy[..., None], axis=-1)[..., 0]
+    np.testing.assert_allclose(op(W), expected, atol=1e-13)
+    prepared = op.prepare(W)  # shared between operators of one abstraction
+    other = ab.fixed_input_operator(policy[::-1])
+    np.testing.assert_allclose(other.finish(prepared), np.take_along_axis(
+        ab.expectation(W), policy[::-1][..., None], axis=-1)[..., 0], atol=1e-13)
+
+
+def test_fixed_input_operator_validates_inputs():
+    sys = _system(np.diag([0.9, 0.8]), 0.5 * np.eye(2), np.diag([0.3, 0.2]))
+    g = Grid(sys.states, (5, 4))
+    ab = build_abstraction(sys, g, InputGrid.from_box(sys.inputs, 2))
+    with pytest.raises(ShapeError, match=r"inputs must be integer indices of shape \(\.\.\., 20\)"):
+        ab.fixed_input_operator(np.zeros(19, dtype=int))
+    with pytest.raises(InvalidValueError, match=r"input indices must lie in 0\.\.3"):
+        ab.fixed_input_operator(np.full(20, 4))
+
+
 def test_tensor_with_dynamics_callable():
     sys = _system(np.eye(2), np.eye(2), np.diag([0.2, 0.3]))
 

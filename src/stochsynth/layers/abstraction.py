@@ -333,13 +333,34 @@ class FixedInputOperator:
         self.inputs = inputs
         impl = abstraction._impl
         self._gather = None
-        if isinstance(impl, _TensorKernel):
+        self._compact = False
+        if isinstance(impl, _TensorKernel) and impl.separable_max and impl.convolution == "separable":
+            self._gather = self._compact_gather_index(impl, inputs)
+            self._compact = True
+        elif isinstance(impl, _TensorKernel):
             idx = np.empty(inputs.shape, dtype=np.int64)
             for u in np.unique(inputs):
                 mask = inputs == u
                 idx[mask] = np.broadcast_to(impl.gather_index(int(u)), inputs.shape)[mask]
             self._gather = idx
         self._used = [int(u) for u in np.unique(inputs)]
+
+    @staticmethod
+    def _compact_gather_index(impl, inputs: np.ndarray) -> np.ndarray:
+        """Flat index into the padded compact blur ``(R_1 + 1, ..., R_d + 1)`` per (cell, input).
+
+        Diagonal A, B and a product input grid: the snapped mean of axis i depends on
+        ``(x_i, u_i)`` only, so the index is ``sum_i g_i[x_i, u_i] * stride_i``.
+        """
+        gathers = impl._compact_gathers()
+        shape = tuple(rows.size + 1 for rows, _ in impl._mats)
+        strides = np.cumprod((1,) + shape[::-1])[::-1][1:]
+        x = np.unravel_index(np.arange(impl.grid.n_cells), impl.grid.cells)
+        u = np.unravel_index(inputs, impl.inputs.counts)
+        flat = np.zeros(inputs.shape, dtype=np.int64)
+        for i in range(impl.grid.dim):
+            flat += gathers[i][x[i], u[i]].astype(np.int64) * int(strides[i])
+        return flat
 
     def __call__(self, W) -> np.ndarray:
         return self.finish(self.prepare(W))
@@ -348,6 +369,8 @@ class FixedInputOperator:
         """The input-independent part of the expectation of ``W`` (the blur for the tensor
         kernel); it can be shared by operators of the same abstraction."""
         W = self.abstraction._check_values(W)
+        if self._compact:
+            return self.abstraction._impl._blur_compact(W, pad=True).reshape(W.shape[:-1] + (-1,))
         if self._gather is not None:
             return self.abstraction._impl.blur(W).reshape(W.shape[:-1] + (-1,))
         return W

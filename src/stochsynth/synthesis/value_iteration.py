@@ -394,6 +394,7 @@ def evaluate_stationary_policy(program, policy_input, policy_layer, values, *, t
     nr = values.shape[0]
     operators = [abstraction.fixed_input_operator(np.asarray(policy_input[i][live], np.int64)) for i in range(nr)]
     layers = [np.asarray(policy_layer[i][live], np.int64) for i in range(nr)]
+    choices = [[(int(j), layers[i] == j) for j in np.unique(layers[i])] for i in range(nr)]
     sweeps = 0
     for sweeps in range(1, max_iterations + 1):
         prepared = [
@@ -402,8 +403,7 @@ def evaluate_stationary_policy(program, policy_input, policy_layer, values, *, t
         ]
         new = np.zeros((nr, live.size, values.shape[2]))
         for i in range(nr):
-            for j in np.unique(layers[i]):
-                chosen = layers[i] == j
+            for j, chosen in choices[i]:
                 np.copyto(new[i], operators[i].finish(prepared[j]) - delta[i, j], where=chosen)
         np.clip(new, 0.0, 1.0, out=new)
         if program.masks is not None:
