@@ -3,7 +3,11 @@ PYTHON ?= $(shell command -v python3.11 2>/dev/null || command -v python3)
 VENV   := .venv
 BIN    := $(VENV)/bin
 
-.PHONY: demo test bench clean
+# One BLAS thread: on 2 cores the default two threads lose heavily as soon as anything else runs,
+# and win nothing on an idle machine (benchmarks/results/benchmarks.md).
+export OPENBLAS_NUM_THREADS ?= 1
+
+.PHONY: demo test bench reproduce clean
 
 $(BIN)/python:
 	$(PYTHON) -m venv $(VENV)
@@ -25,6 +29,9 @@ test: $(VENV)/.installed-test
 
 bench: $(VENV)/.installed
 	$(BIN)/python benchmarks/run.py
+
+reproduce: $(VENV)/.installed
+	$(BIN)/python benchmarks/reproduce.py --out docs/reproduction.md
 
 clean:
 	rm -rf $(VENV) demo-output .pytest_cache .hypothesis

@@ -206,6 +206,10 @@ def render(homog, enl, quick) -> str:
                  "seldom fit (radius 2.68, one letter) inside the gridded box [-9,5]x[-5,3], so with 48 samples "
                  "the waypoint layer may contribute nothing; the count of waypoints with a nonzero bound is "
                  "given below.")
+    lines.append("")
+    lines.append("With the paper's 0.1217 subtracted at every step (eq:Bell-orig) no cell keeps a positive bound "
+                 "for phi_PD, which needs several steps; the paper's Table 1 bounds (0.68 and 0.73) are in line "
+                 "with a per-step delta of the size Lemma A.1 gives here, not with 0.1217.")
     for e in enl:
         if "waypoints" in e:
             lines.append(f"- {e['label']}: {e['waypoints_nonzero']} waypoints with a nonzero bound at q0; graph "
