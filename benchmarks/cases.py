@@ -113,7 +113,7 @@ def heterogeneous(samples: int):
     with _timed(phases, "roadmap"):
         roadmap = build_roadmap(case.system, case.regions, dfa, eps_w=eps_w, K=wp.K, samples=samples,
                                 steps=wp.steps, delta_w=wp.delta, rng=np.random.default_rng(wp.seed),
-                                require_strongly_connected=False)
+                                max_rounds=wp.max_rounds, require_strongly_connected=wp.max_rounds > 1)
     t0 = time.perf_counter()
     result = synthesize_heterogeneous(abstraction, roadmap, dfa, case.regions, eps=case.grid.eps,
                                       delta=delta, operator=wp.operator,

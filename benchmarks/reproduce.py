@@ -119,9 +119,9 @@ def enlarged(name: str, *, delta_override, waypoint_samples=None, quick=False) -
         eps_w = ss.waypoint_precision(case.system, wp.K, wp.delta)
         roadmap = ss.build_roadmap(case.system, case.regions, dfa, eps_w=eps_w, K=wp.K, samples=wp.samples,
                                    steps=wp.steps, delta_w=wp.delta, rng=np.random.default_rng(wp.seed),
-                                   require_strongly_connected=False)
+                                   max_rounds=wp.max_rounds, require_strongly_connected=wp.max_rounds > 1)
         out.update(eps_w=eps_w, waypoints=roadmap.n_waypoints, edges=len(roadmap.edges),
-                   connected=roadmap.strongly_connected)
+                   connected=roadmap.strongly_connected, rounds=roadmap.rounds)
     kw = dict(progress=False, tolerance=case.synthesis.tolerance, max_iterations=case.synthesis.max_iterations)
     if abstraction is not None and roadmap is not None:
         res = ss.synthesize_heterogeneous(abstraction, roadmap, dfa, case.regions, eps=case.grid.eps,
@@ -193,7 +193,7 @@ def render(homog, enl, quick) -> str:
     lines.append("|---|---|---|---|---|---|---|---|---|")
     for e in enl:
         paper = PAPER[e["label_key"]]
-        wp = f"{e['waypoints']} / {e['edges']}" if "waypoints" in e else "n.a."
+        wp = f"{e['waypoints']} / {e['edges']} ({e['rounds']} rounds)" if "waypoints" in e else "n.a."
         eps_w = f"{e['eps_w']:.4f}" if "eps_w" in e else "n.a."
         delta = "n.a." if "delta" not in e else f"{e['delta']:.4f}" + (" (paper's, override)" if e["delta_override"] else " (ours)")
         mn = "none (0 everywhere)" if e["min_nonzero"] is None else f"{e['min_nonzero']:.4g}"
@@ -202,10 +202,11 @@ def render(homog, enl, quick) -> str:
     lines.append("")
     lines.append("The paper's 0.1217 for the 0.18-precision layer is not reproduced by Lemma A.1 (ours: "
                  "0.0355 with the tensor kernel's full-cell deviation, notes section 4), so the grid rows are "
-                 "run twice: with our delta and with the paper's as an override. Uniformly sampled waypoints "
-                 "seldom fit (radius 2.68, one letter) inside the gridded box [-9,5]x[-5,3], so with 48 samples "
-                 "the waypoint layer may contribute nothing; the count of waypoints with a nonzero bound is "
-                 "given below.")
+                 "run twice: with our delta and with the paper's as an override. The roadmap follows Alg. 1: "
+                 "48 (or 180) waypoints per round, resampled until the graph is strongly connected, at most "
+                 "10 rounds (it never is here: the ellipsoids are larger than the regions). Uniformly sampled "
+                 "waypoints seldom fit (radius 2.68, one letter) inside the gridded box [-9,5]x[-5,3], which a "
+                 "switch into the grid needs; the count of waypoints with a nonzero bound is given below.")
     lines.append("")
     lines.append("With the paper's 0.1217 subtracted at every step (eq:Bell-orig) no cell keeps a positive bound "
                  "for phi_PD, which needs several steps; the paper's Table 1 bounds (0.68 and 0.73) are in line "

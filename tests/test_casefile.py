@@ -88,7 +88,7 @@ def test_case_objects_are_immutable():
         ("spec", ["formula", "horizon"]),
         ("grid", ["cells", "inputs", "region", "kernel", "eps", "delta", "deviation",
                   "switching", "surrogate_cells", "sublattice"]),
-        ("waypoints", ["samples", "steps", "delta", "K", "seed", "operator", "eps_w"]),
+        ("waypoints", ["samples", "steps", "delta", "K", "seed", "operator", "eps_w", "max_rounds"]),
         ("synthesis", ["tolerance", "max_iterations", "progress"]),
         ("simulate", ["runs", "horizon", "seed"]),
     ],

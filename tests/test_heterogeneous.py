@@ -140,3 +140,22 @@ def test_heterogeneous_without_useful_waypoints_equals_grid_only(case73):
     grid_only = synthesize(abstraction, dfa, regions, eps=eps, delta=delta, progress=False)
     het = synthesize_heterogeneous(abstraction, far, dfa, regions, eps=eps, delta=delta, progress=False)
     np.testing.assert_allclose(het.grid.values, grid_only.values, atol=1e-9)
+
+
+def test_max_waypoint_value_matches_brute_force():
+    from stochsynth.synthesis.heterogeneous import _max_waypoint_value
+
+    rng = np.random.default_rng(3)
+    n_cells, n_w = 40, 7
+    mask = rng.uniform(size=(n_cells, n_w)) < 0.3
+    cells, wps = np.nonzero(mask)  # sorted by cell, as SwitchSets stores them
+    V = np.round(rng.uniform(size=(2, n_w)), 1)  # rounded: ties happen
+    best, arg = _max_waypoint_value(V, (cells, wps), n_cells)
+    for q in range(2):
+        for c in range(n_cells):
+            allowed = np.flatnonzero(mask[c])
+            if allowed.size == 0:
+                assert best[q, c] == -1.0 and arg[q, c] == -1
+            else:
+                assert best[q, c] == V[q, allowed].max()
+                assert V[q, arg[q, c]] == best[q, c] and mask[c, arg[q, c]]

@@ -105,6 +105,7 @@ _WAYPOINTS = {
     "seed": ("integer", False),
     "operator": ("string", False),
     "eps_w": ("number", False),
+    "max_rounds": ("integer", False),
 }
 _SYNTHESIS = {
     "tolerance": ("number", False),
@@ -210,6 +211,9 @@ class WaypointConfig:
         ``p * V``.
     eps_w : float or None
         Override of the computed waypoint precision.
+    max_rounds : int
+        Bound on the sampling rounds of Alg. 1 (resampling until the graph is strongly
+        connected); 1 keeps the first ``samples`` draws only.
     """
 
     samples: int
@@ -219,6 +223,7 @@ class WaypointConfig:
     seed: int
     operator: str
     eps_w: float | None
+    max_rounds: int = 10
 
 
 @dataclass(frozen=True)
@@ -583,6 +588,7 @@ def _parse_waypoints(
         seed=_positive_int(sec, "seed", where, 0, minimum=0),
         operator=_choice(sec, "operator", where, WAYPOINT_OPERATORS, "subtractive"),
         eps_w=None if eps_w is None else float(eps_w),
+        max_rounds=_positive_int(sec, "max_rounds", where, 10),
     )
 
 

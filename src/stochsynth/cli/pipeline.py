@@ -321,7 +321,8 @@ def stage_waypoints(case: Case, dfa):
     return build_roadmap(
         case.system, case.regions, dfa, eps_w=_waypoint_eps(case), K=wp.K,
         samples=wp.samples, steps=wp.steps, delta_w=wp.delta,
-        rng=np.random.default_rng(wp.seed), require_strongly_connected=False,
+        rng=np.random.default_rng(wp.seed), max_rounds=wp.max_rounds,
+        require_strongly_connected=wp.max_rounds > 1,
     )
 
 

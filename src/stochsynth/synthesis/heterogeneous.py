@@ -94,7 +94,10 @@ class SwitchSets:
     to_grid : ndarray of bool, shape (NR, W)
         Waypoint ``w`` may switch into grid layer ``i`` (condition 2).
     related : tuple of (waypoint, cells) pairs per layer
-        ``A_i(x_w)`` over-approximated, as flat arrays sorted by waypoint.
+        ``A_i(x_w)`` over-approximated, as flat arrays sorted by waypoint, for the waypoints
+        that may switch into layer i (the others never read it).
+
+    The pairs of ``to_waypoint`` are sorted by cell.
     """
 
     to_waypoint: tuple
@@ -113,14 +116,15 @@ class SwitchSets:
         related = [([], []) for _ in eps]
         n_w = max(1, roadmap.n_waypoints)
         step = max(1, chunk_elements // n_w)
+        to_grid = np.array([inside_grid & (half_diag <= e) for e in eps], dtype=bool)
         for start in range(0, grid.n_cells, step):
             cells = np.arange(start, min(grid.n_cells, start + step))
             dist = _dw_distances(roadmap.points, grid.lower + (grid.to_multi(cells) + 0.5) * grid.h, roadmap.Dw)  # (chunk, W)
             for k, e in enumerate(eps):
-                c, w = np.nonzero(dist + e * kappa <= roadmap.eps_w)
+                c, w = np.nonzero(dist + e * kappa <= roadmap.eps_w)  # row-major: sorted by cell
                 to_wp[k][0].append(cells[c])
                 to_wp[k][1].append(w)
-                c, w = np.nonzero(dist <= roadmap.eps_w + e * kappa)
+                c, w = np.nonzero((dist <= roadmap.eps_w + e * kappa) & to_grid[k][None, :])
                 related[k][0].append(w)
                 related[k][1].append(cells[c])
 
@@ -133,26 +137,30 @@ class SwitchSets:
             w, c = _cat(w), _cat(c)
             order = np.argsort(w, kind="stable")
             rel.append((w[order], c[order]))
-        to_grid = np.array([inside_grid & (half_diag <= e) for e in eps], dtype=bool)
         return cls(to_wp, to_grid, tuple(rel))
 
 
 def _max_waypoint_value(Vw_live, pairs, n_cells):
-    """``max_{w in S(c)} Vw[q, w]`` per live q and cell (-1 where no waypoint), with argmax."""
+    """``max_{w in S(c)} Vw[q, w]`` per live q and cell (-1 where no waypoint), with argmax.
+
+    ``pairs = (cells, waypoints)`` sorted by cell (``SwitchSets.to_waypoint``).
+    """
     cells, wps = pairs
     n_live = Vw_live.shape[0]
     best = np.full((n_live, n_cells), -1.0)
     arg = np.full((n_live, n_cells), -1, dtype=np.int64)
     if cells.size == 0:
         return best, arg
+    starts = np.flatnonzero(np.r_[True, cells[1:] != cells[:-1]])
+    counts = np.diff(np.r_[starts, cells.size])
     vals = Vw_live[:, wps]  # (n_live, K)
-    for a in range(n_live):
-        v = vals[a]
-        o = np.lexsort((v, cells))  # within each cell ascending value: the last is the max
-        c_sorted = cells[o]
-        last = np.r_[c_sorted[1:] != c_sorted[:-1], True]
-        best[a, c_sorted[last]] = v[o][last]
-        arg[a, c_sorted[last]] = wps[o][last]
+    group_max = np.maximum.reduceat(vals, starts, axis=1)
+    # First position of the maximum inside each group.
+    k = np.arange(cells.size)
+    hit = vals == np.repeat(group_max, counts, axis=1)
+    first = np.minimum.reduceat(np.where(hit, k, cells.size), starts, axis=1)
+    best[:, cells[starts]] = group_max
+    arg[:, cells[starts]] = wps[first]
     return best, arg
 
 
