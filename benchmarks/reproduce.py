@@ -33,6 +33,8 @@ PAPER = {
     "package_delivery": {"delta": [[0, 0.1586], [0, 0.0160]], "time_s": 50.0, "memory_mb": 340},
     "grid_only": {"delta": 0.1217, "time_s": 14.4, "memory_mb": 2706, "min_nonzero": 0.6846},
     "heterogeneous": {"delta": 0.1217, "eps_w": 2.6825, "time_s": 5.05, "memory_mb": 653, "min_nonzero": 0.7343},
+    "heterogeneous_180": {"delta": 0.1217, "eps_w": 2.6825, "time_s": 9.64, "memory_mb": 653,
+                          "min_nonzero": "not reported"},
     "waypoints_only": {"eps_w": 2.6825, "time_s": 0.3974, "memory_mb": 0.0268},
 }
 
@@ -230,7 +232,7 @@ def main(argv=None) -> int:
         ("DF (waypoints only)", "waypoints_only", "package_delivery_waypoints_only", None, None),
         ("DB+DF, 48 waypoints, our delta", "heterogeneous", "package_delivery_heterogeneous", None, None),
         ("DB+DF, 48 waypoints, paper's delta", "heterogeneous", "package_delivery_heterogeneous", 0.1217, None),
-        ("DB+DF, 180 waypoints, our delta", "heterogeneous", "package_delivery_heterogeneous", None, 180),
+        ("DB+DF, 180 waypoints, our delta", "heterogeneous_180", "package_delivery_heterogeneous", None, 180),
     ]
     enl = []
     for label, key, case_name, override, samples in runs:

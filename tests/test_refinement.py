@@ -228,6 +228,17 @@ def test_package_delivery_after_pick_up():
     assert_losses_rare(out, sim)
 
 
+@pytest.mark.slow
+def test_package_delivery_full_grid_from_the_initial_state():
+    """Sec. 7.2 at the paper's 283 x 283 grid: the bound in q0 is positive; the closed loop
+    from the best start (DFA in q0) satisfies phi_PD at least that often."""
+    out, result, sim, x0 = closed_loop("pd", runs=2000, sim_horizon=1500, cells=283, kernel="tensor")
+    assert result.dfa.initial_index == 0 and out.bound > 0.05
+    assert out.undecided <= 0.005 * out.runs
+    assert_bound_below_interval(out, out.bound)
+    assert_losses_rare(out, sim)
+
+
 def test_nondiagonal_dynamics_correlated_noise():
     T = 12
     system, regions, abstraction, sim, result = pipeline("corr", kernel="tensor", horizon=T)
