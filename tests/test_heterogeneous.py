@@ -159,3 +159,21 @@ def test_max_waypoint_value_matches_brute_force():
             else:
                 assert best[q, c] == V[q, allowed].max()
                 assert V[q, arg[q, c]] == best[q, c] and mask[c, arg[q, c]]
+
+
+def test_alg1_sampled_roadmap_alone_reaches_outside_the_grid(case73):
+    """Issue 6 with sampled waypoints only: 48 initial waypoints, Alg. 1 resampling (10 rounds)."""
+    system, regions, dfa, abstraction, _ = case73
+    roadmap = build_roadmap(system, regions, dfa, eps_w=waypoint_precision(system, K, 1e-4), K=K,
+                            samples=48, steps=3, delta_w=1e-4, rng=np.random.default_rng(0), max_rounds=10)
+    assert roadmap.rounds == 10 and not roadmap.strongly_connected  # as the paper reports for this case
+    delta = quantify(system, abstraction.deviation, 0.18).delta
+    het = synthesize_heterogeneous(abstraction, roadmap, dfa, regions, eps=0.18, delta=delta, progress=False)
+    grid_only = synthesize(abstraction, dfa, regions, eps=0.18, delta=delta, progress=False)
+    assert np.all(het.grid.certified_values >= grid_only.certified_values - 1e-9)
+    outside = ~abstraction.grid.box.contains(roadmap.points)
+    q0 = dfa.initial_index
+    reached = outside & (np.asarray(het.certified_waypoint.values)[q0] > 0)
+    assert reached.any()
+    x = roadmap.points[np.flatnonzero(reached)[0]]
+    assert grid_only.probability(x) == 0.0 and het.probability(x) > 0.0

@@ -153,6 +153,7 @@ def test_partial_value_iteration_mask(line_case):
     np.testing.assert_allclose(part.values[0], full.values[0], atol=1e-12)  # both layers are identical here
 
 
+@pytest.mark.slow
 def test_values_equal_storm_on_the_exported_product(tmp_path):
     """eps = 0, delta = 0: V equals Storm's Pmax=? [F "accept"] on every product state (issue 5)."""
     stormpy = pytest.importorskip("stormpy")
