@@ -15,7 +15,7 @@ the paper's (the 0.18-precision grid layer of sec. 7.3: 0.1217 in the paper, Lem
 from __future__ import annotations
 
 import argparse
-import platform
+import os
 import resource
 import sys
 import time
@@ -149,17 +149,13 @@ def enlarged(name: str, *, delta_override, waypoint_samples=None, quick=False) -
 
 
 def machine() -> str:
-    cpu = "unknown CPU"
-    try:
-        for line in Path("/proc/cpuinfo").read_text().splitlines():
-            if line.startswith("model name"):
-                cpu = line.split(":", 1)[1].strip()
-                break
-    except OSError:
-        pass
-    import os
+    """One line from :func:`benchmarks.run.machine_description` (the same facts as the benchmarks)."""
+    sys.path.insert(0, str(Path(__file__).resolve().parent))
+    from run import machine_description
 
-    return f"{cpu}, {os.cpu_count()} cores, Python {platform.python_version()}, numpy {np.__version__}"
+    m = machine_description(dict(os.environ))
+    return (f"{m['cpu']}, {m['cores']} cores, {m['ram_gb']:.1f} GB RAM, Python {m['python']}, "
+            f"numpy {m['numpy']}, scipy {m['scipy']}, BLAS threads {m['blas_threads']}")
 
 
 def render(homog, enl, quick) -> str:
