@@ -393,3 +393,18 @@ def test_uncached_gather_path_matches_cached(monkeypatch):
     W = np.random.default_rng(5).uniform(size=(2, g.n_cells))
     np.testing.assert_array_equal(uncached.expectation(W), cached.expectation(W))
     np.testing.assert_array_equal(uncached.max_expectation(W), cached.max_expectation(W))
+
+
+@pytest.mark.parametrize("k", [1, 2])
+def test_banded_blur_equals_correlate_reference_on_read_rows(k):
+    """The banded-product blur agrees with a plain ndimage.correlate1d blur where it is read."""
+    sys = _system(np.diag([0.9, 0.8]), 0.5 * np.eye(2), np.diag([0.3, 0.45]))
+    g = Grid(sys.states, (23, 17))
+    ab = build_abstraction(sys, g, InputGrid.from_box(sys.inputs, 3), kernel="tensor", sublattice=k)
+    impl = ab._impl
+    W = np.random.default_rng(0).uniform(size=(2, g.n_cells))
+    fast, reference = impl.blur(W), impl._blur_correlate(W)
+    rows = [r for r, _ in impl._mats]
+    index = (Ellipsis,) + np.ix_(*rows)
+    np.testing.assert_allclose(fast[index], reference[index], atol=1e-14)
+    assert all(r.size < s for r, s in zip(rows, impl.G))  # only part of the padded lattice is read
