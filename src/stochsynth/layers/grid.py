@@ -21,14 +21,9 @@ import numpy as np
 
 from ..errors import InvalidValueError, ShapeError
 from ..model.system import Box, as_matrix
+from ..model.system import readonly_array as _readonly
 
 __all__ = ["Grid", "InputGrid"]
-
-
-def _readonly(a, dtype=float) -> np.ndarray:
-    a = np.array(a, dtype=dtype, copy=True)
-    a.setflags(write=False)
-    return a
 
 
 def _check_counts(name: str, counts, dim: int) -> tuple[int, ...]:

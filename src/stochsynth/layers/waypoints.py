@@ -66,7 +66,8 @@ import numpy as np
 
 from ..errors import InvalidValueError, ShapeError, SolverError, SpecificationError, require_finite
 from ..model.regions import BoxRegion, RegionSet
-from ..model.system import Box, LinearStochasticSystem, as_matrix
+from ..model.system import Box, LinearStochasticSystem, as_matrix, as_positive_definite
+from ..model.system import readonly_array as _readonly
 
 __all__ = [
     "GEOMETRY_TOLERANCE",
@@ -84,25 +85,13 @@ GEOMETRY_TOLERANCE = 1e-9
 ENDPOINT_TOLERANCE = 1e-7
 
 
-def _readonly(a, dtype=float) -> np.ndarray:
-    a = np.array(a, dtype=dtype, copy=True)
-    a.setflags(write=False)
-    return a
-
-
 # ----------------------------------------------------------------------------------------------
 # Geometry of ellipsoids
 # ----------------------------------------------------------------------------------------------
 
 
 def _check_shape_matrix(Dw, n: int) -> np.ndarray:
-    Dw = np.eye(n) if Dw is None else as_matrix("Dw", Dw, (n, n))
-    if not np.allclose(Dw, Dw.T, rtol=1e-10, atol=1e-12):
-        raise InvalidValueError("Dw must be symmetric, got an asymmetric matrix")
-    smallest = float(np.linalg.eigvalsh(Dw).min())
-    if smallest <= 0:
-        raise InvalidValueError(f"Dw must be positive definite, its smallest eigenvalue is {smallest:.3g}")
-    return _readonly(0.5 * (Dw + Dw.T))
+    return _readonly(np.eye(n)) if Dw is None else as_positive_definite("Dw", Dw, n)
 
 
 def _support_radius(directions: np.ndarray, Dw_inv: np.ndarray, eps: float) -> np.ndarray:

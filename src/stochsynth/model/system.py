@@ -12,13 +12,24 @@ import numpy as np
 
 from ..errors import InvalidValueError, ShapeError, require_finite
 
-__all__ = ["Box", "LinearStochasticSystem", "as_matrix", "as_vector"]
+__all__ = [
+    "Box",
+    "LinearStochasticSystem",
+    "as_matrix",
+    "as_positive_definite",
+    "as_vector",
+    "readonly_array",
+]
 
 
-def _readonly(a: np.ndarray) -> np.ndarray:
-    a = np.array(a, dtype=float, copy=True)
+def readonly_array(a, dtype=float) -> np.ndarray:
+    """A read-only copy of ``a`` (the immutable data types store arrays this way)."""
+    a = np.array(a, dtype=dtype, copy=True)
     a.setflags(write=False)
     return a
+
+
+_readonly = readonly_array
 
 
 def as_matrix(name: str, value, shape: tuple[int | None, int | None] | None = None) -> np.ndarray:
@@ -59,6 +70,23 @@ def as_vector(name: str, value, length: int | None = None) -> np.ndarray:
         raise ShapeError(f"{name} must have length {length}, got length {a.shape[0]}")
     require_finite(name, a)
     return _readonly(a)
+
+
+def as_positive_definite(name: str, value, n: int) -> np.ndarray:
+    """A read-only symmetric positive definite ``(n, n)`` matrix (weighting matrices D, Dw).
+
+    Raises :class:`InvalidValueError` naming the matrix when it is asymmetric or not positive
+    definite (with its smallest eigenvalue).
+    """
+    M = as_matrix(name, value, (n, n))
+    scale = max(1.0, float(np.max(np.abs(M))))
+    if not np.allclose(M, M.T, rtol=0, atol=1e-10 * scale):
+        raise InvalidValueError(f"{name} must be symmetric, got an asymmetric matrix")
+    M = 0.5 * (M + M.T)
+    smallest = float(np.linalg.eigvalsh(M)[0])
+    if smallest <= 0:
+        raise InvalidValueError(f"{name} must be positive definite, its smallest eigenvalue is {smallest:.6g}")
+    return _readonly(M)
 
 
 def _dim(d: int | None) -> str:

@@ -80,7 +80,7 @@ import numpy as np
 from scipy.special import erf, erfinv
 
 from ..errors import InfeasiblePrecisionError, InvalidValueError, ShapeError, SolverError
-from ..model.system import Box, LinearStochasticSystem, as_matrix, as_vector
+from ..model.system import Box, LinearStochasticSystem, as_matrix, as_positive_definite, as_vector
 
 __all__ = [
     "SimilarityResult",
@@ -496,16 +496,7 @@ def _check_K(system, K) -> np.ndarray | None:
 
 def _check_D(system, D) -> np.ndarray:
     """Check a given D: shape (n, n), symmetric, positive definite and ``C^T C <= D``."""
-    D = as_matrix("D", D, (system.n, system.n))
-    scale = max(1.0, float(np.max(np.abs(D))))
-    if not np.allclose(D, D.T, rtol=0, atol=1e-10 * scale):
-        raise InvalidValueError("D must be symmetric, got an asymmetric matrix")
-    D = 0.5 * (D + D.T)
-    dmin = float(np.linalg.eigvalsh(D)[0])
-    if dmin <= 0:
-        raise InvalidValueError(
-            f"D must be positive definite, its smallest eigenvalue is {dmin:.6g}"
-        )
+    D = as_positive_definite("D", D, system.n)
     gap = float(np.linalg.eigvalsh(D - system.C.T @ system.C)[0])
     if gap < 0:
         raise InvalidValueError(

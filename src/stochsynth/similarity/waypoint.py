@@ -32,7 +32,7 @@ import numpy as np
 from scipy.stats import chi2
 
 from ..errors import InvalidValueError
-from ..model.system import LinearStochasticSystem, as_matrix
+from ..model.system import LinearStochasticSystem, as_matrix, as_positive_definite
 
 __all__ = ["WaypointPrecision", "waypoint_bound", "waypoint_precision", "weighted_norm"]
 
@@ -69,17 +69,7 @@ def _noise_gain(Bw: np.ndarray, Dw: np.ndarray | None) -> float:
 def _check_Dw(n: int, Dw) -> np.ndarray | None:
     if Dw is None:
         return None
-    Dw = as_matrix("Dw", Dw, (n, n))
-    scale = max(1.0, float(np.max(np.abs(Dw))))
-    if not np.allclose(Dw, Dw.T, rtol=0, atol=1e-10 * scale):
-        raise InvalidValueError("Dw must be symmetric, got an asymmetric matrix")
-    Dw = 0.5 * (Dw + Dw.T)
-    low = float(np.linalg.eigvalsh(Dw)[0])
-    if low <= 0:
-        raise InvalidValueError(
-            f"Dw must be positive definite, its smallest eigenvalue is {low:.6g}"
-        )
-    return Dw
+    return as_positive_definite("Dw", Dw, n)
 
 
 @dataclass(frozen=True)

@@ -40,6 +40,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from ..errors import InvalidValueError, ShapeError, SpecificationError
+from ..model.system import readonly_array as _readonly
 
 __all__ = [
     "WaypointValues",
@@ -50,12 +51,6 @@ __all__ = [
 ]
 
 _OPERATORS = ("multiplicative", "subtractive")
-
-
-def _readonly(a, dtype=float) -> np.ndarray:
-    a = np.array(a, dtype=dtype, copy=True)
-    a.setflags(write=False)
-    return a
 
 
 @dataclass(frozen=True, eq=False)
