@@ -37,7 +37,7 @@ from .errors import (
 )
 from .layers import Grid, GridAbstraction, InputGrid, WaypointRoadmap, build_abstraction, build_roadmap, export_prism
 from .model import Box, BoxRegion, LinearStochasticSystem, PolytopeRegion, RegionSet
-from .similarity import SimilarityResult, precision_for_delta, quantify, waypoint_precision
+from .similarity import ReachRelation, SimilarityResult, precision_for_delta, quantify, reach_relation, waypoint_precision
 from .simulation import SimulationResult, simulate
 from .spec import DFA, parse_scltl, scltl_to_dfa
 from .synthesis import (
@@ -68,6 +68,7 @@ __all__ = [
     "MemoryBudgetError",
     "NotCoSafeError",
     "PolytopeRegion",
+    "ReachRelation",
     "RefinedController",
     "RegionSet",
     "RunReport",
@@ -88,6 +89,7 @@ __all__ = [
     "parse_scltl",
     "precision_for_delta",
     "quantify",
+    "reach_relation",
     "run_case",
     "scltl_to_dfa",
     "simulate",

@@ -6,11 +6,14 @@ from typing import Literal, get_args
 
 __all__ = [
     "DEFAULT_KERNEL",
+    "DEFAULT_RELATION",
     "DEFAULT_SWITCHING",
     "DEFAULT_WAYPOINT_OPERATOR",
     "DEFAULT_TUBE",
     "KERNELS",
     "Kernel",
+    "RELATIONS",
+    "Relation",
     "SAMPLERS",
     "SWITCHINGS",
     "Switching",
@@ -22,18 +25,21 @@ __all__ = [
 ]
 
 Kernel = Literal["tensor", "exact"]
+Relation = Literal["lmi", "reach"]
 Sampler = Literal["uniform", "goal"]
 Tube = Literal["appendix_b", "covariance"]
 Switching = Literal["optimal", "surrogate"]
 WaypointOperator = Literal["multiplicative", "subtractive"]
 
 KERNELS: tuple[str, ...] = get_args(Kernel)
+RELATIONS: tuple[str, ...] = get_args(Relation)
 SWITCHINGS: tuple[str, ...] = get_args(Switching)
 WAYPOINT_OPERATORS: tuple[str, ...] = get_args(WaypointOperator)
 SAMPLERS: tuple[str, ...] = get_args(Sampler)
 TUBES: tuple[str, ...] = get_args(Tube)
 
 DEFAULT_KERNEL: Kernel = "tensor"
+DEFAULT_RELATION: Relation = "lmi"
 DEFAULT_SWITCHING: Switching = "optimal"
 DEFAULT_WAYPOINT_OPERATOR: WaypointOperator = "multiplicative"
 DEFAULT_TUBE: Tube = "appendix_b"

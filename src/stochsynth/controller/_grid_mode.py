@@ -75,6 +75,7 @@ class GridMode:
         self.snap = _snap_function(abstraction)
         self.eps = np.asarray(layers.eps, dtype=float)
         self.D = np.asarray(layers.D, dtype=float)
+        self.reach = layers.reach
         self.tol = float(relation_tolerance)
 
     @staticmethod
@@ -93,8 +94,11 @@ class GridMode:
     def _d_norm_sq(self, diff: np.ndarray) -> np.ndarray:
         return weighted_norm_sq(diff, self.D)
 
-    def in_relation(self, diff: np.ndarray, layer: np.ndarray) -> np.ndarray:
+    def in_relation(self, diff: np.ndarray, layer: np.ndarray, t: int | None = None) -> np.ndarray:
         """``||diff||_D <= eps_layer`` per run (with the reporting slack).
+
+        With a reach relation: ``|diff|`` within the per-axis bounds of its error set at step
+        ``t`` (a necessary condition of ``diff in E_t``; the last step's past its horizon).
 
         Parameters
         ----------
@@ -102,11 +106,16 @@ class GridMode:
             ``x - xhat`` per run.
         layer : ndarray of int, shape (k,)
             Grid layer per run.
+        t : int, optional
+            Step (used by a reach relation only; default 0).
         """
+        if self.reach is not None:
+            bounds = self.reach.state_bounds[min(0 if t is None else int(t), self.reach.steps)]
+            return np.all(np.abs(diff) <= bounds * (1.0 + self.tol), axis=-1)
         eps = self.eps[layer]
         return self._d_norm_sq(diff) <= eps * eps * (1.0 + self.tol)
 
-    def anchor(self, state: LoopState, idx: np.ndarray, x: np.ndarray, q: np.ndarray) -> None:
+    def anchor(self, state: LoopState, idx: np.ndarray, x: np.ndarray, q: np.ndarray, t: int | None = None) -> None:
         """Re-anchor runs ``idx``: ``xhat = Pi(x)`` and the best layer whose relation holds.
 
         The cell is the nearest one for states outside the grid; without a layer whose relation
@@ -121,10 +130,15 @@ class GridMode:
             Their states.
         q : ndarray of int, shape (k,)
             Their DFA states (the layer is chosen by the value at ``q``).
+        t : int, optional
+            Step (a reach relation's bounds depend on it).
         """
         cells = self.grid.nearest_cell(x)
-        dist_sq = self._d_norm_sq(x - self.centres[cells])
-        holds = dist_sq[:, None] <= self.eps[None, :] ** 2 * (1.0 + self.tol)
+        if self.reach is not None:
+            holds = self.in_relation(x - self.centres[cells], np.zeros(cells.shape, dtype=np.int64), t)[:, None]
+        else:
+            dist_sq = self._d_norm_sq(x - self.centres[cells])
+            holds = dist_sq[:, None] <= self.eps[None, :] ** 2 * (1.0 + self.tol)
         score = np.where(holds, self.values[:, q, cells].T, -np.inf)
         layer = np.where(holds.any(axis=1), np.argmax(score, axis=1), int(np.argmax(self.eps)))
         mem, _ = self.memory(state)
@@ -209,7 +223,7 @@ class GridMode:
             mem.layer[idx] = start.layer
             state.related[idx] = True
         else:
-            self.anchor(state, idx, x, state.q[idx])
+            self.anchor(state, idx, x, state.q[idx], t)
 
     def control(self, state: LoopState, idx: np.ndarray, t: int, x: np.ndarray) -> np.ndarray:
         """``u = uhat`` or ``u = uhat + K (x - xhat)`` of the policy at time ``t``; records the switch.
@@ -283,7 +297,7 @@ class GridMode:
         cell_next = self.abstract_successor(cell, mem.u_index[idx], what)
         in_grid = cell_next < self.grid.n_cells
         safe_cell = np.where(in_grid, cell_next, 0)
-        holds = in_grid & self.in_relation(x_next - self.centres[safe_cell], j)
+        holds = in_grid & self.in_relation(x_next - self.centres[safe_cell], j, t + 1)
 
         counted = state.related[idx]
         self._count(stats, i[counted], j[counted], coupled[counted], holds[counted], in_grid[counted])
@@ -300,7 +314,7 @@ class GridMode:
         lost = ~holds
         if lost.any():
             state.record_loss(idx[lost], t)
-            self.anchor(state, idx[lost], x_next[lost], q_next[lost])
+            self.anchor(state, idx[lost], x_next[lost], q_next[lost], t + 1)
 
     def _count(self, stats: GridStats, i, j, coupled, holds, in_grid) -> None:
         nr = self.nr

@@ -4,7 +4,8 @@ A region is a closed set in the output space ``y = C x``; the atomic proposition
 name is true at ``y`` iff ``y`` lies in the region.  A *letter* is the set of true propositions,
 in vectorised code an integer bit mask over ``RegionSet.atoms`` (bit ``i`` set iff ``atoms[i]``
 is true).  The ball tests round towards more possible letters (``ball_meets`` over-, and
-``ball_inside`` under-approximated), which is conservative for the robust synthesis.
+``ball_inside`` under-approximated), which is conservative for the robust synthesis; the
+box tests (:class:`BoxMargin`, per-axis half-widths) do the same for an axis-aligned error box.
 """
 
 from __future__ import annotations
@@ -19,7 +20,7 @@ from .._validation import as_matrix, as_vector
 from ..errors import InvalidValueError, ShapeError
 from ._system import Box
 
-__all__ = ["BoxRegion", "PolytopeRegion", "RegionSet", "Region"]
+__all__ = ["BoxMargin", "BoxRegion", "PolytopeRegion", "RegionSet", "Region"]
 
 #: Relative rounding slack of the polytope tests, always on the conservative side.
 _SLACK = 1e-12
@@ -52,6 +53,46 @@ def _eps(eps) -> np.ndarray:
     if np.any(e < 0) or not np.all(np.isfinite(e)):
         raise InvalidValueError(f"eps must be finite and >= 0, got {eps!r}")
     return e
+
+
+@dataclass(frozen=True, eq=False)
+class BoxMargin:
+    """The error box ``{e : |e_k| <= half_widths_k}`` around each output point.
+
+    Passed instead of a ball radius to :meth:`RegionSet.possibly_true` / ``possibly_false``
+    (the label margins of the reach relation).
+
+    Parameters
+    ----------
+    half_widths : array_like, shape (p,)
+        Finite and ``>= 0``.
+    """
+
+    half_widths: np.ndarray
+
+    def __post_init__(self):
+        r = as_vector("half_widths", self.half_widths)
+        if not np.all(np.isfinite(r)) or np.any(r < 0):
+            raise InvalidValueError(f"half_widths must be finite and >= 0, got {r.tolist()}")
+        object.__setattr__(self, "half_widths", r)
+
+    def check(self, dim: int) -> np.ndarray:
+        """The half-widths, checked against the output dimension ``dim``.
+
+        Parameters
+        ----------
+        dim : int
+            Output dimension of the regions.
+        """
+        if self.half_widths.shape != (dim,):
+            raise ShapeError(f"the error box has {self.half_widths.shape[0]} half-widths, "
+                             f"but the regions have output dimension {dim}")
+        return self.half_widths
+
+
+def _margin(p: np.ndarray, r: np.ndarray) -> np.ndarray:
+    """Half-widths rounded up, plus the coordinate-relative rounding slack."""
+    return r * (1.0 + _SLACK) + _SLACK * (1.0 + np.abs(p))
 
 
 @dataclass(frozen=True, eq=False)
@@ -139,6 +180,32 @@ class BoxRegion:
         e0 = _eps(eps)
         e = e0[..., None] * (1.0 + _SLACK) + _SLACK * (1.0 + np.abs(p))
         return np.where(e0 == 0, self.contains(p), np.all((p - e >= self.lower) & (p + e <= self.upper), axis=-1))
+
+    def box_meets(self, y, margin: BoxMargin) -> np.ndarray:
+        """Whether the error box around each point meets the box (exact, rounded outwards).
+
+        Parameters
+        ----------
+        y : array_like, shape (..., p)
+            Output points.
+        margin : BoxMargin
+        """
+        p = _points(self.name, y, self.dim)
+        e = _margin(p, margin.check(self.dim))
+        return np.all((p + e >= self.lower) & (p - e <= self.upper), axis=-1)
+
+    def box_inside(self, y, margin: BoxMargin) -> np.ndarray:
+        """Whether the error box around each point lies inside the box (exact, rounded inwards).
+
+        Parameters
+        ----------
+        y : array_like, shape (..., p)
+            Output points.
+        margin : BoxMargin
+        """
+        p = _points(self.name, y, self.dim)
+        e = _margin(p, margin.check(self.dim))
+        return np.all((p - e >= self.lower) & (p + e <= self.upper), axis=-1)
 
     def as_polytope(self) -> PolytopeRegion:
         """The same set as a :class:`PolytopeRegion` ``{y : H y <= h}``."""
@@ -237,6 +304,30 @@ class PolytopeRegion:
         e = e0[..., None]
         inside = np.all(self._slack(y) + e * self._row_norms <= -_SLACK * self._scale, axis=-1)
         return np.where(e0 == 0, self.contains(y), inside)  # eps = 0: the exact label
+
+    def box_meets(self, y, margin: BoxMargin) -> np.ndarray:
+        """Whether the error box may meet the polytope (every half-space met: over-approximated).
+
+        Parameters
+        ----------
+        y : array_like, shape (..., p)
+            Output points.
+        margin : BoxMargin
+        """
+        reach = np.abs(self.H) @ margin.check(self.dim)  # support of the box along each normal
+        return np.all(self._slack(y) <= reach * (1.0 + _SLACK) + _SLACK * self._scale, axis=-1)
+
+    def box_inside(self, y, margin: BoxMargin) -> np.ndarray:
+        """Whether the error box lies inside the polytope (exact, rounded inwards).
+
+        Parameters
+        ----------
+        y : array_like, shape (..., p)
+            Output points.
+        margin : BoxMargin
+        """
+        reach = np.abs(self.H) @ margin.check(self.dim)
+        return np.all(self._slack(y) + reach * (1.0 + _SLACK) <= -_SLACK * self._scale, axis=-1)
 
     @property
     def _scale(self) -> np.ndarray:
@@ -411,11 +502,13 @@ class RegionSet:
         ----------
         y : array_like, shape (..., p)
             Output points.
-        eps : float or array_like, shape (...)
-            Ball radius (Euclidean, ``>= 0``), broadcast against the points.
+        eps : float or array_like, shape (...), or BoxMargin
+            Ball radius (Euclidean, ``>= 0``), broadcast against the points, or an error box.
         """
         if not self.regions:
             return _no_atoms(y, eps)
+        if isinstance(eps, BoxMargin):
+            return np.stack([r.box_meets(y, eps) for r in self.regions], axis=-1)
         return np.stack([r.ball_meets(y, eps) for r in self.regions], axis=-1)
 
     def possibly_false(self, y, eps) -> np.ndarray:
@@ -425,17 +518,20 @@ class RegionSet:
         ----------
         y : array_like, shape (..., p)
             Output points.
-        eps : float or array_like, shape (...)
-            Ball radius (Euclidean, ``>= 0``), broadcast against the points.
+        eps : float or array_like, shape (...), or BoxMargin
+            Ball radius (Euclidean, ``>= 0``), broadcast against the points, or an error box.
         """
         if not self.regions:
             return _no_atoms(y, eps)
+        if isinstance(eps, BoxMargin):
+            return np.stack([~r.box_inside(y, eps) for r in self.regions], axis=-1)
         return np.stack([~r.ball_inside(y, eps) for r in self.regions], axis=-1)
 
 
 def _no_atoms(y, eps) -> np.ndarray:
     """The (..., 0) bool array of a RegionSet without regions (eps is still checked)."""
-    _eps(eps)
+    if not isinstance(eps, BoxMargin):
+        _eps(eps)
     p = np.asarray(y, dtype=float)
     if p.ndim == 0:
         raise ShapeError(f"points must have a last axis of coordinates, got shape {p.shape}")

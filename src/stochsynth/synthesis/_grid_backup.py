@@ -64,8 +64,11 @@ class GridBackup:
         self.masks = layers.masks
         self.fixed_layer = fixed_layer
         grid = self.abstraction.grid
-        y = grid.centers() @ np.asarray(self.abstraction.system.C, dtype=float).T
-        self.succ = tuple(successor_sets(dfa, possible_letters(regions, y, float(e))) for e in layers.label_eps)
+        self.regions = regions
+        self.outputs = grid.centers() @ np.asarray(self.abstraction.system.C, dtype=float).T
+        self.time_varying = layers.reach is not None
+        self._succ_step: int | None = None
+        self.succ = None if self.time_varying else self._successors(None)
         self.n_layers = layers.n_layers
         self.n_cells = grid.n_cells
         self.input_dtype = _input_dtype(self.abstraction.inputs.n_inputs)
@@ -77,14 +80,35 @@ class GridBackup:
         values[:, np.asarray(self.dfa.accepting_mask), :] = 1.0
         return values
 
-    def _worst(self, values: np.ndarray, j: int) -> np.ndarray:
-        return worst_case_successor_values(values[j], self.succ[j], self.live)
+    def _successors(self, t: int | None) -> tuple[np.ndarray, ...]:
+        return tuple(successor_sets(self.dfa, possible_letters(self.regions, self.outputs, self.layers.label_margin(j, t)))
+                     for j in range(self.layers.n_layers))
 
-    def sweep(self, values: np.ndarray, *, record: bool) -> tuple[np.ndarray, np.ndarray | None, np.ndarray | None]:
-        """New values of the live states ``(NR, n_live, N)`` [and inputs, layers chosen]."""
+    def successors_at(self, t: int | None) -> tuple[np.ndarray, ...]:
+        """``Q+(q, yhat+)`` per layer for successors at step ``t`` (the same for every ``t`` unless
+        the layers carry a reach relation, whose labels change with ``t``; kept for the last ``t``)."""
+        if not self.time_varying:
+            assert self.succ is not None  # computed once at construction
+            return self.succ
+        if t is None:  # decisions past the horizon (no guarantee): the relation's last step
+            t = self.layers.reach.steps
+        if self._succ_step != t:
+            self.succ, self._succ_step = self._successors(t), t
+        assert self.succ is not None
+        return self.succ
+
+    def _worst(self, values: np.ndarray, j: int, t: int | None = None) -> np.ndarray:
+        return worst_case_successor_values(values[j], self.successors_at(t)[j], self.live)
+
+    def sweep(self, values: np.ndarray, *, record: bool,
+              t: int | None = None) -> tuple[np.ndarray, np.ndarray | None, np.ndarray | None]:
+        """New values of the live states ``(NR, n_live, N)`` [and inputs, layers chosen].
+
+        ``t`` is the step of the successors (needed by the labels of a reach relation).
+        """
         best, arg = [], []
         for j in range(self.n_layers):
-            w = self._worst(values, j)
+            w = self._worst(values, j, t)
             if record:
                 m, a = self.abstraction.max_expectation(w, return_argmax=True)
                 arg.append(a)

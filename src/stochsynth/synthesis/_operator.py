@@ -96,7 +96,9 @@ class ProductOperator:
         g_new = u = layer = None
         if self.grid is not None:
             assert latest.grid is not None  # the values have a grid part when the problem has grid layers
-            g_new, u, layer = self.grid.sweep(latest.grid, record=record)
+            horizon = self.problem.horizon
+            t_next = None if steps_to_go is None or horizon is None else horizon - steps_to_go + 1
+            g_new, u, layer = self.grid.sweep(latest.grid, record=record, t=t_next)
         w_new = edge = None
         if self.waypoint is not None:
             w_new, edge = self.waypoint.sweep(waypoint_lag, steps_to_go, record=record)

@@ -26,6 +26,7 @@ if TYPE_CHECKING:
     from ..layers._grid import Grid
     from ..layers._roadmap import WaypointRoadmap
     from ..model._regions import RegionSet
+    from ..similarity._reach import ReachRelation
     from ..similarity._result import SimilarityResult
     from ..spec._dfa import DFA
 
@@ -106,12 +107,16 @@ class GridLayers:
     Give the similarity quantification whole (``GridLayers(abstraction, similarity)``): eps,
     delta, D and K are taken from it, so none can be forgotten.  Without it, ``eps``, ``delta``
     and ``D`` are required and the bound is reported as not certified (nothing verified delta).
+    A :class:`~stochsynth.similarity.ReachRelation` instead gives one layer with delta = 0 whose
+    labels at step ``t`` use the error box of that step (finite horizons only); its ``eps`` is
+    the largest label margin (reported only) and ``D`` the identity (unused).
 
     Parameters
     ----------
     abstraction : GridAbstraction
-    similarity : SimilarityResult, optional
-        From :func:`stochsynth.quantify` on ``abstraction.deviation`` (or a larger one).
+    similarity : SimilarityResult or ReachRelation, optional
+        From :func:`stochsynth.quantify` on ``abstraction.deviation`` (or a larger one), or from
+        :func:`stochsynth.reach_relation` on the same deviation and the grid's half cell.
     eps : float or array_like, shape (NR,), optional
         Precisions of the layers (default: the similarity's; must equal them when both given).
     delta : float or array_like, shape (NR, NR), optional
@@ -133,6 +138,7 @@ class GridLayers:
 
     abstraction: GridAbstraction
     similarity: SimilarityResult | None
+    reach: ReachRelation | None
     eps: np.ndarray
     delta: np.ndarray
     D: np.ndarray
@@ -141,12 +147,20 @@ class GridLayers:
     label_eps: np.ndarray
     certification: Certification
 
-    def __init__(self, abstraction: GridAbstraction, similarity: SimilarityResult | None = None, *, eps=None,
-                 delta=None, D=None, K=None, masks=None):
+    def __init__(self, abstraction: GridAbstraction, similarity: SimilarityResult | ReachRelation | None = None, *,
+                 eps=None, delta=None, D=None, K=None, masks=None):
+        from ..similarity._reach import ReachRelation
+
         system = abstraction.system
         n = system.n
         reasons: list[str] = []
-        if similarity is not None:
+        reach = similarity if isinstance(similarity, ReachRelation) else None
+        if reach is not None:
+            similarity = None
+            if eps is not None or delta is not None or D is not None or K is not None:
+                raise InvalidValueError("with a ReachRelation give no eps, delta, D or K: they are the relation's")
+            eps, delta, D, K = self._from_reach(abstraction, reach, reasons)
+        elif similarity is not None:
             eps, delta, D, K = self._from_similarity(abstraction, similarity, eps, delta, D, K, reasons)
         else:
             if eps is None or delta is None:
@@ -166,7 +180,7 @@ class GridLayers:
             reasons.append("delta was given without a similarity quantification (not verified by Lemma A.1)")
         D = as_positive_definite("D", D, n)
         # eq:LMI_D matters only for layers with a relation (eps > 0): labels of eps = 0 are exact
-        gain = output_gain(np.asarray(system.C, float), D) if np.any(eps > 0) else 0.0
+        gain = output_gain(np.asarray(system.C, float), D) if np.any(eps > 0) and reach is None else 0.0
         if gain > 1.0 + LMI_D_TOLERANCE:
             raise InvalidValueError(
                 f"D violates C^T C <= D (eq:LMI_D): lambda_max(C D^-1 C^T) = {gain:.6g} > 1; "
@@ -184,6 +198,7 @@ class GridLayers:
         label_eps = eps * np.sqrt(max(gain, 1.0)) * (1.0 + RADIUS_SLACK)
         object.__setattr__(self, "abstraction", abstraction)
         object.__setattr__(self, "similarity", similarity)
+        object.__setattr__(self, "reach", reach)
         object.__setattr__(self, "eps", readonly_array(eps))
         object.__setattr__(self, "delta", readonly_array(delta))
         object.__setattr__(self, "D", D)
@@ -238,6 +253,53 @@ class GridLayers:
         return sim_eps, delta, similarity.D, sim_K
 
     @staticmethod
+    def _from_reach(abstraction, reach, reasons):
+        if not reach.system.same_model(abstraction.system):
+            raise InvalidValueError("the reach relation was computed for a different system than the abstraction's")
+        dev_needed = np.asarray(abstraction.deviation, dtype=float)
+        if np.any(reach.deviation < dev_needed):
+            reasons.append(
+                f"the reach relation was computed for the deviation {reach.deviation.tolist()}, below "
+                f"the kernel's own {dev_needed.tolist()}"
+            )
+        half_cell = 0.5 * np.asarray(abstraction.grid.h, dtype=float)
+        if np.any(reach.initial < half_cell):
+            reasons.append(
+                f"the reach relation starts from the error box {reach.initial.tolist()}, smaller than "
+                f"the grid's half cell {half_cell.tolist()} (a start in a cell may lie outside it)"
+            )
+        if reach.K is not None:
+            pts = np.asarray(abstraction.inputs.points, dtype=float)
+            if not np.all(reach.abstract_inputs.contains(pts)):
+                reasons.append(
+                    "the abstraction's input points leave the box the reach relation keeps for uhat "
+                    f"({reach.abstract_inputs!r}): u = uhat + K (x - xhat) may leave U; build the "
+                    "inputs on relation.abstract_inputs"
+                )
+        eps = np.array([float(np.max(reach.output_bounds, initial=0.0))])
+        return eps, np.zeros((1, 1)), np.eye(abstraction.system.n), reach.K
+
+    def label_margin(self, layer: int, t: int | None = None):
+        """What the labels of ``layer`` at step ``t`` allow around ``C xhat``.
+
+        A Euclidean radius (eq:LMI_D, constant in time), or with a reach relation the
+        :class:`~stochsynth.model.BoxMargin` of step ``t``.
+
+        Parameters
+        ----------
+        layer : int
+        t : int, optional
+            Step of the successor (required with a reach relation).
+        """
+        if self.reach is None:
+            return float(self.label_eps[layer])
+        from ..model._regions import BoxMargin
+
+        if t is None:
+            raise InvalidValueError("the labels of a reach relation depend on the step: give t")
+        return BoxMargin(self.reach.label_margin(t))
+
+    @staticmethod
     def _check_masks(masks, nr: int, n_cells: int):
         if masks is None:
             return None
@@ -265,6 +327,25 @@ def _check_horizon(horizon) -> int | None:
     if isinstance(horizon, bool) or not isinstance(horizon, (int, np.integer)) or horizon < 0:
         raise InvalidValueError(f"horizon must be a number of steps (an integer >= 0), got {horizon!r}")
     return int(horizon)
+
+
+def _check_reach_problem(reach, roadmap, horizon: int | None) -> None:
+    """A reach relation bounds the error for its steps only, and only on the grid."""
+    if horizon is None:
+        raise InvalidValueError(
+            "grid layers with a reach relation need a horizon (horizon=...; [spec] horizon): its "
+            "error bounds grow with the step"
+        )
+    if horizon > reach.steps:
+        raise InvalidValueError(
+            f"the reach relation covers {reach.steps} steps, fewer than the horizon {horizon}; "
+            f"compute it with steps={horizon}"
+        )
+    if roadmap is not None:
+        raise InvalidValueError(
+            "a reach relation cannot be combined with waypoints yet: the switches assume "
+            "ellipsoidal relations ||x - xhat||_D <= eps"
+        )
 
 
 def _roadmap_certification(system, roadmap) -> tuple[str, ...]:
@@ -372,6 +453,8 @@ class SynthesisProblem:
             if not system.same_model(grid.abstraction.system):
                 raise InvalidValueError("the grid abstraction was built for a different system")
             reasons += grid.certification.reasons
+            if grid.reach is not None:
+                _check_reach_problem(grid.reach, roadmap, _check_horizon(horizon))
         if roadmap is not None:
             built_for = getattr(roadmap, "system", None)
             if built_for is not None and not system.same_model(built_for):

@@ -194,6 +194,8 @@ class SynthesisResult:
     def related_cells(self, x0, layer: int) -> np.ndarray:
         """Flat indices of the cells ``xhat`` with ``||x0 - xhat||_D <= eps_layer`` (sound: strict side).
 
+        With a reach relation: the cell that contains ``x0`` (its error box starts at the half cell).
+
         Parameters
         ----------
         x0 : array_like, shape (n,)
@@ -210,6 +212,9 @@ class SynthesisResult:
         if layers is None:
             raise InvalidValueError("related_cells needs grid layers; this problem has none")
         grid = layers.grid
+        if layers.reach is not None:  # the error box of step 0 holds the half cell around x0's own cell
+            cell = np.asarray(grid.project(x0[None, :]), dtype=np.int64)
+            return cell[cell < grid.n_cells]
         eps = float(layers.eps[layer])
         reach = axis_reach(eps, layers.D)
         lo = np.maximum(np.floor((x0 - reach - grid.lower) / grid.h - 0.5).astype(int), 0)

@@ -19,15 +19,18 @@ import numpy as np
 
 from .._options import (
     DEFAULT_KERNEL,
+    DEFAULT_RELATION,
     DEFAULT_SWITCHING,
     DEFAULT_TUBE,
     DEFAULT_WAYPOINT_OPERATOR,
     KERNELS,
+    RELATIONS,
     SAMPLERS,
     SWITCHINGS,
     TUBES,
     WAYPOINT_OPERATORS,
     Kernel,
+    Relation,
     Sampler,
     Switching,
     Tube,
@@ -89,7 +92,8 @@ _GRID = {
     "inputs": ("int_vector", True),
     "region": ("box", False),
     "kernel": ("string", False),
-    "eps": ("vector", True),
+    "eps": ("vector", True),  # not with relation = "reach" (_parse_grid)
+    "relation": ("string", False),
     "delta": ("matrix", False),
     "deviation": ("vector", False),
     "K": ("matrix_or_auto", False),
@@ -167,8 +171,11 @@ class GridConfig:
     region : Box
         The gridded box (the whole state space unless ``[grid] region`` is given).
     kernel : {"tensor", "exact"}
+    relation : {"lmi", "reach"}
+        ``"lmi"``: (eps, delta) relations of Lemma A.1 (the paper); ``"reach"``: delta = 0 and
+        per-step error bounds (:func:`stochsynth.reach_relation`; finite horizons only).
     eps : ndarray, shape (NR,)
-        One output precision per homogeneous layer.
+        One output precision per homogeneous layer (``[0.0]``, unused, with ``"reach"``).
     delta : ndarray, shape (NR, NR) or None
         Override of the computed probability deviations; ``None``: compute them.
     deviation : ndarray, shape (n,) or None
@@ -189,6 +196,7 @@ class GridConfig:
     inputs: tuple[int, ...]
     region: Box
     kernel: Kernel
+    relation: Relation
     eps: np.ndarray
     delta: np.ndarray | None
     deviation: np.ndarray | None
@@ -595,16 +603,25 @@ def _parse_spec(table: Mapping, where: _Where) -> tuple[str, int | None]:
 
 
 def _parse_grid(table: Mapping, where: _Where, system: LinearStochasticSystem) -> GridConfig:
-    sec = _read_section(table, _GRID, where)
+    keys = _GRID if table.get("relation") != "reach" else {**_GRID, "eps": ("vector", False)}
+    sec = _read_section(table, keys, where)
     n, m = system.n, system.m
     cells = _int_vector(sec, "cells", where, length=n, what="state axis")
     inputs = _int_vector(sec, "inputs", where, length=m, what="input axis")
     region = _grid_region(sec, where, system)
-    eps = _frozen_array(sec["eps"])
+    relation = cast(Relation, _choice(sec, "relation", where, RELATIONS, DEFAULT_RELATION))
+    if relation == "reach":
+        for key in ("eps", "delta", "deviation", "optimize_D", "switching", "surrogate_cells"):
+            if key in sec:
+                raise where.error(key, "not used with relation = 'reach' (delta = 0; its label margins are "
+                                       "computed step by step from the kernel's deviation)")
+        if sec.get("K") == "auto":
+            raise where.error("K", "'auto' is not available with relation = 'reach'; give a matrix or leave K out")
+    eps = _frozen_array(sec.get("eps", [0.0]))
     if eps.size == 0 or np.any(eps < 0):
         raise where.error("eps", f"expected one precision >= 0 per layer, got {sec['eps']}")
     delta = _grid_delta(sec, where, n_layers=eps.size)
-    if delta is None and np.any(eps == 0):
+    if delta is None and np.any(eps == 0) and relation != "reach":
         raise where.error(
             "eps", "a precision of 0 needs an explicit [grid] delta (no guarantee is computed)"
         )
@@ -627,6 +644,7 @@ def _parse_grid(table: Mapping, where: _Where, system: LinearStochasticSystem) -
         inputs=inputs,
         region=region,
         kernel=cast(Kernel, _choice(sec, "kernel", where, KERNELS, DEFAULT_KERNEL)),
+        relation=relation,
         eps=eps,
         delta=delta,
         deviation=deviation,

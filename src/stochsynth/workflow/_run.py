@@ -27,6 +27,7 @@ if TYPE_CHECKING:
     from ..layers._abstraction import GridAbstraction
     from ..layers._roadmap import WaypointRoadmap
     from ..model._system import Box
+    from ..similarity._reach import ReachRelation
     from ..similarity._result import SimilarityResult
     from ..simulation._montecarlo import SimulationResult
     from ..spec._dfa import DFA
@@ -44,6 +45,7 @@ class _State:
     abstraction: GridAbstraction | None = None
     similarity: SimilarityResult | None = None
     similarity_used: SimilarityResult | None = None
+    reach: ReachRelation | None = None
     roadmap: WaypointRoadmap | None = None
     eps_w_computed: float | None = None
     result: SynthesisResult | None = None
@@ -98,8 +100,31 @@ def _quantify(case: Case, grid: GridConfig, deviation, K) -> SimilarityResult:
         raise
 
 
+def _stage_reach(case: Case, g: GridConfig, state: _State) -> None:
+    """The reach relation on the kernel's deviation and the grid's half cell (delta = 0)."""
+    from ..similarity import reach_relation
+
+    if case.horizon is None:
+        raise CaseFileError(f"{case.path or case.name}: [grid] relation = 'reach' needs [spec] horizon "
+                            "(its error bounds grow with the step)")
+    ab = state.built_abstraction()
+    K = None if g.K is None or not np.any(np.asarray(g.K)) else g.K
+    try:
+        state.reach = reach_relation(case.system, ab.deviation, 0.5 * np.asarray(ab.grid.h, float),
+                                     steps=case.horizon, K=K)
+    except InvalidValueError as exc:
+        if K is not None and "input margin" in str(exc):
+            raise CaseFileError(f"{case.path or case.name}: [grid] K: {exc}") from exc
+        raise
+    if K is not None and state.reach.abstract_inputs != case.system.inputs:
+        state.abstraction = _build_abstraction(case, state.reach.abstract_inputs)
+
+
 def _stage_quantification(case: Case, g: GridConfig, state: _State) -> None:
     """The similarity, computed even with overrides (to verify them)."""
+    if g.relation == "reach":
+        _stage_reach(case, g, state)
+        return
     if np.any(g.eps == 0):
         return
     K = g.K
@@ -124,6 +149,8 @@ def _stage_quantification(case: Case, g: GridConfig, state: _State) -> None:
 def _grid_layers(case: Case, g: GridConfig, state: _State) -> GridLayers:
     from ..synthesis import GridLayers
 
+    if state.reach is not None:
+        return GridLayers(state.built_abstraction(), state.reach)
     if state.similarity_used is None:
         if g.delta is None:  # eps = 0 without delta is refused by the case-file reader
             raise CaseFileError(f"{case.path or case.name}: [grid] delta is required with eps = 0")
@@ -199,6 +226,11 @@ def _layer_descriptions(case: Case, state: _State) -> tuple:
     layers = []
     if case.grid is not None:
         cells = "x".join(str(c) for c in case.grid.cells)
+        if state.reach is not None:
+            last = ", ".join(f"{v:.4g}" for v in state.reach.output_bounds[-1])
+            layers.append(f"grid {cells} ({case.grid.kernel}), reach relation (delta = 0, label margins "
+                          f"up to ({last}) at step {state.reach.steps})")
+            return tuple(layers)
         for eps in case.grid.eps:
             layers.append(f"grid {cells} ({case.grid.kernel}), eps={float(eps):g}")
     if state.roadmap is not None:
