@@ -78,36 +78,30 @@ PUBLISHED = {
 #: Trade-off rows: (group, label, case, overrides).  Overrides are ``{section: {key: value or
 #: None}}``; ``None`` deletes the key.  ``"__identity_output__"`` replaces the output map of an
 #: integrator chain by ``C = I`` with the plain boxes (the same event; the default weighting D = I).
-_C2 = "C = [[2,1],[0,1]]"
-_NO_RELATION = {"__identity_output__": True, "grid": {"eps": [0.0], "delta": [[0.0]], "K": None}}
+_LMI = {"relation": None}  # back to Lemma A.1's (eps, delta) relation (the paper's)
+_NO_RELATION = {"__identity_output__": True, "grid": {"relation": None, "eps": [0.0], "delta": [[0.0]], "K": None}}
 TRADEOFF = (
-    ("chain", "C = I (D = I), 1000^2, tensor, K auto, eps 0.2", "integrator_chain_2",
-     {"__identity_output__": True, "grid": {"cells": [1000, 1000], "sublattice": 1}}),
-    ("chain", "C = I (D = I), 1200^2, sub-lattice 2, K auto, eps 0.2", "integrator_chain_2",
-     {"__identity_output__": True}),
-    ("chain", f"{_C2}, 1200^2, sub-lattice 2, K = 0, eps 0.2", "integrator_chain_2", {"grid": {"K": None}}),
-    ("chain", f"{_C2}, 1000^2, tensor, K auto, eps 0.3", "integrator_chain_2",
-     {"grid": {"cells": [1000, 1000], "sublattice": 1, "eps": [0.3]}}),
-    ("chain", f"{_C2}, 1000^2, tensor, K auto, eps 0.5", "integrator_chain_2",
-     {"grid": {"cells": [1000, 1000], "sublattice": 1, "eps": [0.5]}}),
-    ("chain", f"{_C2}, 1000^2, sub-lattice 4, K auto, eps 0.2", "integrator_chain_2",
-     {"grid": {"cells": [1000, 1000], "sublattice": 4}}),
-    ("chain", f"{_C2}, 1200^2, sub-lattice 2, K auto, eps 0.2 (shipped)", "integrator_chain_2", {}),
-    ("chain", f"{_C2}, 1600^2, sub-lattice 2, K auto, eps 0.15", "integrator_chain_2",
-     {"grid": {"cells": [1600, 1600], "eps": [0.15]}}),
-    ("chain", "no relation (eps = 0, delta = 0: NOT a bound), C = I, 1200^2, sub-lattice 2, 5 inputs on U",
+    ("chain", "reach, 1200^2, sub-lattice 2 (shipped)", "integrator_chain_2", {}),
+    ("chain", "reach, 1000^2, tensor", "integrator_chain_2", {"grid": {"cells": [1000, 1000], "sublattice": 1}}),
+    ("chain", "reach, 1600^2, sub-lattice 2", "integrator_chain_2", {"grid": {"cells": [1600, 1600]}}),
+    ("chain", "LMI, 1200^2, sub-lattice 2, K auto, eps 0.2", "integrator_chain_2",
+     {"grid": {**_LMI, "eps": [0.2], "K": "auto"}}),
+    ("chain", "LMI, 1200^2, sub-lattice 2, K auto, eps 0.2, optimize_D", "integrator_chain_2",
+     {"grid": {**_LMI, "eps": [0.2], "K": "auto", "optimize_D": True}}),
+    ("chain", "no relation (eps = 0, delta = 0: NOT a bound), 1200^2, sub-lattice 2, 5 inputs on U",
      "integrator_chain_2", _NO_RELATION),
-    ("chain", "n = 3: 100^3, sub-lattice 2, K auto, eps 0.5 (shipped)", "integrator_chain_3", {}),
-    ("chain", "n = 3: 160^3, tensor, K auto, eps 0.5", "integrator_chain_3",
-     {"grid": {"cells": [160, 160, 160], "sublattice": 1}}),
+    ("chain", "n = 3: reach, 100^3, sub-lattice 2 (shipped)", "integrator_chain_3", {}),
+    ("chain", "n = 3: reach, 128^3, sub-lattice 2", "integrator_chain_3", {"grid": {"cells": [128, 128, 128]}}),
+    ("chain", "n = 3: LMI, 100^3, sub-lattice 2, K auto, eps 0.5", "integrator_chain_3",
+     {"grid": {**_LMI, "eps": [0.5], "K": "auto"}}),
     ("chain", "n = 3, no relation (eps = 0, delta = 0: NOT a bound), 100^3, sub-lattice 2, 5 inputs on U",
      "integrator_chain_3", _NO_RELATION),
-    ("bas", "50x50x32x32, 9 inputs, eps 0.168 (shipped)", "bas4d", {}),
-    ("bas", "46x46x32x32, 9 inputs, eps 0.176", "bas4d", {"grid": {"cells": [46, 46, 32, 32], "eps": [0.176]}}),
-    ("bas", "50x50x32x32, 9 inputs, eps 0.15", "bas4d", {"grid": {"eps": [0.15]}}),
-    ("bas", "40x40x32x32, 9 inputs, eps 0.2", "bas4d", {"grid": {"cells": [40, 40, 32, 32], "eps": [0.2]}}),
+    ("bas", "50x50x32x32, 9 inputs, reach (shipped)", "bas4d", {}),
+    ("bas", "40x40x32x32, 9 inputs, reach", "bas4d", {"grid": {"cells": [40, 40, 32, 32]}}),
+    ("bas", "50x50x32x32, 9 inputs, LMI eps 0.168 (delta = 0)", "bas4d", {"grid": {**_LMI, "eps": [0.168]}}),
+    ("bas", "50x50x32x32, 9 inputs, LMI eps 0.15", "bas4d", {"grid": {**_LMI, "eps": [0.15]}}),
     ("bas", "no relation (eps = 0, delta = 0: NOT a bound), 50x50x32x32, 9 inputs", "bas4d",
-     {"grid": {"eps": [0.0], "delta": [[0.0]]}}),
+     {"grid": {**_LMI, "eps": [0.0], "delta": [[0.0]]}}),
 )
 
 

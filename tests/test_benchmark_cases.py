@@ -32,12 +32,12 @@ SREACH_SHARE_N2 = 0.629
 
 #: Reduced versions: (overrides per section, bound at x0 known to be > 0 for this grid).
 REDUCED = {
-    "bas4d": ({"grid": {"cells": [20, 20, 24, 24], "eps": [0.35], "inputs": [5]},
+    "bas4d": ({"grid": {"cells": [20, 20, 24, 24], "inputs": [5]},
                "system": {"states": {"lower": [19.5, 19.5, 19.625, 19.625], "upper": [20.5, 20.5, 37.625, 37.625]}}},
               True),
     "bas4d_variance": ({"grid": {"cells": [20, 20, 24, 24], "inputs": [5]}}, False),
-    "integrator_chain_2": ({"grid": {"cells": [600, 600], "eps": [0.3]}}, True),
-    "integrator_chain_3": ({"grid": {"cells": [50, 50, 50], "eps": [1.0]}}, False),
+    "integrator_chain_2": ({"grid": {"cells": [600, 600]}}, True),
+    "integrator_chain_3": ({"grid": {"cells": [50, 50, 50]}}, True),
     "package_delivery_syscore": ({"grid": {"cells": [200, 200], "eps": [0.15]}}, True),
 }
 
@@ -214,7 +214,7 @@ def test_full_case_bound_within_closed_loop(name):
     assert run["certified"], run["reasons"]
     assert run["probability_x0"] <= run["sim"]["ci_high"]
     if name == "bas4d":
-        assert run["probability_x0"] >= 0.8  # 0.825 when tuned (docs/field_benchmarks.md)
+        assert run["probability_x0"] >= 0.9  # issue target; 0.940 with the reach relation (docs/field_benchmarks.md)
     if name == "integrator_chain_2":
         assert run["share"] <= OPTIMAL_SHARE_N2  # soundness: above the true optimum is impossible
         assert run["share"] >= 0.9 * SREACH_SHARE_N2  # the target: within 10% of SReachTools' 0.629
