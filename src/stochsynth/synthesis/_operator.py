@@ -17,6 +17,7 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
+from .._validation import readonly_array
 from ._grid_backup import GridBackup
 from ._policy import Decisions
 from ._switch_sets import SwitchSets
@@ -45,13 +46,8 @@ class Values:
 
     def frozen(self) -> Values:
         """A copy whose arrays are read-only."""
-        def ro(a):
-            if a is None:
-                return None
-            a = np.array(a, copy=True)
-            a.setflags(write=False)
-            return a
-        return Values(ro(self.grid), ro(self.waypoint))
+        return Values(None if self.grid is None else readonly_array(self.grid),
+                      None if self.waypoint is None else readonly_array(self.waypoint))
 
 
 class ProductOperator:
