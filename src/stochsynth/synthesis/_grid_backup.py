@@ -9,7 +9,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from ..spec import possible_letters, successor_sets
+from ..spec import successor_sets_at
 
 __all__ = ["GridBackup", "FixedGridStep"]
 
@@ -65,7 +65,7 @@ class GridBackup:
         self.fixed_layer = fixed_layer
         grid = self.abstraction.grid
         y = grid.centers() @ np.asarray(self.abstraction.system.C, dtype=float).T
-        self.succ = tuple(successor_sets(dfa, possible_letters(regions, y, float(e))) for e in layers.label_eps)
+        self.succ = tuple(successor_sets_at(dfa, regions, y, e) for e in layers.label_eps)
         self.n_layers = layers.n_layers
         self.n_cells = grid.n_cells
         self.input_dtype = _input_dtype(self.abstraction.inputs.n_inputs)
