@@ -8,7 +8,7 @@ from stochsynth import Box, BoxRegion, InvalidValueError, LinearStochasticSystem
 from stochsynth.errors import SpecificationError
 from stochsynth.layers import Grid, InputGrid, build_abstraction
 from stochsynth.spec import scltl_to_dfa
-from stochsynth.synthesis import synthesize
+from stochsynth.synthesis import GridLayers, synthesize
 from support import solve_grid
 
 
@@ -144,6 +144,17 @@ def test_validation_errors(line_case):
         solve_grid(abstraction, dfa, regions, eps=0.1, delta=0.1, horizon=2.5)
     with pytest.raises(InvalidValueError, match="needs a SynthesisProblem"):
         synthesize(abstraction)
+
+
+def test_grid_layers_check_the_interface_gain(line_case):
+    system, regions, grid, inputs = line_case
+    abstraction = build_abstraction(system, grid, inputs, kernel="tensor")
+    with pytest.raises(ShapeError, match=r"K must have shape \(1, 1\), got shape \(1, 2\)"):
+        GridLayers(abstraction, eps=0.1, delta=0.1, D=np.eye(1), K=np.zeros((1, 2)))
+    with pytest.raises(InvalidValueError, match="K must be finite"):
+        GridLayers(abstraction, eps=0.1, delta=0.1, D=np.eye(1), K=[[np.nan]])
+    layers = GridLayers(abstraction, eps=0.1, delta=0.1, D=np.eye(1), K=[[0.5]])
+    assert layers.K is not None and layers.K.shape == (1, 1) and not layers.K.flags.writeable
 
 
 def test_partial_value_iteration_mask(line_case):

@@ -15,7 +15,7 @@ from typing import TYPE_CHECKING
 import numpy as np
 
 from .._options import DEFAULT_WAYPOINT_OPERATOR, WAYPOINT_OPERATORS, WaypointOperator
-from .._validation import as_positive_definite, readonly_array
+from .._validation import as_matrix, as_positive_definite, readonly_array
 from ..errors import InvalidValueError, ShapeError
 from ..model._geometry import RADIUS_SLACK
 from ..model._system import LinearStochasticSystem
@@ -176,10 +176,7 @@ class GridLayers:
             zero = [int(i) for i in np.flatnonzero(eps == 0)]
             reasons.append(f"layer(s) {zero} have eps = 0: no simulation relation, no guarantee")
         if K is not None:
-            K = np.asarray(K, dtype=float)
-            if K.shape != (system.m, n):
-                raise ShapeError(f"K must have shape ({system.m}, {n}), got shape {K.shape}")
-            K = readonly_array(K)
+            K = as_matrix("K", K, (system.m, n))
         nr = eps.size
         label_eps = eps * np.sqrt(max(gain, 1.0)) * (1.0 + RADIUS_SLACK)
         object.__setattr__(self, "abstraction", abstraction)
