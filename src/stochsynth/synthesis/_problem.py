@@ -396,21 +396,6 @@ class SynthesisProblem:
             return "heterogeneous"
         return "grid" if self.grid is not None else "waypoints"
 
-    def with_grid(self, grid: GridLayers) -> SynthesisProblem:
-        """The same problem on other grid layers (e.g. a surrogate abstraction, Alg. 2).
-
-        Parameters
-        ----------
-        grid : GridLayers
-        """
-        return SynthesisProblem(self.system, self.dfa, self.regions, grid=grid, roadmap=self.roadmap,
-                                horizon=self.horizon, waypoint_operator=self.waypoint_operator)
-
-    def without_horizon(self) -> SynthesisProblem:
-        """The same problem, unbounded."""
-        return SynthesisProblem(self.system, self.dfa, self.regions, grid=self.grid, roadmap=self.roadmap,
-                                horizon=None, waypoint_operator=self.waypoint_operator)
-
     def __repr__(self) -> str:
         parts = [self.kind]
         if self.grid is not None:
