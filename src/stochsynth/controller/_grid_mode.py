@@ -30,7 +30,7 @@ RELATION_TOLERANCE = 1e-9
 def _snap_function(abstraction):
     """The abstraction's own treatment of the mean ``A xhat + B uhat + c`` before the noise
     (identity for ``exact``, the lattice snap for ``tensor``), so the two cannot drift apart."""
-    if getattr(abstraction, "dynamics", None) is not None:
+    if abstraction.dynamics is not None:
         raise InvalidValueError(
             "the abstraction was built with custom dynamics f(x, u); the refined controller "
             "implements the linear model A x + B u + c only"

@@ -51,7 +51,7 @@ class WaypointMode:
         self.K = np.asarray(roadmap.K, dtype=float)
         self.Dw = np.asarray(roadmap.Dw, dtype=float)
         self.eps_w = float(roadmap.eps_w)
-        self.radii = np.asarray(getattr(roadmap, "tube_radii", np.full(self.steps + 1, self.eps_w)), dtype=float)
+        self.radii = np.asarray(roadmap.tube_radii, dtype=float)
         self.points = np.asarray(roadmap.points, dtype=float)
         self.tol = float(relation_tolerance)
         first = np.full(self.points.shape[0], -1, np.int64)

@@ -202,7 +202,7 @@ class GridLayers:
         sim_K = None if similarity.K is None else np.asarray(similarity.K, float)
         if K is not None and (sim_K is None or not np.allclose(np.asarray(K, float), sim_K)):
             raise InvalidValueError("K differs from the similarity result's interface gain; leave K out to use it")
-        sim_system = getattr(similarity, "system", None)
+        sim_system = similarity.system
         if sim_system is None:
             reasons.append("the similarity result does not record the system it was quantified for")
         elif not sim_system.same_model(abstraction.system):
