@@ -42,12 +42,12 @@ class FixedPointRun:
     final_change: float
 
 
-def _progress_bar(total: int, enabled: bool, desc: str):
+def _progress_bar(total: int, enabled: bool):
     if not enabled:
         return None
     from tqdm import tqdm
 
-    return tqdm(total=total, desc=desc, file=sys.stderr, leave=False, unit="sweep")
+    return tqdm(total=total, desc="value iteration", file=sys.stderr, leave=False, unit="sweep")
 
 
 def _change(old: Values, g_new, w_new, live: np.ndarray) -> float:
@@ -77,8 +77,7 @@ def _stack(steps: list[Decisions]) -> Decisions:
     return Decisions(**fields)
 
 
-def iterate(operator, termination: Termination, *, record: bool, progress: bool = False,
-            desc: str = "value iteration") -> FixedPointRun:
+def iterate(operator, termination: Termination, *, record: bool, progress: bool = False) -> FixedPointRun:
     """Iterate ``operator`` from ``V_0`` until ``termination`` says stop.
 
     Parameters
@@ -89,8 +88,6 @@ def iterate(operator, termination: Termination, *, record: bool, progress: bool 
         Record decisions: every sweep for a fixed horizon, the final greedy ones otherwise.
     progress : bool
         A progress bar on stderr.
-    desc : str
-        Label of the progress bar.
 
     Returns
     -------
@@ -100,7 +97,7 @@ def iterate(operator, termination: Termination, *, record: bool, progress: bool 
     values = operator.initial()
     horizon = isinstance(termination, FixedHorizon)
     lagged = deque([None if values.waypoint is None else values.waypoint.copy()], maxlen=operator.lag)
-    bar = _progress_bar(termination.max_sweeps, progress, desc)
+    bar = _progress_bar(termination.max_sweeps, progress)
     sweeps, change, converged = 0, 0.0 if live.size == 0 else np.inf, live.size == 0
     by_step: list = [None] * (termination.steps if horizon else 0)
     decisions = None

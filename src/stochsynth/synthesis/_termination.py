@@ -30,18 +30,6 @@ class FixedHorizon:
         """Sweeps the loop may do."""
         return self.steps
 
-    def reached(self, change: float, sweeps: int) -> bool:
-        """Whether the criterion is met after ``sweeps`` sweeps (every step computed).
-
-        Parameters
-        ----------
-        change : float
-            Sup-norm change of the last sweep (not used by a fixed horizon).
-        sweeps : int
-            Sweeps done.
-        """
-        return sweeps >= self.steps
-
 
 @dataclass(frozen=True)
 class Tolerance:
