@@ -134,7 +134,6 @@ def iterate(operator, termination: Termination, *, record: bool, progress: bool 
             by_step = [operator.default_decisions()] * termination.steps
     elif record and decisions is None:
         # Out of sweeps: the greedy decisions of the last values, which are kept unchanged.
-        decisions = (operator.sweep(values, values.waypoint, None, record=True)[2] if live.size
-                     else operator.default_decisions())
+        decisions = operator.greedy(values)
     stacked = _stack(by_step) if horizon and record and by_step else None
     return FixedPointRun(values, decisions, stacked, sweeps, bool(converged), float(change) if np.isfinite(change) else 0.0)

@@ -130,6 +130,19 @@ class ProductOperator:
             layer = np.where(better, i, layer)
         return best, layer
 
+    def greedy(self, values: Values) -> Decisions:
+        """The greedy decisions of ``values`` (one recording sweep; the defaults when nothing is live).
+
+        Parameters
+        ----------
+        values : Values
+        """
+        if not self.live.size:
+            return self.default_decisions()
+        decisions = self.sweep(values, values.waypoint, None, record=True)[2]
+        assert decisions is not None  # a recording sweep returns its decisions
+        return decisions
+
     def default_decisions(self) -> Decisions:
         """Decisions where nothing is live: input 0, stay in the layer, no switch, no edge."""
         n_live, dfa = self.live.size, self.problem.dfa

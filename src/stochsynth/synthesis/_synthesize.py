@@ -147,10 +147,7 @@ def _solve(problem: SynthesisProblem, switching: str, surrogate: GridAbstraction
     policy: StationaryPolicy | TimeVaryingPolicy
     if problem.horizon is not None:
         if problem.horizon == 0:
-            initial = operator.initial()
-            after = (operator.sweep(initial, initial.waypoint, None, record=True)[2] if operator.live.size
-                     else operator.default_decisions())
-            assert after is not None  # a recording sweep returns its decisions
+            after = operator.greedy(operator.initial())
         else:
             assert run.by_step is not None  # iterate(record=True) stacks the decisions of every step
             after = run.by_step._map(lambda a: a[-1])
