@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import sys
 from collections import deque
-from dataclasses import dataclass
+from dataclasses import dataclass, fields
 
 import numpy as np
 
@@ -70,11 +70,8 @@ def _apply(values: Values, g_new, w_new, live: np.ndarray) -> Values:
 
 def _stack(steps: list[Decisions]) -> Decisions:
     first = steps[0]
-    fields = {}
-    for name in ("grid_input", "grid_layer", "grid_to_waypoint", "waypoint_edge", "waypoint_to_grid"):
-        if getattr(first, name) is not None:
-            fields[name] = np.stack([getattr(d, name) for d in steps])
-    return Decisions(**fields)
+    return Decisions(**{f.name: np.stack([getattr(d, f.name) for d in steps])
+                        for f in fields(Decisions) if getattr(first, f.name) is not None})
 
 
 def iterate(operator, termination: Termination, *, record: bool, progress: bool = False) -> FixedPointRun:
