@@ -157,7 +157,7 @@ class WaypointBackup:
         ``V_lag`` holds the waypoint values with ``steps_to_go - n_s`` steps to go (the latest
         values when unbounded).
         """
-        continued = V_lag[self.final_state, self.target[None, :]] if self.source.size else np.zeros(self.running.shape)
+        continued = V_lag[self.final_state, self.target[None, :]]
         if self.operator == "multiplicative":
             continued = self.p_edge[None, :] * continued
         else:
