@@ -254,7 +254,10 @@ class SimulationResult:
         steps : int
             Number of time steps.
         """
-        return float(np.count_nonzero((self.accept_step >= 0) & (self.accept_step <= steps))) / self.runs
+        return self._successes_within(steps) / self.runs
+
+    def _successes_within(self, steps: int) -> int:
+        return int(np.count_nonzero((self.accept_step >= 0) & (self.accept_step <= steps)))
 
     def interval(self, *, level: float = 0.99, method: str = "clopper-pearson", steps: int | None = None):
         """Two-sided confidence interval of the satisfaction probability.
@@ -277,7 +280,7 @@ class SimulationResult:
             raise InvalidValueError(
                 f"method must be one of {sorted(_INTERVALS)}, got {method!r}"
             ) from None
-        k = self.successes if steps is None else int(round(self.rate_within(steps) * self.runs))
+        k = self.successes if steps is None else self._successes_within(steps)
         return fn(k, self.runs, level=level)
 
     def summary(self, *, level: float = 0.99) -> str:
