@@ -55,8 +55,9 @@ class HeterogeneousSwitching:
             Their states.
         """
         decisions = self.policy.at(t)
-        self._waypoint_to_grid(state, idx, t, x, np.asarray(decisions.waypoint_to_grid, dtype=np.int64))
-        self._grid_to_waypoint(state, idx, t, x, np.asarray(decisions.grid_to_waypoint, dtype=np.int64))
+        assert decisions.waypoint_to_grid is not None and decisions.grid_to_waypoint is not None  # heterogeneous
+        self._waypoint_to_grid(state, idx, t, x, decisions.waypoint_to_grid)
+        self._grid_to_waypoint(state, idx, t, x, decisions.grid_to_waypoint)
 
     def after_step(self, state: LoopState, idx: np.ndarray) -> None:
         """Allow the runs ``idx`` to switch again (a real step was made).
@@ -77,7 +78,7 @@ class HeterogeneousSwitching:
     def _waypoint_to_grid(self, state, idx, t, x, table) -> None:
         mem, _ = self.waypoint_mode.memory(state)
         ready = (state.mode[idx] == WAYPOINT_MODE) & ~state.switched[idx] & (mem.step[idx] == 0)
-        layer = np.where(ready, table[state.q[idx], mem.node[idx]], -1)
+        layer = np.where(ready, np.asarray(table[state.q[idx], mem.node[idx]], dtype=np.int64), -1)
         go = layer >= 0
         if not go.any():
             return
@@ -91,7 +92,7 @@ class HeterogeneousSwitching:
     def _grid_to_waypoint(self, state, idx, t, x, table) -> None:
         mem, _ = self.grid_mode.memory(state)
         ready = (state.mode[idx] == GRID_MODE) & ~state.switched[idx]
-        w = np.where(ready, table[mem.layer[idx], state.q[idx], mem.cell[idx]], -1)
+        w = np.where(ready, np.asarray(table[mem.layer[idx], state.q[idx], mem.cell[idx]], dtype=np.int64), -1)
         go = w >= 0
         if not go.any():
             return

@@ -103,7 +103,7 @@ class WaypointMode:
         """
         table = self.policy.at(t).waypoint_edge
         assert table is not None  # the policy of a roadmap decides its edges
-        edge = np.asarray(table, dtype=np.int64)[q, node]
+        edge = np.asarray(table[q, node], dtype=np.int64)
         return np.where(edge >= 0, edge, self.first_edge[node])
 
     def enter(self, state: LoopState, idx: np.ndarray, x: np.ndarray, node: np.ndarray, t: int) -> np.ndarray:
