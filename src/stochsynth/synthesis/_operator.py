@@ -100,20 +100,21 @@ class ProductOperator:
         if self.switches is not None:
             assert g_new is not None and w_new is not None  # switches exist with grid layers and waypoints only
             w_next = w_new
+            w_live = w_next[live]
             w_new = w_next.copy()
             from_grid, via_layer = self._waypoint_to_grid(self.switches, g_new)
-            w_new[live] = np.maximum(w_next[live], from_grid)
-            w_to_g = np.where(from_grid > w_next[live], via_layer, -1)
-            g_next = g_new
-            g_new = g_next.copy()
-            g_to_w = np.full(g_next.shape, -1, dtype=np.int64)
-            for i in range(g_next.shape[0]):
-                if record:
-                    via, arg = self.switches.best_waypoint(w_next[live], i)
-                    better = via > g_next[i]
-                    g_to_w[i] = np.where(better, arg, -1)
+            w_new[live] = np.maximum(w_live, from_grid)
+            if record:
+                w_to_g = np.where(from_grid > w_live, via_layer, -1)
+                g_to_w = np.full(g_new.shape, -1, dtype=np.int64)
+            # g_new is the grid sweep's own array: each layer's row is raised in place, after its
+            # switches were read off the values before the switch
+            for i in range(g_new.shape[0]):
+                if g_to_w is not None:
+                    via, arg = self.switches.best_waypoint(w_live, i)
+                    g_to_w[i] = np.where(via > g_new[i], arg, -1)
                 else:
-                    via = self.switches.best_waypoint(w_next[live], i, return_arg=False)
+                    via = self.switches.best_waypoint(w_live, i, return_arg=False)
                 np.maximum(g_new[i], via, out=g_new[i])
         decisions = self._decisions(u, layer, g_to_w, edge, w_to_g) if record else None
         return g_new, w_new, decisions
