@@ -8,7 +8,7 @@ from stochsynth import Box, BoxRegion, InvalidValueError, LinearStochasticSystem
 from stochsynth.errors import SpecificationError
 from stochsynth.layers import Grid, InputGrid, build_abstraction
 from stochsynth.spec import scltl_to_dfa
-from stochsynth.synthesis import GridLayers, synthesize
+from stochsynth.synthesis import Decisions, GridLayers, synthesize
 from support import solve_grid
 
 
@@ -155,6 +155,20 @@ def test_grid_layers_check_the_interface_gain(line_case):
         GridLayers(abstraction, eps=0.1, delta=0.1, D=np.eye(1), K=[[np.nan]])
     layers = GridLayers(abstraction, eps=0.1, delta=0.1, D=np.eye(1), K=[[0.5]])
     assert layers.K is not None and layers.K.shape == (1, 1) and not layers.K.flags.writeable
+
+
+def test_decisions_are_read_only_and_do_not_share_the_callers_arrays(line_case):
+    system, regions, grid, inputs = line_case
+    abstraction = build_abstraction(system, grid, inputs, kernel="tensor")
+    dfa = scltl_to_dfa("F a", atoms=regions.atoms)
+    mine = np.zeros((1, len(dfa.states), grid.n_cells), dtype=np.int64)
+    decisions = Decisions(grid_input=mine, grid_layer=mine)
+    mine[0, 0, 0] = 2
+    assert decisions.grid_input[0, 0, 0] == 0 and not decisions.grid_input.flags.writeable
+    timed = solve_grid(abstraction, dfa, regions, eps=0.0, delta=0.0, horizon=4).policy
+    stationary = solve_grid(abstraction, dfa, regions, eps=0.0, delta=0.0).policy
+    for d in (timed.by_step, timed.after, stationary.decisions):
+        assert not d.grid_input.flags.writeable and not d.grid_layer.flags.writeable
 
 
 def test_partial_value_iteration_mask(line_case):

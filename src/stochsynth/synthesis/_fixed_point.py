@@ -70,8 +70,8 @@ def _apply(values: Values, g_new, w_new, live: np.ndarray) -> Values:
 
 def _stack(steps: list[Decisions]) -> Decisions:
     first = steps[0]
-    return Decisions(**{f.name: np.stack([getattr(d, f.name) for d in steps])
-                        for f in fields(Decisions) if getattr(first, f.name) is not None})
+    return Decisions._adopt(**{f.name: np.stack([getattr(d, f.name) for d in steps])
+                               for f in fields(Decisions) if getattr(first, f.name) is not None})
 
 
 def iterate(operator, termination: Termination, *, record: bool, progress: bool = False) -> FixedPointRun:

@@ -180,7 +180,7 @@ class ProductOperator:
                 wg = np.full((dfa.n_states, self.waypoint.n_waypoints), -1, dtype=np.int16)
                 wg[live] = w_to_g
                 out["waypoint_to_grid"] = wg
-        return Decisions(**out)
+        return Decisions._adopt(**out)
 
     def fixed(self, decisions: Decisions) -> FixedPolicyOperator:
         """The operator of the stationary policy ``decisions``."""

@@ -50,6 +50,14 @@ class Decisions:
                     a.setflags(write=False)
                 object.__setattr__(self, f.name, a)
 
+    @classmethod
+    def _adopt(cls, **arrays: np.ndarray | None) -> Decisions:
+        """Decisions made of arrays built for them alone: frozen in place instead of copied."""
+        for a in arrays.values():
+            if a is not None:
+                a.setflags(write=False)
+        return cls(**arrays)
+
     def _map(self, fn) -> Decisions:
         return Decisions(**{f.name: (None if getattr(self, f.name) is None else fn(getattr(self, f.name)))
                             for f in fields(self)})
