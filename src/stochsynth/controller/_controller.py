@@ -87,11 +87,11 @@ class RefinedController:
         for part in self.modes + ((self.switching,) if self.switching is not None else ()):
             part.allocate(state)
         default = GRID_MODE if self.grid_mode is not None else WAYPOINT_MODE
-        unique, inverse = np.unique(x0, axis=0, return_inverse=True)
-        inverse = np.asarray(inverse).reshape(-1)
+        unique, inverse, counts = np.unique(x0, axis=0, return_inverse=True, return_counts=True)
+        # the runs of each distinct start, in increasing order (a stable sort groups them)
+        groups = np.split(np.argsort(np.asarray(inverse).reshape(-1), kind="stable"), np.cumsum(counts)[:-1])
         accepting = np.asarray(self.dfa.accepting_mask, bool)
-        for k, point in enumerate(unique):
-            runs = np.flatnonzero(inverse == k)
+        for point, runs in zip(unique, groups, strict=True):
             s = self.result.start(point, dfa_state=self.dfa_state)
             state.q[runs] = s.q
             state.bound[runs] = s.bound
