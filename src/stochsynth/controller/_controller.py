@@ -14,6 +14,7 @@ from ._switching import HeterogeneousSwitching
 from ._waypoint_mode import WaypointMode
 
 if TYPE_CHECKING:
+    from ..synthesis._problem import Certification
     from ..synthesis._result import SynthesisResult
 
 __all__ = ["RefinedController"]
@@ -59,6 +60,12 @@ class RefinedController:
         self._C = np.asarray(self.system.C, dtype=float)
 
     @property
+    def certification(self) -> Certification:
+        """The result's :class:`~stochsynth.synthesis.Certification`: whether the bounds of
+        :meth:`start` are certified (reported by :func:`stochsynth.simulate`)."""
+        return self.result.certification
+
+    @property
     def modes(self) -> tuple:
         """The modes present (grid first)."""
         return tuple(m for m in (self.grid_mode, self.waypoint_mode) if m is not None)
@@ -80,11 +87,11 @@ class RefinedController:
         for part in self.modes + ((self.switching,) if self.switching is not None else ()):
             part.allocate(state)
         default = GRID_MODE if self.grid_mode is not None else WAYPOINT_MODE
-        unique, inverse = np.unique(x0, axis=0, return_inverse=True)
-        inverse = np.asarray(inverse).reshape(-1)
+        unique, inverse, counts = np.unique(x0, axis=0, return_inverse=True, return_counts=True)
+        # the runs of each distinct start, in increasing order (a stable sort groups them)
+        groups = np.split(np.argsort(np.asarray(inverse).reshape(-1), kind="stable"), np.cumsum(counts)[:-1])
         accepting = np.asarray(self.dfa.accepting_mask, bool)
-        for k, point in enumerate(unique):
-            runs = np.flatnonzero(inverse == k)
+        for point, runs in zip(unique, groups, strict=True):
             s = self.result.start(point, dfa_state=self.dfa_state)
             state.q[runs] = s.q
             state.bound[runs] = s.bound

@@ -57,8 +57,8 @@ def possible_letters(regions, y, eps) -> np.ndarray:
         The labelled regions (one per atom).
     y : array_like, shape (N, p) (or any (..., p))
         Output points.
-    eps : float or array_like broadcastable to (N,)
-        Ball radius (>= 0).
+    eps : float or array_like broadcastable to (N,), or BoxMargin
+        Ball radius (>= 0), or an error box (:class:`~stochsynth.model.BoxMargin`).
 
     Returns
     -------
@@ -131,8 +131,8 @@ def successor_sets_at(dfa: DFA, regions, y, eps) -> np.ndarray:
     regions : RegionSet
     y : array_like, shape (N, p)
         Output points.
-    eps : float or array_like broadcastable to (N,)
-        Ball radius (>= 0).
+    eps : float or array_like broadcastable to (N,), or BoxMargin
+        Ball radius (>= 0), or an error box (:class:`~stochsynth.model.BoxMargin`).
     """
     check_same_atoms(dfa, regions)
     return successor_sets(dfa, possible_letters(regions, y, eps))

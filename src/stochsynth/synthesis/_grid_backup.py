@@ -9,7 +9,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from ..spec import possible_letters, successor_sets
+from ..spec import successor_sets_at
 
 __all__ = ["GridBackup", "FixedGridStep"]
 
@@ -81,7 +81,7 @@ class GridBackup:
         return values
 
     def _successors(self, t: int | None) -> tuple[np.ndarray, ...]:
-        return tuple(successor_sets(self.dfa, possible_letters(self.regions, self.outputs, self.layers.label_margin(j, t)))
+        return tuple(successor_sets_at(self.dfa, self.regions, self.outputs, self.layers.label_margin(j, t))
                      for j in range(self.layers.n_layers))
 
     def successors_at(self, t: int | None) -> tuple[np.ndarray, ...]:
