@@ -43,6 +43,33 @@ def worst_case_successor_values(values_j: np.ndarray, succ: np.ndarray, live: np
     return out
 
 
+def _distinct_outputs(grid, C: np.ndarray) -> tuple[np.ndarray, np.ndarray | None]:
+    """Outputs ``C xhat`` of the cell centres, computed once per cell of the axes ``C`` reads.
+
+    When ``C`` ignores some state axes (BAS: ``y = (x1, x2)`` of a 4-D state) the labels are
+    those of the lattice of the other axes; the second array maps every cell to its point
+    there (``None`` when ``C`` reads every axis).
+    """
+    used = np.flatnonzero(np.any(C != 0, axis=0))
+    if used.size == grid.dim:
+        return grid.centers() @ C.T, None
+    cells = tuple(int(grid.cells[i]) for i in used)
+    mesh = np.meshgrid(*[grid.axes[i] for i in used], indexing="ij")
+    sub_centres = np.stack([m.ravel() for m in mesh], axis=-1).reshape(-1, used.size)
+    strides = np.ones(grid.dim, dtype=np.int64)
+    sub_strides = np.ones(used.size, dtype=np.int64)
+    for k in range(used.size - 2, -1, -1):
+        sub_strides[k] = sub_strides[k + 1] * cells[k + 1]
+    strides[used] = sub_strides
+    strides[np.setdiff1d(np.arange(grid.dim), used)] = 0
+    index = np.zeros(grid.cells, dtype=np.int64)
+    for axis in used:
+        shape = [1] * grid.dim
+        shape[axis] = int(grid.cells[axis])
+        index += (np.arange(grid.cells[axis], dtype=np.int64) * strides[axis]).reshape(shape)
+    return sub_centres @ C[:, used].T, index.ravel()
+
+
 class GridBackup:
     """What a sweep of the grid layers needs and keeps between sweeps.
 
@@ -65,7 +92,7 @@ class GridBackup:
         self.fixed_layer = fixed_layer
         grid = self.abstraction.grid
         self.regions = regions
-        self.outputs = grid.centers() @ np.asarray(self.abstraction.system.C, dtype=float).T
+        self.outputs, self.output_index = _distinct_outputs(grid, np.asarray(self.abstraction.system.C, dtype=float))
         self.time_varying = layers.reach is not None
         self._succ_step: int | None = None
         self.succ = None if self.time_varying else self._successors(None)
@@ -81,8 +108,11 @@ class GridBackup:
         return values
 
     def _successors(self, t: int | None) -> tuple[np.ndarray, ...]:
-        return tuple(successor_sets_at(self.dfa, self.regions, self.outputs, self.layers.label_margin(j, t))
-                     for j in range(self.layers.n_layers))
+        out = []
+        for j in range(self.layers.n_layers):
+            succ = successor_sets_at(self.dfa, self.regions, self.outputs, self.layers.label_margin(j, t))
+            out.append(succ if self.output_index is None else np.take(succ, self.output_index, axis=1))
+        return tuple(out)
 
     def successors_at(self, t: int | None) -> tuple[np.ndarray, ...]:
         """``Q+(q, yhat+)`` per layer for successors at step ``t`` (the same for every ``t`` unless
