@@ -359,7 +359,7 @@ def _rows(dfa, dfa_state) -> list[int]:
     """DFA states to plot: the given one, else the live ones (else the initial state)."""
     if dfa_state is not None:
         return [_dfa_state_index(dfa, dfa_state)]
-    live = np.flatnonzero(~(np.asarray(dfa.accepting_mask) | np.asarray(dfa.trap_mask)))
+    live = dfa.live_indices
     return [int(q) for q in live] if live.size else [int(dfa.initial_index)]
 
 
