@@ -33,7 +33,7 @@ from .._options import (
     Tube,
     WaypointOperator,
 )
-from .._validation import as_matrix
+from .._validation import as_matrix, readonly_array
 from ..errors import CaseFileError, SpecificationError, StochsynthError
 from ..model._regions import RegionSet
 from ..model._system import Box, LinearStochasticSystem
@@ -146,12 +146,6 @@ _TYPE_NAMES = {
 # --------------------------------------------------------------------------------------------
 # Configuration objects
 # --------------------------------------------------------------------------------------------
-
-
-def _frozen_array(value, dtype=float) -> np.ndarray:
-    a = np.array(value, dtype=dtype, copy=True)
-    a.setflags(write=False)
-    return a
 
 
 @dataclass(frozen=True, eq=False)
@@ -600,7 +594,7 @@ def _parse_grid(table: Mapping, where: _Where, system: LinearStochasticSystem) -
     cells = _int_vector(sec, "cells", where, length=n, what="state axis")
     inputs = _int_vector(sec, "inputs", where, length=m, what="input axis")
     region = _grid_region(sec, where, system)
-    eps = _frozen_array(sec["eps"])
+    eps = readonly_array(sec["eps"])
     if eps.size == 0 or np.any(eps < 0):
         raise where.error("eps", f"expected one precision >= 0 per layer, got {sec['eps']}")
     delta = _grid_delta(sec, where, n_layers=eps.size)
@@ -610,7 +604,7 @@ def _parse_grid(table: Mapping, where: _Where, system: LinearStochasticSystem) -
         )
     deviation = None
     if "deviation" in sec:
-        deviation = _frozen_array(sec["deviation"])
+        deviation = readonly_array(sec["deviation"])
         if deviation.size != n or np.any(deviation < 0):
             raise where.error("deviation", f"expected {n} entries >= 0, got {sec['deviation']}")
     K = None
@@ -669,7 +663,7 @@ def _parse_waypoints(
     if not 0 < delta < 1:
         raise where.error("delta", f"expected Delta_w in (0, 1), got {delta}")
     if "K" not in sec:
-        K = _frozen_array(np.zeros((system.m, system.n)))
+        K = readonly_array(np.zeros((system.m, system.n)))
     elif sec["K"] == "auto":
         K = "auto"
     else:
@@ -732,7 +726,7 @@ def _parse_simulate(table: Mapping, where: _Where) -> SimulateConfig:
 def _parse_x0(value, where: _Where, system: LinearStochasticSystem) -> np.ndarray | None:
     if value is None:
         return None
-    x0 = _frozen_array(value)
+    x0 = readonly_array(value)
     if x0.shape != (system.n,):
         raise where.error("x0", f"expected {system.n} entries (the state dimension), got {len(value)}")
     if not system.states.contains(x0):
