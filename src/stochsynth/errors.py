@@ -75,3 +75,15 @@ class NoiseRecoveryError(InvalidValueError):
 
 class ExportSizeError(StochsynthError, ValueError):
     """The files of an export would exceed ``max_size`` or the free disk space (the message gives the estimate)."""
+
+
+def one_line(message: str) -> str:
+    """``message`` on one line: its lines stripped and joined, caret-only pointer lines dropped.
+
+    Parameters
+    ----------
+    message : str
+        An error message, e.g. a :class:`ScLTLSyntaxError`'s (formula and ``^`` pointer lines).
+    """
+    lines = [line.strip() for line in message.splitlines()]
+    return " ".join(line for line in lines if line and set(line) != {"^"})

@@ -18,7 +18,7 @@ import argparse
 import sys
 from collections.abc import Sequence
 
-from ..errors import StochsynthError
+from ..errors import StochsynthError, one_line
 from ..workflow import (
     DEFAULT_CASE,
     export_case,
@@ -142,12 +142,6 @@ def _cmd_export(args) -> int:
     return 0
 
 
-def _one_line(message: str) -> str:
-    """Join a multi-line message, dropping caret-only pointer lines."""
-    lines = [line.strip() for line in str(message).splitlines()]
-    return " ".join(line for line in lines if line and set(line) != {"^"})
-
-
 def _os_error_message(exc: OSError) -> str:
     where = f"{exc.filename}: " if exc.filename else ""
     return f"{where}{exc.strerror or exc}"
@@ -166,7 +160,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     try:
         return args.handler(args)
     except StochsynthError as exc:
-        message = _one_line(str(exc))
+        message = one_line(str(exc))
     except OSError as exc:
         message = _os_error_message(exc)
     except KeyboardInterrupt:

@@ -34,7 +34,7 @@ from .._options import (
     WaypointOperator,
 )
 from .._validation import as_matrix, readonly_array
-from ..errors import CaseFileError, SpecificationError, StochsynthError
+from ..errors import CaseFileError, SpecificationError, StochsynthError, one_line
 from ..model._regions import RegionSet
 from ..model._system import Box, LinearStochasticSystem
 from ..spec import parse_scltl
@@ -743,12 +743,7 @@ def _check_formula(formula: str, regions: RegionSet, where: _Where) -> None:
     try:
         parse_scltl(formula, atoms=regions.atoms)
     except SpecificationError as exc:
-        raise where.error("formula", _one_line(str(exc))) from exc
-
-
-def _one_line(message: str) -> str:
-    lines = [line.strip() for line in message.splitlines()]
-    return " ".join(line for line in lines if line and set(line) != {"^"})
+        raise where.error("formula", one_line(str(exc))) from exc
 
 
 # --------------------------------------------------------------------------------------------
