@@ -13,7 +13,7 @@ import numpy as np
 
 from ..errors import InvalidValueError
 from ..simulation import clopper_pearson_interval
-from ..synthesis import ValueStats
+from ..synthesis import Certification, ValueStats
 
 if TYPE_CHECKING:
     from ..simulation import SimulationResult
@@ -229,7 +229,7 @@ def _fmt_simulation(r: RunReport) -> str:
 
 def _summary_rows(r: RunReport) -> list[tuple[str, str]]:
     x0 = "x0 not given" if r.x0 is None else f"at x0 = {list(r.x0)}"
-    guarantee = "certified lower bound" if r.certified else "NOT certified: " + "; ".join(r.not_certified_because)
+    guarantee = str(Certification(r.not_certified_because))
     rows = [
         ("case", f"{r.case} ({r.case_path or 'in memory'})"),
         ("formula", r.formula),

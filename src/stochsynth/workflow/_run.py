@@ -215,10 +215,7 @@ def _build_report(case: Case, state: _State) -> RunReport:
     g, wp = case.grid, case.waypoints
     layers = result.problem.grid
     roadmap = state.roadmap
-    reasons = list(result.certification.reasons)
-    for r in state.reasons:
-        if r not in reasons:
-            reasons.append(r)
+    certification = result.certification.extended(*state.reasons)
     sim_used = state.similarity_used
     probability = None if case.x0 is None else float(result.probability(case.x0))
     return RunReport(
@@ -227,8 +224,8 @@ def _build_report(case: Case, state: _State) -> RunReport:
         formula=case.formula,
         kind=result.problem.kind,
         layers=_layer_descriptions(case, state),
-        certified=not reasons,
-        not_certified_because=tuple(reasons),
+        certified=certification.certified,
+        not_certified_because=certification.reasons,
         horizon=case.horizon,
         dfa_states=state.built_dfa().n_states,
         eps=None if layers is None else tuple(float(e) for e in layers.eps),
