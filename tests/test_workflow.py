@@ -4,7 +4,7 @@ import numpy as np
 import pytest
 
 from stochsynth.errors import CaseFileError
-from stochsynth.workflow import load_case, run_case
+from stochsynth.workflow import format_summary, load_case, report_to_json, run_case, shipped_case_path
 from support import car_park_toml, upper_confidence
 
 SMALL_CAR_PARK = car_park_toml(
@@ -37,6 +37,23 @@ def test_interface_gain_from_the_case_file_is_certified_and_below_the_closed_loo
     sim = report.simulation
     assert report.probability_x0 <= upper_confidence(sim.successes, sim.runs)
     assert report.simulation_result.diagnostics["inputs_outside_U"] == 0
+
+
+def waypoints_only_with(tmp_path, *lines: str, name="w.toml"):
+    """The shipped waypoint-only case with ``lines`` added to its ``[waypoints]`` section."""
+    text = shipped_case_path("package_delivery_waypoints_only").read_text(encoding="utf-8")
+    path = tmp_path / name
+    path.write_text(text.replace("[waypoints]", "\n".join(["[waypoints]", *lines]), 1), encoding="utf-8")
+    return load_case(path)
+
+
+@pytest.mark.parametrize(("tube", "label", "other"), [("appendix_b", "App. B gives", "covariance"),
+                                                      ("covariance", "the covariance tube gives", "App. B")])
+def test_an_eps_w_override_is_shown_beside_the_radius_of_the_tube_used(tmp_path, tube, label, other):
+    report = run_case(waypoints_only_with(tmp_path, f'tube = "{tube}"', "eps_w = 2.5"), quiet=True)
+    assert report.eps_w_tube == tube and report_to_json(report)["eps_w_tube"] == tube
+    row = next(line for line in format_summary(report).splitlines() if line.strip().startswith("eps_w"))
+    assert f"2.5 (case file); {label} {report.eps_w_computed:.6g}" in row and other not in row
 
 
 def test_a_gain_that_leaves_no_input_margin_is_a_one_line_error(tmp_path):

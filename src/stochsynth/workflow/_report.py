@@ -125,7 +125,9 @@ class RunReport:
         Waypoint precision used.
     eps_w_source : {"computed", "case file"} or None
     eps_w_computed : float or None
-        The radius the tool computes for the roadmap's tube (App. B or the covariance tube).
+        The radius the tool computes for the roadmap's tube.
+    eps_w_tube : {"appendix_b", "covariance"} or None
+        The roadmap's tube construction (App. B or the covariance tube).
     waypoints, edges : int or None
     coverage : float or None
         Share of X inside a goal-connected waypoint ellipsoid (when the roadmap reports it).
@@ -165,6 +167,7 @@ class RunReport:
     eps_w: float | None
     eps_w_source: str | None
     eps_w_computed: float | None
+    eps_w_tube: str | None
     waypoints: int | None
     edges: int | None
     coverage: float | None
@@ -215,7 +218,8 @@ def _fmt_eps_w(r: RunReport) -> str:
         return NOT_APPLICABLE
     text = f"{r.eps_w:.6g} ({r.eps_w_source})"
     if r.eps_w_source != "computed" and r.eps_w_computed is not None:
-        text += f"; App. B gives {r.eps_w_computed:.6g}"
+        tube = "App. B" if r.eps_w_tube == "appendix_b" else "the covariance tube"
+        text += f"; {tube} gives {r.eps_w_computed:.6g}"
     return text
 
 
@@ -298,7 +302,7 @@ def report_to_json(report: RunReport) -> dict:
         Keys: ``case``, ``case_path``, ``formula``, ``kind``, ``layers``, ``certified``,
         ``not_certified_because``, ``horizon``, ``dfa_states``, ``eps``, ``delta``,
         ``delta_source``, ``delta_computed``, ``deviation``, ``deviation_source``, ``K``,
-        ``eps_w``, ``eps_w_source``, ``eps_w_computed``, ``waypoints``, ``edges``, ``coverage``,
+        ``eps_w``, ``eps_w_source``, ``eps_w_computed``, ``eps_w_tube``, ``waypoints``, ``edges``, ``coverage``,
         ``iterations``, ``converged``, ``x0``, ``probability_x0``, ``value_stats``, ``timings_s``,
         ``peak_memory_mb``, ``simulation``, ``plots``.
     """
@@ -324,6 +328,7 @@ def report_to_json(report: RunReport) -> dict:
         "eps_w": r.eps_w,
         "eps_w_source": r.eps_w_source,
         "eps_w_computed": r.eps_w_computed,
+        "eps_w_tube": r.eps_w_tube,
         "waypoints": r.waypoints,
         "edges": r.edges,
         "coverage": r.coverage,

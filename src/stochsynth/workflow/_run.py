@@ -238,6 +238,7 @@ def _build_report(case: Case, state: _State) -> RunReport:
         eps_w=None if roadmap is None else float(roadmap.eps_w),
         eps_w_source=None if roadmap is None or wp is None else ("case file" if wp.eps_w is not None else "computed"),
         eps_w_computed=state.eps_w_computed,
+        eps_w_tube=None if roadmap is None else roadmap.tube,
         waypoints=None if roadmap is None else int(roadmap.n_waypoints),
         edges=None if roadmap is None else int(len(roadmap.edges)),
         coverage=None if roadmap is None else getattr(roadmap, "coverage", None),
