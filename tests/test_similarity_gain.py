@@ -11,6 +11,7 @@ import pytest
 
 from lemma_a1_reference import check_result
 from stochsynth import InfeasiblePrecisionError, InvalidValueError, LinearStochasticSystem
+from stochsynth.errors import InputMarginError
 from stochsynth.model._system import Box
 from stochsynth.similarity import (
     interface_gain,
@@ -141,6 +142,15 @@ def test_input_box_empty_names_the_margin():
         interface_input_box(CHAIN.inputs, 10 * HAND_K, np.eye(2), EPS)
     with pytest.raises(InvalidValueError, match="K leaves no input margin"):
         quantify(CHAIN, DEV, EPS, K=10 * HAND_K)
+
+
+def test_no_input_margin_has_its_own_error_class_and_a_share_that_is_too_small_not():
+    with pytest.raises(InputMarginError):
+        quantify(CHAIN, DEV, EPS, K=10 * HAND_K)
+    with pytest.raises(InvalidValueError) as info:
+        interface_input_box(Box([-1.0, 0.0], [1.0, 4.0]), np.array([[0.5, 0.0], [0.0, 0.5]]), np.eye(2), 0.5,
+                            input_share=0.2)
+    assert not isinstance(info.value, InputMarginError)
 
 
 def test_quantify_uses_the_same_box():

@@ -73,6 +73,10 @@ class NoiseRecoveryError(InvalidValueError):
     """The noise cannot be recovered from an observed step (``Bw`` lacks full column rank)."""
 
 
+class InputMarginError(InvalidValueError):
+    """An interface gain ``K`` leaves no input margin: its reach fills the input box (the message gives both)."""
+
+
 class ExportSizeError(StochsynthError, ValueError):
     """The files of an export would exceed ``max_size`` or the free disk space (the message gives the estimate)."""
 

@@ -8,7 +8,7 @@ import numpy as np
 from scipy.linalg import solve_triangular
 
 from .._validation import as_matrix, as_positive_definite
-from ..errors import InvalidValueError, ShapeError
+from ..errors import InputMarginError, InvalidValueError, ShapeError
 from ..model._system import Box
 from ._verify import UNIT_ROUNDOFF
 
@@ -71,9 +71,11 @@ def interface_input_box(inputs: Box, K, D, eps: float, *, input_share: float | N
 
     Raises
     ------
-    InvalidValueError
+    InputMarginError
         When the feedback leaves no input margin (the message gives the reach and the
-        half-widths per axis), or it does not fit in ``input_share``.
+        half-widths per axis).
+    InvalidValueError
+        When the feedback does not fit in ``input_share``.
     ShapeError
         K or D of the wrong shape.
     """
@@ -114,7 +116,7 @@ def _reserve(inputs, K, D, eps, input_share) -> tuple[np.ndarray, Box]:
     lower = np.where(reserved > 0, np.nextafter(lower, np.inf), lower)
     upper = np.where(reserved > 0, np.nextafter(upper, -np.inf), upper)
     if np.any(lower > upper):
-        raise InvalidValueError(
+        raise InputMarginError(
             f"K leaves no input margin: |K (x - xh)| reaches up to "
             f"{np.array2string(reach, precision=6)} per input axis on ||x - xh||_D <= "
             f"{float(eps):g}, but U has half-width {np.array2string(half, precision=6)}"

@@ -19,7 +19,7 @@ import numpy as np
 
 from .._options import DEFAULT_WAYPOINT_OPERATOR, Switching
 from .._threads import blas_threads
-from ..errors import CaseFileError, InfeasiblePrecisionError, InvalidValueError, SolverError
+from ..errors import CaseFileError, InfeasiblePrecisionError, InputMarginError, InvalidValueError, SolverError
 from ._case import Case, GridConfig, SimulateConfig, WaypointConfig
 from ._report import RunReport, SimulationSummary, Timings, format_summary, peak_memory_mb, write_json
 
@@ -92,10 +92,8 @@ def _quantify(case: Case, grid: GridConfig, deviation, K) -> SimilarityResult:
         if isinstance(K, str):  # "auto": the gain that minimises delta for these precisions
             return interface_gain(case.system, deviation, grid.eps, optimize_D=grid.optimize_D)[1]
         return quantify(case.system, deviation, grid.eps, K=K, optimize_D=grid.optimize_D)
-    except InvalidValueError as exc:
-        if K is not None and "input margin" in str(exc):
-            raise CaseFileError(f"{case.path or case.name}: [grid] K: {exc}") from exc
-        raise
+    except InputMarginError as exc:
+        raise CaseFileError(f"{case.path or case.name}: [grid] K: {exc}") from exc
 
 
 def _stage_quantification(case: Case, g: GridConfig, state: _State) -> None:
