@@ -56,6 +56,18 @@ def test_an_eps_w_override_is_shown_beside_the_radius_of_the_tube_used(tmp_path,
     assert f"2.5 (case file); {label} {report.eps_w_computed:.6g}" in row and other not in row
 
 
+def test_a_waypoint_tube_that_cannot_be_computed_is_reported_once(tmp_path):
+    # K = 0.5 I: ||A + B K|| = 0.9 + 0.25 > 1, no App. B tube; the eps_w override still builds the roadmap
+    case = waypoints_only_with(tmp_path, "eps_w = 2.0")
+    text = case.path.read_text(encoding="utf-8").replace("K = [[-1.4, 0.0], [0.0, -1.4]]", "K = [[0.5, 0.0], [0.0, 0.5]]")
+    case.path.write_text(text, encoding="utf-8")
+    report = run_case(load_case(case.path), quiet=True)
+    why = "the waypoint tube could not be verified: "
+    assert not report.certified and [r.startswith(why) for r in report.not_certified_because] == [True]
+    assert "||A + B K||_Dw = 1.15 >= 1" in report.not_certified_because[0] and report.eps_w_computed is None
+    assert format_summary(report).count(why) == 1
+
+
 def test_a_gain_that_leaves_no_input_margin_is_a_one_line_error(tmp_path):
     with pytest.raises(CaseFileError, match=r"\[grid\] K: .*no input margin"):
         run_case(case_with(tmp_path, "[[-10.0, 0.0], [0.0, -10.0]]"), quiet=True)

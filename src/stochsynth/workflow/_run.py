@@ -10,7 +10,7 @@ from __future__ import annotations
 import sys
 import time
 from collections.abc import Callable, Iterator
-from contextlib import contextmanager
+from contextlib import contextmanager, suppress
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import TYPE_CHECKING
@@ -147,11 +147,10 @@ def _stage_waypoints(case: Case, wp: WaypointConfig, state: _State) -> None:
         require_strongly_connected=wp.max_rounds > 1, tube=wp.tube, sampler=wp.sampler, **extra,
     )
     rm = state.roadmap
-    try:
+    # When the tube cannot be computed, the synthesis problem's certification says why.
+    with suppress(InvalidValueError):
         state.eps_w_computed = float(waypoint_bound(case.system, rm.K, rm.delta_w, Dw=rm.Dw, tube=rm.tube,
                                                     steps=rm.steps).eps_w)
-    except InvalidValueError as exc:
-        state.reasons.append(f"the waypoint tube could not be verified: {exc}")
 
 
 def _stage_synthesis(case: Case, state: _State) -> None:
