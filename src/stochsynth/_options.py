@@ -6,8 +6,12 @@ from typing import Literal, get_args
 
 __all__ = [
     "DEFAULT_KERNEL",
+    "DEFAULT_MAX_ITERATIONS",
+    "DEFAULT_MAX_ROUNDS",
+    "DEFAULT_SAMPLER",
     "DEFAULT_SWITCHING",
     "DEFAULT_WAYPOINT_OPERATOR",
+    "DEFAULT_TOLERANCE",
     "DEFAULT_TUBE",
     "KERNELS",
     "Kernel",
@@ -37,3 +41,7 @@ DEFAULT_KERNEL: Kernel = "tensor"
 DEFAULT_SWITCHING: Switching = "optimal"
 DEFAULT_WAYPOINT_OPERATOR: WaypointOperator = "multiplicative"
 DEFAULT_TUBE: Tube = "appendix_b"
+DEFAULT_SAMPLER: Sampler = "uniform"
+DEFAULT_MAX_ROUNDS: int = 10
+DEFAULT_TOLERANCE: float = 1e-6
+DEFAULT_MAX_ITERATIONS: int = 1000

@@ -19,7 +19,7 @@ import time
 import networkx as nx
 import numpy as np
 
-from .._options import SAMPLERS
+from .._options import DEFAULT_MAX_ROUNDS, DEFAULT_SAMPLER, SAMPLERS
 from .._validation import as_matrix, require_finite
 from .._validation import readonly_array as _readonly
 from ..errors import InvalidValueError, ShapeError, SpecificationError
@@ -177,12 +177,12 @@ def build_roadmap(
     delta_w: float,
     rng: np.random.Generator,
     Dw=None,
-    max_rounds: int = 10,
+    max_rounds: int = DEFAULT_MAX_ROUNDS,
     require_strongly_connected: bool = True,
     extra_waypoints=None,
     qp_fallback: bool = True,
     tube: str = "appendix_b",
-    sampler: str = "uniform",
+    sampler: str = DEFAULT_SAMPLER,
     entry_box=None,
     start_states=None,
     include_start_states: bool = True,

@@ -8,7 +8,7 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
-from .._options import DEFAULT_SWITCHING, SWITCHINGS, Switching
+from .._options import DEFAULT_MAX_ITERATIONS, DEFAULT_SWITCHING, DEFAULT_TOLERANCE, SWITCHINGS, Switching
 from .._threads import blas_threads
 from ..errors import InvalidValueError
 from ..layers._memory import check_memory, estimate_synthesis_bytes
@@ -67,8 +67,8 @@ def synthesize(
     *,
     switching: Switching = DEFAULT_SWITCHING,
     surrogate: GridAbstraction | None = None,
-    tolerance: float = 1e-6,
-    max_iterations: int = 1000,
+    tolerance: float = DEFAULT_TOLERANCE,
+    max_iterations: int = DEFAULT_MAX_ITERATIONS,
     evaluate_policy: bool = True,
     progress: bool | None = None,
 ) -> SynthesisResult:

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
+from .._options import DEFAULT_MAX_ITERATIONS, DEFAULT_TOLERANCE
 from ..errors import InvalidValueError
 
 __all__ = ["FixedHorizon", "Termination", "Tolerance"]
@@ -55,8 +56,8 @@ class Tolerance:
         ``>= 1``.  Stopping early is sound: every iterate from 0 is a lower bound.
     """
 
-    tolerance: float = 1e-6
-    max_sweeps: int = 1000
+    tolerance: float = DEFAULT_TOLERANCE
+    max_sweeps: int = DEFAULT_MAX_ITERATIONS
 
     def __post_init__(self):
         if not (float(self.tolerance) >= 0.0):

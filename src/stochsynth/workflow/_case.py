@@ -19,7 +19,11 @@ import numpy as np
 
 from .._options import (
     DEFAULT_KERNEL,
+    DEFAULT_MAX_ITERATIONS,
+    DEFAULT_MAX_ROUNDS,
+    DEFAULT_SAMPLER,
     DEFAULT_SWITCHING,
+    DEFAULT_TOLERANCE,
     DEFAULT_TUBE,
     DEFAULT_WAYPOINT_OPERATOR,
     KERNELS,
@@ -246,12 +250,12 @@ class WaypointConfig:
     seed: int
     operator: WaypointOperator
     eps_w: float | None
-    max_rounds: int = 10
-    Dw: np.ndarray | str | None = None
-    tube: Tube = DEFAULT_TUBE
-    sampler: Sampler = "uniform"
-    start_states: str = "lattice"
-    options: tuple[tuple[str, int | float], ...] = ()
+    max_rounds: int
+    Dw: np.ndarray | str | None
+    tube: Tube
+    sampler: Sampler
+    start_states: str
+    options: tuple[tuple[str, int | float], ...]
 
     def roadmap_options(self) -> dict:
         """Keyword options of ``build_roadmap`` given in the case file."""
@@ -272,8 +276,8 @@ class SynthesisConfig:
         BLAS threads of the hot loops; ``None``: the library's choice.
     """
 
-    tolerance: float = 1e-6
-    max_iterations: int = 1000
+    tolerance: float = DEFAULT_TOLERANCE
+    max_iterations: int = DEFAULT_MAX_ITERATIONS
     progress: bool | None = None
     threads: int | None = None
 
@@ -692,10 +696,10 @@ def _parse_waypoints(
         seed=_positive_int(sec, "seed", where, 0, minimum=0),
         operator=cast(WaypointOperator, _choice(sec, "operator", where, WAYPOINT_OPERATORS, DEFAULT_WAYPOINT_OPERATOR)),
         eps_w=None if eps_w is None else float(eps_w),
-        max_rounds=_positive_int(sec, "max_rounds", where, 10),
+        max_rounds=_positive_int(sec, "max_rounds", where, DEFAULT_MAX_ROUNDS),
         Dw=Dw,
         tube=cast(Tube, _choice(sec, "tube", where, TUBES, DEFAULT_TUBE)),
-        sampler=cast(Sampler, _choice(sec, "sampler", where, SAMPLERS, "goal" if has_grid else "uniform")),
+        sampler=cast(Sampler, _choice(sec, "sampler", where, SAMPLERS, "goal" if has_grid else DEFAULT_SAMPLER)),
         start_states=_choice(sec, "start_states", where, ("lattice", "x0"), "lattice"),
         options=tuple(sorted(options.items())),
     )
