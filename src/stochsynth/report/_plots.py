@@ -334,14 +334,6 @@ class _GridView:
         self.switching = result.switching
 
 
-def _output_matrix(result):
-    return result.C
-
-
-def _check_plot_dim(grid, what: str) -> int:
-    return int(grid.dim)
-
-
 def _dfa_state_index(dfa, dfa_state) -> int:
     names = list(dfa.states)
     if isinstance(dfa_state, str):
@@ -404,7 +396,7 @@ def _plane_panel(ax, result, title: str, C) -> None:
 
 def _values_2d(result, rows, cols) -> Figure:
     fig, axes = _new_figure(len(rows), len(cols), panel=_panel_for(result.grid.box), extra_width=1.2)
-    C, names = _output_matrix(result), result.dfa.states
+    C, names = result.C, result.dfa.states
     for r, q in enumerate(rows):
         for c, (title, V) in enumerate(cols):
             _map_2d(axes[r, c], result.grid, result.grid.select(V[q]), cmap=colormaps[PROBABILITY_CMAP],
@@ -416,7 +408,7 @@ def _values_2d(result, rows, cols) -> Figure:
 
 def _values_1d(result, rows, cols) -> Figure:
     fig, axes = _new_figure(len(rows), 1, panel=(6.0, 3.0), extra_width=0.0)
-    x, C = result.grid.axes[0], _output_matrix(result)
+    x, C = result.grid.axes[0], result.C
     for r, q in enumerate(rows):
         ax = axes[r, 0]
         draw_regions(ax, result.regions, C=C, dim=1, offset=result.offset)
@@ -463,7 +455,7 @@ def plot_values(result, *, layer: int | None = None, dfa_state=None, axes=None, 
         Unknown ``layer``, ``dfa_state`` or ``axes``.
     """
     result = _GridView(result, axes=axes, through=through)
-    dim = _check_plot_dim(result.grid, "plot_values")
+    dim = result.grid.dim
     rows, cols = _rows(result.dfa, dfa_state), _value_columns(result, layer)
     fig = (_values_2d if dim == 2 else _values_1d)(result, rows, cols)
     fig.suptitle(f"Robust satisfaction probability ({result.n_layers} layer(s), "
@@ -526,12 +518,12 @@ def plot_switching(result, *, axes=None, through=None) -> Figure:
     matplotlib.figure.Figure
     """
     result = _GridView(result, axes=axes, through=through)
-    dim = _check_plot_dim(result.grid, "plot_switching")
+    dim = result.grid.dim
     rows, nr = _rows(result.dfa, None), result.n_layers
     panel = _panel_for(result.grid.box, extra=0.6) if dim == 2 else (5.0, 2.2)
     fig, axes = _new_figure(len(rows), nr, panel=panel, extra_width=0.2)
     cmap, norm = _switching_colours(nr)
-    C = _output_matrix(result)
+    C = result.C
     for r, q in enumerate(rows):
         for i in range(nr):
             _switching_panel(axes[r, i], result, i, q, cmap, norm, C)
@@ -846,8 +838,10 @@ def save_all(directory, *, result, trajectories=None, satisfied=None, x0=None, a
 
     Raises
     ------
+    InvalidValueError
+        ``axes`` that are not distinct state axes (two, or one for a 1-D system).
     ShapeError
-        Data that cannot be plotted (e.g. a grid of more than 2 dimensions).
+        ``trajectories`` or ``satisfied`` of the wrong shape.
     """
     out = Path(directory)
     out.mkdir(parents=True, exist_ok=True)
