@@ -19,7 +19,10 @@ from .._validation import as_matrix, as_vector
 from ..errors import InvalidValueError, ShapeError
 from ._system import Box
 
-__all__ = ["BoxRegion", "PolytopeRegion", "RegionSet", "Region"]
+__all__ = ["MAX_ATOMS", "BoxRegion", "PolytopeRegion", "RegionSet", "Region"]
+
+MAX_ATOMS = 16
+"""Largest number of atomic propositions (a DFA table has ``2**n_atoms`` columns)."""
 
 #: Relative rounding slack of the polytope tests, always on the conservative side.
 _SLACK = 1e-12
@@ -302,8 +305,8 @@ class RegionSet:
         if len(set(names)) != len(names):
             dup = sorted({n for n in names if names.count(n) > 1})
             raise InvalidValueError(f"duplicate region names: {dup}")
-        if len(regs) > 16:
-            raise InvalidValueError(f"at most 16 atomic propositions are supported, got {len(regs)}")
+        if len(regs) > MAX_ATOMS:
+            raise InvalidValueError(f"at most {MAX_ATOMS} atomic propositions are supported, got {len(regs)}")
         dims = {r.dim for r in regs}
         if dim is not None:
             for r in regs:

@@ -3,11 +3,9 @@
 from __future__ import annotations
 
 from ..errors import SpecificationError
+from ..model._regions import MAX_ATOMS
 
 __all__ = ["MAX_ATOMS", "atom_names", "check_atom_names", "check_same_atoms"]
-
-MAX_ATOMS = 16
-"""Largest number of atomic propositions (a DFA table has ``2**n_atoms`` columns)."""
 
 
 def atom_names(atoms, *, what: str = "atoms") -> tuple[str, ...]:
