@@ -246,12 +246,13 @@ def scltl_to_dfa(formula: str | Formula, *, atoms=None) -> DFA:
     """
     text = formula if isinstance(formula, str) else None
     formula = parse_scltl(formula)
+    used = formula.atoms()
     if atoms is None:
-        atoms = tuple(sorted(formula.atoms()))
+        atoms = tuple(sorted(used))
     else:
         atoms = check_atom_names(atom_names(atoms))
         check_atoms(formula, atoms, text=text)
-    formula_atoms = tuple(a for a in atoms if a in formula.atoms())
+    formula_atoms = tuple(a for a in atoms if a in used)
 
     dnf_states, table = _explore(formula, formula_atoms)
     canon = canonical_table(table, np.array([d == _DNF_TRUE for d in dnf_states]))
