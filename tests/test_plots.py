@@ -169,6 +169,13 @@ def test_plot_values_rejects_unknown_layer_and_state(result):
         plot_values(result, dfa_state="nope")
 
 
+def test_plot_values_rejects_a_layer_or_state_that_is_not_an_int(result):
+    with pytest.raises(InvalidValueError, match=r"^layer must be an int index, got 1\.0$"):
+        plot_values(result, layer=1.0)
+    with pytest.raises(InvalidValueError, match=r"^dfa_state must be a state name or an int index, got True$"):
+        plot_values(result, dfa_state=True)
+
+
 def test_plot_values_1d_is_a_line_plot():
     system = LinearStochasticSystem([[0.8]], [[1.0]], [[0.3]], states=([0.0], [10.0]), inputs=([-2.0], [2.0]))
     regions = RegionSet([BoxRegion("goal", [7.0], [9.0])])
@@ -340,6 +347,8 @@ def test_plot_trajectories_rejects_bad_input(runs, regions):
         plot_trajectories(X, regions=regions, satisfied=sat[:-1])
     with pytest.raises(InvalidValueError, match="max_runs"):
         plot_trajectories(X, regions=regions, max_runs=0)
+    with pytest.raises(InvalidValueError, match=r"^max_runs must be a positive int, got 2\.5$"):
+        plot_trajectories(X, regions=regions, max_runs=2.5)
 
 
 def test_draw_regions_skips_regions_outside_the_plane(regions):

@@ -31,6 +31,7 @@ from matplotlib.lines import Line2D
 from matplotlib.patches import Ellipse, Patch, Polygon, Rectangle
 from matplotlib.patheffects import withStroke
 
+from .._validation import as_int
 from ..errors import InvalidValueError, ShapeError
 from ..model._regions import BoxRegion
 from ..model._system import Box
@@ -340,11 +341,10 @@ def _dfa_state_index(dfa, dfa_state) -> int:
         if dfa_state not in names:
             raise InvalidValueError(f"dfa_state {dfa_state!r} is not a DFA state; states are {names}")
         return names.index(dfa_state)
-    if isinstance(dfa_state, bool) or not isinstance(dfa_state, (int, np.integer)):
-        raise InvalidValueError(f"dfa_state must be a state name or an int index, got {dfa_state!r}")
-    if not 0 <= int(dfa_state) < len(names):
+    q = as_int("dfa_state", dfa_state, expected="a state name or an int index")
+    if not 0 <= q < len(names):
         raise InvalidValueError(f"dfa_state index {dfa_state} is outside 0..{len(names) - 1}")
-    return int(dfa_state)
+    return q
 
 
 def _rows(dfa, dfa_state) -> list[int]:
@@ -358,11 +358,10 @@ def _rows(dfa, dfa_state) -> list[int]:
 def _layers(n_layers: int, layer) -> list[int]:
     if layer is None:
         return list(range(n_layers))
-    if isinstance(layer, bool) or not isinstance(layer, (int, np.integer)):
-        raise InvalidValueError(f"layer must be an int index, got {layer!r}")
-    if not 0 <= int(layer) < n_layers:
+    i = as_int("layer", layer, expected="an int index")
+    if not 0 <= i < n_layers:
         raise InvalidValueError(f"layer index {layer} is outside 0..{n_layers - 1}")
-    return [int(layer)]
+    return [i]
 
 
 def _layer_title(result, i: int) -> str:
@@ -729,11 +728,10 @@ def plot_trajectories(trajectories, *, regions, satisfied=None, box=None, max_ru
         ``max_runs`` < 1.
     """
     X = _trajectory_array(trajectories)
-    if isinstance(max_runs, bool) or not isinstance(max_runs, (int, np.integer)) or max_runs < 1:
-        raise InvalidValueError(f"max_runs must be a positive int, got {max_runs!r}")
+    max_runs = as_int("max_runs", max_runs, minimum=1)
     runs, dim = X.shape[0], X.shape[2]
     sat = _satisfied_mask(satisfied, trajectories, runs)
-    shown = min(runs, int(max_runs))
+    shown = min(runs, max_runs)
     fig, axes = _new_figure(1, 1, panel=(6.0, 5.0) if dim == 2 else (7.0, 3.6), extra_width=0.0)
     ax = axes[0, 0]
     if dim == 2:

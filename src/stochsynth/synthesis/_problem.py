@@ -15,7 +15,7 @@ from typing import TYPE_CHECKING
 import numpy as np
 
 from .._options import DEFAULT_WAYPOINT_OPERATOR, WAYPOINT_OPERATORS, WaypointOperator
-from .._validation import as_positive_definite, readonly_array
+from .._validation import as_int, as_positive_definite, readonly_array
 from ..errors import InvalidValueError, ShapeError
 from ..model._geometry import RADIUS_SLACK
 from ..model._system import LinearStochasticSystem
@@ -262,9 +262,7 @@ class GridLayers:
 def _check_horizon(horizon) -> int | None:
     if horizon is None:
         return None
-    if isinstance(horizon, bool) or not isinstance(horizon, (int, np.integer)) or horizon < 0:
-        raise InvalidValueError(f"horizon must be a number of steps (an integer >= 0), got {horizon!r}")
-    return int(horizon)
+    return as_int("horizon", horizon, minimum=0, expected="a number of steps (an integer >= 0)")
 
 
 def _roadmap_certification(system, roadmap) -> tuple[str, ...]:
