@@ -15,7 +15,7 @@ from typing import TYPE_CHECKING
 import numpy as np
 
 from .._options import DEFAULT_WAYPOINT_OPERATOR, WAYPOINT_OPERATORS, WaypointOperator
-from .._validation import as_int, as_positive_definite, readonly_array
+from .._validation import as_int, as_matrix, as_positive_definite, readonly_array
 from ..errors import InvalidValueError, ShapeError
 from ..model._geometry import RADIUS_SLACK
 from ..model._system import LinearStochasticSystem
@@ -176,10 +176,7 @@ class GridLayers:
             zero = [int(i) for i in np.flatnonzero(eps == 0)]
             reasons.append(f"layer(s) {zero} have eps = 0: no simulation relation, no guarantee")
         if K is not None:
-            K = np.asarray(K, dtype=float)
-            if K.shape != (system.m, n):
-                raise ShapeError(f"K must have shape ({system.m}, {n}), got shape {K.shape}")
-            K = readonly_array(K)
+            K = as_matrix("K", K, (system.m, n))
         nr = eps.size
         label_eps = eps * np.sqrt(max(gain, 1.0)) * (1.0 + RADIUS_SLACK)
         object.__setattr__(self, "abstraction", abstraction)
@@ -205,7 +202,7 @@ class GridLayers:
         sim_K = None if similarity.K is None else np.asarray(similarity.K, float)
         if K is not None and (sim_K is None or not np.allclose(np.asarray(K, float), sim_K)):
             raise InvalidValueError("K differs from the similarity result's interface gain; leave K out to use it")
-        sim_system = getattr(similarity, "system", None)
+        sim_system = similarity.system
         if sim_system is None:
             reasons.append("the similarity result does not record the system it was quantified for")
         elif not sim_system.same_model(abstraction.system):
@@ -396,21 +393,6 @@ class SynthesisProblem:
         if self.grid is not None and self.roadmap is not None:
             return "heterogeneous"
         return "grid" if self.grid is not None else "waypoints"
-
-    def with_grid(self, grid: GridLayers) -> SynthesisProblem:
-        """The same problem on other grid layers (e.g. a surrogate abstraction, Alg. 2).
-
-        Parameters
-        ----------
-        grid : GridLayers
-        """
-        return SynthesisProblem(self.system, self.dfa, self.regions, grid=grid, roadmap=self.roadmap,
-                                horizon=self.horizon, waypoint_operator=self.waypoint_operator)
-
-    def without_horizon(self) -> SynthesisProblem:
-        """The same problem, unbounded."""
-        return SynthesisProblem(self.system, self.dfa, self.regions, grid=self.grid, roadmap=self.roadmap,
-                                horizon=None, waypoint_operator=self.waypoint_operator)
 
     def __repr__(self) -> str:
         parts = [self.kind]
