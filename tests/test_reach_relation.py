@@ -26,6 +26,7 @@ from stochsynth import (
     simulate,
     synthesize,
 )
+from stochsynth.errors import InputMarginError
 from stochsynth.layers import Grid, InputGrid, build_abstraction
 from stochsynth.model import BoxMargin, BoxRegion, PolytopeRegion
 from stochsynth.workflow import load_case, run_case
@@ -82,7 +83,7 @@ def test_interface_gain_shrinks_the_input_box_and_a_large_one_is_refused():
     rel = reach_relation(SYS2, [0.1, 0.05], [0.05, 0.025], steps=4, K=K)
     np.testing.assert_array_less(SYS2.inputs.lower + rel.input_reach, rel.abstract_inputs.lower + 1e-15)
     assert np.all(rel.abstract_inputs.upper <= SYS2.inputs.upper - rel.input_reach)
-    with pytest.raises(InvalidValueError, match="input margin"):
+    with pytest.raises(InputMarginError, match="input margin"):
         reach_relation(SYS2, [0.1, 0.05], [0.05, 0.025], steps=4, K=100 * K)
 
 

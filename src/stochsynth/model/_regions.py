@@ -20,7 +20,10 @@ from .._validation import as_matrix, as_vector
 from ..errors import InvalidValueError, ShapeError
 from ._system import Box
 
-__all__ = ["BoxMargin", "BoxRegion", "PolytopeRegion", "RegionSet", "Region"]
+__all__ = ["MAX_ATOMS", "BoxMargin", "BoxRegion", "PolytopeRegion", "RegionSet", "Region"]
+
+MAX_ATOMS = 16
+"""Largest number of atomic propositions (a DFA table has ``2**n_atoms`` columns)."""
 
 #: Relative rounding slack of the polytope tests, always on the conservative side.
 _SLACK = 1e-12
@@ -393,8 +396,8 @@ class RegionSet:
         if len(set(names)) != len(names):
             dup = sorted({n for n in names if names.count(n) > 1})
             raise InvalidValueError(f"duplicate region names: {dup}")
-        if len(regs) > 16:
-            raise InvalidValueError(f"at most 16 atomic propositions are supported, got {len(regs)}")
+        if len(regs) > MAX_ATOMS:
+            raise InvalidValueError(f"at most {MAX_ATOMS} atomic propositions are supported, got {len(regs)}")
         dims = {r.dim for r in regs}
         if dim is not None:
             for r in regs:

@@ -14,7 +14,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from .._validation import as_int, as_matrix, as_vector, readonly_array
-from ..errors import InvalidValueError
+from ..errors import InputMarginError, InvalidValueError
 from ..model._system import Box, LinearStochasticSystem
 from ._verify import UNIT_ROUNDOFF
 
@@ -127,8 +127,9 @@ def reach_relation(system: LinearStochasticSystem, deviation, initial, *, steps:
     Raises
     ------
     InvalidValueError
-        A negative or non-finite deviation or initial box, a negative ``steps``, or a K whose
-        reach leaves no input margin (the message gives the reach and the half-widths).
+        A negative or non-finite deviation or initial box, or a negative ``steps``.
+    InputMarginError
+        A K whose reach leaves no input margin (the message gives the reach and the half-widths).
     ShapeError
         A vector or K of the wrong shape.
 
@@ -175,7 +176,7 @@ def _input_box(inputs: Box, reach: np.ndarray) -> Box:
     upper = np.nextafter(np.asarray(inputs.upper, float) - reach, -np.inf)
     if np.any(lower > upper):
         half = 0.5 * inputs.width
-        raise InvalidValueError(
+        raise InputMarginError(
             f"K leaves no input margin: |K (x - xh)| reaches up to {np.array2string(reach, precision=6)} "
             f"per input axis on the reach relation's error sets, but U has half-width "
             f"{np.array2string(half, precision=6)}"

@@ -15,7 +15,7 @@ from typing import TYPE_CHECKING
 import numpy as np
 
 from .._options import DEFAULT_WAYPOINT_OPERATOR, WAYPOINT_OPERATORS, WaypointOperator
-from .._validation import as_matrix, as_positive_definite, readonly_array
+from .._validation import as_int, as_matrix, as_positive_definite, readonly_array
 from ..errors import InvalidValueError, ShapeError
 from ..model._geometry import RADIUS_SLACK
 from ..model._system import LinearStochasticSystem
@@ -321,9 +321,7 @@ class GridLayers:
 def _check_horizon(horizon) -> int | None:
     if horizon is None:
         return None
-    if isinstance(horizon, bool) or not isinstance(horizon, (int, np.integer)) or horizon < 0:
-        raise InvalidValueError(f"horizon must be a number of steps (an integer >= 0), got {horizon!r}")
-    return int(horizon)
+    return as_int("horizon", horizon, minimum=0, expected="a number of steps (an integer >= 0)")
 
 
 def _check_reach_problem(reach, roadmap, horizon: int | None) -> None:

@@ -19,8 +19,12 @@ import numpy as np
 
 from .._options import (
     DEFAULT_KERNEL,
+    DEFAULT_MAX_ITERATIONS,
+    DEFAULT_MAX_ROUNDS,
     DEFAULT_RELATION,
+    DEFAULT_SAMPLER,
     DEFAULT_SWITCHING,
+    DEFAULT_TOLERANCE,
     DEFAULT_TUBE,
     DEFAULT_WAYPOINT_OPERATOR,
     KERNELS,
@@ -36,8 +40,8 @@ from .._options import (
     Tube,
     WaypointOperator,
 )
-from .._validation import as_matrix
-from ..errors import CaseFileError, SpecificationError, StochsynthError
+from .._validation import as_matrix, readonly_array
+from ..errors import CaseFileError, SpecificationError, StochsynthError, one_line
 from ..model._regions import RegionSet
 from ..model._system import Box, LinearStochasticSystem
 from ..spec import parse_scltl
@@ -152,12 +156,6 @@ _TYPE_NAMES = {
 # --------------------------------------------------------------------------------------------
 
 
-def _frozen_array(value, dtype=float) -> np.ndarray:
-    a = np.array(value, dtype=dtype, copy=True)
-    a.setflags(write=False)
-    return a
-
-
 @dataclass(frozen=True, eq=False)
 class GridConfig:
     """Discretization-based layers (``[grid]``).
@@ -260,12 +258,12 @@ class WaypointConfig:
     seed: int
     operator: WaypointOperator
     eps_w: float | None
-    max_rounds: int = 10
-    Dw: np.ndarray | str | None = None
-    tube: Tube = DEFAULT_TUBE
-    sampler: Sampler = "uniform"
-    start_states: str = "lattice"
-    options: tuple[tuple[str, int | float], ...] = ()
+    max_rounds: int
+    Dw: np.ndarray | str | None
+    tube: Tube
+    sampler: Sampler
+    start_states: str
+    options: tuple[tuple[str, int | float], ...]
 
     def roadmap_options(self) -> dict:
         """Keyword options of ``build_roadmap`` given in the case file."""
@@ -286,8 +284,8 @@ class SynthesisConfig:
         BLAS threads of the hot loops; ``None``: the library's choice.
     """
 
-    tolerance: float = 1e-6
-    max_iterations: int = 1000
+    tolerance: float = DEFAULT_TOLERANCE
+    max_iterations: int = DEFAULT_MAX_ITERATIONS
     progress: bool | None = None
     threads: int | None = None
 
@@ -617,7 +615,7 @@ def _parse_grid(table: Mapping, where: _Where, system: LinearStochasticSystem) -
                                        "computed step by step from the kernel's deviation)")
         if sec.get("K") == "auto":
             raise where.error("K", "'auto' is not available with relation = 'reach'; give a matrix or leave K out")
-    eps = _frozen_array(sec.get("eps", [0.0]))
+    eps = readonly_array(sec.get("eps", [0.0]))
     if eps.size == 0 or np.any(eps < 0):
         raise where.error("eps", f"expected one precision >= 0 per layer, got {sec['eps']}")
     delta = _grid_delta(sec, where, n_layers=eps.size)
@@ -627,7 +625,7 @@ def _parse_grid(table: Mapping, where: _Where, system: LinearStochasticSystem) -
         )
     deviation = None
     if "deviation" in sec:
-        deviation = _frozen_array(sec["deviation"])
+        deviation = readonly_array(sec["deviation"])
         if deviation.size != n or np.any(deviation < 0):
             raise where.error("deviation", f"expected {n} entries >= 0, got {sec['deviation']}")
     K = None
@@ -687,7 +685,7 @@ def _parse_waypoints(
     if not 0 < delta < 1:
         raise where.error("delta", f"expected Delta_w in (0, 1), got {delta}")
     if "K" not in sec:
-        K = _frozen_array(np.zeros((system.m, system.n)))
+        K = readonly_array(np.zeros((system.m, system.n)))
     elif sec["K"] == "auto":
         K = "auto"
     else:
@@ -716,10 +714,10 @@ def _parse_waypoints(
         seed=_positive_int(sec, "seed", where, 0, minimum=0),
         operator=cast(WaypointOperator, _choice(sec, "operator", where, WAYPOINT_OPERATORS, DEFAULT_WAYPOINT_OPERATOR)),
         eps_w=None if eps_w is None else float(eps_w),
-        max_rounds=_positive_int(sec, "max_rounds", where, 10),
+        max_rounds=_positive_int(sec, "max_rounds", where, DEFAULT_MAX_ROUNDS),
         Dw=Dw,
         tube=cast(Tube, _choice(sec, "tube", where, TUBES, DEFAULT_TUBE)),
-        sampler=cast(Sampler, _choice(sec, "sampler", where, SAMPLERS, "goal" if has_grid else "uniform")),
+        sampler=cast(Sampler, _choice(sec, "sampler", where, SAMPLERS, "goal" if has_grid else DEFAULT_SAMPLER)),
         start_states=_choice(sec, "start_states", where, ("lattice", "x0"), "lattice"),
         options=tuple(sorted(options.items())),
     )
@@ -750,7 +748,7 @@ def _parse_simulate(table: Mapping, where: _Where) -> SimulateConfig:
 def _parse_x0(value, where: _Where, system: LinearStochasticSystem) -> np.ndarray | None:
     if value is None:
         return None
-    x0 = _frozen_array(value)
+    x0 = readonly_array(value)
     if x0.shape != (system.n,):
         raise where.error("x0", f"expected {system.n} entries (the state dimension), got {len(value)}")
     if not system.states.contains(x0):
@@ -767,12 +765,7 @@ def _check_formula(formula: str, regions: RegionSet, where: _Where) -> None:
     try:
         parse_scltl(formula, atoms=regions.atoms)
     except SpecificationError as exc:
-        raise where.error("formula", _one_line(str(exc))) from exc
-
-
-def _one_line(message: str) -> str:
-    lines = [line.strip() for line in message.splitlines()]
-    return " ".join(line for line in lines if line and set(line) != {"^"})
+        raise where.error("formula", one_line(str(exc))) from exc
 
 
 # --------------------------------------------------------------------------------------------
