@@ -286,3 +286,19 @@ def test_case_file_relation_name_is_checked(tmp_path):
     p.write_text(CASE.format(horizon="horizon = 3", extra="").replace('relation = "reach"', 'relation = "tube"'))
     with pytest.raises(CaseFileError, match="relation"):
         load_case(p)
+
+
+def test_report_shows_the_label_margins_of_every_step(tmp_path):
+    from stochsynth.workflow._report import format_summary, write_json
+
+    report = run_case(_case(tmp_path), quiet=True)
+    margins = np.asarray(report.label_margins)
+    r = [H / 2 * A1**t + sum(H / 2 * A1**k for k in range(t)) for t in range(4)]  # closed form, exact kernel
+    np.testing.assert_allclose(margins[:, 0], r, rtol=1e-12)
+    assert np.all(margins[:, 0] >= r)
+    write_json(report, tmp_path / "r.json")
+    import json
+
+    data = json.loads((tmp_path / "r.json").read_text())
+    assert data["relation"] == "reach" and len(data["label_margins"]) == 4
+    assert "label margins" in format_summary(report) and "step 3:" in format_summary(report)

@@ -110,7 +110,12 @@ class RunReport:
     horizon : int or None
         Steps of the bound (``None``: unbounded).
     dfa_states : int
+    relation : {"lmi", "reach"} or None
+        The grid layers' relation (``None`` without grid layers).
+    label_margins : tuple of tuple of float or None
+        With the reach relation: the output half-widths of the labels at steps ``0..N``.
     eps : tuple of float or None
+        Precisions of the grid layers (with the reach relation: its largest label margin).
     delta : tuple of tuple of float or None
         The ``(NR, NR)`` delta used.
     delta_source : {"computed", "case file"} or None
@@ -157,6 +162,8 @@ class RunReport:
     not_certified_because: tuple[str, ...]
     horizon: int | None
     dfa_states: int
+    relation: str | None
+    label_margins: tuple[tuple[float, ...], ...] | None
     eps: tuple[float, ...] | None
     delta: tuple[tuple[float, ...], ...] | None
     delta_source: str | None
@@ -241,9 +248,14 @@ def _summary_rows(r: RunReport) -> list[tuple[str, str]]:
         ("layers", " | ".join(r.layers)),
         ("guarantee", guarantee),
         ("DFA states", _fmt(r.dfa_states)),
-        ("eps", _fmt(None if r.eps is None else list(r.eps))),
-        ("delta", _fmt_delta(r)),
     ]
+    if r.label_margins is not None:
+        steps = len(r.label_margins) - 1
+        rows.append(("label margins", f"step 0: {_fmt(list(r.label_margins[0]))}, step {steps}: "
+                                      f"{_fmt(list(r.label_margins[-1]))} (reach relation)"))
+    else:
+        rows.append(("eps", _fmt(None if r.eps is None else list(r.eps))))
+    rows.append(("delta", _fmt_delta(r)))
     if r.deviation is not None:
         rows.append(("deviation", f"{[round(float(v), 8) for v in r.deviation]} ({r.deviation_source})"))
     if r.K is not None:
@@ -300,7 +312,8 @@ def report_to_json(report: RunReport) -> dict:
     -------
     dict
         Keys: ``case``, ``case_path``, ``formula``, ``kind``, ``layers``, ``certified``,
-        ``not_certified_because``, ``horizon``, ``dfa_states``, ``eps``, ``delta``,
+        ``not_certified_because``, ``horizon``, ``dfa_states``, ``relation``, ``label_margins``,
+        ``eps``, ``delta``,
         ``delta_source``, ``delta_computed``, ``deviation``, ``deviation_source``, ``K``,
         ``eps_w``, ``eps_w_source``, ``eps_w_computed``, ``eps_w_tube``, ``waypoints``, ``edges``, ``coverage``,
         ``iterations``, ``converged``, ``x0``, ``probability_x0``, ``value_stats``, ``timings_s``,
@@ -318,6 +331,8 @@ def report_to_json(report: RunReport) -> dict:
         "not_certified_because": list(r.not_certified_because),
         "horizon": r.horizon,
         "dfa_states": r.dfa_states,
+        "relation": r.relation,
+        "label_margins": _nested(r.label_margins),
         "eps": None if r.eps is None else list(r.eps),
         "delta": _nested(r.delta),
         "delta_source": r.delta_source,

@@ -243,7 +243,7 @@ def _build_report(case: Case, state: _State) -> RunReport:
     layers = result.problem.grid
     roadmap = state.roadmap
     certification = result.certification.extended(*state.reasons)
-    sim_used = state.similarity_used
+    relation = state.similarity_used if state.reach is None else state.reach
     probability = None if case.x0 is None else float(result.probability(case.x0))
     return RunReport(
         case=case.name,
@@ -255,12 +255,14 @@ def _build_report(case: Case, state: _State) -> RunReport:
         not_certified_because=certification.reasons,
         horizon=case.horizon,
         dfa_states=state.built_dfa().n_states,
+        relation=None if g is None else g.relation,
+        label_margins=None if state.reach is None else _nested(state.reach.output_bounds),
         eps=None if layers is None else tuple(float(e) for e in layers.eps),
         delta=None if layers is None else _nested(layers.delta),
         delta_source=None if layers is None or g is None else ("case file" if g.delta is not None else "computed"),
         delta_computed=None if state.similarity is None else _nested(state.similarity.delta_matrix),
-        deviation=None if sim_used is None else tuple(float(v) for v in sim_used.deviation),
-        deviation_source=None if sim_used is None or g is None else ("case file" if g.deviation is not None else "computed"),
+        deviation=None if relation is None else tuple(float(v) for v in relation.deviation),
+        deviation_source=None if relation is None or g is None else ("case file" if g.deviation is not None else "computed"),
         K=None if layers is None or layers.K is None else _nested(layers.K),
         eps_w=None if roadmap is None else float(roadmap.eps_w),
         eps_w_source=None if roadmap is None or wp is None else ("case file" if wp.eps_w is not None else "computed"),
