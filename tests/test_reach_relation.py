@@ -149,20 +149,29 @@ SYS1 = LinearStochasticSystem(A=[[A1]], B=[[1.0]], Bw=[[SIGMA]], C=[[1.0]], stat
 SAFE = RegionSet({"safe": {"lower": [-1.0], "upper": [1.0]}})
 
 
-def _exact_problem(steps, formula="G<=3 safe"):
-    ab = build_abstraction(SYS1, Grid(SYS1.states, (CELLS,)), InputGrid.from_box(SYS1.inputs, [5]), kernel="exact")
+def _exact_problem(steps, formula="G<=3 safe", kernel="exact", sublattice=1):
+    ab = build_abstraction(SYS1, Grid(SYS1.states, (CELLS,)), InputGrid.from_box(SYS1.inputs, [5]), kernel=kernel,
+                           sublattice=sublattice)
     rel = reach_relation(SYS1, ab.deviation, 0.5 * np.asarray(ab.grid.h), steps=steps)
     dfa = scltl_to_dfa(formula, atoms=SAFE.atoms)
     return ab, rel, SynthesisProblem(SYS1, dfa, SAFE, grid=GridLayers(ab, rel), horizon=steps)
 
 
-def _reference_values(steps):
-    """``G<=steps safe`` by hand: margins r_t = A^t h/2 + sum_k A^k h/2, exact Gaussian cell masses."""
+def _reference_values(steps, sublattice=None):
+    """``G<=steps safe`` by hand: margins r_t = A^t h/2 + sum_k A^k dev, Gaussian cell masses.
+
+    ``sublattice=None``: the exact kernel (dev = h/2); ``k``: the tensor kernel, whose mean is
+    snapped to the centre of its cell of the lattice of spacing h/k (dev = h/2 + h/(2k)).
+    """
     centres = LOW + H * (np.arange(CELLS) + 0.5)
     inputs = np.linspace(-0.16, 0.16, 5)  # InputGrid.from_box: centres of 5 equal sub-intervals
-    r = [H / 2 * A1**t + sum(H / 2 * A1**k for k in range(t)) for t in range(steps + 1)]
+    dev = H / 2 if sublattice is None else H / 2 + H / (2 * sublattice)
+    r = [H / 2 * A1**t + sum(dev * A1**k for k in range(t)) for t in range(steps + 1)]
     edges = LOW + H * np.arange(CELLS + 1)
     mean = A1 * centres[:, None] + inputs[None, :]  # (cell, u)
+    if sublattice is not None:
+        step = H / sublattice
+        mean = LOW + (np.floor((mean - LOW) / step) + 0.5) * step
     cdf = norm.cdf((edges[None, None, :] - mean[..., None]) / SIGMA)
     P = np.diff(cdf, axis=-1)  # (cell, u, next cell)
     V = np.ones(CELLS)
@@ -182,6 +191,18 @@ def test_values_equal_an_independent_robust_dynamic_programme():
     np.testing.assert_allclose(ours[safe0], V[safe0], atol=1e-9)
     assert ours[~safe0].max() == 0.0
     assert res.certified and 0.5 < ours[CELLS // 2] < 0.99
+
+
+@pytest.mark.parametrize("k", [1, 2])
+def test_tensor_values_equal_an_independent_robust_dynamic_programme(k):
+    ab, rel, problem = _exact_problem(4, formula="G<=4 safe", kernel="tensor", sublattice=k)
+    res = synthesize(problem)
+    centres, V = _reference_values(4, sublattice=k)
+    ours = np.array([res.probability([c]) for c in centres])
+    safe0 = np.abs(centres) <= 1.0
+    assert np.all(ours <= V + 1e-12)
+    np.testing.assert_allclose(ours[safe0], V[safe0], atol=1e-9)
+    assert res.certified and 0.3 < ours[CELLS // 2] < 0.99
 
 
 def test_reach_bound_is_confirmed_by_the_closed_loop():
@@ -302,3 +323,33 @@ def test_report_shows_the_label_margins_of_every_step(tmp_path):
     data = json.loads((tmp_path / "r.json").read_text())
     assert data["relation"] == "reach" and len(data["label_margins"]) == 4
     assert "label margins" in format_summary(report) and "step 3:" in format_summary(report)
+
+
+def test_altered_bounds_are_not_trusted():
+    """Bounds edited by hand are recomputed from the relation's parameters (and reported)."""
+    import dataclasses
+
+    ab, rel, problem = _exact_problem(3)
+    honest = synthesize(problem).probability([0.3])
+    forged = dataclasses.replace(rel, output_bounds=np.full_like(rel.output_bounds, 1e-9),
+                                 state_bounds=np.full_like(rel.state_bounds, 1e-9))
+    p = SynthesisProblem(SYS1, problem.dfa, SAFE, grid=GridLayers(ab, forged), horizon=3)
+    assert not p.certification.certified and "recomputed" in " ".join(p.certification.reasons)
+    assert synthesize(p).probability([0.3]) == pytest.approx(honest, abs=1e-12)
+
+
+def test_inputs_outside_U_and_custom_dynamics_are_not_certified():
+    """Review findings: without K the input points must still lie in U; f(x, u) is not A x + B u + c."""
+    from stochsynth import quantify
+
+    grid = Grid(SYS1.states, (CELLS,))
+    wide = build_abstraction(SYS1, grid, InputGrid([[-0.6], [0.0], [0.6]]), kernel="exact")
+    f = build_abstraction(SYS1, grid, InputGrid.from_box(SYS1.inputs, [5]), kernel="tensor",
+                          dynamics=lambda x, u: 0.0 * x)
+    dfa = scltl_to_dfa("G<=3 safe", atoms=SAFE.atoms)
+    for ab, why in ((wide, "input points leave"), (f, "custom dynamics")):
+        rel = reach_relation(SYS1, ab.deviation, 0.5 * np.asarray(ab.grid.h), steps=3)
+        sim = quantify(SYS1, ab.deviation, 0.5)
+        for layers in (GridLayers(ab, rel), GridLayers(ab, sim)):
+            p = SynthesisProblem(SYS1, dfa, SAFE, grid=layers, horizon=3)
+            assert not p.certification.certified and why in " ".join(p.certification.reasons)

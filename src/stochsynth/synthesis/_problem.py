@@ -94,6 +94,26 @@ def _as_delta(delta, nr: int) -> np.ndarray:
     return d
 
 
+#: Relative rounding of grid coordinates added to a reach relation's start box and deviation.
+_COORDINATE_ROUNDING = 8 * float(np.finfo(float).eps)
+
+
+def _check_linear_model(abstraction, reasons: list[str]) -> None:
+    if abstraction.dynamics is not None:
+        reasons.append("the abstraction was built with custom dynamics f(x, u): the relation is "
+                       "quantified for the linear model A x + B u + c, not for f")
+
+
+def _check_input_points(abstraction, box, what: str, reasons: list[str]) -> None:
+    """The abstract inputs must lie in the box the relation keeps for uhat (U itself without K)."""
+    pts = np.asarray(abstraction.inputs.points, dtype=float)
+    if not np.all(box.contains(pts)):
+        reasons.append(
+            f"the abstraction's input points leave the box {what} keeps for uhat ({box!r}): "
+            "u = uhat + K (x - xhat) may leave U; build the inputs on its abstract_inputs"
+        )
+
+
 def output_gain(C: np.ndarray, D: np.ndarray) -> float:
     """``lambda_max(C D^-1 C^T)``: ``||y - yhat|| <= sqrt(gain) ||x - xhat||_D``."""
     M = C @ np.linalg.solve(D, C.T)
@@ -159,7 +179,7 @@ class GridLayers:
             similarity = None
             if eps is not None or delta is not None or D is not None or K is not None:
                 raise InvalidValueError("with a ReachRelation give no eps, delta, D or K: they are the relation's")
-            eps, delta, D, K = self._from_reach(abstraction, reach, reasons)
+            reach, eps, delta, D, K = self._from_reach(abstraction, reach, reasons)
         elif similarity is not None:
             eps, delta, D, K = self._from_similarity(abstraction, similarity, eps, delta, D, K, reasons)
         else:
@@ -222,15 +242,8 @@ class GridLayers:
             reasons.append("the similarity result does not record the system it was quantified for")
         elif not sim_system.same_model(abstraction.system):
             raise InvalidValueError("the similarity result was quantified for a different system than the abstraction's")
-        if sim_K is not None:
-            box = similarity.abstract_inputs
-            pts = np.asarray(abstraction.inputs.points, dtype=float)
-            if not np.all(box.contains(pts)):
-                reasons.append(
-                    "the abstraction's input points leave the box the similarity result keeps for uhat "
-                    f"({box!r}): u = uhat + K (x - xhat) may leave U; build the inputs on "
-                    "similarity.abstract_inputs"
-                )
+        _check_linear_model(abstraction, reasons)
+        _check_input_points(abstraction, similarity.abstract_inputs, "the similarity result", reasons)
         dev_needed = np.asarray(abstraction.deviation, dtype=float)
         dev_used = np.asarray(similarity.deviation, dtype=float)
         if dev_used.shape != dev_needed.shape or np.any(dev_used < dev_needed):
@@ -251,30 +264,37 @@ class GridLayers:
 
     @staticmethod
     def _from_reach(abstraction, reach, reasons):
+        """Check a reach relation against the abstraction and recompute its bounds (padded)."""
+        from ..similarity._reach import reach_relation
+
         if not reach.system.same_model(abstraction.system):
             raise InvalidValueError("the reach relation was computed for a different system than the abstraction's")
+        _check_linear_model(abstraction, reasons)
         dev_needed = np.asarray(abstraction.deviation, dtype=float)
         if np.any(reach.deviation < dev_needed):
             reasons.append(
                 f"the reach relation was computed for the deviation {reach.deviation.tolist()}, below "
                 f"the kernel's own {dev_needed.tolist()}"
             )
-        half_cell = 0.5 * np.asarray(abstraction.grid.h, dtype=float)
+        grid = abstraction.grid
+        half_cell = 0.5 * np.asarray(grid.h, dtype=float)
         if np.any(reach.initial < half_cell):
             reasons.append(
                 f"the reach relation starts from the error box {reach.initial.tolist()}, smaller than "
                 f"the grid's half cell {half_cell.tolist()} (a start in a cell may lie outside it)"
             )
-        if reach.K is not None:
-            pts = np.asarray(abstraction.inputs.points, dtype=float)
-            if not np.all(reach.abstract_inputs.contains(pts)):
-                reasons.append(
-                    "the abstraction's input points leave the box the reach relation keeps for uhat "
-                    f"({reach.abstract_inputs!r}): u = uhat + K (x - xhat) may leave U; build the "
-                    "inputs on relation.abstract_inputs"
-                )
-        eps = np.array([float(np.max(reach.output_bounds, initial=0.0))])
-        return eps, np.zeros((1, 1)), np.eye(abstraction.system.n), reach.K
+        # The bounds used are recomputed from the relation's parameters, each padded by the
+        # rounding of the grid's coordinates (a point's cell and a snapped mean may miss h/2 by ulps).
+        own = reach_relation(reach.system, reach.deviation, reach.initial, steps=reach.steps, K=reach.K)
+        pad = _COORDINATE_ROUNDING * (np.abs(grid.lower) + np.abs(grid.upper) + np.asarray(grid.h, dtype=float))
+        used = reach_relation(reach.system, np.maximum(reach.deviation, dev_needed) + pad,
+                              np.maximum(reach.initial, half_cell) + pad, steps=reach.steps, K=reach.K)
+        if np.any(reach.output_bounds < own.output_bounds) or np.any(reach.state_bounds < own.state_bounds):
+            reasons.append("the reach relation's bounds are below those recomputed from its parameters "
+                           "(the recomputed ones are used)")
+        _check_input_points(abstraction, used.abstract_inputs, "the reach relation", reasons)
+        eps = np.array([float(np.max(used.output_bounds, initial=0.0))])
+        return used, eps, np.zeros((1, 1)), np.eye(abstraction.system.n), used.K
 
     def label_margin(self, layer: int, t: int | None = None):
         """What the labels of ``layer`` at step ``t`` allow around ``C xhat``.

@@ -256,7 +256,7 @@ def _build_report(case: Case, state: _State) -> RunReport:
         horizon=case.horizon,
         dfa_states=state.built_dfa().n_states,
         relation=None if g is None else g.relation,
-        label_margins=None if state.reach is None else _nested(state.reach.output_bounds),
+        label_margins=None if layers is None or layers.reach is None else _nested(layers.reach.output_bounds),
         eps=None if layers is None else tuple(float(e) for e in layers.eps),
         delta=None if layers is None else _nested(layers.delta),
         delta_source=None if layers is None or g is None else ("case file" if g.delta is not None else "computed"),
