@@ -8,7 +8,7 @@ from scipy import stats
 from stochsynth import Box, LinearStochasticSystem, RegionSet
 from stochsynth.errors import AbstractionSizeError, InvalidValueError, ShapeError
 from stochsynth.layers import Grid, InputGrid, TransitionKernel, build_abstraction
-from stochsynth.layers.kernels import KroneckerKernel, SparseKernel, TensorKernel, select_kernel
+from stochsynth.layers.kernels import KroneckerKernel, SparseKernel, TensorKernel, kernel_deviation, select_kernel
 
 COV3 = np.array([[0.09, 0.03, 0.02], [0.03, 0.16, -0.04], [0.02, -0.04, 0.1]])
 
@@ -33,6 +33,24 @@ def test_one_place_chooses_the_kernel():
         ab = build_abstraction(sys, Grid(sys.states, (6, 5)), InputGrid.from_box(sys.inputs, 2), kernel=kernel)
         assert isinstance(ab.transition_kernel, TransitionKernel)
         assert ab.transition_kernel.name == name and ab.transition_kernel.family == kernel
+
+
+@pytest.mark.parametrize("kernel, k, A, cov, name", [
+    ("tensor", 1, np.diag([0.9, 0.8]), np.diag([0.1, 0.2]), "tensor"),
+    ("tensor", 3, np.array([[0.9, 0.1], [0.0, 0.8]]), np.array([[0.1, 0.03], [0.03, 0.2]]), "tensor"),
+    ("exact", 1, np.diag([0.9, 0.8]), np.diag([0.1, 0.2]), "kronecker"),
+    ("exact", 1, np.array([[0.9, 0.1], [0.0, 0.8]]), np.diag([0.1, 0.2]), "sparse"),
+])
+def test_the_deviation_needs_no_abstraction_and_is_each_kernels_own(kernel, k, A, cov, name):
+    sys = _system(A, np.eye(2), noise_cov=cov)
+    g = Grid(sys.states, (7, 5))
+    ab = build_abstraction(sys, g, InputGrid.from_box(sys.inputs, 2), kernel=kernel, sublattice=k)
+    assert ab.transition_kernel.name == name
+    np.testing.assert_array_equal(kernel_deviation(g, kernel, k), ab.transition_kernel.deviation)
+    np.testing.assert_array_equal(kernel_deviation(g, kernel, k), ab.deviation)
+    np.testing.assert_allclose(ab.deviation, g.h / 2 + (g.h / (2 * k) if kernel == "tensor" else 0.0), rtol=1e-15)
+    with pytest.raises(InvalidValueError, match="kernel must be one of"):
+        kernel_deviation(g, "nearest")
 
 
 @pytest.mark.parametrize("k", [1, 3])

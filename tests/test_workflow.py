@@ -120,3 +120,25 @@ def test_zero_precision_runs_with_any_output_map_and_is_not_certified(tmp_path):
     path.write_text(text, encoding="utf-8")
     r = run_case(load_case(path), quiet=True)
     assert not r.certified and any("eps = 0" in why for why in r.not_certified_because)
+
+
+def test_a_case_with_K_builds_its_abstraction_once(tmp_path, monkeypatch):
+    """The deviation comes from the kernel family, so the one abstraction uses the quantified inputs."""
+    import stochsynth.layers as layers
+
+    built = []
+    real = layers.build_abstraction
+
+    def counting(*args, **kwargs):
+        built.append(args[2])
+        return real(*args, **kwargs)
+
+    monkeypatch.setattr(layers, "build_abstraction", counting)
+    path = tmp_path / "chain.toml"
+    path.write_text(CHAIN.replace("OPTIMIZE", ""), encoding="utf-8")
+    report = run_case(load_case(path), quiet=True)
+    assert report.certified and len(built) == 1
+    U = report.result.problem.system.inputs
+    # the one build is on the abstract inputs that leave room for K (x - xhat)
+    assert built[0].points.max() < U.upper[0] and built[0].points.min() > U.lower[0]
+    assert report.result.problem.grid.abstraction.inputs is built[0]

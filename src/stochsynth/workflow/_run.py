@@ -99,11 +99,14 @@ def _quantify(case: Case, grid: GridConfig, deviation, K) -> SimilarityResult:
 
 
 def _stage_quantification(case: Case, g: GridConfig, state: _State) -> None:
-    """The similarity, computed even with overrides (to verify them)."""
+    """The similarity, computed even with overrides (to verify them); needs no abstraction."""
+    from ..layers import Grid
+    from ..layers.kernels import kernel_deviation
+
     if np.any(g.eps == 0):
         return
     K = g.K
-    kernel_dev = np.asarray(state.built_abstraction().deviation, float)
+    kernel_dev = kernel_deviation(Grid(g.region, g.cells), g.kernel, g.sublattice)
     try:
         state.similarity = _quantify(case, g, kernel_dev, K)
     except (InfeasiblePrecisionError, SolverError) as exc:
@@ -115,10 +118,15 @@ def _stage_quantification(case: Case, g: GridConfig, state: _State) -> None:
         state.similarity_used = _quantify(case, g, g.deviation, gain)
     else:
         state.similarity_used = state.similarity
+
+
+def _abstract_inputs(case: Case, g: GridConfig, state: _State) -> Box | None:
+    """The input box of the abstraction (after the quantification); ``None``: the system's."""
     sim = state.similarity_used
-    if K is not None and sim is not None and sim.abstract_inputs != case.system.inputs:
+    if g.K is not None and sim is not None and sim.abstract_inputs != case.system.inputs:
         # u = uhat + K (x - xhat) must stay in U: the abstract inputs use the box left to uhat.
-        state.abstraction = _build_abstraction(case, sim.abstract_inputs)
+        return sim.abstract_inputs
+    return None
 
 
 def _grid_layers(case: Case, g: GridConfig, state: _State) -> GridLayers:
@@ -284,11 +292,11 @@ def run_case(case: Case, *, out=None, quiet: bool = False, threads: int | None =
             from ..spec import scltl_to_dfa
 
             state.dfa = scltl_to_dfa(case.formula, atoms=case.regions.atoms)
-        if case.grid is not None:
-            with _timed(state, "abstraction", log):
-                state.abstraction = _build_abstraction(case)
+        if case.grid is not None:  # quantified first: with K the abstraction needs its input box
             with _timed(state, "quantification", log):
                 _stage_quantification(case, case.grid, state)
+            with _timed(state, "abstraction", log):
+                state.abstraction = _build_abstraction(case, _abstract_inputs(case, case.grid, state))
         if case.waypoints is not None:
             with _timed(state, "waypoints", log):
                 _stage_waypoints(case, case.waypoints, state)

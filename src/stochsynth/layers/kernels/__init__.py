@@ -5,7 +5,7 @@
 and :class:`SparseKernel` (exact, general A or correlated noise).
 """
 
-from ._base import MATRIX_BUDGET, FixedInputOperator, TransitionKernel
+from ._base import MATRIX_BUDGET, FixedInputOperator, TransitionKernel, kernel_deviation
 from ._kronecker import KRONECKER_CACHE_BUDGET, KroneckerKernel
 from ._means import SuccessorMeans
 from ._select import KERNELS, select_kernel
@@ -20,6 +20,7 @@ __all__ = [
     "KroneckerKernel",
     "SparseKernel",
     "select_kernel",
+    "kernel_deviation",
     "KERNELS",
     "CONVOLUTIONS",
     "MATRIX_BUDGET",

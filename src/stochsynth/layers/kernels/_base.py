@@ -12,8 +12,9 @@ from typing import ClassVar, Generic, TypeVar
 import numpy as np
 from scipy import sparse
 
+from ..._options import KERNELS
 from ..._validation import require_finite
-from ...errors import AbstractionSizeError, ShapeError
+from ...errors import AbstractionSizeError, InvalidValueError, ShapeError
 from .._grid import Grid, InputGrid
 from .._noise import NoiseModel
 from ._means import SuccessorMeans
@@ -24,6 +25,7 @@ __all__ = [
     "MATRIX_BUDGET",
     "check_values",
     "check_matrix_budget",
+    "kernel_deviation",
     "window_matrix",
 ]
 
@@ -31,6 +33,28 @@ __all__ = [
 MATRIX_BUDGET = 20_000_000
 
 _KernelT = TypeVar("_KernelT", bound="TransitionKernel")
+
+
+def kernel_deviation(grid: Grid, kernel: str, sublattice: int = 1) -> np.ndarray:
+    """Per-axis bound on ``|x+ - xhat+|`` (the beta of Lemma A.1) of a kernel family on ``grid``.
+
+    ``h/2`` (the quantisation of the successor) for ``"exact"``; ``h/2 + h/(2k)`` (plus the
+    snap to the sub-lattice of spacing ``h / k``) for ``"tensor"``.  Needs no abstraction: the
+    similarity can be quantified before one is built.
+
+    Parameters
+    ----------
+    grid : Grid
+    kernel : {"tensor", "exact"}
+    sublattice : int
+        ``k``, tensor kernel only.
+    """
+    h = np.asarray(grid.h, dtype=float)
+    if kernel == "exact":
+        return h / 2.0
+    if kernel == "tensor":
+        return h / 2.0 + h / (2.0 * int(sublattice))
+    raise InvalidValueError(f"kernel must be one of {KERNELS}, got {kernel!r}")
 
 
 def check_values(W, n_cells: int) -> np.ndarray:

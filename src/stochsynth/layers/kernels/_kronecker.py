@@ -13,7 +13,7 @@ from scipy import sparse
 from .._grid import Grid, InputGrid
 from .._memory import estimate_abstraction_bytes
 from .._noise import NoiseModel, normal_interval_mass
-from ._base import FixedInputOperator, TransitionKernel, check_matrix_budget
+from ._base import FixedInputOperator, TransitionKernel, check_matrix_budget, kernel_deviation
 from ._means import SuccessorMeans
 
 __all__ = ["KroneckerKernel", "KRONECKER_CACHE_BUDGET"]
@@ -65,7 +65,7 @@ class KroneckerKernel(TransitionKernel):
     @property
     def deviation(self) -> np.ndarray:
         """``h/2``: the quantisation of the successor only."""
-        return np.asarray(self.grid.h, dtype=float) / 2.0
+        return kernel_deviation(self.grid, "exact")
 
     def snap_mean(self, mean: np.ndarray) -> np.ndarray:
         """The identity: the exact kernel spreads the true mean."""

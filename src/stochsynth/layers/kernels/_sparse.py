@@ -15,7 +15,7 @@ from ...errors import AbstractionSizeError
 from .._grid import Grid, InputGrid
 from .._memory import estimate_abstraction_bytes
 from .._noise import NoiseModel
-from ._base import FixedInputOperator, TransitionKernel, check_matrix_budget, window_matrix
+from ._base import FixedInputOperator, TransitionKernel, check_matrix_budget, kernel_deviation, window_matrix
 from ._means import SuccessorMeans
 
 __all__ = ["SparseKernel", "EXACT_SPARSE_BUDGET", "EXACT_STREAM_BUDGET", "EXACT_BIVARIATE_BUDGET"]
@@ -93,7 +93,7 @@ class SparseKernel(TransitionKernel):
     @property
     def deviation(self) -> np.ndarray:
         """``h/2``: the quantisation of the successor only."""
-        return np.asarray(self.grid.h, dtype=float) / 2.0
+        return kernel_deviation(self.grid, "exact")
 
     def snap_mean(self, mean: np.ndarray) -> np.ndarray:
         """The identity: the exact kernel spreads the true mean."""

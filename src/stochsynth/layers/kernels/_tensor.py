@@ -16,7 +16,7 @@ from ...errors import AbstractionSizeError, InvalidValueError
 from .._grid import Grid, InputGrid
 from .._memory import estimate_abstraction_bytes
 from .._noise import NoiseModel, normal_interval_mass
-from ._base import FixedInputOperator, TransitionKernel, check_matrix_budget, window_matrix
+from ._base import FixedInputOperator, TransitionKernel, check_matrix_budget, kernel_deviation, window_matrix
 from ._means import SuccessorMeans
 
 __all__ = ["TensorKernel", "GATHER_CACHE_BUDGET", "ND_KERNEL_BUDGET", "CONVOLUTIONS"]
@@ -111,8 +111,7 @@ class TensorKernel(TransitionKernel):
     @property
     def deviation(self) -> np.ndarray:
         """``h/2 + h/(2k)``: the snap error plus the quantisation of the successor."""
-        h = np.asarray(self.grid.h, dtype=float)
-        return h / 2.0 + h / (2.0 * self.k)
+        return kernel_deviation(self.grid, "tensor", self.k)
 
     @property
     def blurred_shape(self) -> tuple[int, ...]:
