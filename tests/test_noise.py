@@ -5,6 +5,8 @@ References are independent: scipy's Genz bivariate CDF (``multivariate_normal.cd
 """
 
 import math
+from decimal import Decimal, localcontext
+from fractions import Fraction
 
 import numpy as np
 import pytest
@@ -12,11 +14,14 @@ from scipy import integrate, special, stats
 
 from stochsynth.errors import InvalidValueError
 from stochsynth.layers._noise import (
+    _TERM_ERROR,
     BIVARIATE_CDF_ERROR,
     BIVARIATE_MARGIN,
     CONDITIONING_TOLERANCE,
     NoiseModel,
+    _chord_terms,
     _conditional_position,
+    _sum_down,
     bivariate_normal_cdf,
     bivariate_rectangle_masses,
     ellipse_radius,
@@ -157,6 +162,58 @@ def test_conditional_position_is_enclosed(za, zb):
     lo, hi = _conditional_position(np.array([za]), np.array([zb]))
     assert lo[0] <= t <= hi[0]
     assert hi[0] - lo[0] < 1e-6
+
+
+def test_conditioning_terms_exceed_their_exact_values_by_at_most_the_term_error():
+    """``P B(a)^(1-t) B(b)^t`` through log and exp: for tiny ``B`` the rounding of ``log B`` alone
+    is above the 1e-14 by which the interval mass is lowered.  Reference: 60-digit decimals
+    (correctly rounded ``ln`` and ``exp``) of the same float inputs."""
+    rng = np.random.default_rng(5)
+    n = 400
+    B = np.exp(-rng.uniform(0.0, 740.0, (1, n + 1, 2)))
+    B[0, 7, 1] = 0.0
+    P = rng.uniform(0.0, 0.1, (1, n))
+    t_lo = rng.uniform(0.0, 1.0, (1, n))
+    t_hi = np.minimum(t_lo + rng.uniform(0.0, 1e-6, (1, n)), 1.0)
+    got = _chord_terms(B, P, t_lo, t_hi)
+    worst = 0.0
+    with localcontext() as ctx:
+        ctx.prec = 60
+        for i in range(n):
+            for col in range(2):
+                b0, b1 = Decimal(float(B[0, i, col])), Decimal(float(B[0, i + 1, col]))
+                if b0 == 0 or b1 == 0:
+                    assert got[0, i, col] == 0.0
+                    continue
+                exact = min(Decimal(float(P[0, i])) * ((1 - t) * b0.ln() + t * b1.ln()).exp()
+                            for t in (Decimal(float(t_lo[0, i])), Decimal(float(t_hi[0, i]))))
+                value = Decimal(float(got[0, i, col]))
+                assert value <= exact * (1 + Decimal(_TERM_ERROR)) + Decimal(8 * 2.0**-1074)
+                if exact > 0:
+                    worst = max(worst, float(value / exact - 1))
+    assert worst > 1e-14  # the failure mode the term error covers
+
+
+def test_cell_sums_of_the_conditioning_bound_never_exceed_the_exact_sums():
+    """A cell sums up to MAX_NODES terms; the rounded sum can exceed the exact one.  Reference: the
+    exact sums (fractions) of the terms, each taken as ``computed / (1 + term_error)``, the most
+    the contract of ``_sum_down`` lets a term exceed its exact value."""
+    rng = np.random.default_rng(3)
+    runs = [list(rng.uniform(0.0, 1.0, 4096)) for _ in range(6)] + [list(rng.uniform(0.0, 1e-3, 300)),
+                                                                  [5e-324] * 7, [0.3]]
+    terms = np.concatenate([np.asarray(r, dtype=float) for r in runs])[:, None] * np.array([1.0, 0.5])
+    starts = np.cumsum([0] + [len(r) for r in runs[:-1]])
+    ends = list(starts[1:]) + [terms.shape[0]]
+    naive = np.add.reduceat(terms, starts, axis=0)
+    assert any(Fraction(float(naive[i, 0])) > sum(Fraction(float(t)) for t in terms[lo:hi, 0])
+               for i, (lo, hi) in enumerate(zip(starts, ends)))  # the failure mode
+    for term_error in (0.0, 1e-12):
+        got = _sum_down(terms, starts, term_error)
+        for i, (lo, hi) in enumerate(zip(starts, ends)):
+            for col in range(2):
+                exact = sum(Fraction(float(t)) for t in terms[lo:hi, col]) / (1 + Fraction(term_error))
+                assert Fraction(float(got[i, col])) <= exact
+                assert float(got[i, col]) >= float(exact) * (1.0 - 1e-11) - 1e-320  # and tight
 
 
 def _mc_cell_counts(cov, edges, n, rng):

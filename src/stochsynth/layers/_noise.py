@@ -48,6 +48,12 @@ _ARG_CLIP = 40.0  # |h| > 40: Phi(-40) < 1e-300, clipping changes no value beyon
 _PLACKETT_RHO = 0.925  # |rho| below: Gauss-Legendre on the Plackett integral; above: Owen's T
 _PLACKETT_NODES = ((0.3, 6), (0.75, 12), (_PLACKETT_RHO, 20))
 _CHUNK = 4096
+_TINY = 2.0**-1074  # the smallest subnormal
+# Relative error of one conditioning term P^(I) exp(chord), allowed: |log B| <= 745 for a positive
+# double; with log and exp within 4 ulp (8 u) the chord (two logs, a difference, a product, a sum,
+# the end chosen by the computed slope's sign) is off by at most 31 u 745, exp by 8 u, the product
+# with P^(I) by u (docs/theory/correlated_noise.md, section 6).
+_TERM_ERROR = (64.0 * 745.0 + 10.0) * _U
 _COND_ENCLOSURE = 1e-9  # slack of the conditional-mean position (see _conditional_position)
 _ROW_CHUNK_ENTRIES = 1 << 22  # floats per chunk of the conditioning bound's temporaries
 _PHI13 = (6.0 * math.pi) ** 1.5 / math.sqrt(2.0 * math.pi)  # (int phi^(1/3))^3
@@ -340,6 +346,47 @@ def _conditioning_nodes(edges: np.ndarray, sigma: float, extra: int) -> tuple[np
     return nodes, np.clip(cell, 0, E - 2)
 
 
+def _chord_terms(B: np.ndarray, P: np.ndarray, t_lo: np.ndarray, t_hi: np.ndarray) -> np.ndarray:
+    """``P(I) min_{t in {t_lo, t_hi}} B(a)^(1 - t) B(b)^t`` per sub-interval ``I = [a, b]``.
+
+    ``B`` is ``(R, nodes, ...)`` at the nodes, ``P``, ``t_lo`` and ``t_hi`` are ``(R, nodes - 1)``;
+    a zero ``B`` gives 0.  Each computed term exceeds its exact value (for these inputs) by at most
+    the relative :data:`_TERM_ERROR` plus ``8 * 2^-1074``.
+    """
+    extra_dims = (1,) * (B.ndim - 2)
+    t_lo, t_hi = t_lo.reshape(t_lo.shape + extra_dims), t_hi.reshape(t_hi.shape + extra_dims)
+    with np.errstate(divide="ignore"):
+        logB = np.log(B)
+    with np.errstate(invalid="ignore"):
+        L0 = logB[:, :-1]
+        slope = logB[:, 1:] - L0  # the chord is linear in t: its minimum is at an end
+        chord = np.where(slope > 0.0, t_lo, t_hi) * slope
+        chord += L0
+        part = np.exp(chord, out=chord)
+    part = np.fmax(part, 0.0, out=part)  # NaN (a zero node mass) -> 0
+    part *= P.reshape(P.shape + extra_dims)
+    return part
+
+
+def _sum_down(terms: np.ndarray, starts: np.ndarray, term_error: float) -> np.ndarray:
+    """Sums of the runs ``terms[starts[i]:starts[i + 1]]`` (axis 0), never above the exact sums.
+
+    Each non-negative computed term may exceed its exact value by the relative ``term_error``
+    plus ``8 * 2^-1074`` (ulps of a subnormal result).  A run of ``n`` terms, summed in any
+    order, adds at most ``(n - 1) u / (1 - (n - 1) u)`` relative; the sum is multiplied by
+    ``1 - 2 (term_error + (n + 4) u)`` (which also covers that product's and this factor's
+    rounding), lowered by ``(8 n + 1) 2^-1074`` and clipped at 0
+    (``docs/theory/correlated_noise.md``, section 6).
+    Every run must be non-empty (``np.add.reduceat`` returns one term for an empty one).
+    """
+    summed = np.add.reduceat(terms, starts, axis=0)
+    n = np.diff(starts, append=terms.shape[0]).astype(float)
+    shape = (-1,) + (1,) * (terms.ndim - 1)
+    summed *= (1.0 - 2.0 * (term_error + (n + 4.0) * _U)).reshape(shape)
+    summed -= ((8.0 * n + 1.0) * _TINY).reshape(shape)
+    return np.fmax(summed, 0.0, out=summed)
+
+
 def _conditioned_masses(cov: np.ndarray, edges: list, plan: list, radius: float) -> np.ndarray:
     """Lower bounds on the rectangle masses of ``N(0, cov)`` (3+ axes) by conditioning.
 
@@ -367,26 +414,15 @@ def _conditioned_masses(cov: np.ndarray, edges: list, plan: list, radius: float)
                    for i, ci in zip(rest, c)]
     inner = _conditioned_masses(Sc, inner_edges, plan[1:], radius)
     inner = inner.reshape((R, n_nodes) + inner.shape[1:])
-    with np.errstate(divide="ignore"):
-        logB = np.log(inner)
     lo, hi = nodes[:, :-1], nodes[:, 1:]
     P = normal_interval_mass(lo, hi, sig)
     t_lo, t_hi = _conditional_position(lo / sig, hi / sig)
-    extra_dims = (1,) * (inner.ndim - 2)
-    t_lo, t_hi = t_lo.reshape(t_lo.shape + extra_dims), t_hi.reshape(t_hi.shape + extra_dims)
-    with np.errstate(invalid="ignore"):
-        L0 = logB[:, :-1]
-        slope = logB[:, 1:] - L0  # the chord is linear in t: its minimum is at an end
-        chord = np.where(slope > 0.0, t_lo, t_hi) * slope
-        chord += L0
-        part = np.exp(chord, out=chord)
-    part = np.fmax(part, 0.0, out=part)  # NaN (a zero node mass) -> 0
-    part *= P.reshape(P.shape + extra_dims)
+    part = _chord_terms(inner, P, t_lo, t_hi)
     # sum the sub-intervals of each cell: the cell index is monotone along a row
     w = E - 1
     key = (np.arange(R)[:, None] * w + cell).ravel()
     starts = np.searchsorted(key, np.arange(R * w))
-    summed = np.add.reduceat(part.reshape((R * (n_nodes - 1),) + inner.shape[2:]), starts, axis=0)
+    summed = _sum_down(part.reshape((R * (n_nodes - 1),) + inner.shape[2:]), starts, _TERM_ERROR)
     return np.moveaxis(summed.reshape((R, w) + inner.shape[2:]), 1, 1 + j)
 
 
