@@ -6,6 +6,7 @@ from typing import Literal, get_args
 
 __all__ = [
     "DEFAULT_KERNEL",
+    "DEFAULT_SUBLATTICE",
     "DEFAULT_SWITCHING",
     "DEFAULT_WAYPOINT_OPERATOR",
     "DEFAULT_TUBE",
@@ -34,6 +35,8 @@ SAMPLERS: tuple[str, ...] = get_args(Sampler)
 TUBES: tuple[str, ...] = get_args(Tube)
 
 DEFAULT_KERNEL: Kernel = "tensor"
+#: Sub-lattice refinement of the tensor kernel (1 = the paper's kernel).
+DEFAULT_SUBLATTICE = 1
 DEFAULT_SWITCHING: Switching = "optimal"
 DEFAULT_WAYPOINT_OPERATOR: WaypointOperator = "multiplicative"
 DEFAULT_TUBE: Tube = "appendix_b"

@@ -15,6 +15,7 @@ from numbers import Integral
 import numpy as np
 from scipy import sparse
 
+from .._options import DEFAULT_KERNEL, DEFAULT_SUBLATTICE, KERNELS
 from .._threads import blas_threads
 from .._validation import readonly_array
 from ..errors import InvalidValueError, ShapeError
@@ -22,7 +23,7 @@ from ..model._system import LinearStochasticSystem
 from ._grid import Grid, InputGrid
 from ._memory import check_memory
 from ._noise import NoiseModel
-from .kernels import CONVOLUTIONS, KERNELS, FixedInputOperator, SuccessorMeans, TransitionKernel, select_kernel
+from .kernels import CONVOLUTIONS, FixedInputOperator, SuccessorMeans, TransitionKernel, select_kernel
 from .kernels._base import check_values
 from .kernels._means import is_diagonal
 
@@ -229,8 +230,8 @@ def build_abstraction(
     grid: Grid,
     inputs: InputGrid,
     *,
-    kernel: str = "tensor",
-    sublattice: int = 1,
+    kernel: str = DEFAULT_KERNEL,
+    sublattice: int = DEFAULT_SUBLATTICE,
     truncation: float = 1e-12,
     dynamics: Callable | None = None,
     convolution: str = "auto",

@@ -18,6 +18,7 @@ from pathlib import Path
 
 import numpy as np
 
+from .._options import KERNELS
 from ..errors import InvalidValueError, MemoryBudgetError
 
 __all__ = [
@@ -94,6 +95,11 @@ def _check_count(name: str, value) -> int:
     return v
 
 
+def _check_kernel(kernel) -> None:
+    if kernel not in KERNELS:
+        raise InvalidValueError(f"kernel must be one of {KERNELS}, got {kernel!r}")
+
+
 def _input_index_bytes(n_inputs: int) -> int:
     return 1 if n_inputs < 256 else (2 if n_inputs < 65536 else 4)
 
@@ -119,17 +125,16 @@ def estimate_abstraction_bytes(n_cells, n_inputs, dim, *, kernel: str, window: i
     int
     """
     N, M, d = (_check_count(k, v) for k, v in (("n_cells", n_cells), ("n_inputs", n_inputs), ("dim", dim)))
+    _check_kernel(kernel)
     total = 2 * N * d * _FLOAT  # cell centres and A x (or one mean) per cell
     if kernel == "tensor":
         if gather_cache:
             total += N * M * _INDEX
-    elif kernel == "exact":
+    else:
         total += kronecker_entries * _FLOAT
         if window > 1:
             # stored CSR (value + int32 column) plus the per-input construction temporaries
             total += N * M * window * (_FLOAT + 4) + N * window * (3 * _INDEX + _FLOAT + 1)
-    else:
-        raise InvalidValueError(f"kernel must be 'tensor' or 'exact', got {kernel!r}")
     return int(total)
 
 
@@ -162,8 +167,7 @@ def estimate_synthesis_bytes(n_cells, n_inputs, n_layers, n_dfa_states, *, kerne
     R = _check_count("n_layers", n_layers)
     S = _check_count("n_dfa_states", n_dfa_states)
     live = S if n_live is None else min(S, _check_count("n_live", n_live))
-    if kernel not in ("tensor", "exact"):
-        raise InvalidValueError(f"kernel must be 'tensor' or 'exact', got {kernel!r}")
+    _check_kernel(kernel)
     shape = tuple(_check_count("blurred_shape entry", v) for v in np.atleast_1d(blurred_shape))
     B = int(np.prod(shape, dtype=object)) if kernel == "tensor" else N
     d = max(1, len(shape))

@@ -19,6 +19,7 @@ import numpy as np
 
 from .._options import (
     DEFAULT_KERNEL,
+    DEFAULT_SUBLATTICE,
     DEFAULT_SWITCHING,
     DEFAULT_TUBE,
     DEFAULT_WAYPOINT_OPERATOR,
@@ -634,7 +635,7 @@ def _parse_grid(table: Mapping, where: _Where, system: LinearStochasticSystem) -
         optimize_D=bool(sec.get("optimize_D", False)),
         switching=cast(Switching, switching),
         surrogate_cells=surrogate,
-        sublattice=_positive_int(sec, "sublattice", where, 1),
+        sublattice=_positive_int(sec, "sublattice", where, DEFAULT_SUBLATTICE),
     )
 
 

@@ -12,7 +12,7 @@ from typing import ClassVar, Generic, TypeVar
 import numpy as np
 from scipy import sparse
 
-from ..._options import KERNELS
+from ..._options import DEFAULT_SUBLATTICE, KERNELS
 from ..._validation import require_finite
 from ...errors import AbstractionSizeError, InvalidValueError, ShapeError
 from .._grid import Grid, InputGrid
@@ -35,7 +35,7 @@ MATRIX_BUDGET = 20_000_000
 _KernelT = TypeVar("_KernelT", bound="TransitionKernel")
 
 
-def kernel_deviation(grid: Grid, kernel: str, sublattice: int = 1) -> np.ndarray:
+def kernel_deviation(grid: Grid, kernel: str, sublattice: int = DEFAULT_SUBLATTICE) -> np.ndarray:
     """Per-axis bound on ``|x+ - xhat+|`` (the beta of Lemma A.1) of a kernel family on ``grid``.
 
     ``h/2`` (the quantisation of the successor) for ``"exact"``; ``h/2 + h/(2k)`` (plus the

@@ -7,10 +7,7 @@ from ._kronecker import KroneckerKernel
 from ._sparse import SparseKernel
 from ._tensor import TensorKernel
 
-__all__ = ["KERNELS", "select_kernel"]
-
-#: The ``kernel`` argument of :func:`~stochsynth.layers.build_abstraction`.
-KERNELS = ("tensor", "exact")
+__all__ = ["select_kernel"]
 
 
 def select_kernel(kernel: str, *, diagonal_A: bool, diagonal_noise: bool) -> type[TransitionKernel]:

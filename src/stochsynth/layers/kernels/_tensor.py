@@ -12,6 +12,7 @@ import math
 import numpy as np
 from scipy import sparse
 
+from ..._options import DEFAULT_SUBLATTICE
 from ...errors import AbstractionSizeError, InvalidValueError
 from .._grid import Grid, InputGrid
 from .._memory import estimate_abstraction_bytes
@@ -56,7 +57,7 @@ class TensorKernel(TransitionKernel):
     family = "tensor"
 
     def __init__(self, means: SuccessorMeans, grid: Grid, inputs: InputGrid, noise: NoiseModel, *,
-                 sublattice: int = 1, convolution: str = "auto"):
+                 sublattice: int = DEFAULT_SUBLATTICE, convolution: str = "auto"):
         super().__init__(means, grid, inputs, noise)
         k = self.k = int(sublattice)
         d = grid.dim
@@ -90,7 +91,7 @@ class TensorKernel(TransitionKernel):
 
     @classmethod
     def check_size(cls, grid: Grid, inputs: InputGrid, noise: NoiseModel, *, diagonal: bool,
-                   sublattice: int = 1, convolution: str = "auto", **_) -> int:
+                   sublattice: int = DEFAULT_SUBLATTICE, convolution: str = "auto", **_) -> int:
         """Refuse an n-D kernel beyond :data:`ND_KERNEL_BUDGET`; bytes of the gather cache."""
         N, M, d = grid.n_cells, inputs.n_inputs, grid.dim
         if cls.resolve_convolution(noise, convolution) == "fft":
