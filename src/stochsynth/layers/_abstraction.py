@@ -25,7 +25,7 @@ from ._memory import check_memory
 from ._noise import NoiseModel
 from .kernels import CONVOLUTIONS, FixedInputOperator, SuccessorMeans, TransitionKernel, select_kernel
 from .kernels._base import check_values
-from .kernels._means import is_diagonal
+from .kernels._means import diagonal_structure
 
 __all__ = ["GridAbstraction", "build_abstraction"]
 
@@ -274,11 +274,10 @@ def build_abstraction(
     _check_build_arguments(system, grid, inputs, kernel, sublattice, truncation, dynamics, convolution)
     Bw = np.asarray(system.Bw, dtype=float)
     noise = NoiseModel(Bw @ Bw.T, float(truncation))
-    A, B = np.asarray(system.A), np.asarray(system.B)
-    diagonal_A = dynamics is None and is_diagonal(A)
+    diagonal_A, diagonal = diagonal_structure(system.A, system.B, dynamics)
     cls = select_kernel(kernel, diagonal_A=diagonal_A, diagonal_noise=noise.is_diagonal)
     options = {"sublattice": int(sublattice), "convolution": convolution} if kernel == "tensor" else {}
-    needed = cls.check_size(grid, inputs, noise, diagonal=diagonal_A and is_diagonal(B), **options)
+    needed = cls.check_size(grid, inputs, noise, diagonal=diagonal, **options)
     check_memory(needed, what=f"build_abstraction(kernel={kernel!r}) on {grid.n_cells} cells x {inputs.n_inputs} inputs")
     with blas_threads():
         means = SuccessorMeans(system, grid, inputs, dynamics)

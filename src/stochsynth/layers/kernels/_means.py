@@ -11,7 +11,7 @@ from ...errors import ShapeError
 from ...model._system import LinearStochasticSystem
 from .._grid import Grid, InputGrid
 
-__all__ = ["SuccessorMeans", "is_diagonal"]
+__all__ = ["SuccessorMeans", "diagonal_structure", "is_diagonal"]
 
 
 def is_diagonal(M: np.ndarray) -> bool:
@@ -23,6 +23,21 @@ def is_diagonal(M: np.ndarray) -> bool:
     """
     M = np.asarray(M)
     return M.ndim == 2 and M.shape[0] == M.shape[1] and not np.any(M - np.diag(np.diag(M)))
+
+
+def diagonal_structure(A, B, dynamics: Callable | None = None) -> tuple[bool, bool]:
+    """``(diagonal_A, diagonal)``: A diagonal and the linear dynamics; and B diagonal too.
+
+    The one test behind :attr:`SuccessorMeans.diagonal` (the per-axis fast paths) and the
+    memory estimate made before the means are built.
+
+    Parameters
+    ----------
+    A, B : array_like
+    dynamics : callable, optional
+    """
+    diagonal_A = dynamics is None and is_diagonal(np.asarray(A))
+    return diagonal_A, diagonal_A and is_diagonal(np.asarray(B))
 
 
 class SuccessorMeans:
@@ -49,8 +64,7 @@ class SuccessorMeans:
         self.centers = grid.centers()
         self.A, self.B = np.asarray(system.A, dtype=float), np.asarray(system.B, dtype=float)
         self.c = np.asarray(system.offset, dtype=float)
-        self.diagonal_A = dynamics is None and is_diagonal(self.A)
-        self.diagonal = self.diagonal_A and is_diagonal(self.B)
+        self.diagonal_A, self.diagonal = diagonal_structure(self.A, self.B, dynamics)
         self.Ax = None if (dynamics is not None or self.diagonal) else self.centers @ self.A.T
 
     def axis_mean(self, axis: int, x_axis: np.ndarray, u_axis: np.ndarray) -> np.ndarray:

@@ -49,7 +49,7 @@ class SparseKernel(TransitionKernel):
         super().__init__(means, grid, inputs, noise)
         self.L = noise.halfwidths(grid.h)
         window = int(np.prod(self.window(grid, noise), dtype=np.int64))
-        self.stored = grid.n_cells * inputs.n_inputs * window <= EXACT_SPARSE_BUDGET
+        self.stored = self.stores_rows(grid.n_cells * inputs.n_inputs * window)
         self._chunk = max(1, STREAM_CHUNK_ENTRIES // window)
         self.matrices = [self._rows(u) for u in range(inputs.n_inputs)] if self.stored else None
 
@@ -57,6 +57,12 @@ class SparseKernel(TransitionKernel):
     def window(grid: Grid, noise: NoiseModel) -> tuple[int, ...]:
         """Cells per axis of one row's window, ``2 L_i + 1``."""
         return tuple(2 * L + 1 for L in noise.halfwidths(grid.h))
+
+    @staticmethod
+    def stores_rows(entries: int) -> bool:
+        """Whether the rows (``N M window`` entries) are stored, within :data:`EXACT_SPARSE_BUDGET`
+        (else recomputed at every sweep); the estimate of :meth:`check_size` and the build agree."""
+        return entries <= EXACT_SPARSE_BUDGET
 
     @classmethod
     def check_size(cls, grid: Grid, inputs: InputGrid, noise: NoiseModel, **_) -> int:
@@ -79,7 +85,7 @@ class SparseKernel(TransitionKernel):
                 f"kernel='exact' with a correlated noise covariance needs {n_cdf} bivariate CDF "
                 f"evaluations (budget {EXACT_BIVARIATE_BUDGET}); use kernel='tensor' or a coarser grid"
             )
-        if entries <= EXACT_SPARSE_BUDGET:  # one input's rows (and their pair corners) at once
+        if cls.stores_rows(entries):  # one input's rows (and their pair corners) at once
             rows, stored_window = N, window
         else:  # chunks of rows, nothing stored
             rows, stored_window = min(N, max(1, STREAM_CHUNK_ENTRIES // window)), 1

@@ -103,7 +103,13 @@ class TensorKernel(TransitionKernel):
                     "increase truncation, coarsen the grid or lower the sub-lattice factor"
                 )
         return estimate_abstraction_bytes(N, M, d, kernel="tensor",
-                                          gather_cache=not diagonal and N * M <= GATHER_CACHE_BUDGET)
+                                          gather_cache=cls.stores_gather_cache(N, M, diagonal))
+
+    @staticmethod
+    def stores_gather_cache(n_cells: int, n_inputs: int, diagonal: bool) -> bool:
+        """Whether the ``(M, N)`` gather-index cache is stored: non-diagonal means, within
+        :data:`GATHER_CACHE_BUDGET` (the estimate of :meth:`check_size` and the build agree)."""
+        return not diagonal and n_cells * n_inputs <= GATHER_CACHE_BUDGET
 
     @property
     def halfwidth(self) -> tuple[int, ...]:
@@ -210,7 +216,7 @@ class TensorKernel(TransitionKernel):
 
     def _build_gather_cache(self):
         N, M = self.grid.n_cells, self.inputs.n_inputs
-        if N * M > GATHER_CACHE_BUDGET or self.means.diagonal:
+        if not self.stores_gather_cache(N, M, self.means.diagonal):
             return None
         dtype = np.int32 if int(np.prod(self.G, dtype=np.int64)) < 2**31 else np.int64
         cache = np.empty((M, N), dtype=dtype)
