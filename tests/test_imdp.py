@@ -4,7 +4,7 @@ import numpy as np
 import pytest
 from scipy import stats
 
-from stochsynth.errors import InvalidValueError
+from stochsynth.errors import InvalidValueError, ShapeError
 from stochsynth.layers import Grid, InputGrid, build_abstraction, export_imdp, export_prism, transition_intervals
 from stochsynth.model import BoxRegion, LinearStochasticSystem, RegionSet
 from stochsynth.spec import scltl_to_dfa
@@ -209,3 +209,18 @@ def test_intervalmdp_jl_files(tmp_path, car_park_exact):
     assert pctl.read_text().strip() == 'Pmaxmin=? [ F "reach" ]'
     assert len(sta.read_text().splitlines()) == out.n_states + 1
     assert out.n_bytes <= out.estimated_bytes
+
+
+def test_interval_arguments_are_checked_as_the_abstraction_checks_them(skewed):
+    _, ab = skewed
+    M, N = ab.n_inputs, ab.n_cells
+    with pytest.raises(InvalidValueError, match=rf"input index {M} is outside 0..{M - 1}"):
+        transition_intervals(ab, M)
+    with pytest.raises(InvalidValueError, match="input must be an int index, got True"):
+        transition_intervals(ab, True)
+    with pytest.raises(ShapeError, match="cells must be a 1-D array of int cell indices"):
+        transition_intervals(ab, 0, cells=np.array([[0, 1]]))
+    with pytest.raises(InvalidValueError, match=rf"cell indices must lie in 0\.\.{N - 1}"):
+        transition_intervals(ab, 0, cells=np.array([N]))
+    rows = transition_intervals(ab, 1, cells=np.array([3, 0]))
+    assert rows.lower.shape[0] == 2

@@ -148,8 +148,8 @@ class GridAbstraction:
         cell : int
         input : int
         """
-        cell = _check_index("cell", cell, self.n_cells)
-        input = _check_index("input", input, self.n_inputs)
+        cell = check_index("cell", cell, self.n_cells)
+        input = check_index("input", input, self.n_inputs)
         idx, p = self.transition_kernel.row(cell, input)
         keep = p > 0.0
         idx, p = idx[keep], p[keep]
@@ -175,16 +175,11 @@ class GridAbstraction:
         -------
         csr_matrix, shape (len(cells), N) or (N, N)
         """
-        input = _check_index("input", input, self.n_inputs)
+        input = check_index("input", input, self.n_inputs)
         if not np.isfinite(threshold) or threshold < 0.0:
             raise InvalidValueError(f"threshold must be finite and >= 0, got {threshold!r}")
         if cells is not None:
-            c = np.asarray(cells)
-            if c.ndim != 1 or (c.size and c.dtype.kind not in "iu"):
-                raise ShapeError(f"cells must be a 1-D array of int cell indices, got {c.dtype} {c.shape}")
-            if c.size and (c.min() < 0 or c.max() >= self.n_cells):
-                raise InvalidValueError(f"cell indices must lie in 0..{self.n_cells - 1}")
-            cells = c.astype(np.int64)
+            cells = check_cells(cells, self.n_cells)
         P = self.transition_kernel.matrix(input, float(threshold), cells).tocsr()
         P.eliminate_zeros()
         P.sort_indices()
@@ -206,8 +201,7 @@ class GridAbstraction:
             raise ShapeError(
                 f"inputs must be integer indices of shape (..., {self.n_cells}), got {U.dtype} {U.shape}"
             )
-        if U.size and (U.min() < 0 or U.max() >= self.n_inputs):
-            raise InvalidValueError(f"input indices must lie in 0..{self.n_inputs - 1}")
+        _check_range("input", U, self.n_inputs)
         return self.transition_kernel.fixed_input(U.astype(np.int64))
 
     def __repr__(self):
@@ -217,7 +211,35 @@ class GridAbstraction:
         )
 
 
-def _check_index(name: str, value, size: int) -> int:
+def _check_range(name: str, values: np.ndarray, size: int) -> None:
+    if values.size and (values.min() < 0 or values.max() >= size):
+        raise InvalidValueError(f"{name} indices must lie in 0..{size - 1}")
+
+
+def check_cells(cells, n_cells: int) -> np.ndarray:
+    """``cells`` as a 1-D int64 array of flat cell indices in ``0..n_cells - 1``.
+
+    Parameters
+    ----------
+    cells : array_like of int
+    n_cells : int
+    """
+    c = np.asarray(cells)
+    if c.ndim != 1 or (c.size and c.dtype.kind not in "iu"):
+        raise ShapeError(f"cells must be a 1-D array of int cell indices, got {c.dtype} {c.shape}")
+    _check_range("cell", c, n_cells)
+    return c.astype(np.int64)
+
+
+def check_index(name: str, value, size: int) -> int:
+    """``value`` as an int index in ``0..size - 1`` (``name`` in the message).
+
+    Parameters
+    ----------
+    name : str
+    value : int
+    size : int
+    """
     if isinstance(value, bool) or not isinstance(value, (Integral, np.integer)):
         raise InvalidValueError(f"{name} must be an int index, got {value!r}")
     if not 0 <= int(value) < size:

@@ -15,7 +15,7 @@ import numpy as np
 from scipy import sparse, stats
 
 from ..errors import InvalidValueError
-from ._abstraction import GridAbstraction
+from ._abstraction import GridAbstraction, check_cells, check_index
 from ._export import (
     DEFAULT_THRESHOLD,
     AtomicFiles,
@@ -293,19 +293,10 @@ def transition_intervals(abstraction: GridAbstraction, input: int, *, cells=None
     TransitionIntervals
     """
     tables = _AxisTables(abstraction)
-    if isinstance(input, bool) or not isinstance(input, (int, np.integer)) or not 0 <= input < abstraction.n_inputs:
-        raise InvalidValueError(f"input must be an int index in 0..{abstraction.n_inputs - 1}, got {input!r}")
+    input = check_index("input", input, abstraction.n_inputs)
     threshold = check_threshold(threshold)
-    if cells is None:
-        c = np.arange(abstraction.n_cells, dtype=np.int64)
-    else:
-        c = np.asarray(cells)
-        if c.ndim != 1 or (c.size and c.dtype.kind not in "iu"):
-            raise InvalidValueError(f"cells must be a 1-D array of int cell indices, got {c.dtype} {c.shape}")
-        if c.size and (c.min() < 0 or c.max() >= abstraction.n_cells):
-            raise InvalidValueError(f"cell indices must lie in 0..{abstraction.n_cells - 1}")
-        c = c.astype(np.int64)
-    return _intervals(tables, int(input), c, threshold)
+    c = np.arange(abstraction.n_cells, dtype=np.int64) if cells is None else check_cells(cells, abstraction.n_cells)
+    return _intervals(tables, input, c, threshold)
 
 
 def _interval_rows(tables: _AxisTables, abstraction: GridAbstraction, cells: np.ndarray,
