@@ -19,7 +19,7 @@ import numpy as np
 
 from ..errors import ExportSizeError, InvalidValueError, ShapeError, SpecificationError
 from ._abstraction import GridAbstraction
-from ._export_format import BLOCK, DECIMAL_WIDTH, LineBuilder, decimal_field, decimal_width, int_digits
+from ._export_format import BLOCK, DECIMAL_WIDTH, LineBuilder, decimal_field, decimal_width
 from ._memory import MB, available_memory_bytes, check_memory
 
 __all__ = [
@@ -615,7 +615,7 @@ def label_bytes(product: Product, flavour: str) -> int:
     flavour : {"prism", "storm"}
     """
     n = np.union1d(product.init_states, product.accept_states).size
-    return 64 + n * (int(int_digits(np.array([product.sink]))[0]) + 1 + 14)
+    return 64 + n * (LineBuilder.int_width(product.sink) + 1 + 14)
 
 
 def write_lab(fh, product: Product, flavour: str) -> None:
@@ -640,10 +640,15 @@ def state_bytes(grid, nq: int) -> int:
     grid : Grid
     nq : int
     """
-    digits = lambda v: int(int_digits(np.array([v]))[0])  # noqa: E731
     sink = grid.n_cells * nq
-    line = digits(sink) + 4 + sum(digits(n) + 1 for n in grid.cells) + digits(nq)
-    return 8 * grid.dim + 16 + (sink + 1) * max(line, digits(sink) + 4 + 3 * (grid.dim + 1))
+    sink_line = LineBuilder.int_width(sink) + 4 + 3 * (grid.dim + 1)  # "s:(-1,...,-1)\n"
+    return 8 * grid.dim + 16 + (sink + 1) * max(_sta_line_width(grid, nq), sink_line)
+
+
+def _sta_line_width(grid, nq: int) -> int:
+    """Columns of one state line ``s:(c0,...,q)\n`` of :func:`write_sta` (the widest values)."""
+    width = LineBuilder.int_width(grid.n_cells * nq) + 2 + LineBuilder.int_width(nq) + 2
+    return width + sum(LineBuilder.int_width(n) + 1 for n in grid.cells)
 
 
 def write_sta(fh, grid, nq: int) -> None:
@@ -658,10 +663,9 @@ def write_sta(fh, grid, nq: int) -> None:
     d, N = grid.dim, grid.n_cells
     sink = N * nq
     fh.write(("(" + ",".join([f"c{i}" for i in range(d)] + ["q"]) + ")\n").encode())
+    width = _sta_line_width(grid, nq)
     for idx in chunks(sink, _STATE_CHUNK):
         multi = np.stack(np.unravel_index(idx // nq, grid.cells), axis=-1)
-        width = LineBuilder.int_width(sink) + 2 + sum(LineBuilder.int_width(n) + 1 for n in grid.cells) \
-            + LineBuilder.int_width(nq) + 2
         lb = LineBuilder(idx.size, width)
         lb.integer(idx, sink)
         lb.const(b":(")
@@ -773,8 +777,7 @@ def export_prism(
                        chunk_cells=chunk_cells, persistent=persistent)
 
     n_transitions = _count_point(abstraction, nq, chunk, threshold)
-    n_digits = int(int_digits(np.array([sink]))[0])
-    line = 2 * n_digits + int(int_digits(np.array([M - 1]))[0]) + 4 + decimal_width(threshold)
+    line = 2 * LineBuilder.int_width(sink) + LineBuilder.int_width(M - 1) + 4 + decimal_width(threshold)
     estimate = 64 + n_transitions * line + label_bytes(product, flavour) + state_bytes(abstraction.grid, nq)
     out = Path(directory)
     check_size(estimate, out, limit, what=what)

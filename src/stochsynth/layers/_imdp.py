@@ -39,7 +39,7 @@ from ._export import (
     sum_up,
     write_sta,
 )
-from ._export_format import BLOCK, DECIMAL_WIDTH, LineBuilder, decimal_field, decimal_width, int_digits
+from ._export_format import BLOCK, DECIMAL_WIDTH, LineBuilder, decimal_field, decimal_width
 from ._noise import NORMAL_CDF_MARGIN, normal_interval_mass
 from .kernels import KroneckerKernel
 
@@ -438,7 +438,7 @@ def export_imdp(
                        what=what, chunk_cells=chunk_cells, persistent=persistent)
 
     n_transitions = _count(tables, abstraction, nq, chunk, threshold)
-    digits = lambda v: int(int_digits(np.array([v]))[0])  # noqa: E731
+    digits = LineBuilder.int_width
     prob = decimal_width(threshold)
     line = digits(sink) + 2 * prob + 12 + (0 if flavour == "storm" else digits(sink) + digits(M) + 2)
     headers = (product.n_states * (digits(sink) + 20) + product.n_choices * (digits(M) + 9)
