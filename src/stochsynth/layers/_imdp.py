@@ -42,6 +42,7 @@ from ._export import (
 from ._export_format import BLOCK, DECIMAL_WIDTH, LineBuilder, decimal_field, decimal_width
 from ._noise import NORMAL_CDF_MARGIN, normal_interval_mass
 from .kernels import KroneckerKernel
+from .kernels._kronecker import row_kron_index
 
 __all__ = ["IMDP_FLAVOURS", "ImdpExport", "TransitionIntervals", "transition_intervals", "export_imdp"]
 
@@ -213,15 +214,7 @@ def _row_kron(parts_a, parts_b):
     """Row-wise Kronecker product of two CSR-like ``(indptr, indices, lo, hi)`` with equal rows."""
     ia_ptr, ia_idx, a_lo, a_hi, a_cols = parts_a
     ib_ptr, ib_idx, b_lo, b_hi, b_cols = parts_b
-    na, nb = np.diff(ia_ptr), np.diff(ib_ptr)
-    count = na * nb
-    indptr = np.zeros(count.size + 1, dtype=np.int64)
-    np.cumsum(count, out=indptr[1:])
-    total = int(indptr[-1])
-    k = np.arange(total) - np.repeat(indptr[:-1], count)
-    per = np.maximum(np.repeat(nb, count), 1)
-    ia = np.repeat(ia_ptr[:-1], count) + k // per
-    ib = np.repeat(ib_ptr[:-1], count) + k % per
+    indptr, ia, ib = row_kron_index(ia_ptr, ib_ptr)
     cols = ia_idx[ia] * b_cols + ib_idx[ib]
     return indptr, cols, a_lo[ia] * b_lo[ib], a_hi[ia] * b_hi[ib], a_cols * b_cols
 

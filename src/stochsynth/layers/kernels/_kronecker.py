@@ -16,7 +16,7 @@ from .._noise import NoiseModel, normal_interval_mass
 from ._base import FixedInputOperator, TransitionKernel, check_matrix_budget, kernel_deviation
 from ._means import SuccessorMeans
 
-__all__ = ["KroneckerKernel", "KRONECKER_CACHE_BUDGET"]
+__all__ = ["KroneckerKernel", "KRONECKER_CACHE_BUDGET", "row_kron_index"]
 
 #: Largest total size of the cached dense per-axis matrices.
 KRONECKER_CACHE_BUDGET = 25_000_000
@@ -168,17 +168,31 @@ class _KroneckerFixedInput(FixedInputOperator[KroneckerKernel]):
         return out
 
 
+def row_kron_index(a_indptr: np.ndarray, b_indptr: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Pattern of the row-wise Kronecker product of two CSR matrices with equal rows.
+
+    Row ``r`` of the product is ``kron(A[r], B[r])``: returns its ``indptr`` and, per entry, the
+    positions ``ia`` in A's and ``ib`` in B's data (B's entries vary fastest).
+
+    Parameters
+    ----------
+    a_indptr, b_indptr : ndarray of int (R + 1,)
+    """
+    na, nb = np.diff(a_indptr), np.diff(b_indptr)
+    count = na * nb
+    indptr = np.zeros(count.size + 1, dtype=np.int64)
+    np.cumsum(count, out=indptr[1:])
+    k = np.arange(int(indptr[-1])) - np.repeat(indptr[:-1], count)
+    per = np.maximum(np.repeat(nb, count), 1)
+    ia = np.repeat(a_indptr[:-1], count) + k // per
+    ib = np.repeat(b_indptr[:-1], count) + k % per
+    return indptr, ia, ib
+
+
 def _row_kron(A: sparse.csr_matrix, B: sparse.csr_matrix) -> sparse.csr_matrix:
     """Row-wise Kronecker product: row r is ``kron(A[r], B[r])`` (same number of rows)."""
     R = A.shape[0]  # pyright: ignore[reportOptionalSubscript]  # scipy has no stubs: shape is inferred as None
-    na, nb = np.diff(A.indptr), np.diff(B.indptr)
-    count = na * nb
-    indptr = np.concatenate([[0], np.cumsum(count)])
-    total = int(indptr[-1])
-    k = np.arange(total) - np.repeat(indptr[:-1], count)
-    per = np.repeat(nb, count)
-    ia = np.repeat(A.indptr[:-1], count) + k // np.maximum(per, 1)
-    ib = np.repeat(B.indptr[:-1], count) + k % np.maximum(per, 1)
+    indptr, ia, ib = row_kron_index(A.indptr, B.indptr)
     cols = A.indices[ia].astype(np.int64) * B.shape[1] + B.indices[ib]  # pyright: ignore[reportOptionalSubscript]  # as above
     vals = A.data[ia] * B.data[ib]
     n_cols = A.shape[1] * B.shape[1]  # pyright: ignore[reportOptionalSubscript]  # as above
