@@ -12,7 +12,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
-from scipy import sparse, stats
+from scipy import sparse
 
 from ..errors import InvalidValueError
 from ._abstraction import GridAbstraction, check_cells, check_index
@@ -40,7 +40,7 @@ from ._export import (
     write_sta,
 )
 from ._export_format import BLOCK, DECIMAL_WIDTH, LineBuilder, decimal_field, decimal_width
-from ._noise import NORMAL_CDF_MARGIN, normal_interval_mass
+from ._noise import NORMAL_CDF_MARGIN, normal_interval_mass, tail_difference
 from .kernels import KroneckerKernel
 from .kernels._kronecker import row_kron_index
 
@@ -104,11 +104,7 @@ class ImdpExport:
 # --------------------------------------------------------------------------------------------
 def _mass_upper(za: np.ndarray, zb: np.ndarray) -> np.ndarray:
     """``P(za <= w < zb)`` for ``w ~ N(0, 1)``, never less than the true value (clipped at 1)."""
-    use_upper = za > 0.0
-    sf_a, sf_b = stats.norm.sf(za), stats.norm.sf(zb)
-    cdf_a, cdf_b = stats.norm.cdf(za), stats.norm.cdf(zb)
-    diff = np.where(use_upper, sf_a - sf_b, cdf_b - cdf_a)
-    larger = np.where(use_upper, sf_a, cdf_b)
+    diff, larger = tail_difference(za, zb)
     return np.minimum(np.maximum(diff, 0.0) + NORMAL_CDF_MARGIN * larger + _TINY, 1.0)
 
 

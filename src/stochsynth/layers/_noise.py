@@ -20,6 +20,7 @@ from ..errors import InvalidValueError
 __all__ = [
     "NoiseModel",
     "normal_interval_mass",
+    "tail_difference",
     "tail_halfwidth",
     "ellipse_radius",
     "bivariate_normal_cdf",
@@ -63,6 +64,28 @@ _NODE_RANGE = 8.0  # equidistributed nodes within +-8 sigma
 # --------------------------------------------------------------------------------------------
 # one axis
 # --------------------------------------------------------------------------------------------
+def tail_difference(za: np.ndarray, zb: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """``Phi(zb) - Phi(za)`` taken in the tail where both values are at most 1/2, and the larger one.
+
+    ``sf(za) - sf(zb)`` for ``za > 0``, else ``cdf(zb) - cdf(za)`` (``scipy.special.ndtr``,
+    exactly ``scipy.stats.norm.sf`` / ``cdf``); the larger value scales the error of the
+    difference.
+
+    Parameters
+    ----------
+    za, zb : ndarray
+        Standardised interval ends, ``za <= zb``.
+
+    Returns
+    -------
+    diff, larger : ndarray
+    """
+    sf_a, sf_b = special.ndtr(-za), special.ndtr(-zb)
+    cdf_a, cdf_b = special.ndtr(za), special.ndtr(zb)
+    use_upper = za > 0.0
+    return np.where(use_upper, sf_a - sf_b, cdf_b - cdf_a), np.where(use_upper, sf_a, cdf_b)
+
+
 def normal_interval_mass(a, b, sigma: float) -> np.ndarray:
     """``P(a <= w < b)`` for ``w ~ N(0, sigma^2)``, never more than the true value.
 
@@ -83,12 +106,7 @@ def normal_interval_mass(a, b, sigma: float) -> np.ndarray:
     b = np.asarray(b, dtype=float)
     if sigma == 0.0:
         return ((a <= 0.0) & (0.0 < b)).astype(float)
-    za, zb = a / sigma, b / sigma
-    sf_a, sf_b = special.ndtr(-za), special.ndtr(-zb)  # exactly scipy.stats.norm.sf / cdf
-    cdf_a, cdf_b = special.ndtr(za), special.ndtr(zb)
-    use_upper = za > 0.0
-    diff = np.where(use_upper, sf_a - sf_b, cdf_b - cdf_a)
-    larger = np.where(use_upper, sf_a, cdf_b)  # the bigger of the two tail values used
+    diff, larger = tail_difference(a / sigma, b / sigma)
     return np.maximum(diff - NORMAL_CDF_MARGIN * larger, 0.0)
 
 
@@ -288,7 +306,7 @@ def _conditional_position(za: np.ndarray, zb: np.ndarray):
     narrow = x <= 0.05
     with np.errstate(divide="ignore", invalid="ignore"):
         series = 0.5 - m * d / 12.0 + d**3 * (m**3 + 2.0 * m) / 720.0
-        mass = np.where(za > 0.0, special.ndtr(-za) - special.ndtr(-zb), special.ndtr(zb) - special.ndtr(za))
+        mass = tail_difference(za, zb)[0]
         num = np.exp(-0.5 * za * za) - np.exp(-0.5 * zb * zb)
         ratio = (num / (math.sqrt(2.0 * math.pi) * mass) - za) / d
         slack = np.where(narrow, x**5, 64.0 * _U * (1.0 + np.abs(m)) ** 2 / (d * d))
