@@ -310,6 +310,25 @@ def test_separable_max_equals_plain_max(dim, cells, counts, k):
     np.testing.assert_array_equal(fast.max_expectation(W[0]), v_plain[0])
 
 
+@pytest.mark.parametrize("cov", [np.diag([0.2, 0.3]), np.array([[0.2, 0.1], [0.1, 0.3]])])
+def test_separable_max_on_the_fft_blur_equals_plain_max(cov):
+    """Diagonal A and B with the n-D (FFT) blur: the separable max runs on the full blurred array."""
+    sys = _system(np.diag([0.9, 0.8]), np.diag([0.5, 0.7]), np.linalg.cholesky(cov))
+    g = Grid(sys.states, (20, 18))
+    U = InputGrid.from_box(sys.inputs, (3, 4))
+    fast = build_abstraction(sys, g, U, sublattice=2, convolution="fft")
+    plain = build_abstraction(sys, g, InputGrid(U.points), sublattice=2, convolution="fft")
+    assert fast.uses_separable_max and not plain.uses_separable_max
+    assert fast.transition_kernel.convolution == "fft"
+    W = np.random.default_rng(5).uniform(size=(2, g.n_cells))
+    W[:, : g.n_cells // 3] = 0.0  # ties
+    v_fast, a_fast = fast.max_expectation(W, return_argmax=True)
+    v_plain, a_plain = plain.max_expectation(W, return_argmax=True)
+    np.testing.assert_array_equal(v_fast, v_plain)
+    np.testing.assert_array_equal(a_fast, a_plain)
+    np.testing.assert_array_equal(fast.max_expectation(W), v_plain)
+
+
 def test_grid_on_sub_box_of_state_space():
     sys = _system(0.9 * np.eye(2), 0.5 * np.eye(2), 0.5 * np.eye(2), lo=-20.0, hi=5.0)
     g = Grid(([-9.0, -5.0], [5.0, 3.0]), (28, 16))

@@ -393,10 +393,10 @@ class TensorKernel(TransitionKernel):
 
     def max_expectation(self, W: np.ndarray, *, return_argmax: bool = False):
         if self.separable_max and self.convolution == "separable":
-            return self._separable_max_compact(self._blur_compact(W, pad=True), return_argmax)
+            return self._separable_max(self._blur_compact(W, pad=True), self._compact_gathers(), return_argmax)
         Wb = self.blur(W)
         if self.separable_max:
-            return self._separable_max(Wb, return_argmax)
+            return self._separable_max(Wb, [self._axis_gather(i) for i in range(self.grid.dim)], return_argmax)
         flat = Wb.reshape(W.shape[:-1] + (-1,))
         best = np.full(W.shape, -np.inf)
         if not return_argmax:
@@ -433,18 +433,18 @@ class TensorKernel(TransitionKernel):
             self._compact_idx = out
         return self._compact_idx
 
-    def _separable_max_compact(self, Z: np.ndarray, return_argmax: bool):
-        """Separable max on the padded compact blur ``(..., R_1 + 1, ..., R_d + 1)`` (last axis first).
+    def _separable_max(self, T: np.ndarray, gathers: list, return_argmax: bool):
+        """``max_u1 .. max_ud T[g_1(x_1,u_1), .., g_d(x_d,u_d)]`` one axis at a time (last first).
 
-        The same values as :meth:`_separable_max` on the full blurred array (the pad entries
-        are 0 like the sentinel and the rows never read); ties go to the smallest input index
-        (strict ``>`` while scanning inputs in increasing order, as ``argmax`` does).
+        ``T`` is the full blurred array with the gathers of :meth:`_axis_gather`, or the padded
+        compact blur ``(..., R_1 + 1, ..., R_d + 1)`` with :meth:`_compact_gathers` (the same
+        values: the pad entries are 0 like the sentinel and the rows never read); ties go to the
+        smallest input index (strict ``>`` while scanning inputs in increasing order, as
+        ``argmax`` does).
         """
         d = self.grid.dim
-        b = Z.ndim - d
-        gathers = self._compact_gathers()
+        b = T.ndim - d
         stage_arg: list[np.ndarray | None] = [None] * d
-        T = Z
         for i in reversed(range(d)):
             T, stage_arg[i] = _max_over_axis_gathers(T, b + i, gathers[i], return_argmax)
         best = T.reshape(T.shape[:b] + (-1,))
@@ -471,40 +471,6 @@ class TensorKernel(TransitionKernel):
         counts = self.inputs.counts
         assert counts is not None  # separable_max is set for product input grids only
         return counts
-
-    def _separable_max(self, Wb: np.ndarray, return_argmax: bool):
-        """``max_u1 .. max_ud Wb[g_1(x_1,u_1), .., g_d(x_d,u_d)]`` one axis at a time (last first)."""
-        d = self.grid.dim
-        b = Wb.ndim - d
-        gathers = [self._axis_gather(i) for i in range(d)]
-        T = Wb
-        if not return_argmax:
-            # One contiguous gather + elementwise maximum per input factor (no (.., n, M, ..) temporary).
-            for i in reversed(range(d)):
-                g = gathers[i]
-                best = np.take(T, g[:, 0], axis=b + i)
-                for u in range(1, g.shape[1]):
-                    np.maximum(best, np.take(T, g[:, u], axis=b + i), out=best)
-                T = best
-            return T.reshape(T.shape[:b] + (-1,))
-        stage_argmax: list[np.ndarray] = []  # filled last axis first
-        for i in reversed(range(d)):
-            taken = np.take(T, gathers[i], axis=b + i)  # (..., G_<i, n_i, M_i, n_>i)
-            stage_argmax.append(taken.argmax(axis=b + i + 1))
-            T = taken.max(axis=b + i + 1)
-        stage_argmax.reverse()
-        best = T.reshape(T.shape[:b] + (-1,))
-        bshape = best.shape[:-1]
-        n_batch = int(np.prod(bshape, dtype=np.int64))
-        x_idx = tuple(np.indices(self.grid.cells))
-        b_idx = np.arange(n_batch).reshape((n_batch,) + (1,) * d)
-        chosen = []
-        for i in range(d):
-            stage = stage_argmax[i].reshape((n_batch,) + stage_argmax[i].shape[b:])
-            prefix = tuple(gathers[a][x_idx[a], chosen[a]] for a in range(i))
-            chosen.append(stage[(b_idx,) + prefix + x_idx[i:]])  # (n_batch, n_1..n_d)
-        flat_u = np.ravel_multi_index(tuple(chosen), self._input_counts())
-        return best, flat_u.reshape(bshape + (-1,)).astype(np.int64)
 
     def matrix(self, u: int, threshold: float, cells: np.ndarray | None = None) -> sparse.csr_matrix:
         """Vectorised rows of one input: kernel values at ``j + t`` for every cell (or ``cells``)."""
