@@ -71,11 +71,11 @@ class TensorKernel(TransitionKernel):
             self.nd_kernels = self._nd_kernels()
         self.separable_max = bool(means.diagonal and inputs.is_product and inputs.dim == d)
         self._gather = self._build_gather_cache()
-        self._bands = None
         self._compact_idx = None
         self._scatter = None
-        if self.convolution == "separable":
-            self._prepare_separable_blur()
+        if self.convolution == "separable":  # the rows gathers read, and their band blocks, per axis
+            self._read = [self._read_rows(i) for i in range(d)]
+            self._bands = [self._band_blocks(i, rows) for i, rows in enumerate(self._read)]
 
     # --- sizes -------------------------------------------------------------------------------
     @staticmethod
@@ -196,6 +196,10 @@ class TensorKernel(TransitionKernel):
         """Flat indices into the blurred array for every cell (or ``cells``) under one input."""
         if cells is None and self._gather is not None:
             return self._gather[u_index]
+        return self._computed_gather_index(u_index, cells)
+
+    def _computed_gather_index(self, u_index: int, cells: np.ndarray | None = None) -> np.ndarray:
+        """:meth:`gather_index` without the cache."""
         if cells is None and self.means.diagonal:
             return self._diagonal_gather_index(u_index)
         mean = self.means.of_input(u_index, cells)
@@ -220,9 +224,8 @@ class TensorKernel(TransitionKernel):
             return None
         dtype = np.int32 if int(np.prod(self.G, dtype=np.int64)) < 2**31 else np.int64
         cache = np.empty((M, N), dtype=dtype)
-        self._gather = None
         for u in range(M):
-            cache[u] = self.gather_index(u)
+            cache[u] = self._computed_gather_index(u)
         return cache
 
     # --- blur --------------------------------------------------------------------------------
@@ -308,12 +311,6 @@ class TensorKernel(TransitionKernel):
         best = min(candidates, key=lambda sp: sum((r1 - r0) * (c1 - c0) + _BLOCK_OVERHEAD for r0, r1, c0, c1 in sp))
         return [(r0, r1, c0, c1, self._axis_blur_rows(axis, rows[r0:r1], c0, c1)) for r0, r1, c0, c1 in best]
 
-    def _prepare_separable_blur(self) -> list:
-        """Read rows and band blocks per axis (built once, at construction); the bands."""
-        self._mats = [(rows, None) for rows in (self._read_rows(i) for i in range(self.grid.dim))]
-        self._bands = [self._band_blocks(i, rows) for i, (rows, _) in enumerate(self._mats)]
-        return self._bands
-
     def _blur_compact(self, W: np.ndarray, pad: bool = False) -> np.ndarray:
         """Separable blur on the read rows only: shape ``(..., R_1, ..., R_d)``.
 
@@ -321,12 +318,11 @@ class TensorKernel(TransitionKernel):
         ``pad`` every axis gets one extra trailing entry that is exactly 0 (``R_i + 1``): the
         target of gathers that read a row outside the read rows (the sentinel).
         """
-        bands = self._bands if self._bands is not None else self._prepare_separable_blur()
         d = self.grid.dim
         batch = W.shape[:-1]
         Z = W.reshape((-1,) + self.grid.cells)
         for i in range(d):
-            Z = _banded_axis_product(Z, 1 + i, bands[i], self._mats[i][0].size, pad=pad)
+            Z = _banded_axis_product(Z, 1 + i, self._bands[i], self._read[i].size, pad=pad)
         return Z.reshape(batch + Z.shape[1:])
 
     def _blur_matmul(self, W: np.ndarray) -> np.ndarray:
@@ -344,7 +340,7 @@ class TensorKernel(TransitionKernel):
     def _scatter_index(self) -> tuple:
         """Index of the read rows in the full blurred array: slices where they are contiguous."""
         if self._scatter is None:
-            rows = [r for r, _ in self._mats]
+            rows = self._read
             if all(r.size and r[-1] - r[0] + 1 == r.size for r in rows):
                 self._scatter = tuple(slice(int(r[0]), int(r[-1]) + 1) for r in rows)
             else:
@@ -422,11 +418,8 @@ class TensorKernel(TransitionKernel):
     def _compact_gathers(self) -> list:
         """Per axis ``(n_i, M_i)`` positions of ``g_i(x_i, u_i)`` in the read rows (``R_i``: the 0 pad)."""
         if self._compact_idx is None:
-            if self._bands is None:
-                self._prepare_separable_blur()
             out = []
-            for i in range(self.grid.dim):
-                rows = self._mats[i][0]
+            for i, rows in enumerate(self._read):
                 lookup = np.full(self.G[i], rows.size, dtype=np.intp)
                 lookup[rows] = np.arange(rows.size)
                 out.append(lookup[self._axis_gather(i)])
@@ -528,7 +521,7 @@ class _TensorFixedInput(FixedInputOperator[TensorKernel]):
         ``(x_i, u_i)`` only, so the index is ``sum_i g_i[x_i, u_i] * stride_i``.
         """
         gathers = kernel._compact_gathers()
-        shape = tuple(rows.size + 1 for rows, _ in kernel._mats)
+        shape = tuple(rows.size + 1 for rows in kernel._read)
         strides = np.cumprod((1,) + shape[::-1])[::-1][1:]
         x = np.unravel_index(np.arange(kernel.grid.n_cells), kernel.grid.cells)
         u = np.unravel_index(inputs, kernel._input_counts())
