@@ -606,19 +606,18 @@ def label_lines(product: Product, flavour: str, names=("init", "accept")) -> Ite
         yield lb.tobytes()
 
 
-def label_bytes(product: Product, flavour: str) -> int:
-    """Upper bound of the bytes of :func:`write_lab`'s file.
+def label_bytes(product: Product) -> int:
+    """Upper bound of the bytes of :func:`write_lab`'s file (either flavour, the default names).
 
     Parameters
     ----------
     product : Product
-    flavour : {"prism", "storm"}
     """
     n = np.union1d(product.init_states, product.accept_states).size
     return 64 + n * (LineBuilder.int_width(product.sink) + 1 + 14)
 
 
-def write_lab(fh, product: Product, flavour: str) -> None:
+def write_lab(fh, product: Product, flavour: str, names=("init", "accept")) -> None:
     """The label file: PRISM ``0="init" 1="accept"`` or Storm's ``#DECLARATION`` block.
 
     Parameters
@@ -626,9 +625,12 @@ def write_lab(fh, product: Product, flavour: str) -> None:
     fh : binary file
     product : Product
     flavour : {"prism", "storm"}
+    names : (str, str)
+        Names of the labels of the initial and the accepting states.
     """
-    fh.write(b'0="init" 1="accept"\n' if flavour == "prism" else b"#DECLARATION\ninit accept\n#END\n")
-    for chunk in label_lines(product, flavour):
+    n0, n1 = names
+    fh.write((f'0="{n0}" 1="{n1}"\n' if flavour == "prism" else f"#DECLARATION\n{n0} {n1}\n#END\n").encode())
+    for chunk in label_lines(product, flavour, names):
         fh.write(chunk)
 
 
@@ -778,7 +780,7 @@ def export_prism(
 
     n_transitions = _count_point(abstraction, nq, chunk, threshold)
     line = 2 * LineBuilder.int_width(sink) + LineBuilder.int_width(M - 1) + 4 + decimal_width(threshold)
-    estimate = 64 + n_transitions * line + label_bytes(product, flavour) + state_bytes(abstraction.grid, nq)
+    estimate = 64 + n_transitions * line + label_bytes(product) + state_bytes(abstraction.grid, nq)
     out = Path(directory)
     check_size(estimate, out, limit, what=what)
 

@@ -28,7 +28,6 @@ from ._export import (
     chunk_bytes,
     chunks,
     label_bytes,
-    label_lines,
     one_minus_down,
     one_minus_up,
     parse_size,
@@ -37,6 +36,7 @@ from ._export import (
     state_bytes,
     sum_down,
     sum_up,
+    write_lab,
     write_sta,
 )
 from ._export_format import BLOCK, DECIMAL_WIDTH, LineBuilder, decimal_field, decimal_width
@@ -434,7 +434,7 @@ def export_imdp(
                if flavour == "storm" else 0)
     estimate = 512 + n_transitions * line + headers
     if flavour == "prism":
-        estimate += label_bytes(product, "prism") + state_bytes(abstraction.grid, nq)
+        estimate += label_bytes(product) + state_bytes(abstraction.grid, nq)
     out = Path(directory)
     check_size(estimate, out, limit, what=what)
 
@@ -460,10 +460,7 @@ def export_imdp(
         if written != n_transitions:
             raise RuntimeError(f"export_imdp: counted {n_transitions} transitions but wrote {written}")
         if flavour == "prism":
-            lab = files["model.lab"]
-            lab.write(b'0="init" 1="reach"\n')
-            for chunk_bytes_ in label_lines(product, "prism"):
-                lab.write(chunk_bytes_)
+            write_lab(files["model.lab"], product, "prism", names=("init", "reach"))
             write_sta(files["model.sta"], abstraction.grid, nq)
             files["model.pctl"].write(b'Pmaxmin=? [ F "reach" ]\n')
     return ImdpExport(tuple(files.final[n] for n in names), flavour, product.n_states, product.n_choices,
