@@ -706,14 +706,31 @@ def _write_tra_chunk(fh, product: Product, rows: ChunkRows) -> int:
     return int(entry.size)
 
 
-def _count_point(abstraction: GridAbstraction, nq: int, chunk: int, threshold: float) -> int:
-    """Transitions of the product (sink included), from the kernel rows (nothing formatted)."""
+def count_transitions(row_entries: Callable[[int, np.ndarray], int], n_cells: int, n_inputs: int, nq: int,
+                      chunk: int) -> int:
+    """Transitions of the product, sink included, counted chunk by chunk (nothing formatted).
+
+    Backs the size check made before anything is written.
+
+    Parameters
+    ----------
+    row_entries : callable ``(u, cells) -> int``
+        Entries (sink entry included) of the rows of input ``u`` from ``cells``.
+    n_cells, n_inputs, nq : int
+        Grid cells, inputs and DFA states.
+    chunk : int
+        Cells per chunk.
+    """
     total = 0
-    for cells in chunks(abstraction.n_cells, chunk):
-        for u in range(abstraction.n_inputs):
-            P, rest = point_input_rows(abstraction, u, cells, threshold)
-            total += int(P.nnz + np.count_nonzero(rest > 0.0))
-    return total * nq + 1
+    for cells in chunks(n_cells, chunk):
+        for u in range(n_inputs):
+            total += row_entries(u, cells)
+    return total * nq + 1  # every DFA state of a row, and the sink's self-loop
+
+
+def _point_entries(abstraction: GridAbstraction, u: int, cells: np.ndarray, threshold: float) -> int:
+    P, rest = point_input_rows(abstraction, u, cells, threshold)
+    return int(P.nnz + np.count_nonzero(rest > 0.0))
 
 
 def export_prism(
@@ -778,7 +795,8 @@ def export_prism(
     chunk = plan_chunk(abstraction.n_cells, lambda k: chunk_bytes(k, M, nq, row_entries), what=what,
                        chunk_cells=chunk_cells, persistent=persistent)
 
-    n_transitions = _count_point(abstraction, nq, chunk, threshold)
+    n_transitions = count_transitions(lambda u, cells: _point_entries(abstraction, u, cells, threshold),
+                                      abstraction.n_cells, M, nq, chunk)
     line = 2 * LineBuilder.int_width(sink) + LineBuilder.int_width(M - 1) + 4 + decimal_width(threshold)
     estimate = 64 + n_transitions * line + label_bytes(product) + state_bytes(abstraction.grid, nq)
     out = Path(directory)

@@ -27,6 +27,7 @@ from ._export import (
     check_threshold,
     chunk_bytes,
     chunks,
+    count_transitions,
     label_bytes,
     one_minus_down,
     one_minus_up,
@@ -348,13 +349,9 @@ def _write_interval_chunk(fh, product: Product, rows: ChunkRows, flavour: str) -
     return int(entry.size)
 
 
-def _count(tables, abstraction, nq: int, chunk: int, threshold: float) -> int:
-    total = 0
-    for cells in chunks(abstraction.n_cells, chunk):
-        for u in range(abstraction.n_inputs):
-            iv = _intervals(tables, u, cells, threshold)
-            total += int(iv.lower.nnz + np.count_nonzero(iv.sink_upper > 0.0))
-    return total * nq + 1
+def _interval_entries(tables: _AxisTables, u: int, cells: np.ndarray, threshold: float) -> int:
+    iv = _intervals(tables, u, cells, threshold)
+    return int(iv.lower.nnz + np.count_nonzero(iv.sink_upper > 0.0))
 
 
 def export_imdp(
@@ -426,7 +423,8 @@ def export_imdp(
                        lambda k: chunk_bytes(k, M, nq, row_entries, entry_bytes=2 * 260, line_bytes=2 * 340),
                        what=what, chunk_cells=chunk_cells, persistent=persistent)
 
-    n_transitions = _count(tables, abstraction, nq, chunk, threshold)
+    n_transitions = count_transitions(lambda u, cells: _interval_entries(tables, u, cells, threshold),
+                                      abstraction.n_cells, M, nq, chunk)
     digits = LineBuilder.int_width
     prob = decimal_width(threshold)
     line = digits(sink) + 2 * prob + 12 + (0 if flavour == "storm" else digits(sink) + digits(M) + 2)
