@@ -253,15 +253,22 @@ class TransitionKernel(abc.ABC):
 
     # --- shared helpers ----------------------------------------------------------------------
     def _max_over_inputs(self, values_of, shape, return_argmax: bool):
-        """Running maximum of ``values_of(u)`` over the inputs (ties: smallest index)."""
+        """Running maximum of ``values_of(u)`` over the inputs (ties: smallest index).
+
+        Without the argmax one in-place maximum per input (no comparison mask, no copy).
+        """
         best = np.full(shape, -np.inf)
+        if not return_argmax:
+            for u in range(self.inputs.n_inputs):
+                np.maximum(best, values_of(u), out=best)
+            return best
         arg = np.zeros(shape, dtype=np.int64)
         for u in range(self.inputs.n_inputs):
             vals = values_of(u)
             better = vals > best
             arg[better] = u
             best = np.where(better, vals, best)
-        return (best, arg) if return_argmax else best
+        return best, arg
 
 
 def check_matrix_budget(entries: int) -> None:

@@ -394,18 +394,7 @@ class TensorKernel(TransitionKernel):
         if self.separable_max:
             return self._separable_max(Wb, [self._axis_gather(i) for i in range(self.grid.dim)], return_argmax)
         flat = Wb.reshape(W.shape[:-1] + (-1,))
-        best = np.full(W.shape, -np.inf)
-        if not return_argmax:
-            for u in range(self.inputs.n_inputs):
-                np.maximum(best, flat[..., self.gather_index(u)], out=best)
-            return best
-        arg = np.zeros(W.shape, dtype=np.int64)
-        for u in range(self.inputs.n_inputs):
-            vals = flat[..., self.gather_index(u)]
-            better = vals > best
-            arg[better] = u
-            best = np.where(better, vals, best)
-        return best, arg
+        return self._max_over_inputs(lambda u: flat[..., self.gather_index(u)], W.shape, return_argmax)
 
     def _axis_gather(self, axis: int) -> np.ndarray:
         """``(n_i, M_i)`` combined per-axis index ``g_i(x_i, u_i)`` for the separable max."""
