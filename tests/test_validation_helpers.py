@@ -24,3 +24,17 @@ def test_as_int_messages_name_the_bound():
         as_int("horizon", -1, minimum=0)
     with pytest.raises(InvalidValueError, match=r"^k must be an even number, got 3$"):
         as_int("k", 3, minimum=4, expected="an even number")
+
+
+def test_the_integer_arguments_of_threads_and_exports_keep_their_messages():
+    from stochsynth._threads import get_threads, set_threads
+    from stochsynth.layers._export import check_chunk_cells
+
+    before = get_threads()
+    for bad in (0, True, 1.5):
+        with pytest.raises(InvalidValueError, match=rf"^threads must be an integer >= 1, got {bad!r}$"):
+            set_threads(bad)
+    assert get_threads() == before
+    assert check_chunk_cells(np.int64(7)) == 7 and check_chunk_cells(None) is None
+    with pytest.raises(InvalidValueError, match=r"^chunk_cells must be a positive int, got -2$"):
+        check_chunk_cells(-2)

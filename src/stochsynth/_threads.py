@@ -12,7 +12,7 @@ from contextlib import contextmanager
 
 from threadpoolctl import threadpool_limits
 
-from .errors import InvalidValueError
+from ._validation import as_int
 
 __all__ = ["DEFAULT_THREADS", "blas_threads", "get_threads", "set_threads"]
 
@@ -25,9 +25,7 @@ _depth = 0
 def _check(n) -> int | None:
     if n is None:
         return None
-    if isinstance(n, bool) or not isinstance(n, int) or n < 1:
-        raise InvalidValueError(f"threads must be an integer >= 1, got {n!r}")
-    return n
+    return as_int("threads", n, minimum=1, expected="an integer >= 1")
 
 
 def set_threads(n: int | None) -> None:

@@ -17,7 +17,7 @@ from scipy import sparse
 
 from .._options import DEFAULT_KERNEL, DEFAULT_SUBLATTICE, KERNELS
 from .._threads import blas_threads
-from .._validation import readonly_array
+from .._validation import as_int, readonly_array
 from ..errors import InvalidValueError, ShapeError
 from ..model._system import LinearStochasticSystem
 from ._grid import Grid, InputGrid
@@ -335,8 +335,7 @@ def _check_build_arguments(system, grid, inputs, kernel, sublattice, truncation,
         raise InvalidValueError(f"grid box {grid.box!r} is not inside the state space {system.states!r}")
     if kernel not in KERNELS:
         raise InvalidValueError(f"kernel must be one of {KERNELS}, got {kernel!r}")
-    if isinstance(sublattice, bool) or not isinstance(sublattice, (Integral, np.integer)) or sublattice < 1:
-        raise InvalidValueError(f"sublattice must be a positive int, got {sublattice!r}")
+    as_int("sublattice", sublattice, minimum=1)
     if kernel == "exact" and sublattice != 1:
         raise InvalidValueError(f"sublattice applies to kernel='tensor' only, got sublattice={sublattice} with kernel='exact'")
     if not isinstance(truncation, (int, float, np.floating)) or not 0.0 < float(truncation) < 0.5:

@@ -17,6 +17,7 @@ from pathlib import Path
 
 import numpy as np
 
+from .._validation import as_int
 from ..errors import ExportSizeError, InvalidValueError, ShapeError, SpecificationError
 from ._abstraction import GridAbstraction
 from ._export_format import BLOCK, DECIMAL_WIDTH, LineBuilder, decimal_field, decimal_width
@@ -161,9 +162,7 @@ def check_threshold(threshold) -> float:
 def check_chunk_cells(chunk_cells) -> int | None:
     if chunk_cells is None:
         return None
-    if isinstance(chunk_cells, bool) or not isinstance(chunk_cells, (int, np.integer)) or chunk_cells < 1:
-        raise InvalidValueError(f"chunk_cells must be a positive int, got {chunk_cells!r}")
-    return int(chunk_cells)
+    return as_int("chunk_cells", chunk_cells, minimum=1)
 
 
 @dataclass(frozen=True)

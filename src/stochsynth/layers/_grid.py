@@ -19,7 +19,7 @@ from numbers import Integral
 
 import numpy as np
 
-from .._validation import as_matrix
+from .._validation import as_int, as_matrix
 from .._validation import readonly_array as _readonly
 from ..errors import InvalidValueError, ShapeError
 from ..model._system import Box
@@ -37,14 +37,7 @@ def _check_counts(name: str, counts, dim: int) -> tuple[int, ...]:
         raise ShapeError(f"{name} must be an int or a sequence of {dim} ints, got {counts!r}") from None
     if len(items) != dim:
         raise ShapeError(f"{name} must have {dim} entries (one per axis), got {len(items)}: {items!r}")
-    out = []
-    for i, c in enumerate(items):
-        if isinstance(c, bool) or not isinstance(c, (Integral, np.integer)):
-            raise InvalidValueError(f"{name}[{i}] must be a positive int, got {c!r}")
-        if int(c) < 1:
-            raise InvalidValueError(f"{name}[{i}] must be a positive int, got {int(c)}")
-        out.append(int(c))
-    return tuple(out)
+    return tuple(as_int(f"{name}[{i}]", c, minimum=1) for i, c in enumerate(items))
 
 
 def _as_box(name: str, box) -> Box:
