@@ -23,6 +23,7 @@ __all__ = [
     "TransitionKernel",
     "FixedInputOperator",
     "MATRIX_BUDGET",
+    "c_strides",
     "check_values",
     "check_matrix_budget",
     "kernel_deviation",
@@ -55,6 +56,16 @@ def kernel_deviation(grid: Grid, kernel: str, sublattice: int = DEFAULT_SUBLATTI
     if kernel == "tensor":
         return h / 2.0 + h / (2.0 * int(sublattice))
     raise InvalidValueError(f"kernel must be one of {KERNELS}, got {kernel!r}")
+
+
+def c_strides(shape) -> np.ndarray:
+    """Element strides of a C-order array of ``shape`` (flat index ``sum_i idx_i stride_i``).
+
+    Parameters
+    ----------
+    shape : sequence of int
+    """
+    return np.cumprod((1,) + tuple(shape)[::-1], dtype=np.int64)[::-1][1:]
 
 
 def check_values(W, n_cells: int) -> np.ndarray:
@@ -301,7 +312,7 @@ def window_matrix(grid: Grid, j0: np.ndarray, shape: tuple, vals: np.ndarray,
         Sorted indices (the columns of a C-order window with a fixed origin increase).
     """
     R, d = j0.shape
-    strides = np.cumprod((1,) + tuple(grid.cells[::-1]))[::-1][1:]
+    strides = c_strides(grid.cells)
     inside = np.ones((R,) + tuple(shape), dtype=bool)
     cols = np.zeros((R,) + tuple(shape), dtype=np.int64)
     for i in range(d):

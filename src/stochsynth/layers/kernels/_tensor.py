@@ -17,7 +17,14 @@ from ...errors import AbstractionSizeError, InvalidValueError
 from .._grid import Grid, InputGrid
 from .._memory import estimate_abstraction_bytes
 from .._noise import NoiseModel, normal_interval_mass
-from ._base import FixedInputOperator, TransitionKernel, check_matrix_budget, kernel_deviation, window_matrix
+from ._base import (
+    FixedInputOperator,
+    TransitionKernel,
+    c_strides,
+    check_matrix_budget,
+    kernel_deviation,
+    window_matrix,
+)
 from ._means import SuccessorMeans
 
 __all__ = ["TensorKernel", "GATHER_CACHE_BUDGET", "ND_KERNEL_BUDGET", "CONVOLUTIONS"]
@@ -209,7 +216,7 @@ class TensorKernel(TransitionKernel):
     def _diagonal_gather_index(self, u_index: int) -> np.ndarray:
         """A and B diagonal: the flat index is a broadcast sum of per-axis indices (cheap)."""
         u = self.inputs.points[u_index]
-        strides = np.cumprod((1,) + self.G[::-1])[::-1][1:]
+        strides = c_strides(self.G)
         flat = np.zeros((1,) * self.grid.dim, dtype=np.int64)
         for i in range(self.grid.dim):
             g = self.snap_axis(i, self.means.axis_mean(i, self.grid.axes[i], u[i])) * strides[i]
@@ -511,7 +518,7 @@ class _TensorFixedInput(FixedInputOperator[TensorKernel]):
         """
         gathers = kernel._compact_gathers()
         shape = tuple(rows.size + 1 for rows in kernel._read)
-        strides = np.cumprod((1,) + shape[::-1])[::-1][1:]
+        strides = c_strides(shape)
         x = np.unravel_index(np.arange(kernel.grid.n_cells), kernel.grid.cells)
         u = np.unravel_index(inputs, kernel._input_counts())
         flat = np.zeros(inputs.shape, dtype=np.int64)
