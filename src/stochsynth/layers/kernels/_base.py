@@ -20,6 +20,7 @@ from .._noise import NoiseModel
 from ._means import SuccessorMeans
 
 __all__ = [
+    "ExactKernel",
     "TransitionKernel",
     "FixedInputOperator",
     "MATRIX_BUDGET",
@@ -280,6 +281,63 @@ class TransitionKernel(abc.ABC):
             arg[better] = u
             best = np.where(better, vals, best)
         return best, arg
+
+
+class ExactKernel(TransitionKernel):
+    """The exact kernels: Gaussian cell masses around the true mean (deviation ``h/2``).
+
+    A subclass gives :meth:`input_expectation`; the expectation, its maximum and the
+    fixed-input operator are built from it.
+    """
+
+    family = "exact"
+
+    @property
+    def deviation(self) -> np.ndarray:
+        """``h/2``: the quantisation of the successor only."""
+        return kernel_deviation(self.grid, "exact")
+
+    def snap_mean(self, mean: np.ndarray) -> np.ndarray:
+        """The identity: the exact kernel spreads the true mean."""
+        return np.array(mean, dtype=float)
+
+    @abc.abstractmethod
+    def input_expectation(self, u: int, W: np.ndarray) -> np.ndarray:
+        """``P_u W`` for values ``W (..., N)``, shape ``(..., N)``.
+
+        Parameters
+        ----------
+        u : int
+            Input index.
+        W : ndarray (..., N)
+        """
+
+    def expectation(self, W: np.ndarray) -> np.ndarray:
+        out = np.empty(W.shape + (self.inputs.n_inputs,))
+        for u in range(self.inputs.n_inputs):
+            out[..., u] = self.input_expectation(u, W)
+        return out
+
+    def max_expectation(self, W: np.ndarray, *, return_argmax: bool = False):
+        return self._max_over_inputs(lambda u: self.input_expectation(u, W), W.shape, return_argmax)
+
+    def fixed_input(self, inputs: np.ndarray) -> FixedInputOperator:
+        return _ExactFixedInput(self, inputs)
+
+
+class _ExactFixedInput(FixedInputOperator[ExactKernel]):
+    """One expectation per input used by the policy, then a pick per cell."""
+
+    def _prepare(self, W: np.ndarray):
+        return W
+
+    def finish(self, prepared) -> np.ndarray:
+        W = np.broadcast_to(prepared, self.inputs.shape)
+        out = np.zeros(W.shape)
+        for u in self._used:
+            mask = self.inputs == u
+            out[mask] = self.kernel.input_expectation(u, W)[mask]
+        return out
 
 
 def check_matrix_budget(entries: int) -> None:

@@ -13,7 +13,7 @@ from scipy import sparse
 from .._grid import Grid, InputGrid
 from .._memory import estimate_abstraction_bytes
 from .._noise import NoiseModel, normal_interval_mass
-from ._base import FixedInputOperator, TransitionKernel, check_matrix_budget, kernel_deviation
+from ._base import ExactKernel, check_matrix_budget
 from ._means import SuccessorMeans
 
 __all__ = ["KroneckerKernel", "KRONECKER_CACHE_BUDGET", "row_kron_index"]
@@ -22,7 +22,7 @@ __all__ = ["KroneckerKernel", "KRONECKER_CACHE_BUDGET", "row_kron_index"]
 KRONECKER_CACHE_BUDGET = 25_000_000
 
 
-class KroneckerKernel(TransitionKernel):
+class KroneckerKernel(ExactKernel):
     """A and covariance diagonal: ``P(.|x,u) = prod_i P_i^{(Bu)_i}[x_i, .]`` (full rows).
 
     Parameters
@@ -36,7 +36,6 @@ class KroneckerKernel(TransitionKernel):
     """
 
     name = "kronecker"
-    family = "exact"
 
     def __init__(self, means: SuccessorMeans, grid: Grid, inputs: InputGrid, noise: NoiseModel):
         super().__init__(means, grid, inputs, noise)
@@ -61,15 +60,6 @@ class KroneckerKernel(TransitionKernel):
     @property
     def halfwidth(self) -> tuple[int, ...]:
         return tuple(int(n) for n in self.grid.cells)
-
-    @property
-    def deviation(self) -> np.ndarray:
-        """``h/2``: the quantisation of the successor only."""
-        return kernel_deviation(self.grid, "exact")
-
-    def snap_mean(self, mean: np.ndarray) -> np.ndarray:
-        """The identity: the exact kernel spreads the true mean."""
-        return np.array(mean, dtype=float)
 
     def axis_matrix(self, axis: int, key: int) -> np.ndarray:
         """``P_i[x_i, j_i]`` for the ``key``-th distinct input shift of this axis (dense)."""
@@ -105,16 +95,8 @@ class KroneckerKernel(TransitionKernel):
             X = np.moveaxis(np.tensordot(P, X, axes=([1], [b + i])), 0, b + i)
         return X
 
-    def expectation(self, W: np.ndarray) -> np.ndarray:
-        X = W.reshape(W.shape[:-1] + self.grid.cells)
-        out = np.empty(W.shape + (self.inputs.n_inputs,))
-        for u in range(self.inputs.n_inputs):
-            out[..., u] = self.apply(X, u).reshape(W.shape)
-        return out
-
-    def max_expectation(self, W: np.ndarray, *, return_argmax: bool = False):
-        X = W.reshape(W.shape[:-1] + self.grid.cells)
-        return self._max_over_inputs(lambda u: self.apply(X, u).reshape(W.shape), W.shape, return_argmax)
+    def input_expectation(self, u: int, W: np.ndarray) -> np.ndarray:
+        return self.apply(W.reshape(W.shape[:-1] + self.grid.cells), u).reshape(W.shape)
 
     def matrix(self, u: int, threshold: float, cells: np.ndarray | None = None) -> sparse.csr_matrix:
         """Rows of the Kronecker product of the per-axis matrices, entries ``> threshold`` kept.
@@ -146,26 +128,6 @@ class KroneckerKernel(TransitionKernel):
         for r in rows[1:]:
             probs = np.multiply.outer(probs, r)
         return np.arange(self.grid.n_cells), probs.ravel()
-
-    def fixed_input(self, inputs: np.ndarray) -> FixedInputOperator:
-        return _KroneckerFixedInput(self, inputs)
-
-
-class _KroneckerFixedInput(FixedInputOperator[KroneckerKernel]):
-    """Axis contractions per input used by the policy, then a pick per cell."""
-
-    def _prepare(self, W: np.ndarray):
-        return W
-
-    def finish(self, prepared) -> np.ndarray:
-        kernel = self.kernel
-        W = np.broadcast_to(prepared, self.inputs.shape)
-        X = W.reshape(W.shape[:-1] + kernel.grid.cells)
-        out = np.zeros(W.shape)
-        for u in self._used:
-            mask = self.inputs == u
-            out[mask] = kernel.apply(X, u).reshape(W.shape)[mask]
-        return out
 
 
 def row_kron_index(a_indptr: np.ndarray, b_indptr: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:

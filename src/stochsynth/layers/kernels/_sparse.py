@@ -15,7 +15,7 @@ from ...errors import AbstractionSizeError
 from .._grid import Grid, InputGrid
 from .._memory import estimate_abstraction_bytes
 from .._noise import NoiseModel
-from ._base import FixedInputOperator, TransitionKernel, check_matrix_budget, kernel_deviation, window_matrix
+from ._base import ExactKernel, check_matrix_budget, window_matrix
 from ._means import SuccessorMeans
 
 __all__ = ["SparseKernel", "EXACT_SPARSE_BUDGET", "EXACT_STREAM_BUDGET", "EXACT_BIVARIATE_BUDGET"]
@@ -31,7 +31,7 @@ STREAM_CHUNK_ENTRIES = 4_000_000
 _FLOAT = 8
 
 
-class SparseKernel(TransitionKernel):
+class SparseKernel(ExactKernel):
     """General A or correlated covariance: one sparse matrix per input, windowed rows.
 
     Parameters
@@ -43,7 +43,6 @@ class SparseKernel(TransitionKernel):
     """
 
     name = "sparse"
-    family = "exact"
 
     def __init__(self, means: SuccessorMeans, grid: Grid, inputs: InputGrid, noise: NoiseModel):
         super().__init__(means, grid, inputs, noise)
@@ -96,15 +95,6 @@ class SparseKernel(TransitionKernel):
     def halfwidth(self) -> tuple[int, ...]:
         return tuple(int(v) for v in self.L)
 
-    @property
-    def deviation(self) -> np.ndarray:
-        """``h/2``: the quantisation of the successor only."""
-        return kernel_deviation(self.grid, "exact")
-
-    def snap_mean(self, mean: np.ndarray) -> np.ndarray:
-        """The identity: the exact kernel spreads the true mean."""
-        return np.array(mean, dtype=float)
-
     def _window_masses(self, mean: np.ndarray):
         """Per-row window start ``j0 (R, d)`` and masses ``(R, 2L_0+1, ..., 2L_{d-1}+1)``."""
         g = self.grid
@@ -118,7 +108,7 @@ class SparseKernel(TransitionKernel):
         j0, masses = self._window_masses(mean)
         return window_matrix(self.grid, j0, masses.shape[1:], masses.reshape(mean.shape[0], -1), 0.0)
 
-    def apply(self, u: int, W: np.ndarray) -> np.ndarray:
+    def input_expectation(self, u: int, W: np.ndarray) -> np.ndarray:
         """``P_u W`` for values ``W (..., N)`` (stored matrix, or rows recomputed in chunks)."""
         flat = W.reshape(-1, W.shape[-1])
         if self.matrices is not None:
@@ -129,15 +119,6 @@ class SparseKernel(TransitionKernel):
             cells = np.arange(s, min(N, s + self._chunk))
             out[:, cells] = (self._rows(u, cells) @ flat.T).T
         return out.reshape(W.shape)
-
-    def expectation(self, W: np.ndarray) -> np.ndarray:
-        out = np.empty(W.shape + (self.inputs.n_inputs,))
-        for u in range(self.inputs.n_inputs):
-            out[..., u] = self.apply(u, W)
-        return out
-
-    def max_expectation(self, W: np.ndarray, *, return_argmax: bool = False):
-        return self._max_over_inputs(lambda u: self.apply(u, W), W.shape, return_argmax)
 
     def matrix(self, u: int, threshold: float, cells: np.ndarray | None = None) -> sparse.csr_matrix:
         if self.matrices is not None:
@@ -156,21 +137,3 @@ class SparseKernel(TransitionKernel):
         r = cell if self.matrices is not None else 0
         start, stop = P.indptr[r], P.indptr[r + 1]
         return P.indices[start:stop].astype(np.int64), P.data[start:stop].copy()
-
-    def fixed_input(self, inputs: np.ndarray) -> FixedInputOperator:
-        return _SparseFixedInput(self, inputs)
-
-
-class _SparseFixedInput(FixedInputOperator[SparseKernel]):
-    """One sparse product per input used by the policy, then a pick per cell."""
-
-    def _prepare(self, W: np.ndarray):
-        return W
-
-    def finish(self, prepared) -> np.ndarray:
-        W = np.broadcast_to(prepared, self.inputs.shape)
-        out = np.zeros(W.shape)
-        for u in self._used:
-            mask = self.inputs == u
-            out[mask] = self.kernel.apply(u, W)[mask]
-        return out
