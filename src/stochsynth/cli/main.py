@@ -18,8 +18,7 @@ import argparse
 import sys
 from collections.abc import Sequence
 
-from .._threads import set_threads
-from ..errors import StochsynthError
+from ..errors import StochsynthError, one_line
 from ..workflow import (
     DEFAULT_CASE,
     export_case,
@@ -70,7 +69,8 @@ def _add_run(subparsers) -> None:
     )
     run.add_argument("--quiet", action="store_true", help="print nothing but errors")
     run.add_argument("--threads", type=int, metavar="N",
-                     help="BLAS threads of the hot loops (default: the library's measured choice)")
+                     help="BLAS threads of the hot loops (overrides [synthesis] threads of the case; "
+                     "default: that, else the library's measured choice)")
     run.set_defaults(handler=_cmd_run)
 
 
@@ -116,9 +116,7 @@ def build_parser() -> argparse.ArgumentParser:
 
 def _cmd_run(args) -> int:
     case = load_case(args.case)
-    if args.threads is not None:
-        set_threads(args.threads)
-    report = run_case(case, out=args.out, quiet=args.quiet)
+    report = run_case(case, out=args.out, quiet=args.quiet, threads=args.threads)
     if args.json:
         write_json(report, args.json)
     if args.save_values:
@@ -144,12 +142,6 @@ def _cmd_export(args) -> int:
     return 0
 
 
-def _one_line(message: str) -> str:
-    """Join a multi-line message, dropping caret-only pointer lines."""
-    lines = [line.strip() for line in str(message).splitlines()]
-    return " ".join(line for line in lines if line and set(line) != {"^"})
-
-
 def _os_error_message(exc: OSError) -> str:
     where = f"{exc.filename}: " if exc.filename else ""
     return f"{where}{exc.strerror or exc}"
@@ -168,7 +160,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     try:
         return args.handler(args)
     except StochsynthError as exc:
-        message = _one_line(str(exc))
+        message = one_line(str(exc))
     except OSError as exc:
         message = _os_error_message(exc)
     except KeyboardInterrupt:

@@ -51,7 +51,7 @@ class WaypointMode:
         self.K = np.asarray(roadmap.K, dtype=float)
         self.Dw = np.asarray(roadmap.Dw, dtype=float)
         self.eps_w = float(roadmap.eps_w)
-        self.radii = np.asarray(getattr(roadmap, "tube_radii", np.full(self.steps + 1, self.eps_w)), dtype=float)
+        self.radii = np.asarray(roadmap.tube_radii, dtype=float)
         self.points = np.asarray(roadmap.points, dtype=float)
         self.tol = float(relation_tolerance)
         first = np.full(self.points.shape[0], -1, np.int64)
@@ -103,7 +103,7 @@ class WaypointMode:
         """
         table = self.policy.at(t).waypoint_edge
         assert table is not None  # the policy of a roadmap decides its edges
-        edge = np.asarray(table, dtype=np.int64)[q, node]
+        edge = np.asarray(table[q, node], dtype=np.int64)
         return np.where(edge >= 0, edge, self.first_edge[node])
 
     def enter(self, state: LoopState, idx: np.ndarray, x: np.ndarray, node: np.ndarray, t: int) -> np.ndarray:
@@ -158,9 +158,8 @@ class WaypointMode:
             node = np.full(idx.size, start.waypoint, np.int64)
             state.related[idx] = True
         else:
-            d = x[:, None, :] - self.points[None, :, :]
-            node = np.argmin(np.einsum("rwi,ij,rwj->rw", d, self.Dw, d), axis=1) if self.points.size else \
-                np.zeros(idx.size, np.int64)
+            node = (np.argmin(weighted_norm_sq(x[:, None, :] - self.points[None, :, :], self.Dw), axis=1)
+                    if self.points.size else np.zeros(idx.size, np.int64))
             state.related[idx] = self.in_ellipsoid(x, self.points[node]) if self.points.size else False
         if self.points.size:
             self.enter(state, idx, x, node, t)

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import sys
 from collections import deque
-from dataclasses import dataclass
+from dataclasses import dataclass, fields
 
 import numpy as np
 
@@ -42,12 +42,12 @@ class FixedPointRun:
     final_change: float
 
 
-def _progress_bar(total: int, enabled: bool, desc: str):
+def _progress_bar(total: int, enabled: bool):
     if not enabled:
         return None
     from tqdm import tqdm
 
-    return tqdm(total=total, desc=desc, file=sys.stderr, leave=False, unit="sweep")
+    return tqdm(total=total, desc="value iteration", file=sys.stderr, leave=False, unit="sweep")
 
 
 def _change(old: Values, g_new, w_new, live: np.ndarray) -> float:
@@ -70,15 +70,11 @@ def _apply(values: Values, g_new, w_new, live: np.ndarray) -> Values:
 
 def _stack(steps: list[Decisions]) -> Decisions:
     first = steps[0]
-    fields = {}
-    for name in ("grid_input", "grid_layer", "grid_to_waypoint", "waypoint_edge", "waypoint_to_grid"):
-        if getattr(first, name) is not None:
-            fields[name] = np.stack([getattr(d, name) for d in steps])
-    return Decisions(**fields)
+    return Decisions._adopt(**{f.name: np.stack([getattr(d, f.name) for d in steps])
+                               for f in fields(Decisions) if getattr(first, f.name) is not None})
 
 
-def iterate(operator, termination: Termination, *, record: bool, progress: bool = False,
-            desc: str = "value iteration") -> FixedPointRun:
+def iterate(operator, termination: Termination, *, record: bool, progress: bool = False) -> FixedPointRun:
     """Iterate ``operator`` from ``V_0`` until ``termination`` says stop.
 
     Parameters
@@ -89,8 +85,6 @@ def iterate(operator, termination: Termination, *, record: bool, progress: bool 
         Record decisions: every sweep for a fixed horizon, the final greedy ones otherwise.
     progress : bool
         A progress bar on stderr.
-    desc : str
-        Label of the progress bar.
 
     Returns
     -------
@@ -100,7 +94,7 @@ def iterate(operator, termination: Termination, *, record: bool, progress: bool 
     values = operator.initial()
     horizon = isinstance(termination, FixedHorizon)
     lagged = deque([None if values.waypoint is None else values.waypoint.copy()], maxlen=operator.lag)
-    bar = _progress_bar(termination.max_sweeps, progress, desc)
+    bar = _progress_bar(termination.max_sweeps, progress)
     sweeps, change, converged = 0, 0.0 if live.size == 0 else np.inf, live.size == 0
     by_step: list = [None] * (termination.steps if horizon else 0)
     decisions = None
@@ -137,7 +131,6 @@ def iterate(operator, termination: Termination, *, record: bool, progress: bool 
             by_step = [operator.default_decisions()] * termination.steps
     elif record and decisions is None:
         # Out of sweeps: the greedy decisions of the last values, which are kept unchanged.
-        decisions = (operator.sweep(values, values.waypoint, None, record=True)[2] if live.size
-                     else operator.default_decisions())
+        decisions = operator.greedy(values)
     stacked = _stack(by_step) if horizon and record and by_step else None
     return FixedPointRun(values, decisions, stacked, sweeps, bool(converged), float(change) if np.isfinite(change) else 0.0)
