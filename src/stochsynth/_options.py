@@ -10,6 +10,7 @@ __all__ = [
     "DEFAULT_MAX_ITERATIONS",
     "DEFAULT_MAX_ROUNDS",
     "DEFAULT_SAMPLER",
+    "DEFAULT_SUBLATTICE",
     "DEFAULT_SWITCHING",
     "DEFAULT_WAYPOINT_OPERATOR",
     "DEFAULT_TOLERANCE",
@@ -44,6 +45,8 @@ TUBES: tuple[str, ...] = get_args(Tube)
 
 DEFAULT_KERNEL: Kernel = "tensor"
 DEFAULT_RELATION: Relation = "lmi"
+#: Sub-lattice refinement of the tensor kernel (1 = the paper's kernel).
+DEFAULT_SUBLATTICE = 1
 DEFAULT_SWITCHING: Switching = "optimal"
 DEFAULT_WAYPOINT_OPERATOR: WaypointOperator = "multiplicative"
 DEFAULT_TUBE: Tube = "appendix_b"

@@ -12,10 +12,10 @@ from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
-from scipy import sparse, stats
+from scipy import sparse
 
 from ..errors import InvalidValueError
-from ._abstraction import GridAbstraction
+from ._abstraction import GridAbstraction, check_cells, check_index
 from ._export import (
     DEFAULT_THRESHOLD,
     AtomicFiles,
@@ -27,8 +27,8 @@ from ._export import (
     check_threshold,
     chunk_bytes,
     chunks,
+    count_transitions,
     label_bytes,
-    label_lines,
     one_minus_down,
     one_minus_up,
     parse_size,
@@ -37,11 +37,13 @@ from ._export import (
     state_bytes,
     sum_down,
     sum_up,
+    write_lab,
     write_sta,
 )
-from ._export_format import BLOCK, DECIMAL_WIDTH, LineBuilder, decimal_field, decimal_width, int_digits
-from ._noise import NORMAL_CDF_MARGIN, normal_interval_mass
+from ._export_format import BLOCK, DECIMAL_WIDTH, LineBuilder, decimal_field, decimal_width
+from ._noise import NORMAL_CDF_MARGIN, normal_interval_mass, tail_difference
 from .kernels import KroneckerKernel
+from .kernels._kronecker import row_kron_index
 
 __all__ = ["IMDP_FLAVOURS", "ImdpExport", "TransitionIntervals", "transition_intervals", "export_imdp"]
 
@@ -103,11 +105,7 @@ class ImdpExport:
 # --------------------------------------------------------------------------------------------
 def _mass_upper(za: np.ndarray, zb: np.ndarray) -> np.ndarray:
     """``P(za <= w < zb)`` for ``w ~ N(0, 1)``, never less than the true value (clipped at 1)."""
-    use_upper = za > 0.0
-    sf_a, sf_b = stats.norm.sf(za), stats.norm.sf(zb)
-    cdf_a, cdf_b = stats.norm.cdf(za), stats.norm.cdf(zb)
-    diff = np.where(use_upper, sf_a - sf_b, cdf_b - cdf_a)
-    larger = np.where(use_upper, sf_a, cdf_b)
+    diff, larger = tail_difference(za, zb)
     return np.minimum(np.maximum(diff, 0.0) + NORMAL_CDF_MARGIN * larger + _TINY, 1.0)
 
 
@@ -213,15 +211,7 @@ def _row_kron(parts_a, parts_b):
     """Row-wise Kronecker product of two CSR-like ``(indptr, indices, lo, hi)`` with equal rows."""
     ia_ptr, ia_idx, a_lo, a_hi, a_cols = parts_a
     ib_ptr, ib_idx, b_lo, b_hi, b_cols = parts_b
-    na, nb = np.diff(ia_ptr), np.diff(ib_ptr)
-    count = na * nb
-    indptr = np.zeros(count.size + 1, dtype=np.int64)
-    np.cumsum(count, out=indptr[1:])
-    total = int(indptr[-1])
-    k = np.arange(total) - np.repeat(indptr[:-1], count)
-    per = np.maximum(np.repeat(nb, count), 1)
-    ia = np.repeat(ia_ptr[:-1], count) + k // per
-    ib = np.repeat(ib_ptr[:-1], count) + k % per
+    indptr, ia, ib = row_kron_index(ia_ptr, ib_ptr)
     cols = ia_idx[ia] * b_cols + ib_idx[ib]
     return indptr, cols, a_lo[ia] * b_lo[ib], a_hi[ia] * b_hi[ib], a_cols * b_cols
 
@@ -293,19 +283,10 @@ def transition_intervals(abstraction: GridAbstraction, input: int, *, cells=None
     TransitionIntervals
     """
     tables = _AxisTables(abstraction)
-    if isinstance(input, bool) or not isinstance(input, (int, np.integer)) or not 0 <= input < abstraction.n_inputs:
-        raise InvalidValueError(f"input must be an int index in 0..{abstraction.n_inputs - 1}, got {input!r}")
+    input = check_index("input", input, abstraction.n_inputs)
     threshold = check_threshold(threshold)
-    if cells is None:
-        c = np.arange(abstraction.n_cells, dtype=np.int64)
-    else:
-        c = np.asarray(cells)
-        if c.ndim != 1 or (c.size and c.dtype.kind not in "iu"):
-            raise InvalidValueError(f"cells must be a 1-D array of int cell indices, got {c.dtype} {c.shape}")
-        if c.size and (c.min() < 0 or c.max() >= abstraction.n_cells):
-            raise InvalidValueError(f"cell indices must lie in 0..{abstraction.n_cells - 1}")
-        c = c.astype(np.int64)
-    return _intervals(tables, int(input), c, threshold)
+    c = np.arange(abstraction.n_cells, dtype=np.int64) if cells is None else check_cells(cells, abstraction.n_cells)
+    return _intervals(tables, input, c, threshold)
 
 
 def _interval_rows(tables: _AxisTables, abstraction: GridAbstraction, cells: np.ndarray,
@@ -368,13 +349,9 @@ def _write_interval_chunk(fh, product: Product, rows: ChunkRows, flavour: str) -
     return int(entry.size)
 
 
-def _count(tables, abstraction, nq: int, chunk: int, threshold: float) -> int:
-    total = 0
-    for cells in chunks(abstraction.n_cells, chunk):
-        for u in range(abstraction.n_inputs):
-            iv = _intervals(tables, u, cells, threshold)
-            total += int(iv.lower.nnz + np.count_nonzero(iv.sink_upper > 0.0))
-    return total * nq + 1
+def _interval_entries(tables: _AxisTables, u: int, cells: np.ndarray, threshold: float) -> int:
+    iv = _intervals(tables, u, cells, threshold)
+    return int(iv.lower.nnz + np.count_nonzero(iv.sink_upper > 0.0))
 
 
 def export_imdp(
@@ -446,15 +423,16 @@ def export_imdp(
                        lambda k: chunk_bytes(k, M, nq, row_entries, entry_bytes=2 * 260, line_bytes=2 * 340),
                        what=what, chunk_cells=chunk_cells, persistent=persistent)
 
-    n_transitions = _count(tables, abstraction, nq, chunk, threshold)
-    digits = lambda v: int(int_digits(np.array([v]))[0])  # noqa: E731
+    n_transitions = count_transitions(lambda u, cells: _interval_entries(tables, u, cells, threshold),
+                                      abstraction.n_cells, M, nq, chunk)
+    digits = LineBuilder.int_width
     prob = decimal_width(threshold)
     line = digits(sink) + 2 * prob + 12 + (0 if flavour == "storm" else digits(sink) + digits(M) + 2)
     headers = (product.n_states * (digits(sink) + 20) + product.n_choices * (digits(M) + 9)
                if flavour == "storm" else 0)
     estimate = 512 + n_transitions * line + headers
     if flavour == "prism":
-        estimate += label_bytes(product, "prism") + state_bytes(abstraction.grid, nq)
+        estimate += label_bytes(product) + state_bytes(abstraction.grid, nq)
     out = Path(directory)
     check_size(estimate, out, limit, what=what)
 
@@ -480,10 +458,7 @@ def export_imdp(
         if written != n_transitions:
             raise RuntimeError(f"export_imdp: counted {n_transitions} transitions but wrote {written}")
         if flavour == "prism":
-            lab = files["model.lab"]
-            lab.write(b'0="init" 1="reach"\n')
-            for chunk_bytes_ in label_lines(product, "prism"):
-                lab.write(chunk_bytes_)
+            write_lab(files["model.lab"], product, "prism", names=("init", "reach"))
             write_sta(files["model.sta"], abstraction.grid, nq)
             files["model.pctl"].write(b'Pmaxmin=? [ F "reach" ]\n')
     return ImdpExport(tuple(files.final[n] for n in names), flavour, product.n_states, product.n_choices,

@@ -20,6 +20,7 @@ from ..errors import InvalidValueError
 __all__ = [
     "NoiseModel",
     "normal_interval_mass",
+    "tail_difference",
     "tail_halfwidth",
     "ellipse_radius",
     "bivariate_normal_cdf",
@@ -48,6 +49,12 @@ _ARG_CLIP = 40.0  # |h| > 40: Phi(-40) < 1e-300, clipping changes no value beyon
 _PLACKETT_RHO = 0.925  # |rho| below: Gauss-Legendre on the Plackett integral; above: Owen's T
 _PLACKETT_NODES = ((0.3, 6), (0.75, 12), (_PLACKETT_RHO, 20))
 _CHUNK = 4096
+_TINY = 2.0**-1074  # the smallest subnormal
+# Relative error of one conditioning term P^(I) exp(chord), allowed: |log B| <= 745 for a positive
+# double; with log and exp within 4 ulp (8 u) the chord (two logs, a difference, a product, a sum,
+# the end chosen by the computed slope's sign) is off by at most 31 u 745, exp by 8 u, the product
+# with P^(I) by u (docs/theory/correlated_noise.md, section 6).
+_TERM_ERROR = (64.0 * 745.0 + 10.0) * _U
 _COND_ENCLOSURE = 1e-9  # slack of the conditional-mean position (see _conditional_position)
 _ROW_CHUNK_ENTRIES = 1 << 22  # floats per chunk of the conditioning bound's temporaries
 _PHI13 = (6.0 * math.pi) ** 1.5 / math.sqrt(2.0 * math.pi)  # (int phi^(1/3))^3
@@ -57,6 +64,28 @@ _NODE_RANGE = 8.0  # equidistributed nodes within +-8 sigma
 # --------------------------------------------------------------------------------------------
 # one axis
 # --------------------------------------------------------------------------------------------
+def tail_difference(za: np.ndarray, zb: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """``Phi(zb) - Phi(za)`` taken in the tail where both values are at most 1/2, and the larger one.
+
+    ``sf(za) - sf(zb)`` for ``za > 0``, else ``cdf(zb) - cdf(za)`` (``scipy.special.ndtr``,
+    exactly ``scipy.stats.norm.sf`` / ``cdf``); the larger value scales the error of the
+    difference.
+
+    Parameters
+    ----------
+    za, zb : ndarray
+        Standardised interval ends, ``za <= zb``.
+
+    Returns
+    -------
+    diff, larger : ndarray
+    """
+    sf_a, sf_b = special.ndtr(-za), special.ndtr(-zb)
+    cdf_a, cdf_b = special.ndtr(za), special.ndtr(zb)
+    use_upper = za > 0.0
+    return np.where(use_upper, sf_a - sf_b, cdf_b - cdf_a), np.where(use_upper, sf_a, cdf_b)
+
+
 def normal_interval_mass(a, b, sigma: float) -> np.ndarray:
     """``P(a <= w < b)`` for ``w ~ N(0, sigma^2)``, never more than the true value.
 
@@ -77,12 +106,7 @@ def normal_interval_mass(a, b, sigma: float) -> np.ndarray:
     b = np.asarray(b, dtype=float)
     if sigma == 0.0:
         return ((a <= 0.0) & (0.0 < b)).astype(float)
-    za, zb = a / sigma, b / sigma
-    sf_a, sf_b = special.ndtr(-za), special.ndtr(-zb)  # exactly scipy.stats.norm.sf / cdf
-    cdf_a, cdf_b = special.ndtr(za), special.ndtr(zb)
-    use_upper = za > 0.0
-    diff = np.where(use_upper, sf_a - sf_b, cdf_b - cdf_a)
-    larger = np.where(use_upper, sf_a, cdf_b)  # the bigger of the two tail values used
+    diff, larger = tail_difference(a / sigma, b / sigma)
     return np.maximum(diff - NORMAL_CDF_MARGIN * larger, 0.0)
 
 
@@ -282,7 +306,7 @@ def _conditional_position(za: np.ndarray, zb: np.ndarray):
     narrow = x <= 0.05
     with np.errstate(divide="ignore", invalid="ignore"):
         series = 0.5 - m * d / 12.0 + d**3 * (m**3 + 2.0 * m) / 720.0
-        mass = np.where(za > 0.0, special.ndtr(-za) - special.ndtr(-zb), special.ndtr(zb) - special.ndtr(za))
+        mass = tail_difference(za, zb)[0]
         num = np.exp(-0.5 * za * za) - np.exp(-0.5 * zb * zb)
         ratio = (num / (math.sqrt(2.0 * math.pi) * mass) - za) / d
         slack = np.where(narrow, x**5, 64.0 * _U * (1.0 + np.abs(m)) ** 2 / (d * d))
@@ -340,6 +364,47 @@ def _conditioning_nodes(edges: np.ndarray, sigma: float, extra: int) -> tuple[np
     return nodes, np.clip(cell, 0, E - 2)
 
 
+def _chord_terms(B: np.ndarray, P: np.ndarray, t_lo: np.ndarray, t_hi: np.ndarray) -> np.ndarray:
+    """``P(I) min_{t in {t_lo, t_hi}} B(a)^(1 - t) B(b)^t`` per sub-interval ``I = [a, b]``.
+
+    ``B`` is ``(R, nodes, ...)`` at the nodes, ``P``, ``t_lo`` and ``t_hi`` are ``(R, nodes - 1)``;
+    a zero ``B`` gives 0.  Each computed term exceeds its exact value (for these inputs) by at most
+    the relative :data:`_TERM_ERROR` plus ``8 * 2^-1074``.
+    """
+    extra_dims = (1,) * (B.ndim - 2)
+    t_lo, t_hi = t_lo.reshape(t_lo.shape + extra_dims), t_hi.reshape(t_hi.shape + extra_dims)
+    with np.errstate(divide="ignore"):
+        logB = np.log(B)
+    with np.errstate(invalid="ignore"):
+        L0 = logB[:, :-1]
+        slope = logB[:, 1:] - L0  # the chord is linear in t: its minimum is at an end
+        chord = np.where(slope > 0.0, t_lo, t_hi) * slope
+        chord += L0
+        part = np.exp(chord, out=chord)
+    part = np.fmax(part, 0.0, out=part)  # NaN (a zero node mass) -> 0
+    part *= P.reshape(P.shape + extra_dims)
+    return part
+
+
+def _sum_down(terms: np.ndarray, starts: np.ndarray, term_error: float) -> np.ndarray:
+    """Sums of the runs ``terms[starts[i]:starts[i + 1]]`` (axis 0), never above the exact sums.
+
+    Each non-negative computed term may exceed its exact value by the relative ``term_error``
+    plus ``8 * 2^-1074`` (ulps of a subnormal result).  A run of ``n`` terms, summed in any
+    order, adds at most ``(n - 1) u / (1 - (n - 1) u)`` relative; the sum is multiplied by
+    ``1 - 2 (term_error + (n + 4) u)`` (which also covers that product's and this factor's
+    rounding), lowered by ``(8 n + 1) 2^-1074`` and clipped at 0
+    (``docs/theory/correlated_noise.md``, section 6).
+    Every run must be non-empty (``np.add.reduceat`` returns one term for an empty one).
+    """
+    summed = np.add.reduceat(terms, starts, axis=0)
+    n = np.diff(starts, append=terms.shape[0]).astype(float)
+    shape = (-1,) + (1,) * (terms.ndim - 1)
+    summed *= (1.0 - 2.0 * (term_error + (n + 4.0) * _U)).reshape(shape)
+    summed -= ((8.0 * n + 1.0) * _TINY).reshape(shape)
+    return np.fmax(summed, 0.0, out=summed)
+
+
 def _conditioned_masses(cov: np.ndarray, edges: list, plan: list, radius: float) -> np.ndarray:
     """Lower bounds on the rectangle masses of ``N(0, cov)`` (3+ axes) by conditioning.
 
@@ -367,26 +432,15 @@ def _conditioned_masses(cov: np.ndarray, edges: list, plan: list, radius: float)
                    for i, ci in zip(rest, c)]
     inner = _conditioned_masses(Sc, inner_edges, plan[1:], radius)
     inner = inner.reshape((R, n_nodes) + inner.shape[1:])
-    with np.errstate(divide="ignore"):
-        logB = np.log(inner)
     lo, hi = nodes[:, :-1], nodes[:, 1:]
     P = normal_interval_mass(lo, hi, sig)
     t_lo, t_hi = _conditional_position(lo / sig, hi / sig)
-    extra_dims = (1,) * (inner.ndim - 2)
-    t_lo, t_hi = t_lo.reshape(t_lo.shape + extra_dims), t_hi.reshape(t_hi.shape + extra_dims)
-    with np.errstate(invalid="ignore"):
-        L0 = logB[:, :-1]
-        slope = logB[:, 1:] - L0  # the chord is linear in t: its minimum is at an end
-        chord = np.where(slope > 0.0, t_lo, t_hi) * slope
-        chord += L0
-        part = np.exp(chord, out=chord)
-    part = np.fmax(part, 0.0, out=part)  # NaN (a zero node mass) -> 0
-    part *= P.reshape(P.shape + extra_dims)
+    part = _chord_terms(inner, P, t_lo, t_hi)
     # sum the sub-intervals of each cell: the cell index is monotone along a row
     w = E - 1
     key = (np.arange(R)[:, None] * w + cell).ravel()
     starts = np.searchsorted(key, np.arange(R * w))
-    summed = np.add.reduceat(part.reshape((R * (n_nodes - 1),) + inner.shape[2:]), starts, axis=0)
+    summed = _sum_down(part.reshape((R * (n_nodes - 1),) + inner.shape[2:]), starts, _TERM_ERROR)
     return np.moveaxis(summed.reshape((R, w) + inner.shape[2:]), 1, 1 + j)
 
 

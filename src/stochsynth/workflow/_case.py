@@ -23,6 +23,7 @@ from .._options import (
     DEFAULT_MAX_ROUNDS,
     DEFAULT_RELATION,
     DEFAULT_SAMPLER,
+    DEFAULT_SUBLATTICE,
     DEFAULT_SWITCHING,
     DEFAULT_TOLERANCE,
     DEFAULT_TUBE,
@@ -650,7 +651,7 @@ def _parse_grid(table: Mapping, where: _Where, system: LinearStochasticSystem) -
         optimize_D=bool(sec.get("optimize_D", False)),
         switching=cast(Switching, switching),
         surrogate_cells=surrogate,
-        sublattice=_positive_int(sec, "sublattice", where, 1),
+        sublattice=_positive_int(sec, "sublattice", where, DEFAULT_SUBLATTICE),
     )
 
 

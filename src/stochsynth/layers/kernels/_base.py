@@ -12,18 +12,22 @@ from typing import ClassVar, Generic, TypeVar
 import numpy as np
 from scipy import sparse
 
+from ..._options import DEFAULT_SUBLATTICE, KERNELS
 from ..._validation import require_finite
-from ...errors import AbstractionSizeError, ShapeError
+from ...errors import AbstractionSizeError, InvalidValueError, ShapeError
 from .._grid import Grid, InputGrid
 from .._noise import NoiseModel
 from ._means import SuccessorMeans
 
 __all__ = [
+    "ExactKernel",
     "TransitionKernel",
     "FixedInputOperator",
     "MATRIX_BUDGET",
+    "c_strides",
     "check_values",
     "check_matrix_budget",
+    "kernel_deviation",
     "window_matrix",
 ]
 
@@ -31,6 +35,38 @@ __all__ = [
 MATRIX_BUDGET = 20_000_000
 
 _KernelT = TypeVar("_KernelT", bound="TransitionKernel")
+
+
+def kernel_deviation(grid: Grid, kernel: str, sublattice: int = DEFAULT_SUBLATTICE) -> np.ndarray:
+    """Per-axis bound on ``|x+ - xhat+|`` (the beta of Lemma A.1) of a kernel family on ``grid``.
+
+    ``h/2`` (the quantisation of the successor) for ``"exact"``; ``h/2 + h/(2k)`` (plus the
+    snap to the sub-lattice of spacing ``h / k``) for ``"tensor"``.  Needs no abstraction: the
+    similarity can be quantified before one is built.
+
+    Parameters
+    ----------
+    grid : Grid
+    kernel : {"tensor", "exact"}
+    sublattice : int
+        ``k``, tensor kernel only.
+    """
+    h = np.asarray(grid.h, dtype=float)
+    if kernel == "exact":
+        return h / 2.0
+    if kernel == "tensor":
+        return h / 2.0 + h / (2.0 * int(sublattice))
+    raise InvalidValueError(f"kernel must be one of {KERNELS}, got {kernel!r}")
+
+
+def c_strides(shape) -> np.ndarray:
+    """Element strides of a C-order array of ``shape`` (flat index ``sum_i idx_i stride_i``).
+
+    Parameters
+    ----------
+    shape : sequence of int
+    """
+    return np.cumprod((1,) + tuple(shape)[::-1], dtype=np.int64)[::-1][1:]
 
 
 def check_values(W, n_cells: int) -> np.ndarray:
@@ -229,15 +265,79 @@ class TransitionKernel(abc.ABC):
 
     # --- shared helpers ----------------------------------------------------------------------
     def _max_over_inputs(self, values_of, shape, return_argmax: bool):
-        """Running maximum of ``values_of(u)`` over the inputs (ties: smallest index)."""
+        """Running maximum of ``values_of(u)`` over the inputs (ties: smallest index).
+
+        Without the argmax one in-place maximum per input (no comparison mask, no copy).
+        """
         best = np.full(shape, -np.inf)
+        if not return_argmax:
+            for u in range(self.inputs.n_inputs):
+                np.maximum(best, values_of(u), out=best)
+            return best
         arg = np.zeros(shape, dtype=np.int64)
         for u in range(self.inputs.n_inputs):
             vals = values_of(u)
             better = vals > best
             arg[better] = u
             best = np.where(better, vals, best)
-        return (best, arg) if return_argmax else best
+        return best, arg
+
+
+class ExactKernel(TransitionKernel):
+    """The exact kernels: Gaussian cell masses around the true mean (deviation ``h/2``).
+
+    A subclass gives :meth:`input_expectation`; the expectation, its maximum and the
+    fixed-input operator are built from it.
+    """
+
+    family = "exact"
+
+    @property
+    def deviation(self) -> np.ndarray:
+        """``h/2``: the quantisation of the successor only."""
+        return kernel_deviation(self.grid, "exact")
+
+    def snap_mean(self, mean: np.ndarray) -> np.ndarray:
+        """The identity: the exact kernel spreads the true mean."""
+        return np.array(mean, dtype=float)
+
+    @abc.abstractmethod
+    def input_expectation(self, u: int, W: np.ndarray) -> np.ndarray:
+        """``P_u W`` for values ``W (..., N)``, shape ``(..., N)``.
+
+        Parameters
+        ----------
+        u : int
+            Input index.
+        W : ndarray (..., N)
+        """
+
+    def expectation(self, W: np.ndarray) -> np.ndarray:
+        out = np.empty(W.shape + (self.inputs.n_inputs,))
+        for u in range(self.inputs.n_inputs):
+            out[..., u] = self.input_expectation(u, W)
+        return out
+
+    def max_expectation(self, W: np.ndarray, *, return_argmax: bool = False):
+        return self._max_over_inputs(lambda u: self.input_expectation(u, W), W.shape, return_argmax)
+
+    def fixed_input(self, inputs: np.ndarray) -> FixedInputOperator:
+        return _ExactFixedInput(self, inputs)
+
+
+class _ExactFixedInput(FixedInputOperator[ExactKernel]):
+    """One expectation per input used by the policy, then a pick per cell."""
+
+    def _prepare(self, W: np.ndarray):
+        return W
+
+    def finish(self, prepared) -> np.ndarray:
+        W = np.broadcast_to(prepared, self.inputs.shape)
+        out = np.zeros(W.shape)
+        for u in self._used:
+            mask = self.inputs == u
+            out[mask] = self.kernel.input_expectation(u, W)[mask]
+        return out
 
 
 def check_matrix_budget(entries: int) -> None:
@@ -270,7 +370,7 @@ def window_matrix(grid: Grid, j0: np.ndarray, shape: tuple, vals: np.ndarray,
         Sorted indices (the columns of a C-order window with a fixed origin increase).
     """
     R, d = j0.shape
-    strides = np.cumprod((1,) + tuple(grid.cells[::-1]))[::-1][1:]
+    strides = c_strides(grid.cells)
     inside = np.ones((R,) + tuple(shape), dtype=bool)
     cols = np.zeros((R,) + tuple(shape), dtype=np.int64)
     for i in range(d):

@@ -12,11 +12,19 @@ import math
 import numpy as np
 from scipy import sparse
 
+from ..._options import DEFAULT_SUBLATTICE
 from ...errors import AbstractionSizeError, InvalidValueError
 from .._grid import Grid, InputGrid
 from .._memory import estimate_abstraction_bytes
 from .._noise import NoiseModel, normal_interval_mass
-from ._base import FixedInputOperator, TransitionKernel, check_matrix_budget, window_matrix
+from ._base import (
+    FixedInputOperator,
+    TransitionKernel,
+    c_strides,
+    check_matrix_budget,
+    kernel_deviation,
+    window_matrix,
+)
 from ._means import SuccessorMeans
 
 __all__ = ["TensorKernel", "GATHER_CACHE_BUDGET", "ND_KERNEL_BUDGET", "CONVOLUTIONS"]
@@ -56,7 +64,7 @@ class TensorKernel(TransitionKernel):
     family = "tensor"
 
     def __init__(self, means: SuccessorMeans, grid: Grid, inputs: InputGrid, noise: NoiseModel, *,
-                 sublattice: int = 1, convolution: str = "auto"):
+                 sublattice: int = DEFAULT_SUBLATTICE, convolution: str = "auto"):
         super().__init__(means, grid, inputs, noise)
         k = self.k = int(sublattice)
         d = grid.dim
@@ -70,11 +78,11 @@ class TensorKernel(TransitionKernel):
             self.nd_kernels = self._nd_kernels()
         self.separable_max = bool(means.diagonal and inputs.is_product and inputs.dim == d)
         self._gather = self._build_gather_cache()
-        self._bands = None
         self._compact_idx = None
         self._scatter = None
-        if self.convolution == "separable":
-            self._prepare_separable_blur()
+        if self.convolution == "separable":  # the rows gathers read, and their band blocks, per axis
+            self._read = [self._read_rows(i) for i in range(d)]
+            self._bands = [self._band_blocks(i, rows) for i, rows in enumerate(self._read)]
 
     # --- sizes -------------------------------------------------------------------------------
     @staticmethod
@@ -90,7 +98,7 @@ class TensorKernel(TransitionKernel):
 
     @classmethod
     def check_size(cls, grid: Grid, inputs: InputGrid, noise: NoiseModel, *, diagonal: bool,
-                   sublattice: int = 1, convolution: str = "auto", **_) -> int:
+                   sublattice: int = DEFAULT_SUBLATTICE, convolution: str = "auto", **_) -> int:
         """Refuse an n-D kernel beyond :data:`ND_KERNEL_BUDGET`; bytes of the gather cache."""
         N, M, d = grid.n_cells, inputs.n_inputs, grid.dim
         if cls.resolve_convolution(noise, convolution) == "fft":
@@ -102,7 +110,13 @@ class TensorKernel(TransitionKernel):
                     "increase truncation, coarsen the grid or lower the sub-lattice factor"
                 )
         return estimate_abstraction_bytes(N, M, d, kernel="tensor",
-                                          gather_cache=not diagonal and N * M <= GATHER_CACHE_BUDGET)
+                                          gather_cache=cls.stores_gather_cache(N, M, diagonal))
+
+    @staticmethod
+    def stores_gather_cache(n_cells: int, n_inputs: int, diagonal: bool) -> bool:
+        """Whether the ``(M, N)`` gather-index cache is stored: non-diagonal means, within
+        :data:`GATHER_CACHE_BUDGET` (the estimate of :meth:`check_size` and the build agree)."""
+        return not diagonal and n_cells * n_inputs <= GATHER_CACHE_BUDGET
 
     @property
     def halfwidth(self) -> tuple[int, ...]:
@@ -111,8 +125,7 @@ class TensorKernel(TransitionKernel):
     @property
     def deviation(self) -> np.ndarray:
         """``h/2 + h/(2k)``: the snap error plus the quantisation of the successor."""
-        h = np.asarray(self.grid.h, dtype=float)
-        return h / 2.0 + h / (2.0 * self.k)
+        return kernel_deviation(self.grid, "tensor", self.k)
 
     @property
     def blurred_shape(self) -> tuple[int, ...]:
@@ -190,6 +203,10 @@ class TensorKernel(TransitionKernel):
         """Flat indices into the blurred array for every cell (or ``cells``) under one input."""
         if cells is None and self._gather is not None:
             return self._gather[u_index]
+        return self._computed_gather_index(u_index, cells)
+
+    def _computed_gather_index(self, u_index: int, cells: np.ndarray | None = None) -> np.ndarray:
+        """:meth:`gather_index` without the cache."""
         if cells is None and self.means.diagonal:
             return self._diagonal_gather_index(u_index)
         mean = self.means.of_input(u_index, cells)
@@ -199,7 +216,7 @@ class TensorKernel(TransitionKernel):
     def _diagonal_gather_index(self, u_index: int) -> np.ndarray:
         """A and B diagonal: the flat index is a broadcast sum of per-axis indices (cheap)."""
         u = self.inputs.points[u_index]
-        strides = np.cumprod((1,) + self.G[::-1])[::-1][1:]
+        strides = c_strides(self.G)
         flat = np.zeros((1,) * self.grid.dim, dtype=np.int64)
         for i in range(self.grid.dim):
             g = self.snap_axis(i, self.means.axis_mean(i, self.grid.axes[i], u[i])) * strides[i]
@@ -210,13 +227,12 @@ class TensorKernel(TransitionKernel):
 
     def _build_gather_cache(self):
         N, M = self.grid.n_cells, self.inputs.n_inputs
-        if N * M > GATHER_CACHE_BUDGET or self.means.diagonal:
+        if not self.stores_gather_cache(N, M, self.means.diagonal):
             return None
         dtype = np.int32 if int(np.prod(self.G, dtype=np.int64)) < 2**31 else np.int64
         cache = np.empty((M, N), dtype=dtype)
-        self._gather = None
         for u in range(M):
-            cache[u] = self.gather_index(u)
+            cache[u] = self._computed_gather_index(u)
         return cache
 
     # --- blur --------------------------------------------------------------------------------
@@ -302,12 +318,6 @@ class TensorKernel(TransitionKernel):
         best = min(candidates, key=lambda sp: sum((r1 - r0) * (c1 - c0) + _BLOCK_OVERHEAD for r0, r1, c0, c1 in sp))
         return [(r0, r1, c0, c1, self._axis_blur_rows(axis, rows[r0:r1], c0, c1)) for r0, r1, c0, c1 in best]
 
-    def _prepare_separable_blur(self) -> list:
-        """Read rows and band blocks per axis (built once, at construction); the bands."""
-        self._mats = [(rows, None) for rows in (self._read_rows(i) for i in range(self.grid.dim))]
-        self._bands = [self._band_blocks(i, rows) for i, (rows, _) in enumerate(self._mats)]
-        return self._bands
-
     def _blur_compact(self, W: np.ndarray, pad: bool = False) -> np.ndarray:
         """Separable blur on the read rows only: shape ``(..., R_1, ..., R_d)``.
 
@@ -315,12 +325,11 @@ class TensorKernel(TransitionKernel):
         ``pad`` every axis gets one extra trailing entry that is exactly 0 (``R_i + 1``): the
         target of gathers that read a row outside the read rows (the sentinel).
         """
-        bands = self._bands if self._bands is not None else self._prepare_separable_blur()
         d = self.grid.dim
         batch = W.shape[:-1]
         Z = W.reshape((-1,) + self.grid.cells)
         for i in range(d):
-            Z = _banded_axis_product(Z, 1 + i, bands[i], self._mats[i][0].size, pad=pad)
+            Z = _banded_axis_product(Z, 1 + i, self._bands[i], self._read[i].size, pad=pad)
         return Z.reshape(batch + Z.shape[1:])
 
     def _blur_matmul(self, W: np.ndarray) -> np.ndarray:
@@ -338,7 +347,7 @@ class TensorKernel(TransitionKernel):
     def _scatter_index(self) -> tuple:
         """Index of the read rows in the full blurred array: slices where they are contiguous."""
         if self._scatter is None:
-            rows = [r for r, _ in self._mats]
+            rows = self._read
             if all(r.size and r[-1] - r[0] + 1 == r.size for r in rows):
                 self._scatter = tuple(slice(int(r[0]), int(r[-1]) + 1) for r in rows)
             else:
@@ -387,23 +396,12 @@ class TensorKernel(TransitionKernel):
 
     def max_expectation(self, W: np.ndarray, *, return_argmax: bool = False):
         if self.separable_max and self.convolution == "separable":
-            return self._separable_max_compact(self._blur_compact(W, pad=True), return_argmax)
+            return self._separable_max(self._blur_compact(W, pad=True), self._compact_gathers(), return_argmax)
         Wb = self.blur(W)
         if self.separable_max:
-            return self._separable_max(Wb, return_argmax)
+            return self._separable_max(Wb, [self._axis_gather(i) for i in range(self.grid.dim)], return_argmax)
         flat = Wb.reshape(W.shape[:-1] + (-1,))
-        best = np.full(W.shape, -np.inf)
-        if not return_argmax:
-            for u in range(self.inputs.n_inputs):
-                np.maximum(best, flat[..., self.gather_index(u)], out=best)
-            return best
-        arg = np.zeros(W.shape, dtype=np.int64)
-        for u in range(self.inputs.n_inputs):
-            vals = flat[..., self.gather_index(u)]
-            better = vals > best
-            arg[better] = u
-            best = np.where(better, vals, best)
-        return best, arg
+        return self._max_over_inputs(lambda u: flat[..., self.gather_index(u)], W.shape, return_argmax)
 
     def _axis_gather(self, axis: int) -> np.ndarray:
         """``(n_i, M_i)`` combined per-axis index ``g_i(x_i, u_i)`` for the separable max."""
@@ -416,29 +414,26 @@ class TensorKernel(TransitionKernel):
     def _compact_gathers(self) -> list:
         """Per axis ``(n_i, M_i)`` positions of ``g_i(x_i, u_i)`` in the read rows (``R_i``: the 0 pad)."""
         if self._compact_idx is None:
-            if self._bands is None:
-                self._prepare_separable_blur()
             out = []
-            for i in range(self.grid.dim):
-                rows = self._mats[i][0]
+            for i, rows in enumerate(self._read):
                 lookup = np.full(self.G[i], rows.size, dtype=np.intp)
                 lookup[rows] = np.arange(rows.size)
                 out.append(lookup[self._axis_gather(i)])
             self._compact_idx = out
         return self._compact_idx
 
-    def _separable_max_compact(self, Z: np.ndarray, return_argmax: bool):
-        """Separable max on the padded compact blur ``(..., R_1 + 1, ..., R_d + 1)`` (last axis first).
+    def _separable_max(self, T: np.ndarray, gathers: list, return_argmax: bool):
+        """``max_u1 .. max_ud T[g_1(x_1,u_1), .., g_d(x_d,u_d)]`` one axis at a time (last first).
 
-        The same values as :meth:`_separable_max` on the full blurred array (the pad entries
-        are 0 like the sentinel and the rows never read); ties go to the smallest input index
-        (strict ``>`` while scanning inputs in increasing order, as ``argmax`` does).
+        ``T`` is the full blurred array with the gathers of :meth:`_axis_gather`, or the padded
+        compact blur ``(..., R_1 + 1, ..., R_d + 1)`` with :meth:`_compact_gathers` (the same
+        values: the pad entries are 0 like the sentinel and the rows never read); ties go to the
+        smallest input index (strict ``>`` while scanning inputs in increasing order, as
+        ``argmax`` does).
         """
         d = self.grid.dim
-        b = Z.ndim - d
-        gathers = self._compact_gathers()
+        b = T.ndim - d
         stage_arg: list[np.ndarray | None] = [None] * d
-        T = Z
         for i in reversed(range(d)):
             T, stage_arg[i] = _max_over_axis_gathers(T, b + i, gathers[i], return_argmax)
         best = T.reshape(T.shape[:b] + (-1,))
@@ -465,40 +460,6 @@ class TensorKernel(TransitionKernel):
         counts = self.inputs.counts
         assert counts is not None  # separable_max is set for product input grids only
         return counts
-
-    def _separable_max(self, Wb: np.ndarray, return_argmax: bool):
-        """``max_u1 .. max_ud Wb[g_1(x_1,u_1), .., g_d(x_d,u_d)]`` one axis at a time (last first)."""
-        d = self.grid.dim
-        b = Wb.ndim - d
-        gathers = [self._axis_gather(i) for i in range(d)]
-        T = Wb
-        if not return_argmax:
-            # One contiguous gather + elementwise maximum per input factor (no (.., n, M, ..) temporary).
-            for i in reversed(range(d)):
-                g = gathers[i]
-                best = np.take(T, g[:, 0], axis=b + i)
-                for u in range(1, g.shape[1]):
-                    np.maximum(best, np.take(T, g[:, u], axis=b + i), out=best)
-                T = best
-            return T.reshape(T.shape[:b] + (-1,))
-        stage_argmax: list[np.ndarray] = []  # filled last axis first
-        for i in reversed(range(d)):
-            taken = np.take(T, gathers[i], axis=b + i)  # (..., G_<i, n_i, M_i, n_>i)
-            stage_argmax.append(taken.argmax(axis=b + i + 1))
-            T = taken.max(axis=b + i + 1)
-        stage_argmax.reverse()
-        best = T.reshape(T.shape[:b] + (-1,))
-        bshape = best.shape[:-1]
-        n_batch = int(np.prod(bshape, dtype=np.int64))
-        x_idx = tuple(np.indices(self.grid.cells))
-        b_idx = np.arange(n_batch).reshape((n_batch,) + (1,) * d)
-        chosen = []
-        for i in range(d):
-            stage = stage_argmax[i].reshape((n_batch,) + stage_argmax[i].shape[b:])
-            prefix = tuple(gathers[a][x_idx[a], chosen[a]] for a in range(i))
-            chosen.append(stage[(b_idx,) + prefix + x_idx[i:]])  # (n_batch, n_1..n_d)
-        flat_u = np.ravel_multi_index(tuple(chosen), self._input_counts())
-        return best, flat_u.reshape(bshape + (-1,)).astype(np.int64)
 
     def matrix(self, u: int, threshold: float, cells: np.ndarray | None = None) -> sparse.csr_matrix:
         """Vectorised rows of one input: kernel values at ``j + t`` for every cell (or ``cells``)."""
@@ -556,8 +517,8 @@ class _TensorFixedInput(FixedInputOperator[TensorKernel]):
         ``(x_i, u_i)`` only, so the index is ``sum_i g_i[x_i, u_i] * stride_i``.
         """
         gathers = kernel._compact_gathers()
-        shape = tuple(rows.size + 1 for rows, _ in kernel._mats)
-        strides = np.cumprod((1,) + shape[::-1])[::-1][1:]
+        shape = tuple(rows.size + 1 for rows in kernel._read)
+        strides = c_strides(shape)
         x = np.unravel_index(np.arange(kernel.grid.n_cells), kernel.grid.cells)
         u = np.unravel_index(inputs, kernel._input_counts())
         flat = np.zeros(inputs.shape, dtype=np.int64)
