@@ -139,6 +139,55 @@ def _correlated_case(n):
     return system, Grid(system.states, (n, n)), InputGrid.from_box(system.inputs, 3)
 
 
+_MEASURE_4D = textwrap.dedent("""
+    import json
+    import numpy as np
+    from stochsynth import load_case
+    from stochsynth.layers import Grid, InputGrid, build_abstraction
+    from stochsynth.layers._memory import estimate_abstraction_bytes, estimate_synthesis_bytes
+    from stochsynth.similarity import reach_relation
+    from stochsynth.spec import scltl_to_dfa
+    from stochsynth.synthesis import GridLayers, SynthesisProblem, synthesize
+
+    def status(key):
+        for line in open("/proc/self/status"):
+            if line.startswith(key):
+                return int(line.split()[1]) * 1024
+
+    case = load_case("bas4d")  # 4-D, coupled A: the blur of the whole lattice, then gathers
+    dfa = scltl_to_dfa(case.formula, atoms=case.regions.atoms)
+    grid = Grid(case.grid.region, (24, 24, 20, 20))
+    inputs = InputGrid.from_box(case.system.inputs, case.grid.inputs)
+    base = status("VmRSS:")
+    ab = build_abstraction(case.system, grid, inputs)
+    rel = reach_relation(case.system, ab.deviation, 0.5 * np.asarray(grid.h), steps=case.horizon)
+    problem = SynthesisProblem(case.system, dfa, case.regions, grid=GridLayers(ab, rel), horizon=case.horizon)
+    synthesize(problem, progress=False)
+    peak = status("VmHWM:")
+    live = int(dfa.live_indices.size)
+    est = estimate_abstraction_bytes(grid.n_cells, inputs.n_inputs, 4, kernel="tensor") + estimate_synthesis_bytes(
+        grid.n_cells, inputs.n_inputs, 1, dfa.n_states, kernel="tensor", blurred_shape=ab.blurred_shape,
+        horizon=case.horizon, n_live=live, expectation_bytes=ab.max_expectation_bytes(live))
+    generic = estimate_synthesis_bytes(grid.n_cells, inputs.n_inputs, 1, dfa.n_states, kernel="tensor",
+                                       blurred_shape=ab.blurred_shape, horizon=case.horizon, n_live=live)
+    print(json.dumps({"base": base, "peak": peak, "estimate": est, "generic": generic}))
+""")
+
+
+@pytest.mark.slow
+def test_4d_estimate_is_above_and_within_a_factor_2_of_the_measured_peak():
+    """The kernel's own count (TensorKernel.max_expectation_bytes) on a reduced BAS 4-D case;
+    the generic count of blurred arrays was about 4x the peak of the full case."""
+    proc = subprocess.run([sys.executable, "-c", _MEASURE_4D], capture_output=True, text=True, timeout=300,
+                          env={**os.environ, "OPENBLAS_NUM_THREADS": "1"})
+    assert proc.returncode == 0, proc.stderr
+    r = json.loads(proc.stdout.strip().splitlines()[-1])
+    used = r["peak"] - r["base"]
+    assert used > 0
+    assert used <= r["estimate"] <= 2 * used, (r["estimate"] / MB, used / MB)
+    assert r["estimate"] < r["generic"]
+
+
 def test_exact_kernel_estimate_is_checked_before_allocating(monkeypatch):
     from stochsynth.layers._noise import NoiseModel
     from stochsynth.layers.kernels import SparseKernel

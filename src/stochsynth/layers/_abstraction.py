@@ -85,6 +85,18 @@ class GridAbstraction:
         """
         return self.transition_kernel.blurred_shape
 
+    def max_expectation_bytes(self, batch: int) -> int | None:
+        """Peak bytes of one recording ``max_expectation`` on ``batch`` value arrays, when the
+        kernel can count them (the tensor kernel's compact path), else ``None``.
+
+        Parameters
+        ----------
+        batch : int
+            Value arrays expected at once (the live DFA states).
+        """
+        count = getattr(self.transition_kernel, "max_expectation_bytes", None)
+        return None if count is None else count(batch, argmax=True)
+
     @property
     def uses_separable_max(self) -> bool:
         """Whether :meth:`max_expectation` uses the separable max fast path."""

@@ -139,7 +139,7 @@ def estimate_abstraction_bytes(n_cells, n_inputs, dim, *, kernel: str, window: i
 
 
 def estimate_synthesis_bytes(n_cells, n_inputs, n_layers, n_dfa_states, *, kernel: str, blurred_shape,
-                             horizon=None, argmax: bool = True, n_live=None) -> int:
+                             horizon=None, argmax: bool = True, n_live=None, expectation_bytes=None) -> int:
     """Bytes the robust value iteration (:func:`~stochsynth.synthesis.synthesize`) allocates.
 
     Parameters
@@ -155,6 +155,9 @@ def estimate_synthesis_bytes(n_cells, n_inputs, n_layers, n_dfa_states, *, kerne
         Whether policy sweeps (argmax per stage of the separable max) are part of the run.
     n_live : int, optional
         DFA states that are neither accepting nor traps (default: all, an upper bound).
+    expectation_bytes : int, optional
+        The kernel's own peak of one batched ``max_expectation`` over the live states
+        (``TensorKernel.max_expectation_bytes``), replacing the generic count of blurred arrays.
 
     Returns
     -------
@@ -179,7 +182,10 @@ def estimate_synthesis_bytes(n_cells, n_inputs, n_layers, n_dfa_states, *, kerne
     per_live = live * N * _FLOAT
     # worst-case successor values, M_j stack, switching (out, best, candidate), change
     sweep = per_live * (1 + R + 3 + 2 * R)
-    if kernel == "tensor":
+    if kernel == "tensor" and expectation_bytes is not None:
+        sweep += int(expectation_bytes)
+        sweep += R * live * N * _INDEX  # stored-policy evaluation: one gather index per cell
+    elif kernel == "tensor":
         # the blurred array and the product of the first axes, the two stage buffers
         sweep += live * B * _FLOAT * 4
         if argmax:

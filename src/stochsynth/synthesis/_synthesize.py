@@ -34,6 +34,7 @@ def _check_memory(problem: SynthesisProblem) -> None:
     estimate = estimate_synthesis_bytes(
         n_cells, ab.inputs.n_inputs, problem.grid.n_layers, n_states, kernel=ab.kernel,
         blurred_shape=ab.blurred_shape, horizon=problem.horizon, n_live=int(problem.dfa.live_indices.size),
+        expectation_bytes=ab.max_expectation_bytes(int(problem.dfa.live_indices.size)),
     )
     check_memory(estimate, what=f"synthesize on {n_cells} cells x {n_states} DFA states x {problem.grid.n_layers} layer(s)")
 

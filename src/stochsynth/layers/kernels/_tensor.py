@@ -129,6 +129,10 @@ class TensorKernel(TransitionKernel):
 
     @property
     def blurred_shape(self) -> tuple[int, ...]:
+        """The padded compact blur ``(R_1 + 1, ..., R_d + 1)`` (only the rows the means read)
+        when the separable max runs on it, else the whole blurred lattice ``G``."""
+        if self.separable_max and self.convolution == "separable":
+            return tuple(int(rows.size) + 1 for rows in self._read)
         return tuple(int(v) for v in self.G)
 
     def snap_mean(self, mean: np.ndarray) -> np.ndarray:
@@ -393,6 +397,44 @@ class TensorKernel(TransitionKernel):
         for u in range(M):
             out[..., u] = flat[..., self.gather_index(u)]
         return out
+
+    def max_expectation_bytes(self, batch: int, *, argmax: bool) -> int | None:
+        """Peak bytes of :meth:`max_expectation` on ``batch`` value arrays (compact path only).
+
+        Counts the arrays alive together: the banded blur (input and output of one axis), then
+        the padded compact blur with, per stage of the separable max, its input, the maximum and
+        its buffer, and with ``argmax`` the stage argmaxes kept for the end and the chosen inputs.
+        Without the separable max the compact blur is scattered into the whole blurred lattice
+        and the maximum over the inputs gathers from it (a few arrays of the value's size).
+        ``None`` for the FFT blur (the generic estimate applies).
+        """
+        if self.convolution != "separable":
+            return None
+        d = self.grid.dim
+        cells = [int(c) for c in self.grid.cells]
+        pad = 1 if self.separable_max else 0
+        rows = [int(r.size) + pad for r in self._read]
+        blur = [batch * int(np.prod(rows[:i] + cells[i:], dtype=np.int64)) for i in range(d + 1)]
+        peak = max(blur[i] + blur[i + 1] for i in range(d)) * 8
+        Z = blur[d]
+        values = batch * int(np.prod(cells, dtype=np.int64))
+        if not self.separable_max:
+            full = batch * int(np.prod(self.G, dtype=np.int64))
+            running = (4 if argmax else 1) * values * 8 + (values if argmax else 0)  # best, vals, new best, arg; mask
+            return int(max(peak, (Z + full) * 8, full * 8 + running))
+        kept = 0
+        T = Z
+        stages = 0
+        for i in reversed(range(d)):
+            out = batch * int(np.prod(rows[:i] + cells[i:], dtype=np.int64))
+            alive = Z + (T if T is not Z else 0) + 2 * out
+            if argmax:
+                alive += out + (out + 7) // 8 + kept  # this stage's argmax (intp), the mask, earlier ones
+                kept += out
+            stages = max(stages, alive * 8)
+            T = out
+        chosen = (d + 2) * batch * int(np.prod(cells, dtype=np.int64)) * 8 if argmax else 0
+        return int(max(peak, stages + chosen))
 
     def max_expectation(self, W: np.ndarray, *, return_argmax: bool = False):
         if self.separable_max and self.convolution == "separable":
