@@ -208,7 +208,8 @@ def test_reduced_integrator_share_is_not_above_the_optimum():
 # the full shipped cases (each < 60 s on the development machine)
 # ------------------------------------------------------------------------------------------
 @pytest.mark.slow
-@pytest.mark.parametrize("name", ["bas4d", "bas4d_variance", "integrator_chain_2", "package_delivery_syscore"])
+@pytest.mark.parametrize("name", ["bas4d", "bas4d_variance", "integrator_chain_2", "integrator_chain_3",
+                                  "package_delivery_syscore"])
 def test_full_case_bound_within_closed_loop(name):
     run = _run(name, reduced=False)
     assert run["certified"], run["reasons"]
@@ -218,5 +219,7 @@ def test_full_case_bound_within_closed_loop(name):
     if name == "integrator_chain_2":
         assert run["share"] <= OPTIMAL_SHARE_N2  # soundness: above the true optimum is impossible
         assert run["share"] >= 0.9 * SREACH_SHARE_N2  # the target: within 10% of SReachTools' 0.629
+    if name == "integrator_chain_3":
+        assert run["share"] >= 0.3  # 0.331 with the reach relation (0.000 under Lemma A.1; SReachTools 0.596)
     if name == "package_delivery_syscore":
         assert run["probability_x0"] > 0.5
