@@ -187,3 +187,19 @@ def test_a_similarity_result_of_another_system_or_inputs_outside_its_box_is_not_
     assert any("leave the box" in r for r in layers.certification.reasons)
     inside = build_abstraction(system, ab.grid, InputGrid.from_box(with_K.abstract_inputs, (3, 3)))
     assert GridLayers(inside, with_K).certification.certified
+
+
+def test_a_given_radius_below_appendix_b_keeps_its_trusted_slack_uncertified():
+    """eps_w = 0.5 < App. B's 0.644 (K = -1.4, Delta_w = 0.01): the roadmap is built with the
+    1e-12 relative endpoint tolerance of a trusted radius, and is reported as not certified."""
+    from stochsynth.layers import build_roadmap
+    from stochsynth.model import BoxRegion
+
+    system = LinearStochasticSystem([[0.9]], [[0.5]], [[0.2]], states=([0.0], [20.0]), inputs=([-12.0], [12.0]))
+    regions = RegionSet([BoxRegion("p", [10.0], [15.0])])
+    dfa = scltl_to_dfa("F p", atoms=regions.atoms)
+    roadmap = build_roadmap(system, regions, dfa, eps_w=0.5, K=[[-1.4]], samples=0, steps=1, delta_w=0.01,
+                            rng=np.random.default_rng(0), extra_waypoints=[[3.0], [12.5]])
+    assert 0 < roadmap.endpoint_slack <= 1e-12 * 0.5
+    cert = SynthesisProblem(system, dfa, regions, roadmap=roadmap).certification
+    assert not cert.certified and any("App. B" in why for why in cert.reasons)

@@ -2,8 +2,11 @@
 
 from __future__ import annotations
 
+from fractions import Fraction
+
 import numpy as np
 import pytest
+from scipy.linalg import solve_discrete_are
 from scipy.optimize import brentq
 from scipy.stats import chi2, ncx2
 
@@ -11,6 +14,7 @@ from stochsynth.errors import InvalidValueError
 from stochsynth.model._system import LinearStochasticSystem
 from stochsynth.similarity._tube import (
     _exit_bound,
+    appendix_b_slack,
     waypoint_bound,
     waypoint_gain,
     waypoint_precision,
@@ -250,3 +254,84 @@ def test_stationary_shape_whitens_the_stationary_error():
     W = sigma @ Dw
     assert np.allclose(W, W[0, 0] * np.eye(2), atol=1e-9)  # Dw proportional to Sigma^-1
     assert np.mean(np.linalg.eigvalsh(Dw)) == pytest.approx(1.0)
+
+
+# ---------------------------------------------------------------------------------------------
+# App. B's endpoint slack against an exact (rational) re-check
+# ---------------------------------------------------------------------------------------------
+
+
+def _rational(M):
+    return [[Fraction(float(v)) for v in row] for row in np.atleast_2d(M)]
+
+
+def _mul(X, Y):
+    return [[sum((X[i][k] * Y[k][j] for k in range(len(Y))), Fraction(0)) for j in range(len(Y[0]))]
+            for i in range(len(X))]
+
+
+def _positive_definite(M):
+    """Exact: Gaussian elimination without pivoting keeps positive pivots iff M is PD."""
+    M = [row[:] for row in M]
+    for k in range(len(M)):
+        if M[k][k] <= 0:
+            return False
+        for i in range(k + 1, len(M)):
+            f = M[i][k] / M[k][k]
+            for j in range(k, len(M)):
+                M[i][j] -= f * M[k][j]
+    return True
+
+
+def appendix_b_margin_holds(system, K, Dw, eps, slack, delta_w):
+    """Exact: ``||A + B K||_Dw eps + ||Dw^{1/2} Bw||_2 sqrt(r_w) + slack < eps`` for the exact closed
+    loop of the stored floats, in rational arithmetic.  The noise gain is a Cholesky-based value
+    raised until ``g^2 I - Bw^T Dw Bw`` is exactly PD, the quantile ``chi2.isf`` enlarged by 1e-13."""
+    A, B, Bw, D, Kr = (_rational(M) for M in (system.A, system.B, system.Bw, Dw, K))
+    BK = _mul(B, Kr)
+    Abar = [[A[i][j] + BK[i][j] for j in range(len(A))] for i in range(len(A))]
+    N = _mul([list(r) for r in zip(*Abar)], _mul(D, Abar))
+    G = _mul([list(r) for r in zip(*Bw)], _mul(D, Bw))
+    g = float(np.linalg.norm(np.linalg.cholesky(Dw).T @ system.Bw, 2))
+    while not _positive_definite([[Fraction(g) ** 2 * (i == j) - G[i][j] for j in range(len(G))]
+                                  for i in range(len(G))]):
+        g *= 1 + 1e-15
+    root_q = Fraction(float(np.sqrt(chi2.isf(delta_w, system.nw) * (1 + 1e-13))) * (1 + 1e-15))
+    c = (Fraction(eps) - Fraction(g) * root_q - Fraction(slack)) / Fraction(eps)
+    return c > 0 and _positive_definite([[c * c * D[i][j] - N[i][j] for j in range(len(D))] for i in range(len(D))])
+
+
+def random_lqr_case(rng, n=4, m=2):
+    A = np.eye(n) + 0.1 * rng.standard_normal((n, n))
+    B = rng.standard_normal((n, m))
+    system = LinearStochasticSystem(A, B, 0.1 * rng.standard_normal((n, n)), states=(-10 * np.ones(n), 10 * np.ones(n)),
+                                    inputs=(-5 * np.ones(m), 5 * np.ones(m)))
+    P = solve_discrete_are(A, B, np.eye(n), np.eye(m))
+    return system, -np.linalg.solve(np.eye(m) + B.T @ P @ B, B.T @ P @ A)
+
+
+def test_appendix_b_slack_is_certified_on_stationary_shapes():
+    """With Dw = waypoint_shape (ill-conditioned, ||A + B K||_Dw close to 1) the margin left after
+    the endpoint slack stays positive for the exact norms; before the fix 21 of 100 failed."""
+    rng = np.random.default_rng(1)
+    checked = 0
+    for _ in range(100):
+        system, K = random_lqr_case(rng)
+        try:
+            Dw = waypoint_shape(system, K)
+            prec = waypoint_bound(system, K, 1e-4, Dw=Dw)
+        except InvalidValueError:
+            continue
+        checked += 1
+        assert prec.endpoint_slack > 0
+        assert appendix_b_margin_holds(system, K, Dw, prec.eps_w, prec.endpoint_slack, 1e-4)
+        # a given radius gets the same certified slack
+        assert appendix_b_slack(system, K, Dw, 1e-4, prec.eps_w) == prec.endpoint_slack
+    assert checked >= 50
+
+
+def test_given_radius_not_backed_by_appendix_b_is_not_certified():
+    system, K = paper_system(), -1.4 * np.eye(2)
+    ref = waypoint_bound(system, K, 1e-4)
+    assert appendix_b_slack(system, K, None, 1e-4, 0.99 * ref.eps_w) < 0
+    assert appendix_b_slack(system, K, None, 1e-4, 2.0 * ref.eps_w) > ref.endpoint_slack

@@ -25,7 +25,14 @@ from .._validation import readonly_array as _readonly
 from ..errors import InvalidValueError, ShapeError, SpecificationError
 from ..model._regions import RegionSet
 from ..model._system import Box, LinearStochasticSystem
-from ..similarity._tube import TUBES, WaypointPrecision, waypoint_bound, waypoint_gain, waypoint_shape
+from ..similarity._tube import (
+    TUBES,
+    WaypointPrecision,
+    appendix_b_slack,
+    waypoint_bound,
+    waypoint_gain,
+    waypoint_shape,
+)
 from ._edges import ENDPOINT_TOLERANCE, edge_problem
 from ._roadmap import RoadmapStats, WaypointEdges, WaypointRoadmap
 from ._roadmap_sampling import (
@@ -116,17 +123,15 @@ def _resolve_tube(system, K, Dw, eps_w, delta_w, steps, tube):
 
 
 def _given_radius_slack(system, K, Dw, eps, delta_w) -> float:
-    """App. B's contraction margin ``(1 - ||Abar||) eps - ||Bw|| sqrt(r_w)`` of a given radius;
-    a radius App. B does not back (margin <= 0) is trusted as given, with a relative endpoint
-    tolerance of 1e-12."""
+    """App. B's certified endpoint slack of a given radius (``appendix_b_slack``); a radius App. B
+    does not back is trusted as given, with a relative endpoint tolerance of 1e-12 (such a
+    roadmap is not certified: ``SynthesisProblem`` reports the radius)."""
     slack = 0.0
     if 0.0 < delta_w < 1.0:
         try:
-            prec = waypoint_bound(system, K, delta_w, Dw=Dw)
+            slack = appendix_b_slack(system, K, Dw, delta_w, eps)
         except InvalidValueError:
-            prec = None
-        if prec is not None:
-            slack = 0.999 * ((1.0 - prec.closed_loop_norm) * eps - prec.noise_gain * np.sqrt(prec.chi2_quantile))
+            slack = 0.0
     return max(slack, 1e-12 * eps)
 
 

@@ -20,6 +20,7 @@ from .._options import TUBES
 from .._validation import as_matrix, as_positive_definite
 from ..errors import InvalidValueError
 from ..model._system import LinearStochasticSystem
+from ._verify import UNIT_ROUNDOFF, certified_operator_norm, product_error
 
 __all__ = [
     "TUBES",
@@ -37,6 +38,11 @@ __all__ = [
 _RADIUS_ROUNDING = 1e-9
 #: A computed exit probability must be below its budget by this relative margin (ncx2 accuracy).
 _PROBABILITY_MARGIN = 1e-7
+#: Relative enlargement of chdtri's quantile where it enters a certified margin (cephes' chdtri
+#: is accurate to a few ulps; 1e-12 leaves a wide margin).
+_QUANTILE_ROUNDING = 1e-12
+#: Share of App. B's certified contraction margin an edge may use to miss its target.
+_SLACK_SHARE = 0.999
 #: Bins of the quadrature over the anisotropic part of the noise (see _exit_bound).
 _QUADRATURE_BINS = 256
 #: Radii evaluated per bracketing pass of _tube_radius.
@@ -306,6 +312,70 @@ def _check_steps(steps, tube) -> int | None:
     return int(steps)
 
 
+def _appendix_b_bounds(system, K, Dw, delta_w) -> tuple[float, float]:
+    """Certified upper bounds on ``||A + B K||_Dw`` and on ``||Dw^{1/2} Bw||_2 sqrt(r_w)``.
+
+    The closed loop's round-off (the product ``B K`` and the sum) enters as a bound on
+    ``||fl(A + B K) - (A + B K)||_F``; the quantile is enlarged by ``_QUANTILE_ROUNDING``.
+
+    Raises
+    ------
+    InvalidValueError
+        The bound on ``||A + B K||_Dw`` is not below 1.
+    """
+    K = np.asarray(K, dtype=float)
+    BK = system.B @ K
+    closed_loop = system.A + BK
+    error = product_error(system.B, K) + UNIT_ROUNDOFF * float(np.linalg.norm(closed_loop)) * (1.0 + 2.0 * UNIT_ROUNDOFF)
+    norm_ub = certified_operator_norm(closed_loop, Dw, Dw, m_error=error)
+    if norm_ub >= 1.0:
+        raise InvalidValueError(
+            f"the waypoint layer needs a contractive closed loop, but ||A + B K||_Dw <= {norm_ub:.6g} "
+            f"is all that can be certified; choose K so that A + B K is a contraction in the Dw-norm"
+        )
+    gain_ub = certified_operator_norm(system.Bw, Dw)
+    root_ub = math.sqrt(float(special.chdtri(system.nw, delta_w)) * (1.0 + _QUANTILE_ROUNDING))
+    return norm_ub, gain_ub * root_ub * (1.0 + 4.0 * UNIT_ROUNDOFF)
+
+
+def _appendix_b_slack(norm_ub: float, step_ub: float, eps: float) -> float:
+    """``_SLACK_SHARE`` times a lower bound on App. B's margin ``eps - ||Abar|| eps - ||Bw|| sqrt(r_w)``.
+
+    From ``||e||_Dw <= eps`` one step reaches ``||Abar|| eps + ||Bw|| sqrt(r_w)`` (probability
+    ``1 - delta_w``), so an edge whose last nominal state misses its target by at most this
+    value still ends in ``E(x_w')``.  Negative when App. B does not back ``eps``.
+    """
+    u = UNIT_ROUNDOFF
+    margin = eps * (1.0 - norm_ub) * (1.0 - 3.0 * u) - step_ub * (1.0 + 2.0 * u)  # each operation rounded down
+    return _SLACK_SHARE * margin * (1.0 - 2.0 * u if margin > 0 else 1.0 + 2.0 * u)
+
+
+def appendix_b_slack(system, K, Dw, delta_w: float, eps: float) -> float:
+    """Certified endpoint slack App. B leaves at radius ``eps`` (Dw-norm); negative when App. B
+    does not back ``eps``.
+
+    The one place the slack of an App. B tube is computed (:func:`waypoint_bound`, the roadmap
+    for a given radius and the certification of a roadmap use it).
+
+    Parameters
+    ----------
+    system : LinearStochasticSystem
+    K : array_like, shape (m, n)
+    Dw : array_like, shape (n, n) or None
+        Identity when ``None``.
+    delta_w : float in (0, 1)
+    eps : float
+        The waypoint radius.
+
+    Raises
+    ------
+    InvalidValueError
+        ``||A + B K||_Dw`` cannot be certified below 1.
+    """
+    norm_ub, step_ub = _appendix_b_bounds(system, K, None if Dw is None else np.asarray(Dw, dtype=float), delta_w)
+    return _appendix_b_slack(norm_ub, step_ub, float(eps))
+
+
 def waypoint_bound(system, K, delta_w: float, *, Dw=None, tube: str = "appendix_b", steps: int | None = None,
                    eps_w: float | None = None) -> WaypointPrecision:
     """Waypoint precision and tube radii.
@@ -369,8 +439,10 @@ def waypoint_bound(system, K, delta_w: float, *, Dw=None, tube: str = "appendix_
         )
     exact = gain * math.sqrt(quantile) / (1.0 - norm)
     eps = exact * (1.0 + _RADIUS_ROUNDING)  # round up (norms via SVD are accurate to ~1e-16)
-    # from ||e|| <= eps one step reaches ||Abar|| eps + gain sqrt(r_w) = eps - (1 - ||Abar||)(eps - exact)
-    slack = 0.999 * (1.0 - norm) * (eps - exact)
+    norm_ub, step_ub = _appendix_b_bounds(system, K, Dw, delta_w)
+    if _appendix_b_slack(norm_ub, step_ub, eps) < 0.0:  # the computed norms were off by more than the rounding
+        eps = step_ub / (1.0 - norm_ub) * (1.0 + _RADIUS_ROUNDING)
+    slack = _appendix_b_slack(norm_ub, step_ub, eps)
     radii = None if steps is None else (eps,) * (steps + 1)
     bounds = None if steps is None else (delta_w,) * steps
     return WaypointPrecision(eps, norm, gain, quantile, delta_w, tube, steps, radii, bounds, slack)

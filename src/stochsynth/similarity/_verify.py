@@ -13,6 +13,7 @@ import numpy as np
 from scipy.linalg import solve_triangular
 
 __all__ = [
+    "certified_operator_norm",
     "certified_psd",
     "certified_radius",
     "contraction_holds",
@@ -71,6 +72,77 @@ def certified_psd(M, *, extra=0.0) -> np.ndarray:
     M = np.asarray(M, dtype=float)
     eigs = np.linalg.eigvalsh(0.5 * (M + np.swapaxes(M, -1, -2)))
     return eigs[..., 0] >= _eig_error(eigs) + np.asarray(extra, dtype=float)
+
+
+def certified_operator_norm(M, D_out=None, D_in=None, *, m_error: float = 0.0) -> float:
+    """Upper bound on ``||D_out^{1/2} M_t D_in^{-1/2}||_2 = max ||M_t e||_{D_out} / ||e||_{D_in}``.
+
+    Valid for every ``M_t`` with ``||M_t - M||_F <= m_error`` (e.g. the exact ``A + B K`` of a
+    computed closed loop).  With ``W`` the computed ``V diag(s)^{-1/2}`` of ``D_in = V diag(s) V^T``
+    (any invertible ``W`` will do), the bound is ``c`` with ``c^2 W^T D_in W - W^T M_t^T D_out M_t W
+    >= 0``, accepted only when :func:`certified_psd`'s test passes with the round-off of forming
+    both products.  The congruence keeps the matrix well scaled (``W^T D_in W ~ I``), so the
+    eigenvalue error does not grow with the condition number of ``D_in``; no square root is
+    trusted.  ``c^2`` starts at the computed largest eigenvalue and is raised by twice the missing
+    margin until the test passes.
+
+    Parameters
+    ----------
+    M : array_like, shape (p, q)
+    D_out : array_like, shape (p, p), optional
+        Symmetric positive definite; identity by default.
+    D_in : array_like, shape (q, q), optional
+        Symmetric positive definite; identity by default.
+    m_error : float
+        Bound on ``||M_t - M||_F``.
+
+    Returns
+    -------
+    float
+    """
+    u = UNIT_ROUNDOFF
+    M = np.asarray(M, dtype=float)
+    p, q = M.shape
+    D = np.eye(p) if D_out is None else np.asarray(D_out, dtype=float)
+    if D_in is None:
+        W, G, err_G = np.eye(q), np.eye(q), 0.0
+    else:
+        R = np.asarray(D_in, dtype=float)
+        vals, vecs = np.linalg.eigh(R)
+        W = vecs / np.sqrt(vals)
+        Z = R @ W
+        G = W.T @ Z
+        # G_t = W^T D_in W exactly: the two products, then the symmetrisation below
+        err_G = product_error(W.T, Z) + float(np.linalg.norm(W)) * product_error(R, W)
+        G = 0.5 * (G + G.T)
+        err_G += u * float(np.linalg.norm(G))
+        g_eigs = np.linalg.eigvalsh(G)
+        if g_eigs[0] <= float(_eig_error(g_eigs)) + err_G:  # pragma: no cover - W^T D_in W ~ I
+            raise ArithmeticError("could not certify the whitening of D_in")
+    V = M @ W
+    # V_t = M_t W: the product's round-off and the error of M
+    err_V = product_error(M, W) + float(np.linalg.norm(W)) * m_error
+    Y = D @ V
+    H = V.T @ Y
+    norm_D, norm_V = float(np.linalg.norm(D)), float(np.linalg.norm(V))
+    # ||fl(V^T fl(D V)) - V_t^T D V_t||_F: the two products, then V_t = V + F with ||F||_F <= err_V
+    err_H = product_error(V.T, Y) + norm_V * product_error(D, V)
+    err_H += 2.0 * norm_D * norm_V * err_V + norm_D * err_V**2
+    H = 0.5 * (H + H.T)
+    err_H += u * float(np.linalg.norm(H))
+    norm_G = float(np.linalg.norm(G))
+    lam_G = float(np.linalg.eigvalsh(G)[0])
+    c2 = max(float(np.linalg.eigvalsh(H)[-1]) / lam_G, 0.0)
+    for _ in range(100):
+        L = c2 * G - H  # symmetric: G and H are
+        eigs = np.linalg.eigvalsh(L)
+        # eigvalsh's error, the errors of H and of c2 G, and the rounding of c2 * G and of the subtraction
+        need = float(_eig_error(eigs)) + err_H + c2 * err_G + u * (c2 * norm_G + float(np.linalg.norm(L)))
+        if eigs[0] >= need:
+            # c^2 >= c2: sqrt is correctly rounded, the factor covers it and its own rounding
+            return float(np.sqrt(c2)) * (1.0 + 4.0 * u)
+        c2 += 2.0 * (need - float(eigs[0])) / lam_G
+    raise ArithmeticError("could not certify an operator-norm bound")  # pragma: no cover
 
 
 def contraction_holds(Abar, Bw, D, F, lam, alpha, eps_i, vertices, *,

@@ -8,7 +8,6 @@ the bound is checked here, and what could not be verified is recorded in a
 
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass
 from typing import TYPE_CHECKING
 
@@ -274,7 +273,7 @@ def _roadmap_certification(system, roadmap) -> tuple[str, ...]:
     intermediate tube radius at least the one computed for that ``eps_w`` (covariance tube),
     and the edges' endpoint slack at most what that tube leaves.
     """
-    from ..similarity._tube import waypoint_bound
+    from ..similarity._tube import appendix_b_slack, waypoint_bound
 
     built_for = getattr(roadmap, "system", None)
     if built_for is None or getattr(roadmap, "regions", None) is None:
@@ -302,11 +301,8 @@ def _roadmap_certification(system, roadmap) -> tuple[str, ...]:
     else:
         if np.any(radii < roadmap.eps_w):
             return ("the roadmap's tube radii are below its eps_w (App. B uses eps_w for every tube)",)
-        # from ||e|| <= eps_w one step reaches ||Abar|| eps_w + gain sqrt(r_w) = eps_w - (1 - ||Abar||)(eps_w - exact),
-        # exact = gain sqrt(r_w) / (1 - ||Abar||) (App. B); the edges may miss their targets by less
-        norm = ref.closed_loop_norm
-        exact = ref.noise_gain * math.sqrt(ref.chi2_quantile) / (1.0 - norm)
-        allowed = (1.0 - norm) * (roadmap.eps_w - exact) * (1.0 - 1e-9)
+        # ref's computation succeeded, so the certified bounds exist
+        allowed = appendix_b_slack(system, roadmap.K, roadmap.Dw, roadmap.delta_w, roadmap.eps_w)
     if slack > allowed:
         return (f"the edges may miss their targets by {slack:.3g}, more than the tube's margin {allowed:.3g}",)
     return ()
