@@ -335,3 +335,32 @@ def test_given_radius_not_backed_by_appendix_b_is_not_certified():
     ref = waypoint_bound(system, K, 1e-4)
     assert appendix_b_slack(system, K, None, 1e-4, 0.99 * ref.eps_w) < 0
     assert appendix_b_slack(system, K, None, 1e-4, 2.0 * ref.eps_w) > ref.endpoint_slack
+
+
+def test_exit_bound_of_a_radius_does_not_depend_on_the_batch():
+    """The quadrature nodes depend on the budget's tail only: a batch of radii gets the values
+    each gets alone (before, the tail came from the batch: 0.7208 in the batch vs 0.7053 alone at
+    r = a), and every value stays above a Monte-Carlo estimate of the worst direction."""
+    s, a = np.array([0.2, 0.6]), 0.7
+    radii = np.linspace(a, 3.5, 8)
+    batch = _exit_bound(radii, a, s, 2)
+    alone = np.array([float(_exit_bound(r, a, s, 2)[0]) for r in radii])
+    assert np.allclose(batch, alone, rtol=1e-12, atol=0)
+    rng = np.random.default_rng(5)
+    runs = 200_000
+    nu = rng.standard_normal((runs, 2)) * np.sqrt(s)
+    for r, bound in zip(radii[::2], batch[::2]):
+        worst = max(np.mean(np.linalg.norm(a * np.array([np.cos(t), np.sin(t)]) + nu, axis=1) > r)
+                    for t in np.linspace(0, np.pi, 13))
+        assert worst <= bound + ci(bound, runs)
+
+
+def test_covariance_tube_of_a_slow_chain():
+    """Integrator chain (tests/test_similarity_gain.py), K = [-5, -6], n_s = 8: the radius search
+    stays feasible (it raised before, and waypoint_gain dropped such gains silently)."""
+    chain = LinearStochasticSystem([[1.0, 0.1], [0.0, 1.0]], [[0.005], [0.1]], noise_cov=0.01 * np.eye(2),
+                                   states=([-10, -10], [10, 10]), inputs=([-1.0], [1.0]))
+    prec = waypoint_bound(chain, [[-5.0, -6.0]], 1e-4, tube="covariance", steps=8)
+    budgets = 1e-4 * (1 - 1e-4) ** np.arange(8)
+    assert np.all(np.array(prec.exit_bounds) <= budgets)
+    assert prec.tube_radii[0] == prec.tube_radii[-1] == prec.eps_w

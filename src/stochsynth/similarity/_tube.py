@@ -45,6 +45,10 @@ _QUANTILE_ROUNDING = 1e-12
 _SLACK_SHARE = 0.999
 #: Bins of the quadrature over the anisotropic part of the noise (see _exit_bound).
 _QUADRATURE_BINS = 256
+#: Default noise mass left out of that quadrature (callers with a budget pass a share of it).
+_QUADRATURE_TAIL = 1e-12
+#: Share of the exit budget left out of the quadrature by _tube_radius.
+_TAIL_SHARE = 1e-3
 #: Radii evaluated per bracketing pass of _tube_radius.
 _BRACKET_POINTS = 48
 
@@ -163,7 +167,7 @@ class WaypointPrecision:
 # ----------------------------------------------------------------------------------------------
 
 
-def _exit_bound(r, a: float, s: np.ndarray, n: int):
+def _exit_bound(r, a: float, s: np.ndarray, n: int, *, tail: float = _QUADRATURE_TAIL):
     """Upper bound on ``sup_{||mu|| <= a} P(||mu + nu||_2 > r)``, ``nu ~ N(0, S)``, eig(S) = s.
 
     ``r`` may be an array.  The minimum of two bounds (docs/theory/waypoints.md, sec. 3):
@@ -171,9 +175,11 @@ def _exit_bound(r, a: float, s: np.ndarray, n: int):
     * triangle: ``P(||nu|| > r - a) <= P(s_max chi2_n > (r - a)^2)``;
     * split ``nu = sqrt(s_min) g + nu_b`` (independent, ``||nu_b||^2 <= (s_max - s_min) chi2_{n-1}``
       pointwise), the exact isotropic worst case ``ncx2.sf(r^2/s_min, n, (a + t)^2/s_min)``
-      given ``||nu_b|| = t`` (Anderson's theorem), integrated over ``t`` by an upper Riemann sum.
+      given ``||nu_b|| = t`` (Anderson's theorem), integrated over ``t`` by an upper Riemann sum
+      up to the ``tail`` quantile of the dominating law (the mass beyond counts as exits).
 
-    Monotone non-increasing in ``r`` (the quadrature nodes do not depend on ``r``).
+    Monotone non-increasing in ``r``; each radius gets the value it gets alone (the quadrature
+    nodes depend on ``tail`` only, not on ``r``).
     """
     from scipy.stats import chi2, ncx2  # imported here: scipy.stats costs ~0.5 s of start-up
 
@@ -191,9 +197,7 @@ def _exit_bound(r, a: float, s: np.ndarray, n: int):
         # c2 > 0 below 1e-13 s_hi: the anisotropy moves the probability by O(1e-13), far below
         # the margin the callers keep (_PROBABILITY_MARGIN).
     else:
-        tail = 1e-3 * float(np.min(tri)) if np.min(tri) > 0 else 1e-300
-        tail = max(tail, 1e-300)
-        q_max = float(chi2.isf(tail, n - 1))
+        q_max = float(chi2.isf(max(float(tail), 1e-300), n - 1))
         t = np.sqrt(c2 * q_max) * np.linspace(0.0, 1.0, _QUADRATURE_BINS + 1)
         sf = chi2.sf(t**2 / c2, n - 1)
         mass = sf[:-1] - sf[1:]  # P(t_i < ||nu_b|| <= t_{i+1}) of the dominating law
@@ -210,20 +214,21 @@ def _tube_radius(a: float, s: np.ndarray, n: int, budget: float, *, rtol: float 
     from scipy.stats import chi2  # imported here: scipy.stats costs ~0.5 s of start-up
 
     target = budget * (1.0 - _PROBABILITY_MARGIN)
+    tail = _TAIL_SHARE * budget
     s_hi = float(np.max(s))
     hi = (a + math.sqrt(s_hi * float(chi2.isf(target, n)))) * (1.0 + 1e-12)  # the triangle bound
-    while float(_exit_bound(hi, a, s, n)[0]) > target:  # guard against rounding in chi2.isf
+    while float(_exit_bound(hi, a, s, n, tail=tail)[0]) > target:  # guard against rounding in chi2.isf
         hi *= 1.0 + 1e-9
     lo = a  # below ``a`` the worst mean already lies outside the ball
     while hi - lo > rtol * hi:
         grid = np.linspace(lo, hi, _BRACKET_POINTS)
-        ok = _exit_bound(grid, a, s, n) <= target
+        ok = _exit_bound(grid, a, s, n, tail=tail) <= target
         first = int(np.argmax(ok))  # ok[-1] holds (hi is feasible); the bound is monotone in r
         if first == 0:
             hi = lo = grid[0]
             break
         lo, hi = grid[first - 1], grid[first]
-    bound = float(_exit_bound(hi, a, s, n)[0])
+    bound = float(_exit_bound(hi, a, s, n, tail=tail)[0])
     if bound > target:  # cannot happen for a monotone bound; keep the feasible side regardless
         raise InvalidValueError(f"tube radius search failed to stay feasible (bound {bound:.3g} > {target:.3g})")
     return hi * (1.0 + _RADIUS_ROUNDING), bound
@@ -284,7 +289,8 @@ def _covariance_tube(system, K, delta_w, Dw, steps, eps_w=None, *, rtol=1e-10):
     for k in range(steps):
         r, b = _tube_radius(gains[k] * eps_w, eigs[k], n, budgets[k], rtol=rtol)
         if k == steps - 1:
-            r, b = float(eps_w), float(_exit_bound(eps_w, gains[k] * eps_w, eigs[k], n)[0])
+            r, b = float(eps_w), float(_exit_bound(eps_w, gains[k] * eps_w, eigs[k], n,
+                                                   tail=_TAIL_SHARE * budgets[k])[0])
         radii.append(r)
         bounds.append(b)
     return float(eps_w), tuple(radii), tuple(bounds), max(0.0, 0.999 * slack)
