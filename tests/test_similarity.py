@@ -278,3 +278,17 @@ def test_waypoint_precision_needs_a_contraction():
         waypoint_precision(CAR_PARK, np.eye(3), 1e-4)
     with pytest.raises(InvalidValueError, match="delta_w"):
         waypoint_precision(CAR_PARK, -1.4 * I2, 0.0)
+
+
+def test_a_discarded_candidate_d_is_not_diagnosed(monkeypatch):
+    """The infeasibility diagnosis (a bisection of SDP solves) runs only for an error the user
+    sees: the default D fails at 0.5 here and the optimised one is used (4 pair solves, 64
+    before)."""
+    calls = []
+    solve = solver_module.PairSolver.solve
+    monkeypatch.setattr(solver_module.PairSolver, "solve", lambda self, *a, **k: calls.append(a) or solve(self, *a, **k))
+    sys_ = LinearStochasticSystem([[0.5, 2.0], [0.0, 0.5]], np.eye(2), [[0.0], [0.1]],
+                                  states=([-5, -5], [5, 5]), inputs=([-1, -1], [1, 1]))
+    res = quantify(sys_, np.array([0.05, 0.05]), 0.5, optimize_D=True)
+    assert res.delta < 0.1
+    assert len(calls) <= 4

@@ -109,11 +109,14 @@ def quantify(system, deviation, eps, *, D=None, K=None, input_share: float | Non
         if table is None:
             pair = PairSolver(Abar, system.Bw, D_c, deviation, solvers, margin,
                               abar_error=abar_error)
+            skip = source != "optimised" and len(candidates) > 1
             try:
+                # the diagnosis (a bisection of SDP solves) only for an error the user sees
                 table = solve_pairs(pair, precisions, deviation, D_c, scalar=scalar,
-                                    infeasible_switch=infeasible_switch, nw=system.nw, n=system.n)
+                                    infeasible_switch=infeasible_switch, nw=system.nw, n=system.n,
+                                    diagnose=not skip and best is None)
             except (InfeasiblePrecisionError, SolverError):
-                if source != "optimised" and len(candidates) > 1:
+                if skip:
                     continue
                 if best is not None:
                     break
