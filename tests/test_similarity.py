@@ -292,3 +292,24 @@ def test_a_discarded_candidate_d_is_not_diagnosed(monkeypatch):
     res = quantify(sys_, np.array([0.05, 0.05]), 0.5, optimize_D=True)
     assert res.delta < 0.1
     assert len(calls) <= 4
+
+
+def test_tables_certified_by_the_weighting_design_are_not_solved_again(monkeypatch):
+    """quantify(optimize_D=True) reuses the table design() certified for the default D, and
+    interface_gain the one of its optimised (D, K): same results, 16 and 6 pair solves (20 and 8
+    before)."""
+    from stochsynth.similarity import interface_gain
+
+    calls = []
+    solve = solver_module.PairSolver.solve
+    monkeypatch.setattr(solver_module.PairSolver, "solve", lambda self, *a, **k: calls.append(a) or solve(self, *a, **k))
+    res = quantify(CAR_PARK, DEV_283, [0.5, 0.2], optimize_D=True)
+    np.testing.assert_allclose(res.delta, [[0, 0.168], [0, 0.0169]], atol=1e-3)
+    assert res.D_source == "C^T C" and len(calls) <= 16
+    chain = LinearStochasticSystem([[1.0, 0.1], [0.0, 1.0]], [[0.005], [0.1]], noise_cov=0.01 * np.eye(2),
+                                   states=([-10, -10], [10, 10]), inputs=([-1.0], [1.0]))
+    calls.clear()
+    K, res = interface_gain(chain, np.array([0.02, 0.02]), 0.2, input_share=0.5, optimize_D=True)
+    assert res.D_source == "optimised" and res.delta < 0.06 and len(calls) <= 6
+    again = quantify(chain, np.array([0.02, 0.02]), 0.2, D=res.D, K=K)
+    assert again.delta == res.delta

@@ -11,9 +11,9 @@ import numpy as np
 from scipy.linalg import solve_discrete_are
 
 from ..errors import InfeasiblePrecisionError, InvalidValueError, SolverError
-from ._checks import check_D, check_deviation, check_eps, check_system, default_D
+from ._checks import check_D, check_deviation, check_eps, check_K, check_system, default_D
 from ._interface import feedback_input_bound
-from ._quantify import quantify
+from ._quantify import quantify, reusable, similarity_result
 from ._result import SimilarityResult
 from ._search import bisect_smallest, largest_deviation_norm
 from ._solver import DEFAULT_MARGIN, solver_order
@@ -118,13 +118,19 @@ def interface_gain(system, deviation, eps, *, method: str = "lmi", D=None,
     eps_max = float(np.max(precisions))
     zero = np.zeros((system.m, system.n))
 
-    def evaluate(K, D_use):
-        """Certified result for (K, D_use), or None when infeasible, unsolved or over budget."""
+    def evaluate(K, D_use, table=None):
+        """Certified result for (K, D_use), or None when infeasible, unsolved or over budget;
+        ``table``: the one :func:`design` certified for (K, D_use), used when quantify would
+        give the same."""
         try:
-            res = quantify(system, deviation, float(precisions[0]) if scalar else precisions,
-                           D=D_use, K=K,
-                           optimize_D=free_D and D_use is None, solver=solvers, margin=margin,
-                           infeasible_switch=infeasible_switch)
+            if table is not None and (table := reusable(table, infeasible_switch)) is not None:
+                res = similarity_result(system, deviation, precisions, scalar, check_K(system, K),
+                                        check_D(system, D_use), table, "given")
+            else:
+                res = quantify(system, deviation, float(precisions[0]) if scalar else precisions,
+                               D=D_use, K=K,
+                               optimize_D=free_D and D_use is None, solver=solvers, margin=margin,
+                               infeasible_switch=infeasible_switch)
         except (InfeasiblePrecisionError, SolverError, InvalidValueError):
             return None
         if np.any(feedback_input_bound(K, res.D, eps_max) > budget / (1.0 - BUDGET_SLACK)):
@@ -137,7 +143,7 @@ def interface_gain(system, deviation, eps, *, method: str = "lmi", D=None,
             best = design(system, deviation, precisions, budget=budget, D0=D_fixed,
                           solvers=solvers, margin=margin)
             if best is not None and best.K is not None:
-                res = evaluate(best.K, best.D)
+                res = evaluate(best.K, best.D, best.table)
                 if res is not None:
                     found.append((res, "optimised"))
         else:

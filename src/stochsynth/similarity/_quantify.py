@@ -95,10 +95,12 @@ def quantify(system, deviation, eps, *, D=None, K=None, input_share: float | Non
     if optimize_D or not candidates:
         D0 = candidates[0][0] if candidates else None
         found = design(system, deviation, precisions, K=K, D0=D0, solvers=solvers, margin=margin)
+        start = None if found is None else found.start
+        if D0 is not None and start is not None and np.array_equal(start.D, D0):
+            candidates[0] = (D0, candidates[0][1], reusable(start.table, infeasible_switch))
         if found is not None and (D0 is None or not np.array_equal(found.D, D0)):
-            complete = bool(np.all(np.isfinite(found.table.r)))
             candidates.append((check_D(system, found.D), "optimised",
-                               found.table if complete else None))
+                               reusable(found.table, infeasible_switch)))
         elif found is None and not candidates:
             _raise_no_weighting(system, deviation, precisions, K, solvers, margin, scalar)
         elif found is None:
@@ -125,15 +127,36 @@ def quantify(system, deviation, eps, *, D=None, K=None, input_share: float | Non
             best = (table, D_c, source)
     assert best is not None  # every candidate gave a table, or the last one raised
     table, D_final, source = best
-    share, box = abstract_inputs(system.inputs, K, D_final, float(np.max(precisions)),
-                                 input_share)
+    return similarity_result(system, deviation, precisions, scalar, K, D_final, table, source,
+                             notes=notes, input_share=input_share)
+
+
+def reusable(table: Table, infeasible_switch: str) -> Table | None:
+    """A table certified with ``infeasible_switch="one"`` (:func:`._weighting.certify`), when it
+    is the one :func:`solve_pairs` gives with ``infeasible_switch`` (same pair solver): always
+    for ``"one"``; for ``"raise"`` only when no switch was infeasible."""
+    if infeasible_switch == "one" or bool(np.all(np.isfinite(table.r))):
+        return table
+    return None
+
+
+def similarity_result(system, deviation, precisions, scalar, K, D, table: Table, source: str, *,
+                      notes: Sequence[str] = (), input_share: float | None = None) -> SimilarityResult:
+    """The :class:`SimilarityResult` of a certified table for ``(D, K)``.
+
+    Raises
+    ------
+    InvalidValueError
+        The feedback does not fit in the input box or the share (:func:`abstract_inputs`).
+    """
+    share, box = abstract_inputs(system.inputs, K, D, float(np.max(precisions)), input_share)
     alpha = precisions[None, :] / precisions[:, None]
     return SimilarityResult(
-        precisions=precisions, delta_matrix=table.delta, alpha=alpha, D=D_final, F=table.F,
+        precisions=precisions, delta_matrix=table.delta, alpha=alpha, D=D, F=table.F,
         r=table.r, lam=table.lam, status=tuple(tuple(s) for s in table.status),
         solver=tuple(tuple(s) for s in table.solver), deviation=deviation, K=K,
         input_share=share, abstract_inputs=box, D_source=source, scalar=scalar,
-        notes=tuple(notes + table.notes), system=system,
+        notes=tuple(list(notes) + table.notes), system=system,
     )
 
 

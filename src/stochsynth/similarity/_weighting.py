@@ -8,6 +8,7 @@ objective: ``docs/theory/similarity.md``.
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from collections.abc import Sequence
 from dataclasses import dataclass
@@ -169,12 +170,17 @@ class WeightingProblem:
 
 @dataclass
 class Design:
-    """A certified weighting (and gain): the table of its switches and its objective."""
+    """A certified weighting (and gain): the table of its switches and its objective.
+
+    ``start`` is the certified design of the starting point ``D0`` (:func:`design`), when it
+    certified, so that callers need not solve its table again.
+    """
 
     D: np.ndarray
     K: np.ndarray | None
     table: Table
     value: float
+    start: Design | None = None
 
 
 def gain_for_fixed_D(system, D, deviation, precisions, budget, solvers, margin):
@@ -236,7 +242,8 @@ def design(system, deviation, precisions, *, K=None, budget=None, D0=None,
     Round 1 searches the common lambda fraction; later rounds take the lambdas of the best
     certified table, in coordinates whitened by its D (so that ``P_z`` is near I).  With a
     budget, each D is followed by the exact fixed-D gain SDP.  Stops when the certified
-    objective ``sum_ij w_ij r_ij^2`` no longer decreases by 0.1 %.
+    objective ``sum_ij w_ij r_ij^2`` no longer decreases by 0.1 %.  The result's ``start`` is
+    the certified design of ``dominate_output(D0)`` (None when it did not certify).
     """
     half = half_vertices(deviation)
     Abar = abar_of(system, K)[0] if budget is None else np.asarray(system.A)
@@ -251,9 +258,10 @@ def design(system, deviation, precisions, *, K=None, budget=None, D0=None,
         return certify(system, deviation, precisions, D, K_c, solvers, margin)
 
     best: Design | None = None
+    start: Design | None = None
     if D0 is not None:
         D0 = dominate_output(D0, system.C)
-        best = certified(D0, None)
+        best = start = certified(D0, None)
         coords = Coordinates.whitening(D0)
     else:
         coords = _initial_coordinates(deviation, precisions)
@@ -276,6 +284,8 @@ def design(system, deviation, precisions, *, K=None, budget=None, D0=None,
         if round_ > 0 and not improved:
             break
         coords = Coordinates.whitening(best.D)
+    if best is not None and start is not None:
+        best = dataclasses.replace(best, start=start)
     return best
 
 
