@@ -269,30 +269,31 @@ def _covariance_tube(system, K, delta_w, Dw, steps, eps_w=None, *, rtol=1e-10):
         # rho(eps) = final_radius(eps) is non-decreasing; from a feasible eps (rho(eps) <= eps) the
         # iterates eps <- rho(eps) stay feasible and decrease to the smallest feasible eps.
         eps_w = final_radius(0.0) / max(1.0 - gains[-1], 1e-3)
-        while final_radius(eps_w) > eps_w:
+        rho = final_radius(eps_w)
+        while rho > eps_w:
             eps_w *= 1.5
+            rho = final_radius(eps_w)
         for _ in range(200):
-            nxt = final_radius(eps_w)
-            if eps_w - nxt <= rtol * eps_w:
+            if eps_w - rho <= rtol * eps_w:
                 break
-            eps_w = nxt
+            eps_w = rho
+            rho = final_radius(eps_w)
     else:
-        needed = final_radius(eps_w)
-        if needed > eps_w:
+        rho = final_radius(eps_w)
+        if rho > eps_w:
             raise InvalidValueError(
                 f"eps_w = {eps_w!r} is too small for the covariance tube: an edge of {steps} steps "
-                f"ends within radius {needed:.6g} only; use eps_w >= the value of waypoint_bound(..., "
+                f"ends within radius {rho:.6g} only; use eps_w >= the value of waypoint_bound(..., "
                 f"tube='covariance') or leave eps_w unset"
             )
-    slack = float(eps_w) - final_radius(eps_w) / (1.0 + _RADIUS_ROUNDING)  # >= 1e-9 rho_{n_s}
+    slack = float(eps_w) - rho / (1.0 + _RADIUS_ROUNDING)  # rho = final_radius(eps_w): >= 1e-9 rho_{n_s}
     radii, bounds = [float(eps_w)], []
-    for k in range(steps):
+    for k in range(steps - 1):
         r, b = _tube_radius(gains[k] * eps_w, eigs[k], n, budgets[k], rtol=rtol)
-        if k == steps - 1:
-            r, b = float(eps_w), float(_exit_bound(eps_w, gains[k] * eps_w, eigs[k], n,
-                                                   tail=_TAIL_SHARE * budgets[k])[0])
         radii.append(r)
         bounds.append(b)
+    radii.append(float(eps_w))  # rho_{n_s} = eps_w (the waypoint ellipsoid)
+    bounds.append(float(_exit_bound(eps_w, gains[-1] * eps_w, eigs[-1], n, tail=_TAIL_SHARE * budgets[-1])[0]))
     return float(eps_w), tuple(radii), tuple(bounds), max(0.0, 0.999 * slack)
 
 
