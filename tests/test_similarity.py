@@ -313,3 +313,19 @@ def test_tables_certified_by_the_weighting_design_are_not_solved_again(monkeypat
     assert res.D_source == "optimised" and res.delta < 0.06 and len(calls) <= 6
     again = quantify(chain, np.array([0.02, 0.02]), 0.2, D=res.D, K=K)
     assert again.delta == res.delta
+
+
+def test_no_weighting_diagnosis_designs_each_precision_once(monkeypatch):
+    """C = [1, 0] (C^T C singular, D optimised), eps = [0.3, 0.02]: 0.02 fails for every D; the
+    diagnosis designs each single precision once (0.3 and 0.02 were designed twice before)."""
+    from stochsynth.similarity import _quantify as quantify_module
+
+    calls = []
+    design = quantify_module.design
+    monkeypatch.setattr(quantify_module, "design",
+                        lambda s, dev, eps, **k: calls.append(tuple(np.atleast_1d(eps))) or design(s, dev, eps, **k))
+    sys_ = system(math.sqrt(0.5) * I2, C=[[1.0, 0.0]])
+    with pytest.raises(InfeasiblePrecisionError, match=r"layer precision eps = 0.02 is infeasible for every weighting D"):
+        quantify(sys_, DEV_283, [0.3, 0.02])
+    singles = [c for c in calls if len(c) == 1]
+    assert (0.3,) in singles and (0.02,) in singles and len(singles) == len(set(singles))

@@ -166,9 +166,13 @@ def _raise_no_weighting(system, deviation, precisions, K, solvers, margin, scala
     The smallest single-layer precision for which the optimisation certifies some D is found
     by bisection (its upper end is certified) and reported.
     """
-    def feasible(e: float) -> bool:
-        return design(system, deviation, np.array([e]), K=K, solvers=solvers, margin=margin,
-                      rounds=1, lam_grid=DEFAULT_LAM_GRID) is not None
+    answers: dict[float, bool] = {}
+
+    def feasible(e: float) -> bool:  # each precision designed once (the checks below repeat them)
+        if e not in answers:
+            answers[e] = design(system, deviation, np.array([e]), K=K, solvers=solvers,
+                                margin=margin, rounds=1, lam_grid=DEFAULT_LAM_GRID) is not None
+        return answers[e]
 
     eps_min = float(np.min(precisions))
     # any D >= C^T C has ||beta||_D >= ||C beta||_2: a necessary lower bound
