@@ -68,8 +68,11 @@ class EdgeProblem:
         return self.G[self.steps]
 
 
-def edge_problem(system, regions, Dw, K, radii, steps, qp_fallback, end_tolerance) -> EdgeProblem | None:
-    """The edge problem, or ``None`` when some shrunk input box is empty (no edge exists)."""
+def edge_problem(system, regions, Dw, K, radii, steps, qp_fallback, end_tolerance, *,
+                 geoms=None) -> EdgeProblem | None:
+    """The edge problem, or ``None`` when some shrunk input box is empty (no edge exists).
+
+    ``geoms``: the ``region_geometries(regions, system.C, Dw)`` when the caller has them."""
     n, m = system.n, system.m
     radii = np.asarray(radii, dtype=float)
     shrunk = [shrunk_input_box(system.inputs, K, float(radii[k]), Dw) for k in range(steps)]
@@ -103,7 +106,7 @@ def edge_problem(system, regions, Dw, K, radii, steps, qp_fallback, end_toleranc
         Dw_root=np.linalg.cholesky(Dw),
         end_tolerance=float(end_tolerance),
         radii=radii,
-        geoms=region_geometries(regions, system.C, Dw),
+        geoms=region_geometries(regions, system.C, Dw) if geoms is None else geoms,
         C=np.asarray(system.C, float),
         steps=steps,
         m=m,

@@ -304,7 +304,7 @@ def build_roadmap(
     K, Dw = _resolve_gain_and_shape(system, K, Dw, delta_w, steps, tube, input_reserve)
     eps_w, radii, tube, slack = _resolve_tube(system, K, Dw, eps_w, delta_w, steps, tube)
     geoms = region_geometries(regions, system.C, Dw)
-    prob = edge_problem(system, regions, Dw, K, radii, steps, qp_fallback, slack)
+    prob = edge_problem(system, regions, Dw, K, radii, steps, qp_fallback, slack, geoms=geoms)
     needed = needed_atoms(dfa, len(regions.atoms))
     b = RoadmapBuilder(system, regions, prob, geoms, eps_w, Dw, entry_box=box, needed=needed)
 
