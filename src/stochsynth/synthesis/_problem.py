@@ -275,11 +275,10 @@ def _roadmap_certification(system, roadmap) -> tuple[str, ...]:
     """
     from ..similarity._tube import appendix_b_slack, waypoint_bound
 
-    built_for = getattr(roadmap, "system", None)
-    if built_for is None or getattr(roadmap, "regions", None) is None:
+    if roadmap.system is None or roadmap.regions is None:
         return ("the roadmap does not record the system and regions it was built for: its edges "
                 "(nominal paths, letters) cannot be verified",)
-    tube = getattr(roadmap, "tube", "appendix_b")
+    tube = roadmap.tube
     try:
         ref = waypoint_bound(system, roadmap.K, roadmap.delta_w, Dw=roadmap.Dw, tube=tube, steps=roadmap.steps)
     except InvalidValueError as exc:
@@ -287,8 +286,8 @@ def _roadmap_certification(system, roadmap) -> tuple[str, ...]:
     label = "App. B's" if tube == "appendix_b" else "the covariance tube's"
     if roadmap.eps_w < ref.eps_w:
         return (f"eps_w = {roadmap.eps_w:.6g} is below {label} radius {ref.eps_w:.6g} for Delta_w = {roadmap.delta_w:g}",)
-    radii = np.asarray(getattr(roadmap, "tube_radii", np.full(roadmap.steps + 1, roadmap.eps_w)), dtype=float)
-    slack = float(getattr(roadmap, "endpoint_slack", 0.0))
+    radii = np.asarray(roadmap.tube_radii, dtype=float)
+    slack = float(roadmap.endpoint_slack)
     if tube == "covariance":
         try:
             own = waypoint_bound(system, roadmap.K, roadmap.delta_w, Dw=roadmap.Dw, tube=tube, steps=roadmap.steps,
