@@ -47,16 +47,6 @@ class WaypointEdges:
     def __len__(self) -> int:
         return int(self.source.shape[0])
 
-    @property
-    def v(self) -> np.ndarray:
-        """Alias of ``inputs``."""
-        return self.inputs
-
-    @property
-    def z(self) -> np.ndarray:
-        """Alias of ``states``."""
-        return self.states
-
 
 @dataclass(frozen=True)
 class RoadmapStats:

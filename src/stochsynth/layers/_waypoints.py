@@ -67,9 +67,6 @@ __all__ = [
     "shrunk_input_box",
 ]
 
-#: Waypoint placement strategies of :func:`build_roadmap`.
-
-
 def _positive_int(name, value, minimum=1) -> int:
     if isinstance(value, bool) or int(value) != value or value < minimum:
         raise InvalidValueError(f"{name} must be an integer >= {minimum}, got {value!r}")

@@ -1,5 +1,5 @@
-"""Formulas of Lemma A.1 (App. A): delta <-> r, the deviation vertices, the LMI matrices of
-eq:LMI_delta in the paper's form.  Derivations: ``docs/theory/similarity.md``."""
+"""Formulas of Lemma A.1 (App. A): delta <-> r and the deviation vertices.  Derivations:
+``docs/theory/similarity.md``."""
 
 from __future__ import annotations
 
@@ -11,11 +11,9 @@ from scipy.special import erf, erfinv
 from ..errors import InvalidValueError
 
 __all__ = [
-    "contraction_matrix",
     "delta_from_r",
     "deviation_vertices",
     "half_vertices",
-    "input_bound_matrix",
     "r_from_delta",
 ]
 
@@ -96,50 +94,3 @@ def half_vertices(deviation) -> np.ndarray:
     first = np.argmax(nonzero, axis=1)
     keep = verts[np.arange(verts.shape[0]), first] > 0
     return verts[keep]
-
-
-def contraction_matrix(Abar, Bw, D, F, lam, alpha, eps_i, beta) -> np.ndarray:
-    """The contraction matrix of eq:LMI_delta (paper form) for one vertex ``beta``.
-
-    Parameters
-    ----------
-    Abar : array_like, shape (n, n)
-        ``A + B K`` (``A`` for the paper's interface ``u = uh``).
-    Bw : array_like, shape (n, nw)
-    D : array_like, shape (n, n)
-    F : array_like, shape (nw, n)
-    lam, alpha, eps_i : float
-        S-procedure multiplier, contraction factor ``eps_j / eps_i`` and precision.
-    beta : array_like, shape (n,)
-
-    Returns
-    -------
-    numpy.ndarray, shape (2n + 1, 2n + 1)
-    """
-    Abar, Bw, D, F = (np.asarray(a, dtype=float) for a in (Abar, Bw, D, F))
-    beta = np.asarray(beta, dtype=float).reshape(-1, 1)
-    n = Abar.shape[0]
-    DM = D @ (Abar + Bw @ F)
-    Db = D @ beta
-    middle = np.array([[(alpha**2 - lam) * eps_i**2]])
-    return np.block(
-        [
-            [lam * D, np.zeros((n, 1)), DM.T],
-            [np.zeros((1, n)), middle, Db.T],
-            [DM, Db, D],
-        ]
-    )
-
-
-def input_bound_matrix(D, F, r, eps_i) -> np.ndarray:
-    """The input-bound matrix ``[[D/eps_i^2, F^T], [F, r^2 I]]`` of eq:LMI_delta.
-
-    Parameters
-    ----------
-    D : array_like, shape (n, n)
-    F : array_like, shape (nw, n)
-    r, eps_i : float
-    """
-    D, F = np.asarray(D, dtype=float), np.asarray(F, dtype=float)
-    nw = F.shape[0]
-    return np.block([[D / eps_i**2, F.T], [F, r**2 * np.eye(nw)]])

@@ -32,8 +32,6 @@ __all__ = [
     "weighted_norm",
 ]
 
-#: The tube constructions of :func:`waypoint_bound`.
-
 #: Relative inflation of every computed radius (covers floating-point error in norms/eigenvalues).
 _RADIUS_ROUNDING = 1e-9
 #: A computed exit probability must be below its budget by this relative margin (ncx2 accuracy).

@@ -213,7 +213,6 @@ def gain_for_fixed_D(system, D, deviation, precisions, budget, solvers, margin):
         if out.infeasible:
             return None
     return None
-    return None
 
 
 def certify(system, deviation, precisions, D, K, solvers, margin) -> Design | None:
