@@ -20,11 +20,12 @@ import networkx as nx
 import numpy as np
 
 from .._options import SAMPLERS
-from .._validation import as_matrix, require_finite
+from .._validation import as_int, as_matrix, require_finite
 from .._validation import readonly_array as _readonly
 from ..errors import InvalidValueError, ShapeError, SpecificationError
 from ..model._regions import RegionSet
-from ..model._system import Box, LinearStochasticSystem
+from ..model._system import LinearStochasticSystem, _as_box
+from ..similarity._checks import check_system
 from ..similarity._tube import (
     TUBES,
     WaypointPrecision,
@@ -68,14 +69,11 @@ __all__ = [
 ]
 
 def _positive_int(name, value, minimum=1) -> int:
-    if isinstance(value, bool) or int(value) != value or value < minimum:
-        raise InvalidValueError(f"{name} must be an integer >= {minimum}, got {value!r}")
-    return int(value)
+    return as_int(name, value, minimum=minimum, expected=f"an integer >= {minimum}")
 
 
 def _check_options(system, samples, steps, delta_w, max_rounds):
-    if not isinstance(system, LinearStochasticSystem):
-        raise InvalidValueError(f"system must be a LinearStochasticSystem, got {type(system).__name__}")
+    check_system(system)
     if not (0.0 <= delta_w < 1.0):
         raise InvalidValueError(f"delta_w must lie in [0, 1), got {delta_w!r}")
     _positive_int("steps", steps)
@@ -142,22 +140,6 @@ def _points_option(name, value, n) -> np.ndarray | None:
         raise ShapeError(f"{name} must have shape (k, {n}), got shape {pts.shape}")
     require_finite(name, pts)
     return pts
-
-
-def _entry_box(value, system) -> Box | None:
-    if value is None:
-        return None
-    if isinstance(value, Box):
-        box = value
-    else:
-        try:
-            lower, upper = (value["lower"], value["upper"]) if isinstance(value, dict) else value
-        except (TypeError, ValueError, KeyError) as exc:
-            raise ShapeError("entry_box must be a Box, a dict with lower/upper or a pair (lower, upper)") from exc
-        box = Box(lower, upper, name="entry_box")
-    if box.dim != system.n:
-        raise ShapeError(f"entry_box must have dimension {system.n}, got dimension {box.dim}")
-    return box
 
 
 def _build_graph(points, letters, source, target) -> nx.DiGraph:
@@ -295,7 +277,7 @@ def build_roadmap(
     coverage_points = _positive_int("coverage_points", coverage_points)
     max_waypoints = _positive_int("max_waypoints", max_waypoints)
     patience = _positive_int("patience", patience)
-    box = _entry_box(entry_box, system)
+    box = None if entry_box is None else _as_box("entry_box", entry_box, system.n)
     starts = _points_option("start_states", start_states, system.n)
 
     K, Dw = _resolve_gain_and_shape(system, K, Dw, delta_w, steps, tube, input_reserve)

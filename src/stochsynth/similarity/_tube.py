@@ -17,9 +17,9 @@ import numpy as np
 from scipy import special
 
 from .._options import TUBES
-from .._validation import as_matrix, as_positive_definite
+from .._validation import as_int, as_matrix, as_positive_definite
 from ..errors import InvalidValueError
-from ..model._system import LinearStochasticSystem
+from ._checks import check_system
 from ._verify import UNIT_ROUNDOFF, certified_operator_norm, product_error
 
 __all__ = [
@@ -300,21 +300,12 @@ def _covariance_tube(system, K, delta_w, Dw, steps, eps_w=None, *, rtol=1e-10):
 # ----------------------------------------------------------------------------------------------
 
 
-def _check_system(system) -> None:
-    if not isinstance(system, LinearStochasticSystem):
-        raise InvalidValueError(
-            f"system must be a LinearStochasticSystem, got {type(system).__name__}"
-        )
-
-
 def _check_steps(steps, tube) -> int | None:
     if steps is None:
         if tube == "covariance":
             raise InvalidValueError("steps (n_s) is required for tube='covariance'")
         return None
-    if isinstance(steps, bool) or int(steps) != steps or steps < 1:
-        raise InvalidValueError(f"steps must be an integer >= 1, got {steps!r}")
-    return int(steps)
+    return as_int("steps", steps, minimum=1, expected="an integer >= 1")
 
 
 def _appendix_b_bounds(system, K, Dw, delta_w) -> tuple[float, float]:
@@ -416,7 +407,7 @@ def waypoint_bound(system, K, delta_w: float, *, Dw=None, tube: str = "appendix_
     ShapeError
         K or Dw of the wrong shape.
     """
-    _check_system(system)
+    check_system(system)
     if tube not in TUBES:
         raise InvalidValueError(f"tube must be one of {TUBES}, got {tube!r}")
     K = as_matrix("K", K, (system.m, system.n))
@@ -506,7 +497,7 @@ def waypoint_shape(system, K) -> np.ndarray:
     """
     from scipy.linalg import solve_discrete_lyapunov
 
-    _check_system(system)
+    check_system(system)
     K = as_matrix("K", K, (system.m, system.n))
     Abar = system.A + system.B @ K
     rho = float(np.max(np.abs(np.linalg.eigvals(Abar))))
@@ -569,7 +560,7 @@ def waypoint_gain(system, *, delta_w: float, steps: int, tube: str = "covariance
     """
     from scipy.linalg import solve_discrete_are
 
-    _check_system(system)
+    check_system(system)
     if tube not in TUBES:
         raise InvalidValueError(f"tube must be one of {TUBES}, got {tube!r}")
     if not (0.0 < float(input_reserve) < 1.0):
