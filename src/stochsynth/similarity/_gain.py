@@ -114,7 +114,8 @@ def interface_gain(system, deviation, eps, *, method: str = "lmi", D=None,
     D_fixed = check_D(system, D) if D is not None else default_D(system)
     free_D = optimize_D or D_fixed is None
     fixed_source = "given" if D is not None else "C^T C"
-    budget = share * 0.5 * np.asarray(system.inputs.width) * (1.0 - BUDGET_SLACK)
+    limit = share * 0.5 * np.asarray(system.inputs.width)  # the feedback's reach per input axis
+    budget = limit * (1.0 - BUDGET_SLACK)  # what the solver gets (room for the rounded-up reach)
     eps_max = float(np.max(precisions))
     zero = np.zeros((system.m, system.n))
 
@@ -133,7 +134,7 @@ def interface_gain(system, deviation, eps, *, method: str = "lmi", D=None,
                                infeasible_switch=infeasible_switch)
         except (InfeasiblePrecisionError, SolverError, InvalidValueError):
             return None
-        if np.any(feedback_input_bound(K, res.D, eps_max) > budget / (1.0 - BUDGET_SLACK)):
+        if np.any(feedback_input_bound(K, res.D, eps_max) > limit):
             return None
         return res
 
