@@ -9,6 +9,7 @@ import numpy as np
 from scipy.special import erf, erfinv
 
 from ..errors import InvalidValueError
+from ..model._geometry import box_corner_offsets
 
 __all__ = [
     "delta_from_r",
@@ -71,10 +72,7 @@ def deviation_vertices(deviation) -> np.ndarray:
     deviation : array_like, shape (n,)
         Per-axis half width, ``>= 0``.
     """
-    dev = np.asarray(deviation, dtype=float)
-    n = dev.shape[0]
-    bits = (np.arange(2**n)[:, None] >> np.arange(n)) & 1
-    return np.unique(np.where(bits == 1, dev, -dev), axis=0)
+    return np.unique(box_corner_offsets(deviation), axis=0)
 
 
 def half_vertices(deviation) -> np.ndarray:

@@ -9,6 +9,7 @@ from collections.abc import Callable
 import numpy as np
 
 from ..errors import InfeasiblePrecisionError, InvalidValueError, SolverError
+from ..model._geometry import weighted_norm
 from ._checks import abar_of, check_D, check_deviation, check_K, check_system, default_D
 from ._formulas import deviation_vertices
 from ._solver import DEFAULT_MARGIN, PairSolver, solver_order
@@ -27,7 +28,7 @@ def largest_deviation_norm(D: np.ndarray, deviation: np.ndarray) -> float:
     Only a lower bracket of the bisections (never returned as a feasible precision).
     """
     verts = deviation_vertices(deviation)
-    return float(np.sqrt(np.max(np.einsum("ki,ij,kj->k", verts, D, verts))))
+    return float(np.max(weighted_norm(verts, D)))
 
 
 def bisect_smallest(feasible: Callable[[float], bool], lower: float, start: float,
