@@ -72,17 +72,10 @@ def weighted_norm(M, Dw=None) -> float:
     return float(np.linalg.norm(root @ M @ inv_root, 2))
 
 
-def _noise_gain(Bw: np.ndarray, Dw: np.ndarray | None) -> float:
-    """``||Dw^{1/2} Bw||_2``: largest Dw-norm of ``Bw w`` for ``||w||_2 = 1``."""
+def _check_Dw(n: int, Dw) -> np.ndarray:
+    """A given Dw (symmetric positive definite), the identity for ``None``."""
     if Dw is None:
-        return float(np.linalg.norm(Bw, 2))
-    root, _ = _sqrt_and_inverse_sqrt(Dw)
-    return float(np.linalg.norm(root @ Bw, 2))
-
-
-def _check_Dw(n: int, Dw) -> np.ndarray | None:
-    if Dw is None:
-        return None
+        return np.eye(n)
     return as_positive_definite("Dw", Dw, n)
 
 
@@ -232,11 +225,12 @@ def _tube_radius(a: float, s: np.ndarray, n: int, budget: float, *, rtol: float 
     return hi * (1.0 + _RADIUS_ROUNDING), bound
 
 
-def _covariance_ingredients(system, K, Dw, steps):
-    """``||Abar^k||_Dw`` and eig(Dw^{1/2} Sigma_k Dw^{1/2}) for k = 1..steps."""
+def _covariance_ingredients(system, K, roots, steps):
+    """``||Abar^k||_Dw`` and eig(Dw^{1/2} Sigma_k Dw^{1/2}) for k = 1..steps (``roots``:
+    ``Dw^{1/2}, Dw^{-1/2}``)."""
     Abar = system.A + system.B @ K
     n = system.n
-    root, inv_root = _sqrt_and_inverse_sqrt(np.eye(n) if Dw is None else Dw)
+    root, inv_root = roots
     gains, eigs = [], []
     power = np.eye(n)
     sigma = np.zeros((n, n))
@@ -249,10 +243,11 @@ def _covariance_ingredients(system, K, Dw, steps):
     return np.array(gains), eigs
 
 
-def _covariance_tube(system, K, delta_w, Dw, steps, eps_w=None, *, rtol=1e-10):
-    """``(eps_w, radii (steps+1,), bounds (steps,))`` of the covariance tube."""
+def _covariance_tube(system, K, delta_w, roots, steps, eps_w=None, *, rtol=1e-10):
+    """``(eps_w, radii (steps+1,), bounds (steps,), endpoint slack)`` of the covariance tube
+    (``roots``: ``Dw^{1/2}, Dw^{-1/2}``)."""
     n = system.n
-    gains, eigs = _covariance_ingredients(system, K, Dw, steps)
+    gains, eigs = _covariance_ingredients(system, K, roots, steps)
     budgets = delta_w * (1.0 - delta_w) ** np.arange(steps)  # sum_{j<=k} = 1 - (1 - delta_w)^k
     if gains[-1] >= 1.0:
         raise InvalidValueError(
@@ -368,7 +363,7 @@ def appendix_b_slack(system, K, Dw, delta_w: float, eps: float) -> float:
     InvalidValueError
         ``||A + B K||_Dw`` cannot be certified below 1.
     """
-    norm_ub, step_ub = _appendix_b_bounds(system, K, None if Dw is None else np.asarray(Dw, dtype=float), delta_w)
+    norm_ub, step_ub = _appendix_b_bounds(system, K, _check_Dw(system.n, Dw), delta_w)
     return _appendix_b_slack(norm_ub, step_ub, float(eps))
 
 
@@ -416,14 +411,15 @@ def waypoint_bound(system, K, delta_w: float, *, Dw=None, tube: str = "appendix_
         raise InvalidValueError(f"delta_w must lie in (0, 1), got {delta_w}")
     steps = _check_steps(steps, tube)
     Dw = _check_Dw(system.n, Dw)
+    roots = _sqrt_and_inverse_sqrt(Dw)
     closed_loop = system.A + system.B @ K
-    norm = weighted_norm(closed_loop, Dw)
-    gain = _noise_gain(system.Bw, Dw)
+    norm = float(np.linalg.norm(roots[0] @ closed_loop @ roots[1], 2))  # weighted_norm(closed_loop, Dw)
+    gain = float(np.linalg.norm(roots[0] @ system.Bw, 2))  # ||Dw^{1/2} Bw||_2
     quantile = float(special.chdtri(system.nw, delta_w))  # exactly chi2.isf(delta_w, nw)
     if tube == "covariance":
         if eps_w is not None and not (np.isfinite(eps_w) and eps_w > 0):
             raise InvalidValueError(f"eps_w must be finite and > 0, got {eps_w!r}")
-        eps, radii, bounds, slack = _covariance_tube(system, K, delta_w, Dw, steps,
+        eps, radii, bounds, slack = _covariance_tube(system, K, delta_w, roots, steps,
                                                      None if eps_w is None else float(eps_w))
         return WaypointPrecision(eps, norm, gain, quantile, delta_w, tube, steps, radii, bounds, slack)
     if eps_w is not None:
@@ -518,7 +514,7 @@ def waypoint_shape(system, K) -> np.ndarray:
 
 def _input_margin(K, Dw, radii_in) -> np.ndarray:
     """Largest ``|(K e)_i|`` over ``||e||_Dw <= rho`` for the given radii (per input axis)."""
-    Dw_inv = np.linalg.inv(np.eye(K.shape[1]) if Dw is None else Dw)
+    Dw_inv = np.linalg.inv(Dw)
     support = np.sqrt(np.einsum("ij,jk,ik->i", K, Dw_inv, K))
     return support * float(np.max(radii_in))
 
@@ -568,7 +564,8 @@ def waypoint_gain(system, *, delta_w: float, steps: int, tube: str = "covariance
     n_s = _check_steps(steps, tube)
     Dw = _check_Dw(system.n, Dw)
     A, B, m = system.A, system.B, system.m
-    Q = np.eye(system.n) if Dw is None else Dw
+    Q = Dw
+    roots = _sqrt_and_inverse_sqrt(Dw)  # the same for every trial gain
     scale = float(np.trace(B.T @ B)) / m
     if weights is None:
         weights = np.logspace(-6, 4, 26) * scale
@@ -586,7 +583,7 @@ def waypoint_gain(system, *, delta_w: float, steps: int, tube: str = "covariance
         K = -np.linalg.solve(rho * np.eye(m) + B.T @ P @ B, B.T @ P @ A)
         try:
             if tube == "covariance":
-                eps, radii, _, _ = _covariance_tube(system, K, delta_w, Dw, n_s, rtol=1e-6)
+                eps, radii, _, _ = _covariance_tube(system, K, delta_w, roots, n_s, rtol=1e-6)
             else:
                 eps = waypoint_bound(system, K, delta_w, Dw=Dw).eps_w
                 radii = (eps,)
