@@ -7,6 +7,7 @@ from dataclasses import dataclass, field
 import networkx as nx
 import numpy as np
 
+from .._options import DEFAULT_TUBE
 from .._validation import readonly_array as _readonly
 from ..errors import ShapeError
 from ..model._regions import RegionSet
@@ -174,7 +175,7 @@ class WaypointRoadmap:
     strongly_connected: bool
     n_components: int
     n_candidates: int
-    tube: str = "appendix_b"
+    tube: str = DEFAULT_TUBE
     tube_radii: np.ndarray | None = None
     endpoint_slack: float = 0.0
     goal: np.ndarray | None = None

@@ -19,7 +19,7 @@ import time
 import networkx as nx
 import numpy as np
 
-from .._options import SAMPLERS
+from .._options import DEFAULT_TUBE, SAMPLERS
 from .._validation import as_int, as_matrix, require_finite
 from .._validation import readonly_array as _readonly
 from ..errors import InvalidValueError, ShapeError, SpecificationError
@@ -165,7 +165,7 @@ def build_roadmap(
     require_strongly_connected: bool = True,
     extra_waypoints=None,
     qp_fallback: bool = True,
-    tube: str = "appendix_b",
+    tube: str = DEFAULT_TUBE,
     sampler: str = "uniform",
     entry_box=None,
     start_states=None,
