@@ -10,6 +10,7 @@ import numpy as np
 from .._options import DEFAULT_TUBE
 from .._validation import readonly_array as _readonly
 from ..errors import ShapeError
+from ..model._geometry import Ellipsoid
 from ..model._regions import RegionSet
 from ..model._system import LinearStochasticSystem
 
@@ -218,8 +219,7 @@ class WaypointRoadmap:
         n = self.points.shape[1]
         if x.ndim == 0 or x.shape[-1] != n:
             raise ShapeError(f"points for the roadmap must have last dimension {n}, got shape {x.shape}")
-        d = x[..., None, :] - self.points
-        return np.einsum("...wi,ij,...wj->...w", d, self.Dw, d) <= self.eps_w**2
+        return Ellipsoid(self.points, self.Dw, self.eps_w).contains(x)
 
     def __repr__(self):
         return (
