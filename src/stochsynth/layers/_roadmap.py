@@ -7,7 +7,6 @@ from dataclasses import dataclass, field
 import networkx as nx
 import numpy as np
 
-from .._options import DEFAULT_TUBE
 from .._validation import readonly_array as _readonly
 from ..errors import ShapeError
 from ..model._geometry import Ellipsoid
@@ -155,7 +154,7 @@ class WaypointRoadmap:
         Waypoints whose ellipsoid lies in the goal set (``entry_box`` or a needed region).
     goal_connected : ndarray of bool, shape (W,)
         Waypoints with a directed path to a goal waypoint.
-    stats : RoadmapStats or None
+    stats : RoadmapStats
     system : LinearStochasticSystem or None
         The system the edges were computed for (checked by ``SynthesisProblem``).
     regions : RegionSet or None
@@ -172,26 +171,31 @@ class WaypointRoadmap:
     atoms: tuple[str, ...]
     edges: WaypointEdges
     graph: nx.DiGraph = field(repr=False)
-    rounds: int
     strongly_connected: bool
     n_components: int
-    n_candidates: int
-    tube: str = DEFAULT_TUBE
-    tube_radii: np.ndarray | None = None
-    endpoint_slack: float = 0.0
-    goal: np.ndarray | None = None
-    goal_connected: np.ndarray | None = None
-    stats: RoadmapStats | None = None
+    tube: str
+    tube_radii: np.ndarray
+    endpoint_slack: float
+    goal: np.ndarray
+    goal_connected: np.ndarray
+    stats: RoadmapStats
     system: LinearStochasticSystem | None = field(default=None, repr=False)
     regions: RegionSet | None = field(default=None, repr=False)
 
     def __post_init__(self):
-        radii = np.full(self.steps + 1, self.eps_w) if self.tube_radii is None else self.tube_radii
-        object.__setattr__(self, "tube_radii", _readonly(radii))
-        W = int(np.asarray(self.points).shape[0])
+        object.__setattr__(self, "tube_radii", _readonly(self.tube_radii))
         for name in ("goal", "goal_connected"):
-            value = getattr(self, name)
-            object.__setattr__(self, name, _readonly(np.zeros(W, bool) if value is None else value, bool))
+            object.__setattr__(self, name, _readonly(getattr(self, name), bool))
+
+    @property
+    def rounds(self) -> int:
+        """Sampling rounds done (``stats.rounds``)."""
+        return self.stats.rounds
+
+    @property
+    def n_candidates(self) -> int:
+        """Candidate points drawn in all rounds (``stats.n_candidates``)."""
+        return self.stats.n_candidates
 
     @property
     def n_waypoints(self) -> int:
@@ -206,7 +210,7 @@ class WaypointRoadmap:
     @property
     def coverage(self) -> float:
         """Share of ``X`` (a lattice) inside a goal-connected ellipsoid (``stats.coverage``)."""
-        return float("nan") if self.stats is None else self.stats.coverage
+        return self.stats.coverage
 
     def contains(self, x) -> np.ndarray:
         """Bool array ``(..., W)``: whether ``x`` (last axis = coordinates) lies in ``E(x_w)``.
