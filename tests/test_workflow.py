@@ -4,7 +4,7 @@ import numpy as np
 import pytest
 
 from stochsynth.errors import CaseFileError
-from stochsynth.workflow import load_case, run_case
+from stochsynth.workflow import format_summary, load_case, report_to_json, run_case, shipped_case_path
 from support import car_park_toml, upper_confidence
 
 SMALL_CAR_PARK = car_park_toml(
@@ -37,6 +37,35 @@ def test_interface_gain_from_the_case_file_is_certified_and_below_the_closed_loo
     sim = report.simulation
     assert report.probability_x0 <= upper_confidence(sim.successes, sim.runs)
     assert report.simulation_result.diagnostics["inputs_outside_U"] == 0
+
+
+def waypoints_only_with(tmp_path, *lines: str, name="w.toml"):
+    """The shipped waypoint-only case with ``lines`` added to its ``[waypoints]`` section."""
+    text = shipped_case_path("package_delivery_waypoints_only").read_text(encoding="utf-8")
+    path = tmp_path / name
+    path.write_text(text.replace("[waypoints]", "\n".join(["[waypoints]", *lines]), 1), encoding="utf-8")
+    return load_case(path)
+
+
+@pytest.mark.parametrize(("tube", "label", "other"), [("appendix_b", "App. B gives", "covariance"),
+                                                      ("covariance", "the covariance tube gives", "App. B")])
+def test_an_eps_w_override_is_shown_beside_the_radius_of_the_tube_used(tmp_path, tube, label, other):
+    report = run_case(waypoints_only_with(tmp_path, f'tube = "{tube}"', "eps_w = 2.5"), quiet=True)
+    assert report.eps_w_tube == tube and report_to_json(report)["eps_w_tube"] == tube
+    row = next(line for line in format_summary(report).splitlines() if line.strip().startswith("eps_w"))
+    assert f"2.5 (case file); {label} {report.eps_w_computed:.6g}" in row and other not in row
+
+
+def test_a_waypoint_tube_that_cannot_be_computed_is_reported_once(tmp_path):
+    # K = 0.5 I: ||A + B K|| = 0.9 + 0.25 > 1, no App. B tube; the eps_w override still builds the roadmap
+    case = waypoints_only_with(tmp_path, "eps_w = 2.0")
+    text = case.path.read_text(encoding="utf-8").replace("K = [[-1.4, 0.0], [0.0, -1.4]]", "K = [[0.5, 0.0], [0.0, 0.5]]")
+    case.path.write_text(text, encoding="utf-8")
+    report = run_case(load_case(case.path), quiet=True)
+    why = "the waypoint tube could not be verified: "
+    assert not report.certified and [r.startswith(why) for r in report.not_certified_because] == [True]
+    assert "||A + B K||_Dw = 1.15 >= 1" in report.not_certified_because[0] and report.eps_w_computed is None
+    assert format_summary(report).count(why) == 1
 
 
 def test_a_gain_that_leaves_no_input_margin_is_a_one_line_error(tmp_path):
@@ -120,3 +149,25 @@ def test_zero_precision_runs_with_any_output_map_and_is_not_certified(tmp_path):
     path.write_text(text, encoding="utf-8")
     r = run_case(load_case(path), quiet=True)
     assert not r.certified and any("eps = 0" in why for why in r.not_certified_because)
+
+
+def test_a_case_with_K_builds_its_abstraction_once(tmp_path, monkeypatch):
+    """The deviation comes from the kernel family, so the one abstraction uses the quantified inputs."""
+    import stochsynth.layers as layers
+
+    built = []
+    real = layers.build_abstraction
+
+    def counting(*args, **kwargs):
+        built.append(args[2])
+        return real(*args, **kwargs)
+
+    monkeypatch.setattr(layers, "build_abstraction", counting)
+    path = tmp_path / "chain.toml"
+    path.write_text(CHAIN.replace("OPTIMIZE", ""), encoding="utf-8")
+    report = run_case(load_case(path), quiet=True)
+    assert report.certified and len(built) == 1
+    U = report.result.problem.system.inputs
+    # the one build is on the abstract inputs that leave room for K (x - xhat)
+    assert built[0].points.max() < U.upper[0] and built[0].points.min() > U.lower[0]
+    assert report.result.problem.grid.abstraction.inputs is built[0]

@@ -6,8 +6,13 @@ from typing import Literal, get_args
 
 __all__ = [
     "DEFAULT_KERNEL",
+    "DEFAULT_MAX_ITERATIONS",
+    "DEFAULT_MAX_ROUNDS",
+    "DEFAULT_SAMPLER",
+    "DEFAULT_SUBLATTICE",
     "DEFAULT_SWITCHING",
     "DEFAULT_WAYPOINT_OPERATOR",
+    "DEFAULT_TOLERANCE",
     "DEFAULT_TUBE",
     "KERNELS",
     "Kernel",
@@ -34,6 +39,12 @@ SAMPLERS: tuple[str, ...] = get_args(Sampler)
 TUBES: tuple[str, ...] = get_args(Tube)
 
 DEFAULT_KERNEL: Kernel = "tensor"
+#: Sub-lattice refinement of the tensor kernel (1 = the paper's kernel).
+DEFAULT_SUBLATTICE = 1
 DEFAULT_SWITCHING: Switching = "optimal"
 DEFAULT_WAYPOINT_OPERATOR: WaypointOperator = "multiplicative"
 DEFAULT_TUBE: Tube = "appendix_b"
+DEFAULT_SAMPLER: Sampler = "uniform"
+DEFAULT_MAX_ROUNDS: int = 10
+DEFAULT_TOLERANCE: float = 1e-6
+DEFAULT_MAX_ITERATIONS: int = 1000

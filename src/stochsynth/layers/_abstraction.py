@@ -15,16 +15,17 @@ from numbers import Integral
 import numpy as np
 from scipy import sparse
 
+from .._options import DEFAULT_KERNEL, DEFAULT_SUBLATTICE, KERNELS
 from .._threads import blas_threads
-from .._validation import readonly_array
+from .._validation import as_int, readonly_array
 from ..errors import InvalidValueError, ShapeError
 from ..model._system import LinearStochasticSystem
 from ._grid import Grid, InputGrid
 from ._memory import check_memory
 from ._noise import NoiseModel
-from .kernels import CONVOLUTIONS, KERNELS, FixedInputOperator, SuccessorMeans, TransitionKernel, select_kernel
+from .kernels import CONVOLUTIONS, FixedInputOperator, SuccessorMeans, TransitionKernel, select_kernel
 from .kernels._base import check_values
-from .kernels._means import is_diagonal
+from .kernels._means import diagonal_structure
 
 __all__ = ["GridAbstraction", "build_abstraction"]
 
@@ -147,8 +148,8 @@ class GridAbstraction:
         cell : int
         input : int
         """
-        cell = _check_index("cell", cell, self.n_cells)
-        input = _check_index("input", input, self.n_inputs)
+        cell = check_index("cell", cell, self.n_cells)
+        input = check_index("input", input, self.n_inputs)
         idx, p = self.transition_kernel.row(cell, input)
         keep = p > 0.0
         idx, p = idx[keep], p[keep]
@@ -174,16 +175,11 @@ class GridAbstraction:
         -------
         csr_matrix, shape (len(cells), N) or (N, N)
         """
-        input = _check_index("input", input, self.n_inputs)
+        input = check_index("input", input, self.n_inputs)
         if not np.isfinite(threshold) or threshold < 0.0:
             raise InvalidValueError(f"threshold must be finite and >= 0, got {threshold!r}")
         if cells is not None:
-            c = np.asarray(cells)
-            if c.ndim != 1 or (c.size and c.dtype.kind not in "iu"):
-                raise ShapeError(f"cells must be a 1-D array of int cell indices, got {c.dtype} {c.shape}")
-            if c.size and (c.min() < 0 or c.max() >= self.n_cells):
-                raise InvalidValueError(f"cell indices must lie in 0..{self.n_cells - 1}")
-            cells = c.astype(np.int64)
+            cells = check_cells(cells, self.n_cells)
         P = self.transition_kernel.matrix(input, float(threshold), cells).tocsr()
         P.eliminate_zeros()
         P.sort_indices()
@@ -205,8 +201,7 @@ class GridAbstraction:
             raise ShapeError(
                 f"inputs must be integer indices of shape (..., {self.n_cells}), got {U.dtype} {U.shape}"
             )
-        if U.size and (U.min() < 0 or U.max() >= self.n_inputs):
-            raise InvalidValueError(f"input indices must lie in 0..{self.n_inputs - 1}")
+        _check_range("input", U, self.n_inputs)
         return self.transition_kernel.fixed_input(U.astype(np.int64))
 
     def __repr__(self):
@@ -216,7 +211,35 @@ class GridAbstraction:
         )
 
 
-def _check_index(name: str, value, size: int) -> int:
+def _check_range(name: str, values: np.ndarray, size: int) -> None:
+    if values.size and (values.min() < 0 or values.max() >= size):
+        raise InvalidValueError(f"{name} indices must lie in 0..{size - 1}")
+
+
+def check_cells(cells, n_cells: int) -> np.ndarray:
+    """``cells`` as a 1-D int64 array of flat cell indices in ``0..n_cells - 1``.
+
+    Parameters
+    ----------
+    cells : array_like of int
+    n_cells : int
+    """
+    c = np.asarray(cells)
+    if c.ndim != 1 or (c.size and c.dtype.kind not in "iu"):
+        raise ShapeError(f"cells must be a 1-D array of int cell indices, got {c.dtype} {c.shape}")
+    _check_range("cell", c, n_cells)
+    return c.astype(np.int64)
+
+
+def check_index(name: str, value, size: int) -> int:
+    """``value`` as an int index in ``0..size - 1`` (``name`` in the message).
+
+    Parameters
+    ----------
+    name : str
+    value : int
+    size : int
+    """
     if isinstance(value, bool) or not isinstance(value, (Integral, np.integer)):
         raise InvalidValueError(f"{name} must be an int index, got {value!r}")
     if not 0 <= int(value) < size:
@@ -229,8 +252,8 @@ def build_abstraction(
     grid: Grid,
     inputs: InputGrid,
     *,
-    kernel: str = "tensor",
-    sublattice: int = 1,
+    kernel: str = DEFAULT_KERNEL,
+    sublattice: int = DEFAULT_SUBLATTICE,
     truncation: float = 1e-12,
     dynamics: Callable | None = None,
     convolution: str = "auto",
@@ -273,11 +296,10 @@ def build_abstraction(
     _check_build_arguments(system, grid, inputs, kernel, sublattice, truncation, dynamics, convolution)
     Bw = np.asarray(system.Bw, dtype=float)
     noise = NoiseModel(Bw @ Bw.T, float(truncation))
-    A, B = np.asarray(system.A), np.asarray(system.B)
-    diagonal_A = dynamics is None and is_diagonal(A)
+    diagonal_A, diagonal = diagonal_structure(system.A, system.B, dynamics)
     cls = select_kernel(kernel, diagonal_A=diagonal_A, diagonal_noise=noise.is_diagonal)
     options = {"sublattice": int(sublattice), "convolution": convolution} if kernel == "tensor" else {}
-    needed = cls.check_size(grid, inputs, noise, diagonal=diagonal_A and is_diagonal(B), **options)
+    needed = cls.check_size(grid, inputs, noise, diagonal=diagonal, **options)
     check_memory(needed, what=f"build_abstraction(kernel={kernel!r}) on {grid.n_cells} cells x {inputs.n_inputs} inputs")
     with blas_threads():
         means = SuccessorMeans(system, grid, inputs, dynamics)
@@ -313,8 +335,7 @@ def _check_build_arguments(system, grid, inputs, kernel, sublattice, truncation,
         raise InvalidValueError(f"grid box {grid.box!r} is not inside the state space {system.states!r}")
     if kernel not in KERNELS:
         raise InvalidValueError(f"kernel must be one of {KERNELS}, got {kernel!r}")
-    if isinstance(sublattice, bool) or not isinstance(sublattice, (Integral, np.integer)) or sublattice < 1:
-        raise InvalidValueError(f"sublattice must be a positive int, got {sublattice!r}")
+    as_int("sublattice", sublattice, minimum=1)
     if kernel == "exact" and sublattice != 1:
         raise InvalidValueError(f"sublattice applies to kernel='tensor' only, got sublattice={sublattice} with kernel='exact'")
     if not isinstance(truncation, (int, float, np.floating)) or not 0.0 < float(truncation) < 0.5:

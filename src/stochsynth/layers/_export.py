@@ -17,9 +17,10 @@ from pathlib import Path
 
 import numpy as np
 
+from .._validation import as_int
 from ..errors import ExportSizeError, InvalidValueError, ShapeError, SpecificationError
 from ._abstraction import GridAbstraction
-from ._export_format import BLOCK, DECIMAL_WIDTH, LineBuilder, decimal_field, decimal_width, int_digits
+from ._export_format import BLOCK, DECIMAL_WIDTH, LineBuilder, decimal_field, decimal_width
 from ._memory import MB, available_memory_bytes, check_memory
 
 __all__ = [
@@ -161,9 +162,7 @@ def check_threshold(threshold) -> float:
 def check_chunk_cells(chunk_cells) -> int | None:
     if chunk_cells is None:
         return None
-    if isinstance(chunk_cells, bool) or not isinstance(chunk_cells, (int, np.integer)) or chunk_cells < 1:
-        raise InvalidValueError(f"chunk_cells must be a positive int, got {chunk_cells!r}")
-    return int(chunk_cells)
+    return as_int("chunk_cells", chunk_cells, minimum=1)
 
 
 @dataclass(frozen=True)
@@ -606,19 +605,18 @@ def label_lines(product: Product, flavour: str, names=("init", "accept")) -> Ite
         yield lb.tobytes()
 
 
-def label_bytes(product: Product, flavour: str) -> int:
-    """Upper bound of the bytes of :func:`write_lab`'s file.
+def label_bytes(product: Product) -> int:
+    """Upper bound of the bytes of :func:`write_lab`'s file (either flavour, the default names).
 
     Parameters
     ----------
     product : Product
-    flavour : {"prism", "storm"}
     """
     n = np.union1d(product.init_states, product.accept_states).size
-    return 64 + n * (int(int_digits(np.array([product.sink]))[0]) + 1 + 14)
+    return 64 + n * (LineBuilder.int_width(product.sink) + 1 + 14)
 
 
-def write_lab(fh, product: Product, flavour: str) -> None:
+def write_lab(fh, product: Product, flavour: str, names=("init", "accept")) -> None:
     """The label file: PRISM ``0="init" 1="accept"`` or Storm's ``#DECLARATION`` block.
 
     Parameters
@@ -626,9 +624,12 @@ def write_lab(fh, product: Product, flavour: str) -> None:
     fh : binary file
     product : Product
     flavour : {"prism", "storm"}
+    names : (str, str)
+        Names of the labels of the initial and the accepting states.
     """
-    fh.write(b'0="init" 1="accept"\n' if flavour == "prism" else b"#DECLARATION\ninit accept\n#END\n")
-    for chunk in label_lines(product, flavour):
+    n0, n1 = names
+    fh.write((f'0="{n0}" 1="{n1}"\n' if flavour == "prism" else f"#DECLARATION\n{n0} {n1}\n#END\n").encode())
+    for chunk in label_lines(product, flavour, names):
         fh.write(chunk)
 
 
@@ -640,10 +641,15 @@ def state_bytes(grid, nq: int) -> int:
     grid : Grid
     nq : int
     """
-    digits = lambda v: int(int_digits(np.array([v]))[0])  # noqa: E731
     sink = grid.n_cells * nq
-    line = digits(sink) + 4 + sum(digits(n) + 1 for n in grid.cells) + digits(nq)
-    return 8 * grid.dim + 16 + (sink + 1) * max(line, digits(sink) + 4 + 3 * (grid.dim + 1))
+    sink_line = LineBuilder.int_width(sink) + 4 + 3 * (grid.dim + 1)  # "s:(-1,...,-1)\n"
+    return 8 * grid.dim + 16 + (sink + 1) * max(_sta_line_width(grid, nq), sink_line)
+
+
+def _sta_line_width(grid, nq: int) -> int:
+    """Columns of one state line ``s:(c0,...,q)\n`` of :func:`write_sta` (the widest values)."""
+    width = LineBuilder.int_width(grid.n_cells * nq) + 2 + LineBuilder.int_width(nq) + 2
+    return width + sum(LineBuilder.int_width(n) + 1 for n in grid.cells)
 
 
 def write_sta(fh, grid, nq: int) -> None:
@@ -658,10 +664,9 @@ def write_sta(fh, grid, nq: int) -> None:
     d, N = grid.dim, grid.n_cells
     sink = N * nq
     fh.write(("(" + ",".join([f"c{i}" for i in range(d)] + ["q"]) + ")\n").encode())
+    width = _sta_line_width(grid, nq)
     for idx in chunks(sink, _STATE_CHUNK):
         multi = np.stack(np.unravel_index(idx // nq, grid.cells), axis=-1)
-        width = LineBuilder.int_width(sink) + 2 + sum(LineBuilder.int_width(n) + 1 for n in grid.cells) \
-            + LineBuilder.int_width(nq) + 2
         lb = LineBuilder(idx.size, width)
         lb.integer(idx, sink)
         lb.const(b":(")
@@ -700,14 +705,31 @@ def _write_tra_chunk(fh, product: Product, rows: ChunkRows) -> int:
     return int(entry.size)
 
 
-def _count_point(abstraction: GridAbstraction, nq: int, chunk: int, threshold: float) -> int:
-    """Transitions of the product (sink included), from the kernel rows (nothing formatted)."""
+def count_transitions(row_entries: Callable[[int, np.ndarray], int], n_cells: int, n_inputs: int, nq: int,
+                      chunk: int) -> int:
+    """Transitions of the product, sink included, counted chunk by chunk (nothing formatted).
+
+    Backs the size check made before anything is written.
+
+    Parameters
+    ----------
+    row_entries : callable ``(u, cells) -> int``
+        Entries (sink entry included) of the rows of input ``u`` from ``cells``.
+    n_cells, n_inputs, nq : int
+        Grid cells, inputs and DFA states.
+    chunk : int
+        Cells per chunk.
+    """
     total = 0
-    for cells in chunks(abstraction.n_cells, chunk):
-        for u in range(abstraction.n_inputs):
-            P, rest = point_input_rows(abstraction, u, cells, threshold)
-            total += int(P.nnz + np.count_nonzero(rest > 0.0))
-    return total * nq + 1
+    for cells in chunks(n_cells, chunk):
+        for u in range(n_inputs):
+            total += row_entries(u, cells)
+    return total * nq + 1  # every DFA state of a row, and the sink's self-loop
+
+
+def _point_entries(abstraction: GridAbstraction, u: int, cells: np.ndarray, threshold: float) -> int:
+    P, rest = point_input_rows(abstraction, u, cells, threshold)
+    return int(P.nnz + np.count_nonzero(rest > 0.0))
 
 
 def export_prism(
@@ -772,10 +794,10 @@ def export_prism(
     chunk = plan_chunk(abstraction.n_cells, lambda k: chunk_bytes(k, M, nq, row_entries), what=what,
                        chunk_cells=chunk_cells, persistent=persistent)
 
-    n_transitions = _count_point(abstraction, nq, chunk, threshold)
-    n_digits = int(int_digits(np.array([sink]))[0])
-    line = 2 * n_digits + int(int_digits(np.array([M - 1]))[0]) + 4 + decimal_width(threshold)
-    estimate = 64 + n_transitions * line + label_bytes(product, flavour) + state_bytes(abstraction.grid, nq)
+    n_transitions = count_transitions(lambda u, cells: _point_entries(abstraction, u, cells, threshold),
+                                      abstraction.n_cells, M, nq, chunk)
+    line = 2 * LineBuilder.int_width(sink) + LineBuilder.int_width(M - 1) + 4 + decimal_width(threshold)
+    estimate = 64 + n_transitions * line + label_bytes(product) + state_bytes(abstraction.grid, nq)
     out = Path(directory)
     check_size(estimate, out, limit, what=what)
 

@@ -31,6 +31,7 @@ from matplotlib.lines import Line2D
 from matplotlib.patches import Ellipse, Patch, Polygon, Rectangle
 from matplotlib.patheffects import withStroke
 
+from .._validation import as_int
 from ..errors import InvalidValueError, ShapeError
 from ..model._regions import BoxRegion
 from ..model._system import Box
@@ -334,43 +335,33 @@ class _GridView:
         self.switching = result.switching
 
 
-def _output_matrix(result):
-    return result.C
-
-
-def _check_plot_dim(grid, what: str) -> int:
-    return int(grid.dim)
-
-
 def _dfa_state_index(dfa, dfa_state) -> int:
     names = list(dfa.states)
     if isinstance(dfa_state, str):
         if dfa_state not in names:
             raise InvalidValueError(f"dfa_state {dfa_state!r} is not a DFA state; states are {names}")
         return names.index(dfa_state)
-    if isinstance(dfa_state, bool) or not isinstance(dfa_state, (int, np.integer)):
-        raise InvalidValueError(f"dfa_state must be a state name or an int index, got {dfa_state!r}")
-    if not 0 <= int(dfa_state) < len(names):
+    q = as_int("dfa_state", dfa_state, expected="a state name or an int index")
+    if not 0 <= q < len(names):
         raise InvalidValueError(f"dfa_state index {dfa_state} is outside 0..{len(names) - 1}")
-    return int(dfa_state)
+    return q
 
 
 def _rows(dfa, dfa_state) -> list[int]:
     """DFA states to plot: the given one, else the live ones (else the initial state)."""
     if dfa_state is not None:
         return [_dfa_state_index(dfa, dfa_state)]
-    live = np.flatnonzero(~(np.asarray(dfa.accepting_mask) | np.asarray(dfa.trap_mask)))
+    live = dfa.live_indices
     return [int(q) for q in live] if live.size else [int(dfa.initial_index)]
 
 
 def _layers(n_layers: int, layer) -> list[int]:
     if layer is None:
         return list(range(n_layers))
-    if isinstance(layer, bool) or not isinstance(layer, (int, np.integer)):
-        raise InvalidValueError(f"layer must be an int index, got {layer!r}")
-    if not 0 <= int(layer) < n_layers:
+    i = as_int("layer", layer, expected="an int index")
+    if not 0 <= i < n_layers:
         raise InvalidValueError(f"layer index {layer} is outside 0..{n_layers - 1}")
-    return [int(layer)]
+    return [i]
 
 
 def _layer_title(result, i: int) -> str:
@@ -404,7 +395,7 @@ def _plane_panel(ax, result, title: str, C) -> None:
 
 def _values_2d(result, rows, cols) -> Figure:
     fig, axes = _new_figure(len(rows), len(cols), panel=_panel_for(result.grid.box), extra_width=1.2)
-    C, names = _output_matrix(result), result.dfa.states
+    C, names = result.C, result.dfa.states
     for r, q in enumerate(rows):
         for c, (title, V) in enumerate(cols):
             _map_2d(axes[r, c], result.grid, result.grid.select(V[q]), cmap=colormaps[PROBABILITY_CMAP],
@@ -416,7 +407,7 @@ def _values_2d(result, rows, cols) -> Figure:
 
 def _values_1d(result, rows, cols) -> Figure:
     fig, axes = _new_figure(len(rows), 1, panel=(6.0, 3.0), extra_width=0.0)
-    x, C = result.grid.axes[0], _output_matrix(result)
+    x, C = result.grid.axes[0], result.C
     for r, q in enumerate(rows):
         ax = axes[r, 0]
         draw_regions(ax, result.regions, C=C, dim=1, offset=result.offset)
@@ -463,7 +454,7 @@ def plot_values(result, *, layer: int | None = None, dfa_state=None, axes=None, 
         Unknown ``layer``, ``dfa_state`` or ``axes``.
     """
     result = _GridView(result, axes=axes, through=through)
-    dim = _check_plot_dim(result.grid, "plot_values")
+    dim = result.grid.dim
     rows, cols = _rows(result.dfa, dfa_state), _value_columns(result, layer)
     fig = (_values_2d if dim == 2 else _values_1d)(result, rows, cols)
     fig.suptitle(f"Robust satisfaction probability ({result.n_layers} layer(s), "
@@ -526,12 +517,12 @@ def plot_switching(result, *, axes=None, through=None) -> Figure:
     matplotlib.figure.Figure
     """
     result = _GridView(result, axes=axes, through=through)
-    dim = _check_plot_dim(result.grid, "plot_switching")
+    dim = result.grid.dim
     rows, nr = _rows(result.dfa, None), result.n_layers
     panel = _panel_for(result.grid.box, extra=0.6) if dim == 2 else (5.0, 2.2)
     fig, axes = _new_figure(len(rows), nr, panel=panel, extra_width=0.2)
     cmap, norm = _switching_colours(nr)
-    C = _output_matrix(result)
+    C = result.C
     for r, q in enumerate(rows):
         for i in range(nr):
             _switching_panel(axes[r, i], result, i, q, cmap, norm, C)
@@ -737,11 +728,10 @@ def plot_trajectories(trajectories, *, regions, satisfied=None, box=None, max_ru
         ``max_runs`` < 1.
     """
     X = _trajectory_array(trajectories)
-    if isinstance(max_runs, bool) or not isinstance(max_runs, (int, np.integer)) or max_runs < 1:
-        raise InvalidValueError(f"max_runs must be a positive int, got {max_runs!r}")
+    max_runs = as_int("max_runs", max_runs, minimum=1)
     runs, dim = X.shape[0], X.shape[2]
     sat = _satisfied_mask(satisfied, trajectories, runs)
-    shown = min(runs, int(max_runs))
+    shown = min(runs, max_runs)
     fig, axes = _new_figure(1, 1, panel=(6.0, 5.0) if dim == 2 else (7.0, 3.6), extra_width=0.0)
     ax = axes[0, 0]
     if dim == 2:
@@ -846,8 +836,10 @@ def save_all(directory, *, result, trajectories=None, satisfied=None, x0=None, a
 
     Raises
     ------
+    InvalidValueError
+        ``axes`` that are not distinct state axes (two, or one for a 1-D system).
     ShapeError
-        Data that cannot be plotted (e.g. a grid of more than 2 dimensions).
+        ``trajectories`` or ``satisfied`` of the wrong shape.
     """
     out = Path(directory)
     out.mkdir(parents=True, exist_ok=True)

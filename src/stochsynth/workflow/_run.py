@@ -10,7 +10,7 @@ from __future__ import annotations
 import sys
 import time
 from collections.abc import Callable, Iterator
-from contextlib import contextmanager
+from contextlib import contextmanager, suppress
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import TYPE_CHECKING
@@ -19,7 +19,7 @@ import numpy as np
 
 from .._options import DEFAULT_WAYPOINT_OPERATOR, Switching
 from .._threads import blas_threads
-from ..errors import CaseFileError, InfeasiblePrecisionError, InvalidValueError, SolverError
+from ..errors import CaseFileError, InfeasiblePrecisionError, InputMarginError, InvalidValueError, SolverError
 from ._case import Case, GridConfig, SimulateConfig, WaypointConfig
 from ._report import RunReport, SimulationSummary, Timings, format_summary, peak_memory_mb, write_json
 
@@ -92,18 +92,19 @@ def _quantify(case: Case, grid: GridConfig, deviation, K) -> SimilarityResult:
         if isinstance(K, str):  # "auto": the gain that minimises delta for these precisions
             return interface_gain(case.system, deviation, grid.eps, optimize_D=grid.optimize_D)[1]
         return quantify(case.system, deviation, grid.eps, K=K, optimize_D=grid.optimize_D)
-    except InvalidValueError as exc:
-        if K is not None and "input margin" in str(exc):
-            raise CaseFileError(f"{case.path or case.name}: [grid] K: {exc}") from exc
-        raise
+    except InputMarginError as exc:
+        raise CaseFileError(f"{case.path or case.name}: [grid] K: {exc}") from exc
 
 
 def _stage_quantification(case: Case, g: GridConfig, state: _State) -> None:
-    """The similarity, computed even with overrides (to verify them)."""
+    """The similarity, computed even with overrides (to verify them); needs no abstraction."""
+    from ..layers import Grid
+    from ..layers.kernels import kernel_deviation
+
     if np.any(g.eps == 0):
         return
     K = g.K
-    kernel_dev = np.asarray(state.built_abstraction().deviation, float)
+    kernel_dev = kernel_deviation(Grid(g.region, g.cells), g.kernel, g.sublattice)
     try:
         state.similarity = _quantify(case, g, kernel_dev, K)
     except (InfeasiblePrecisionError, SolverError) as exc:
@@ -115,10 +116,15 @@ def _stage_quantification(case: Case, g: GridConfig, state: _State) -> None:
         state.similarity_used = _quantify(case, g, g.deviation, gain)
     else:
         state.similarity_used = state.similarity
+
+
+def _abstract_inputs(case: Case, g: GridConfig, state: _State) -> Box | None:
+    """The input box of the abstraction (after the quantification); ``None``: the system's."""
     sim = state.similarity_used
-    if K is not None and sim is not None and sim.abstract_inputs != case.system.inputs:
+    if g.K is not None and sim is not None and sim.abstract_inputs != case.system.inputs:
         # u = uhat + K (x - xhat) must stay in U: the abstract inputs use the box left to uhat.
-        state.abstraction = _build_abstraction(case, sim.abstract_inputs)
+        return sim.abstract_inputs
+    return None
 
 
 def _grid_layers(case: Case, g: GridConfig, state: _State) -> GridLayers:
@@ -149,11 +155,10 @@ def _stage_waypoints(case: Case, wp: WaypointConfig, state: _State) -> None:
         require_strongly_connected=wp.max_rounds > 1, tube=wp.tube, sampler=wp.sampler, **extra,
     )
     rm = state.roadmap
-    try:
+    # When the tube cannot be computed, the synthesis problem's certification says why.
+    with suppress(InvalidValueError):
         state.eps_w_computed = float(waypoint_bound(case.system, rm.K, rm.delta_w, Dw=rm.Dw, tube=rm.tube,
                                                     steps=rm.steps).eps_w)
-    except InvalidValueError as exc:
-        state.reasons.append(f"the waypoint tube could not be verified: {exc}")
 
 
 def _stage_synthesis(case: Case, state: _State) -> None:
@@ -215,10 +220,7 @@ def _build_report(case: Case, state: _State) -> RunReport:
     g, wp = case.grid, case.waypoints
     layers = result.problem.grid
     roadmap = state.roadmap
-    reasons = list(result.certification.reasons)
-    for r in state.reasons:
-        if r not in reasons:
-            reasons.append(r)
+    certification = result.certification.extended(*state.reasons)
     sim_used = state.similarity_used
     probability = None if case.x0 is None else float(result.probability(case.x0))
     return RunReport(
@@ -227,8 +229,8 @@ def _build_report(case: Case, state: _State) -> RunReport:
         formula=case.formula,
         kind=result.problem.kind,
         layers=_layer_descriptions(case, state),
-        certified=not reasons,
-        not_certified_because=tuple(reasons),
+        certified=certification.certified,
+        not_certified_because=certification.reasons,
         horizon=case.horizon,
         dfa_states=state.built_dfa().n_states,
         eps=None if layers is None else tuple(float(e) for e in layers.eps),
@@ -241,6 +243,7 @@ def _build_report(case: Case, state: _State) -> RunReport:
         eps_w=None if roadmap is None else float(roadmap.eps_w),
         eps_w_source=None if roadmap is None or wp is None else ("case file" if wp.eps_w is not None else "computed"),
         eps_w_computed=state.eps_w_computed,
+        eps_w_tube=None if roadmap is None else roadmap.tube,
         waypoints=None if roadmap is None else int(roadmap.n_waypoints),
         edges=None if roadmap is None else int(len(roadmap.edges)),
         coverage=None if roadmap is None else getattr(roadmap, "coverage", None),
@@ -284,11 +287,11 @@ def run_case(case: Case, *, out=None, quiet: bool = False, threads: int | None =
             from ..spec import scltl_to_dfa
 
             state.dfa = scltl_to_dfa(case.formula, atoms=case.regions.atoms)
-        if case.grid is not None:
-            with _timed(state, "abstraction", log):
-                state.abstraction = _build_abstraction(case)
+        if case.grid is not None:  # quantified first: with K the abstraction needs its input box
             with _timed(state, "quantification", log):
                 _stage_quantification(case, case.grid, state)
+            with _timed(state, "abstraction", log):
+                state.abstraction = _build_abstraction(case, _abstract_inputs(case, case.grid, state))
         if case.waypoints is not None:
             with _timed(state, "waypoints", log):
                 _stage_waypoints(case, case.waypoints, state)
@@ -315,6 +318,8 @@ def run_case(case: Case, *, out=None, quiet: bool = False, threads: int | None =
 def export_case(case: Case, *, prism=None, storm=None, max_size=None) -> Path:
     """Write the product MDP of ``case``'s grid abstraction for PRISM (``prism``) or Storm (``storm``).
 
+    The abstraction is built with the case's ``[synthesis] threads`` BLAS threads (as :func:`run_case`).
+
     Parameters
     ----------
     case : Case
@@ -339,7 +344,7 @@ def export_case(case: Case, *, prism=None, storm=None, max_size=None) -> Path:
     if case.grid is None:
         raise CaseFileError(f"{case.path or case.name}: export needs a [grid] section")
     limit = parse_size(max_size)
-    with blas_threads():
+    with blas_threads(case.synthesis.threads):
         abstraction = _build_abstraction(case)
         dfa = scltl_to_dfa(case.formula, atoms=case.regions.atoms)
         target = prism if prism is not None else storm

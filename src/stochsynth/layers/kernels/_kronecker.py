@@ -13,16 +13,16 @@ from scipy import sparse
 from .._grid import Grid, InputGrid
 from .._memory import estimate_abstraction_bytes
 from .._noise import NoiseModel, normal_interval_mass
-from ._base import FixedInputOperator, TransitionKernel, check_matrix_budget
+from ._base import ExactKernel, check_matrix_budget
 from ._means import SuccessorMeans
 
-__all__ = ["KroneckerKernel", "KRONECKER_CACHE_BUDGET"]
+__all__ = ["KroneckerKernel", "KRONECKER_CACHE_BUDGET", "row_kron_index"]
 
 #: Largest total size of the cached dense per-axis matrices.
 KRONECKER_CACHE_BUDGET = 25_000_000
 
 
-class KroneckerKernel(TransitionKernel):
+class KroneckerKernel(ExactKernel):
     """A and covariance diagonal: ``P(.|x,u) = prod_i P_i^{(Bu)_i}[x_i, .]`` (full rows).
 
     Parameters
@@ -36,7 +36,6 @@ class KroneckerKernel(TransitionKernel):
     """
 
     name = "kronecker"
-    family = "exact"
 
     def __init__(self, means: SuccessorMeans, grid: Grid, inputs: InputGrid, noise: NoiseModel):
         super().__init__(means, grid, inputs, noise)
@@ -61,15 +60,6 @@ class KroneckerKernel(TransitionKernel):
     @property
     def halfwidth(self) -> tuple[int, ...]:
         return tuple(int(n) for n in self.grid.cells)
-
-    @property
-    def deviation(self) -> np.ndarray:
-        """``h/2``: the quantisation of the successor only."""
-        return np.asarray(self.grid.h, dtype=float) / 2.0
-
-    def snap_mean(self, mean: np.ndarray) -> np.ndarray:
-        """The identity: the exact kernel spreads the true mean."""
-        return np.array(mean, dtype=float)
 
     def axis_matrix(self, axis: int, key: int) -> np.ndarray:
         """``P_i[x_i, j_i]`` for the ``key``-th distinct input shift of this axis (dense)."""
@@ -105,16 +95,8 @@ class KroneckerKernel(TransitionKernel):
             X = np.moveaxis(np.tensordot(P, X, axes=([1], [b + i])), 0, b + i)
         return X
 
-    def expectation(self, W: np.ndarray) -> np.ndarray:
-        X = W.reshape(W.shape[:-1] + self.grid.cells)
-        out = np.empty(W.shape + (self.inputs.n_inputs,))
-        for u in range(self.inputs.n_inputs):
-            out[..., u] = self.apply(X, u).reshape(W.shape)
-        return out
-
-    def max_expectation(self, W: np.ndarray, *, return_argmax: bool = False):
-        X = W.reshape(W.shape[:-1] + self.grid.cells)
-        return self._max_over_inputs(lambda u: self.apply(X, u).reshape(W.shape), W.shape, return_argmax)
+    def input_expectation(self, u: int, W: np.ndarray) -> np.ndarray:
+        return self.apply(W.reshape(W.shape[:-1] + self.grid.cells), u).reshape(W.shape)
 
     def matrix(self, u: int, threshold: float, cells: np.ndarray | None = None) -> sparse.csr_matrix:
         """Rows of the Kronecker product of the per-axis matrices, entries ``> threshold`` kept.
@@ -147,38 +129,32 @@ class KroneckerKernel(TransitionKernel):
             probs = np.multiply.outer(probs, r)
         return np.arange(self.grid.n_cells), probs.ravel()
 
-    def fixed_input(self, inputs: np.ndarray) -> FixedInputOperator:
-        return _KroneckerFixedInput(self, inputs)
 
+def row_kron_index(a_indptr: np.ndarray, b_indptr: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Pattern of the row-wise Kronecker product of two CSR matrices with equal rows.
 
-class _KroneckerFixedInput(FixedInputOperator[KroneckerKernel]):
-    """Axis contractions per input used by the policy, then a pick per cell."""
+    Row ``r`` of the product is ``kron(A[r], B[r])``: returns its ``indptr`` and, per entry, the
+    positions ``ia`` in A's and ``ib`` in B's data (B's entries vary fastest).
 
-    def _prepare(self, W: np.ndarray):
-        return W
-
-    def finish(self, prepared) -> np.ndarray:
-        kernel = self.kernel
-        W = np.broadcast_to(prepared, self.inputs.shape)
-        X = W.reshape(W.shape[:-1] + kernel.grid.cells)
-        out = np.zeros(W.shape)
-        for u in self._used:
-            mask = self.inputs == u
-            out[mask] = kernel.apply(X, u).reshape(W.shape)[mask]
-        return out
+    Parameters
+    ----------
+    a_indptr, b_indptr : ndarray of int (R + 1,)
+    """
+    na, nb = np.diff(a_indptr), np.diff(b_indptr)
+    count = na * nb
+    indptr = np.zeros(count.size + 1, dtype=np.int64)
+    np.cumsum(count, out=indptr[1:])
+    k = np.arange(int(indptr[-1])) - np.repeat(indptr[:-1], count)
+    per = np.maximum(np.repeat(nb, count), 1)
+    ia = np.repeat(a_indptr[:-1], count) + k // per
+    ib = np.repeat(b_indptr[:-1], count) + k % per
+    return indptr, ia, ib
 
 
 def _row_kron(A: sparse.csr_matrix, B: sparse.csr_matrix) -> sparse.csr_matrix:
     """Row-wise Kronecker product: row r is ``kron(A[r], B[r])`` (same number of rows)."""
     R = A.shape[0]  # pyright: ignore[reportOptionalSubscript]  # scipy has no stubs: shape is inferred as None
-    na, nb = np.diff(A.indptr), np.diff(B.indptr)
-    count = na * nb
-    indptr = np.concatenate([[0], np.cumsum(count)])
-    total = int(indptr[-1])
-    k = np.arange(total) - np.repeat(indptr[:-1], count)
-    per = np.repeat(nb, count)
-    ia = np.repeat(A.indptr[:-1], count) + k // np.maximum(per, 1)
-    ib = np.repeat(B.indptr[:-1], count) + k % np.maximum(per, 1)
+    indptr, ia, ib = row_kron_index(A.indptr, B.indptr)
     cols = A.indices[ia].astype(np.int64) * B.shape[1] + B.indices[ib]  # pyright: ignore[reportOptionalSubscript]  # as above
     vals = A.data[ia] * B.data[ib]
     n_cols = A.shape[1] * B.shape[1]  # pyright: ignore[reportOptionalSubscript]  # as above
