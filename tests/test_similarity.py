@@ -278,3 +278,54 @@ def test_waypoint_precision_needs_a_contraction():
         waypoint_precision(CAR_PARK, np.eye(3), 1e-4)
     with pytest.raises(InvalidValueError, match="delta_w"):
         waypoint_precision(CAR_PARK, -1.4 * I2, 0.0)
+
+
+def test_a_discarded_candidate_d_is_not_diagnosed(monkeypatch):
+    """The infeasibility diagnosis (a bisection of SDP solves) runs only for an error the user
+    sees: the default D fails at 0.5 here and the optimised one is used (4 pair solves, 64
+    before)."""
+    calls = []
+    solve = solver_module.PairSolver.solve
+    monkeypatch.setattr(solver_module.PairSolver, "solve", lambda self, *a, **k: calls.append(a) or solve(self, *a, **k))
+    sys_ = LinearStochasticSystem([[0.5, 2.0], [0.0, 0.5]], np.eye(2), [[0.0], [0.1]],
+                                  states=([-5, -5], [5, 5]), inputs=([-1, -1], [1, 1]))
+    res = quantify(sys_, np.array([0.05, 0.05]), 0.5, optimize_D=True)
+    assert res.delta < 0.1
+    assert len(calls) <= 4
+
+
+def test_tables_certified_by_the_weighting_design_are_not_solved_again(monkeypatch):
+    """quantify(optimize_D=True) reuses the table design() certified for the default D, and
+    interface_gain the one of its optimised (D, K): same results, 16 and 6 pair solves (20 and 8
+    before)."""
+    from stochsynth.similarity import interface_gain
+
+    calls = []
+    solve = solver_module.PairSolver.solve
+    monkeypatch.setattr(solver_module.PairSolver, "solve", lambda self, *a, **k: calls.append(a) or solve(self, *a, **k))
+    res = quantify(CAR_PARK, DEV_283, [0.5, 0.2], optimize_D=True)
+    np.testing.assert_allclose(res.delta, [[0, 0.168], [0, 0.0169]], atol=1e-3)
+    assert res.D_source == "C^T C" and len(calls) <= 16
+    chain = LinearStochasticSystem([[1.0, 0.1], [0.0, 1.0]], [[0.005], [0.1]], noise_cov=0.01 * np.eye(2),
+                                   states=([-10, -10], [10, 10]), inputs=([-1.0], [1.0]))
+    calls.clear()
+    K, res = interface_gain(chain, np.array([0.02, 0.02]), 0.2, input_share=0.5, optimize_D=True)
+    assert res.D_source == "optimised" and res.delta < 0.06 and len(calls) <= 6
+    again = quantify(chain, np.array([0.02, 0.02]), 0.2, D=res.D, K=K)
+    assert again.delta == res.delta
+
+
+def test_no_weighting_diagnosis_designs_each_precision_once(monkeypatch):
+    """C = [1, 0] (C^T C singular, D optimised), eps = [0.3, 0.02]: 0.02 fails for every D; the
+    diagnosis designs each single precision once (0.3 and 0.02 were designed twice before)."""
+    from stochsynth.similarity import _quantify as quantify_module
+
+    calls = []
+    design = quantify_module.design
+    monkeypatch.setattr(quantify_module, "design",
+                        lambda s, dev, eps, **k: calls.append(tuple(np.atleast_1d(eps))) or design(s, dev, eps, **k))
+    sys_ = system(math.sqrt(0.5) * I2, C=[[1.0, 0.0]])
+    with pytest.raises(InfeasiblePrecisionError, match=r"layer precision eps = 0.02 is infeasible for every weighting D"):
+        quantify(sys_, DEV_283, [0.3, 0.02])
+    singles = [c for c in calls if len(c) == 1]
+    assert (0.3,) in singles and (0.02,) in singles and len(singles) == len(set(singles))

@@ -19,13 +19,21 @@ import time
 import networkx as nx
 import numpy as np
 
-from .._options import DEFAULT_MAX_ROUNDS, DEFAULT_SAMPLER, SAMPLERS
-from .._validation import as_matrix, require_finite
+from .._options import DEFAULT_MAX_ROUNDS, DEFAULT_SAMPLER, DEFAULT_TUBE, SAMPLERS
+from .._validation import as_int, as_matrix, require_finite
 from .._validation import readonly_array as _readonly
 from ..errors import InvalidValueError, ShapeError, SpecificationError
 from ..model._regions import RegionSet
-from ..model._system import Box, LinearStochasticSystem
-from ..similarity._tube import TUBES, WaypointPrecision, waypoint_bound, waypoint_gain, waypoint_shape
+from ..model._system import LinearStochasticSystem, _as_box
+from ..similarity._checks import check_system
+from ..similarity._tube import (
+    TUBES,
+    WaypointPrecision,
+    appendix_b_slack,
+    waypoint_bound,
+    waypoint_gain,
+    waypoint_shape,
+)
 from ._edges import ENDPOINT_TOLERANCE, edge_problem
 from ._roadmap import RoadmapStats, WaypointEdges, WaypointRoadmap
 from ._roadmap_sampling import (
@@ -60,18 +68,12 @@ __all__ = [
     "shrunk_input_box",
 ]
 
-#: Waypoint placement strategies of :func:`build_roadmap`.
-
-
 def _positive_int(name, value, minimum=1) -> int:
-    if isinstance(value, bool) or int(value) != value or value < minimum:
-        raise InvalidValueError(f"{name} must be an integer >= {minimum}, got {value!r}")
-    return int(value)
+    return as_int(name, value, minimum=minimum, expected=f"an integer >= {minimum}")
 
 
 def _check_options(system, samples, steps, delta_w, max_rounds):
-    if not isinstance(system, LinearStochasticSystem):
-        raise InvalidValueError(f"system must be a LinearStochasticSystem, got {type(system).__name__}")
+    check_system(system)
     if not (0.0 <= delta_w < 1.0):
         raise InvalidValueError(f"delta_w must lie in [0, 1), got {delta_w!r}")
     _positive_int("steps", steps)
@@ -116,17 +118,15 @@ def _resolve_tube(system, K, Dw, eps_w, delta_w, steps, tube):
 
 
 def _given_radius_slack(system, K, Dw, eps, delta_w) -> float:
-    """App. B's contraction margin ``(1 - ||Abar||) eps - ||Bw|| sqrt(r_w)`` of a given radius;
-    a radius App. B does not back (margin <= 0) is trusted as given, with a relative endpoint
-    tolerance of 1e-12."""
+    """App. B's certified endpoint slack of a given radius (``appendix_b_slack``); a radius App. B
+    does not back is trusted as given, with a relative endpoint tolerance of 1e-12 (such a
+    roadmap is not certified: ``SynthesisProblem`` reports the radius)."""
     slack = 0.0
     if 0.0 < delta_w < 1.0:
         try:
-            prec = waypoint_bound(system, K, delta_w, Dw=Dw)
+            slack = appendix_b_slack(system, K, Dw, delta_w, eps)
         except InvalidValueError:
-            prec = None
-        if prec is not None:
-            slack = 0.999 * ((1.0 - prec.closed_loop_norm) * eps - prec.noise_gain * np.sqrt(prec.chi2_quantile))
+            slack = 0.0
     return max(slack, 1e-12 * eps)
 
 
@@ -140,22 +140,6 @@ def _points_option(name, value, n) -> np.ndarray | None:
         raise ShapeError(f"{name} must have shape (k, {n}), got shape {pts.shape}")
     require_finite(name, pts)
     return pts
-
-
-def _entry_box(value, system) -> Box | None:
-    if value is None:
-        return None
-    if isinstance(value, Box):
-        box = value
-    else:
-        try:
-            lower, upper = (value["lower"], value["upper"]) if isinstance(value, dict) else value
-        except (TypeError, ValueError, KeyError) as exc:
-            raise ShapeError("entry_box must be a Box, a dict with lower/upper or a pair (lower, upper)") from exc
-        box = Box(lower, upper, name="entry_box")
-    if box.dim != system.n:
-        raise ShapeError(f"entry_box must have dimension {system.n}, got dimension {box.dim}")
-    return box
 
 
 def _build_graph(points, letters, source, target) -> nx.DiGraph:
@@ -181,7 +165,7 @@ def build_roadmap(
     require_strongly_connected: bool = True,
     extra_waypoints=None,
     qp_fallback: bool = True,
-    tube: str = "appendix_b",
+    tube: str = DEFAULT_TUBE,
     sampler: str = DEFAULT_SAMPLER,
     entry_box=None,
     start_states=None,
@@ -293,13 +277,13 @@ def build_roadmap(
     coverage_points = _positive_int("coverage_points", coverage_points)
     max_waypoints = _positive_int("max_waypoints", max_waypoints)
     patience = _positive_int("patience", patience)
-    box = _entry_box(entry_box, system)
+    box = None if entry_box is None else _as_box("entry_box", entry_box, system.n)
     starts = _points_option("start_states", start_states, system.n)
 
     K, Dw = _resolve_gain_and_shape(system, K, Dw, delta_w, steps, tube, input_reserve)
     eps_w, radii, tube, slack = _resolve_tube(system, K, Dw, eps_w, delta_w, steps, tube)
     geoms = region_geometries(regions, system.C, Dw)
-    prob = edge_problem(system, regions, Dw, K, radii, steps, qp_fallback, slack)
+    prob = edge_problem(system, regions, Dw, K, radii, steps, qp_fallback, slack, geoms=geoms)
     needed = needed_atoms(dfa, len(regions.atoms))
     b = RoadmapBuilder(system, regions, prob, geoms, eps_w, Dw, entry_box=box, needed=needed)
 
@@ -373,10 +357,8 @@ def _finish(b, system, regions, K, Dw, eps_w, radii, tube, slack, steps, delta_w
         atoms=tuple(regions.atoms),
         edges=edges,
         graph=_build_graph(points, letters, edges.source, edges.target),
-        rounds=int(rounds),
         strongly_connected=bool(connected),
         n_components=int(n_components),
-        n_candidates=int(b.n_candidates),
         tube=tube,
         tube_radii=np.asarray(radii, float),
         endpoint_slack=float(slack),

@@ -16,10 +16,11 @@ from dataclasses import dataclass
 import numpy as np
 from scipy import special
 
-from .._options import TUBES
-from .._validation import as_matrix, as_positive_definite
+from .._options import DEFAULT_TUBE, TUBES
+from .._validation import as_int, as_matrix, as_positive_definite
 from ..errors import InvalidValueError
-from ..model._system import LinearStochasticSystem
+from ._checks import check_system
+from ._verify import UNIT_ROUNDOFF, certified_operator_norm, product_error
 
 __all__ = [
     "TUBES",
@@ -31,14 +32,21 @@ __all__ = [
     "weighted_norm",
 ]
 
-#: The tube constructions of :func:`waypoint_bound`.
-
 #: Relative inflation of every computed radius (covers floating-point error in norms/eigenvalues).
 _RADIUS_ROUNDING = 1e-9
 #: A computed exit probability must be below its budget by this relative margin (ncx2 accuracy).
 _PROBABILITY_MARGIN = 1e-7
+#: Relative enlargement of chdtri's quantile where it enters a certified margin (cephes' chdtri
+#: is accurate to a few ulps; 1e-12 leaves a wide margin).
+_QUANTILE_ROUNDING = 1e-12
+#: Share of App. B's certified contraction margin an edge may use to miss its target.
+_SLACK_SHARE = 0.999
 #: Bins of the quadrature over the anisotropic part of the noise (see _exit_bound).
 _QUADRATURE_BINS = 256
+#: Default noise mass left out of that quadrature (callers with a budget pass a share of it).
+_QUADRATURE_TAIL = 1e-12
+#: Share of the exit budget left out of the quadrature by _tube_radius.
+_TAIL_SHARE = 1e-3
 #: Radii evaluated per bracketing pass of _tube_radius.
 _BRACKET_POINTS = 48
 
@@ -64,17 +72,10 @@ def weighted_norm(M, Dw=None) -> float:
     return float(np.linalg.norm(root @ M @ inv_root, 2))
 
 
-def _noise_gain(Bw: np.ndarray, Dw: np.ndarray | None) -> float:
-    """``||Dw^{1/2} Bw||_2``: largest Dw-norm of ``Bw w`` for ``||w||_2 = 1``."""
+def _check_Dw(n: int, Dw) -> np.ndarray:
+    """A given Dw (symmetric positive definite), the identity for ``None``."""
     if Dw is None:
-        return float(np.linalg.norm(Bw, 2))
-    root, _ = _sqrt_and_inverse_sqrt(Dw)
-    return float(np.linalg.norm(root @ Bw, 2))
-
-
-def _check_Dw(n: int, Dw) -> np.ndarray | None:
-    if Dw is None:
-        return None
+        return np.eye(n)
     return as_positive_definite("Dw", Dw, n)
 
 
@@ -115,7 +116,7 @@ class WaypointPrecision:
     noise_gain: float
     chi2_quantile: float
     delta_w: float
-    tube: str = "appendix_b"
+    tube: str = DEFAULT_TUBE
     steps: int | None = None
     tube_radii: tuple[float, ...] | None = None
     exit_bounds: tuple[float, ...] | None = None
@@ -157,7 +158,7 @@ class WaypointPrecision:
 # ----------------------------------------------------------------------------------------------
 
 
-def _exit_bound(r, a: float, s: np.ndarray, n: int):
+def _exit_bound(r, a: float, s: np.ndarray, n: int, *, tail: float = _QUADRATURE_TAIL):
     """Upper bound on ``sup_{||mu|| <= a} P(||mu + nu||_2 > r)``, ``nu ~ N(0, S)``, eig(S) = s.
 
     ``r`` may be an array.  The minimum of two bounds (docs/theory/waypoints.md, sec. 3):
@@ -165,9 +166,11 @@ def _exit_bound(r, a: float, s: np.ndarray, n: int):
     * triangle: ``P(||nu|| > r - a) <= P(s_max chi2_n > (r - a)^2)``;
     * split ``nu = sqrt(s_min) g + nu_b`` (independent, ``||nu_b||^2 <= (s_max - s_min) chi2_{n-1}``
       pointwise), the exact isotropic worst case ``ncx2.sf(r^2/s_min, n, (a + t)^2/s_min)``
-      given ``||nu_b|| = t`` (Anderson's theorem), integrated over ``t`` by an upper Riemann sum.
+      given ``||nu_b|| = t`` (Anderson's theorem), integrated over ``t`` by an upper Riemann sum
+      up to the ``tail`` quantile of the dominating law (the mass beyond counts as exits).
 
-    Monotone non-increasing in ``r`` (the quadrature nodes do not depend on ``r``).
+    Monotone non-increasing in ``r``; each radius gets the value it gets alone (the quadrature
+    nodes depend on ``tail`` only, not on ``r``).
     """
     from scipy.stats import chi2, ncx2  # imported here: scipy.stats costs ~0.5 s of start-up
 
@@ -185,9 +188,7 @@ def _exit_bound(r, a: float, s: np.ndarray, n: int):
         # c2 > 0 below 1e-13 s_hi: the anisotropy moves the probability by O(1e-13), far below
         # the margin the callers keep (_PROBABILITY_MARGIN).
     else:
-        tail = 1e-3 * float(np.min(tri)) if np.min(tri) > 0 else 1e-300
-        tail = max(tail, 1e-300)
-        q_max = float(chi2.isf(tail, n - 1))
+        q_max = float(chi2.isf(max(float(tail), 1e-300), n - 1))
         t = np.sqrt(c2 * q_max) * np.linspace(0.0, 1.0, _QUADRATURE_BINS + 1)
         sf = chi2.sf(t**2 / c2, n - 1)
         mass = sf[:-1] - sf[1:]  # P(t_i < ||nu_b|| <= t_{i+1}) of the dominating law
@@ -204,30 +205,32 @@ def _tube_radius(a: float, s: np.ndarray, n: int, budget: float, *, rtol: float 
     from scipy.stats import chi2  # imported here: scipy.stats costs ~0.5 s of start-up
 
     target = budget * (1.0 - _PROBABILITY_MARGIN)
+    tail = _TAIL_SHARE * budget
     s_hi = float(np.max(s))
     hi = (a + math.sqrt(s_hi * float(chi2.isf(target, n)))) * (1.0 + 1e-12)  # the triangle bound
-    while float(_exit_bound(hi, a, s, n)[0]) > target:  # guard against rounding in chi2.isf
+    while float(_exit_bound(hi, a, s, n, tail=tail)[0]) > target:  # guard against rounding in chi2.isf
         hi *= 1.0 + 1e-9
     lo = a  # below ``a`` the worst mean already lies outside the ball
     while hi - lo > rtol * hi:
         grid = np.linspace(lo, hi, _BRACKET_POINTS)
-        ok = _exit_bound(grid, a, s, n) <= target
+        ok = _exit_bound(grid, a, s, n, tail=tail) <= target
         first = int(np.argmax(ok))  # ok[-1] holds (hi is feasible); the bound is monotone in r
         if first == 0:
             hi = lo = grid[0]
             break
         lo, hi = grid[first - 1], grid[first]
-    bound = float(_exit_bound(hi, a, s, n)[0])
+    bound = float(_exit_bound(hi, a, s, n, tail=tail)[0])
     if bound > target:  # cannot happen for a monotone bound; keep the feasible side regardless
         raise InvalidValueError(f"tube radius search failed to stay feasible (bound {bound:.3g} > {target:.3g})")
     return hi * (1.0 + _RADIUS_ROUNDING), bound
 
 
-def _covariance_ingredients(system, K, Dw, steps):
-    """``||Abar^k||_Dw`` and eig(Dw^{1/2} Sigma_k Dw^{1/2}) for k = 1..steps."""
+def _covariance_ingredients(system, K, roots, steps):
+    """``||Abar^k||_Dw`` and eig(Dw^{1/2} Sigma_k Dw^{1/2}) for k = 1..steps (``roots``:
+    ``Dw^{1/2}, Dw^{-1/2}``)."""
     Abar = system.A + system.B @ K
     n = system.n
-    root, inv_root = _sqrt_and_inverse_sqrt(np.eye(n) if Dw is None else Dw)
+    root, inv_root = roots
     gains, eigs = [], []
     power = np.eye(n)
     sigma = np.zeros((n, n))
@@ -240,10 +243,11 @@ def _covariance_ingredients(system, K, Dw, steps):
     return np.array(gains), eigs
 
 
-def _covariance_tube(system, K, delta_w, Dw, steps, eps_w=None, *, rtol=1e-10):
-    """``(eps_w, radii (steps+1,), bounds (steps,))`` of the covariance tube."""
+def _covariance_tube(system, K, delta_w, roots, steps, eps_w=None, *, rtol=1e-10):
+    """``(eps_w, radii (steps+1,), bounds (steps,), endpoint slack)`` of the covariance tube
+    (``roots``: ``Dw^{1/2}, Dw^{-1/2}``)."""
     n = system.n
-    gains, eigs = _covariance_ingredients(system, K, Dw, steps)
+    gains, eigs = _covariance_ingredients(system, K, roots, steps)
     budgets = delta_w * (1.0 - delta_w) ** np.arange(steps)  # sum_{j<=k} = 1 - (1 - delta_w)^k
     if gains[-1] >= 1.0:
         raise InvalidValueError(
@@ -258,29 +262,31 @@ def _covariance_tube(system, K, delta_w, Dw, steps, eps_w=None, *, rtol=1e-10):
         # rho(eps) = final_radius(eps) is non-decreasing; from a feasible eps (rho(eps) <= eps) the
         # iterates eps <- rho(eps) stay feasible and decrease to the smallest feasible eps.
         eps_w = final_radius(0.0) / max(1.0 - gains[-1], 1e-3)
-        while final_radius(eps_w) > eps_w:
+        rho = final_radius(eps_w)
+        while rho > eps_w:
             eps_w *= 1.5
+            rho = final_radius(eps_w)
         for _ in range(200):
-            nxt = final_radius(eps_w)
-            if eps_w - nxt <= rtol * eps_w:
+            if eps_w - rho <= rtol * eps_w:
                 break
-            eps_w = nxt
+            eps_w = rho
+            rho = final_radius(eps_w)
     else:
-        needed = final_radius(eps_w)
-        if needed > eps_w:
+        rho = final_radius(eps_w)
+        if rho > eps_w:
             raise InvalidValueError(
                 f"eps_w = {eps_w!r} is too small for the covariance tube: an edge of {steps} steps "
-                f"ends within radius {needed:.6g} only; use eps_w >= the value of waypoint_bound(..., "
+                f"ends within radius {rho:.6g} only; use eps_w >= the value of waypoint_bound(..., "
                 f"tube='covariance') or leave eps_w unset"
             )
-    slack = float(eps_w) - final_radius(eps_w) / (1.0 + _RADIUS_ROUNDING)  # >= 1e-9 rho_{n_s}
+    slack = float(eps_w) - rho / (1.0 + _RADIUS_ROUNDING)  # rho = final_radius(eps_w): >= 1e-9 rho_{n_s}
     radii, bounds = [float(eps_w)], []
-    for k in range(steps):
+    for k in range(steps - 1):
         r, b = _tube_radius(gains[k] * eps_w, eigs[k], n, budgets[k], rtol=rtol)
-        if k == steps - 1:
-            r, b = float(eps_w), float(_exit_bound(eps_w, gains[k] * eps_w, eigs[k], n)[0])
         radii.append(r)
         bounds.append(b)
+    radii.append(float(eps_w))  # rho_{n_s} = eps_w (the waypoint ellipsoid)
+    bounds.append(float(_exit_bound(eps_w, gains[-1] * eps_w, eigs[-1], n, tail=_TAIL_SHARE * budgets[-1])[0]))
     return float(eps_w), tuple(radii), tuple(bounds), max(0.0, 0.999 * slack)
 
 
@@ -289,24 +295,79 @@ def _covariance_tube(system, K, delta_w, Dw, steps, eps_w=None, *, rtol=1e-10):
 # ----------------------------------------------------------------------------------------------
 
 
-def _check_system(system) -> None:
-    if not isinstance(system, LinearStochasticSystem):
-        raise InvalidValueError(
-            f"system must be a LinearStochasticSystem, got {type(system).__name__}"
-        )
-
-
 def _check_steps(steps, tube) -> int | None:
     if steps is None:
         if tube == "covariance":
             raise InvalidValueError("steps (n_s) is required for tube='covariance'")
         return None
-    if isinstance(steps, bool) or int(steps) != steps or steps < 1:
-        raise InvalidValueError(f"steps must be an integer >= 1, got {steps!r}")
-    return int(steps)
+    return as_int("steps", steps, minimum=1, expected="an integer >= 1")
 
 
-def waypoint_bound(system, K, delta_w: float, *, Dw=None, tube: str = "appendix_b", steps: int | None = None,
+def _appendix_b_bounds(system, K, Dw, delta_w) -> tuple[float, float]:
+    """Certified upper bounds on ``||A + B K||_Dw`` and on ``||Dw^{1/2} Bw||_2 sqrt(r_w)``.
+
+    The closed loop's round-off (the product ``B K`` and the sum) enters as a bound on
+    ``||fl(A + B K) - (A + B K)||_F``; the quantile is enlarged by ``_QUANTILE_ROUNDING``.
+
+    Raises
+    ------
+    InvalidValueError
+        The bound on ``||A + B K||_Dw`` is not below 1.
+    """
+    K = np.asarray(K, dtype=float)
+    BK = system.B @ K
+    closed_loop = system.A + BK
+    error = product_error(system.B, K) + UNIT_ROUNDOFF * float(np.linalg.norm(closed_loop)) * (1.0 + 2.0 * UNIT_ROUNDOFF)
+    norm_ub = certified_operator_norm(closed_loop, Dw, Dw, m_error=error)
+    if norm_ub >= 1.0:
+        raise InvalidValueError(
+            f"the waypoint layer needs a contractive closed loop, but ||A + B K||_Dw <= {norm_ub:.6g} "
+            f"is all that can be certified; choose K so that A + B K is a contraction in the Dw-norm"
+        )
+    gain_ub = certified_operator_norm(system.Bw, Dw)
+    root_ub = math.sqrt(float(special.chdtri(system.nw, delta_w)) * (1.0 + _QUANTILE_ROUNDING))
+    return norm_ub, gain_ub * root_ub * (1.0 + 4.0 * UNIT_ROUNDOFF)
+
+
+def _appendix_b_slack(norm_ub: float, step_ub: float, eps: float) -> float:
+    """``_SLACK_SHARE`` times a lower bound on App. B's margin ``eps - ||Abar|| eps - ||Bw|| sqrt(r_w)``.
+
+    From ``||e||_Dw <= eps`` one step reaches ``||Abar|| eps + ||Bw|| sqrt(r_w)`` (probability
+    ``1 - delta_w``), so an edge whose last nominal state misses its target by at most this
+    value still ends in ``E(x_w')``.  Negative when App. B does not back ``eps``.
+    """
+    u = UNIT_ROUNDOFF
+    margin = eps * (1.0 - norm_ub) * (1.0 - 3.0 * u) - step_ub * (1.0 + 2.0 * u)  # each operation rounded down
+    return _SLACK_SHARE * margin * (1.0 - 2.0 * u if margin > 0 else 1.0 + 2.0 * u)
+
+
+def appendix_b_slack(system, K, Dw, delta_w: float, eps: float) -> float:
+    """Certified endpoint slack App. B leaves at radius ``eps`` (Dw-norm); negative when App. B
+    does not back ``eps``.
+
+    The one place the slack of an App. B tube is computed (:func:`waypoint_bound`, the roadmap
+    for a given radius and the certification of a roadmap use it).
+
+    Parameters
+    ----------
+    system : LinearStochasticSystem
+    K : array_like, shape (m, n)
+    Dw : array_like, shape (n, n) or None
+        Identity when ``None``.
+    delta_w : float in (0, 1)
+    eps : float
+        The waypoint radius.
+
+    Raises
+    ------
+    InvalidValueError
+        ``||A + B K||_Dw`` cannot be certified below 1.
+    """
+    norm_ub, step_ub = _appendix_b_bounds(system, K, _check_Dw(system.n, Dw), delta_w)
+    return _appendix_b_slack(norm_ub, step_ub, float(eps))
+
+
+def waypoint_bound(system, K, delta_w: float, *, Dw=None, tube: str = DEFAULT_TUBE, steps: int | None = None,
                    eps_w: float | None = None) -> WaypointPrecision:
     """Waypoint precision and tube radii.
 
@@ -341,7 +402,7 @@ def waypoint_bound(system, K, delta_w: float, *, Dw=None, tube: str = "appendix_
     ShapeError
         K or Dw of the wrong shape.
     """
-    _check_system(system)
+    check_system(system)
     if tube not in TUBES:
         raise InvalidValueError(f"tube must be one of {TUBES}, got {tube!r}")
     K = as_matrix("K", K, (system.m, system.n))
@@ -350,14 +411,15 @@ def waypoint_bound(system, K, delta_w: float, *, Dw=None, tube: str = "appendix_
         raise InvalidValueError(f"delta_w must lie in (0, 1), got {delta_w}")
     steps = _check_steps(steps, tube)
     Dw = _check_Dw(system.n, Dw)
+    roots = _sqrt_and_inverse_sqrt(Dw)
     closed_loop = system.A + system.B @ K
-    norm = weighted_norm(closed_loop, Dw)
-    gain = _noise_gain(system.Bw, Dw)
+    norm = float(np.linalg.norm(roots[0] @ closed_loop @ roots[1], 2))  # weighted_norm(closed_loop, Dw)
+    gain = float(np.linalg.norm(roots[0] @ system.Bw, 2))  # ||Dw^{1/2} Bw||_2
     quantile = float(special.chdtri(system.nw, delta_w))  # exactly chi2.isf(delta_w, nw)
     if tube == "covariance":
         if eps_w is not None and not (np.isfinite(eps_w) and eps_w > 0):
             raise InvalidValueError(f"eps_w must be finite and > 0, got {eps_w!r}")
-        eps, radii, bounds, slack = _covariance_tube(system, K, delta_w, Dw, steps,
+        eps, radii, bounds, slack = _covariance_tube(system, K, delta_w, roots, steps,
                                                      None if eps_w is None else float(eps_w))
         return WaypointPrecision(eps, norm, gain, quantile, delta_w, tube, steps, radii, bounds, slack)
     if eps_w is not None:
@@ -369,8 +431,10 @@ def waypoint_bound(system, K, delta_w: float, *, Dw=None, tube: str = "appendix_
         )
     exact = gain * math.sqrt(quantile) / (1.0 - norm)
     eps = exact * (1.0 + _RADIUS_ROUNDING)  # round up (norms via SVD are accurate to ~1e-16)
-    # from ||e|| <= eps one step reaches ||Abar|| eps + gain sqrt(r_w) = eps - (1 - ||Abar||)(eps - exact)
-    slack = 0.999 * (1.0 - norm) * (eps - exact)
+    norm_ub, step_ub = _appendix_b_bounds(system, K, Dw, delta_w)
+    if _appendix_b_slack(norm_ub, step_ub, eps) < 0.0:  # the computed norms were off by more than the rounding
+        eps = step_ub / (1.0 - norm_ub) * (1.0 + _RADIUS_ROUNDING)
+    slack = _appendix_b_slack(norm_ub, step_ub, eps)
     radii = None if steps is None else (eps,) * (steps + 1)
     bounds = None if steps is None else (delta_w,) * steps
     return WaypointPrecision(eps, norm, gain, quantile, delta_w, tube, steps, radii, bounds, slack)
@@ -429,7 +493,7 @@ def waypoint_shape(system, K) -> np.ndarray:
     """
     from scipy.linalg import solve_discrete_lyapunov
 
-    _check_system(system)
+    check_system(system)
     K = as_matrix("K", K, (system.m, system.n))
     Abar = system.A + system.B @ K
     rho = float(np.max(np.abs(np.linalg.eigvals(Abar))))
@@ -450,7 +514,7 @@ def waypoint_shape(system, K) -> np.ndarray:
 
 def _input_margin(K, Dw, radii_in) -> np.ndarray:
     """Largest ``|(K e)_i|`` over ``||e||_Dw <= rho`` for the given radii (per input axis)."""
-    Dw_inv = np.linalg.inv(np.eye(K.shape[1]) if Dw is None else Dw)
+    Dw_inv = np.linalg.inv(Dw)
     support = np.sqrt(np.einsum("ij,jk,ik->i", K, Dw_inv, K))
     return support * float(np.max(radii_in))
 
@@ -492,7 +556,7 @@ def waypoint_gain(system, *, delta_w: float, steps: int, tube: str = "covariance
     """
     from scipy.linalg import solve_discrete_are
 
-    _check_system(system)
+    check_system(system)
     if tube not in TUBES:
         raise InvalidValueError(f"tube must be one of {TUBES}, got {tube!r}")
     if not (0.0 < float(input_reserve) < 1.0):
@@ -500,7 +564,8 @@ def waypoint_gain(system, *, delta_w: float, steps: int, tube: str = "covariance
     n_s = _check_steps(steps, tube)
     Dw = _check_Dw(system.n, Dw)
     A, B, m = system.A, system.B, system.m
-    Q = np.eye(system.n) if Dw is None else Dw
+    Q = Dw
+    roots = _sqrt_and_inverse_sqrt(Dw)  # the same for every trial gain
     scale = float(np.trace(B.T @ B)) / m
     if weights is None:
         weights = np.logspace(-6, 4, 26) * scale
@@ -518,7 +583,7 @@ def waypoint_gain(system, *, delta_w: float, steps: int, tube: str = "covariance
         K = -np.linalg.solve(rho * np.eye(m) + B.T @ P @ B, B.T @ P @ A)
         try:
             if tube == "covariance":
-                eps, radii, _, _ = _covariance_tube(system, K, delta_w, Dw, n_s, rtol=1e-6)
+                eps, radii, _, _ = _covariance_tube(system, K, delta_w, roots, n_s, rtol=1e-6)
             else:
                 eps = waypoint_bound(system, K, delta_w, Dw=Dw).eps_w
                 radii = (eps,)

@@ -8,7 +8,6 @@ the bound is checked here, and what could not be verified is recorded in a
 
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass
 from typing import TYPE_CHECKING
 
@@ -370,13 +369,12 @@ def _roadmap_certification(system, roadmap) -> tuple[str, ...]:
     intermediate tube radius at least the one computed for that ``eps_w`` (covariance tube),
     and the edges' endpoint slack at most what that tube leaves.
     """
-    from ..similarity._tube import waypoint_bound
+    from ..similarity._tube import appendix_b_slack, waypoint_bound
 
-    built_for = getattr(roadmap, "system", None)
-    if built_for is None or getattr(roadmap, "regions", None) is None:
+    if roadmap.system is None or roadmap.regions is None:
         return ("the roadmap does not record the system and regions it was built for: its edges "
                 "(nominal paths, letters) cannot be verified",)
-    tube = getattr(roadmap, "tube", "appendix_b")
+    tube = roadmap.tube
     try:
         ref = waypoint_bound(system, roadmap.K, roadmap.delta_w, Dw=roadmap.Dw, tube=tube, steps=roadmap.steps)
     except InvalidValueError as exc:
@@ -384,8 +382,8 @@ def _roadmap_certification(system, roadmap) -> tuple[str, ...]:
     label = "App. B's" if tube == "appendix_b" else "the covariance tube's"
     if roadmap.eps_w < ref.eps_w:
         return (f"eps_w = {roadmap.eps_w:.6g} is below {label} radius {ref.eps_w:.6g} for Delta_w = {roadmap.delta_w:g}",)
-    radii = np.asarray(getattr(roadmap, "tube_radii", np.full(roadmap.steps + 1, roadmap.eps_w)), dtype=float)
-    slack = float(getattr(roadmap, "endpoint_slack", 0.0))
+    radii = np.asarray(roadmap.tube_radii, dtype=float)
+    slack = float(roadmap.endpoint_slack)
     if tube == "covariance":
         try:
             own = waypoint_bound(system, roadmap.K, roadmap.delta_w, Dw=roadmap.Dw, tube=tube, steps=roadmap.steps,
@@ -398,11 +396,8 @@ def _roadmap_certification(system, roadmap) -> tuple[str, ...]:
     else:
         if np.any(radii < roadmap.eps_w):
             return ("the roadmap's tube radii are below its eps_w (App. B uses eps_w for every tube)",)
-        # from ||e|| <= eps_w one step reaches ||Abar|| eps_w + gain sqrt(r_w) = eps_w - (1 - ||Abar||)(eps_w - exact),
-        # exact = gain sqrt(r_w) / (1 - ||Abar||) (App. B); the edges may miss their targets by less
-        norm = ref.closed_loop_norm
-        exact = ref.noise_gain * math.sqrt(ref.chi2_quantile) / (1.0 - norm)
-        allowed = (1.0 - norm) * (roadmap.eps_w - exact) * (1.0 - 1e-9)
+        # ref's computation succeeded, so the certified bounds exist
+        allowed = appendix_b_slack(system, roadmap.K, roadmap.Dw, roadmap.delta_w, roadmap.eps_w)
     if slack > allowed:
         return (f"the edges may miss their targets by {slack:.3g}, more than the tube's margin {allowed:.3g}",)
     return ()
