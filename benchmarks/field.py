@@ -100,12 +100,13 @@ TRADEOFF = (
     ("bas", "variance reading: 25x25x24x24, reach", "bas4d_variance", {"grid": {"cells": [25, 25, 24, 24]}}),
     ("bas", "variance reading: 25x25x24x24, LMI eps 0.32 (delta = 0)", "bas4d_variance",
      {"grid": {**_LMI, "cells": [25, 25, 24, 24], "eps": [0.32]}}),
-    ("bas", "50x50x32x32, 9 inputs, reach (shipped)", "bas4d", {}),
-    ("bas", "40x40x32x32, 9 inputs, reach", "bas4d", {"grid": {"cells": [40, 40, 32, 32]}}),
-    ("bas", "50x50x32x32, 9 inputs, LMI eps 0.168 (delta = 0)", "bas4d", {"grid": {**_LMI, "eps": [0.168]}}),
-    ("bas", "50x50x32x32, 9 inputs, LMI eps 0.15", "bas4d", {"grid": {**_LMI, "eps": [0.15]}}),
+    ("bas", "40x40x32x32, 9 inputs, reach (shipped)", "bas4d", {}),
+    ("bas", "50x50x32x32, 9 inputs, reach", "bas4d", {"grid": {"cells": [50, 50, 32, 32]}}),
+    ("bas", "50x50x32x32, 9 inputs, LMI eps 0.168 (delta = 0)", "bas4d",
+     {"grid": {**_LMI, "cells": [50, 50, 32, 32], "eps": [0.168]}}),
+    ("bas", "50x50x32x32, 9 inputs, LMI eps 0.15", "bas4d", {"grid": {**_LMI, "cells": [50, 50, 32, 32], "eps": [0.15]}}),
     ("bas", "no relation (eps = 0, delta = 0: NOT a bound), 50x50x32x32, 9 inputs", "bas4d",
-     {"grid": {**_LMI, "eps": [0.0], "delta": [[0.0]]}}),
+     {"grid": {**_LMI, "cells": [50, 50, 32, 32], "eps": [0.0], "delta": [[0.0]]}}),
 )
 
 
@@ -375,8 +376,7 @@ def write_markdown(path: Path, machine: dict, env_note: str, timings: dict, rows
                   "Monte Carlo, note) |", "",
                   "Under the variance reading the zone temperatures have standard deviation 0.28 per step against "
                   "a band of half width 0.5: even the best controller keeps them in the band for 6 steps with "
-                  "probability about 0.26, and the similarity relation needs a label margin eps that leaves "
-                  "little of the band, so the certified bound is close to 0."]
+                  "probability about 0.26, and every label margin takes a visible share of what is left."]
     chain = [(label, row) for group, label, row in tradeoff if group == "chain"]
     bas = [(label, row) for group, label, row in tradeoff if group == "bas"]
     if chain:
@@ -402,18 +402,16 @@ def write_markdown(path: Path, machine: dict, env_note: str, timings: dict, rows
                          f"{_f(row['eps'][0], 3)} | {_delta(row)} | "
                          f"{'none' if K is None else np.round(np.asarray(K), 2).tolist()} | {share} | "
                          f"{at_x0} | {row['time_s']:.1f} | {row['peak_mb']:.0f} |")
-        lines += ["", "The output map `C = [[2, 1], [0, 1]]` of `integrator_chain_2` is how the case file obtains "
-                  "the weighting D = C^T C = [[4, 2], [2, 2]] of Lemma A.1 (the reader has no key for D, and D is "
-                  "C^T C); the regions are the exact images of the boxes, so the event and its probability are "
-                  "the same.  With D = I the Jordan block of A does not contract and delta is about 4 x the "
-                  "deviation; with the coupled D and the interface gain the error contracts and delta drops to 0 "
-                  "from a precision that grows with the deviation (with `K = \"auto\"` the gain may use half "
-                  "of the input range, so a larger eps leaves a smaller gain: eps 0.5 is worse than 0.3).  The "
-                  "rows without a relation are the abstraction's own share (not a bound): what the grid could "
-                  "give; the difference is the price of the relation.  For n = 3 the single input is too weak "
-                  "(B = [1.7e-4, 0.005, 0.1]) for the error to contract, delta is close to the total-variation "
-                  "distance between the noise and its shift by the deviation, and a bound >= 0.8 needs "
-                  "delta < 0.04, a deviation of about 0.01 per axis: some 1250^3 = 2e9 cells."]
+        lines += ["", "eps: Lemma A.1's precision; for the reach relation (delta = 0, "
+                  "`docs/theory/reach_relation.md`) the largest label margin, at the last step.  Under Lemma A.1 "
+                  "the chains pay delta every step: the Jordan block of A contracts only through an interface "
+                  "gain and a weighting D that couples the axes (optimize_D), and 5 steps lose up to 5 delta; for "
+                  "n = 3 the single input is too weak (B = [1.7e-4, 0.005, 0.1]), delta stays near the "
+                  "total-variation distance between the noise and its shift by the deviation, and a share > 0 "
+                  "would need delta < 0.04: some 1250^3 = 2e9 cells.  The reach relation pays no delta; its "
+                  "price is the margin, the snap errors of 5 steps added up without contraction (for n = 3 about "
+                  "a full cell per axis at t = 5).  The rows without a relation are the abstraction's own share "
+                  "(not a bound): what the grid could give."]
     if bas:
         lines += ["", "## BAS 4-D: the trade-off", "",
                   "One run per row in a fresh process (time: `run_case` without the imports; single runs on a "
@@ -430,16 +428,14 @@ def write_markdown(path: Path, machine: dict, env_note: str, timings: dict, rows
                      f"{_f(row.get('x0_cell_value'))} (value of x0's cell, not a bound)")
             lines.append(f"| {label} | {dev} | {_f(row['eps'][0], 3)} | {_delta(row)} | {bound} | "
                          f"{_sim(row.get('simulation'))} | {row['time_s']:.1f} | {row['peak_mb']:.0f} |")
-        lines += ["", "Why the BAS bound stays below 0.9: Lemma A.1 needs the relation ||x - xh||_D <= eps to be "
-                  "invariant, and the zone errors contract only by the factor ~0.69 per step (A is stable, but "
-                  "a single input drives both zones, so K does not help), so eps must be several times the "
-                  "per-step deviation (a full cell of x1, x2 plus 0.026 times a cell of x3, x4): delta = 0 "
-                  "needs eps >= 0.167 with 50 cells on the band.  The labels then use only "
-                  "[19.5 + eps, 20.5 - eps], and the closed loop sits about 0.2 off centre (x1 ~ 20.2, "
-                  "x2 ~ 19.8: one input for two zones), so every 0.01 of eps costs a visible share of the bound.  "
-                  "Halving eps at delta = 0 needs about twice the cells on each of the four axes (16x), out of "
-                  "reach of a minute here.  The row without a relation shows that the grid itself is not the "
-                  "limit."]
+        lines += ["", "Lemma A.1 needs the relation ||x - xh||_D <= eps to be invariant; the zone errors contract "
+                  "only by the factor ~0.69 per step (A is stable, but a single input drives both zones, so K "
+                  "does not help), so delta = 0 needs eps >= 0.167 with 50 cells on the band, and smaller eps "
+                  "pays delta every step.  The labels then use only [19.5 + eps, 20.5 - eps], and the closed "
+                  "loop sits about 0.2 off centre (x1 ~ 20.2, x2 ~ 19.8: one input for two zones), so every 0.01 "
+                  "of eps costs a visible share of the bound.  The reach relation (delta = 0) starts from the "
+                  "half cell and grows with the snap errors step by step: its margin at t = 6 is about 0.1, and "
+                  "smaller before.  The row without a relation shows what the grid itself could give."]
     path.parent.mkdir(parents=True, exist_ok=True)
     path.write_text("\n".join(lines) + "\n", encoding="utf-8")
 

@@ -215,7 +215,7 @@ def test_full_case_bound_within_closed_loop(name):
     assert run["certified"], run["reasons"]
     assert run["probability_x0"] <= run["sim"]["ci_high"]
     if name == "bas4d":
-        assert run["probability_x0"] >= 0.9  # issue target; 0.940 with the reach relation (docs/field_benchmarks.md)
+        assert run["probability_x0"] >= 0.9  # issue target; 0.928 with the reach relation (docs/field_benchmarks.md)
     if name == "integrator_chain_2":
         assert run["share"] <= OPTIMAL_SHARE_N2  # soundness: above the true optimum is impossible
         assert run["share"] >= 0.9 * SREACH_SHARE_N2  # the target: within 10% of SReachTools' 0.629
