@@ -328,6 +328,7 @@ class _GridView:
         self.C = C[:, list(axes)]
         self.offset = C @ rest
         self.eps = layers.eps
+        self.reach = layers.reach
         self.n_layers = layers.n_layers
         self.values = np.asarray(result.values.grid)
         self.next_layer = np.asarray(result.policy.at(0).grid_layer)
@@ -365,6 +366,8 @@ def _layers(n_layers: int, layer) -> list[int]:
 
 
 def _layer_title(result, i: int) -> str:
+    if result.reach is not None:  # one layer; its label margins grow with the step
+        return f"reach relation (margins up to {float(result.eps[i]):.3g})"
     return f"layer {i + 1} ($\\epsilon$={float(result.eps[i]):.3g})"
 
 
