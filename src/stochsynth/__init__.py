@@ -26,6 +26,7 @@ from .controller import RefinedController
 from .errors import (
     CaseFileError,
     InfeasiblePrecisionError,
+    InputMarginError,
     InvalidValueError,
     MemoryBudgetError,
     NotCoSafeError,
@@ -62,6 +63,7 @@ __all__ = [
     "GridLayers",
     "GridAbstraction",
     "InfeasiblePrecisionError",
+    "InputMarginError",
     "InputGrid",
     "InvalidValueError",
     "LinearStochasticSystem",

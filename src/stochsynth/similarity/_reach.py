@@ -58,8 +58,6 @@ class ReachRelation:
     input_reach: np.ndarray
     abstract_inputs: Box
 
-    delta = 0.0
-
     def label_margin(self, t: int) -> np.ndarray:
         """Half-widths of the output error box at step ``t`` (``0 <= t <= steps``).
 
