@@ -181,8 +181,11 @@ class BoxRegion:
         """
         p = _points(self.name, y, self.dim)
         e0 = _eps(eps)
-        e = e0[..., None] * (1.0 + _SLACK) + _SLACK * (1.0 + np.abs(p))
-        return np.where(e0 == 0, self.contains(p), np.all((p - e >= self.lower) & (p + e <= self.upper), axis=-1))
+        return np.where(e0 == 0, self.contains(p), self._holds_box(p, _margin(p, e0[..., None])))
+
+    def _holds_box(self, p: np.ndarray, e: np.ndarray) -> np.ndarray:
+        """``[p - e, p + e]`` inside the box (``e`` already rounded up)."""
+        return np.all((p - e >= self.lower) & (p + e <= self.upper), axis=-1)
 
     def box_meets(self, y, margin: BoxMargin) -> np.ndarray:
         """Whether the error box around each point meets the box (exact, rounded outwards).
@@ -207,8 +210,7 @@ class BoxRegion:
         margin : BoxMargin
         """
         p = _points(self.name, y, self.dim)
-        e = _margin(p, margin.check(self.dim))
-        return np.all((p - e >= self.lower) & (p + e <= self.upper), axis=-1)
+        return self._holds_box(p, _margin(p, margin.check(self.dim)))
 
     def as_polytope(self) -> PolytopeRegion:
         """The same set as a :class:`PolytopeRegion` ``{y : H y <= h}``."""
@@ -287,8 +289,7 @@ class PolytopeRegion:
             Ball radius (Euclidean, ``>= 0``), broadcast against the points.
         """
         e0 = _eps(eps)
-        e = e0[..., None]
-        meets = np.all(self._slack(y) <= e * self._row_norms + _SLACK * self._scale, axis=-1)
+        meets = self._meets_half_spaces(y, e0[..., None] * self._row_norms)
         return np.where(e0 == 0, self.contains(y), meets)  # eps = 0: the exact label
 
     def ball_inside(self, y, eps) -> np.ndarray:
@@ -304,8 +305,7 @@ class PolytopeRegion:
             Ball radius (Euclidean, ``>= 0``), broadcast against the points.
         """
         e0 = _eps(eps)
-        e = e0[..., None]
-        inside = np.all(self._slack(y) + e * self._row_norms <= -_SLACK * self._scale, axis=-1)
+        inside = self._inside_half_spaces(y, e0[..., None] * self._row_norms)
         return np.where(e0 == 0, self.contains(y), inside)  # eps = 0: the exact label
 
     def box_meets(self, y, margin: BoxMargin) -> np.ndarray:
@@ -318,7 +318,7 @@ class PolytopeRegion:
         margin : BoxMargin
         """
         reach = np.abs(self.H) @ margin.check(self.dim)  # support of the box along each normal
-        return np.all(self._slack(y) <= reach * (1.0 + _SLACK) + _SLACK * self._scale, axis=-1)
+        return self._meets_half_spaces(y, reach * (1.0 + _SLACK))
 
     def box_inside(self, y, margin: BoxMargin) -> np.ndarray:
         """Whether the error box lies inside the polytope (exact, rounded inwards).
@@ -330,7 +330,15 @@ class PolytopeRegion:
         margin : BoxMargin
         """
         reach = np.abs(self.H) @ margin.check(self.dim)
-        return np.all(self._slack(y) + reach * (1.0 + _SLACK) <= -_SLACK * self._scale, axis=-1)
+        return self._inside_half_spaces(y, reach * (1.0 + _SLACK))
+
+    def _meets_half_spaces(self, y, reach) -> np.ndarray:
+        """Every half-space met by a set of support ``reach`` along its normal (slack outwards)."""
+        return np.all(self._slack(y) <= reach + _SLACK * self._scale, axis=-1)
+
+    def _inside_half_spaces(self, y, reach) -> np.ndarray:
+        """A set of support ``reach`` inside every half-space (slack inwards)."""
+        return np.all(self._slack(y) + reach <= -_SLACK * self._scale, axis=-1)
 
     @property
     def _scale(self) -> np.ndarray:
@@ -508,11 +516,7 @@ class RegionSet:
         eps : float or array_like, shape (...), or BoxMargin
             Ball radius (Euclidean, ``>= 0``), broadcast against the points, or an error box.
         """
-        if not self.regions:
-            return _no_atoms(y, eps)
-        if isinstance(eps, BoxMargin):
-            return np.stack([r.box_meets(y, eps) for r in self.regions], axis=-1)
-        return np.stack([r.ball_meets(y, eps) for r in self.regions], axis=-1)
+        return self._each_region(y, eps, inside=False)
 
     def possibly_false(self, y, eps) -> np.ndarray:
         """Bool array (..., n_atoms): the eps-ball around y is not inside region i.
@@ -524,11 +528,18 @@ class RegionSet:
         eps : float or array_like, shape (...), or BoxMargin
             Ball radius (Euclidean, ``>= 0``), broadcast against the points, or an error box.
         """
+        return ~self._each_region(y, eps, inside=True)
+
+    def _each_region(self, y, eps, *, inside: bool) -> np.ndarray:
+        """``meets`` or ``inside`` of every region for a ball radius or an error box, (..., n_atoms)."""
         if not self.regions:
             return _no_atoms(y, eps)
-        if isinstance(eps, BoxMargin):
-            return np.stack([~r.box_inside(y, eps) for r in self.regions], axis=-1)
-        return np.stack([~r.ball_inside(y, eps) for r in self.regions], axis=-1)
+        boxed = isinstance(eps, BoxMargin)
+        if inside:
+            tests = [r.box_inside if boxed else r.ball_inside for r in self.regions]
+        else:
+            tests = [r.box_meets if boxed else r.ball_meets for r in self.regions]
+        return np.stack([test(y, eps) for test in tests], axis=-1)
 
 
 def _no_atoms(y, eps) -> np.ndarray:
