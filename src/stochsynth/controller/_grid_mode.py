@@ -134,11 +134,8 @@ class GridMode:
             Step (a reach relation's bounds depend on it).
         """
         cells = self.grid.nearest_cell(x)
-        if self.reach is not None:
-            holds = self.in_relation(x - self.centres[cells], np.zeros(cells.shape, dtype=np.int64), t)[:, None]
-        else:
-            dist_sq = self._d_norm_sq(x - self.centres[cells])
-            holds = dist_sq[:, None] <= self.eps[None, :] ** 2 * (1.0 + self.tol)
+        diff = x - self.centres[cells]
+        holds = np.stack([self.in_relation(diff, np.full(cells.shape, i), t) for i in range(self.nr)], axis=1)
         score = np.where(holds, self.values[:, q, cells].T, -np.inf)
         layer = np.where(holds.any(axis=1), np.argmax(score, axis=1), int(np.argmax(self.eps)))
         mem, _ = self.memory(state)
