@@ -12,7 +12,7 @@ from ..errors import InputMarginError, InvalidValueError, ShapeError
 from ..model._system import Box
 from ._verify import UNIT_ROUNDOFF
 
-__all__ = ["feedback_input_bound", "interface_input_box"]
+__all__ = ["box_left_to_uhat", "feedback_input_bound", "interface_input_box"]
 
 
 def feedback_input_bound(K, D, eps) -> np.ndarray:
@@ -111,6 +111,15 @@ def _reserve(inputs, K, D, eps, input_share) -> tuple[np.ndarray, Box]:
                 f"the feedback K (x - xh) needs {needed[k]:.6g} of the half width of input axis "
                 f"{k} on ||x - xh||_D <= {float(eps):g}, but input_share is {share:g}"
             )
+    return reserved, box_left_to_uhat(inputs, reserved, reach, f"||x - xh||_D <= {float(eps):g}")
+
+
+def box_left_to_uhat(inputs: Box, reserved: np.ndarray, reach: np.ndarray, on: str) -> Box:
+    """``inputs`` shrunk by ``reserved`` per axis (rounded inwards where it is > 0).
+
+    Raises :class:`InputMarginError` naming the feedback's ``reach`` on the error set ``on``
+    when nothing is left.
+    """
     lower = np.asarray(inputs.lower, dtype=float) + reserved
     upper = np.asarray(inputs.upper, dtype=float) - reserved
     lower = np.where(reserved > 0, np.nextafter(lower, np.inf), lower)
@@ -118,10 +127,10 @@ def _reserve(inputs, K, D, eps, input_share) -> tuple[np.ndarray, Box]:
     if np.any(lower > upper):
         raise InputMarginError(
             f"K leaves no input margin: |K (x - xh)| reaches up to "
-            f"{np.array2string(reach, precision=6)} per input axis on ||x - xh||_D <= "
-            f"{float(eps):g}, but U has half-width {np.array2string(half, precision=6)}"
+            f"{np.array2string(reach, precision=6)} per input axis on {on}, but U has half-width "
+            f"{np.array2string(0.5 * inputs.width, precision=6)}"
         )
-    return reserved, Box(lower, upper, name="abstract inputs")
+    return Box(lower, upper, name="abstract inputs")
 
 
 def abstract_inputs(inputs: Box, K, D, eps: float, input_share: float | None) -> tuple[float, Box]:

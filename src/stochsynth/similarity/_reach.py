@@ -14,8 +14,9 @@ from dataclasses import dataclass
 import numpy as np
 
 from .._validation import as_int, as_matrix, as_vector, readonly_array
-from ..errors import InputMarginError, InvalidValueError
+from ..errors import InvalidValueError
 from ..model._system import Box, LinearStochasticSystem
+from ._interface import box_left_to_uhat
 from ._verify import UNIT_ROUNDOFF
 
 __all__ = ["ReachRelation", "reach_relation"]
@@ -170,13 +171,4 @@ def reach_relation(system: LinearStochasticSystem, deviation, initial, *, steps:
 def _input_box(inputs: Box, reach: np.ndarray) -> Box:
     if not np.any(reach > 0):
         return inputs
-    lower = np.nextafter(np.asarray(inputs.lower, float) + reach, np.inf)
-    upper = np.nextafter(np.asarray(inputs.upper, float) - reach, -np.inf)
-    if np.any(lower > upper):
-        half = 0.5 * inputs.width
-        raise InputMarginError(
-            f"K leaves no input margin: |K (x - xh)| reaches up to {np.array2string(reach, precision=6)} "
-            f"per input axis on the reach relation's error sets, but U has half-width "
-            f"{np.array2string(half, precision=6)}"
-        )
-    return Box(lower, upper, name="abstract inputs")
+    return box_left_to_uhat(inputs, reach, reach, "the reach relation's error sets")
