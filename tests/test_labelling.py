@@ -251,3 +251,20 @@ def test_zero_precision_gives_the_exact_label_on_a_boundary():
     y = np.array([[1.5, 1.0]])  # on the lower face: inside (closed)
     assert possible_letters(regions, y, 0.0).tolist() == [[False, True]]
     assert possible_letters(regions, y, 1e-9).tolist() == [[True, True]]
+
+
+def test_grid_outputs_of_the_axes_c_reads_equal_every_cell_centre():
+    """The grid backup labels each point of the axes C reads once (BAS: y = (x1, x2) of 4-D)."""
+    import numpy as np
+
+    from stochsynth.layers import Grid
+    from stochsynth.model import Box
+    from stochsynth.synthesis._grid_backup import _distinct_outputs
+
+    grid = Grid(Box([0, 0, 0, 0], [1, 2, 3, 4]), (5, 6, 7, 8))
+    for C in ([[1.0, 0, 0, 0], [0, 1, 0, 0]], [[0, 2.0, 0, 1]], [[0, 1.0, 1, 0]], [[0, 0, 0, 1.0]], np.eye(4)):
+        C = np.asarray(C)
+        points, index = _distinct_outputs(grid, C)
+        full = grid.centers() @ C.T
+        assert (index is None) == bool(np.all(np.any(C != 0, axis=0)))
+        np.testing.assert_array_equal(full if index is None else points[index], full)

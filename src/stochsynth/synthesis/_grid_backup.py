@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import numpy as np
 
+from ..layers.kernels._base import c_strides
 from ..spec import successor_sets_at
 
 __all__ = ["GridBackup", "FixedGridStep"]
@@ -53,20 +54,13 @@ def _distinct_outputs(grid, C: np.ndarray) -> tuple[np.ndarray, np.ndarray | Non
     used = np.flatnonzero(np.any(C != 0, axis=0))
     if used.size == grid.dim:
         return grid.centers() @ C.T, None
-    cells = tuple(int(grid.cells[i]) for i in used)
     mesh = np.meshgrid(*[grid.axes[i] for i in used], indexing="ij")
     sub_centres = np.stack([m.ravel() for m in mesh], axis=-1).reshape(-1, used.size)
-    strides = np.ones(grid.dim, dtype=np.int64)
-    sub_strides = np.ones(used.size, dtype=np.int64)
-    for k in range(used.size - 2, -1, -1):
-        sub_strides[k] = sub_strides[k + 1] * cells[k + 1]
-    strides[used] = sub_strides
-    strides[np.setdiff1d(np.arange(grid.dim), used)] = 0
     index = np.zeros(grid.cells, dtype=np.int64)
-    for axis in used:
+    for axis, stride in zip(used, c_strides(tuple(int(grid.cells[i]) for i in used))):
         shape = [1] * grid.dim
         shape[axis] = int(grid.cells[axis])
-        index += (np.arange(grid.cells[axis], dtype=np.int64) * strides[axis]).reshape(shape)
+        index += (np.arange(grid.cells[axis], dtype=np.int64) * int(stride)).reshape(shape)
     return sub_centres @ C[:, used].T, index.ravel()
 
 
