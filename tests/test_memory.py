@@ -87,6 +87,24 @@ def test_estimates_grow_with_the_problem():
         estimate_synthesis_bytes(10, 1, 1, 1, kernel="fast", blurred_shape=(4,))
 
 
+#: Read in the measuring interpreter: VmRSS (now) and VmHWM (this process's own peak; ru_maxrss
+#: may carry the parent's across fork and exec).
+_STATUS = textwrap.dedent("""
+    def status(key):
+        for line in open("/proc/self/status"):
+            if line.startswith(key):
+                return int(line.split()[1]) * 1024
+""")
+
+
+def _measure(script: str) -> dict:
+    """Run ``script`` in a fresh interpreter; the JSON of its last line."""
+    proc = subprocess.run([sys.executable, "-c", _STATUS + script], capture_output=True, text=True, timeout=300,
+                          env={**os.environ, "OPENBLAS_NUM_THREADS": "1"})
+    assert proc.returncode == 0, proc.stderr
+    return json.loads(proc.stdout.strip().splitlines()[-1])
+
+
 _MEASURE = textwrap.dedent("""
     import json, resource, sys
     from stochsynth.workflow import load_case
@@ -95,25 +113,15 @@ _MEASURE = textwrap.dedent("""
     from stochsynth.spec import scltl_to_dfa
     from stochsynth.synthesis import GridLayers, SynthesisProblem, synthesize
 
-    def rss():
-        for line in open("/proc/self/status"):
-            if line.startswith("VmRSS:"):
-                return int(line.split()[1]) * 1024
-
-    def hwm():  # this process's own peak (ru_maxrss may carry the parent's across fork and exec)
-        for line in open("/proc/self/status"):
-            if line.startswith("VmHWM:"):
-                return int(line.split()[1]) * 1024
-
     case = load_case("package_delivery_grid_only")
     dfa = scltl_to_dfa(case.formula, atoms=case.regions.atoms)
     grid = Grid(case.grid.region, case.grid.cells)
     inputs = InputGrid.from_box(case.system.inputs, case.grid.inputs)
-    base = rss()
+    base = status("VmRSS:")
     ab = build_abstraction(case.system, grid, inputs)
     layers = GridLayers(ab, eps=0.18, delta=0.0355, D=[[1.0, 0.0], [0.0, 1.0]])
     synthesize(SynthesisProblem(case.system, dfa, case.regions, grid=layers), max_iterations=4, progress=False)
-    peak = hwm()
+    peak = status("VmHWM:")
     est = estimate_abstraction_bytes(grid.n_cells, inputs.n_inputs, 2, kernel="tensor") + estimate_synthesis_bytes(
         grid.n_cells, inputs.n_inputs, 1, len(dfa.states), kernel="tensor", blurred_shape=ab.blurred_shape,
         n_live=len(dfa.live_indices))
@@ -124,10 +132,7 @@ _MEASURE = textwrap.dedent("""
 @pytest.mark.slow
 def test_estimate_is_within_a_factor_3_of_the_measured_peak():
     """Grid-only case (568 x 563 cells, 14 x 14 inputs), measured in a fresh interpreter."""
-    proc = subprocess.run([sys.executable, "-c", _MEASURE], capture_output=True, text=True, timeout=300,
-                          env={**os.environ, "OPENBLAS_NUM_THREADS": "1"})
-    assert proc.returncode == 0, proc.stderr
-    r = json.loads(proc.stdout.strip().splitlines()[-1])
+    r = _measure(_MEASURE)
     used = r["peak"] - r["base"]  # what the abstraction and the synthesis allocated
     assert used > 0
     assert used / 3 <= r["estimate"] <= 3 * used, (r["estimate"] / MB, used / MB)
@@ -148,11 +153,6 @@ _MEASURE_4D = textwrap.dedent("""
     from stochsynth.similarity import reach_relation
     from stochsynth.spec import scltl_to_dfa
     from stochsynth.synthesis import GridLayers, SynthesisProblem, synthesize
-
-    def status(key):
-        for line in open("/proc/self/status"):
-            if line.startswith(key):
-                return int(line.split()[1]) * 1024
 
     case = load_case("bas4d")  # 4-D, coupled A: the blur of the whole lattice, then gathers
     dfa = scltl_to_dfa(case.formula, atoms=case.regions.atoms)
@@ -178,10 +178,7 @@ _MEASURE_4D = textwrap.dedent("""
 def test_4d_estimate_is_above_and_within_a_factor_2_of_the_measured_peak():
     """The kernel's own count (TensorKernel.max_expectation_bytes) on a reduced BAS 4-D case;
     the generic count of blurred arrays was about 4x the peak of the full case."""
-    proc = subprocess.run([sys.executable, "-c", _MEASURE_4D], capture_output=True, text=True, timeout=300,
-                          env={**os.environ, "OPENBLAS_NUM_THREADS": "1"})
-    assert proc.returncode == 0, proc.stderr
-    r = json.loads(proc.stdout.strip().splitlines()[-1])
+    r = _measure(_MEASURE_4D)
     used = r["peak"] - r["base"]
     assert used > 0
     assert used <= r["estimate"] <= 2 * used, (r["estimate"] / MB, used / MB)
@@ -224,23 +221,13 @@ _MEASURE_EXACT = textwrap.dedent("""
     from stochsynth.layers._noise import NoiseModel
     from stochsynth.layers.kernels import SparseKernel
 
-    def rss():
-        for line in open("/proc/self/status"):
-            if line.startswith("VmRSS:"):
-                return int(line.split()[1]) * 1024
-
-    def hwm():  # this process's own peak (ru_maxrss may carry the parent's across fork and exec)
-        for line in open("/proc/self/status"):
-            if line.startswith("VmHWM:"):
-                return int(line.split()[1]) * 1024
-
     system = LinearStochasticSystem(0.9 * np.eye(2), 0.5 * np.eye(2), noise_cov=[[0.25, 0.15], [0.15, 0.36]],
                                     states=Box([-5, -5], [5, 5]), inputs=Box([-1, -1], [1, 1]))
     grid, inputs = Grid(system.states, (42, 42)), InputGrid.from_box(system.inputs, 3)
     est = SparseKernel.check_size(grid, inputs, NoiseModel(system.noise_cov, 1e-12))
-    base = rss()
+    base = status("VmRSS:")
     ab = build_abstraction(system, grid, inputs, kernel="exact")
-    peak = hwm()
+    peak = status("VmHWM:")
     print(json.dumps({"base": base, "peak": peak, "estimate": est}))
 """)
 
@@ -248,10 +235,7 @@ _MEASURE_EXACT = textwrap.dedent("""
 @pytest.mark.slow
 def test_exact_estimate_is_within_a_factor_3_of_the_measured_peak():
     """Correlated 2-D noise, 42 x 42 cells, 3 x 3 inputs (the largest stored case), fresh interpreter."""
-    proc = subprocess.run([sys.executable, "-c", _MEASURE_EXACT], capture_output=True, text=True, timeout=300,
-                          env={**os.environ, "OPENBLAS_NUM_THREADS": "1"})
-    assert proc.returncode == 0, proc.stderr
-    r = json.loads(proc.stdout.strip().splitlines()[-1])
+    r = _measure(_MEASURE_EXACT)
     used = r["peak"] - r["base"]
     assert used > 0
     assert used / 3 <= r["estimate"] <= 3 * used, (r["estimate"] / MB, used / MB)
