@@ -333,6 +333,7 @@ class _GridView:
         self.values = np.asarray(result.values.grid)
         self.next_layer = np.asarray(result.policy.at(0).grid_layer)
         self.dfa = result.problem.dfa
+        self.problem = result.problem
         self.switching = result.switching
 
 
@@ -348,11 +349,13 @@ def _dfa_state_index(dfa, dfa_state) -> int:
     return q
 
 
-def _rows(dfa, dfa_state) -> list[int]:
-    """DFA states to plot: the given one, else the live ones (else the initial state)."""
+def _rows(problem, dfa_state) -> list[int]:
+    """DFA states to plot: the given one, else the live ones a start may be in (else the initial state)."""
+    dfa = problem.dfa
     if dfa_state is not None:
-        return [_dfa_state_index(dfa, dfa_state)]
+        return [problem.check_start_state(_dfa_state_index(dfa, dfa_state))]
     live = dfa.live_indices
+    live = live[problem.start_states[live]]
     return [int(q) for q in live] if live.size else [int(dfa.initial_index)]
 
 
@@ -458,7 +461,7 @@ def plot_values(result, *, layer: int | None = None, dfa_state=None, axes=None, 
     """
     result = _GridView(result, axes=axes, through=through)
     dim = result.grid.dim
-    rows, cols = _rows(result.dfa, dfa_state), _value_columns(result, layer)
+    rows, cols = _rows(result.problem, dfa_state), _value_columns(result, layer)
     fig = (_values_2d if dim == 2 else _values_1d)(result, rows, cols)
     fig.suptitle(f"Robust satisfaction probability ({result.n_layers} layer(s), "
                  f"{result.switching} switching)")
@@ -521,7 +524,7 @@ def plot_switching(result, *, axes=None, through=None) -> Figure:
     """
     result = _GridView(result, axes=axes, through=through)
     dim = result.grid.dim
-    rows, nr = _rows(result.dfa, None), result.n_layers
+    rows, nr = _rows(result.problem, None), result.n_layers
     panel = _panel_for(result.grid.box, extra=0.6) if dim == 2 else (5.0, 2.2)
     fig, axes = _new_figure(len(rows), nr, panel=panel, extra_width=0.2)
     cmap, norm = _switching_colours(nr)

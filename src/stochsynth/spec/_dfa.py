@@ -219,6 +219,31 @@ class DFA:
         """Indices of the states that are neither accepting nor traps (sorted, int64)."""
         return np.flatnonzero(~(self._accepting_mask | self._trap_mask)).astype(np.int64)
 
+    def states_at_steps(self, steps: int) -> np.ndarray:
+        """The states the DFA can be in at steps ``0..steps-1`` from its initial state.
+
+        Step ``t`` is after reading ``t + 1`` letters (the labels of ``y_0 .. y_t``), whatever
+        they are, so row 0 holds ``qbar0 = tau(q0, l)`` for every letter ``l``.
+
+        Parameters
+        ----------
+        steps : int
+            Number of rows (a non-negative integer).
+
+        Returns
+        -------
+        ndarray of bool, shape (steps, n_states)
+        """
+        if isinstance(steps, (bool, np.bool_)) or not isinstance(steps, (int, np.integer)) or steps < 0:
+            raise SpecificationError(f"steps must be a non-negative integer, got {steps!r}")
+        out = np.zeros((int(steps), self.n_states), dtype=bool)
+        before = np.zeros(self.n_states, dtype=bool)
+        before[self.initial_index] = True
+        for t in range(int(steps)):
+            out[t, self.table[before].ravel()] = True
+            before = out[t]
+        return out
+
     def state_index(self, q) -> int:
         """Index of a state given by name or by index (checked).
 

@@ -121,18 +121,25 @@ class GridBackup:
         assert self.succ is not None
         return self.succ
 
-    def _worst(self, values: np.ndarray, j: int, t: int | None = None) -> np.ndarray:
-        return worst_case_successor_values(values[j], self.successors_at(t)[j], self.live)
+    def _worst(self, values: np.ndarray, j: int, t: int | None = None, states: np.ndarray | None = None) -> np.ndarray:
+        return worst_case_successor_values(values[j], self.successors_at(t)[j], self.live if states is None else states)
 
-    def sweep(self, values: np.ndarray, *, record: bool,
-              t: int | None = None) -> tuple[np.ndarray, np.ndarray | None, np.ndarray | None]:
+    def sweep(self, values: np.ndarray, *, record: bool, t: int | None = None,
+              rows: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray | None, np.ndarray | None]:
         """New values of the live states ``(NR, n_live, N)`` [and inputs, layers chosen].
 
         ``t`` is the step of the successors (needed by the labels of a reach relation).
+        ``rows`` are the positions in ``live`` of the states to compute (default: all); the
+        other rows get the value 0, input 0 and their own layer.
         """
+        states = None if rows is None else self.live[rows]
         best, arg = [], []
         for j in range(self.n_layers):
-            w = self._worst(values, j, t)
+            if states is not None and states.size == 0:  # nothing to compute at this step
+                best.append(np.zeros((0, self.n_cells)))
+                arg.append(np.zeros((0, self.n_cells), dtype=np.int64))
+                continue
+            w = self._worst(values, j, t, states)
             if record:
                 m, a = self.abstraction.max_expectation(w, return_argmax=True)
                 arg.append(a)
@@ -140,24 +147,43 @@ class GridBackup:
                 m = self.abstraction.max_expectation(w)
             best.append(m)
         M = np.stack(best)
-        new, choice = self._switch(M)
+        new, choice = self._switch(M, rows)
         if self.masks is not None:
             new = np.where(self.masks[:, None, :], new, 0.0)
+        chosen_u = None
+        if record:
+            chosen_u = np.take_along_axis(np.stack(arg), choice.astype(np.int64), axis=0).astype(self.input_dtype)
+            choice = choice.astype(self.layer_dtype)
+        if rows is not None and rows.size < self.live.size:
+            new, chosen_u, choice = self._scatter(rows, new, chosen_u, choice if record else None)
         if not record:
             return new, None, None
-        chosen_u = np.take_along_axis(np.stack(arg), choice.astype(np.int64), axis=0)
-        return new, chosen_u.astype(self.input_dtype), choice.astype(self.layer_dtype)
+        return new, chosen_u, choice
 
-    def _switch(self, M: np.ndarray):
+    def _scatter(self, rows: np.ndarray, new: np.ndarray, chosen_u, choice):
+        """Full ``(NR, n_live, N)`` arrays from those of ``rows``: 0, input 0 and own layer elsewhere."""
+        shape = (self.n_layers, self.live.size, self.n_cells)
+        full = np.zeros(shape)
+        full[:, rows] = new
+        if chosen_u is None:
+            return full, None, None
+        u = np.zeros(shape, dtype=self.input_dtype)
+        u[:, rows] = chosen_u
+        layer = np.broadcast_to(np.arange(self.n_layers, dtype=self.layer_dtype)[:, None, None], shape).copy()
+        layer[:, rows] = choice
+        return full, u, layer
+
+    def _switch(self, M: np.ndarray, rows: np.ndarray | None = None):
         """``V'(i) = max_j L(M_j - delta_ij)`` (or with the layer fixed); first maximiser wins."""
         nr = M.shape[0]
         out = np.empty(M.shape)
         if self.fixed_layer is not None:
+            fixed = self.fixed_layer if rows is None else self.fixed_layer[:, rows]
             for i in range(nr):
-                picked = np.take_along_axis(M, self.fixed_layer[i][None], axis=0)[0]
-                out[i] = picked - self.delta[i][self.fixed_layer[i]]
+                picked = np.take_along_axis(M, fixed[i][None], axis=0)[0]
+                out[i] = picked - self.delta[i][fixed[i]]
             np.clip(out, 0.0, 1.0, out=out)
-            return out, self.fixed_layer
+            return out, fixed
         choice = np.zeros(M.shape, dtype=np.int64)
         for i in range(nr):
             best = M[0] - self.delta[i, 0]

@@ -71,6 +71,9 @@ class ProductOperator:
         self.switches: SwitchSets | None = None
         if problem.grid is not None and problem.roadmap is not None:
             self.switches = SwitchSets.build(problem.grid, problem.roadmap)
+        by_step = problem.states_by_step
+        # per step t: the positions in `live` of the states computed (None: all of them)
+        self.rows_by_step = None if by_step is None else [np.flatnonzero(row[self.live]) for row in by_step]
 
     @property
     def lag(self) -> int:
@@ -94,7 +97,8 @@ class ProductOperator:
             assert latest.grid is not None  # the values have a grid part when the problem has grid layers
             horizon = self.problem.horizon
             t_next = None if steps_to_go is None or horizon is None else horizon - steps_to_go + 1
-            g_new, u, layer = self.grid.sweep(latest.grid, record=record, t=t_next)
+            rows = None if self.rows_by_step is None or t_next is None else self.rows_by_step[t_next - 1]
+            g_new, u, layer = self.grid.sweep(latest.grid, record=record, t=t_next, rows=rows)
         w_new = edge = None
         if self.waypoint is not None:
             w_new, edge = self.waypoint.sweep(waypoint_lag, steps_to_go, record=record)

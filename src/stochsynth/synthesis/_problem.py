@@ -486,6 +486,60 @@ class SynthesisProblem:
         object.__setattr__(self, "certification", Certification(tuple(reasons)))
 
     @property
+    def states_by_step(self) -> np.ndarray | None:
+        """The DFA states whose grid values are computed at each step, or ``None`` for all of them.
+
+        With a horizon and grid layers only, the dynamic programme computes the values at step
+        ``t < horizon`` only for the states the DFA can be in at that step
+        (:meth:`DFA.states_at_steps`); those are exact.  The others hold 0, a valid lower bound
+        but not their value.  Bounded operators make the DFA count time, so at each step most
+        of its states cannot occur (``G<=6 band``: one of 7 live states).
+
+        Returns
+        -------
+        ndarray of bool, shape (horizon, n_states), or None
+            ``None`` without a horizon, or with waypoints (an edge of ``n_s`` steps reads one
+            letter, so the DFA does not count steps there).
+        """
+        if self.horizon is None or self.roadmap is not None or self.grid is None:
+            return None
+        return self.dfa.states_at_steps(self.horizon)
+
+    @property
+    def start_states(self) -> np.ndarray:
+        """Bool ``(n_states,)``: the DFA states a start may be in (those with computed values).
+
+        Every state, unless :attr:`states_by_step` restricts step 0 to the states the first
+        label can produce.
+        """
+        by_step = self.states_by_step
+        if by_step is None or not by_step.shape[0]:
+            return np.ones(self.dfa.n_states, dtype=bool)
+        return by_step[0] | self.dfa.accepting_mask | self.dfa.trap_mask
+
+    def check_start_state(self, q: int) -> int:
+        """``q`` if a start may be in DFA state ``q`` (:attr:`start_states`), else a clear error.
+
+        Parameters
+        ----------
+        q : int
+            A DFA state index.
+
+        Raises
+        ------
+        InvalidValueError
+            ``q`` cannot be the state after the first label, so its values were not computed.
+        """
+        if not self.start_states[q]:
+            names = [self.dfa.states[i] for i in np.flatnonzero(self.start_states)]
+            raise InvalidValueError(
+                f"DFA state {self.dfa.states[q]!r} cannot be the state after the first label of this "
+                f"{self.horizon}-step problem, so its values were not computed (SynthesisProblem."
+                f"states_by_step); a start may be in {names}"
+            )
+        return q
+
+    @property
     def kind(self) -> str:
         """``"grid"``, ``"waypoints"`` or ``"heterogeneous"``."""
         if self.grid is not None and self.roadmap is not None:

@@ -234,11 +234,18 @@ class SynthesisResult:
         ----------
         x0 : array_like, shape (n,)
         dfa_state : int or str, optional
-            Start the DFA in this state (after the first label) instead of ``qbar0``.
+            Start the DFA in this state (after the first label) instead of ``qbar0``; one of
+            ``problem.start_states`` (with a horizon and grid layers only, the states that the
+            first label can produce).
+
+        Raises
+        ------
+        InvalidValueError
+            ``dfa_state`` is not one of ``problem.start_states``.
         """
         x0 = self._point(x0)
         dfa = self.dfa
-        q = self.initial_dfa_state(x0) if dfa_state is None else dfa.state_index(dfa_state)
+        q = self.initial_dfa_state(x0) if dfa_state is None else self.problem.check_start_state(dfa.state_index(dfa_state))
         if dfa.accepting_mask[q]:
             return Start(1.0, q, "none")
         best = Start(0.0, q, "none")

@@ -31,10 +31,13 @@ def _check_memory(problem: SynthesisProblem) -> None:
         return
     ab = problem.grid.abstraction
     n_cells, n_states = ab.grid.n_cells, problem.dfa.n_states
+    live = problem.dfa.live_indices
+    by_step = problem.states_by_step
+    batch = int(live.size) if by_step is None else int(by_step[:, live].sum(axis=1).max(initial=0))
     estimate = estimate_synthesis_bytes(
         n_cells, ab.inputs.n_inputs, problem.grid.n_layers, n_states, kernel=ab.kernel,
-        blurred_shape=ab.blurred_shape, horizon=problem.horizon, n_live=int(problem.dfa.live_indices.size),
-        expectation_bytes=ab.max_expectation_bytes(int(problem.dfa.live_indices.size)),
+        blurred_shape=ab.blurred_shape, horizon=problem.horizon, n_live=int(live.size),
+        expectation_bytes=ab.max_expectation_bytes(max(batch, 1)),
     )
     check_memory(estimate, what=f"synthesize on {n_cells} cells x {n_states} DFA states x {problem.grid.n_layers} layer(s)")
 
