@@ -68,7 +68,10 @@ PUBLISHED = {
         figure="share of [-10, 10]^2 certified >= 0.8: 0.629 (best achievable about 0.638)", value=0.629,
         source=SREACH, notes="best probability 0.9999"),
     "integrator_chain_3": dict(
-        figure="share of [-10, 10]^3 certified >= 0.8: 0.596", value=0.596, source=SREACH, notes=""),
+        figure="share of the slice x3 = 0 of [-10, 10]^3 certified >= 0.8 (its area over 20^2): 0.596",
+        value=0.596, source=SREACH,
+        notes="SReachTools computes the set on the affine hull x3 = 0 (code/chainOfIntegrators.m: "
+              "x_fixed_init = zeros, ratio_volume = 2-D area / (2 xmax_safe)^2), not in the 3-D box"),
     "package_delivery_syscore": dict(
         figure="no probability published; 'Expected runtime = approx 10 seconds' (MATLAB)", value=None,
         source="SySCoRe tutorial (BirgitVanHuijgevoort/SySCoRe-software, Tutorials/PackageDelivery.m)",
@@ -149,6 +152,32 @@ def certified_share(result, threshold: float = SHARE_THRESHOLD) -> float:
     return float(np.mean(cell_bounds(result) >= threshold))
 
 
+def slice_share(result, threshold: float = SHARE_THRESHOLD) -> float:
+    """Share of the slice ``x_3 = ... = x_n = 0`` of the box whose certified bound is ``>= threshold``.
+
+    SReachTools' figure for ``n >= 3`` (``code/chainOfIntegrators.m`` of sreachtools/ARCH2020)
+    is this one: the set is computed on the affine hull ``x_3 = ... = x_n = 0``
+    (``x_fixed_init = zeros``) and its 2-D area is divided by ``20^2``.  The bound of a cell
+    holds on the whole closed cell, so a point of the slice has the bound of a cell that
+    contains it; where the slice runs along a face, the smaller of the two cells is taken.  For
+    ``n = 2`` this is :func:`certified_share`.
+
+    Parameters
+    ----------
+    result : SynthesisResult
+    threshold : float
+    """
+    grid = result.grid
+    bounds = cell_bounds(result).reshape(tuple(int(c) for c in grid.cells))
+    for axis in range(grid.dim - 1, 1, -1):
+        position = (0.0 - float(grid.lower[axis])) / float(grid.h[axis])
+        nearest = round(position)
+        cells = [nearest - 1, nearest] if abs(position - nearest) < 1e-9 else [int(np.floor(position))]
+        cells = [c for c in cells if 0 <= c < grid.cells[axis]]
+        bounds = bounds.take(cells, axis=axis).min(axis=axis)
+    return float(np.mean(bounds >= threshold))
+
+
 def apply_overrides(data: dict, overrides: dict) -> dict:
     """A copy of the decoded case file ``data`` with ``overrides`` applied (see :data:`TRADEOFF`).
 
@@ -202,7 +231,8 @@ def _worker(case_name: str, overrides: dict, out: Path) -> None:
         eps=report.eps, delta=report.delta, deviation=report.deviation, K=report.K,
         cells=list(case.grid.cells), inputs=list(case.grid.inputs), kernel=case.grid.kernel,
         sublattice=case.grid.sublattice, n_cells=int(case.grid.n_cells),
-        share=float(np.mean(bounds >= SHARE_THRESHOLD)), max_bound=float(bounds.max()),
+        share=slice_share(result), volume_share=float(np.mean(bounds >= SHARE_THRESHOLD)),
+        max_bound=float(bounds.max()),
         x0_cell_value=None if x0_cell is None else float(bounds[x0_cell]),
         simulation=None if sim is None else dict(runs=sim.runs, successes=sim.successes, rate=sim.rate,
                                                  ci_low=sim.ci_low, ci_high=sim.ci_high, horizon=sim.horizon),
@@ -290,8 +320,11 @@ def _sim_json(report) -> dict | None:
 
 
 def _ours(name: str, timing: dict, row: dict) -> str:
-    if name.startswith("integrator_chain"):
+    if name == "integrator_chain_2":
         return f"share >= 0.8: {row['share']:.3f} (max bound {row['max_bound']:.4f})"
+    if name.startswith("integrator_chain"):
+        return (f"share >= 0.8 of the slice x3 = 0: {row['share']:.3f}; of the 3-D box: "
+                f"{row['volume_share']:.3f} (max bound {row['max_bound']:.4f})")
     return f"{_f(timing['report']['probability_x0'])} at x0"
 
 
@@ -383,24 +416,29 @@ def write_markdown(path: Path, machine: dict, env_note: str, timings: dict, rows
         lines += ["", "## Integrator chains: the trade-off", "",
                   "Share: cells whose centre's certified bound (the cell's own value at the DFA state reached "
                   "after reading the centre's label, best layer; `benchmarks/field.py: certified_share`) is "
-                  ">= 0.8, over all cells of the grid on [-10, 10]^n.  Deviation: the kernel's per-axis bound "
+                  ">= 0.8, over all cells of the grid on [-10, 10]^n; for n = 3 the published figure is that "
+                  "of the slice x3 = 0 (`slice_share`: SReachTools computes its set on the affine hull x3 = 0 "
+                  "and divides the 2-D area by 20^2), and the share of the 3-D box is in the next column.  "
+                  "Deviation: the kernel's per-axis bound "
                   "(tensor: a cell; with a k-sub-lattice h/2 + h/(2k)); 5 steps lose up to 5 delta.  Each row "
                   "is one run in a fresh process (time: `run_case` without the imports).",
                   "",
-                  "| variant | cells | deviation | eps | delta per step | K | share >= 0.8 | bound at x0 "
-                  "| time (s) | peak RSS (MB) |",
-                  "|---|---|---|---|---|---|---|---|---|---|"]
+                  "| variant | cells | deviation | eps | delta per step | K | share >= 0.8 (n = 3: slice x3 = 0) "
+                  "| share of the 3-D box | bound at x0 | time (s) | peak RSS (MB) |",
+                  "|---|---|---|---|---|---|---|---|---|---|---|"]
         for label, row in chain:
             if "error" in row:
-                lines.append(f"| {label} | | | | | | error: {row['error']} | | | |")
+                lines.append(f"| {label} | | | | | | error: {row['error']} | | | | |")
                 continue
             K = row.get("K")
             share = f"{row['share']:.3f}" + ("" if row["certified"] else " (not certified)")
+            volume = "" if len(row["cells"]) < 3 else f"{row['volume_share']:.3f}"
             at_x0 = (_f(row["probability_x0"]) if row["certified"] else
                      f"{_f(row.get('x0_cell_value'))} (x0's cell, not a bound)")
-            lines.append(f"| {label} | {row['n_cells']:,} | {_f(row['deviation'][0] if row.get('deviation') else None, 4)} | "
+            dev = ", ".join(_f(v, 3) for v in row["deviation"]) if row.get("deviation") else "n/a"
+            lines.append(f"| {label} | {row['n_cells']:,} | {dev} | "
                          f"{_f(row['eps'][0], 3)} | {_delta(row)} | "
-                         f"{'none' if K is None else np.round(np.asarray(K), 2).tolist()} | {share} | "
+                         f"{'none' if K is None else np.round(np.asarray(K), 2).tolist()} | {share} | {volume} | "
                          f"{at_x0} | {row['time_s']:.1f} | {row['peak_mb']:.0f} |")
         lines += ["", "eps: Lemma A.1's precision; for the reach relation (delta = 0, "
                   "`docs/theory/reach_relation.md`) the largest label margin, at the last step.  Under Lemma A.1 "

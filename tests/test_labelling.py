@@ -268,3 +268,58 @@ def test_grid_outputs_of_the_axes_c_reads_equal_every_cell_centre():
         full = grid.centers() @ C.T
         assert (index is None) == bool(np.all(np.any(C != 0, axis=0)))
         np.testing.assert_array_equal(full if index is None else points[index], full)
+
+
+# -- box margins on a product lattice (the reach relation's labels, axis by axis) ----------------
+
+def _lattice(rng, lo, hi, n):
+    values = np.sort(rng.uniform(lo, hi, n))
+    values[: n // 4] = np.round(values[: n // 4] * 4) / 4  # some on the boxes' faces
+    return values
+
+
+@pytest.mark.parametrize("seed", [0, 1, 2])
+def test_lattice_letters_equal_the_letters_of_each_point(seed):
+    from stochsynth.model import BoxMargin
+    from stochsynth.spec import possible_letters_on_lattice
+
+    rng = np.random.default_rng(seed)
+    boxes = [BoxRegion("a", [-1.0, -0.5, 0.0], [1.0, 0.75, 2.0]), BoxRegion("b", [0.25, -2.0, -1.0], [0.5, 2.0, 1.0])]
+    regions = RegionSet(boxes)
+    values = [_lattice(rng, -2.5, 2.5, n) for n in (7, 5, 6)]
+    margin = BoxMargin(rng.uniform(0.0, 0.6, 3))
+    points = np.stack([m.ravel() for m in np.meshgrid(*values, indexing="ij")], axis=-1)
+    lattice = possible_letters_on_lattice(regions, values, margin)
+    assert lattice.shape == (points.shape[0], 4)
+    np.testing.assert_array_equal(lattice, possible_letters(regions, points, margin))
+    # against the definition, away from the faces (where rounding decides): letter l is possible
+    # iff some point of the box around y has label l; per atom the box meets / leaves the region
+    r = margin.half_widths
+    for box, bit in zip(boxes, (1, 2)):
+        name, lo, hi = box.name, box.lower, box.upper
+        gap = np.minimum.reduce([np.abs(points + s * r - f) for s in (-1, 1) for f in (lo, hi)])
+        clear = np.all(gap > 1e-9, axis=1)
+        meets = np.all((points + r >= lo) & (points - r <= hi), axis=1)
+        inside = np.all((points - r >= lo) & (points + r <= hi), axis=1)
+        with_atom = lattice[:, [m for m in range(4) if m & bit]].any(axis=1)
+        without_atom = lattice[:, [m for m in range(4) if not m & bit]].any(axis=1)
+        np.testing.assert_array_equal(with_atom[clear], meets[clear], err_msg=name)
+        np.testing.assert_array_equal(without_atom[clear], ~inside[clear], err_msg=name)
+
+
+def test_successor_sets_of_some_states_fill_only_their_rows(pd_regions):
+    dfa = scltl_to_dfa(PD, atoms=pd_regions.atoms)
+    y = np.random.default_rng(3).uniform(-5, 5, (50, 2))
+    possible = possible_letters(pd_regions, y, 0.3)
+    full = successor_sets(dfa, possible)
+    some = successor_sets(dfa, possible, states=[0, 2])
+    np.testing.assert_array_equal(some[[0, 2]], full[[0, 2]])
+    others = [q for q in range(dfa.n_states) if q not in (0, 2)]
+    assert not some[others].any() and full[others].any()
+
+
+def test_lattice_values_must_match_the_region_dimension():
+    from stochsynth.model import BoxMargin
+
+    with pytest.raises(ShapeError, match="lattice values for region 'a' need 2 axes, got 1"):
+        BoxRegion("a", [0, 0], [1, 1]).box_tests_per_axis([np.zeros(3)], BoxMargin([0.1, 0.1]), inside=False)

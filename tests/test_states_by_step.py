@@ -116,3 +116,14 @@ def test_unbounded_problems_and_waypoints_compute_every_state():
     assert problem.states_by_step is not None
     unbounded = SynthesisProblem(SYS, dfa, REGIONS, grid=problem.grid)
     assert unbounded.states_by_step is None and unbounded.start_states.all()
+
+
+def test_labels_axis_by_axis_only_where_the_output_map_selects_state_axes():
+    from stochsynth.synthesis._grid_backup import _output_lattice
+
+    grid = Grid(([0.0, 0.0, 0.0], [1.0, 2.0, 3.0]), (2, 3, 4))
+    lattice = _output_lattice(grid, np.array([[1.0, 0, 0], [0, 0, 1.0]]))
+    assert lattice is not None and [v.size for v in lattice] == [2, 4]
+    np.testing.assert_allclose(lattice[1], grid.axes[2])
+    for C in ([[0, 0, 1.0], [1.0, 0, 0]], [[2.0, 0, 0]], [[1.0, 1.0, 0]]):  # reordered, scaled, mixed
+        assert _output_lattice(grid, np.array(C)) is None

@@ -212,6 +212,34 @@ class BoxRegion:
         p = _points(self.name, y, self.dim)
         return self._holds_box(p, _margin(p, margin.check(self.dim)))
 
+    def box_tests_per_axis(self, values, margin: BoxMargin, *, inside: bool) -> list[np.ndarray]:
+        """:meth:`box_meets` (or :meth:`box_inside`) per output axis, for a product lattice of points.
+
+        A point of the lattice passes when it passes on every axis; the per-coordinate tests and
+        their rounding are those of :meth:`box_meets` and :meth:`box_inside`, so the combined
+        result is the same bit for bit.
+
+        Parameters
+        ----------
+        values : sequence of array_like, one 1-D array per output axis
+            The coordinates the lattice takes on each axis.
+        margin : BoxMargin
+        inside : bool
+            The inside test instead of the meets test.
+        """
+        if len(values) != self.dim:
+            raise ShapeError(f"lattice values for region {self.name!r} need {self.dim} axes, got {len(values)}")
+        r = margin.check(self.dim)
+        out = []
+        for k, v in enumerate(values):
+            p = np.asarray(v, dtype=float).ravel()
+            e = _margin(p, r[k])
+            if inside:
+                out.append((p - e >= self.lower[k]) & (p + e <= self.upper[k]))
+            else:
+                out.append((p + e >= self.lower[k]) & (p - e <= self.upper[k]))
+        return out
+
     def as_polytope(self) -> PolytopeRegion:
         """The same set as a :class:`PolytopeRegion` ``{y : H y <= h}``."""
         d = self.dim

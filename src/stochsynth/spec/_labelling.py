@@ -15,6 +15,7 @@ from ._dfa import DFA
 
 __all__ = [
     "possible_letters",
+    "possible_letters_on_lattice",
     "true_letters",
     "successor_sets",
     "successor_sets_at",
@@ -72,6 +73,47 @@ def possible_letters(regions, y, eps) -> np.ndarray:
     return _combine_atom_bounds(may_be_true, may_be_false)
 
 
+def possible_letters_on_lattice(regions, values, margin) -> np.ndarray:
+    """:func:`possible_letters` of the points of a product lattice, axis by axis (box regions only).
+
+    The box tests separate over the output axes, so each is made on the values of one axis
+    and combined by broadcasting: the result equals ``possible_letters(regions, points,
+    margin)`` for the lattice points in C order, without forming them.
+
+    Parameters
+    ----------
+    regions : RegionSet
+        Every region a :class:`~stochsynth.model.BoxRegion`.
+    values : sequence of 1-D array_like, one per output axis
+        The output coordinates the lattice takes on each axis.
+    margin : BoxMargin
+
+    Returns
+    -------
+    numpy.ndarray of bool, shape (prod(len(v)), 2**k)
+    """
+    shape = tuple(int(np.size(v)) for v in values)
+    if not regions.regions:
+        return np.ones((int(np.prod(shape, dtype=np.int64)), 1), dtype=bool)
+    true, false = [], []
+    for region in regions.regions:
+        meets = region.box_tests_per_axis(values, margin, inside=False)
+        inside = region.box_tests_per_axis(values, margin, inside=True)
+        true.append(_outer_and(meets, shape))
+        false.append(~_outer_and(inside, shape))
+    return _combine_atom_bounds(np.stack(true, axis=-1), np.stack(false, axis=-1))
+
+
+def _outer_and(per_axis: list[np.ndarray], shape: tuple[int, ...]) -> np.ndarray:
+    """``all_k per_axis[k][i_k]`` over the lattice, flattened in C order."""
+    out = np.ones(shape, dtype=bool)
+    for k, test in enumerate(per_axis):
+        view = [1] * len(shape)
+        view[k] = shape[k]
+        out &= test.reshape(view)
+    return out.ravel()
+
+
 def true_letters(regions, y) -> np.ndarray:
     """The exact letter mask (int) of each point: ``regions.label(y)``.
 
@@ -84,7 +126,7 @@ def true_letters(regions, y) -> np.ndarray:
     return regions.label(_as_points(regions, y))
 
 
-def successor_sets(dfa: DFA, possible, *, regions=None) -> np.ndarray:
+def successor_sets(dfa: DFA, possible, *, regions=None, states=None) -> np.ndarray:
     """DFA successor sets from possible letters.
 
     Parameters
@@ -94,6 +136,8 @@ def successor_sets(dfa: DFA, possible, *, regions=None) -> np.ndarray:
         Output of :func:`possible_letters` with the same atom order as the DFA.
     regions : RegionSet, optional
         When given, ``dfa.atoms == regions.atoms`` is checked (:func:`check_same_atoms`).
+    states : array_like of int, optional
+        Fill only the rows ``q`` of these states (the others stay empty); default all.
 
     Returns
     -------
@@ -113,7 +157,7 @@ def successor_sets(dfa: DFA, possible, *, regions=None) -> np.ndarray:
         )
     batch = possible.shape[:-1]
     result = np.zeros((dfa.n_states,) + batch + (dfa.n_states,), dtype=bool)
-    for qi in range(dfa.n_states):
+    for qi in range(dfa.n_states) if states is None else np.unique(np.asarray(states, dtype=np.int64)):
         row = dfa.table[qi]
         for target in np.unique(row):
             letters_to_target = row == target

@@ -10,7 +10,8 @@ from __future__ import annotations
 import numpy as np
 
 from ..layers.kernels._base import c_strides
-from ..spec import successor_sets_at
+from ..model import BoxMargin, BoxRegion
+from ..spec import possible_letters, possible_letters_on_lattice, successor_sets
 
 __all__ = ["GridBackup", "FixedGridStep"]
 
@@ -64,6 +65,22 @@ def _distinct_outputs(grid, C: np.ndarray) -> tuple[np.ndarray, np.ndarray | Non
     return sub_centres @ C[:, used].T, index.ravel()
 
 
+def _output_lattice(grid, C: np.ndarray) -> list[np.ndarray] | None:
+    """Per output axis, the values of the cell centres when ``y`` selects state axes in order.
+
+    ``None`` unless every row of ``C`` is a unit vector and the rows read increasing state axes
+    (``y = (x1, x2)`` of the BAS, ``C = I``): the outputs of the cells are then the product
+    lattice of these values, in the C order of :func:`_distinct_outputs`.
+    """
+    nonzero = C != 0
+    if not np.all(nonzero.sum(axis=1) == 1):
+        return None
+    axes = np.argmax(nonzero, axis=1)
+    if not np.all(C[np.arange(C.shape[0]), axes] == 1.0) or not np.all(np.diff(axes) > 0):
+        return None
+    return [np.asarray(grid.axes[a], dtype=float) for a in axes]
+
+
 class GridBackup:
     """What a sweep of the grid layers needs and keeps between sweeps.
 
@@ -86,9 +103,11 @@ class GridBackup:
         self.fixed_layer = fixed_layer
         grid = self.abstraction.grid
         self.regions = regions
-        self.outputs, self.output_index = _distinct_outputs(grid, np.asarray(self.abstraction.system.C, dtype=float))
+        C = np.asarray(self.abstraction.system.C, dtype=float)
+        self.outputs, self.output_index = _distinct_outputs(grid, C)
+        self.lattice = _output_lattice(grid, C) if all(isinstance(r, BoxRegion) for r in regions.regions) else None
         self.time_varying = layers.reach is not None
-        self._succ_step: int | None = None
+        self._succ_key: tuple | None = None
         self.succ = None if self.time_varying else self._successors(None)
         self.n_layers = layers.n_layers
         self.n_cells = grid.n_cells
@@ -101,28 +120,38 @@ class GridBackup:
         values[:, np.asarray(self.dfa.accepting_mask), :] = 1.0
         return values
 
-    def _successors(self, t: int | None) -> tuple[np.ndarray, ...]:
+    def _successors(self, t: int | None, states: np.ndarray | None = None) -> tuple[np.ndarray, ...]:
         out = []
         for j in range(self.layers.n_layers):
-            succ = successor_sets_at(self.dfa, self.regions, self.outputs, self.layers.label_margin(j, t))
+            margin = self.layers.label_margin(j, t)
+            if self.lattice is not None and isinstance(margin, BoxMargin):
+                possible = possible_letters_on_lattice(self.regions, self.lattice, margin)
+            else:
+                possible = possible_letters(self.regions, self.outputs, margin)
+            succ = successor_sets(self.dfa, possible, regions=self.regions, states=states)
             out.append(succ if self.output_index is None else np.take(succ, self.output_index, axis=1))
         return tuple(out)
 
-    def successors_at(self, t: int | None) -> tuple[np.ndarray, ...]:
+    def successors_at(self, t: int | None, states: np.ndarray | None = None) -> tuple[np.ndarray, ...]:
         """``Q+(q, yhat+)`` per layer for successors at step ``t`` (the same for every ``t`` unless
-        the layers carry a reach relation, whose labels change with ``t``; kept for the last ``t``)."""
+        the layers carry a reach relation, whose labels change with ``t``; kept for the last ``t``).
+
+        ``states``: the rows needed (default all); with a reach relation only those are filled.
+        """
         if not self.time_varying:
             assert self.succ is not None  # computed once at construction
             return self.succ
         if t is None:  # decisions past the horizon (no guarantee): the relation's last step
             t = self.layers.reach.steps
-        if self._succ_step != t:
-            self.succ, self._succ_step = self._successors(t), t
+        key = (t, None if states is None else tuple(int(q) for q in states))
+        if self._succ_key != key:
+            self.succ, self._succ_key = self._successors(t, states), key
         assert self.succ is not None
         return self.succ
 
     def _worst(self, values: np.ndarray, j: int, t: int | None = None, states: np.ndarray | None = None) -> np.ndarray:
-        return worst_case_successor_values(values[j], self.successors_at(t)[j], self.live if states is None else states)
+        live = self.live if states is None else states
+        return worst_case_successor_values(values[j], self.successors_at(t, states)[j], live)
 
     def sweep(self, values: np.ndarray, *, record: bool, t: int | None = None,
               rows: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray | None, np.ndarray | None]:
