@@ -36,6 +36,8 @@ import numpy as np
 HERE = Path(__file__).resolve().parent
 ROOT = HERE.parent
 DEFAULT_OUT = ROOT / "docs" / "field_benchmarks.md"
+DEFAULT_JSON = HERE / "results" / "field.json"
+DEFAULT_REPRODUCTION = ROOT / "docs" / "reproduction.md"
 
 #: The shipped benchmark cases, in table order.
 CASES = ("bas4d", "bas4d_variance", "integrator_chain_2", "integrator_chain_3", "package_delivery_syscore")
@@ -93,18 +95,25 @@ TRADEOFF = (
      {"grid": {**_LMI, "eps": [0.2], "K": "auto", "optimize_D": True}}),
     ("chain", "no relation (eps = 0, delta = 0: NOT a bound), 1200^2, sub-lattice 2, 5 inputs on U",
      "integrator_chain_2", _NO_RELATION),
-    ("chain", "n = 3: reach, 100^3, sub-lattice 2 (shipped)", "integrator_chain_3", {}),
-    ("chain", "n = 3: reach, 128^3, sub-lattice 2", "integrator_chain_3", {"grid": {"cells": [128, 128, 128]}}),
-    ("chain", "n = 3: LMI, 100^3, sub-lattice 2, K auto, eps 0.5", "integrator_chain_3",
-     {"grid": {**_LMI, "eps": [0.5], "K": "auto"}}),
-    ("chain", "n = 3, no relation (eps = 0, delta = 0: NOT a bound), 100^3, sub-lattice 2, 5 inputs on U",
-     "integrator_chain_3", _NO_RELATION),
+    ("chain", "n = 3: reach, 300x300x71, sub-lattice 2, 3 inputs (shipped)", "integrator_chain_3", {}),
+    ("chain", "n = 3: reach, 100^3, sub-lattice 2, 5 inputs", "integrator_chain_3",
+     {"grid": {"cells": [100, 100, 100], "inputs": [5]}}),
+    ("chain", "n = 3: reach, 200x200x41, sub-lattice 2, 3 inputs", "integrator_chain_3",
+     {"grid": {"cells": [200, 200, 41]}}),
+    ("chain", "n = 3: reach, 280x280x61, sub-lattice 2, 3 inputs", "integrator_chain_3",
+     {"grid": {"cells": [280, 280, 61]}}),
+    ("chain", "n = 3: LMI, 100^3, sub-lattice 2, 5 inputs, K auto, eps 0.5", "integrator_chain_3",
+     {"grid": {**_LMI, "cells": [100, 100, 100], "inputs": [5], "eps": [0.5], "K": "auto"}}),
+    ("chain", "n = 3, no relation (eps = 0, delta = 0: NOT a bound), 260x260x41, sub-lattice 2, 3 inputs on U",
+     "integrator_chain_3", {**_NO_RELATION, "grid": {**_NO_RELATION["grid"], "cells": [260, 260, 41]}}),
     ("bas", "variance reading: 40x40x24x24, reach (shipped)", "bas4d_variance", {}),
     ("bas", "variance reading: 25x25x24x24, reach", "bas4d_variance", {"grid": {"cells": [25, 25, 24, 24]}}),
     ("bas", "variance reading: 25x25x24x24, LMI eps 0.32 (delta = 0)", "bas4d_variance",
      {"grid": {**_LMI, "cells": [25, 25, 24, 24], "eps": [0.32]}}),
-    ("bas", "40x40x32x32, 9 inputs, reach (shipped)", "bas4d", {}),
-    ("bas", "50x50x32x32, 9 inputs, reach", "bas4d", {"grid": {"cells": [50, 50, 32, 32]}}),
+    ("bas", "50x50x32x32, 9 inputs, reach (shipped)", "bas4d", {}),
+    ("bas", "40x40x32x32, 9 inputs, reach", "bas4d", {"grid": {"cells": [40, 40, 32, 32]}}),
+    ("bas", "60x60x32x32, 9 inputs, reach (gather cache over budget: rebuilt every sweep)", "bas4d",
+     {"grid": {"cells": [60, 60, 32, 32]}}),
     ("bas", "50x50x32x32, 9 inputs, LMI eps 0.168 (delta = 0)", "bas4d",
      {"grid": {**_LMI, "cells": [50, 50, 32, 32], "eps": [0.168]}}),
     ("bas", "50x50x32x32, 9 inputs, LMI eps 0.15", "bas4d", {"grid": {**_LMI, "cells": [50, 50, 32, 32], "eps": [0.15]}}),
@@ -174,8 +183,44 @@ def slice_share(result, threshold: float = SHARE_THRESHOLD) -> float:
         nearest = round(position)
         cells = [nearest - 1, nearest] if abs(position - nearest) < 1e-9 else [int(np.floor(position))]
         cells = [c for c in cells if 0 <= c < grid.cells[axis]]
+        if not cells:
+            raise ValueError(f"the slice x{axis + 1} = 0 is outside the grid")
         bounds = bounds.take(cells, axis=axis).min(axis=axis)
     return float(np.mean(bounds >= threshold))
+
+
+def edge_cells_check(result, system, *, cells: int = 12, runs: int = 1000, seed: int = 0) -> list[dict]:
+    """The closed loop from the edge of the certified set: the cells with bounds just above 0.8.
+
+    Up to ``cells`` cells of the slice (x3..xn = 0; the whole box for n = 2) whose bound is
+    in [0.8, 0.85] (the lowest ones first), ``runs`` runs of the refined controller from one
+    uniform point of each (x3..xn = 0 where that is in the cell).  A sound bound is below the
+    upper end of the run's 99% Clopper-Pearson interval.
+
+    Returns
+    -------
+    list of dict
+        ``bound``, ``rate``, ``ci_low``, ``ci_high`` per cell.
+    """
+    from stochsynth import RefinedController, simulate
+
+    grid = result.grid
+    rng = np.random.default_rng(seed)
+    bounds = cell_bounds(result)
+    multi = np.stack(np.unravel_index(np.arange(grid.n_cells), tuple(int(c) for c in grid.cells)), axis=-1)
+    lower, h = np.asarray(grid.lower, float), np.asarray(grid.h, float)
+    on_slice = np.all((lower[2:] + multi[:, 2:] * h[2:] <= 0) & (0 <= lower[2:] + (multi[:, 2:] + 1) * h[2:]), axis=1)
+    edge = np.flatnonzero(on_slice & (bounds >= SHARE_THRESHOLD) & (bounds <= SHARE_THRESHOLD + 0.05))
+    picked = edge[np.argsort(bounds[edge], kind="stable")][:: max(1, edge.size // cells)][:cells]
+    controller = RefinedController(result)
+    out = []
+    for cell in picked:
+        x0 = lower + (multi[cell] + rng.uniform(0, 1, grid.dim)) * h
+        x0[2:] = 0.0
+        sim = simulate(system, controller, x0, runs=runs, horizon=int(result.horizon), rng=rng)
+        lo, hi = sim.interval(level=0.99)
+        out.append(dict(bound=float(bounds[cell]), x0=x0.tolist(), rate=sim.rate, ci_low=float(lo), ci_high=float(hi)))
+    return out
 
 
 def apply_overrides(data: dict, overrides: dict) -> dict:
@@ -238,6 +283,8 @@ def _worker(case_name: str, overrides: dict, out: Path) -> None:
                                                  ci_low=sim.ci_low, ci_high=sim.ci_high, horizon=sim.horizon),
         time_s=elapsed, peak_mb=resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0,
     )
+    if case_name.startswith("integrator_chain") and report.certified and not overrides:
+        row["edge_cells"] = edge_cells_check(result, case.system)
     out.write_text(json.dumps(row) + "\n", encoding="utf-8")
 
 
@@ -344,11 +391,85 @@ def _targets(name: str, timing: dict, row: dict) -> list[str]:
                    + ("met" if ok else f"MISSED by {low - share:.3f} ({share / ref:.0%} of SReachTools')"))
         if name == "integrator_chain_2":
             out.append(f"share <= {OPTIMAL_SHARE_N2} (optimum): {'yes' if share <= OPTIMAL_SHARE_N2 else 'NO: UNSOUND'}")
+        edge = row.get("edge_cells")
+        if edge:
+            ok = all(c["bound"] <= c["ci_high"] for c in edge)
+            out.append(f"closed loop from {len(edge)} cells at the edge of the certified set (bounds "
+                       f"{min(c['bound'] for c in edge):.3f}-{max(c['bound'] for c in edge):.3f}, "
+                       f"{'x3 = 0, ' if len(edge[0]['x0']) > 2 else ''}1000 runs each): rates "
+                       f"{min(c['rate'] for c in edge):.3f}-{max(c['rate'] for c in edge):.3f}, every bound below "
+                       f"its 99% upper end: {'yes' if ok else 'NO'}")
     sim = _sim_json(timing["report"])
     p = timing["report"]["probability_x0"]
     if sim is not None and p is not None:
         out.append(f"bound at x0 <= closed-loop upper {sim['ci_high']:.4f}: {'yes' if p <= sim['ci_high'] else 'NO'}")
     return out
+
+
+def results_table(timings: dict, rows: dict) -> list[str]:
+    """The results table (one row per shipped case) and its note, as markdown lines."""
+    lines = ["| case | our certified result | closed loop of our controller, 99% Clopper-Pearson "
+             "| time (s), median (min-max) | peak RSS (MB) | published | source |",
+             "|---|---|---|---|---|---|---|"]
+    for name, timing in timings.items():
+        row = rows.get(name, {})
+        pub = PUBLISHED[name]
+        lines.append(f"| `{name}` | {_ours(name, timing, row)} | {_sim(_sim_json(timing['report']))} | "
+                     f"{timing['time_s']:.1f} ({min(timing['times_s']):.1f}-{max(timing['times_s']):.1f}) | "
+                     f"{timing['peak_mb']:.0f} | {pub['figure']} | {pub['source']} |")
+    return lines + ["", "Closed loop: the refined controller of the same run, simulated from x0 with the "
+                    "specification's horizon (200 steps for the unbounded package delivery); a certified bound "
+                    "must not exceed the upper end of the interval."]
+
+
+def target_lines(timings: dict, rows: dict) -> list[str]:
+    """One bullet per shipped case: the issue's targets, met or missed by how much."""
+    return [f"- `{name}`: " + "; ".join(_targets(name, timing, rows.get(name, {}))) + "."
+            for name, timing in timings.items()]
+
+
+#: The section of ``docs/reproduction.md`` that :func:`reproduction_section` writes.
+REPRODUCTION_HEADING = "## The field's benchmarks"
+
+
+def reproduction_section(measured: dict | None) -> str:
+    """The field-benchmark section of ``docs/reproduction.md`` (with the table of ``measured``).
+
+    Parameters
+    ----------
+    measured : dict or None
+        The JSON that :func:`main` writes (``benchmarks/results/field.json``); without it only
+        the text.
+    """
+    lines = [REPRODUCTION_HEADING, "",
+             "The standard LTI benchmarks of the field are shipped as case files, each with its sources and "
+             "conventions in its header comment: `bas4d` (BAS 4-D, ARCH-COMP CS1, noise as standard deviations, "
+             "SReachTools' reading), `bas4d_variance` (the same numbers read as variances), `integrator_chain_2`, "
+             "`integrator_chain_3` (SReachTools ARCH 2020: safe at t = 0..4, target at t = 5) and "
+             "`package_delivery_syscore` (the SySCoRe tutorial).  `python benchmarks/field.py` runs them "
+             "(`stochsynth run NAME`, median of 3 fresh processes) and writes "
+             "[`field_benchmarks.md`](field_benchmarks.md): the trade-offs (grid, kernel, relation), the BAS "
+             "standard-deviation/variance comparison and the parameters of each case."]
+    if measured:
+        m = measured["machine"]
+        lines += ["", f"Measured on {measured.get('generated', 'an earlier run')} ({m['cpu']}, {m['cores']} cores, "
+                  f"load average at the start {', '.join(f'{v:.2f}' for v in m['load_average_start'])}):", "",
+                  *results_table(measured["timings"], measured["rows"]), "", "Targets of the issue:", "",
+                  *target_lines(measured["timings"], measured["rows"])]
+    return "\n".join(lines)
+
+
+def write_reproduction_section(path: Path, measured: dict) -> None:
+    """Replace the field-benchmark section of ``path`` (to the next ``## `` heading) by a new one."""
+    text = path.read_text(encoding="utf-8")
+    start = text.find(REPRODUCTION_HEADING)
+    if start < 0:
+        head, tail = text.rstrip("\n") + "\n\n", ""
+    else:
+        end = text.find("\n## ", start + len(REPRODUCTION_HEADING))
+        head, tail = text[:start], "" if end < 0 else text[end:].lstrip("\n")
+    section = reproduction_section(measured)
+    path.write_text(head + section + ("\n\n" + tail if tail else "\n"), encoding="utf-8")
 
 
 def write_markdown(path: Path, machine: dict, env_note: str, timings: dict, rows: dict, tradeoff: list,
@@ -368,23 +489,8 @@ def write_markdown(path: Path, machine: dict, env_note: str, timings: dict, rows
              "process; memory: the median of the child's peak resident set size.", "",
              *([f"Measurements reused from an earlier run ({reused}); rows marked [later run] were measured "
                 "afterwards, on the same machine.", ""] if reused else []),
-             "## Results", "",
-             "| case | our certified result | closed loop of our controller, 99% Clopper-Pearson "
-             "| time (s), median (min-max) | peak RSS (MB) | published | source |",
-             "|---|---|---|---|---|---|---|"]
-    for name, timing in timings.items():
-        row = rows.get(name, {})
-        pub = PUBLISHED[name]
-        lines.append(f"| `{name}` | {_ours(name, timing, row)} | {_sim(_sim_json(timing['report']))} | "
-                     f"{timing['time_s']:.1f} ({min(timing['times_s']):.1f}-{max(timing['times_s']):.1f}) | "
-                     f"{timing['peak_mb']:.0f} | {pub['figure']} | {pub['source']} |")
-    lines += ["", "Closed loop: the refined controller of the same run, simulated from x0 with the "
-              "specification's horizon (200 steps for the unbounded package delivery); a certified bound "
-              "must not exceed the upper end of the interval.", "",
-              "## Targets", ""]
-    for name, timing in timings.items():
-        lines.append(f"- `{name}`: " + "; ".join(_targets(name, timing, rows.get(name, {}))) + ".")
-    lines += ["", "## Parameters of the shipped cases", "",
+             "## Results", "", *results_table(timings, rows), "", "## Targets", "", *target_lines(timings, rows),
+             "", "## Parameters of the shipped cases", "",
               "| case | grid | kernel | inputs | eps | deviation | delta per step | K |", "|---|---|---|---|---|---|---|---|"]
     for name, timing in timings.items():
         rep, row = timing["report"], rows.get(name, {})
@@ -484,7 +590,9 @@ def main(argv=None) -> int:
     parser.add_argument("--cases", nargs="*", default=list(CASES), help="shipped case names")
     parser.add_argument("--no-tradeoff", action="store_true", help="skip the integrator trade-off rows")
     parser.add_argument("--out", default=str(DEFAULT_OUT), help="markdown file to write")
-    parser.add_argument("--json", help="also write the raw measurements as JSON")
+    parser.add_argument("--json", default=str(DEFAULT_JSON), help="raw measurements as JSON (default %(default)s)")
+    parser.add_argument("--reproduction", default=str(DEFAULT_REPRODUCTION),
+                        help="markdown whose field-benchmark section gets the results table (default %(default)s)")
     parser.add_argument("--reuse", help="JSON of an earlier run: take its measurements, run only what it lacks")
     parser.add_argument("--worker", help=argparse.SUPPRESS)
     parser.add_argument("--override", default="{}", help=argparse.SUPPRESS)
@@ -526,10 +634,12 @@ def main(argv=None) -> int:
     timings = {name: timings[name] for name in args.cases}
     write_markdown(Path(args.out), machine, env_note, timings, rows, tradeoff,
                    reused=old.get("generated") if args.reuse else None)
+    measured = dict(generated=old.get("generated") if args.reuse else time.strftime("%Y-%m-%d %H:%M"),
+                    machine=machine, timings=timings, rows=rows, tradeoff=tradeoff)
     if args.json:
-        Path(args.json).write_text(json.dumps(dict(generated=time.strftime("%Y-%m-%d %H:%M"), machine=machine,
-                                                   timings=timings, rows=rows,
-                                                   tradeoff=tradeoff), indent=2, default=str) + "\n")
+        Path(args.json).write_text(json.dumps(measured, indent=2, default=str) + "\n")
+    if args.reproduction and set(args.cases) == set(CASES):
+        write_reproduction_section(Path(args.reproduction), json.loads(json.dumps(measured, default=str)))
     print(f"[field] wrote {args.out}", file=sys.stderr)
     return 0
 

@@ -314,21 +314,18 @@ def render(homog, rows, costs, quick) -> str:
         lines.append("")
         lines.append("Both include the Python start-up and imports (about 1.5 s and 110 MB of the totals) and a "
                      "1000-run simulation; the paper: heterogeneous 5.05 s and 653 MB, grid only 14.4 s and 2706 MB.")
-    lines += ["", FIELD_SECTION]
+    lines += ["", field_section()]
     return "\n".join(lines) + "\n"
 
 
-FIELD_SECTION = """## The field's benchmarks
+def field_section() -> str:
+    """The field-benchmark section, with the table of the last ``benchmarks/field.py`` run."""
+    import json
 
-The standard LTI benchmarks of the field are shipped as case files, each with its sources and
-conventions in its header comment: `bas4d` (BAS 4-D, ARCH-COMP CS1, noise as standard deviations,
-SReachTools' reading), `bas4d_variance` (the same numbers read as variances),
-`integrator_chain_2`, `integrator_chain_3` (SReachTools ARCH 2020: safe at t = 0..4, target at
-t = 5) and `package_delivery_syscore` (the SySCoRe tutorial).  `python benchmarks/field.py` runs
-them (`stochsynth run NAME`, median of 3 fresh processes) and writes
-[`field_benchmarks.md`](field_benchmarks.md): our certified bounds and shares, the closed-loop
-rates with their 99% intervals, time and memory beside the published figures, which targets
-were met, the BAS standard-deviation/variance comparison and the integrator-chain trade-off."""
+    sys.path.insert(0, str(Path(__file__).resolve().parent))
+    from field import DEFAULT_JSON, reproduction_section
+
+    return reproduction_section(json.loads(DEFAULT_JSON.read_text(encoding="utf-8")) if DEFAULT_JSON.exists() else None)
 
 
 def main(argv=None) -> int:

@@ -29,6 +29,8 @@ BAS_NOISE = np.array([0.0774, 0.0774, 0.3872, 0.3098])
 OPTIMAL_SHARE_N2 = 0.638
 #: SReachTools ARCH 2020: share of [-10, 10]^2 certified >= 0.8.
 SREACH_SHARE_N2 = 0.629
+#: SReachTools ARCH 2020, n = 3: share of the slice x3 = 0 of [-10, 10]^3 certified >= 0.8.
+SREACH_SHARE_N3 = 0.596
 
 #: Reduced versions: (overrides per section, bound at x0 known to be > 0 for this grid).
 REDUCED = {
@@ -37,7 +39,7 @@ REDUCED = {
               True),
     "bas4d_variance": ({"grid": {"cells": [20, 20, 24, 24], "inputs": [5]}}, False),
     "integrator_chain_2": ({"grid": {"cells": [600, 600]}}, True),
-    "integrator_chain_3": ({"grid": {"cells": [50, 50, 50]}}, True),
+    "integrator_chain_3": ({"grid": {"cells": [60, 60, 21]}}, True),
     "package_delivery_syscore": ({"grid": {"cells": [200, 200], "eps": [0.15]}}, True),
 }
 
@@ -77,6 +79,10 @@ _RUN = textwrap.dedent("""
         traj_max=[float(traj[..., i][finite[..., i]].max()) for i in range(traj.shape[-1])],
         n_finite=int(finite[..., 0].sum()),
         share=field.certified_share(result), max_cell_bound=float(bounds.max()),
+        slice_share=field.slice_share(result) if name.startswith("integrator_chain") else None,
+        slice_points=(None if result.grid.dim < 3 or not name.startswith("integrator_chain") else float(np.mean(
+            [result.probability([a, b] + [0.0] * (result.grid.dim - 2)) >= 0.8
+             for a in result.grid.axes[0] for b in result.grid.axes[1]]))),
         cells=[[float(bounds[i]), float(V[:, result.initial_dfa_state(centres[i]), i].max()),
                 float(result.probability(centres[i]))] for i in cells],
     )))
@@ -204,6 +210,13 @@ def test_reduced_integrator_share_is_not_above_the_optimum():
     assert 0.0 <= _run("integrator_chain_2")["share"] <= OPTIMAL_SHARE_N2
 
 
+def test_slice_share_is_the_share_of_the_bounds_at_points_of_the_slice():
+    """field.slice_share (SReachTools' measure for n = 3) against result.probability at (x1, x2, 0)."""
+    run = _run("integrator_chain_3")
+    assert run["slice_points"] is not None and run["slice_share"] > 0.2
+    assert run["slice_share"] == run["slice_points"]
+
+
 # ------------------------------------------------------------------------------------------
 # the full shipped cases (each < 60 s on the development machine)
 # ------------------------------------------------------------------------------------------
@@ -215,11 +228,13 @@ def test_full_case_bound_within_closed_loop(name):
     assert run["certified"], run["reasons"]
     assert run["probability_x0"] <= run["sim"]["ci_high"]
     if name == "bas4d":
-        assert run["probability_x0"] >= 0.9  # issue target; 0.928 with the reach relation (docs/field_benchmarks.md)
+        assert run["probability_x0"] >= 0.9  # issue target; 0.940 with the reach relation (docs/field_benchmarks.md)
     if name == "integrator_chain_2":
         assert run["share"] <= OPTIMAL_SHARE_N2  # soundness: above the true optimum is impossible
         assert run["share"] >= 0.9 * SREACH_SHARE_N2  # the target: within 10% of SReachTools' 0.629
     if name == "integrator_chain_3":
-        assert run["share"] >= 0.3  # 0.331 with the reach relation (0.000 under Lemma A.1; SReachTools 0.596)
+        # the target: within 10% of SReachTools' 0.596, which is the share of the slice x3 = 0
+        assert run["slice_share"] >= 0.9 * SREACH_SHARE_N3  # 0.543 (0.000 under Lemma A.1)
+        assert run["share"] >= 0.35  # of the 3-D box: 0.369
     if name == "package_delivery_syscore":
         assert run["probability_x0"] > 0.5
