@@ -323,6 +323,9 @@ def test_report_shows_the_label_margins_of_every_step(tmp_path):
     data = json.loads((tmp_path / "r.json").read_text())
     assert data["relation"] == "reach" and len(data["label_margins"]) == 4
     assert "label margins" in format_summary(report) and "step 3:" in format_summary(report)
+    # G<=3 safe: the DFA counts the steps, one live state can occur at each
+    assert data["dfa_states_per_step"] == [1, 4]  # q0 and the 3 steps to count
+    assert "a sweep computes at most 1 of the 4 live ones" in format_summary(report)
 
 
 def test_altered_bounds_are_not_trusted():

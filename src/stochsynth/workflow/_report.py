@@ -110,6 +110,9 @@ class RunReport:
     horizon : int or None
         Steps of the bound (``None``: unbounded).
     dfa_states : int
+    dfa_states_per_step : tuple of int or None
+        With a horizon and grid layers only: the most live DFA states a sweep computed, and the
+        live states in all (``SynthesisProblem.states_by_step``); ``None`` when every state is.
     relation : {"lmi", "reach"} or None
         The grid layers' relation (``None`` without grid layers).
     label_margins : tuple of tuple of float or None
@@ -162,6 +165,7 @@ class RunReport:
     not_certified_because: tuple[str, ...]
     horizon: int | None
     dfa_states: int
+    dfa_states_per_step: tuple[int, int] | None
     relation: str | None
     label_margins: tuple[tuple[float, ...], ...] | None
     eps: tuple[float, ...] | None
@@ -247,7 +251,9 @@ def _summary_rows(r: RunReport) -> list[tuple[str, str]]:
         ("horizon", "unbounded" if r.horizon is None else f"{r.horizon} steps"),
         ("layers", " | ".join(r.layers)),
         ("guarantee", guarantee),
-        ("DFA states", _fmt(r.dfa_states)),
+        ("DFA states", _fmt(r.dfa_states) + ("" if r.dfa_states_per_step is None else
+                                             f" (a sweep computes at most {r.dfa_states_per_step[0]} of the "
+                                             f"{r.dfa_states_per_step[1]} live ones: those that can occur at its step)")),
     ]
     if r.label_margins is not None:
         steps = len(r.label_margins) - 1
@@ -331,6 +337,7 @@ def report_to_json(report: RunReport) -> dict:
         "not_certified_because": list(r.not_certified_because),
         "horizon": r.horizon,
         "dfa_states": r.dfa_states,
+        "dfa_states_per_step": None if r.dfa_states_per_step is None else list(r.dfa_states_per_step),
         "relation": r.relation,
         "label_margins": _nested(r.label_margins),
         "eps": None if r.eps is None else list(r.eps),

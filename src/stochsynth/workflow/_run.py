@@ -263,6 +263,7 @@ def _build_report(case: Case, state: _State) -> RunReport:
         not_certified_because=certification.reasons,
         horizon=case.horizon,
         dfa_states=state.built_dfa().n_states,
+        dfa_states_per_step=_states_per_step(result.problem),
         relation=None if g is None else g.relation,
         label_margins=None if layers is None or layers.reach is None else _nested(layers.reach.output_bounds),
         eps=None if layers is None else tuple(float(e) for e in layers.eps),
@@ -291,6 +292,15 @@ def _build_report(case: Case, state: _State) -> RunReport:
         result=result,
         simulation_result=state.simulation,
     )
+
+
+def _states_per_step(problem) -> tuple[int, int] | None:
+    """(most live DFA states one sweep computes, live states), or None when a sweep computes all."""
+    by_step = problem.states_by_step
+    live = problem.dfa.live_indices
+    if by_step is None or not by_step.shape[0]:
+        return None
+    return int(by_step[:, live].sum(axis=1).max()), int(live.size)
 
 
 def run_case(case: Case, *, out=None, quiet: bool = False, threads: int | None = None) -> RunReport:
