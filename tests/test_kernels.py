@@ -226,3 +226,22 @@ def test_correlated_rows_lose_at_most_the_documented_truncation(kernel):
     inner = g.project(np.zeros(2))  # far from the boundary: only truncation and margins are lost
     window = np.prod([2 * L + 1 for L in ab.halfwidth])
     assert total[inner].min() >= 1.0 - 3 * 1e-6 - window * BIVARIATE_MARGIN
+
+
+def test_linear_gather_index_on_sub_lattices_equals_the_cell_by_cell_means():
+    """Rows of A that read few axes (BAS: 2 of 4) are snapped on their sub-lattice and broadcast:
+    the indices equal those of the means computed cell by cell, and the means equal A x + B u + c."""
+    A = np.array([[0.9, 0.0, 0.07, 0.0], [0.0, 0.8, 0.0, 0.03], [0.4, 0.0, 0.5, 0.0], [0.0, 0.0, 0.0, 0.0]])
+    B = np.array([[0.2], [0.1], [0.0], [1.0]])
+    system = LinearStochasticSystem(A=A, B=B, Bw=0.3 * np.eye(4), offset=[0.1, -0.2, 0.3, 0.05],
+                                    states=([-1, -1, -2, -1], [1, 1, 2, 1]), inputs=([-1], [1]))
+    ab = build_abstraction(system, Grid(system.states, (7, 6, 5, 4)), InputGrid.from_box(system.inputs, [3]),
+                           kernel="tensor", sublattice=2)
+    kernel = ab.transition_kernel
+    assert isinstance(kernel, TensorKernel) and not kernel.means.diagonal
+    cells = np.arange(ab.grid.n_cells)
+    centres = ab.grid.centers()
+    for u in range(3):
+        np.testing.assert_array_equal(kernel.gather_index(u), kernel._computed_gather_index(u, cells))
+        mean = kernel.means.of_input(u)
+        np.testing.assert_allclose(mean, centres @ A.T + ab.inputs.points[u] @ B.T + system.offset, atol=1e-15)

@@ -65,7 +65,8 @@ class SuccessorMeans:
         self.A, self.B = np.asarray(system.A, dtype=float), np.asarray(system.B, dtype=float)
         self.c = np.asarray(system.offset, dtype=float)
         self.diagonal_A, self.diagonal = diagonal_structure(self.A, self.B, dynamics)
-        self.Ax = None if (dynamics is not None or self.diagonal) else self.centers @ self.A.T
+        #: per state axis i, the state axes that row i of A reads (increasing)
+        self.columns = tuple(np.flatnonzero(self.A[i]) for i in range(self.A.shape[0]))
 
     def axis_mean(self, axis: int, x_axis: np.ndarray, u_axis: np.ndarray) -> np.ndarray:
         """Diagonal case only: ``a_ii x_i + b_ii u_i + c_i`` (broadcasting).
@@ -77,6 +78,36 @@ class SuccessorMeans:
             State and input coordinates of that axis.
         """
         return x_axis * self.A[axis, axis] + u_axis * self.B[axis, axis] + self.c[axis]
+
+    def input_term(self, u_index: int) -> np.ndarray:
+        """``B u`` of the input of index ``u_index``, shape ``(n,)``.
+
+        Parameters
+        ----------
+        u_index : int
+        """
+        return self.inputs.points[u_index] @ self.B.T
+
+    def linear_axis_mean(self, axis: int, coords, bu_axis: float) -> np.ndarray:
+        """Linear dynamics: ``sum_k A_ik x_k + (B u)_i + c_i`` over the axes row ``i`` reads.
+
+        The terms are added in increasing ``k``, so a mean computed on a sub-lattice of those
+        axes and broadcast is bit-identical to the mean computed cell by cell.
+
+        Parameters
+        ----------
+        axis : int
+            The row ``i``.
+        coords : sequence of ndarray
+            State coordinates per axis (broadcast against each other); only the read ones are used.
+        bu_axis : float
+            ``(B u)_i`` (:meth:`input_term`).
+        """
+        total = None
+        for k in self.columns[axis]:
+            term = coords[k] * self.A[axis, k]
+            total = term if total is None else total + term
+        return (np.zeros(()) if total is None else total) + bu_axis + self.c[axis]
 
     def of_input(self, u_index: int, cells: np.ndarray | None = None) -> np.ndarray:
         """Means ``(N, n)`` (or ``(len(cells), n)``) under the input of index ``u_index``.
@@ -100,6 +131,7 @@ class SuccessorMeans:
             return out
         if self.diagonal:
             return np.stack([self.axis_mean(i, x[:, i], u[i]) for i in range(x.shape[1])], axis=-1)
-        assert self.Ax is not None  # computed at construction unless dynamics or diagonal (handled above)
-        Ax = self.Ax if cells is None else self.Ax[cells]
-        return Ax + u @ self.B.T + self.c
+        bu = self.input_term(u_index)
+        coords = [x[:, k] for k in range(x.shape[1])]
+        return np.stack([np.broadcast_to(self.linear_axis_mean(i, coords, bu[i]), x.shape[:1])
+                         for i in range(x.shape[1])], axis=-1)

@@ -213,6 +213,8 @@ class TensorKernel(TransitionKernel):
         """:meth:`gather_index` without the cache."""
         if cells is None and self.means.diagonal:
             return self._diagonal_gather_index(u_index)
+        if cells is None and self.means.dynamics is None:
+            return self._linear_gather_index(u_index)
         mean = self.means.of_input(u_index, cells)
         g = [self.snap_axis(i, mean[:, i]) for i in range(self.grid.dim)]
         return np.ravel_multi_index(tuple(g), self.G)
@@ -228,6 +230,26 @@ class TensorKernel(TransitionKernel):
             shape[i] = -1
             flat = flat + g.reshape(shape)
         return flat.ravel()
+
+    def _axis_coords(self) -> list[np.ndarray]:
+        """The centres of each axis, shaped to broadcast over the grid."""
+        d = self.grid.dim
+        return [self.grid.axes[k].reshape([-1 if a == k else 1 for a in range(d)]) for k in range(d)]
+
+    def _linear_axis_snap(self, axis: int, u_index: int) -> np.ndarray:
+        """Snapped means of one axis, on the sub-lattice of the axes its row of A reads (broadcastable)."""
+        bu = self.means.input_term(u_index)
+        return self.snap_axis(axis, self.means.linear_axis_mean(axis, self._axis_coords(), bu[axis]))
+
+    def _linear_gather_index(self, u_index: int) -> np.ndarray:
+        """Linear dynamics: the flat index is a broadcast sum of per-axis indices, each computed on
+        the sub-lattice of the axes its row of A reads (BAS: 2 of 4), bit-identical to the means
+        of :meth:`SuccessorMeans.of_input`."""
+        strides = c_strides(self.G)
+        flat = np.zeros((1,) * self.grid.dim, dtype=np.int64)
+        for i in range(self.grid.dim):
+            flat = flat + self._linear_axis_snap(i, u_index) * strides[i]
+        return np.broadcast_to(flat, self.grid.cells).ravel()
 
     def _build_gather_cache(self):
         N, M = self.grid.n_cells, self.inputs.n_inputs
@@ -268,6 +290,9 @@ class TensorKernel(TransitionKernel):
         if self.means.diagonal:
             g = np.unique(self._axis_gather_all(axis))
             sentinel_free.append(g)
+        elif self.means.dynamics is None:
+            for u in range(self.inputs.n_inputs):
+                sentinel_free.append(np.unique(self._linear_axis_snap(axis, u)))
         else:
             for u in range(self.inputs.n_inputs):
                 mean = self.means.of_input(u)
