@@ -106,14 +106,14 @@ TRADEOFF = (
      {"grid": {**_LMI, "cells": [100, 100, 100], "inputs": [5], "eps": [0.5], "K": "auto"}}),
     ("chain", "n = 3, no relation (eps = 0, delta = 0: NOT a bound), 260x260x41, sub-lattice 2, 3 inputs on U",
      "integrator_chain_3", {**_NO_RELATION, "grid": {**_NO_RELATION["grid"], "cells": [260, 260, 41]}}),
-    ("bas", "variance reading: 40x40x24x24, reach (shipped)", "bas4d_variance", {}),
+    ("bas", "variance reading: 60x60x24x24, reach (shipped)", "bas4d_variance", {}),
+    ("bas", "variance reading: 40x40x24x24, reach", "bas4d_variance", {"grid": {"cells": [40, 40, 24, 24]}}),
     ("bas", "variance reading: 25x25x24x24, reach", "bas4d_variance", {"grid": {"cells": [25, 25, 24, 24]}}),
     ("bas", "variance reading: 25x25x24x24, LMI eps 0.32 (delta = 0)", "bas4d_variance",
      {"grid": {**_LMI, "cells": [25, 25, 24, 24], "eps": [0.32]}}),
-    ("bas", "50x50x32x32, 9 inputs, reach (shipped)", "bas4d", {}),
-    ("bas", "40x40x32x32, 9 inputs, reach", "bas4d", {"grid": {"cells": [40, 40, 32, 32]}}),
-    ("bas", "60x60x32x32, 9 inputs, reach (gather cache over budget: rebuilt every sweep)", "bas4d",
-     {"grid": {"cells": [60, 60, 32, 32]}}),
+    ("bas", "80x80x32x32, 9 inputs, reach (shipped)", "bas4d", {}),
+    ("bas", "50x50x32x32, 9 inputs, reach", "bas4d", {"grid": {"cells": [50, 50, 32, 32]}}),
+    ("bas", "100x100x32x32, 9 inputs, reach", "bas4d", {"grid": {"cells": [100, 100, 32, 32]}}),
     ("bas", "50x50x32x32, 9 inputs, LMI eps 0.168 (delta = 0)", "bas4d",
      {"grid": {**_LMI, "cells": [50, 50, 32, 32], "eps": [0.168]}}),
     ("bas", "50x50x32x32, 9 inputs, LMI eps 0.15", "bas4d", {"grid": {**_LMI, "cells": [50, 50, 32, 32], "eps": [0.15]}}),
@@ -193,9 +193,9 @@ def edge_cells_check(result, system, *, cells: int = 12, runs: int = 1000, seed:
     """The closed loop from the edge of the certified set: the cells with bounds just above 0.8.
 
     Up to ``cells`` cells of the slice (x3..xn = 0; the whole box for n = 2) whose bound is
-    in [0.8, 0.85] (the lowest ones first), ``runs`` runs of the refined controller from one
-    uniform point of each (x3..xn = 0 where that is in the cell).  A sound bound is below the
-    upper end of the run's 99% Clopper-Pearson interval.
+    in [0.8, 0.85] (spread over that range), ``runs`` runs of the refined controller from one
+    uniform point of each with x3..xn = 0.  A sound bound is below the upper end of the run's
+    Clopper-Pearson interval, at 99% for all cells together (Bonferroni).
 
     Returns
     -------
@@ -209,16 +209,19 @@ def edge_cells_check(result, system, *, cells: int = 12, runs: int = 1000, seed:
     bounds = cell_bounds(result)
     multi = np.stack(np.unravel_index(np.arange(grid.n_cells), tuple(int(c) for c in grid.cells)), axis=-1)
     lower, h = np.asarray(grid.lower, float), np.asarray(grid.h, float)
-    on_slice = np.all((lower[2:] + multi[:, 2:] * h[2:] <= 0) & (0 <= lower[2:] + (multi[:, 2:] + 1) * h[2:]), axis=1)
+    # the cells a start on the slice is projected to (on a face: the one Grid.project picks)
+    on_slice = np.all(multi[:, 2:] == grid.lattice_index(np.zeros(grid.dim))[2:], axis=1)
     edge = np.flatnonzero(on_slice & (bounds >= SHARE_THRESHOLD) & (bounds <= SHARE_THRESHOLD + 0.05))
     picked = edge[np.argsort(bounds[edge], kind="stable")][:: max(1, edge.size // cells)][:cells]
     controller = RefinedController(result)
+    level = 1.0 - 0.01 / max(1, picked.size)  # 99% for all cells together (Bonferroni)
     out = []
     for cell in picked:
         x0 = lower + (multi[cell] + rng.uniform(0, 1, grid.dim)) * h
         x0[2:] = 0.0
+        assert int(grid.project(x0[None, :])[0]) == cell
         sim = simulate(system, controller, x0, runs=runs, horizon=int(result.horizon), rng=rng)
-        lo, hi = sim.interval(level=0.99)
+        lo, hi = sim.interval(level=level)
         out.append(dict(bound=float(bounds[cell]), x0=x0.tolist(), rate=sim.rate, ci_low=float(lo), ci_high=float(hi)))
     return out
 
@@ -276,7 +279,8 @@ def _worker(case_name: str, overrides: dict, out: Path) -> None:
         eps=report.eps, delta=report.delta, deviation=report.deviation, K=report.K,
         cells=list(case.grid.cells), inputs=list(case.grid.inputs), kernel=case.grid.kernel,
         sublattice=case.grid.sublattice, n_cells=int(case.grid.n_cells),
-        share=slice_share(result), volume_share=float(np.mean(bounds >= SHARE_THRESHOLD)),
+        share=slice_share(result) if case_name.startswith("integrator_chain") else None,
+        volume_share=float(np.mean(bounds >= SHARE_THRESHOLD)),
         max_bound=float(bounds.max()),
         x0_cell_value=None if x0_cell is None else float(bounds[x0_cell]),
         simulation=None if sim is None else dict(runs=sim.runs, successes=sim.successes, rate=sim.rate,
@@ -398,7 +402,7 @@ def _targets(name: str, timing: dict, row: dict) -> list[str]:
                        f"{min(c['bound'] for c in edge):.3f}-{max(c['bound'] for c in edge):.3f}, "
                        f"{'x3 = 0, ' if len(edge[0]['x0']) > 2 else ''}1000 runs each): rates "
                        f"{min(c['rate'] for c in edge):.3f}-{max(c['rate'] for c in edge):.3f}, every bound below "
-                       f"its 99% upper end: {'yes' if ok else 'NO'}")
+                       f"its upper end (99% for all cells together): {'yes' if ok else 'NO'}")
     sim = _sim_json(timing["report"])
     p = timing["report"]["probability_x0"]
     if sim is not None and p is not None:

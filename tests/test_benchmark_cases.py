@@ -210,6 +210,40 @@ def test_reduced_integrator_share_is_not_above_the_optimum():
     assert 0.0 <= _run("integrator_chain_2")["share"] <= OPTIMAL_SHARE_N2
 
 
+def _field_module():
+    import importlib.util
+
+    spec = importlib.util.spec_from_file_location("field_benchmarks", FIELD_PY)
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module
+
+
+def test_slice_share_on_a_face_takes_the_smaller_cell_and_refuses_a_slice_outside(monkeypatch):
+    """x3 = 0 on the face between two layers of cells: a point there is in both closed cells,
+    and the share counts it only where both bounds are >= 0.8 (counted here by hand)."""
+    from types import SimpleNamespace
+
+    from stochsynth.layers import Grid
+
+    field = _field_module()
+    grid = Grid(([-1, -1, -1], [1, 1, 1]), (4, 2, 4))  # x3 = 0 between x3-cells 1 and 2
+    bounds = np.zeros((4, 2, 4))
+    bounds[:, :, 1] = 0.9
+    bounds[:2, :, 2] = 0.9  # both layers >= 0.8 on 4 of the 8 (x1, x2) cells
+    bounds[2:, :, 2] = 0.5
+    monkeypatch.setattr(field, "cell_bounds", lambda result: bounds.ravel())
+    assert field.slice_share(SimpleNamespace(grid=grid)) == 0.5
+    odd = Grid(([-1, -1, -1], [1, 1, 1]), (4, 2, 3))  # x3 = 0 inside the middle layer
+    bounds = np.zeros((4, 2, 3))
+    bounds[:3, :, 1] = 0.85
+    monkeypatch.setattr(field, "cell_bounds", lambda result: bounds.ravel())
+    assert field.slice_share(SimpleNamespace(grid=odd)) == 0.75
+    outside = Grid(([-1, -1, 1], [1, 1, 2]), (4, 2, 3))
+    with pytest.raises(ValueError, match="the slice x3 = 0 is outside the grid"):
+        field.slice_share(SimpleNamespace(grid=outside))
+
+
 def test_slice_share_is_the_share_of_the_bounds_at_points_of_the_slice():
     """field.slice_share (SReachTools' measure for n = 3) against result.probability at (x1, x2, 0)."""
     run = _run("integrator_chain_3")
@@ -228,7 +262,7 @@ def test_full_case_bound_within_closed_loop(name):
     assert run["certified"], run["reasons"]
     assert run["probability_x0"] <= run["sim"]["ci_high"]
     if name == "bas4d":
-        assert run["probability_x0"] >= 0.9  # issue target; 0.940 with the reach relation (docs/field_benchmarks.md)
+        assert run["probability_x0"] >= 0.9  # issue target; 0.965 with the reach relation (docs/field_benchmarks.md)
     if name == "integrator_chain_2":
         assert run["share"] <= OPTIMAL_SHARE_N2  # soundness: above the true optimum is impossible
         assert run["share"] >= 0.9 * SREACH_SHARE_N2  # the target: within 10% of SReachTools' 0.629

@@ -51,27 +51,37 @@ def test_states_at_steps_refuses_a_bad_count():
             dfa.states_at_steps(bad)
 
 
-def _problem(formula):
+def _problem(formula, steps=STEPS):
     ab = build_abstraction(SYS, Grid(SYS.states, (CELLS,)), InputGrid.from_box(SYS.inputs, [5]), kernel="exact")
     dfa = scltl_to_dfa(formula, atoms=REGIONS.atoms)
     layers = GridLayers(ab, eps=[0.0], delta=[[0.0]], D=[[1.0]])  # labels of the centres
-    return dfa, SynthesisProblem(SYS, dfa, REGIONS, grid=layers, horizon=STEPS)
+    return dfa, SynthesisProblem(SYS, dfa, REGIONS, grid=layers, horizon=steps)
 
 
-def _product_values(dfa):
-    """``V_N(q, i)`` for every DFA state: max over inputs of the Gaussian cell masses, all states."""
+def _kernel():
+    """Cell centres, Gaussian cell masses ``P[i, u, j]`` of the exact kernel and the centres' letters."""
     h = -2 * LOW / CELLS
     centres = LOW + h * (np.arange(CELLS) + 0.5)
     inputs = np.linspace(-0.24, 0.24, 5)
     edges = LOW + h * np.arange(CELLS + 1)
     P = np.diff(norm.cdf((edges[None, None, :] - (A1 * centres[:, None] + inputs)[..., None]) / SIGMA), axis=-1)
-    letters = REGIONS.label(centres[:, None])
-    table = np.asarray(dfa.table)
+    return centres, P, REGIONS.label(centres[:, None])
+
+
+def _one_step(dfa, V):
+    """``max_u E[V(tau(q, L(c_j)), j)]`` per input: shape (q, cell, u)."""
+    _, P, letters = _kernel()
+    nxt = V[np.asarray(dfa.table)[:, letters], np.arange(CELLS)]  # value of (tau(q, L(c_j)), j), shape (q, j)
+    return np.einsum("iuj,qj->qiu", P, nxt)
+
+
+def _product_values(dfa, steps=STEPS):
+    """``V_N(q, i)`` for every DFA state: max over inputs of the Gaussian cell masses, all states."""
+    centres = _kernel()[0]
     accepting = np.asarray(dfa.accepting_mask)
     V = np.repeat(accepting[:, None].astype(float), CELLS, axis=1)  # (q, cell)
-    for _ in range(STEPS):
-        nxt = V[table[:, letters], np.arange(CELLS)]  # value of (tau(q, L(c_j)), j), shape (q, j)
-        V = np.where(accepting[:, None], 1.0, np.max(np.einsum("iuj,qj->qiu", P, nxt), axis=2))
+    for _ in range(steps):
+        V = np.where(accepting[:, None], 1.0, np.max(_one_step(dfa, V), axis=2))
     return centres, V
 
 
@@ -106,12 +116,31 @@ def test_a_start_in_a_state_that_cannot_occur_is_refused():
         RefinedController(res, dfa_state=name).start(np.zeros((1, 1)))
     with pytest.raises(InvalidValueError, match="its values were not computed"):
         plot_values(res, dfa_state=name)
+    with pytest.raises(InvalidValueError, match="its values were not computed"):
+        res.value_stats(q=name)
     fig = plot_values(res)  # one panel per state a start may be in
     shown = live[problem.start_states[live]]
     assert len([ax for ax in fig.axes if ax.get_title()]) >= shown.size
 
 
-def test_unbounded_problems_and_waypoints_compute_every_state():
+def test_decisions_after_the_horizon_cover_the_states_that_can_occur_after_it():
+    """``F<=4 b`` with a horizon of 2 steps: the DFA still counts after the horizon, and the
+    decisions applied there (no guarantee) are the one-step-to-go ones for those states too."""
+    dfa, problem = _problem("F<=4 b", steps=2)
+    live = dfa.live_indices
+    later = dfa.states_after(problem.dfa.states_at_steps(2)[-1])
+    assert (later[live] & ~problem.dfa.states_at_steps(2)[-1][live]).any()  # states only after the horizon
+    res = synthesize(problem)
+    after = np.asarray(res.policy.at(2).grid_input)[0]
+    accepting = np.asarray(dfa.accepting_mask)
+    one = _one_step(dfa, np.repeat(accepting[:, None].astype(float), CELLS, axis=1))  # (q, cell, u)
+    for q in live[later[live]]:
+        chosen = one[q, np.arange(CELLS), after[q]]
+        np.testing.assert_allclose(chosen, one[q].max(axis=1), atol=1e-12)  # a maximiser of the last step
+        assert one[q].max() > 0.1
+
+
+def test_unbounded_problems_compute_every_state():
     dfa, problem = _problem("F<=2 b")
     assert problem.states_by_step is not None
     unbounded = SynthesisProblem(SYS, dfa, REGIONS, grid=problem.grid)

@@ -244,6 +244,24 @@ class DFA:
             before = out[t]
         return out
 
+    def states_after(self, states) -> np.ndarray:
+        """The states reachable from ``states`` by one letter or more (bool, ``(n_states,)``).
+
+        Parameters
+        ----------
+        states : array_like of bool, shape (n_states,)
+        """
+        current = np.asarray(states, dtype=bool)
+        if current.shape != (self.n_states,):
+            raise SpecificationError(f"states must be a bool mask of shape ({self.n_states},), got shape {current.shape}")
+        reached = np.zeros(self.n_states, dtype=bool)
+        while current.any():
+            step = np.zeros(self.n_states, dtype=bool)
+            step[self.table[current].ravel()] = True
+            current = step & ~reached
+            reached |= step
+        return reached
+
     def state_index(self, q) -> int:
         """Index of a state given by name or by index (checked).
 

@@ -491,9 +491,12 @@ class SynthesisProblem:
 
         With a horizon and grid layers only, the dynamic programme computes the values at step
         ``t < horizon`` only for the states the DFA can be in at that step
-        (:meth:`DFA.states_at_steps`); those are exact.  The others hold 0, a valid lower bound
+        (:meth:`DFA.states_at_steps`); those equal the whole product's (up to rounding).  The others hold 0, a valid lower bound
         but not their value.  Bounded operators make the DFA count time, so at each step most
         of its states cannot occur (``G<=6 band``: one of 7 live states).
+
+        The last row also holds the states that can occur after the horizon: the decisions
+        applied after it (no guarantee) are those of the last step.
 
         Returns
         -------
@@ -503,7 +506,10 @@ class SynthesisProblem:
         """
         if self.horizon is None or self.roadmap is not None or self.grid is None:
             return None
-        return self.dfa.states_at_steps(self.horizon)
+        rows = self.dfa.states_at_steps(self.horizon)
+        if rows.shape[0]:
+            rows[-1] |= self.dfa.states_after(rows[-1])
+        return rows
 
     @property
     def start_states(self) -> np.ndarray:

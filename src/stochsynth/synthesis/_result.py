@@ -127,7 +127,8 @@ class SynthesisResult:
     policy : StationaryPolicy or TimeVaryingPolicy
     values : Values
         The certified bound of the stored policy: its own evaluation (stationary), or the exact
-        ``horizon``-step values (time-varying, ``horizon`` steps to go).
+        ``horizon``-step values (time-varying, ``horizon`` steps to go; 0 at the DFA states
+        outside ``problem.start_states``, whose values are not computed).
     fixed_point_values : Values
         The last iterate of the optimal operator (eq:Tmu-epsdel, eq:overallBell).
     stats : SolverStats
@@ -301,7 +302,7 @@ class SynthesisResult:
         Parameters
         ----------
         q : int, optional
-            A fixed DFA state instead of each cell's ``qbar0``.
+            A fixed DFA state instead of each cell's ``qbar0`` (one of ``problem.start_states``).
         layer : int, optional
             One layer; default the best layer per cell.
         """
@@ -319,7 +320,7 @@ class SynthesisResult:
         V = self.values.grid
         best = V.max(axis=0) if layer is None else V[layer]
         if q is not None:
-            return ValueStats.of(best[q])
+            return ValueStats.of(best[self.problem.check_start_state(self.dfa.state_index(q))])
         assert self.grid is not None
         y = self.grid.centers() @ np.asarray(self.problem.system.C, dtype=float).T
         qbar = table[dfa.initial_index, self.problem.regions.label(y)]
