@@ -86,14 +86,15 @@ PUBLISHED = {
 _LMI = {"relation": None}  # back to Lemma A.1's (eps, delta) relation (the paper's)
 _NO_RELATION = {"__identity_output__": True, "grid": {"relation": None, "eps": [0.0], "delta": [[0.0]], "K": None}}
 TRADEOFF = (
-    ("chain", "reach, 1200^2, sub-lattice 2 (shipped)", "integrator_chain_2", {}),
+    ("chain", "reach, 2000^2, sub-lattice 2 (shipped)", "integrator_chain_2", {}),
+    ("chain", "reach, 1200^2, sub-lattice 2", "integrator_chain_2", {"grid": {"cells": [1200, 1200]}}),
     ("chain", "reach, 1000^2, tensor", "integrator_chain_2", {"grid": {"cells": [1000, 1000], "sublattice": 1}}),
-    ("chain", "reach, 1600^2, sub-lattice 2", "integrator_chain_2", {"grid": {"cells": [1600, 1600]}}),
+    ("chain", "reach, 2800^2, sub-lattice 2", "integrator_chain_2", {"grid": {"cells": [2800, 2800]}}),
     ("chain", "LMI, 1200^2, sub-lattice 2, K auto, eps 0.2", "integrator_chain_2",
-     {"grid": {**_LMI, "eps": [0.2], "K": "auto"}}),
+     {"grid": {**_LMI, "cells": [1200, 1200], "eps": [0.2], "K": "auto"}}),
     ("chain", "LMI, 1200^2, sub-lattice 2, K auto, eps 0.2, optimize_D", "integrator_chain_2",
-     {"grid": {**_LMI, "eps": [0.2], "K": "auto", "optimize_D": True}}),
-    ("chain", "no relation (eps = 0, delta = 0: NOT a bound), 1200^2, sub-lattice 2, 5 inputs on U",
+     {"grid": {**_LMI, "cells": [1200, 1200], "eps": [0.2], "K": "auto", "optimize_D": True}}),
+    ("chain", "no relation (eps = 0, delta = 0: NOT a bound), 2000^2, sub-lattice 2, 5 inputs on U",
      "integrator_chain_2", _NO_RELATION),
     ("chain", "n = 3: reach, 300x300x71, sub-lattice 2, 3 inputs (shipped)", "integrator_chain_3", {}),
     ("chain", "n = 3: reach, 100^3, sub-lattice 2, 5 inputs", "integrator_chain_3",
