@@ -558,9 +558,12 @@ def write_markdown(path: Path, machine: dict, env_note: str, timings: dict, rows
                   "n = 3 the single input is too weak (B = [1.7e-4, 0.005, 0.1]), delta stays near the "
                   "total-variation distance between the noise and its shift by the deviation, and a share > 0 "
                   "would need delta < 0.04: some 1250^3 = 2e9 cells.  The reach relation pays no delta; its "
-                  "price is the margin, the snap errors of 5 steps added up without contraction (for n = 3 about "
-                  "a full cell per axis at t = 5).  The rows without a relation are the abstraction's own share "
-                  "(not a bound): what the grid could give."]
+                  "price is the margin, the snap errors of 5 steps added up without contraction (n = 3, shipped "
+                  "grid: 0.40, 0.57, 1.20 at t = 5, about 6 of its cells on x1).  For n = 3 the axis that costs "
+                  "the most is x1, which the input cannot move (B1 = 1.7e-4), so the shipped grid is fine on "
+                  "x1, x2 and coarse on x3; this also costs the share of the 3-D box, whose x3 margin is large.  "
+                  "The rows without a relation are the abstraction's own share (not a bound): what the grid "
+                  "could give."]
     if bas:
         lines += ["", "## BAS 4-D: the trade-off", "",
                   "One run per row in a fresh process (time: `run_case` without the imports; single runs on a "
@@ -583,8 +586,9 @@ def write_markdown(path: Path, machine: dict, env_note: str, timings: dict, rows
                   "pays delta every step.  The labels then use only [19.5 + eps, 20.5 - eps], and the closed "
                   "loop sits about 0.2 off centre (x1 ~ 20.2, x2 ~ 19.8: one input for two zones), so every 0.01 "
                   "of eps costs a visible share of the bound.  The reach relation (delta = 0) starts from the "
-                  "half cell and grows with the snap errors step by step: its margin at t = 6 is about 0.1, and "
-                  "smaller before.  The row without a relation shows what the grid itself could give."]
+                  "half cell and grows with the snap errors step by step: its margin at t = 6 is 0.074 on the "
+                  "shipped grid (mostly the 0.5 cell of x3, x4 reaching the zones through A13 = 0.026 every "
+                  "step), and smaller before.  The row without a relation shows what the grid itself could give."]
     path.parent.mkdir(parents=True, exist_ok=True)
     path.write_text("\n".join(lines) + "\n", encoding="utf-8")
 

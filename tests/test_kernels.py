@@ -245,3 +245,10 @@ def test_linear_gather_index_on_sub_lattices_equals_the_cell_by_cell_means():
         np.testing.assert_array_equal(kernel.gather_index(u), kernel._computed_gather_index(u, cells))
         mean = kernel.means.of_input(u)
         np.testing.assert_allclose(mean, centres @ A.T + ab.inputs.points[u] @ B.T + system.offset, atol=1e-15)
+
+
+@pytest.mark.parametrize("bad", [0, -2, 1.5, True])
+def test_the_deviation_refuses_a_sub_lattice_that_is_not_a_positive_int(bad):
+    grid = Grid(([0.0], [1.0]), (10,))
+    with pytest.raises(InvalidValueError, match="sublattice"):
+        kernel_deviation(grid, "tensor", bad)

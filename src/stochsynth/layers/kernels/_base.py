@@ -13,7 +13,7 @@ import numpy as np
 from scipy import sparse
 
 from ..._options import DEFAULT_SUBLATTICE, KERNELS
-from ..._validation import require_finite
+from ..._validation import as_int, require_finite
 from ...errors import AbstractionSizeError, InvalidValueError, ShapeError
 from .._grid import Grid, InputGrid
 from .._noise import NoiseModel
@@ -55,7 +55,7 @@ def kernel_deviation(grid: Grid, kernel: str, sublattice: int = DEFAULT_SUBLATTI
     if kernel == "exact":
         return h / 2.0
     if kernel == "tensor":
-        return h / 2.0 + h / (2.0 * int(sublattice))
+        return h / 2.0 + h / (2.0 * as_int("sublattice", sublattice, minimum=1))
     raise InvalidValueError(f"kernel must be one of {KERNELS}, got {kernel!r}")
 
 
