@@ -165,9 +165,11 @@ _MEASURE_4D = textwrap.dedent("""
     synthesize(problem, progress=False)
     peak = status("VmHWM:")
     live = int(dfa.live_indices.size)
-    est = estimate_abstraction_bytes(grid.n_cells, inputs.n_inputs, 4, kernel="tensor") + estimate_synthesis_bytes(
-        grid.n_cells, inputs.n_inputs, 1, dfa.n_states, kernel="tensor", blurred_shape=ab.blurred_shape,
-        horizon=case.horizon, n_live=live, expectation_bytes=ab.max_expectation_bytes(live))
+    from stochsynth.synthesis._synthesize import estimate_problem_bytes
+    from stochsynth.layers.kernels import TensorKernel
+    cache = TensorKernel.stores_gather_cache(grid.n_cells, inputs.n_inputs, False)  # BAS: coupled A
+    est = (estimate_abstraction_bytes(grid.n_cells, inputs.n_inputs, 4, kernel="tensor", gather_cache=cache)
+           + estimate_problem_bytes(problem))
     generic = estimate_synthesis_bytes(grid.n_cells, inputs.n_inputs, 1, dfa.n_states, kernel="tensor",
                                        blurred_shape=ab.blurred_shape, horizon=case.horizon, n_live=live)
     print(json.dumps({"base": base, "peak": peak, "estimate": est, "generic": generic}))

@@ -139,7 +139,8 @@ def estimate_abstraction_bytes(n_cells, n_inputs, dim, *, kernel: str, window: i
 
 
 def estimate_synthesis_bytes(n_cells, n_inputs, n_layers, n_dfa_states, *, kernel: str, blurred_shape,
-                             horizon=None, argmax: bool = True, n_live=None, expectation_bytes=None) -> int:
+                             horizon=None, argmax: bool = True, n_live=None, expectation_bytes=None,
+                             batch=None) -> int:
     """Bytes the robust value iteration (:func:`~stochsynth.synthesis.synthesize`) allocates.
 
     Parameters
@@ -156,8 +157,12 @@ def estimate_synthesis_bytes(n_cells, n_inputs, n_layers, n_dfa_states, *, kerne
     n_live : int, optional
         DFA states that are neither accepting nor traps (default: all, an upper bound).
     expectation_bytes : int, optional
-        The kernel's own peak of one batched ``max_expectation`` over the live states
-        (``TensorKernel.max_expectation_bytes``), replacing the generic count of blurred arrays.
+        The kernel's own peak of one batched ``max_expectation`` over the states a sweep
+        computes (``TensorKernel.max_expectation_bytes``), replacing the generic count of
+        blurred arrays.
+    batch : int, optional
+        DFA states a sweep computes (``SynthesisProblem.states_by_step``; default: the live
+        ones); the others are filled in afterwards.
 
     Returns
     -------
@@ -170,6 +175,7 @@ def estimate_synthesis_bytes(n_cells, n_inputs, n_layers, n_dfa_states, *, kerne
     R = _check_count("n_layers", n_layers)
     S = _check_count("n_dfa_states", n_dfa_states)
     live = S if n_live is None else min(S, _check_count("n_live", n_live))
+    rows = live if batch is None else min(live, _check_count("batch", batch))
     _check_kernel(kernel)
     shape = tuple(_check_count("blurred_shape entry", v) for v in np.atleast_1d(blurred_shape))
     B = int(np.prod(shape, dtype=object)) if kernel == "tensor" else N
@@ -179,17 +185,19 @@ def estimate_synthesis_bytes(n_cells, n_inputs, n_layers, n_dfa_states, *, kerne
     persistent += cell_state * S  # successor tables Q+_eps (bool)
     if horizon is not None:
         persistent += _check_count("horizon", horizon) * cell_state * (_input_index_bytes(M) + 1)
-    per_live = live * N * _FLOAT
+    per_live = rows * N * _FLOAT
     # worst-case successor values, M_j stack, switching (out, best, candidate), change
     sweep = per_live * (1 + R + 3 + 2 * R)
+    if rows < live:  # the computed rows scattered into full arrays (values, inputs, layers)
+        sweep += R * live * N * (_FLOAT + _input_index_bytes(M) + 1)
     if kernel == "tensor" and expectation_bytes is not None:
         sweep += int(expectation_bytes)
         sweep += R * live * N * _INDEX  # stored-policy evaluation: one gather index per cell
     elif kernel == "tensor":
         # the blurred array and the product of the first axes, the two stage buffers
-        sweep += live * B * _FLOAT * 4
+        sweep += rows * B * _FLOAT * 4
         if argmax:
-            sweep += live * B * (_INDEX * d + 1) + per_live * 2 * R  # stage argmaxes, chosen inputs
+            sweep += rows * B * (_INDEX * d + 1) + per_live * 2 * R  # stage argmaxes, chosen inputs
         sweep += R * live * N * _INDEX  # stored-policy evaluation: one gather index per cell
     else:
         sweep += per_live * (3 + (1 if argmax else 0))

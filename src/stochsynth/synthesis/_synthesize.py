@@ -25,21 +25,33 @@ if TYPE_CHECKING:
 __all__ = ["synthesize"]
 
 
+def estimate_problem_bytes(problem: SynthesisProblem) -> int:
+    """Bytes :func:`synthesize` allocates for the grid part of ``problem`` (0 without grid layers).
+
+    Parameters
+    ----------
+    problem : SynthesisProblem
+    """
+    if problem.grid is None:
+        return 0
+    ab = problem.grid.abstraction
+    live = problem.dfa.live_indices
+    by_step = problem.states_by_step
+    batch = int(live.size) if by_step is None else int(by_step[:, live].sum(axis=1).max(initial=0))
+    return estimate_synthesis_bytes(
+        ab.grid.n_cells, ab.inputs.n_inputs, problem.grid.n_layers, problem.dfa.n_states, kernel=ab.kernel,
+        blurred_shape=ab.blurred_shape, horizon=problem.horizon, n_live=int(live.size),
+        expectation_bytes=ab.max_expectation_bytes(max(batch, 1)), batch=max(batch, 1),
+    )
+
+
 def _check_memory(problem: SynthesisProblem) -> None:
     """Stop with :class:`MemoryBudgetError` before allocating when the grid part cannot fit."""
     if problem.grid is None:
         return
-    ab = problem.grid.abstraction
-    n_cells, n_states = ab.grid.n_cells, problem.dfa.n_states
-    live = problem.dfa.live_indices
-    by_step = problem.states_by_step
-    batch = int(live.size) if by_step is None else int(by_step[:, live].sum(axis=1).max(initial=0))
-    estimate = estimate_synthesis_bytes(
-        n_cells, ab.inputs.n_inputs, problem.grid.n_layers, n_states, kernel=ab.kernel,
-        blurred_shape=ab.blurred_shape, horizon=problem.horizon, n_live=int(live.size),
-        expectation_bytes=ab.max_expectation_bytes(max(batch, 1)),
-    )
-    check_memory(estimate, what=f"synthesize on {n_cells} cells x {n_states} DFA states x {problem.grid.n_layers} layer(s)")
+    n_cells, n_states = problem.grid.grid.n_cells, problem.dfa.n_states
+    check_memory(estimate_problem_bytes(problem),
+                 what=f"synthesize on {n_cells} cells x {n_states} DFA states x {problem.grid.n_layers} layer(s)")
 
 
 def _surrogate_layers(problem: SynthesisProblem, layers: GridLayers, surrogate: GridAbstraction,
