@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import functools
 from collections.abc import Callable
 
 import numpy as np
@@ -61,12 +62,16 @@ class SuccessorMeans:
         self.grid = grid
         self.inputs = inputs
         self.dynamics = dynamics
-        self.centers = grid.centers()
         self.A, self.B = np.asarray(system.A, dtype=float), np.asarray(system.B, dtype=float)
         self.c = np.asarray(system.offset, dtype=float)
         self.diagonal_A, self.diagonal = diagonal_structure(self.A, self.B, dynamics)
         #: per state axis i, the state axes that row i of A reads (increasing)
         self.columns = tuple(np.flatnonzero(self.A[i]) for i in range(self.A.shape[0]))
+
+    @functools.cached_property
+    def centers(self) -> np.ndarray:
+        """Cell centres ``(N, n)``, built on first use (the per-axis paths do not need them)."""
+        return self.grid.centers()
 
     def axis_mean(self, axis: int, x_axis: np.ndarray, u_axis: np.ndarray) -> np.ndarray:
         """Diagonal case only: ``a_ii x_i + b_ii u_i + c_i`` (broadcasting).

@@ -286,18 +286,16 @@ class TensorKernel(TransitionKernel):
 
     def _read_rows(self, axis: int) -> np.ndarray:
         """Sorted combined indices ``r S + e`` of axis ``axis`` that some gather reads."""
-        sentinel_free = []
+        read = np.zeros(self.G[axis], dtype=bool)  # snap_axis indexes 0 .. k S_i - 1
         if self.means.diagonal:
-            g = np.unique(self._axis_gather_all(axis))
-            sentinel_free.append(g)
+            read[self._axis_gather_all(axis).ravel()] = True
         elif self.means.dynamics is None:
             for u in range(self.inputs.n_inputs):
-                sentinel_free.append(np.unique(self._linear_axis_snap(axis, u)))
+                read[self._linear_axis_snap(axis, u).ravel()] = True
         else:
             for u in range(self.inputs.n_inputs):
-                mean = self.means.of_input(u)
-                sentinel_free.append(np.unique(self.snap_axis(axis, mean[:, axis])))
-        rows = np.unique(np.concatenate(sentinel_free))
+                read[self.snap_axis(axis, self.means.of_input(u)[:, axis])] = True
+        rows = np.flatnonzero(read)
         S = self.S[axis]
         return rows[(rows % S) != S - 1]
 
