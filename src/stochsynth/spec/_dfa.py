@@ -280,6 +280,41 @@ class DFA:
             )
         return int(q)
 
+    def rerooted(self, state) -> DFA:
+        """The same automaton with ``state`` as its initial state.
+
+        States, atoms, table, accepting states, traps and labels are kept, so state indices
+        mean the same in both automata.  Reading a word from the new initial state is reading
+        it from ``state`` here: the sub-problem of an exact first step (a point start) uses the
+        state after the first label as its initial state.
+
+        Parameters
+        ----------
+        state : str or int
+            The new initial state, by name or index.
+
+        Returns
+        -------
+        DFA
+
+        Raises
+        ------
+        SpecificationError
+            ``state`` is not a state of this automaton.
+
+        Examples
+        --------
+        >>> from stochsynth import scltl_to_dfa
+        >>> dfa = scltl_to_dfa("G<=1 a", atoms=("a",))
+        >>> q1 = int(dfa.table[dfa.initial_index, 1])
+        >>> sub = dfa.rerooted(q1)
+        >>> sub.initial_index == q1 and sub.states == dfa.states
+        True
+        """
+        q = self.state_index(state)
+        return DFA(states=self.states, initial=self.states[q], accepting=self.accepting, atoms=self.atoms,
+                   table=self.table, traps=self.traps, labels=self.labels)
+
     def index(self, q: str) -> int:
         """Index of state ``q`` in :attr:`states` (and in the rows of :attr:`table`).
 

@@ -4,9 +4,12 @@
   horizon in steps; validated at construction, with its :class:`Certification`.
 * :func:`synthesize` -- the fixed-point loop (eq:Tmu-epsdel, eq:Bel_PRM, eq:overallBell) and
   the stored policy's evaluation; returns a :class:`SynthesisResult`.
+* :func:`point_start` -- an exact first step from a known ``x0`` on a sub-problem's result
+  (:func:`point_start_problem`); returns a :class:`PointStart`.
 """
 
 from ._operator import Values
+from ._point_start import PointStart, first_label_state, point_start, point_start_problem
 from ._policy import Decisions, StationaryPolicy, TimeVaryingPolicy
 from ._problem import Certification, GridLayers, SynthesisProblem
 from ._result import SolverStats, Start, SynthesisResult, ValueStats
@@ -18,6 +21,7 @@ __all__ = [
     "Decisions",
     "FixedHorizon",
     "GridLayers",
+    "PointStart",
     "SolverStats",
     "Start",
     "StationaryPolicy",
@@ -27,5 +31,8 @@ __all__ = [
     "Tolerance",
     "ValueStats",
     "Values",
+    "first_label_state",
+    "point_start",
+    "point_start_problem",
     "synthesize",
 ]

@@ -1,0 +1,179 @@
+"""The closed loop of a point start: the exact first input, then the sub-problem's controller."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import TYPE_CHECKING
+
+import numpy as np
+
+from ..errors import InvalidValueError, ShapeError
+from ._controller import RefinedController
+from ._grid_mode import RELATION_TOLERANCE
+from ._state import LoopState
+
+if TYPE_CHECKING:
+    from ..synthesis._point_start import PointStart
+    from ..synthesis._problem import Certification
+
+__all__ = ["PointStartController", "PointStartState"]
+
+
+@dataclass(eq=False)
+class PointStartState:
+    """Memory of :class:`PointStartController`: its own until ``x1``, then the inner controller's.
+
+    Attributes
+    ----------
+    bound : ndarray of float
+        The point-start bound per run.
+    first_q : int
+        ``q0'``, the DFA state of every run at ``t = 0``.
+    inner : LoopState or None
+        The sub-problem controller's memory, from ``t = 1`` on.
+    """
+
+    bound: np.ndarray
+    first_q: int
+    inner: LoopState | None = None
+
+    @property
+    def q(self) -> np.ndarray:
+        """DFA state per run (``q0'`` at ``t = 0``, then the inner controller's)."""
+        return np.full(self.runs, self.first_q, np.int64) if self.inner is None else self.inner.q
+
+    @property
+    def violations(self) -> np.ndarray:
+        """Steps per run at which the inner relation was lost (none at the exact first step)."""
+        return np.zeros(self.runs, np.int64) if self.inner is None else self.inner.violations
+
+    @property
+    def first_violation(self) -> np.ndarray:
+        """Time index of the first loss per run, -1 if none."""
+        if self.inner is None:
+            return np.full(self.runs, -1, np.int64)
+        inner = self.inner.first_violation
+        return np.where(inner >= 0, inner + 1, -1)  # the inner clock starts at t = 1
+
+    @property
+    def runs(self) -> int:
+        """Number of runs."""
+        return int(self.bound.shape[0])
+
+
+class PointStartController:
+    """Apply a :class:`~stochsynth.synthesis.PointStart`'s input at ``t = 0``, then from ``x1``
+    the sub-problem's :class:`RefinedController` (its time ``t - 1``).
+
+    The inner controller starts at ``x1`` in the cell containing it, with the DFA state
+    ``tau(q0', L(C x1))``; the DFA indices are those of the whole problem's DFA (the
+    sub-problem's is the same automaton re-rooted).
+
+    Parameters
+    ----------
+    start : PointStart
+    relation_tolerance : float
+        Passed to the inner :class:`RefinedController` (reporting only).
+
+    Notes
+    -----
+    The protocol of :func:`stochsynth.simulate`: ``state = c.start(x0)``; per step
+    ``u = c.control(state, idx, t, x)``, then ``c.observe(state, idx, t, x, u, x_next, rng=rng)``.
+    Every run must start at the point start's own ``x0``.
+    """
+
+    def __init__(self, start: PointStart, *, relation_tolerance: float = RELATION_TOLERANCE):
+        from ..synthesis._point_start import PointStart
+
+        if not isinstance(start, PointStart):
+            raise InvalidValueError(f"start must be a PointStart (stochsynth.synthesis.point_start), "
+                                    f"got {type(start).__name__}")
+        self.point = start
+        self.inner = RefinedController(start.result, relation_tolerance=relation_tolerance)
+        self.system = start.result.problem.system
+        self.dfa = start.result.dfa
+        inputs = self.system.inputs
+        self._u0 = (start.u if start.u is not None
+                    else 0.5 * (np.asarray(inputs.lower, float) + np.asarray(inputs.upper, float)))
+
+    @property
+    def certification(self) -> Certification:
+        """Whether the bound of :meth:`start` is certified (the sub-problem's certification)."""
+        return self.point.certification
+
+    def start(self, x0, *, rng: np.random.Generator | None = None) -> PointStartState:
+        """Memory for runs starting at the point start's ``x0`` (shape ``(runs, n)`` or ``(n,)``).
+
+        Parameters
+        ----------
+        x0 : array_like
+            Every row must equal :attr:`PointStart.x0`.
+        rng : numpy.random.Generator, optional
+            Unused; accepted for the simulation protocol.
+
+        Raises
+        ------
+        ShapeError, InvalidValueError
+            Rows of the wrong length, or a start other than the point start's ``x0``.
+        """
+        x = np.atleast_2d(np.asarray(x0, dtype=float))
+        n = self.system.n
+        if x.ndim != 2 or x.shape[1] != n:
+            raise ShapeError(f"x0 must have shape (runs, {n}) or ({n},), got shape {x.shape}")
+        if not np.all(x == self.point.x0[None, :]):
+            raise InvalidValueError(f"a point start's bound holds from x0 = {self.point.x0.tolist()} only; "
+                                    "every run must start there")
+        runs = x.shape[0]
+        return PointStartState(bound=np.full(runs, self.point.bound), first_q=int(self.point.q))
+
+    def control(self, state: PointStartState, idx, t: int, x) -> np.ndarray:
+        """Inputs ``(len(idx), m)``: the point start's at ``t = 0``, the inner controller's after.
+
+        Parameters
+        ----------
+        state : PointStartState
+        idx : array_like of int
+        t : int
+        x : ndarray, shape (len(idx), n)
+        """
+        idx = np.asarray(idx, dtype=np.int64)
+        if t == 0:
+            return np.repeat(np.asarray(self._u0, float)[None, :], idx.size, axis=0)
+        if state.inner is None:
+            raise InvalidValueError("the point-start controller must observe the first step before t = 1")
+        return self.inner.control(state.inner, idx, t - 1, x)
+
+    def observe(self, state: PointStartState, idx, t: int, x, u, x_next, *, rng: np.random.Generator) -> None:
+        """After the first step, start the inner controller at ``x1``; later, pass the step on.
+
+        Parameters
+        ----------
+        state : PointStartState
+        idx : array_like of int
+        t : int
+        x, u, x_next : ndarray
+        rng : numpy.random.Generator
+        """
+        idx = np.asarray(idx, dtype=np.int64)
+        x_next = np.asarray(x_next, dtype=float)
+        if t == 0:
+            if idx.size == 0:
+                return
+            first = np.repeat(x_next[:1], state.runs, axis=0)  # runs not stepped (decided) get a placeholder
+            first[idx] = x_next
+            state.inner = self.inner.start(first)
+            return
+        if state.inner is None:
+            raise InvalidValueError("the point-start controller must observe the first step before t = 1")
+        self.inner.observe(state.inner, idx, t - 1, x, u, x_next, rng=rng)
+
+    def diagnostics(self, state: PointStartState) -> dict:
+        """The inner controller's counters, plus ``point_start_input``.
+
+        Parameters
+        ----------
+        state : PointStartState
+        """
+        out = {} if state.inner is None else self.inner.diagnostics(state.inner)
+        out["point_start_input"] = np.asarray(self._u0, float).copy()
+        return out

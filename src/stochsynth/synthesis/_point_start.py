@@ -1,0 +1,315 @@
+"""The point start: an exact first step from a known ``x0``, then a grid result from ``x1`` on.
+
+With ``x0`` known exactly, the first step needs no abstraction.  For an abstract input ``u``,
+
+    bound(x0) = max_u  sum_j  P(A x0 + B u + c + Bw w in cell_j) W_j,
+    W_j       = min over the letters possible in cell j of V'(j, tau(q0', letter)),
+
+where ``q0' = tau(q0, L(C x0))`` and ``V'`` are the certified values of the *sub-problem*: the
+same system, regions and abstraction, the DFA re-rooted at ``q0'``, horizon ``N - 1`` and a reach
+relation starting from the half cell (its step-0 output bounds give the letters of a point of
+cell ``j``).  Mass outside the grid counts as failure.  Sound because the sub-problem's bound at
+any ``x1`` of cell ``j`` is at least ``W_j``.  The grid then need not contain ``x0``.  Theory:
+``docs/theory/reach_relation.md``, section 5.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import TYPE_CHECKING
+
+import numpy as np
+
+from .._validation import as_int
+from ..errors import InvalidValueError, ShapeError
+from ..layers._noise import normal_interval_mass
+from ._grid_backup import GridBackup, worst_case_successor_values
+from ._problem import Certification, GridLayers, SynthesisProblem
+from ._result import SynthesisResult
+
+if TYPE_CHECKING:
+    from ..layers._abstraction import GridAbstraction
+    from ..model._regions import RegionSet
+    from ..model._system import LinearStochasticSystem
+    from ..spec._dfa import DFA
+
+__all__ = ["PointStart", "first_label_state", "point_start", "point_start_problem"]
+
+_U = 2.0**-53
+#: Relative rounding of grid coordinates (as the reach relation's padding in ``_problem.py``).
+_COORDINATE_ROUNDING = 8 * float(np.finfo(float).eps)
+
+
+@dataclass(frozen=True, eq=False)
+class PointStart:
+    """The bound of an exact first step from ``x0`` and the input that attains it.
+
+    Built by :func:`point_start`.
+
+    Attributes
+    ----------
+    bound : float
+        Lower bound on the probability of satisfying the specification from ``x0`` within the
+        horizon; certified when :attr:`certification` is.
+    q : int
+        ``q0' = tau(q0, L(C x0))``: the DFA state after ``x0``'s own label.
+    u : ndarray, shape (m,), or None
+        The input applied at ``t = 0`` (``None`` when ``q`` is accepting or a trap).
+    u_index : int
+        Its index among the abstraction's input points (-1 with ``u = None``).
+    first_masses_total : float
+        Lower bound on ``P(x1 in the grid)`` under ``u`` (0 with ``u = None``).
+    x0 : ndarray, shape (n,)
+    horizon : int
+        Steps of the whole problem (the sub-problem has ``horizon - 1``).
+    result : SynthesisResult
+        The sub-problem's result (from ``x1`` on).
+    certification : Certification
+        The sub-problem's certification: whether :attr:`bound` is certified.
+    """
+
+    bound: float
+    q: int
+    u: np.ndarray | None
+    u_index: int
+    first_masses_total: float
+    x0: np.ndarray
+    horizon: int
+    result: SynthesisResult
+    certification: Certification
+
+    @property
+    def certified(self) -> bool:
+        """Whether :attr:`bound` is a certified lower bound."""
+        return self.certification.certified
+
+    def explain(self) -> str:
+        """A few lines: the first DFA state, the input, the mass kept in the grid and the bound."""
+        dfa = self.result.dfa
+        lines = [f"point start from x0 = {np.array2string(self.x0, precision=6)} ({self.horizon} steps)",
+                 f"  DFA state after x0's label: {dfa.states[self.q]!r}"]
+        if self.u is None:
+            why = "accepting" if dfa.accepting_mask[self.q] else "a trap"
+            lines.append(f"  that state is {why}: the bound is {self.bound:g} without a step")
+        else:
+            lines.append(f"  first input u = {np.array2string(self.u, precision=6)} (input point {self.u_index})")
+            lines.append(f"  P(x1 in the grid) >= {self.first_masses_total:.6f}; the rest counts as failure")
+            lines.append(f"  then the {self.horizon - 1}-step sub-problem's controller from x1")
+        lines.append(f"  bound {self.bound:.6f}: {self.certification}")
+        return "\n".join(lines)
+
+    def __str__(self) -> str:
+        return self.explain()
+
+
+def _point(x0, n: int) -> np.ndarray:
+    x = np.asarray(x0, dtype=float)
+    if x.shape != (n,):
+        raise ShapeError(f"x0 must have shape ({n},), got shape {x.shape}")
+    if not np.all(np.isfinite(x)):
+        raise InvalidValueError(f"x0 must be finite, got {x.tolist()}")
+    return x
+
+
+def first_label_state(dfa: DFA, regions: RegionSet, system: LinearStochasticSystem, x0) -> int:
+    """``q0' = tau(q0, L(C x0))``: the DFA state after reading ``x0``'s exact label.
+
+    Parameters
+    ----------
+    dfa : DFA
+        The automaton of the whole problem (initial state ``q0``).
+    regions : RegionSet
+    system : LinearStochasticSystem
+    x0 : array_like, shape (n,)
+    """
+    x = _point(x0, system.n)
+    letter = int(regions.label((x @ np.asarray(system.C, dtype=float).T)[None, :])[0])
+    return int(dfa.table[dfa.initial_index, letter])
+
+
+def point_start_problem(abstraction: GridAbstraction, dfa: DFA, regions: RegionSet, x0, *, horizon: int,
+                        K=None) -> SynthesisProblem:
+    """The sub-problem of a point start: ``dfa`` re-rooted at ``q0'``, ``horizon - 1`` steps.
+
+    Its grid layer carries a reach relation of ``horizon - 1`` steps from the half cell, which
+    is the error box of a point ``x1`` in its own cell.
+
+    Parameters
+    ----------
+    abstraction : GridAbstraction
+        The grid (it need not contain ``x0``, only where the state goes from ``t = 1`` on).
+    dfa : DFA
+        The automaton of the whole problem.
+    regions : RegionSet
+    x0 : array_like, shape (n,)
+    horizon : int
+        Steps of the whole problem (at least 1).
+    K : array_like, shape (m, n), optional
+        Interface gain of the reach relation.
+
+    Returns
+    -------
+    SynthesisProblem
+
+    Raises
+    ------
+    InvalidValueError
+        A horizon below 1.
+    ShapeError
+        An ``x0`` of the wrong shape.
+    """
+    from ..similarity._reach import reach_relation
+
+    horizon = as_int("horizon", horizon, minimum=1, expected="a number of steps (an integer >= 1)")
+    system = abstraction.system
+    q = first_label_state(dfa, regions, system, x0)
+    rel = reach_relation(system, abstraction.deviation, 0.5 * np.asarray(abstraction.grid.h, dtype=float),
+                         steps=horizon - 1, K=K)
+    return SynthesisProblem(system, dfa.rerooted(q), regions, grid=GridLayers(abstraction, rel),
+                            horizon=horizon - 1)
+
+
+def _check_result(result, dfa: DFA, regions, horizon: int, q: int) -> None:
+    problem = result.problem
+    if problem.grid is None or result.values.grid is None:
+        raise InvalidValueError("a point start needs a result with grid layers; this one has none")
+    if problem.grid.reach is None:
+        raise InvalidValueError("a point start needs a result whose grid layer has a reach relation "
+                                "(point_start_problem builds one); this one has an (eps, delta) relation")
+    if problem.roadmap is not None:
+        raise InvalidValueError("a point start needs a grid-only result; this one has waypoints")
+    if result.horizon != horizon - 1:
+        raise InvalidValueError(f"a point start over {horizon} steps needs the sub-problem's horizon "
+                                f"{horizon - 1}, the result has {result.horizon}")
+    if regions is not None and not problem.regions.same_regions(regions):
+        raise InvalidValueError("the result was computed for other regions than the given ones")
+    sub = result.dfa
+    same = (sub.states == dfa.states and sub.atoms == dfa.atoms and sub.accepting == dfa.accepting
+            and np.array_equal(sub.table, dfa.table))
+    if not same:
+        raise InvalidValueError("the result's DFA is not the given DFA re-rooted (other states, atoms or table)")
+    if sub.initial_index != q:
+        raise InvalidValueError(f"the result's DFA starts in {sub.initial!r}, but x0's label leads to "
+                                f"{dfa.states[q]!r}: solve point_start_problem(..., x0) for this x0")
+
+
+def _axis_sigmas(system) -> np.ndarray:
+    """Per-axis standard deviations of ``Bw w``; refuses a correlated covariance."""
+    Bw = np.asarray(system.Bw, dtype=float)
+    cov = Bw @ Bw.T
+    off = cov - np.diag(np.diag(cov))
+    if np.any(off != 0.0):
+        i, j = (int(k) for k in np.argwhere(off != 0.0)[0])
+        raise InvalidValueError(f"a point start needs a diagonal noise covariance Bw Bw^T (independent axes); "
+                                f"axes {i} and {j} are correlated")
+    return np.sqrt(np.clip(np.diag(cov), 0.0, None))
+
+
+def _first_step_masses(system, grid, x0: np.ndarray, u: np.ndarray, sigma: np.ndarray) -> list[np.ndarray]:
+    """Per axis, lower bounds on ``P(x1_i in [edge_k, edge_k+1))`` under ``u``.
+
+    Each cell's interval is shrunk by the rounding of the grid's coordinates (so every point
+    left is projected to that cell), of the mean ``A x0 + B u + c`` and of the standardisation
+    (the relative error of ``sigma`` included); :func:`normal_interval_mass` rounds down.
+    """
+    A, B, c = (np.asarray(v, dtype=float) for v in (system.A, system.B, system.offset))
+    n, m = A.shape[0], B.shape[1]
+    mean = A @ x0 + B @ u + c
+    scale = np.abs(A) @ np.abs(x0) + np.abs(B) @ np.abs(u) + np.abs(c)
+    mean_error = np.nextafter(2.0 * (n + m + 2) * _U * scale, np.inf)
+    relative = 2.0 * (int(np.asarray(system.Bw).shape[1]) + 6) * _U  # sigma's sqrt(sum of squares), a - m, a / sigma
+    lower, h = np.asarray(grid.lower, dtype=float), np.asarray(grid.h, dtype=float)
+    eta = _COORDINATE_ROUNDING * (np.abs(lower) + np.abs(np.asarray(grid.upper, dtype=float)) + h)
+    out = []
+    for i in range(n):
+        edges = lower[i] + h[i] * np.arange(int(grid.cells[i]) + 1)
+        a = (edges[:-1] + eta[i]) - mean[i]
+        b = (edges[1:] - eta[i]) - mean[i]
+        a = a + mean_error[i] + relative * np.abs(a)
+        b = b - mean_error[i] - relative * np.abs(b)
+        mass = np.where(a < b, normal_interval_mass(a, np.maximum(a, b), float(sigma[i])), 0.0)
+        out.append(mass)
+    return out
+
+
+def _contract(W: np.ndarray, masses: list[np.ndarray]) -> float:
+    """``sum_j W_j prod_i masses_i[j_i]``, axis by axis, rounded down.
+
+    Every term is non-negative; with ``k`` products and sums on its path the computed sum is
+    within a factor ``1 +- k u / (1 - k u)`` of the exact one, ``k <= d + 1 + sum(cells)``.
+    """
+    v = W
+    for mass in reversed(masses):
+        v = v @ mass
+    k = len(masses) + 1 + sum(int(mv.size) for mv in masses)
+    gamma = 2.0 * k * _U
+    return max(float(np.nextafter(float(v) * (1.0 - gamma), 0.0)), 0.0)
+
+
+def point_start(result: SynthesisResult, x0, *, dfa: DFA, horizon: int, regions: RegionSet | None = None) -> PointStart:
+    """The certified bound of an exact first step from ``x0``, then ``result``'s controller.
+
+    Parameters
+    ----------
+    result : SynthesisResult
+        Of the sub-problem (:func:`point_start_problem`): the DFA re-rooted at ``q0'``, a reach
+        relation, horizon ``horizon - 1``.
+    x0 : array_like, shape (n,)
+        The known initial state (it need not lie in the grid).
+    dfa : DFA
+        The automaton of the whole problem (initial state ``q0``).
+    horizon : int
+        Steps of the whole problem (at least 1).
+    regions : RegionSet, optional
+        The regions of the whole problem; checked against the result's when given.
+
+    Returns
+    -------
+    PointStart
+
+    Raises
+    ------
+    ShapeError
+        ``x0`` of the wrong shape.
+    InvalidValueError
+        A result without grid layers or a reach relation, with another horizon, DFA or regions,
+        a correlated noise covariance, or no abstract input inside U.
+    """
+    if not isinstance(result, SynthesisResult):
+        raise InvalidValueError(f"result must be a SynthesisResult, got {type(result).__name__}")
+    horizon = as_int("horizon", horizon, minimum=1, expected="a number of steps (an integer >= 1)")
+    problem = result.problem
+    system = problem.system
+    x = _point(x0, system.n)
+    q = first_label_state(dfa, problem.regions, system, x)
+    _check_result(result, dfa, regions, horizon, q)
+    sigma = _axis_sigmas(system)
+    sub = result.dfa
+    common = dict(q=q, x0=x, horizon=horizon, result=result, certification=result.certification)
+    if sub.accepting_mask[q] or sub.trap_mask[q]:
+        bound = 1.0 if sub.accepting_mask[q] else 0.0
+        return PointStart(bound=bound, u=None, u_index=-1, first_masses_total=0.0, **common)
+    layers = problem.grid
+    assert layers is not None and result.values.grid is not None  # checked in _check_result
+    grid = layers.grid
+    states = np.array([q], dtype=np.int64)
+    succ = GridBackup(layers, sub, problem.regions).successors_at(0, states)[0]
+    W = worst_case_successor_values(np.asarray(result.values.grid[0]), succ, states)[0]
+    W = W.reshape(tuple(int(c) for c in grid.cells))
+    points = np.asarray(layers.abstraction.inputs.points, dtype=float)
+    allowed = np.flatnonzero(system.inputs.contains(points))
+    if allowed.size == 0:
+        raise InvalidValueError("a point start needs an abstract input inside U; every input point lies outside")
+    best, best_k, best_masses = -1.0, -1, None
+    for k in allowed:
+        masses = _first_step_masses(system, grid, x, points[k], sigma)
+        value = _contract(W, masses)
+        if value > best:
+            best, best_k, best_masses = value, int(k), masses
+    assert best_masses is not None
+    total = 1.0
+    for mass in best_masses:
+        total *= float(mass.sum())
+    total = max(float(np.nextafter(total * (1.0 - 2.0 * (len(best_masses) + sum(mv.size for mv in best_masses)) * _U),
+                                   0.0)), 0.0)
+    return PointStart(bound=best, u=points[best_k].copy(), u_index=best_k, first_masses_total=total, **common)

@@ -1,0 +1,239 @@
+"""The point start: an exact first step from x0, then a re-rooted grid sub-problem from x1.
+
+References are independent: the point-start bound written out by hand with scipy.stats.norm
+(a robust dynamic programme for the sub-problem, margins from the closed form, exact Gaussian
+first-step masses), the closed loop, and the plain cell start on examples.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from scipy.stats import binomtest, norm
+
+from stochsynth import (
+    GridLayers,
+    InvalidValueError,
+    LinearStochasticSystem,
+    RegionSet,
+    SynthesisProblem,
+    quantify,
+    reach_relation,
+    scltl_to_dfa,
+    simulate,
+    synthesize,
+)
+from stochsynth.controller import PointStartController
+from stochsynth.errors import ShapeError, SpecificationError
+from stochsynth.layers import Grid, InputGrid, build_abstraction
+from stochsynth.synthesis import first_label_state, point_start, point_start_problem
+
+
+def _model(a, sigma, low, high, cells, u_max):
+    system = LinearStochasticSystem(A=[[a]], B=[[1.0]], Bw=[[sigma]], C=[[1.0]], states=([low], [high]),
+                                    inputs=([-u_max], [u_max]))
+    ab = build_abstraction(system, Grid(system.states, (cells,)), InputGrid.from_box(system.inputs, [5]),
+                           kernel="exact")
+    return system, ab
+
+
+# A1 of tests/test_reach_relation.py: x+ = 0.95 x + u + 0.3 w on [-2, 2] (40 cells), safe [-1, 1]
+SYS1, AB1 = _model(0.95, 0.3, -2.0, 2.0, 40, 0.2)
+SAFE1 = RegionSet({"safe": {"lower": [-1.0], "upper": [1.0]}})
+# the grid [-1.5, 1.5] need not hold x0 = -3: x+ = 0.5 x + u + 0.3 w, U = [-1, 1], safe [-4, 1.2]
+SYS2, AB2 = _model(0.5, 0.3, -1.5, 1.5, 30, 1.0)
+SAFE2 = RegionSet({"safe": {"lower": [-4.0], "upper": [1.2]}})
+
+
+def _reference_bound(a, sigma, low, high, cells, u_max, safe, x0, steps, pad=0.0):
+    """``G<=steps safe`` from the point x0, by hand.
+
+    Sub-problem (``steps - 1`` steps from x1, x1's cell error h/2): margins
+    ``r_t = a^t h/2 + sum_{k<t} a^k h/2``; ``V`` by the robust recursion with successors labelled
+    at step t; ``W_j = [cell j surely safe with r_0] V_j``; then the exact first step.
+    ``pad`` widens every margin: a cell whose box just touches the safe set's edge (a tie in
+    exact arithmetic) is then unsafe, as in the tool, whose margins are padded by the rounding of
+    the grid's coordinates.
+    """
+    h = (high - low) / cells
+    centres = low + h * (np.arange(cells) + 0.5)
+    edges = low + h * np.arange(cells + 1)
+    inputs = np.linspace(-u_max, u_max, 11)[1::2]  # InputGrid.from_box: centres of 5 sub-intervals
+    sub = steps - 1
+    r = [h / 2 * a**t + sum(h / 2 * a**k for k in range(t)) + pad for t in range(sub + 1)]
+
+    def surely_safe(t):
+        return (centres - r[t] >= safe[0]) & (centres + r[t] <= safe[1])
+
+    mean = a * centres[:, None] + inputs[None, :]
+    P = np.diff(norm.cdf((edges[None, None, :] - mean[..., None]) / sigma), axis=-1)  # (cell, u, next)
+    V = np.ones(cells)
+    for t in range(sub, 0, -1):
+        V = np.max(P @ (surely_safe(t) * V), axis=1)
+    W = surely_safe(0) * V
+    first = np.diff(norm.cdf((edges[None, :] - (a * x0 + inputs)[:, None]) / sigma), axis=-1)  # (u, cell)
+    values = first @ W
+    return float(values.max()), inputs[int(np.argmax(values))]
+
+
+def _point_start(system, ab, safe, x0, steps, formula=None):
+    dfa = scltl_to_dfa(formula or f"G<={steps} safe", atoms=safe.atoms)
+    sub = synthesize(point_start_problem(ab, dfa, safe, [x0], horizon=steps))
+    return dfa, sub, point_start(sub, [x0], dfa=dfa, horizon=steps, regions=safe)
+
+
+@pytest.mark.parametrize("x0", [0.62, 0.01, -0.9, 0.97])
+def test_bound_equals_the_bound_written_out_by_hand(x0):
+    _, sub, ps = _point_start(SYS1, AB1, SAFE1, x0, 3)
+    ref, u = _reference_bound(0.95, 0.3, -2.0, 2.0, 40, 0.2, (-1.0, 1.0), x0, 3)
+    padded, _ = _reference_bound(0.95, 0.3, -2.0, 2.0, 40, 0.2, (-1.0, 1.0), x0, 3, pad=1e-9)
+    assert sub.certified and ps.certified
+    assert ps.bound <= ref + 1e-12  # never above the exact value
+    assert ps.bound == pytest.approx(padded, abs=1e-9)
+    assert ps.u[0] == pytest.approx(u) and 0.999 < ps.first_masses_total <= 1.0
+
+
+@pytest.mark.parametrize("x0, steps", [(-3.0, 3), (-2.6, 4), (0.5, 2)])
+def test_x0_outside_the_grid_uses_only_where_x1_goes(x0, steps):
+    _, sub, ps = _point_start(SYS2, AB2, SAFE2, x0, steps)
+    ref, _ = _reference_bound(0.5, 0.3, -1.5, 1.5, 30, 1.0, (-4.0, 1.2), x0, steps)
+    padded, _ = _reference_bound(0.5, 0.3, -1.5, 1.5, 30, 1.0, (-4.0, 1.2), x0, steps, pad=1e-9)
+    assert ps.bound <= ref + 1e-12
+    assert ps.bound == pytest.approx(padded, abs=1e-9)
+    if not -1.5 <= x0 <= 1.5:
+        assert ps.bound > 0.3  # the plain start has nothing there
+        assert ps.first_masses_total < 1.0
+
+
+def test_horizon_one_needs_only_the_first_step():
+    _, sub, ps = _point_start(SYS1, AB1, SAFE1, 0.3, 1)
+    ref, _ = _reference_bound(0.95, 0.3, -2.0, 2.0, 40, 0.2, (-1.0, 1.0), 0.3, 1)
+    padded, _ = _reference_bound(0.95, 0.3, -2.0, 2.0, 40, 0.2, (-1.0, 1.0), 0.3, 1, pad=1e-9)
+    assert ps.bound == pytest.approx(padded, abs=1e-9) and ps.bound <= ref + 1e-12
+
+
+def test_accepting_and_trap_first_states_need_no_step():
+    dfa, sub, ps = _point_start(SYS1, AB1, SAFE1, 1.5, 3)  # x0 unsafe: a trap at once
+    assert ps.bound == 0.0 and ps.u is None and dfa.trap_mask[ps.q]
+    dfa, sub, ps = _point_start(SYS1, AB1, SAFE1, 0.0, 2, formula="F<=2 safe")  # already accepted
+    assert ps.bound == 1.0 and ps.u is None and dfa.accepting_mask[ps.q]
+    assert "accepting" in ps.explain()
+
+
+def test_point_start_against_the_plain_cell_start_on_examples():
+    """At cell centres well inside the grid the exact first step is not worse here.
+
+    Not a theorem: near a cell's edge the plain start's abstract mean (from the centre) can do
+    better, e.g. x0 = -0.9 on the lower edge of its cell (checked below).
+    """
+    full = synthesize(SynthesisProblem(SYS1, scltl_to_dfa("G<=3 safe", atoms=SAFE1.atoms), SAFE1,
+                                       grid=GridLayers(AB1, reach_relation(SYS1, AB1.deviation,
+                                                                           0.5 * np.asarray(AB1.grid.h), steps=3)),
+                                       horizon=3))
+    for x0 in (-0.85, -0.55, -0.05, 0.35, 0.65, 0.85):
+        _, _, ps = _point_start(SYS1, AB1, SAFE1, x0, 3)
+        assert ps.bound >= full.probability([x0]) - 1e-12
+    _, _, edge = _point_start(SYS1, AB1, SAFE1, -0.9, 3)
+    assert edge.bound < full.probability([-0.9])  # the counterexample to "always better"
+
+
+@pytest.mark.parametrize("system, ab, safe, x0, steps", [
+    (SYS1, AB1, SAFE1, 0.62, 3),
+    (SYS1, AB1, SAFE1, -0.9, 3),
+    (SYS2, AB2, SAFE2, -3.0, 3),
+])
+def test_bound_is_confirmed_by_the_closed_loop(system, ab, safe, x0, steps):
+    _, _, ps = _point_start(system, ab, safe, x0, steps)
+    out = simulate(system, PointStartController(ps), np.array([x0]), runs=4000, horizon=steps,
+                   rng=np.random.default_rng(2), keep_trajectories=True)
+    hi = binomtest(out.successes, out.runs).proportion_ci(0.99, method="exact").high
+    assert out.bound == ps.bound and out.bound_certified
+    assert ps.bound <= hi
+    # delta = 0 and an exact first step: the relation is lost only by runs that left the grid
+    # (failures in the bound)
+    lost = np.flatnonzero(out.violations > 0)
+    outside = np.abs(out.trajectories[lost, 1:, 0]) > ab.grid.upper[0]
+    assert np.all(np.nan_to_num(outside, nan=0).any(axis=1) | ~out.satisfied[lost])
+
+
+def test_controller_applies_the_first_input_then_the_inner_controller():
+    dfa, sub, ps = _point_start(SYS1, AB1, SAFE1, 0.62, 3)
+    c = PointStartController(ps)
+    state = c.start(np.array([[0.62], [0.62]]))
+    assert state.q.tolist() == [ps.q, ps.q]
+    np.testing.assert_array_equal(c.control(state, np.array([0, 1]), 0, np.array([[0.62], [0.62]])), [ps.u, ps.u])
+    x1 = np.array([[0.3], [1.4]])
+    c.observe(state, np.array([0, 1]), 0, np.array([[0.62], [0.62]]), np.array([ps.u, ps.u]), x1,
+              rng=np.random.default_rng(0))
+    label = SAFE1.label(x1)
+    assert state.q.tolist() == [int(dfa.table[ps.q, label[0]]), int(dfa.table[ps.q, label[1]])]
+    assert dfa.trap_mask[state.q[1]]  # 1.4 is unsafe
+    u1 = c.control(state, np.array([0]), 1, x1[:1])
+    inner = PointStartController(ps).inner
+    s = inner.start(x1[:1])
+    np.testing.assert_array_equal(u1, inner.control(s, np.array([0]), 0, x1[:1]))
+    with pytest.raises(InvalidValueError, match="holds from x0"):
+        c.start(np.array([0.6]))
+
+
+def test_dfa_rerooting_keeps_the_automaton():
+    dfa = scltl_to_dfa("G<=3 safe", atoms=SAFE1.atoms)
+    q = int(dfa.table[dfa.initial_index, 1])
+    sub = dfa.rerooted(dfa.states[q])
+    assert sub.initial_index == q and sub.states == dfa.states and sub.accepting == dfa.accepting
+    assert np.array_equal(sub.table, dfa.table) and sub.traps == dfa.traps and sub.labels == dfa.labels
+    assert dfa.rerooted(q).initial == dfa.states[q]
+    with pytest.raises(SpecificationError, match="unknown DFA state"):
+        dfa.rerooted("nope")
+    with pytest.raises(SpecificationError, match="outside"):
+        dfa.rerooted(99)
+
+
+def test_first_label_state_reads_x0_exactly():
+    dfa = scltl_to_dfa("G<=3 safe", atoms=SAFE1.atoms)
+    assert first_label_state(dfa, SAFE1, SYS1, [1.0]) == int(dfa.table[dfa.initial_index, 1])
+    assert dfa.trap_mask[first_label_state(dfa, SAFE1, SYS1, [1.0 + 1e-12])]
+
+
+# -- bad input -------------------------------------------------------------------------------
+
+def test_bad_input_is_refused_with_a_clear_message():
+    dfa, sub, _ = _point_start(SYS1, AB1, SAFE1, 0.62, 3)
+    with pytest.raises(ShapeError, match=r"x0 must have shape \(1,\)"):
+        point_start(sub, [0.62, 0.0], dfa=dfa, horizon=3)
+    with pytest.raises(InvalidValueError, match="needs the sub-problem's horizon 3, the result has 2"):
+        point_start(sub, [0.62], dfa=dfa, horizon=4)
+    with pytest.raises(InvalidValueError, match="horizon"):
+        point_start(sub, [0.62], dfa=dfa, horizon=0)
+    with pytest.raises(InvalidValueError, match="x0's label leads to"):
+        point_start(sub, [1.5], dfa=dfa, horizon=3)  # another first DFA state than the sub-problem's
+    other = scltl_to_dfa("G<=4 safe", atoms=SAFE1.atoms)
+    with pytest.raises(InvalidValueError, match="not the given DFA re-rooted"):
+        point_start(sub, [0.62], dfa=other, horizon=3)
+    with pytest.raises(InvalidValueError, match="other regions"):
+        point_start(sub, [0.62], dfa=dfa, horizon=3, regions=SAFE2)
+    with pytest.raises(InvalidValueError, match="must be a SynthesisResult"):
+        point_start("result", [0.62], dfa=dfa, horizon=3)
+    with pytest.raises(InvalidValueError, match="horizon"):
+        point_start_problem(AB1, dfa, SAFE1, [0.62], horizon=0)
+
+
+def test_a_result_without_a_reach_relation_is_refused():
+    dfa = scltl_to_dfa("G<=3 safe", atoms=SAFE1.atoms)
+    q = first_label_state(dfa, SAFE1, SYS1, [0.2])
+    lmi = synthesize(SynthesisProblem(SYS1, dfa.rerooted(q), SAFE1, grid=GridLayers(AB1, quantify(SYS1, AB1.deviation, 0.25)),
+                                      horizon=2))
+    with pytest.raises(InvalidValueError, match="reach relation"):
+        point_start(lmi, [0.2], dfa=dfa, horizon=3)
+
+
+def test_correlated_noise_is_refused():
+    system = LinearStochasticSystem(A=0.9 * np.eye(2), B=np.eye(2), noise_cov=[[0.04, 0.01], [0.01, 0.04]],
+                                    C=np.eye(2), states=([-1, -1], [1, 1]), inputs=([-0.1, -0.1], [0.1, 0.1]))
+    regions = RegionSet({"safe": {"lower": [-0.8, -0.8], "upper": [0.8, 0.8]}})
+    ab = build_abstraction(system, Grid(system.states, (10, 10)), InputGrid.from_box(system.inputs, [3, 3]),
+                           kernel="exact")
+    dfa = scltl_to_dfa("G<=2 safe", atoms=regions.atoms)
+    sub = synthesize(point_start_problem(ab, dfa, regions, [0.0, 0.0], horizon=2))
+    with pytest.raises(InvalidValueError, match="needs a diagonal noise covariance.*axes 0 and 1 are correlated"):
+        point_start(sub, [0.0, 0.0], dfa=dfa, horizon=2)
