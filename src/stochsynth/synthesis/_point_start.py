@@ -285,10 +285,12 @@ def point_start(result: SynthesisResult, x0, *, dfa: DFA, horizon: int, regions:
     _check_result(result, dfa, regions, horizon, q)
     sigma = _axis_sigmas(system)
     sub = result.dfa
-    common = dict(q=q, x0=x, horizon=horizon, result=result, certification=result.certification)
+    def outcome(bound: float, u: np.ndarray | None, u_index: int, total: float) -> PointStart:
+        return PointStart(bound=bound, q=q, u=u, u_index=u_index, first_masses_total=total, x0=x,
+                          horizon=horizon, result=result, certification=result.certification)
+
     if sub.accepting_mask[q] or sub.trap_mask[q]:
-        bound = 1.0 if sub.accepting_mask[q] else 0.0
-        return PointStart(bound=bound, u=None, u_index=-1, first_masses_total=0.0, **common)
+        return outcome(1.0 if sub.accepting_mask[q] else 0.0, None, -1, 0.0)
     layers = problem.grid
     assert layers is not None and result.values.grid is not None  # checked in _check_result
     grid = layers.grid
@@ -312,4 +314,4 @@ def point_start(result: SynthesisResult, x0, *, dfa: DFA, horizon: int, regions:
         total *= float(mass.sum())
     total = max(float(np.nextafter(total * (1.0 - 2.0 * (len(best_masses) + sum(mv.size for mv in best_masses)) * _U),
                                    0.0)), 0.0)
-    return PointStart(bound=best, u=points[best_k].copy(), u_index=best_k, first_masses_total=total, **common)
+    return outcome(best, points[best_k].copy(), best_k, total)
