@@ -237,3 +237,63 @@ def test_correlated_noise_is_refused():
     sub = synthesize(point_start_problem(ab, dfa, regions, [0.0, 0.0], horizon=2))
     with pytest.raises(InvalidValueError, match="needs a diagonal noise covariance.*axes 0 and 1 are correlated"):
         point_start(sub, [0.0, 0.0], dfa=dfa, horizon=2)
+
+
+# -- the case file: [grid] start = "point" ----------------------------------------------------------
+
+POINT_CASE = """
+name = "point-1d"
+{x0}
+[system]
+A = [[0.5]]
+B = [[1.0]]
+Bw = [[0.3]]
+states = {{ lower = [-4.0], upper = [1.5] }}
+inputs = {{ lower = [-1.0], upper = [1.0] }}
+[regions]
+safe = {{ lower = [-4.0], upper = [1.2] }}
+[spec]
+formula = "G<=3 safe"
+horizon = 3
+[grid]
+cells = [30]
+inputs = [5]
+region = {{ lower = [-1.5], upper = [1.5] }}
+kernel = "exact"
+{relation}
+start = "point"
+"""
+
+
+def _point_case(tmp_path, x0='x0 = [-3.0]', relation='relation = "reach"', simulate=True):
+    from stochsynth.workflow import load_case
+
+    p = tmp_path / "point.toml"
+    text = POINT_CASE.format(x0=x0, relation=relation)
+    p.write_text(text + ("\n[simulate]\nruns = 4000\nseed = 1\n" if simulate else ""))
+    return load_case(p)
+
+
+def test_case_file_point_start_from_x0_outside_the_grid(tmp_path):
+    from stochsynth.workflow import run_case
+    from stochsynth.workflow._report import format_summary
+
+    report = run_case(_point_case(tmp_path), quiet=True)
+    padded, _ = _reference_bound(0.5, 0.3, -1.5, 1.5, 30, 1.0, (-4.0, 1.2), -3.0, 3, pad=1e-9)
+    assert report.certified and report.probability_x0 == pytest.approx(padded, abs=1e-9)
+    assert report.probability_x0 > 0.3  # x0 = -3 is outside the grid [-1.5, 1.5]
+    sim = report.simulation
+    assert sim is not None and report.probability_x0 <= sim.ci_high
+    assert report.start is not None and "exact first step from x0" in report.start
+    assert "point start" in format_summary(report)
+
+
+@pytest.mark.parametrize("kwargs, match", [
+    (dict(relation='relation = "lmi"\neps = [0.1]'), r"\[grid\] start.*'point' needs relation = 'reach'"),
+    (dict(x0="", simulate=False), r"x0.*required by \[grid\] start = 'point'"),
+])
+def test_case_file_point_start_is_refused_where_it_cannot_hold(tmp_path, kwargs, match):
+    from stochsynth import CaseFileError
+
+    with pytest.raises(CaseFileError, match=match):
+        _point_case(tmp_path, **kwargs)

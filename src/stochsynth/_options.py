@@ -19,6 +19,9 @@ __all__ = [
     "Kernel",
     "RELATIONS",
     "Relation",
+    "START_MODES",
+    "DEFAULT_START",
+    "StartMode",
     "SAMPLERS",
     "SWITCHINGS",
     "Switching",
@@ -31,6 +34,9 @@ __all__ = [
 
 Kernel = Literal["tensor", "exact"]
 Relation = Literal["lmi", "reach"]
+#: Where a case's bound at x0 comes from: x0's grid cell, or an exact first step from x0
+#: (:func:`stochsynth.synthesis.point_start`; reach relation only).
+StartMode = Literal["cell", "point"]
 Sampler = Literal["uniform", "goal"]
 Tube = Literal["appendix_b", "covariance"]
 Switching = Literal["optimal", "surrogate"]
@@ -38,6 +44,7 @@ WaypointOperator = Literal["multiplicative", "subtractive"]
 
 KERNELS: tuple[str, ...] = get_args(Kernel)
 RELATIONS: tuple[str, ...] = get_args(Relation)
+START_MODES: tuple[str, ...] = get_args(StartMode)
 SWITCHINGS: tuple[str, ...] = get_args(Switching)
 WAYPOINT_OPERATORS: tuple[str, ...] = get_args(WaypointOperator)
 SAMPLERS: tuple[str, ...] = get_args(Sampler)
@@ -45,6 +52,7 @@ TUBES: tuple[str, ...] = get_args(Tube)
 
 DEFAULT_KERNEL: Kernel = "tensor"
 DEFAULT_RELATION: Relation = "lmi"
+DEFAULT_START: StartMode = "cell"
 #: Sub-lattice refinement of the tensor kernel (1 = the paper's kernel).
 DEFAULT_SUBLATTICE = 1
 DEFAULT_SWITCHING: Switching = "optimal"

@@ -23,6 +23,7 @@ from .._options import (
     DEFAULT_MAX_ROUNDS,
     DEFAULT_RELATION,
     DEFAULT_SAMPLER,
+    DEFAULT_START,
     DEFAULT_SUBLATTICE,
     DEFAULT_SWITCHING,
     DEFAULT_TOLERANCE,
@@ -31,12 +32,14 @@ from .._options import (
     KERNELS,
     RELATIONS,
     SAMPLERS,
+    START_MODES,
     SWITCHINGS,
     TUBES,
     WAYPOINT_OPERATORS,
     Kernel,
     Relation,
     Sampler,
+    StartMode,
     Switching,
     Tube,
     WaypointOperator,
@@ -106,6 +109,7 @@ _GRID = {
     "switching": ("string", False),
     "surrogate_cells": ("int_vector", False),
     "sublattice": ("integer", False),
+    "start": ("string", False),
 }
 _WAYPOINTS = {
     "samples": ("integer", True),
@@ -189,6 +193,9 @@ class GridConfig:
         Cells of the surrogate grid (required for ``switching = "surrogate"``).
     sublattice : int
         Sub-lattice refinement of the tensor kernel (1 = the paper's kernel).
+    start : {"cell", "point"}
+        The bound at x0: its grid cell's, or an exact first step from x0 and a grid sub-problem
+        from x1 on (reach relation only; the grid need not contain x0).
     """
 
     cells: tuple[int, ...]
@@ -204,6 +211,7 @@ class GridConfig:
     switching: Switching
     surrogate_cells: tuple[int, ...] | None
     sublattice: int
+    start: StartMode = "cell"
 
     @property
     def n_layers(self) -> int:
@@ -616,6 +624,10 @@ def _parse_grid(table: Mapping, where: _Where, system: LinearStochasticSystem) -
                                        "computed step by step from the kernel's deviation)")
         if sec.get("K") == "auto":
             raise where.error("K", "'auto' is not available with relation = 'reach'; give a matrix or leave K out")
+    start = cast(StartMode, _choice(sec, "start", where, START_MODES, DEFAULT_START))
+    if start == "point" and relation != "reach":
+        raise where.error("start", "'point' needs relation = 'reach' (the sub-problem from x1 starts its error "
+                                   "box at the half cell)")
     eps = readonly_array(sec.get("eps", [0.0]))
     if eps.size == 0 or np.any(eps < 0):
         raise where.error("eps", f"expected one precision >= 0 per layer, got {sec['eps']}")
@@ -652,6 +664,7 @@ def _parse_grid(table: Mapping, where: _Where, system: LinearStochasticSystem) -
         switching=cast(Switching, switching),
         surrogate_cells=surrogate,
         sublattice=_positive_int(sec, "sublattice", where, DEFAULT_SUBLATTICE),
+        start=start,
     )
 
 
@@ -809,6 +822,13 @@ def parse_case(data: Mapping[str, Any], *, source: str = "<string>", path: Path 
     simulate = _parse_simulate(doc["simulate"], top.sub("simulate")) if "simulate" in doc else None
     if simulate is not None and x0 is None:
         raise top.error("x0", "required by the [simulate] section (the initial state of the runs)")
+    if grid is not None and grid.start == "point":
+        if x0 is None:
+            raise top.error("x0", "required by [grid] start = 'point' (the first step is taken from x0)")
+        if horizon is None or horizon < 1:
+            raise top.sub("spec").error("horizon", "[grid] start = 'point' needs a horizon of at least 1 step")
+        if waypoints is not None:
+            raise top.sub("grid").error("start", "'point' is for grid layers only, not with [waypoints]")
     return Case(
         name=doc["name"],
         path=path,

@@ -110,6 +110,9 @@ class RunReport:
     horizon : int or None
         Steps of the bound (``None``: unbounded).
     dfa_states : int
+    start : str or None
+        With ``[grid] start = "point"``: how the bound at x0 was made (the first input and the
+        mass kept in the grid); ``None``: from x0's grid cell.
     dfa_states_per_step : tuple of int or None
         With a horizon and grid layers only: the most live DFA states a sweep computed, and the
         live states in all (``SynthesisProblem.states_by_step``); ``None`` when every state is.
@@ -166,6 +169,7 @@ class RunReport:
     horizon: int | None
     dfa_states: int
     dfa_states_per_step: tuple[int, int] | None
+    start: str | None
     relation: str | None
     label_margins: tuple[tuple[float, ...], ...] | None
     eps: tuple[float, ...] | None
@@ -251,6 +255,7 @@ def _summary_rows(r: RunReport) -> list[tuple[str, str]]:
         ("horizon", "unbounded" if r.horizon is None else f"{r.horizon} steps"),
         ("layers", " | ".join(r.layers)),
         ("guarantee", guarantee),
+        *([("start", r.start)] if r.start is not None else []),
         ("DFA states", _fmt(r.dfa_states) + ("" if r.dfa_states_per_step is None else
                                              f" (a sweep computes at most {r.dfa_states_per_step[0]} of the "
                                              f"{r.dfa_states_per_step[1]} live ones: those that can occur at its step)")),
@@ -338,6 +343,7 @@ def report_to_json(report: RunReport) -> dict:
         "horizon": r.horizon,
         "dfa_states": r.dfa_states,
         "dfa_states_per_step": None if r.dfa_states_per_step is None else list(r.dfa_states_per_step),
+        "start": r.start,
         "relation": r.relation,
         "label_margins": _nested(r.label_margins),
         "eps": None if r.eps is None else list(r.eps),

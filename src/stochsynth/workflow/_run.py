@@ -31,6 +31,7 @@ if TYPE_CHECKING:
     from ..similarity._result import SimilarityResult
     from ..simulation._montecarlo import SimulationResult
     from ..spec._dfa import DFA
+    from ..synthesis._point_start import PointStart
     from ..synthesis._problem import GridLayers
     from ..synthesis._result import SynthesisResult
 
@@ -49,6 +50,7 @@ class _State:
     roadmap: WaypointRoadmap | None = None
     eps_w_computed: float | None = None
     result: SynthesisResult | None = None
+    point: PointStart | None = None
     simulation: SimulationResult | None = None
     summary: SimulationSummary | None = None
     reasons: list[str] = field(default_factory=list)
@@ -109,9 +111,10 @@ def _stage_reach(case: Case, g: GridConfig, state: _State) -> None:
                             "(its error bounds grow with the step)")
     grid = Grid(g.region, g.cells)
     K = None if g.K is None or not np.any(np.asarray(g.K)) else g.K
+    steps = case.horizon - 1 if g.start == "point" else case.horizon  # a point start's grid begins at x1
     try:
         state.reach = reach_relation(case.system, kernel_deviation(grid, g.kernel, g.sublattice),
-                                     0.5 * np.asarray(grid.h, float), steps=case.horizon, K=K)
+                                     0.5 * np.asarray(grid.h, float), steps=steps, K=K)
     except InputMarginError as exc:
         raise CaseFileError(f"{case.path or case.name}: [grid] K: {exc}") from exc
 
@@ -187,12 +190,17 @@ def _stage_waypoints(case: Case, wp: WaypointConfig, state: _State) -> None:
 
 
 def _stage_synthesis(case: Case, state: _State) -> None:
-    from ..synthesis import SynthesisProblem, synthesize
+    from ..synthesis import SynthesisProblem, first_label_state, point_start, synthesize
 
     grid = None if case.grid is None else _grid_layers(case, case.grid, state)
     operator = DEFAULT_WAYPOINT_OPERATOR if case.waypoints is None else case.waypoints.operator
-    problem = SynthesisProblem(case.system, state.built_dfa(), case.regions, grid=grid, roadmap=state.roadmap,
-                               horizon=case.horizon, waypoint_operator=operator)
+    dfa, horizon = state.built_dfa(), case.horizon
+    point = case.grid is not None and case.grid.start == "point"
+    if point:  # the grid sub-problem from x1: the DFA after x0's label, one step less
+        assert case.x0 is not None and horizon is not None  # checked by the case-file reader
+        dfa, horizon = dfa.rerooted(first_label_state(dfa, case.regions, case.system, case.x0)), horizon - 1
+    problem = SynthesisProblem(case.system, dfa, case.regions, grid=grid, roadmap=state.roadmap,
+                               horizon=horizon, waypoint_operator=operator)
     surrogate = None
     switching: Switching = "optimal"
     if case.grid is not None and case.grid.switching == "surrogate" and len(case.grid.eps) > 1:
@@ -203,14 +211,20 @@ def _stage_synthesis(case: Case, state: _State) -> None:
     cfg = case.synthesis
     state.result = synthesize(problem, switching=switching, surrogate=surrogate, tolerance=cfg.tolerance,
                               max_iterations=cfg.max_iterations, progress=cfg.progress)
+    if point:
+        assert case.horizon is not None  # checked by the case-file reader
+        state.point = point_start(state.result, case.x0, dfa=state.built_dfa(), horizon=case.horizon,
+                                  regions=case.regions)
 
 
 def _stage_simulation(case: Case, sim: SimulateConfig, state: _State) -> None:
-    from ..controller import RefinedController
+    from ..controller import PointStartController, RefinedController
     from ..simulation import simulate
 
     horizon = sim.horizon if case.horizon is None else case.horizon
-    out = simulate(case.system, RefinedController(state.synthesis_result()), case.x0, runs=sim.runs, horizon=horizon,
+    controller = (RefinedController(state.synthesis_result()) if state.point is None
+                  else PointStartController(state.point))
+    out = simulate(case.system, controller, case.x0, runs=sim.runs, horizon=horizon,
                    rng=np.random.default_rng(sim.seed), keep_trajectories=True)
     state.simulation = out
     state.summary = SimulationSummary.from_counts(out.successes, out.runs, horizon=horizon)
@@ -252,7 +266,8 @@ def _build_report(case: Case, state: _State) -> RunReport:
     roadmap = state.roadmap
     certification = result.certification.extended(*state.reasons)
     relation = state.similarity_used if state.reach is None else state.reach
-    probability = None if case.x0 is None else float(result.probability(case.x0))
+    probability = None if case.x0 is None else float(result.probability(case.x0) if state.point is None
+                                                      else state.point.bound)
     return RunReport(
         case=case.name,
         case_path=None if case.path is None else str(case.path),
@@ -264,6 +279,7 @@ def _build_report(case: Case, state: _State) -> RunReport:
         horizon=case.horizon,
         dfa_states=state.built_dfa().n_states,
         dfa_states_per_step=_states_per_step(result.problem),
+        start=None if state.point is None else _point_description(state.point),
         relation=None if g is None else g.relation,
         label_margins=None if layers is None or layers.reach is None else _nested(layers.reach.output_bounds),
         eps=None if layers is None else tuple(float(e) for e in layers.eps),
@@ -292,6 +308,15 @@ def _build_report(case: Case, state: _State) -> RunReport:
         result=result,
         simulation_result=state.simulation,
     )
+
+
+def _point_description(point: PointStart) -> str:
+    """One line on a point start: the first input and the mass that stays in the grid."""
+    if point.u is None:
+        return f"point start: x0's label decides (bound {point.bound:g})"
+    u = ", ".join(f"{v:.6g}" for v in np.atleast_1d(point.u))
+    return (f"point start: exact first step from x0 with u = ({u}), P(x1 in the grid) >= "
+            f"{point.first_masses_total:.6f}; then the grid of the {point.horizon - 1}-step sub-problem from x1")
 
 
 def _states_per_step(problem) -> tuple[int, int] | None:
