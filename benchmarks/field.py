@@ -84,6 +84,7 @@ PUBLISHED = {
 #: None}}``; ``None`` deletes the key.  ``"__identity_output__"`` replaces the output map of an
 #: integrator chain by ``C = I`` with the plain boxes (the same event; the default weighting D = I).
 _LMI = {"relation": None}  # back to Lemma A.1's (eps, delta) relation (the paper's)
+_CELL_START = {"start": None, "region": None}  # bas4d: x0's cell, on the grid of the whole X
 _NO_RELATION = {"__identity_output__": True, "grid": {"relation": None, "eps": [0.0], "delta": [[0.0]], "K": None}}
 TRADEOFF = (
     ("chain", "reach, 2000^2, sub-lattice 2 (shipped)", "integrator_chain_2", {}),
@@ -112,14 +113,18 @@ TRADEOFF = (
     ("bas", "variance reading: 25x25x24x24, reach", "bas4d_variance", {"grid": {"cells": [25, 25, 24, 24]}}),
     ("bas", "variance reading: 25x25x24x24, LMI eps 0.32 (delta = 0)", "bas4d_variance",
      {"grid": {**_LMI, "cells": [25, 25, 24, 24], "eps": [0.32]}}),
-    ("bas", "80x80x32x32, 9 inputs, reach (shipped)", "bas4d", {}),
-    ("bas", "50x50x32x32, 9 inputs, reach", "bas4d", {"grid": {"cells": [50, 50, 32, 32]}}),
-    ("bas", "100x100x32x32, 9 inputs, reach", "bas4d", {"grid": {"cells": [100, 100, 32, 32]}}),
+    ("bas", "80x80x32x32 (x3, x4 on [27.75, 35.75]), 9 inputs, reach, point start (shipped)", "bas4d", {}),
+    ("bas", "50x50x32x32 (x3, x4 on [27.75, 35.75]), 9 inputs, reach, point start", "bas4d",
+     {"grid": {"cells": [50, 50, 32, 32]}}),
+    ("bas", "80x80x32x32, 9 inputs, reach", "bas4d", {"grid": _CELL_START}),
+    ("bas", "50x50x32x32, 9 inputs, reach", "bas4d", {"grid": {**_CELL_START, "cells": [50, 50, 32, 32]}}),
+    ("bas", "100x100x32x32, 9 inputs, reach", "bas4d", {"grid": {**_CELL_START, "cells": [100, 100, 32, 32]}}),
     ("bas", "50x50x32x32, 9 inputs, LMI eps 0.168 (delta = 0)", "bas4d",
-     {"grid": {**_LMI, "cells": [50, 50, 32, 32], "eps": [0.168]}}),
-    ("bas", "50x50x32x32, 9 inputs, LMI eps 0.15", "bas4d", {"grid": {**_LMI, "cells": [50, 50, 32, 32], "eps": [0.15]}}),
+     {"grid": {**_LMI, **_CELL_START, "cells": [50, 50, 32, 32], "eps": [0.168]}}),
+    ("bas", "50x50x32x32, 9 inputs, LMI eps 0.15", "bas4d",
+     {"grid": {**_LMI, **_CELL_START, "cells": [50, 50, 32, 32], "eps": [0.15]}}),
     ("bas", "no relation (eps = 0, delta = 0: NOT a bound), 50x50x32x32, 9 inputs", "bas4d",
-     {"grid": {**_LMI, "cells": [50, 50, 32, 32], "eps": [0.0], "delta": [[0.0]]}}),
+     {"grid": {**_LMI, **_CELL_START, "cells": [50, 50, 32, 32], "eps": [0.0], "delta": [[0.0]]}}),
 )
 
 
@@ -586,9 +591,12 @@ def write_markdown(path: Path, machine: dict, env_note: str, timings: dict, rows
                   "pays delta every step.  The labels then use only [19.5 + eps, 20.5 - eps], and the closed "
                   "loop sits about 0.2 off centre (x1 ~ 20.2, x2 ~ 19.8: one input for two zones), so every 0.01 "
                   "of eps costs a visible share of the bound.  The reach relation (delta = 0) starts from the "
-                  "half cell and grows with the snap errors step by step: its margin at t = 6 is 0.074 on the "
-                  "shipped grid (mostly the 0.5 cell of x3, x4 reaching the zones through A13 = 0.026 every "
-                  "step), and smaller before.  The row without a relation shows what the grid itself could give."]
+                  "half cell and grows with the snap errors step by step: with the cell start its margin at "
+                  "t = 6 is 0.074 on 80x80x32x32 (mostly the 0.5 cell of x3, x4 reaching the zones through "
+                  "A13 = 0.026 every step).  The shipped case takes the first step exactly from x0 (point "
+                  "start, `docs/theory/reach_relation.md` section 5), so its grid covers x3, x4 only where "
+                  "they go from t = 1 on ([27.75, 35.75], cells of 0.25): margin 0.052.  The row without a "
+                  "relation shows what the grid itself could give."]
     path.parent.mkdir(parents=True, exist_ok=True)
     path.write_text("\n".join(lines) + "\n", encoding="utf-8")
 

@@ -134,14 +134,18 @@ def test_bas_readings_of_the_noise():
 def test_bas_box_holds_x3_x4_while_the_band_holds(name):
     """While x1, x2 are in the band and x3, x4 in the box, the next x3, x4 mean is >= 5.5 sigma inside."""
     case = load_case(name)
-    sysm, lo, hi = case.system, case.system.states.lower, case.system.states.upper
+    sysm, lo, hi = case.system, case.grid.region.lower, case.grid.region.upper
     sigma = np.sqrt(np.diag(sysm.Bw @ sysm.Bw.T))
     corners = np.array(np.meshgrid(*[[lo[i], hi[i]] for i in range(4)], indexing="ij")).reshape(4, -1).T
+    if case.grid.start == "point":  # the grid holds x1, x2, ...: the first step is taken from x0 itself
+        corners = np.vstack([corners, case.x0])
+    else:
+        assert case.grid.region.contains(case.x0)
     means = corners @ sysm.A.T + sysm.offset  # B has no entry on x3, x4
     for axis in (2, 3):
         assert (hi[axis] - means[:, axis].max()) / sigma[axis] >= 5.5
         assert (means[:, axis].min() - lo[axis]) / sigma[axis] >= 5.5
-    assert case.grid.region.contains(case.x0)
+    assert case.system.states.contains(case.x0)
 
 
 @pytest.mark.parametrize("n", [2, 3])
@@ -262,7 +266,7 @@ def test_full_case_bound_within_closed_loop(name):
     assert run["certified"], run["reasons"]
     assert run["probability_x0"] <= run["sim"]["ci_high"]
     if name == "bas4d":
-        assert run["probability_x0"] >= 0.9  # issue target; 0.965 with the reach relation (docs/field_benchmarks.md)
+        assert run["probability_x0"] >= 0.9  # issue target; 0.9805 with the point start (docs/field_benchmarks.md)
     if name == "integrator_chain_2":
         assert run["share"] <= OPTIMAL_SHARE_N2  # soundness: above the true optimum is impossible
         assert run["share"] >= 0.9 * SREACH_SHARE_N2  # the target: within 10% of SReachTools' 0.629
