@@ -278,7 +278,8 @@ def test_case_file_point_start_from_x0_outside_the_grid(tmp_path):
     from stochsynth.workflow import run_case
     from stochsynth.workflow._report import format_summary
 
-    report = run_case(_point_case(tmp_path), quiet=True)
+    report = run_case(_point_case(tmp_path), quiet=True, out=tmp_path / "out")
+    assert (tmp_path / "out" / "values.png").is_file() and "values.png" in report.plots
     padded, _ = _reference_bound(0.5, 0.3, -1.5, 1.5, 30, 1.0, (-4.0, 1.2), -3.0, 3, pad=1e-9)
     assert report.certified and report.probability_x0 == pytest.approx(padded, abs=1e-9)
     assert report.probability_x0 > 0.3  # x0 = -3 is outside the grid [-1.5, 1.5]

@@ -235,8 +235,19 @@ def _stage_plots(case: Case, state: _State, out: Path) -> None:
 
     traj = state.simulation
     paths = save_all(out, result=state.synthesis_result(), trajectories=None if traj is None else traj.trajectories,
-                     satisfied=None if traj is None else traj.satisfied, x0=case.x0)
+                     satisfied=None if traj is None else traj.satisfied, x0=_slice_point(case, state))
     state.plots = [Path(p).name for p in paths]
+
+
+def _slice_point(case: Case, state: _State):
+    """Where the value plots of an n-D grid slice: x0, or for a point start the mean of x1 under
+    the first input (the sub-problem's grid starts at x1; x0 may lie outside it), in the grid."""
+    point = state.point
+    if point is None or point.u is None or case.x0 is None or case.grid is None:
+        return case.x0
+    sysm = case.system
+    mean = np.asarray(sysm.A) @ case.x0 + np.asarray(sysm.B) @ point.u + np.asarray(sysm.offset)
+    return np.clip(mean, case.grid.region.lower, case.grid.region.upper)
 
 
 def _layer_descriptions(case: Case, state: _State) -> tuple:
