@@ -93,6 +93,16 @@ class BoxMargin:
         return self.half_widths
 
 
+def _interval_meets(p, e, lower, upper) -> np.ndarray:
+    """Per coordinate: ``[p - e, p + e]`` meets ``[lower, upper]``."""
+    return (p + e >= lower) & (p - e <= upper)
+
+
+def _interval_inside(p, e, lower, upper) -> np.ndarray:
+    """Per coordinate: ``[p - e, p + e]`` lies in ``[lower, upper]``."""
+    return (p - e >= lower) & (p + e <= upper)
+
+
 def _margin(p: np.ndarray, r: np.ndarray) -> np.ndarray:
     """Half-widths rounded up, plus the coordinate-relative rounding slack."""
     return r * (1.0 + _SLACK) + _SLACK * (1.0 + np.abs(p))
@@ -185,7 +195,7 @@ class BoxRegion:
 
     def _holds_box(self, p: np.ndarray, e: np.ndarray) -> np.ndarray:
         """``[p - e, p + e]`` inside the box (``e`` already rounded up)."""
-        return np.all((p - e >= self.lower) & (p + e <= self.upper), axis=-1)
+        return np.all(_interval_inside(p, e, self.lower, self.upper), axis=-1)
 
     def box_meets(self, y, margin: BoxMargin) -> np.ndarray:
         """Whether the error box around each point meets the box (exact, rounded outwards).
@@ -198,7 +208,7 @@ class BoxRegion:
         """
         p = _points(self.name, y, self.dim)
         e = _margin(p, margin.check(self.dim))
-        return np.all((p + e >= self.lower) & (p - e <= self.upper), axis=-1)
+        return np.all(_interval_meets(p, e, self.lower, self.upper), axis=-1)
 
     def box_inside(self, y, margin: BoxMargin) -> np.ndarray:
         """Whether the error box around each point lies inside the box (exact, rounded inwards).
@@ -230,14 +240,11 @@ class BoxRegion:
         if len(values) != self.dim:
             raise ShapeError(f"lattice values for region {self.name!r} need {self.dim} axes, got {len(values)}")
         r = margin.check(self.dim)
+        test = _interval_inside if inside else _interval_meets
         out = []
         for k, v in enumerate(values):
             p = np.asarray(v, dtype=float).ravel()
-            e = _margin(p, r[k])
-            if inside:
-                out.append((p - e >= self.lower[k]) & (p + e <= self.upper[k]))
-            else:
-                out.append((p + e >= self.lower[k]) & (p - e <= self.upper[k]))
+            out.append(test(p, _margin(p, r[k]), self.lower[k], self.upper[k]))
         return out
 
     def as_polytope(self) -> PolytopeRegion:
