@@ -22,9 +22,9 @@ import numpy as np
 
 from .._validation import as_int
 from ..errors import InvalidValueError, ShapeError
-from ..layers._noise import normal_interval_mass
+from ..layers._noise import _U, normal_interval_mass
 from ._grid_backup import GridBackup, worst_case_successor_values
-from ._problem import Certification, GridLayers, SynthesisProblem
+from ._problem import Certification, GridLayers, SynthesisProblem, coordinate_rounding
 from ._result import SynthesisResult
 
 if TYPE_CHECKING:
@@ -35,9 +35,6 @@ if TYPE_CHECKING:
 
 __all__ = ["PointStart", "first_label_state", "point_start", "point_start_problem"]
 
-_U = 2.0**-53
-#: Relative rounding of grid coordinates (as the reach relation's padding in ``_problem.py``).
-_COORDINATE_ROUNDING = 8 * float(np.finfo(float).eps)
 
 
 @dataclass(frozen=True, eq=False)
@@ -219,7 +216,7 @@ def _first_step_masses(system, grid, x0: np.ndarray, u: np.ndarray, sigma: np.nd
     mean_error = np.nextafter(2.0 * (n + m + 2) * _U * scale, np.inf)
     relative = 2.0 * (int(np.asarray(system.Bw).shape[1]) + 6) * _U  # sigma's sqrt(sum of squares), a - m, a / sigma
     lower, h = np.asarray(grid.lower, dtype=float), np.asarray(grid.h, dtype=float)
-    eta = _COORDINATE_ROUNDING * (np.abs(lower) + np.abs(np.asarray(grid.upper, dtype=float)) + h)
+    eta = coordinate_rounding(grid)
     out = []
     for i in range(n):
         edges = lower[i] + h[i] * np.arange(int(grid.cells[i]) + 1)

@@ -8,6 +8,7 @@ the bound is checked here, and what could not be verified is recorded in a
 
 from __future__ import annotations
 
+import functools
 from dataclasses import dataclass
 from typing import TYPE_CHECKING
 
@@ -95,6 +96,16 @@ def _as_delta(delta, nr: int) -> np.ndarray:
 
 #: Relative rounding of grid coordinates added to a reach relation's start box and deviation.
 _COORDINATE_ROUNDING = 8 * float(np.finfo(float).eps)
+
+
+def coordinate_rounding(grid) -> np.ndarray:
+    """Per axis, a bound on the rounding of a grid's coordinates (cell edges, centres, a point's cell).
+
+    Parameters
+    ----------
+    grid : Grid
+    """
+    return _COORDINATE_ROUNDING * (np.abs(grid.lower) + np.abs(grid.upper) + np.asarray(grid.h, dtype=float))
 
 
 def _check_linear_model(abstraction, reasons: list[str]) -> None:
@@ -285,7 +296,7 @@ class GridLayers:
         # The bounds used are recomputed from the relation's parameters, each padded by the
         # rounding of the grid's coordinates (a point's cell and a snapped mean may miss h/2 by ulps).
         own = reach_relation(reach.system, reach.deviation, reach.initial, steps=reach.steps, K=reach.K)
-        pad = _COORDINATE_ROUNDING * (np.abs(grid.lower) + np.abs(grid.upper) + np.asarray(grid.h, dtype=float))
+        pad = coordinate_rounding(grid)
         used = reach_relation(reach.system, np.maximum(reach.deviation, dev_needed) + pad,
                               np.maximum(reach.initial, half_cell) + pad, steps=reach.steps, K=reach.K)
         if np.any(reach.output_bounds < own.output_bounds) or np.any(reach.state_bounds < own.state_bounds):
@@ -485,7 +496,7 @@ class SynthesisProblem:
         object.__setattr__(self, "waypoint_operator", waypoint_operator)
         object.__setattr__(self, "certification", Certification(tuple(reasons)))
 
-    @property
+    @functools.cached_property
     def states_by_step(self) -> np.ndarray | None:
         """The DFA states whose grid values are computed at each step, or ``None`` for all of them.
 
@@ -509,7 +520,16 @@ class SynthesisProblem:
         rows = self.dfa.states_at_steps(self.horizon)
         if rows.shape[0]:
             rows[-1] |= self.dfa.states_after(rows[-1])
-        return rows
+        return readonly_array(rows, dtype=bool)
+
+    @property
+    def states_per_sweep(self) -> int:
+        """The most live DFA states one sweep computes (all live ones without :attr:`states_by_step`)."""
+        live = self.dfa.live_indices
+        by_step = self.states_by_step
+        if by_step is None:
+            return int(live.size)
+        return int(by_step[:, live].sum(axis=1).max(initial=0))
 
     @property
     def start_states(self) -> np.ndarray:

@@ -36,8 +36,7 @@ def estimate_problem_bytes(problem: SynthesisProblem) -> int:
         return 0
     ab = problem.grid.abstraction
     live = problem.dfa.live_indices
-    by_step = problem.states_by_step
-    batch = int(live.size) if by_step is None else int(by_step[:, live].sum(axis=1).max(initial=0))
+    batch = problem.states_per_sweep
     return estimate_synthesis_bytes(
         ab.grid.n_cells, ab.inputs.n_inputs, problem.grid.n_layers, problem.dfa.n_states, kernel=ab.kernel,
         blurred_shape=ab.blurred_shape, horizon=problem.horizon, n_live=int(live.size),

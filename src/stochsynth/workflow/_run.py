@@ -333,10 +333,9 @@ def _point_description(point: PointStart) -> str:
 def _states_per_step(problem) -> tuple[int, int] | None:
     """(most live DFA states one sweep computes, live states), or None when a sweep computes all."""
     by_step = problem.states_by_step
-    live = problem.dfa.live_indices
     if by_step is None or not by_step.shape[0]:
         return None
-    return int(by_step[:, live].sum(axis=1).max()), int(live.size)
+    return problem.states_per_sweep, int(problem.dfa.live_indices.size)
 
 
 def run_case(case: Case, *, out=None, quiet: bool = False, threads: int | None = None) -> RunReport:
