@@ -76,6 +76,11 @@ class PointStart:
     certification: Certification
 
     @property
+    def x1_mean(self) -> np.ndarray | None:
+        """``A x0 + B u + c``: the mean of ``x1`` under :attr:`u` (``None`` with ``u = None``)."""
+        return None if self.u is None else _first_mean(self.result.problem.system, self.x0, self.u)
+
+    @property
     def certified(self) -> bool:
         """Whether :attr:`bound` is a certified lower bound."""
         return self.certification.certified
@@ -202,6 +207,11 @@ def _axis_sigmas(system) -> np.ndarray:
     return np.sqrt(np.clip(np.diag(cov), 0.0, None))
 
 
+def _first_mean(system, x0: np.ndarray, u: np.ndarray) -> np.ndarray:
+    """``A x0 + B u + c``."""
+    return np.asarray(system.A, float) @ x0 + np.asarray(system.B, float) @ u + np.asarray(system.offset, float)
+
+
 def _first_step_masses(system, grid, x0: np.ndarray, u: np.ndarray, sigma: np.ndarray) -> list[np.ndarray]:
     """Per axis, lower bounds on ``P(x1_i in [edge_k, edge_k+1))`` under ``u``.
 
@@ -211,7 +221,7 @@ def _first_step_masses(system, grid, x0: np.ndarray, u: np.ndarray, sigma: np.nd
     """
     A, B, c = (np.asarray(v, dtype=float) for v in (system.A, system.B, system.offset))
     n, m = A.shape[0], B.shape[1]
-    mean = A @ x0 + B @ u + c
+    mean = _first_mean(system, x0, u)
     scale = np.abs(A) @ np.abs(x0) + np.abs(B) @ np.abs(u) + np.abs(c)
     mean_error = np.nextafter(2.0 * (n + m + 2) * _U * scale, np.inf)
     relative = 2.0 * (int(np.asarray(system.Bw).shape[1]) + 6) * _U  # sigma's sqrt(sum of squares), a - m, a / sigma

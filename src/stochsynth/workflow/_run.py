@@ -242,11 +242,9 @@ def _stage_plots(case: Case, state: _State, out: Path) -> None:
 def _slice_point(case: Case, state: _State):
     """Where the value plots of an n-D grid slice: x0, or for a point start the mean of x1 under
     the first input (the sub-problem's grid starts at x1; x0 may lie outside it), in the grid."""
-    point = state.point
-    if point is None or point.u is None or case.x0 is None or case.grid is None:
+    mean = None if state.point is None else state.point.x1_mean
+    if mean is None or case.grid is None:
         return case.x0
-    sysm = case.system
-    mean = np.asarray(sysm.A) @ case.x0 + np.asarray(sysm.B) @ point.u + np.asarray(sysm.offset)
     return np.clip(mean, case.grid.region.lower, case.grid.region.upper)
 
 
