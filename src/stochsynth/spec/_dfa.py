@@ -240,8 +240,13 @@ class DFA:
         before = np.zeros(self.n_states, dtype=bool)
         before[self.initial_index] = True
         for t in range(int(steps)):
-            out[t, self.table[before].ravel()] = True
-            before = out[t]
+            out[t] = before = self._one_letter(before)
+        return out
+
+    def _one_letter(self, states: np.ndarray) -> np.ndarray:
+        """Bool ``(n_states,)``: the states ``tau(q, l)`` for ``q`` in ``states`` and every letter ``l``."""
+        out = np.zeros(self.n_states, dtype=bool)
+        out[self.table[states].ravel()] = True
         return out
 
     def states_after(self, states) -> np.ndarray:
@@ -256,8 +261,7 @@ class DFA:
             raise SpecificationError(f"states must be a bool mask of shape ({self.n_states},), got shape {current.shape}")
         reached = np.zeros(self.n_states, dtype=bool)
         while current.any():
-            step = np.zeros(self.n_states, dtype=bool)
-            step[self.table[current].ravel()] = True
+            step = self._one_letter(current)
             current = step & ~reached
             reached |= step
         return reached
