@@ -252,3 +252,17 @@ def test_the_deviation_refuses_a_sub_lattice_that_is_not_a_positive_int(bad):
     grid = Grid(([0.0], [1.0]), (10,))
     with pytest.raises(InvalidValueError, match="sublattice"):
         kernel_deviation(grid, "tensor", bad)
+
+
+def test_linear_gather_index_of_diagonal_dynamics_equals_the_per_axis_means():
+    """A and B diagonal: the sub-lattice of each row is its own axis; the indices equal those of
+    the per-axis means ``a_ii x_i + b_ii u_i + c_i`` (SuccessorMeans.axis_mean) cell by cell."""
+    system = LinearStochasticSystem(A=np.diag([0.9, 0.7]), B=np.diag([0.5, 0.3]), Bw=0.2 * np.eye(2),
+                                    offset=[0.05, -0.1], states=([-1, -2], [1, 2]), inputs=([-1, -1], [1, 1]))
+    ab = build_abstraction(system, Grid(system.states, (9, 7)), InputGrid.from_box(system.inputs, [3, 2]),
+                           kernel="tensor", sublattice=3)
+    kernel = ab.transition_kernel
+    assert kernel.means.diagonal
+    cells = np.arange(ab.grid.n_cells)
+    for u in range(ab.inputs.n_inputs):
+        np.testing.assert_array_equal(kernel.gather_index(u), kernel._computed_gather_index(u, cells))

@@ -211,25 +211,11 @@ class TensorKernel(TransitionKernel):
 
     def _computed_gather_index(self, u_index: int, cells: np.ndarray | None = None) -> np.ndarray:
         """:meth:`gather_index` without the cache."""
-        if cells is None and self.means.diagonal:
-            return self._diagonal_gather_index(u_index)
         if cells is None and self.means.dynamics is None:
             return self._linear_gather_index(u_index)
         mean = self.means.of_input(u_index, cells)
         g = [self.snap_axis(i, mean[:, i]) for i in range(self.grid.dim)]
         return np.ravel_multi_index(tuple(g), self.G)
-
-    def _diagonal_gather_index(self, u_index: int) -> np.ndarray:
-        """A and B diagonal: the flat index is a broadcast sum of per-axis indices (cheap)."""
-        u = self.inputs.points[u_index]
-        strides = c_strides(self.G)
-        flat = np.zeros((1,) * self.grid.dim, dtype=np.int64)
-        for i in range(self.grid.dim):
-            g = self.snap_axis(i, self.means.axis_mean(i, self.grid.axes[i], u[i])) * strides[i]
-            shape = [1] * self.grid.dim
-            shape[i] = -1
-            flat = flat + g.reshape(shape)
-        return flat.ravel()
 
     def _axis_coords(self) -> list[np.ndarray]:
         """The centres of each axis, shaped to broadcast over the grid."""
@@ -243,8 +229,8 @@ class TensorKernel(TransitionKernel):
 
     def _linear_gather_index(self, u_index: int) -> np.ndarray:
         """Linear dynamics: the flat index is a broadcast sum of per-axis indices, each computed on
-        the sub-lattice of the axes its row of A reads (BAS: 2 of 4), bit-identical to the means
-        of :meth:`SuccessorMeans.of_input`."""
+        the sub-lattice of the axes its row of A reads (BAS: 2 of 4; one axis when A is diagonal),
+        bit-identical to the means of :meth:`SuccessorMeans.of_input`."""
         strides = c_strides(self.G)
         flat = np.zeros((1,) * self.grid.dim, dtype=np.int64)
         for i in range(self.grid.dim):
