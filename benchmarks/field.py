@@ -274,9 +274,13 @@ def _worker(case_name: str, overrides: dict, out: Path) -> None:
     start = time.perf_counter()
     report = run_case(case, quiet=True)
     elapsed = time.perf_counter() - start
-    result = report.result
+    # a point start bounds the formula from x0 only: its cells carry the sub-problem's values
+    # (from x1, DFA re-rooted), which are not bounds of the formula from a cell
+    point = report.sub_problem is not None
+    result = report.result.sub_result if point else report.result
     bounds = cell_bounds(result)
-    x0_cell = None if report.x0 is None else int(np.ravel(result.grid.nearest_cell(np.asarray(report.x0)[None, :]))[0])
+    x0_cell = (None if report.x0 is None or point else
+               int(np.ravel(result.grid.nearest_cell(np.asarray(report.x0)[None, :]))[0]))
     sim = report.simulation
     row = dict(
         case=case_name, overrides=overrides, certified=report.certified,
@@ -286,8 +290,8 @@ def _worker(case_name: str, overrides: dict, out: Path) -> None:
         cells=list(case.grid.cells), inputs=list(case.grid.inputs), kernel=case.grid.kernel,
         sublattice=case.grid.sublattice, n_cells=int(case.grid.n_cells),
         share=slice_share(result) if case_name.startswith("integrator_chain") else None,
-        volume_share=float(np.mean(bounds >= SHARE_THRESHOLD)),
-        max_bound=float(bounds.max()),
+        volume_share=None if point else float(np.mean(bounds >= SHARE_THRESHOLD)),
+        max_bound=None if point else float(bounds.max()),
         x0_cell_value=None if x0_cell is None else float(bounds[x0_cell]),
         simulation=None if sim is None else dict(runs=sim.runs, successes=sim.successes, rate=sim.rate,
                                                  ci_low=sim.ci_low, ci_high=sim.ci_high, horizon=sim.horizon),

@@ -63,7 +63,8 @@ _RUN = textwrap.dedent("""
         data[section].update(keys)
     case = parse_case(data, source=name)
     report = run_case(case, quiet=True)
-    result, sim = report.result, report.simulation
+    # a point start's cells carry its sub-problem's values; these tests check the grid machinery on them
+    result, sim = getattr(report.result, "sub_result", report.result), report.simulation
     traj = report.simulation_result.trajectories
     finite = np.isfinite(traj)
     bounds = field.cell_bounds(result)

@@ -172,8 +172,8 @@ def test_controller_applies_the_first_input_then_the_inner_controller():
     inner = PointStartController(ps).inner
     s = inner.start(x1[:1])
     np.testing.assert_array_equal(u1, inner.control(s, np.array([0]), 0, x1[:1]))
-    with pytest.raises(InvalidValueError, match="holds from x0"):
-        c.start(np.array([0.6]))
+    with pytest.raises(InvalidValueError, match="label leads to"):
+        c.start(np.array([1.5]))  # unsafe at t = 0: another first DFA state than the sub-problem's
 
 
 def test_dfa_rerooting_keeps_the_automaton():
@@ -298,3 +298,74 @@ def test_case_file_point_start_is_refused_where_it_cannot_hold(tmp_path, kwargs,
 
     with pytest.raises(CaseFileError, match=match):
         _point_case(tmp_path, **kwargs)
+
+
+# -- one result per run: the point start is the result (issue: controllers a user can keep) -----
+
+#: A drift that no input in U can hold: x+ = x + u + 0.36 + 0.02 w, |u| <= 0.05, G<=6 safe.
+DRIFT_CASE = {
+    "name": "drift-1d", "x0": [-0.9],
+    "system": {"A": [[1.0]], "B": [[1.0]], "offset": [0.36], "Bw": [[0.02]], "C": [[1.0]],
+               "states": {"lower": [-1.5], "upper": [1.5]}, "inputs": {"lower": [-0.05], "upper": [0.05]}},
+    "regions": {"safe": {"lower": [-1.0], "upper": [0.8]}},
+    "spec": {"formula": "G<=6 safe", "horizon": 6},
+    "grid": {"cells": [60], "inputs": [3], "kernel": "exact", "relation": "reach", "start": "point"},
+    "simulate": {"runs": 2000, "horizon": 6, "seed": 0},
+}
+
+
+def _drift_truth_upper_bound() -> float:
+    """Any controller: x6 >= x0 + 6 (0.36 - 0.05) + 0.02 (w1 + ... + w6), and x6 <= 0.8 is needed."""
+    return float(norm.cdf((0.8 - (-0.9) - 6 * 0.31) / (0.02 * np.sqrt(6))))
+
+
+def test_point_start_run_reports_one_result_whose_numbers_are_its_own(tmp_path):
+    import json
+
+    from stochsynth import RefinedController
+    from stochsynth.report import plot_values
+    from stochsynth.workflow import format_summary, parse_case, report_to_json, run_case, save_values
+
+    case = parse_case(DRIFT_CASE, source="drift")
+    report = run_case(case, quiet=True, out=tmp_path)
+    result = report.result
+    truth = _drift_truth_upper_bound()  # 5.5e-4
+    assert report.probability_x0 <= truth
+    # the run's result answers the printed number (the sub-problem's own start gave 0.76 here)
+    assert result.probability(case.x0) == report.probability_x0
+    assert result.sub_result.probability(case.x0) > 10 * truth  # what used to be reported
+    # no per-cell bound of the formula is shown; the sub-problem's are labelled as its own
+    summary = format_summary(report)
+    assert "bound over cells (from each cell)" not in summary
+    assert "sub-problem over cells" in summary and "not bounds of the formula" in summary
+    doc = report_to_json(report)
+    assert doc["value_stats"] is None and "x1" in doc["sub_problem"]["note"]
+    assert doc["sub_problem"]["horizon"] == 5
+    assert json.loads((tmp_path / "report.json").read_text())["value_stats"] is None
+    with np.load(save_values(report, tmp_path / "v.npz")) as arrays:
+        assert "values" not in arrays and "sub_problem_values" in arrays
+        assert float(arrays["point_start_bound"]) == report.probability_x0
+    title = plot_values(result)._suptitle.get_text()
+    assert title.startswith("Point start's sub-problem: from x1")
+    with pytest.raises(InvalidValueError, match="from x0 only"):
+        result.value_stats()
+    # the controller of the result attains (here: does not beat) the bound; the sub-problem's is refused
+    with pytest.raises(InvalidValueError, match="result.controller"):
+        RefinedController(result)
+    out = simulate(case.system, result.controller(), np.asarray(case.x0), runs=2000, horizon=6,
+                   rng=np.random.default_rng(0))
+    assert out.bound == report.probability_x0
+    assert out.successes == 0 and report.simulation.successes == 0
+
+
+def test_point_start_result_answers_other_starts_with_the_same_first_label():
+    dfa, sub, ps = _point_start(SYS1, AB1, SAFE1, 0.62, 3)
+    other = point_start(sub, [0.1], dfa=dfa, horizon=3)
+    assert ps.probability([0.1]) == other.bound and ps.probability() == ps.bound
+    assert ps.at([0.62]) is ps
+    c = ps.controller()
+    state = c.start(np.array([[0.62], [0.1]]))
+    np.testing.assert_array_equal(state.bound, [ps.bound, other.bound])
+    np.testing.assert_array_equal(c.control(state, np.array([0, 1]), 0, np.array([[0.62], [0.1]])), [ps.u, other.u])
+    with pytest.raises(InvalidValueError, match="label leads to"):
+        ps.probability([1.5])  # unsafe: its first label leads to the trap, not the sub-problem's state

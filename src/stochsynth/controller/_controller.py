@@ -8,6 +8,7 @@ from typing import TYPE_CHECKING
 import numpy as np
 
 from ..errors import InvalidValueError, ShapeError
+from ..synthesis import PointStart, SynthesisResult
 from ._grid_mode import RELATION_TOLERANCE, GridMode
 from ._state import GRID_MODE, WAYPOINT_MODE, LoopState
 from ._switching import HeterogeneousSwitching
@@ -15,7 +16,6 @@ from ._waypoint_mode import WaypointMode
 
 if TYPE_CHECKING:
     from ..synthesis._problem import Certification
-    from ..synthesis._result import SynthesisResult
 
 __all__ = ["RefinedController"]
 
@@ -45,6 +45,11 @@ class RefinedController:
 
     def __init__(self, result: SynthesisResult, *, dfa_state: int | str | None = None,
                  relation_tolerance: float = RELATION_TOLERANCE):
+        if isinstance(result, PointStart):
+            raise InvalidValueError("RefinedController(result) got a point start, whose controller applies an exact "
+                                    "first input before the sub-problem's: use result.controller()")
+        if not isinstance(result, SynthesisResult):
+            raise InvalidValueError(f"RefinedController needs a SynthesisResult, got {type(result).__name__}")
         problem = result.problem
         self.result = result
         self.system = problem.system

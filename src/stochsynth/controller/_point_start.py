@@ -29,12 +29,15 @@ class PointStartState:
         The point-start bound per run.
     first_q : int
         ``q0'``, the DFA state of every run at ``t = 0``.
+    first_input : ndarray, shape (runs, m)
+        The input of each run at ``t = 0`` (that of its own start).
     inner : LoopState or None
         The sub-problem controller's memory, from ``t = 1`` on.
     """
 
     bound: np.ndarray
     first_q: int
+    first_input: np.ndarray
     inner: LoopState | None = None
 
     @property
@@ -72,6 +75,7 @@ class PointStartController:
     Parameters
     ----------
     start : PointStart
+        The result of a point start (:func:`stochsynth.synthesis.point_start`).
     relation_tolerance : float
         Passed to the inner :class:`RefinedController` (reporting only).
 
@@ -79,7 +83,8 @@ class PointStartController:
     -----
     The protocol of :func:`stochsynth.simulate`: ``state = c.start(x0)``; per step
     ``u = c.control(state, idx, t, x)``, then ``c.observe(state, idx, t, x, u, x_next, rng=rng)``.
-    Every run must start at the point start's own ``x0``.
+    A run may start at any ``x0`` whose first label leads to the sub-problem's initial DFA state;
+    its first input and bound are those of :meth:`PointStart.at` for that ``x0``.
     """
 
     def __init__(self, start: PointStart, *, relation_tolerance: float = RELATION_TOLERANCE):
@@ -89,12 +94,11 @@ class PointStartController:
             raise InvalidValueError(f"start must be a PointStart (stochsynth.synthesis.point_start), "
                                     f"got {type(start).__name__}")
         self.point = start
-        self.inner = RefinedController(start.result, relation_tolerance=relation_tolerance)
-        self.system = start.result.problem.system
-        self.dfa = start.result.dfa
+        self.inner = RefinedController(start.sub_result, relation_tolerance=relation_tolerance)
+        self.system = start.sub_result.problem.system
+        self.dfa = start.sub_result.dfa
         inputs = self.system.inputs
-        self._u0 = (start.u if start.u is not None
-                    else 0.5 * (np.asarray(inputs.lower, float) + np.asarray(inputs.upper, float)))
+        self._idle_input = 0.5 * (np.asarray(inputs.lower, float) + np.asarray(inputs.upper, float))
 
     @property
     def certification(self) -> Certification:
@@ -102,29 +106,34 @@ class PointStartController:
         return self.point.certification
 
     def start(self, x0, *, rng: np.random.Generator | None = None) -> PointStartState:
-        """Memory for runs starting at the point start's ``x0`` (shape ``(runs, n)`` or ``(n,)``).
+        """Memory for runs starting at ``x0`` (shape ``(runs, n)`` or ``(n,)``).
 
         Parameters
         ----------
         x0 : array_like
-            Every row must equal :attr:`PointStart.x0`.
+            Starts whose first label leads to the sub-problem's initial DFA state.
         rng : numpy.random.Generator, optional
             Unused; accepted for the simulation protocol.
 
         Raises
         ------
         ShapeError, InvalidValueError
-            Rows of the wrong length, or a start other than the point start's ``x0``.
+            Rows of the wrong length, or a start whose first label leads to another DFA state.
         """
         x = np.atleast_2d(np.asarray(x0, dtype=float))
         n = self.system.n
         if x.ndim != 2 or x.shape[1] != n:
             raise ShapeError(f"x0 must have shape (runs, {n}) or ({n},), got shape {x.shape}")
-        if not np.all(x == self.point.x0[None, :]):
-            raise InvalidValueError(f"a point start's bound holds from x0 = {self.point.x0.tolist()} only; "
-                                    "every run must start there")
         runs = x.shape[0]
-        return PointStartState(bound=np.full(runs, self.point.bound), first_q=int(self.point.q))
+        bound = np.empty(runs)
+        first_input = np.empty((runs, self.system.m))
+        unique, inverse = np.unique(x, axis=0, return_inverse=True)
+        for k, point in enumerate(unique):
+            start = self.point.at(point)
+            mine = np.asarray(inverse).reshape(-1) == k
+            bound[mine] = start.bound
+            first_input[mine] = self._idle_input if start.u is None else start.u
+        return PointStartState(bound=bound, first_q=int(self.point.q), first_input=first_input)
 
     def control(self, state: PointStartState, idx, t: int, x) -> np.ndarray:
         """Inputs ``(len(idx), m)``: the point start's at ``t = 0``, the inner controller's after.
@@ -138,7 +147,7 @@ class PointStartController:
         """
         idx = np.asarray(idx, dtype=np.int64)
         if t == 0:
-            return np.repeat(np.asarray(self._u0, float)[None, :], idx.size, axis=0)
+            return state.first_input[idx].copy()
         if state.inner is None:
             raise InvalidValueError("the point-start controller must observe the first step before t = 1")
         return self.inner.control(state.inner, idx, t - 1, x)
@@ -168,12 +177,12 @@ class PointStartController:
         self.inner.observe(state.inner, idx, t - 1, x, u, x_next, rng=rng)
 
     def diagnostics(self, state: PointStartState) -> dict:
-        """The inner controller's counters, plus ``point_start_input``.
+        """The inner controller's counters, plus ``point_start_inputs`` (the distinct first inputs).
 
         Parameters
         ----------
         state : PointStartState
         """
         out = {} if state.inner is None else self.inner.diagnostics(state.inner)
-        out["point_start_input"] = np.asarray(self._u0, float).copy()
+        out["point_start_inputs"] = np.unique(state.first_input, axis=0)
         return out

@@ -435,7 +435,8 @@ def plot_values(result, *, layer: int | None = None, dfa_state=None, axes=None, 
 
     Parameters
     ----------
-    result : SynthesisResult
+    result : SynthesisResult or PointStart
+        A point start shows its sub-problem's values (from x1), titled as such.
     layer : int, optional
         0-based layer index to show alone; default: every layer and, with several layers, the
         best layer ``max_i V(xhat, q, i)``.
@@ -459,13 +460,24 @@ def plot_values(result, *, layer: int | None = None, dfa_state=None, axes=None, 
     InvalidValueError
         Unknown ``layer``, ``dfa_state`` or ``axes``.
     """
+    result, note = _unwrap_point_start(result)
     result = _GridView(result, axes=axes, through=through)
     dim = result.grid.dim
     rows, cols = _rows(result.problem, dfa_state), _value_columns(result, layer)
     fig = (_values_2d if dim == 2 else _values_1d)(result, rows, cols)
-    fig.suptitle(f"Robust satisfaction probability ({result.n_layers} layer(s), "
+    fig.suptitle(f"{note}Robust satisfaction probability ({result.n_layers} layer(s), "
                  f"{result.switching} switching)")
     return fig
+
+
+def _unwrap_point_start(result):
+    """``(grid result, title prefix)``: a point start's figures show its sub-problem, and say so."""
+    from ..synthesis import PointStart
+
+    if not isinstance(result, PointStart):
+        return result, ""
+    return result.sub_result, (f"Point start's sub-problem: from x1, DFA from {result.dfa.states[result.q]}, "
+                               f"{result.horizon - 1} steps\n")
 
 
 def _switching_colours(n_layers: int):
@@ -514,7 +526,7 @@ def plot_switching(result, *, axes=None, through=None) -> Figure:
 
     Parameters
     ----------
-    result : SynthesisResult
+    result : SynthesisResult or PointStart
     axes, through : optional
         The plane of an n-D grid, as in :func:`plot_values`.
 
@@ -522,6 +534,7 @@ def plot_switching(result, *, axes=None, through=None) -> Figure:
     -------
     matplotlib.figure.Figure
     """
+    result, note = _unwrap_point_start(result)
     result = _GridView(result, axes=axes, through=through)
     dim = result.grid.dim
     rows, nr = _rows(result.problem, None), result.n_layers
@@ -532,7 +545,7 @@ def plot_switching(result, *, axes=None, through=None) -> Figure:
     for r, q in enumerate(rows):
         for i in range(nr):
             _switching_panel(axes[r, i], result, i, q, cmap, norm, C)
-    fig.suptitle(f"Switching strategy ({nr} layer(s), {result.switching} switching)")
+    fig.suptitle(f"{note}Switching strategy ({nr} layer(s), {result.switching} switching)")
     return fig
 
 
@@ -786,7 +799,7 @@ def _write(fig: Figure, path: Path) -> Path:
 
 def _figures(*, result, trajectories, satisfied, x0, axes):
     """``(name, thunk)`` of each figure that the given data allow."""
-    problem = result.problem
+    problem = _unwrap_point_start(result)[0].problem
     regions = problem.regions
     n = problem.system.n
     C = np.asarray(problem.system.C, dtype=float)

@@ -39,9 +39,13 @@ __all__ = ["PointStart", "first_label_state", "point_start", "point_start_proble
 
 @dataclass(frozen=True, eq=False)
 class PointStart:
-    """The bound of an exact first step from ``x0`` and the input that attains it.
+    """The result of a point start: an exact first step from ``x0``, then a sub-problem's result.
 
-    Built by :func:`point_start`.
+    Built by :func:`point_start`.  This *is* the result of the whole problem: :meth:`probability`
+    answers the bound of the stated specification and :meth:`controller` builds the controller
+    that attains it.  The per-cell values of :attr:`sub_result` are the sub-problem's (from
+    ``x1``, the DFA re-rooted at :attr:`q`, ``horizon - 1`` steps), not bounds of the stated
+    specification from a cell.
 
     Attributes
     ----------
@@ -59,8 +63,10 @@ class PointStart:
     x0 : ndarray, shape (n,)
     horizon : int
         Steps of the whole problem (the sub-problem has ``horizon - 1``).
-    result : SynthesisResult
+    sub_result : SynthesisResult
         The sub-problem's result (from ``x1`` on).
+    dfa : DFA
+        The automaton of the whole problem (initial state ``q0``).
     certification : Certification
         The sub-problem's certification: whether :attr:`bound` is certified.
     """
@@ -72,22 +78,89 @@ class PointStart:
     first_masses_total: float
     x0: np.ndarray
     horizon: int
-    result: SynthesisResult
+    sub_result: SynthesisResult
+    dfa: DFA
     certification: Certification
 
     @property
     def x1_mean(self) -> np.ndarray | None:
         """``A x0 + B u + c``: the mean of ``x1`` under :attr:`u` (``None`` with ``u = None``)."""
-        return None if self.u is None else _first_mean(self.result.problem.system, self.x0, self.u)
+        return None if self.u is None else _first_mean(self.sub_result.problem.system, self.x0, self.u)
 
     @property
     def certified(self) -> bool:
         """Whether :attr:`bound` is a certified lower bound."""
         return self.certification.certified
 
+    @property
+    def regions(self) -> RegionSet:
+        """The regions of the problem."""
+        return self.sub_result.problem.regions
+
+    def at(self, x0) -> PointStart:
+        """The point start from another ``x0`` on the same sub-problem (this one for the same ``x0``).
+
+        Parameters
+        ----------
+        x0 : array_like, shape (n,)
+            A state whose first label leads to :attr:`q` (the sub-problem's initial DFA state).
+
+        Raises
+        ------
+        InvalidValueError
+            ``x0``'s first label leads to another DFA state: the sub-problem does not apply.
+        """
+        x = _point(x0, self.x0.size)
+        if np.array_equal(x, self.x0):
+            return self
+        return point_start(self.sub_result, x, dfa=self.dfa, horizon=self.horizon)
+
+    def probability(self, x0=None) -> float:
+        """Lower bound on the probability of the stated specification from ``x0`` (default :attr:`x0`).
+
+        Certified when :attr:`certified` is.
+
+        Parameters
+        ----------
+        x0 : array_like, shape (n,), optional
+            A state whose first label leads to :attr:`q` (see :meth:`at`).
+        """
+        return self.bound if x0 is None else self.at(x0).bound
+
+    def controller(self, **options):
+        """The controller that attains :attr:`bound` (:class:`stochsynth.controller.PointStartController`).
+
+        Parameters
+        ----------
+        **options
+            Keyword options of :class:`~stochsynth.controller.PointStartController`.
+        """
+        from ..controller import PointStartController
+
+        return PointStartController(self, **options)
+
+    def value_stats(self, *args, **kwargs):
+        """Refused: a point start has no per-cell bound of the stated specification.
+
+        Parameters
+        ----------
+        *args, **kwargs
+            Ignored.
+
+        Raises
+        ------
+        InvalidValueError
+            Always; the sub-problem's per-cell values are ``sub_result.value_stats()``.
+        """
+        raise InvalidValueError(
+            "a point start bounds the specification from x0 only: its cells' values are the sub-problem's "
+            f"(from x1, DFA re-rooted at {self.dfa.states[self.q]!r}, {self.horizon - 1} steps), "
+            "in sub_result.value_stats()"
+        )
+
     def explain(self) -> str:
         """A few lines: the first DFA state, the input, the mass kept in the grid and the bound."""
-        dfa = self.result.dfa
+        dfa = self.dfa
         lines = [f"point start from x0 = {np.array2string(self.x0, precision=6)} ({self.horizon} steps)",
                  f"  DFA state after x0's label: {dfa.states[self.q]!r}"]
         if self.u is None:
@@ -99,6 +172,11 @@ class PointStart:
             lines.append(f"  then the {self.horizon - 1}-step sub-problem's controller from x1")
         lines.append(f"  bound {self.bound:.6f}: {self.certification}")
         return "\n".join(lines)
+
+    def summary(self) -> str:
+        """:meth:`explain`, then the sub-problem's summary (its values labelled as the sub-problem's)."""
+        sub = self.sub_result.summary().replace("\n", "\n  ")
+        return f"{self.explain()}\n  sub-problem from x1 (not bounds of the stated specification):\n  {sub}"
 
     def __str__(self) -> str:
         return self.explain()
@@ -294,7 +372,7 @@ def point_start(result: SynthesisResult, x0, *, dfa: DFA, horizon: int, regions:
     sub = result.dfa
     def outcome(bound: float, u: np.ndarray | None, u_index: int, total: float) -> PointStart:
         return PointStart(bound=bound, q=q, u=u, u_index=u_index, first_masses_total=total, x0=x,
-                          horizon=horizon, result=result, certification=result.certification)
+                          horizon=horizon, sub_result=result, dfa=dfa, certification=result.certification)
 
     if sub.accepting_mask[q] or sub.trap_mask[q]:
         return outcome(1.0 if sub.accepting_mask[q] else 0.0, None, -1, 0.0)

@@ -17,7 +17,7 @@ from ..synthesis import Certification, ValueStats
 
 if TYPE_CHECKING:
     from ..simulation import SimulationResult
-    from ..synthesis import SynthesisResult
+    from ..synthesis import PointStart, SynthesisResult
 
 __all__ = [
     "RunReport",
@@ -93,6 +93,33 @@ class SimulationSummary:
         return cls(int(runs), int(successes), successes / runs, low, high, float(confidence), int(horizon))
 
 
+@dataclass(frozen=True)
+class SubProblemReport:
+    """A point start's sub-problem: its per-cell values are its own, not bounds of the case's specification.
+
+    Attributes
+    ----------
+    dfa_initial_state : str
+        The DFA state after x0's label, where the sub-problem's automaton starts.
+    horizon : int
+        Its steps (one less than the case's).
+    value_stats : ValueStats or None
+        Its bound over cells (from x1, each cell's DFA state after its own label).
+    """
+
+    dfa_initial_state: str
+    horizon: int
+    value_stats: ValueStats | None
+
+    NOTE = ("the sub-problem's values bound the specification from x1 (DFA re-rooted, one step less), "
+            "not from a cell at t = 0")
+
+    def as_dict(self) -> dict:
+        """``{"dfa_initial_state", "horizon", "value_stats", "note"}``."""
+        return {"dfa_initial_state": self.dfa_initial_state, "horizon": self.horizon,
+                "value_stats": None if self.value_stats is None else self.value_stats.as_dict(), "note": self.NOTE}
+
+
 @dataclass(frozen=True, eq=False)
 class RunReport:
     """What one run of a case computed.
@@ -148,13 +175,18 @@ class RunReport:
     probability_x0 : float or None
         The lower bound at ``x0`` (certified when ``certified``).
     value_stats : ValueStats or None
+        The bound over cells of the case's specification (``None`` for a point start, whose
+        cells carry the sub-problem's values: :attr:`sub_problem`).
+    sub_problem : SubProblemReport or None
+        With a point start: the sub-problem from x1, its per-cell values labelled as its own.
     timings_s : Timings
     peak_memory_mb : float
     simulation : SimulationSummary or None
     plots : tuple of str
         Files written.
-    result : SynthesisResult or None
-        The synthesis result (set by :func:`run_case`; not part of the JSON document).
+    result : SynthesisResult or PointStart or None
+        The result of the run (set by :func:`run_case`; not part of the JSON document):
+        ``result.probability(x0)`` is :attr:`probability_x0` and ``result.controller()`` attains it.
     simulation_result : SimulationResult or None
         The Monte-Carlo result, when the case simulates.
     """
@@ -191,11 +223,12 @@ class RunReport:
     x0: tuple[float, ...] | None
     probability_x0: float | None
     value_stats: ValueStats | None
+    sub_problem: SubProblemReport | None
     timings_s: Timings
     peak_memory_mb: float
     simulation: SimulationSummary | None
     plots: tuple[str, ...] = ()
-    result: SynthesisResult | None = field(default=None, repr=False)
+    result: SynthesisResult | PointStart | None = field(default=None, repr=False)
     simulation_result: SimulationResult | None = field(default=None, repr=False)
 
 
@@ -246,6 +279,10 @@ def _fmt_simulation(r: RunReport) -> str:
             f"Clopper-Pearson [{s.ci_low:.4f}, {s.ci_high:.4f}]")
 
 
+def _fmt_stats(s: ValueStats) -> str:
+    return f"max {s.max:.4g}, mean {s.mean:.4g}, min nonzero {_fmt(s.min_nonzero, absent='none')}"
+
+
 def _summary_rows(r: RunReport) -> list[tuple[str, str]]:
     x0 = "x0 not given" if r.x0 is None else f"at x0 = {list(r.x0)}"
     guarantee = str(Certification(r.not_certified_because))
@@ -282,9 +319,11 @@ def _summary_rows(r: RunReport) -> list[tuple[str, str]]:
         (f"{label} {x0}", _fmt(r.probability_x0)),
     ]
     if r.value_stats is not None:
-        s = r.value_stats
-        rows.append(("bound over cells (from each cell)", f"max {s.max:.4g}, mean {s.mean:.4g}, "
-                     f"min nonzero {_fmt(s.min_nonzero, absent='none')}"))
+        rows.append(("bound over cells (from each cell)", _fmt_stats(r.value_stats)))
+    sp = r.sub_problem
+    if sp is not None and sp.value_stats is not None:
+        rows.append(("sub-problem over cells", f"{_fmt_stats(sp.value_stats)}: from x1 with the DFA in "
+                     f"{sp.dfa_initial_state!r}, {sp.horizon} steps (not bounds of the formula from a cell)"))
     for phase in PHASES:
         value = getattr(r.timings_s, phase)
         if value is not None:
@@ -327,7 +366,8 @@ def report_to_json(report: RunReport) -> dict:
         ``eps``, ``delta``,
         ``delta_source``, ``delta_computed``, ``deviation``, ``deviation_source``, ``K``,
         ``eps_w``, ``eps_w_source``, ``eps_w_computed``, ``eps_w_tube``, ``waypoints``, ``edges``, ``coverage``,
-        ``iterations``, ``converged``, ``x0``, ``probability_x0``, ``value_stats``, ``timings_s``,
+        ``iterations``, ``converged``, ``x0``, ``probability_x0``, ``value_stats``, ``sub_problem``
+        (a point start's sub-problem, its per-cell values labelled as its own), ``timings_s``,
         ``peak_memory_mb``, ``simulation``, ``plots``.
     """
     r = report
@@ -365,6 +405,7 @@ def report_to_json(report: RunReport) -> dict:
         "x0": None if r.x0 is None else list(r.x0),
         "probability_x0": r.probability_x0,
         "value_stats": None if r.value_stats is None else r.value_stats.as_dict(),
+        "sub_problem": None if r.sub_problem is None else r.sub_problem.as_dict(),
         "timings_s": dict(vars(r.timings_s)),
         "peak_memory_mb": r.peak_memory_mb,
         "simulation": None if sim is None else {
@@ -395,22 +436,35 @@ def save_values(report: RunReport, path) -> Path:
     Keys: ``values`` (certified, grid layers x DFA states x cells), ``fixed_point_values`` (same
     shape), ``axis0``, ``axis1``, ... (cell centres per axis), ``dfa_states``; with waypoints
     ``waypoints`` (W, n), ``waypoint_values`` (certified, DFA states x W) and
-    ``waypoint_fixed_point_values``.
+    ``waypoint_fixed_point_values``.  A point start has no per-cell bound of the specification:
+    its file holds ``point_start_x0``, ``point_start_bound``, ``point_start_input``,
+    ``point_start_dfa_state``, ``note``, and the sub-problem's arrays under ``sub_problem_values``
+    and ``sub_problem_fixed_point_values``.
 
     Parameters
     ----------
     report : RunReport
     path : path-like
     """
+    from ..synthesis import PointStart
+
     result = report.result
     if result is None:
         raise InvalidValueError("save_values needs a report that holds its SynthesisResult (from run_case)")
-    arrays = {"dfa_states": np.asarray(result.dfa.states)}
+    arrays: dict[str, np.ndarray] = {}
+    prefix = ""
+    if isinstance(result, PointStart):
+        arrays.update(point_start_x0=np.asarray(result.x0), point_start_bound=np.asarray(result.bound),
+                      point_start_input=np.asarray([] if result.u is None else result.u, dtype=float),
+                      point_start_dfa_state=np.asarray(result.dfa.states[result.q]),
+                      note=np.asarray(SubProblemReport.NOTE))
+        result, prefix = result.sub_result, "sub_problem_"
+    arrays["dfa_states"] = np.asarray(result.dfa.states)
     grid, roadmap = result.grid, result.problem.roadmap
     if result.values.grid is not None and grid is not None:
         shape = result.values.grid.shape[:2] + tuple(grid.cells)
-        arrays["values"] = np.asarray(result.values.grid).reshape(shape)
-        arrays["fixed_point_values"] = np.asarray(result.fixed_point_values.grid).reshape(shape)
+        arrays[f"{prefix}values"] = np.asarray(result.values.grid).reshape(shape)
+        arrays[f"{prefix}fixed_point_values"] = np.asarray(result.fixed_point_values.grid).reshape(shape)
         for i, axis in enumerate(grid.axes):
             arrays[f"axis{i}"] = np.asarray(axis)
     if result.values.waypoint is not None and roadmap is not None:

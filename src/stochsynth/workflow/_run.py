@@ -21,7 +21,15 @@ from .._options import DEFAULT_WAYPOINT_OPERATOR, Switching
 from .._threads import blas_threads
 from ..errors import CaseFileError, InfeasiblePrecisionError, InputMarginError, InvalidValueError, SolverError
 from ._case import Case, GridConfig, SimulateConfig, WaypointConfig
-from ._report import RunReport, SimulationSummary, Timings, format_summary, peak_memory_mb, write_json
+from ._report import (
+    RunReport,
+    SimulationSummary,
+    SubProblemReport,
+    Timings,
+    format_summary,
+    peak_memory_mb,
+    write_json,
+)
 
 if TYPE_CHECKING:
     from ..layers._abstraction import GridAbstraction
@@ -33,7 +41,7 @@ if TYPE_CHECKING:
     from ..spec._dfa import DFA
     from ..synthesis._point_start import PointStart
     from ..synthesis._problem import GridLayers
-    from ..synthesis._result import SynthesisResult
+    from ..synthesis._result import SynthesisResult, ValueStats
 
 __all__ = ["export_case", "run_case"]
 
@@ -66,8 +74,13 @@ class _State:
         return self.dfa
 
     def synthesis_result(self) -> SynthesisResult:
+        """The grid/waypoint result (a point start's sub-problem result)."""
         assert self.result is not None  # the synthesis stage runs before simulation, plots and report
         return self.result
+
+    def run_result(self) -> SynthesisResult | PointStart:
+        """The result of the run: the point start when there is one, else the synthesis result."""
+        return self.synthesis_result() if self.point is None else self.point
 
 
 @contextmanager
@@ -218,12 +231,10 @@ def _stage_synthesis(case: Case, state: _State) -> None:
 
 
 def _stage_simulation(case: Case, sim: SimulateConfig, state: _State) -> None:
-    from ..controller import PointStartController, RefinedController
     from ..simulation import simulate
 
     horizon = sim.horizon if case.horizon is None else case.horizon
-    controller = (RefinedController(state.synthesis_result()) if state.point is None
-                  else PointStartController(state.point))
+    controller = state.run_result().controller()
     out = simulate(case.system, controller, case.x0, runs=sim.runs, horizon=horizon,
                    rng=np.random.default_rng(sim.seed), keep_trajectories=True)
     state.simulation = out
@@ -234,7 +245,7 @@ def _stage_plots(case: Case, state: _State, out: Path) -> None:
     from ..report import save_all
 
     traj = state.simulation
-    paths = save_all(out, result=state.synthesis_result(), trajectories=None if traj is None else traj.trajectories,
+    paths = save_all(out, result=state.run_result(), trajectories=None if traj is None else traj.trajectories,
                      satisfied=None if traj is None else traj.satisfied, x0=_slice_point(case, state))
     state.plots = [Path(p).name for p in paths]
 
@@ -270,13 +281,14 @@ def _nested(a) -> tuple | None:
 
 def _build_report(case: Case, state: _State) -> RunReport:
     result = state.synthesis_result()
+    final = state.run_result()
     g, wp = case.grid, case.waypoints
     layers = result.problem.grid
     roadmap = state.roadmap
     certification = result.certification.extended(*state.reasons)
     relation = state.similarity_used if state.reach is None else state.reach
-    probability = None if case.x0 is None else float(result.probability(case.x0) if state.point is None
-                                                      else state.point.bound)
+    probability = None if case.x0 is None else float(final.probability(case.x0))
+    cell_stats = result.value_stats() if result.values.grid is not None else None
     return RunReport(
         case=case.name,
         case_path=None if case.path is None else str(case.path),
@@ -309,12 +321,13 @@ def _build_report(case: Case, state: _State) -> RunReport:
         converged=bool(result.stats.converged),
         x0=None if case.x0 is None else tuple(float(v) for v in case.x0),
         probability_x0=probability,
-        value_stats=result.value_stats() if result.values.grid is not None else None,
+        value_stats=cell_stats if state.point is None else None,
+        sub_problem=None if state.point is None else _sub_problem_description(state.point, cell_stats),
         timings_s=Timings(**state.timings),
         peak_memory_mb=peak_memory_mb(),
         simulation=state.summary,
         plots=tuple(state.plots),
-        result=result,
+        result=final,
         simulation_result=state.simulation,
     )
 
@@ -326,6 +339,12 @@ def _point_description(point: PointStart) -> str:
     u = ", ".join(f"{v:.6g}" for v in np.atleast_1d(point.u))
     return (f"point start: exact first step from x0 with u = ({u}), P(x1 in the grid) >= "
             f"{point.first_masses_total:.6f}; then the grid of the {point.horizon - 1}-step sub-problem from x1")
+
+
+def _sub_problem_description(point: PointStart, stats: ValueStats | None) -> SubProblemReport:
+    """What a point start's sub-problem is, with its per-cell values labelled as its own."""
+    return SubProblemReport(dfa_initial_state=str(point.dfa.states[point.q]), horizon=int(point.horizon - 1),
+                            value_stats=stats)
 
 
 def _states_per_step(problem) -> tuple[int, int] | None:
