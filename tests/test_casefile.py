@@ -194,6 +194,7 @@ def test_missing_required_section(section):
 def test_missing_required_keys_are_named():
     data = minimal_case()
     del data["grid"]["eps"], data["grid"]["cells"]
+    data["grid"]["relation"] = "lmi"  # the paper's relation needs its precisions
     message = error_of(data)
     assert "[grid]" in message and "'cells'" in message and "'eps'" in message
     data = minimal_case()

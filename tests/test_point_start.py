@@ -290,7 +290,7 @@ def test_case_file_point_start_from_x0_outside_the_grid(tmp_path):
 
 
 @pytest.mark.parametrize("kwargs, match", [
-    (dict(relation='relation = "lmi"\neps = [0.1]'), r"\[grid\] start.*'point' needs relation = 'reach'"),
+    (dict(relation='relation = "lmi"\neps = [0.1]'), r"\[grid\] start.*'point' needs a delta = 0 relation"),
     (dict(x0="", simulate=False), r"x0.*required by \[grid\] start = 'point'"),
 ])
 def test_case_file_point_start_is_refused_where_it_cannot_hold(tmp_path, kwargs, match):

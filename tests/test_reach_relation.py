@@ -234,7 +234,7 @@ def test_reach_beats_the_lmi_relation_on_the_same_grid():
 
 def test_problem_checks_the_horizon_and_the_relation():
     ab, rel, problem = _exact_problem(3)
-    with pytest.raises(InvalidValueError, match="need a horizon"):
+    with pytest.raises(InvalidValueError, match="covers 3 steps, but the problem is unbounded.*steps=None"):
         SynthesisProblem(SYS1, problem.dfa, SAFE, grid=GridLayers(ab, rel))
     with pytest.raises(InvalidValueError, match="covers 3 steps, fewer than the horizon 4"):
         SynthesisProblem(SYS1, problem.dfa, SAFE, grid=GridLayers(ab, rel), horizon=4)
@@ -290,16 +290,18 @@ def test_case_file_runs_the_reach_relation(tmp_path):
 @pytest.mark.parametrize("extra, match", [
     ("eps = [0.1]", r"\[grid\] eps.*not used with relation = 'reach'"),
     ("delta = [[0.0]]", r"\[grid\] delta.*not used"),
-    ('K = "auto"', r"\[grid\] K.*'auto' is not available"),
 ])
 def test_case_file_refuses_keys_the_reach_relation_does_not_use(tmp_path, extra, match):
     with pytest.raises(CaseFileError, match=match):
         _case(tmp_path, extra=extra)
 
 
-def test_case_file_reach_needs_a_horizon(tmp_path):
-    with pytest.raises(CaseFileError, match="needs \\[spec\\] horizon"):
-        run_case(_case(tmp_path, horizon=""), quiet=True)
+def test_case_file_reach_chooses_its_gain_and_runs_unbounded(tmp_path):
+    case = _case(tmp_path, horizon="", extra='K = "auto"')
+    assert case.grid.K == "auto" and case.horizon is None
+    report = run_case(case, quiet=True)
+    assert report.invariant_label_margins is not None and report.gain_choice is not None
+    assert report.certified and 0.0 < report.probability_x0 <= 1.0
 
 
 def test_case_file_relation_name_is_checked(tmp_path):

@@ -14,6 +14,7 @@ __all__ = [
     "DEFAULT_SWITCHING",
     "DEFAULT_WAYPOINT_OPERATOR",
     "DEFAULT_TOLERANCE",
+    "DELTA0_POLICY_DISCOUNT",
     "DEFAULT_TUBE",
     "KERNELS",
     "Kernel",
@@ -33,7 +34,9 @@ __all__ = [
 ]
 
 Kernel = Literal["tensor", "exact"]
-Relation = Literal["lmi", "reach"]
+#: ``"auto"``: the tightest relation the tool can prove (today the delta = 0 reach relation with
+#: a chosen gain); ``"lmi"``: the paper's (eps, delta) relations of Lemma A.1; ``"reach"``: delta = 0.
+Relation = Literal["auto", "lmi", "reach"]
 #: Where a case's bound at x0 comes from: x0's grid cell, or an exact first step from x0
 #: (:func:`stochsynth.synthesis.point_start`; reach relation only).
 StartMode = Literal["cell", "point"]
@@ -51,7 +54,7 @@ SAMPLERS: tuple[str, ...] = get_args(Sampler)
 TUBES: tuple[str, ...] = get_args(Tube)
 
 DEFAULT_KERNEL: Kernel = "tensor"
-DEFAULT_RELATION: Relation = "lmi"
+DEFAULT_RELATION: Relation = "auto"
 DEFAULT_START: StartMode = "cell"
 #: Sub-lattice refinement of the tensor kernel (1 = the paper's kernel).
 DEFAULT_SUBLATTICE = 1
@@ -61,4 +64,9 @@ DEFAULT_TUBE: Tube = "appendix_b"
 DEFAULT_SAMPLER: Sampler = "uniform"
 DEFAULT_MAX_ROUNDS: int = 10
 DEFAULT_TOLERANCE: float = 1e-6
+#: Discount of the value iteration that *chooses* the stationary policy of an unbounded problem
+#: whose grid layer pays no delta (a reach relation): nothing else in its operator prefers an
+#: early success, and the undiscounted greedy policy may wander for thousands of steps.  The bound
+#: is always the policy's undiscounted evaluation (docs/theory/synthesis.md).
+DELTA0_POLICY_DISCOUNT: float = 0.9999
 DEFAULT_MAX_ITERATIONS: int = 1000

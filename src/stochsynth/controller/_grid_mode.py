@@ -110,7 +110,8 @@ class GridMode:
             Step (used by a reach relation only; default 0).
         """
         if self.reach is not None:
-            bounds = self.reach.state_bounds[min(0 if t is None else int(t), self.reach.steps)]
+            step = 0 if t is None else int(t)
+            bounds = self.reach.state_bound(step if step <= self.reach.steps or self.reach.unbounded else None)
             return np.all(np.abs(diff) <= bounds * (1.0 + self.tol), axis=-1)
         eps = self.eps[layer]
         return self._d_norm_sq(diff) <= eps * eps * (1.0 + self.tol)

@@ -6,7 +6,8 @@
 * :func:`optimize_weighting` -- the weighting matrix D (eq:LMI_D) by ``P = D^{-1}``.
 * :func:`interface_gain` -- a gain K of ``u = uh + K (x - xh)`` minimising delta.
 * :func:`interface_input_box` -- the abstract input box that leaves room for ``K (x - xh)``.
-* :func:`reach_relation` -- delta = 0 with per-step bounds of the tracking error (finite horizons).
+* :func:`reach_relation` -- delta = 0 with per-step bounds of the tracking error, or an invariant
+  error set for unbounded specifications; :func:`reach_gain` -- its interface gain, chosen.
 * :func:`waypoint_bound` / :func:`waypoint_precision` -- eps_w and the tube radii of the waypoint
   layer (App. B or the exact covariance); :func:`waypoint_gain`, :func:`waypoint_shape` -- K and Dw.
 
@@ -17,13 +18,17 @@ from ._formulas import delta_from_r, r_from_delta
 from ._gain import interface_gain
 from ._interface import interface_input_box
 from ._quantify import quantify
-from ._reach import ReachRelation, reach_relation
+from ._reach import InvariantBounds, ReachRelation, reach_relation
+from ._reach_gain import GainCandidate, GainChoice, reach_gain
 from ._result import SimilarityResult
 from ._search import precision_for_delta, smallest_feasible_precision
 from ._tube import WaypointPrecision, waypoint_bound, waypoint_gain, waypoint_precision, waypoint_shape
 from ._weighting import optimize_weighting
 
 __all__ = [
+    "GainCandidate",
+    "GainChoice",
+    "InvariantBounds",
     "ReachRelation",
     "SimilarityResult",
     "WaypointPrecision",
@@ -34,6 +39,7 @@ __all__ = [
     "optimize_weighting",
     "quantify",
     "r_from_delta",
+    "reach_gain",
     "reach_relation",
     "smallest_feasible_precision",
     "waypoint_bound",

@@ -13,7 +13,7 @@ from ._point_start import PointStart, first_label_state, point_start, point_star
 from ._policy import Decisions, StationaryPolicy, TimeVaryingPolicy
 from ._problem import Certification, GridLayers, SynthesisProblem
 from ._result import SolverStats, Start, SynthesisResult, ValueStats
-from ._synthesize import synthesize
+from ._synthesize import default_discount, synthesize
 from ._termination import FixedHorizon, Tolerance
 
 __all__ = [
@@ -31,6 +31,7 @@ __all__ = [
     "Tolerance",
     "ValueStats",
     "Values",
+    "default_discount",
     "first_label_state",
     "point_start",
     "point_start_problem",

@@ -74,7 +74,8 @@ def _stack(steps: list[Decisions]) -> Decisions:
                                for f in fields(Decisions) if getattr(first, f.name) is not None})
 
 
-def iterate(operator, termination: Termination, *, record: bool, progress: bool = False) -> FixedPointRun:
+def iterate(operator, termination: Termination, *, record: bool, progress: bool = False,
+            discount: float = 1.0) -> FixedPointRun:
     """Iterate ``operator`` from ``V_0`` until ``termination`` says stop.
 
     Parameters
@@ -85,6 +86,10 @@ def iterate(operator, termination: Termination, *, record: bool, progress: bool 
         Record decisions: every sweep for a fixed horizon, the final greedy ones otherwise.
     progress : bool
         A progress bar on stderr.
+    discount : float
+        Factor on the grid values of every sweep (``1``: none).  Values iterated with a
+        discount below 1 are no bound: they only choose a policy that prefers early success,
+        whose undiscounted evaluation is the bound.
 
     Returns
     -------
@@ -103,6 +108,8 @@ def iterate(operator, termination: Termination, *, record: bool, progress: bool 
         steps_to_go = sweeps + 1 if horizon else None
         w_lag = lagged[0] if horizon else values.waypoint
         g_new, w_new, dec = operator.sweep(values, w_lag, steps_to_go, record=want)
+        if discount != 1.0 and g_new is not None:
+            g_new *= discount
         change = _change(values, g_new, w_new, live)
         values = _apply(values, g_new, w_new, live)
         sweeps += 1

@@ -141,8 +141,8 @@ class GridBackup:
         if not self.time_varying:
             assert self.succ is not None  # computed once at construction
             return self.succ
-        if t is None:  # decisions past the horizon (no guarantee): the relation's last step
-            t = self.layers.reach.steps
+        # t None: every step (an unbounded relation's invariant margins), or past a horizon the
+        # relation's last step (decisions there carry no guarantee)
         key = (t, None if states is None else tuple(int(q) for q in states))
         if self._succ_key != key:
             self.succ, self._succ_key = self._successors(t, states), key

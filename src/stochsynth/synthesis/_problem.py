@@ -295,15 +295,21 @@ class GridLayers:
             )
         # The bounds used are recomputed from the relation's parameters, each padded by the
         # rounding of the grid's coordinates (a point's cell and a snapped mean may miss h/2 by ulps).
-        own = reach_relation(reach.system, reach.deviation, reach.initial, steps=reach.steps, K=reach.K)
+        steps = None if reach.unbounded else reach.steps
+        own = reach_relation(reach.system, reach.deviation, reach.initial, steps=steps, K=reach.K)
         pad = coordinate_rounding(grid)
         used = reach_relation(reach.system, np.maximum(reach.deviation, dev_needed) + pad,
-                              np.maximum(reach.initial, half_cell) + pad, steps=reach.steps, K=reach.K)
-        if np.any(reach.output_bounds < own.output_bounds) or np.any(reach.state_bounds < own.state_bounds):
+                              np.maximum(reach.initial, half_cell) + pad, steps=steps, K=reach.K)
+        below = np.any(reach.output_bounds < own.output_bounds) or np.any(reach.state_bounds < own.state_bounds)
+        if reach.invariant is not None and own.invariant is not None:
+            below = below or np.any(reach.invariant.output < own.invariant.output) or \
+                np.any(reach.invariant.state < own.invariant.state)
+        if below:
             reasons.append("the reach relation's bounds are below those recomputed from its parameters "
                            "(the recomputed ones are used)")
         _check_input_points(abstraction, used.abstract_inputs, "the reach relation", reasons)
-        eps = np.array([float(np.max(used.output_bounds, initial=0.0))])
+        margins = used.output_bounds if used.invariant is None else np.vstack([used.output_bounds, used.invariant.output])
+        eps = np.array([float(np.max(margins, initial=0.0))])
         return used, eps, np.zeros((1, 1)), np.eye(abstraction.system.n), used.K
 
     def label_margin(self, layer: int, t: int | None = None):
@@ -316,14 +322,13 @@ class GridLayers:
         ----------
         layer : int
         t : int, optional
-            Step of the successor (required with a reach relation).
+            Step of the successor; with a reach relation ``None`` means every step (an unbounded
+            relation's invariant margins; else its last step's, used past a horizon).
         """
         if self.reach is None:
             return float(self.label_eps[layer])
         from ..model._regions import BoxMargin
 
-        if t is None:
-            raise InvalidValueError("the labels of a reach relation depend on the step: give t")
         return BoxMargin(self.reach.label_margin(t))
 
     @staticmethod
@@ -355,16 +360,16 @@ def _check_horizon(horizon) -> int | None:
 
 
 def _check_reach_problem(reach, roadmap, horizon: int | None) -> None:
-    """A reach relation bounds the error for its steps only, and only on the grid."""
-    if horizon is None:
-        raise InvalidValueError(
-            "grid layers with a reach relation need a horizon (horizon=...; [spec] horizon): its "
-            "error bounds grow with the step"
-        )
-    if horizon > reach.steps:
+    """A reach relation bounds the error for its steps only (every step when unbounded), and only on the grid."""
+    if not reach.covers(horizon):
+        if horizon is None:
+            raise InvalidValueError(
+                f"the reach relation covers {reach.steps} steps, but the problem is unbounded: compute it "
+                "with steps=None (an invariant error set), or give a horizon"
+            )
         raise InvalidValueError(
             f"the reach relation covers {reach.steps} steps, fewer than the horizon {horizon}; "
-            f"compute it with steps={horizon}"
+            f"compute it with steps={horizon} (or steps=None)"
         )
     if roadmap is not None:
         raise InvalidValueError(

@@ -77,6 +77,9 @@ class SolverStats:
         Largest ``fixed point - certified value`` over live states (``None`` if not evaluated).
     timings : mapping of str to float
         Seconds per phase.
+    discount : float
+        The discount of the sweeps that chose the stationary policy (1: none); with a discount
+        below 1 :attr:`SynthesisResult.fixed_point_values` are discounted values, no bound.
     """
 
     termination: FixedHorizon | Tolerance
@@ -87,6 +90,7 @@ class SolverStats:
     evaluation_converged: bool | None = None
     policy_gap: float | None = None
     timings: Mapping[str, float] = field(default_factory=dict)
+    discount: float = 1.0
 
 
 @dataclass(frozen=True)
@@ -130,7 +134,8 @@ class SynthesisResult:
         ``horizon``-step values (time-varying, ``horizon`` steps to go; 0 at the DFA states
         outside ``problem.start_states``, whose values are not computed).
     fixed_point_values : Values
-        The last iterate of the optimal operator (eq:Tmu-epsdel, eq:overallBell).
+        The last iterate of the optimal operator (eq:Tmu-epsdel, eq:overallBell); discounted
+        when ``stats.discount < 1`` (then no bound).
     stats : SolverStats
     certification : Certification
         Why the values are not a certified bound, if they are not.
@@ -352,6 +357,9 @@ class SynthesisResult:
         term = s.termination
         crit = f"horizon {term.steps}" if isinstance(term, FixedHorizon) else f"tolerance {term.tolerance:.1e}"
         lines.append(f"  sweeps = {s.sweeps}, converged = {s.converged} ({crit}, last change {s.final_change:.2e})")
+        if s.discount != 1.0:
+            lines.append(f"  the stationary policy was chosen with discount {s.discount:g} (it prefers early success); "
+                         "the bound is its undiscounted evaluation")
         if s.evaluation_sweeps:
             lines.append(f"  stored policy evaluated in {s.evaluation_sweeps} sweeps; largest gap to the "
                          f"fixed point {s.policy_gap:.2e}")

@@ -8,7 +8,14 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
-from .._options import DEFAULT_MAX_ITERATIONS, DEFAULT_SWITCHING, DEFAULT_TOLERANCE, SWITCHINGS, Switching
+from .._options import (
+    DEFAULT_MAX_ITERATIONS,
+    DEFAULT_SWITCHING,
+    DEFAULT_TOLERANCE,
+    DELTA0_POLICY_DISCOUNT,
+    SWITCHINGS,
+    Switching,
+)
 from .._threads import blas_threads
 from ..errors import InvalidValueError
 from ..layers._memory import check_memory, estimate_synthesis_bytes
@@ -22,7 +29,7 @@ from ._termination import FixedHorizon, Tolerance
 if TYPE_CHECKING:
     from ..layers._abstraction import GridAbstraction
 
-__all__ = ["synthesize"]
+__all__ = ["default_discount", "synthesize"]
 
 
 def estimate_problem_bytes(problem: SynthesisProblem) -> int:
@@ -86,6 +93,7 @@ def synthesize(
     max_iterations: int = DEFAULT_MAX_ITERATIONS,
     evaluate_policy: bool = True,
     progress: bool | None = None,
+    discount: float | None = None,
 ) -> SynthesisResult:
     """Robust value iteration on a problem's layers (eq:Tmu-epsdel, eq:Bel_PRM, eq:overallBell).
 
@@ -113,6 +121,12 @@ def synthesize(
         result says it is not certified.
     progress : bool, optional
         A progress bar on stderr; default: when stderr is a terminal.
+    discount : float, optional
+        Unbounded problems: the discount in ``(0, 1]`` of the value iteration that chooses the
+        stationary policy (it then prefers an early success); the bound is the policy's
+        undiscounted evaluation.  Default :func:`default_discount` (0.9999 with a reach
+        relation, whose delta = 0 otherwise leaves the greedy policy no reason to hurry; else 1).
+        Ignored with a horizon.
 
     Returns
     -------
@@ -127,12 +141,36 @@ def synthesize(
         raise InvalidValueError(f"switching must be one of {SWITCHINGS}, got {switching!r}")
     tol = Tolerance(float(tolerance), int(max_iterations))
     bar = bool(sys.stderr.isatty()) if progress is None else bool(progress)
+    gamma = _check_discount(problem, default_discount(problem) if discount is None else discount)
     with blas_threads():
-        return _solve(problem, switching, surrogate, tol, evaluate_policy, bar)
+        return _solve(problem, switching, surrogate, tol, evaluate_policy, bar, gamma)
+
+
+def default_discount(problem: SynthesisProblem) -> float:
+    """The discount that chooses the policy of ``problem`` when none is given.
+
+    :data:`~stochsynth._options.DELTA0_POLICY_DISCOUNT` for an unbounded problem whose grid layer
+    has a reach relation (delta = 0), else 1.
+
+    Parameters
+    ----------
+    problem : SynthesisProblem
+    """
+    delta0 = problem.grid is not None and problem.grid.reach is not None
+    return DELTA0_POLICY_DISCOUNT if problem.horizon is None and delta0 else 1.0
+
+
+def _check_discount(problem: SynthesisProblem, discount) -> float:
+    gamma = float(discount)
+    if not 0.0 < gamma <= 1.0:
+        raise InvalidValueError(f"discount must lie in (0, 1], got {discount!r}")
+    if gamma < 1.0 and problem.roadmap is not None and problem.horizon is None:
+        raise InvalidValueError("discount < 1 is for grid-only problems: a waypoint edge takes n_s steps")
+    return gamma
 
 
 def _solve(problem: SynthesisProblem, switching: str, surrogate: GridAbstraction | None, tol: Tolerance,
-           evaluate_policy: bool, progress: bool) -> SynthesisResult:
+           evaluate_policy: bool, progress: bool, discount: float = 1.0) -> SynthesisResult:
     t_start = time.perf_counter()
     timings: dict[str, float] = {}
     _check_memory(problem)
@@ -153,7 +191,8 @@ def _solve(problem: SynthesisProblem, switching: str, surrogate: GridAbstraction
     termination = tol if problem.horizon is None else FixedHorizon(problem.horizon)
 
     t0 = time.perf_counter()
-    run = iterate(operator, termination, record=True, progress=progress)
+    run = iterate(operator, termination, record=True, progress=progress,
+                  discount=discount if problem.horizon is None else 1.0)
     timings["sweeps"] = time.perf_counter() - t0
     fixed_point = run.values.frozen()
     certification = problem.certification
@@ -187,6 +226,6 @@ def _solve(problem: SynthesisProblem, switching: str, surrogate: GridAbstraction
             )
     timings["total"] = time.perf_counter() - t_start
     stats = SolverStats(termination, run.sweeps, run.converged, run.final_change, eval_sweeps,
-                        eval_converged, gap, dict(timings))
+                        eval_converged, gap, dict(timings), discount if problem.horizon is None else 1.0)
     return SynthesisResult(problem, policy, values, fixed_point, stats, certification, used_switching,
                            operator.switches)

@@ -137,6 +137,7 @@ _SYNTHESIS = {
     "max_iterations": ("integer", False),
     "progress": ("boolean", False),
     "threads": ("integer", False),
+    "discount": ("number", False),
 }
 _SIMULATE = {"runs": ("integer", False), "horizon": ("integer", False), "seed": ("integer", False)}
 _BOX = {"lower": ("vector", True), "upper": ("vector", True)}
@@ -174,9 +175,11 @@ class GridConfig:
     region : Box
         The gridded box (the whole state space unless ``[grid] region`` is given).
     kernel : {"tensor", "exact"}
-    relation : {"lmi", "reach"}
-        ``"lmi"``: (eps, delta) relations of Lemma A.1 (the paper); ``"reach"``: delta = 0 and
-        per-step error bounds (:func:`stochsynth.reach_relation`; finite horizons only).
+    relation : {"auto", "lmi", "reach"}
+        ``"lmi"``: (eps, delta) relations of Lemma A.1 (the paper; the default when ``eps`` is
+        named); ``"reach"``: delta = 0 with per-step error bounds, or an invariant error set for
+        unbounded specifications (:func:`stochsynth.reach_relation`); ``"auto"`` (the default):
+        the tightest the tool can prove, today the reach relation with a chosen gain.
     eps : ndarray, shape (NR,)
         One output precision per homogeneous layer (``[0.0]``, unused, with ``"reach"``).
     delta : ndarray, shape (NR, NR) or None
@@ -185,7 +188,8 @@ class GridConfig:
         Override of the kernel's per-axis deviation bound; ``None``: the kernel's own.  Certified
         only when at least the kernel's own.
     K : ndarray, shape (m, n), "auto" or None
-        Interface gain of ``u = uhat + K (x - xhat)``; ``"auto"`` computes one; ``None``: ``u = uhat``.
+        Interface gain of ``u = uhat + K (x - xhat)``; ``"auto"`` computes one (the default of
+        the delta = 0 relations); ``None``: ``u = uhat``.
     optimize_D : bool
         Optimise the weighting matrix D of the relations (default: ``D = C^T C`` or the identity).
     switching : {"optimal", "surrogate"}
@@ -195,7 +199,7 @@ class GridConfig:
         Sub-lattice refinement of the tensor kernel (1 = the paper's kernel).
     start : {"cell", "point"}
         The bound at x0: its grid cell's, or an exact first step from x0 and a grid sub-problem
-        from x1 on (reach relation only; the grid need not contain x0).
+        from x1 on (delta = 0 relations only; the grid need not contain x0).
     """
 
     cells: tuple[int, ...]
@@ -291,12 +295,16 @@ class SynthesisConfig:
         Progress bars; ``None``: when stderr is a terminal.
     threads : int or None
         BLAS threads of the hot loops; ``None``: the library's choice.
+    discount : float or None
+        Discount of the sweeps that choose an unbounded problem's policy; ``None``: the
+        library's choice (:func:`stochsynth.synthesis.default_discount`).
     """
 
     tolerance: float = DEFAULT_TOLERANCE
     max_iterations: int = DEFAULT_MAX_ITERATIONS
     progress: bool | None = None
     threads: int | None = None
+    discount: float | None = None
 
 
 @dataclass(frozen=True)
@@ -609,30 +617,40 @@ def _parse_spec(table: Mapping, where: _Where) -> tuple[str, int | None]:
     return formula, _positive_int(sec, "horizon", where)
 
 
+def _grid_relation(table: Mapping, where: _Where) -> Relation:
+    """``[grid] relation``: checked before the keys it makes required; naming eps means ``"lmi"``."""
+    if "relation" not in table:
+        return "lmi" if "eps" in table else DEFAULT_RELATION
+    _check_kind(table["relation"], "string", where, "relation")
+    return cast(Relation, _choice(table, "relation", where, RELATIONS, DEFAULT_RELATION))
+
+
+#: Keys of the (eps, delta) relations that a delta = 0 relation does not use.
+_LMI_ONLY = ("eps", "delta", "deviation", "optimize_D", "switching", "surrogate_cells")
+
+
 def _parse_grid(table: Mapping, where: _Where, system: LinearStochasticSystem) -> GridConfig:
-    keys = _GRID if table.get("relation") != "reach" else {**_GRID, "eps": ("vector", False)}
+    relation = _grid_relation(table, where)
+    keys = _GRID if relation == "lmi" else {**_GRID, "eps": ("vector", False)}
     sec = _read_section(table, keys, where)
     n, m = system.n, system.m
     cells = _int_vector(sec, "cells", where, length=n, what="state axis")
     inputs = _int_vector(sec, "inputs", where, length=m, what="input axis")
     region = _grid_region(sec, where, system)
-    relation = cast(Relation, _choice(sec, "relation", where, RELATIONS, DEFAULT_RELATION))
-    if relation == "reach":
-        for key in ("eps", "delta", "deviation", "optimize_D", "switching", "surrogate_cells"):
+    if relation != "lmi":
+        for key in _LMI_ONLY:
             if key in sec:
-                raise where.error(key, "not used with relation = 'reach' (delta = 0; its label margins are "
-                                       "computed step by step from the kernel's deviation)")
-        if sec.get("K") == "auto":
-            raise where.error("K", "'auto' is not available with relation = 'reach'; give a matrix or leave K out")
+                raise where.error(key, f"not used with relation = {relation!r} (delta = 0; its label margins are "
+                                       "computed from the kernel's deviation); name eps only with relation = 'lmi'")
     start = cast(StartMode, _choice(sec, "start", where, START_MODES, DEFAULT_START))
-    if start == "point" and relation != "reach":
-        raise where.error("start", "'point' needs relation = 'reach' (the sub-problem from x1 starts its error "
-                                   "box at the half cell)")
+    if start == "point" and relation == "lmi":
+        raise where.error("start", "'point' needs a delta = 0 relation ('auto' or 'reach': the sub-problem from "
+                                   "x1 starts its error box at the half cell)")
     eps = readonly_array(sec.get("eps", [0.0]))
     if eps.size == 0 or np.any(eps < 0):
         raise where.error("eps", f"expected one precision >= 0 per layer, got {sec['eps']}")
     delta = _grid_delta(sec, where, n_layers=eps.size)
-    if delta is None and np.any(eps == 0) and relation != "reach":
+    if delta is None and np.any(eps == 0) and relation == "lmi":
         raise where.error(
             "eps", "a precision of 0 needs an explicit [grid] delta (no guarantee is computed)"
         )
@@ -641,7 +659,7 @@ def _parse_grid(table: Mapping, where: _Where, system: LinearStochasticSystem) -
         deviation = readonly_array(sec["deviation"])
         if deviation.size != n or np.any(deviation < 0):
             raise where.error("deviation", f"expected {n} entries >= 0, got {sec['deviation']}")
-    K = None
+    K = None if relation == "lmi" else "auto"  # a delta = 0 relation chooses its gain unless given one
     if "K" in sec:
         K = "auto" if sec["K"] == "auto" else _matrix(where, "K", sec["K"], (m, n))
     switching = _choice(sec, "switching", where, SWITCHINGS, DEFAULT_SWITCHING)
@@ -742,11 +760,15 @@ def _parse_synthesis(table: Mapping, where: _Where) -> SynthesisConfig:
     tolerance = float(sec.get("tolerance", SynthesisConfig.tolerance))
     if not tolerance > 0:
         raise where.error("tolerance", f"expected a number > 0, got {tolerance}")
+    discount = sec.get("discount")
+    if discount is not None and not 0.0 < float(discount) <= 1.0:
+        raise where.error("discount", f"expected a number in (0, 1], got {discount}")
     return SynthesisConfig(
         tolerance=tolerance,
         max_iterations=_positive_int(sec, "max_iterations", where, SynthesisConfig.max_iterations),
         progress=sec.get("progress"),
         threads=_positive_int(sec, "threads", where, None),
+        discount=None if discount is None else float(discount),
     )
 
 

@@ -143,10 +143,19 @@ class RunReport:
     dfa_states_per_step : tuple of int or None
         With a horizon and grid layers only: the most live DFA states a sweep computed, and the
         live states in all (``SynthesisProblem.states_by_step``); ``None`` when every state is.
-    relation : {"lmi", "reach"} or None
-        The grid layers' relation (``None`` without grid layers).
+    relation : {"auto", "lmi", "reach"} or None
+        The grid layers' relation as the case asks for it (``None`` without grid layers).
+    relation_used : {"lmi", "reach"} or None
+        The relation that gave the bound.
     label_margins : tuple of tuple of float or None
-        With the reach relation: the output half-widths of the labels at steps ``0..N``.
+        With the reach relation: the output half-widths of the labels at steps ``0..N`` (``0``
+        only, for an unbounded relation).
+    invariant_label_margins : tuple of float or None
+        With an unbounded reach relation: the label margins of every step (an invariant error set).
+    gain_choice : str or None
+        How the tool chose the reach relation's gain (``None``: the case gave it).
+    input_share_left : tuple of float or None
+        With an interface gain: per input axis, the share of U's width kept by the abstract inputs.
     eps : tuple of float or None
         Precisions of the grid layers (with the reach relation: its largest label margin).
     delta : tuple of tuple of float or None
@@ -203,7 +212,11 @@ class RunReport:
     dfa_states_per_step: tuple[int, int] | None
     start: str | None
     relation: str | None
+    relation_used: str | None
     label_margins: tuple[tuple[float, ...], ...] | None
+    invariant_label_margins: tuple[float, ...] | None
+    gain_choice: str | None
+    input_share_left: tuple[float, ...] | None
     eps: tuple[float, ...] | None
     delta: tuple[tuple[float, ...], ...] | None
     delta_source: str | None
@@ -297,7 +310,12 @@ def _summary_rows(r: RunReport) -> list[tuple[str, str]]:
                                              f" (a sweep computes at most {r.dfa_states_per_step[0]} of the "
                                              f"{r.dfa_states_per_step[1]} live ones: those that can occur at its step)")),
     ]
-    if r.label_margins is not None:
+    if r.relation is not None:
+        used = {"reach": "delta = 0 (reach relation)", "lmi": "(eps, delta) of Lemma A.1"}.get(r.relation_used or "", "")
+        rows.append(("relation", f"{r.relation}: {used}" if r.relation == "auto" else used))
+    if r.invariant_label_margins is not None:
+        rows.append(("label margins", f"{_fmt(list(r.invariant_label_margins))} at every step (invariant error set)"))
+    elif r.label_margins is not None:
         steps = len(r.label_margins) - 1
         rows.append(("label margins", f"step 0: {_fmt(list(r.label_margins[0]))}, step {steps}: "
                                       f"{_fmt(list(r.label_margins[-1]))} (reach relation)"))
@@ -308,6 +326,11 @@ def _summary_rows(r: RunReport) -> list[tuple[str, str]]:
         rows.append(("deviation", f"{[round(float(v), 8) for v in r.deviation]} ({r.deviation_source})"))
     if r.K is not None:
         rows.append(("interface K", _fmt_matrix(r.K)))
+    if r.gain_choice is not None:
+        rows.append(("gain chosen", r.gain_choice))
+    if r.input_share_left is not None:
+        rows.append(("input reserve", f"abstract inputs keep {_fmt([round(v, 4) for v in r.input_share_left])} "
+                                      "of U's width per axis"))
     if r.eps_w is not None:
         rows += [("eps_w", _fmt_eps_w(r)), ("waypoints", _fmt(r.waypoints)), ("edges", _fmt(r.edges))]
         if r.coverage is not None:
@@ -362,7 +385,8 @@ def report_to_json(report: RunReport) -> dict:
     -------
     dict
         Keys: ``case``, ``case_path``, ``formula``, ``kind``, ``layers``, ``certified``,
-        ``not_certified_because``, ``horizon``, ``dfa_states``, ``relation``, ``label_margins``,
+        ``not_certified_because``, ``horizon``, ``dfa_states``, ``relation``, ``relation_used``,
+        ``label_margins``, ``invariant_label_margins``, ``gain_choice``, ``input_share_left``,
         ``eps``, ``delta``,
         ``delta_source``, ``delta_computed``, ``deviation``, ``deviation_source``, ``K``,
         ``eps_w``, ``eps_w_source``, ``eps_w_computed``, ``eps_w_tube``, ``waypoints``, ``edges``, ``coverage``,
@@ -385,7 +409,11 @@ def report_to_json(report: RunReport) -> dict:
         "dfa_states_per_step": None if r.dfa_states_per_step is None else list(r.dfa_states_per_step),
         "start": r.start,
         "relation": r.relation,
+        "relation_used": r.relation_used,
         "label_margins": _nested(r.label_margins),
+        "invariant_label_margins": None if r.invariant_label_margins is None else list(r.invariant_label_margins),
+        "gain_choice": r.gain_choice,
+        "input_share_left": None if r.input_share_left is None else list(r.input_share_left),
         "eps": None if r.eps is None else list(r.eps),
         "delta": _nested(r.delta),
         "delta_source": r.delta_source,

@@ -114,22 +114,23 @@ def _quantify(case: Case, grid: GridConfig, deviation, K) -> SimilarityResult:
 
 
 def _stage_reach(case: Case, g: GridConfig, state: _State) -> None:
-    """The reach relation on the kernel's deviation and the grid's half cell (delta = 0)."""
+    """The delta = 0 relation on the kernel's deviation and the grid's half cell, its gain chosen
+    unless the case gives one: per-step error bounds for a horizon, an invariant set without."""
     from ..layers import Grid
     from ..layers.kernels import kernel_deviation
-    from ..similarity import reach_relation
+    from ..similarity import reach_gain, reach_relation
 
-    if case.horizon is None:
-        raise CaseFileError(f"{case.path or case.name}: [grid] relation = 'reach' needs [spec] horizon "
-                            "(its error bounds grow with the step)")
     grid = Grid(g.region, g.cells)
-    K = None if g.K is None or not np.any(np.asarray(g.K)) else g.K
-    steps = case.horizon - 1 if g.start == "point" else case.horizon  # a point start's grid begins at x1
+    deviation, initial = kernel_deviation(grid, g.kernel, g.sublattice), 0.5 * np.asarray(grid.h, float)
+    steps = None if case.horizon is None else case.horizon - (1 if g.start == "point" else 0)  # a point start's grid begins at x1
     try:
-        state.reach = reach_relation(case.system, kernel_deviation(grid, g.kernel, g.sublattice),
-                                     0.5 * np.asarray(grid.h, float), steps=steps, K=K)
-    except InputMarginError as exc:
-        raise CaseFileError(f"{case.path or case.name}: [grid] K: {exc}") from exc
+        if isinstance(g.K, str):
+            state.reach = reach_gain(case.system, deviation, initial, steps=steps, regions=case.regions)
+        else:
+            K = None if g.K is None or not np.any(np.asarray(g.K)) else g.K
+            state.reach = reach_relation(case.system, deviation, initial, steps=steps, K=K)
+    except (InputMarginError, InvalidValueError) as exc:
+        raise CaseFileError(f"{case.path or case.name}: [grid] relation = {g.relation!r}, K: {exc}") from exc
 
 
 def _stage_quantification(case: Case, g: GridConfig, state: _State) -> None:
@@ -137,7 +138,7 @@ def _stage_quantification(case: Case, g: GridConfig, state: _State) -> None:
     from ..layers import Grid
     from ..layers.kernels import kernel_deviation
 
-    if g.relation == "reach":
+    if g.relation != "lmi":
         _stage_reach(case, g, state)
         return
     if np.any(g.eps == 0):
@@ -223,7 +224,7 @@ def _stage_synthesis(case: Case, state: _State) -> None:
         surrogate = _build_abstraction(case, box, cells=case.grid.surrogate_cells)
     cfg = case.synthesis
     state.result = synthesize(problem, switching=switching, surrogate=surrogate, tolerance=cfg.tolerance,
-                              max_iterations=cfg.max_iterations, progress=cfg.progress)
+                              max_iterations=cfg.max_iterations, progress=cfg.progress, discount=cfg.discount)
     if point:
         assert case.horizon is not None  # checked by the case-file reader
         state.point = point_start(state.result, case.x0, dfa=state.built_dfa(), horizon=case.horizon,
@@ -264,9 +265,12 @@ def _layer_descriptions(case: Case, state: _State) -> tuple:
     if case.grid is not None:
         cells = "x".join(str(c) for c in case.grid.cells)
         if state.reach is not None:
-            last = ", ".join(f"{v:.4g}" for v in state.reach.output_bounds[-1])
-            layers.append(f"grid {cells} ({case.grid.kernel}), reach relation (delta = 0, label margins "
-                          f"up to ({last}) at step {state.reach.steps})")
+            rel = state.reach
+            last = ", ".join(f"{v:.4g}" for v in rel.label_margin(None))
+            when = "at every step (invariant error set)" if rel.unbounded else f"up to ({last}) at step {rel.steps}"
+            if rel.unbounded:
+                when = f"({last}) {when}"
+            layers.append(f"grid {cells} ({case.grid.kernel}), reach relation (delta = 0, label margins {when})")
             return tuple(layers)
         for eps in case.grid.eps:
             layers.append(f"grid {cells} ({case.grid.kernel}), eps={float(eps):g}")
@@ -302,7 +306,11 @@ def _build_report(case: Case, state: _State) -> RunReport:
         dfa_states_per_step=_states_per_step(result.problem),
         start=None if state.point is None else _point_description(state.point),
         relation=None if g is None else g.relation,
+        relation_used=None if layers is None else ("reach" if layers.reach is not None else "lmi"),
         label_margins=None if layers is None or layers.reach is None else _nested(layers.reach.output_bounds),
+        invariant_label_margins=_invariant_margins(layers),
+        gain_choice=None if state.reach is None or state.reach.gain_choice is None else state.reach.gain_choice.explain(),
+        input_share_left=_input_share_left(case, layers),
         eps=None if layers is None else tuple(float(e) for e in layers.eps),
         delta=None if layers is None else _nested(layers.delta),
         delta_source=None if layers is None or g is None else ("case file" if g.delta is not None else "computed"),
@@ -339,6 +347,28 @@ def _point_description(point: PointStart) -> str:
     u = ", ".join(f"{v:.6g}" for v in np.atleast_1d(point.u))
     return (f"point start: exact first step from x0 with u = ({u}), P(x1 in the grid) >= "
             f"{point.first_masses_total:.6f}; then the grid of the {point.horizon - 1}-step sub-problem from x1")
+
+
+def _invariant_margins(layers) -> tuple[float, ...] | None:
+    """The label margins of every step of an unbounded reach relation (``None`` otherwise)."""
+    if layers is None or layers.reach is None or layers.reach.invariant is None:
+        return None
+    return tuple(float(v) for v in layers.reach.invariant.output)
+
+
+def _input_share_left(case: Case, layers) -> tuple[float, ...] | None:
+    """Per input axis, the share of U's width the abstract inputs keep (``None`` without a gain)."""
+    if layers is None or layers.K is None:
+        return None
+    box = layers.reach.abstract_inputs if layers.reach is not None else None
+    if box is None and layers.similarity is not None:
+        box = layers.similarity.abstract_inputs
+    if box is None:
+        return None
+    U = case.system.inputs
+    width = np.asarray(U.upper, float) - np.asarray(U.lower, float)
+    kept = np.asarray(box.upper, float) - np.asarray(box.lower, float)
+    return tuple(float(v) for v in np.where(width > 0, kept / np.where(width > 0, width, 1.0), 1.0))
 
 
 def _sub_problem_description(point: PointStart, stats: ValueStats | None) -> SubProblemReport:

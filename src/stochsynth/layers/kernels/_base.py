@@ -269,18 +269,31 @@ class TransitionKernel(abc.ABC):
 
         Without the argmax one in-place maximum per input (no comparison mask, no copy).
         """
-        best = np.full(shape, -np.inf)
-        if not return_argmax:
-            for u in range(self.inputs.n_inputs):
-                np.maximum(best, values_of(u), out=best)
-            return best
-        arg = np.zeros(shape, dtype=np.int64)
-        for u in range(self.inputs.n_inputs):
-            vals = values_of(u)
-            better = vals > best
-            arg[better] = u
-            best = np.where(better, vals, best)
-        return best, arg
+        return max_over(((u, values_of(u)) for u in range(self.inputs.n_inputs)), shape, return_argmax)
+
+
+def max_over(pairs, shape, return_argmax: bool):
+    """Running maximum over ``(u, values)`` pairs in increasing ``u`` (ties: the first, smallest ``u``).
+
+    Parameters
+    ----------
+    pairs : iterable of (int, ndarray)
+        Input index and its values, each of ``shape``.
+    shape : tuple of int
+    return_argmax : bool
+        Also return the maximising input per entry (int64).
+    """
+    best = np.full(shape, -np.inf)
+    if not return_argmax:
+        for _, vals in pairs:
+            np.maximum(best, vals, out=best)
+        return best
+    arg = np.zeros(shape, dtype=np.int64)
+    for u, vals in pairs:
+        better = vals > best
+        np.copyto(arg, u, where=better)
+        np.copyto(best, vals, where=better)
+    return best, arg
 
 
 class ExactKernel(TransitionKernel):
@@ -312,14 +325,28 @@ class ExactKernel(TransitionKernel):
         W : ndarray (..., N)
         """
 
+    def input_expectations(self, W: np.ndarray, inputs=None):
+        """``(u, P_u W)`` for the inputs ``u`` (default all) in increasing order.
+
+        A subclass may share work between inputs (the Kronecker kernel shares its per-axis
+        products).
+
+        Parameters
+        ----------
+        W : ndarray (..., N)
+        inputs : iterable of int, optional
+        """
+        for u in (range(self.inputs.n_inputs) if inputs is None else sorted(inputs)):
+            yield u, self.input_expectation(u, W)
+
     def expectation(self, W: np.ndarray) -> np.ndarray:
         out = np.empty(W.shape + (self.inputs.n_inputs,))
-        for u in range(self.inputs.n_inputs):
-            out[..., u] = self.input_expectation(u, W)
+        for u, vals in self.input_expectations(W):
+            out[..., u] = vals
         return out
 
     def max_expectation(self, W: np.ndarray, *, return_argmax: bool = False):
-        return self._max_over_inputs(lambda u: self.input_expectation(u, W), W.shape, return_argmax)
+        return max_over(self.input_expectations(W), W.shape, return_argmax)
 
     def fixed_input(self, inputs: np.ndarray) -> FixedInputOperator:
         return _ExactFixedInput(self, inputs)
@@ -334,9 +361,8 @@ class _ExactFixedInput(FixedInputOperator[ExactKernel]):
     def finish(self, prepared) -> np.ndarray:
         W = np.broadcast_to(prepared, self.inputs.shape)
         out = np.zeros(W.shape)
-        for u in self._used:
-            mask = self.inputs == u
-            out[mask] = self.kernel.input_expectation(u, W)[mask]
+        for u, vals in self.kernel.input_expectations(np.ascontiguousarray(W), self._used):
+            np.copyto(out, vals, where=self.inputs == u)
         return out
 
 

@@ -87,16 +87,46 @@ class KroneckerKernel(ExactKernel):
         P[np.flatnonzero(ok), j[ok]] = 1.0
         return P
 
+    def _axis_product(self, X: np.ndarray, axis: int, key: int) -> np.ndarray:
+        """``P_axis`` applied along ``axis`` of C-ordered values ``X (..., N)`` (a batched matmul)."""
+        cells = self.grid.cells
+        before = int(np.prod(cells[:axis], dtype=np.int64))
+        after = int(np.prod(cells[axis + 1:], dtype=np.int64))
+        P = self.axis_matrix(axis, key)
+        if after == 1:  # the last axis: rows of X times P^T (one matmul, not one per row)
+            return np.matmul(X.reshape(X.shape[:-1] + (before, int(cells[axis]))), P.T).reshape(X.shape)
+        view = X.reshape(X.shape[:-1] + (before, int(cells[axis]), after))
+        return np.matmul(P, view).reshape(X.shape)
+
     def apply(self, X: np.ndarray, u: int) -> np.ndarray:
         """``(P_1 x ... x P_d) X`` for values ``X (..., n_1, ..., n_d)`` under input ``u``."""
-        b = X.ndim - self.grid.dim
+        shape = X.shape
+        flat = np.ascontiguousarray(X).reshape(shape[:X.ndim - self.grid.dim] + (-1,))
         for i in range(self.grid.dim):
-            P = self.axis_matrix(i, int(self.keys[i][u]))
-            X = np.moveaxis(np.tensordot(P, X, axes=([1], [b + i])), 0, b + i)
-        return X
+            flat = self._axis_product(flat, i, int(self.keys[i][u]))
+        return flat.reshape(shape)
 
     def input_expectation(self, u: int, W: np.ndarray) -> np.ndarray:
         return self.apply(W.reshape(W.shape[:-1] + self.grid.cells), u).reshape(W.shape)
+
+    def input_expectations(self, W: np.ndarray, inputs=None):
+        """``(u, P_u W)`` in increasing ``u``; inputs that share the per-axis shifts of the first
+        axes share those products (3 x 3 inputs on a 2-D grid: 3 + 9 products instead of 18)."""
+        wanted = range(self.inputs.n_inputs) if inputs is None else sorted(int(u) for u in inputs)
+        keys = np.stack(self.keys, axis=1)  # (M, d)
+        out: dict[int, np.ndarray] = {}
+        self._tree(np.ascontiguousarray(W), 0, [int(u) for u in wanted], keys, out)
+        for u in wanted:
+            yield u, out.pop(int(u))
+
+    def _tree(self, X: np.ndarray, axis: int, inputs: list[int], keys: np.ndarray, out: dict) -> None:
+        if axis == self.grid.dim:
+            for u in inputs:
+                out[u] = X
+            return
+        for key in dict.fromkeys(int(keys[u, axis]) for u in inputs):
+            group = [u for u in inputs if keys[u, axis] == key]
+            self._tree(self._axis_product(X, axis, key), axis + 1, group, keys, out)
 
     def matrix(self, u: int, threshold: float, cells: np.ndarray | None = None) -> sparse.csr_matrix:
         """Rows of the Kronecker product of the per-axis matrices, entries ``> threshold`` kept.
