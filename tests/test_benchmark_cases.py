@@ -40,7 +40,7 @@ REDUCED = {
     "bas4d_variance": ({"grid": {"cells": [20, 20, 24, 24], "inputs": [5]}}, False),
     "integrator_chain_2": ({"grid": {"cells": [600, 600]}}, True),
     "integrator_chain_3": ({"grid": {"cells": [60, 60, 21]}}, True),
-    "package_delivery_syscore": ({"grid": {"cells": [200, 200], "eps": [0.15]}}, True),
+    "package_delivery_syscore": ({"grid": {"cells": [200, 200]}}, True),
 }
 
 
@@ -276,4 +276,4 @@ def test_full_case_bound_within_closed_loop(name):
         assert run["slice_share"] >= 0.9 * SREACH_SHARE_N3  # 0.543 (0.000 under Lemma A.1)
         assert run["share"] >= 0.35  # of the 3-D box: 0.369
     if name == "package_delivery_syscore":
-        assert run["probability_x0"] > 0.5
+        assert run["probability_x0"] >= 0.995  # issue target (the (eps, delta) relation of SySCoRe: 0.535)

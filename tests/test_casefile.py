@@ -377,7 +377,9 @@ def test_missing_file_and_unknown_name():
 
 SHIPPED = [
     "car_park",
+    "car_park_paper",
     "package_delivery",
+    "package_delivery_paper",
     "package_delivery_heterogeneous",
     "package_delivery_grid_only",
     "package_delivery_waypoints_only",
@@ -410,7 +412,11 @@ def test_shipped_names_accept_dashes():
 
 
 def test_car_park_parameters():
-    case = load_case("car_park")
+    tight, case = load_case("car_park"), load_case("car_park_paper")
+    assert tight.grid.relation == "auto" and tight.grid.K == "auto" and tight.grid.cells == (283, 283)
+    assert tight.formula == case.formula and tight.regions.same_regions(case.regions)
+    assert tight.system.same_model(case.system)
+    assert case.grid.relation == "lmi"
     assert case.formula == "!p2 U p1"
     assert np.allclose(case.system.noise_cov, 0.5 * np.eye(2))
     assert case.system.states.upper.tolist() == [5, 5]
@@ -422,7 +428,9 @@ def test_car_park_parameters():
 
 
 def test_package_delivery_parameters():
-    case = load_case("package_delivery")
+    tight, case = load_case("package_delivery"), load_case("package_delivery_paper")
+    assert tight.grid.relation == "auto" and tight.formula == case.formula
+    assert tight.system.same_model(case.system) and tight.regions.same_regions(case.regions)
     assert case.formula == PHI_PD
     assert np.allclose(case.system.Bw, 0.5 * np.eye(2))
     assert case.system.inputs.upper.tolist() == [1.25, 1.25]

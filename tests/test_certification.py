@@ -21,7 +21,7 @@ from support import assert_bound_below_interval, upper_confidence
 
 
 def car_park_81(tmp_path, extra_grid: str = "", extra_waypoints: str = "", name: str = "c81"):
-    text = shipped_case_path("car_park").read_text(encoding="utf-8")
+    text = shipped_case_path("car_park_paper").read_text(encoding="utf-8")
     text = text.replace("cells = [283, 283]", "cells = [81, 81]").replace('switching = "surrogate"', 'switching = "optimal"')
     text = text.replace("surrogate_cells = [55, 55]\n", "surrogate_cells = [55, 55]\n" + extra_grid + "\n")
     text = text.replace("runs = 1000", "runs = 2000")
@@ -61,6 +61,21 @@ def test_unverified_overrides_are_not_certified(tmp_path, computed, override, re
     assert data["certified"] is False and data["not_certified_because"]
 
 
+def test_deviation_override_where_the_kernels_own_admits_no_delta_runs_not_certified(tmp_path):
+    """40 x 40 cells (deviation 0.25): eps = 0.3 is infeasible for the kernel's own deviation,
+    so the override's delta cannot be verified; the run goes on and says why."""
+    text = shipped_case_path("car_park_paper").read_text(encoding="utf-8")
+    text = (text.replace("cells = [283, 283]", "cells = [40, 40]").replace("eps = [0.5, 0.2]", "eps = [0.5, 0.3]")
+            .replace('switching = "surrogate"', 'switching = "optimal"')
+            .replace("surrogate_cells = [55, 55]\n", "deviation = [0.0353, 0.0353]\n"))
+    path = tmp_path / "dev.toml"
+    path.write_text(text, encoding="utf-8")
+    r = run_case(load_case(path), quiet=True)
+    assert not r.certified and r.probability_x0 is not None
+    assert any("deviation override could not be verified" in why and "eps = 0.3 is infeasible" in why
+               for why in r.not_certified_because)
+
+
 def test_conservative_overrides_stay_certified(tmp_path, computed):
     dev = 10.0 / 81 * 1.001
     r = run_case(car_park_81(tmp_path, f"delta = [[0.1, 0.3], [0.1, 0.1]]\ndeviation = [{dev}, {dev}]"), quiet=True)
@@ -69,7 +84,7 @@ def test_conservative_overrides_stay_certified(tmp_path, computed):
 
 
 def test_shipped_comment_offers_a_sound_deviation():
-    text = shipped_case_path("car_park").read_text(encoding="utf-8")
+    text = shipped_case_path("car_park_paper").read_text(encoding="utf-8")
     line = next(ln for ln in text.splitlines() if ln.lstrip("# ").startswith("deviation"))
     value = float(line.split("[")[1].split(",")[0])
     assert value >= 10.0 / 283  # the tensor kernel's full cell width

@@ -223,7 +223,8 @@ def test_default_case_is_the_car_park(tmp_path, capsys):
     assert main(["run", "--quiet", "--json", str(target)]) == 0
     data = json.loads(target.read_text(encoding="utf-8"))
     assert data["case"] == "car-park" and data["certified"]
-    assert data["delta"][0][1] == pytest.approx(0.168, abs=1e-3)  # paper sec. 7.1
+    assert data["relation"] == "auto" and data["relation_used"] == "reach"  # the tight certificate by default
+    assert data["probability_x0"] >= 0.80  # the paper's relation certifies 0.225 here (car_park_paper)
     sim = data["simulation"]
     assert data["probability_x0"] <= upper_confidence(sim["successes"], sim["runs"])
 

@@ -262,3 +262,36 @@ def test_auto_is_the_default_and_naming_eps_keeps_the_papers_relation():
         parse_case({**base, "grid": {**base["grid"], "relation": "invariant"}})
     with pytest.raises(CaseFileError, match=r"\[grid\] eps.*name eps only with relation = 'lmi'"):
         parse_case({**base, "grid": {**base["grid"], "relation": "auto", "eps": [0.3]}})
+
+
+# -- the point start of an unbounded specification ---------------------------------------------------
+
+def test_unbounded_point_start_equals_the_hand_written_reference_and_the_closed_loop():
+    from stochsynth.synthesis import point_start, point_start_problem
+
+    centres, V, _ = _reference()
+    rel = reach_relation(SYS1, [H / 2], [H / 2], steps=None, K=[[K1]])
+    ab = build_abstraction(SYS1, Grid(SYS1.states, (CELLS,)), InputGrid.from_box(rel.abstract_inputs, [5]),
+                           kernel="exact")
+    dfa = scltl_to_dfa(FORMULA, atoms=REGIONS.atoms)
+    x0 = [-1.27]  # safe, off the cell centres
+    sub = synthesize(point_start_problem(ab, dfa, REGIONS, x0, horizon=None, K=[[K1]]),
+                     tolerance=1e-12, max_iterations=20_000, discount=1.0)
+    ps = point_start(sub, x0, dfa=dfa, horizon=None)
+    # by hand: x1's own cell error is the half cell; V from the invariant margin after that
+    edges = LOW + H * np.arange(CELLS + 1)
+    goal0 = (centres - H / 2 >= 0.93) & (centres + H / 2 <= 1.61)
+    safe0 = (centres - H / 2 >= -1.57) & (centres + H / 2 <= 1.61)
+    W = np.where(goal0, 1.0, np.where(safe0, V, 0.0))
+    inputs = np.asarray(ab.inputs.points)[:, 0]
+    first = np.diff(norm.cdf((edges[None, :] - (A1 * x0[0] + B1 * inputs)[:, None]) / SIGMA), axis=-1)
+    reference = float(np.max(first @ W))
+    assert ps.horizon is None and ps.sub_steps == "unbounded"
+    assert ps.bound <= reference + 1e-12 and ps.bound == pytest.approx(reference, abs=1e-8)
+    # the closed loop of the default (discounted) choice of the policy: decided within 400 steps
+    fast = point_start(synthesize(point_start_problem(ab, dfa, REGIONS, x0, horizon=None, K=[[K1]])), x0, dfa=dfa,
+                       horizon=None)
+    assert fast.bound <= ps.bound + 1e-12 and fast.bound > ps.bound - 0.01
+    out = simulate(SYS1, fast.controller(), np.array(x0), runs=3000, horizon=400, rng=np.random.default_rng(4))
+    assert out.bound == fast.bound and out.undecided <= 3
+    assert fast.bound <= binomtest(out.successes, out.runs).proportion_ci(0.999, method="exact").high

@@ -16,7 +16,7 @@ from stochsynth.spec import scltl_to_dfa
 from stochsynth.workflow import load_case
 from support import solve_similar
 
-CASES = ("car_park", "package_delivery")  # sec. 7.1 and 7.2, read from the shipped case files
+CASES = ("car_park_paper", "package_delivery_paper")  # sec. 7.1 and 7.2, the paper's settings as shipped
 
 
 def run_case(name):

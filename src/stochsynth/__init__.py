@@ -37,8 +37,17 @@ from .errors import (
     StochsynthError,
 )
 from .layers import Grid, GridAbstraction, InputGrid, WaypointRoadmap, build_abstraction, build_roadmap, export_prism
+from .layers.kernels import kernel_deviation
 from .model import Box, BoxRegion, LinearStochasticSystem, PolytopeRegion, RegionSet
-from .similarity import ReachRelation, SimilarityResult, precision_for_delta, quantify, reach_relation, waypoint_precision
+from .similarity import (
+    ReachRelation,
+    SimilarityResult,
+    precision_for_delta,
+    quantify,
+    reach_gain,
+    reach_relation,
+    waypoint_precision,
+)
 from .simulation import SimulationResult, simulate
 from .spec import DFA, parse_scltl, scltl_to_dfa
 from .synthesis import (
@@ -86,11 +95,13 @@ __all__ = [
     "WaypointRoadmap",
     "build_abstraction",
     "build_roadmap",
+    "kernel_deviation",
     "export_prism",
     "load_case",
     "parse_scltl",
     "precision_for_delta",
     "quantify",
+    "reach_gain",
     "reach_relation",
     "run_case",
     "scltl_to_dfa",

@@ -477,7 +477,7 @@ def _unwrap_point_start(result):
     if not isinstance(result, PointStart):
         return result, ""
     return result.sub_result, (f"Point start's sub-problem: from x1, DFA from {result.dfa.states[result.q]}, "
-                               f"{result.horizon - 1} steps\n")
+                               f"{result.sub_steps}\n")
 
 
 def _switching_colours(n_layers: int):

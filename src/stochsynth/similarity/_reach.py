@@ -225,13 +225,14 @@ def _contraction_powers(M: np.ndarray, box: np.ndarray) -> tuple[np.ndarray, np.
     return np.stack(powers), np.stack(absolute)
 
 
-def invariant_bounds(M: np.ndarray, box: np.ndarray, rows: tuple[np.ndarray, ...]) -> tuple[np.ndarray, ...]:
+def invariant_bounds(M: np.ndarray, box: np.ndarray,
+                     rows: tuple[np.ndarray, ...]) -> tuple[tuple[np.ndarray, ...], float, int]:
     """Per row ``v`` of each matrix in ``rows``: an upper bound of ``sum_{k>=0} |v M^k| box``.
 
     That is the support of ``F = sum_k M^k B(box)`` in the direction ``v``.  For every ``s`` with
     ``M^s W`` inside ``alpha_s W`` (``alpha_s < 1``, certified), ``h_F(v) <= S_s(v) / (1 - alpha_s)``
     with ``S_s(v) = sum_{k<s} |v M^k| box``; the smallest of these per row, every number rounded
-    up.  Returns ``(bounds per matrix..., alpha, terms)``.
+    up.  Returns ``(bounds per matrix, smallest alpha, terms)``.
 
     Raises
     ------
@@ -261,13 +262,13 @@ def invariant_bounds(M: np.ndarray, box: np.ndarray, rows: tuple[np.ndarray, ...
         partial = _support_bounds(np.asarray(V, dtype=float), powers, np.zeros(n), box, absolute)  # S_s per s
         candidates = np.where(usable[:, None], np.nextafter(partial * factor[:, None], np.inf), np.inf)
         out.append(candidates.min(axis=0))
-    return (*out, float(alpha[usable].min()), int(terms))
+    return tuple(out), float(alpha[usable].min()), int(terms)
 
 
 def _invariant(system, gain: np.ndarray | None, M: np.ndarray, dev: np.ndarray, init: np.ndarray) -> InvariantBounds:
     box = np.maximum(dev, init)  # B(initial) inside W, so every E_t lies in sum_k M^k W
     rows = (np.eye(system.n), np.asarray(system.C, dtype=float), np.zeros((system.m, system.n)) if gain is None else gain)
-    state, output, reach, alpha, terms = invariant_bounds(M, box, rows)
+    (state, output, reach), alpha, terms = invariant_bounds(M, box, rows)
     if gain is None:
         reach = np.zeros(system.m)
     radius = float(np.max(np.abs(np.linalg.eigvals(M)), initial=0.0))

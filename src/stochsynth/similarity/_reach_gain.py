@@ -117,7 +117,7 @@ def _poles(A, B, radius: float) -> np.ndarray | None:
         out = place_poles(A, B, poles)
     except (ValueError, np.linalg.LinAlgError):
         return None
-    K = -np.asarray(out.gain_matrix, dtype=float)
+    K = -np.asarray(out.gain_matrix, dtype=float)  # pyright: ignore[reportAttributeAccessIssue]  # a scipy Bunch
     return K if np.all(np.isfinite(K)) else None
 
 

@@ -44,8 +44,8 @@ class PointStart:
     Built by :func:`point_start`.  This *is* the result of the whole problem: :meth:`probability`
     answers the bound of the stated specification and :meth:`controller` builds the controller
     that attains it.  The per-cell values of :attr:`sub_result` are the sub-problem's (from
-    ``x1``, the DFA re-rooted at :attr:`q`, ``horizon - 1`` steps), not bounds of the stated
-    specification from a cell.
+    ``x1``, the DFA re-rooted at :attr:`q`, ``horizon - 1`` steps or unbounded), not bounds of the
+    stated specification from a cell.
 
     Attributes
     ----------
@@ -61,8 +61,9 @@ class PointStart:
     first_masses_total : float
         Lower bound on ``P(x1 in the grid)`` under ``u`` (0 with ``u = None``).
     x0 : ndarray, shape (n,)
-    horizon : int
-        Steps of the whole problem (the sub-problem has ``horizon - 1``).
+    horizon : int or None
+        Steps of the whole problem (the sub-problem has ``horizon - 1``); ``None``: unbounded
+        (so is the sub-problem).
     sub_result : SynthesisResult
         The sub-problem's result (from ``x1`` on).
     dfa : DFA
@@ -77,7 +78,7 @@ class PointStart:
     u_index: int
     first_masses_total: float
     x0: np.ndarray
-    horizon: int
+    horizon: int | None
     sub_result: SynthesisResult
     dfa: DFA
     certification: Certification
@@ -91,6 +92,11 @@ class PointStart:
     def certified(self) -> bool:
         """Whether :attr:`bound` is a certified lower bound."""
         return self.certification.certified
+
+    @property
+    def sub_steps(self) -> str:
+        """The sub-problem's horizon in words: ``"N - 1 steps"`` or ``"unbounded"``."""
+        return "unbounded" if self.horizon is None else f"{self.horizon - 1} steps"
 
     @property
     def regions(self) -> RegionSet:
@@ -154,14 +160,15 @@ class PointStart:
         """
         raise InvalidValueError(
             "a point start bounds the specification from x0 only: its cells' values are the sub-problem's "
-            f"(from x1, DFA re-rooted at {self.dfa.states[self.q]!r}, {self.horizon - 1} steps), "
+            f"(from x1, DFA re-rooted at {self.dfa.states[self.q]!r}, {self.sub_steps}), "
             "in sub_result.value_stats()"
         )
 
     def explain(self) -> str:
         """A few lines: the first DFA state, the input, the mass kept in the grid and the bound."""
         dfa = self.dfa
-        lines = [f"point start from x0 = {np.array2string(self.x0, precision=6)} ({self.horizon} steps)",
+        steps = "unbounded" if self.horizon is None else f"{self.horizon} steps"
+        lines = [f"point start from x0 = {np.array2string(self.x0, precision=6)} ({steps})",
                  f"  DFA state after x0's label: {dfa.states[self.q]!r}"]
         if self.u is None:
             why = "accepting" if dfa.accepting_mask[self.q] else "a trap"
@@ -169,7 +176,7 @@ class PointStart:
         else:
             lines.append(f"  first input u = {np.array2string(self.u, precision=6)} (input point {self.u_index})")
             lines.append(f"  P(x1 in the grid) >= {self.first_masses_total:.6f}; the rest counts as failure")
-            lines.append(f"  then the {self.horizon - 1}-step sub-problem's controller from x1")
+            lines.append(f"  then the sub-problem's controller from x1 ({self.sub_steps})")
         lines.append(f"  bound {self.bound:.6f}: {self.certification}")
         return "\n".join(lines)
 
@@ -207,12 +214,18 @@ def first_label_state(dfa: DFA, regions: RegionSet, system: LinearStochasticSyst
     return int(dfa.table[dfa.initial_index, letter])
 
 
-def point_start_problem(abstraction: GridAbstraction, dfa: DFA, regions: RegionSet, x0, *, horizon: int,
+def _check_steps(horizon) -> int | None:
+    if horizon is None:
+        return None
+    return as_int("horizon", horizon, minimum=1, expected="a number of steps (an integer >= 1) or None")
+
+
+def point_start_problem(abstraction: GridAbstraction, dfa: DFA, regions: RegionSet, x0, *, horizon: int | None,
                         K=None) -> SynthesisProblem:
     """The sub-problem of a point start: ``dfa`` re-rooted at ``q0'``, ``horizon - 1`` steps.
 
     Its grid layer carries a reach relation of ``horizon - 1`` steps from the half cell, which
-    is the error box of a point ``x1`` in its own cell.
+    is the error box of a point ``x1`` in its own cell (unbounded: an invariant error set).
 
     Parameters
     ----------
@@ -222,8 +235,8 @@ def point_start_problem(abstraction: GridAbstraction, dfa: DFA, regions: RegionS
         The automaton of the whole problem.
     regions : RegionSet
     x0 : array_like, shape (n,)
-    horizon : int
-        Steps of the whole problem (at least 1).
+    horizon : int or None
+        Steps of the whole problem (at least 1); ``None``: unbounded.
     K : array_like, shape (m, n), optional
         Interface gain of the reach relation.
 
@@ -240,16 +253,16 @@ def point_start_problem(abstraction: GridAbstraction, dfa: DFA, regions: RegionS
     """
     from ..similarity._reach import reach_relation
 
-    horizon = as_int("horizon", horizon, minimum=1, expected="a number of steps (an integer >= 1)")
+    horizon = _check_steps(horizon)
     system = abstraction.system
     q = first_label_state(dfa, regions, system, x0)
+    sub = None if horizon is None else horizon - 1
     rel = reach_relation(system, abstraction.deviation, 0.5 * np.asarray(abstraction.grid.h, dtype=float),
-                         steps=horizon - 1, K=K)
-    return SynthesisProblem(system, dfa.rerooted(q), regions, grid=GridLayers(abstraction, rel),
-                            horizon=horizon - 1)
+                         steps=sub, K=K)
+    return SynthesisProblem(system, dfa.rerooted(q), regions, grid=GridLayers(abstraction, rel), horizon=sub)
 
 
-def _check_result(result, dfa: DFA, regions, horizon: int, q: int) -> None:
+def _check_result(result, dfa: DFA, regions, horizon: int | None, q: int) -> None:
     problem = result.problem
     if problem.grid is None or result.values.grid is None:
         raise InvalidValueError("a point start needs a result with grid layers; this one has none")
@@ -258,9 +271,11 @@ def _check_result(result, dfa: DFA, regions, horizon: int, q: int) -> None:
                                 "(point_start_problem builds one); this one has an (eps, delta) relation")
     if problem.roadmap is not None:
         raise InvalidValueError("a point start needs a grid-only result; this one has waypoints")
-    if result.horizon != horizon - 1:
-        raise InvalidValueError(f"a point start over {horizon} steps needs the sub-problem's horizon "
-                                f"{horizon - 1}, the result has {result.horizon}")
+    wanted = None if horizon is None else horizon - 1
+    if result.horizon != wanted:
+        over = "an unbounded problem" if horizon is None else f"{horizon} steps"
+        raise InvalidValueError(f"a point start over {over} needs the sub-problem's horizon "
+                                f"{wanted}, the result has {result.horizon}")
     if regions is not None and not problem.regions.same_regions(regions):
         raise InvalidValueError("the result was computed for other regions than the given ones")
     sub = result.dfa
@@ -331,7 +346,8 @@ def _contract(W: np.ndarray, masses: list[np.ndarray]) -> float:
     return max(float(np.nextafter(float(v) * (1.0 - gamma), 0.0)), 0.0)
 
 
-def point_start(result: SynthesisResult, x0, *, dfa: DFA, horizon: int, regions: RegionSet | None = None) -> PointStart:
+def point_start(result: SynthesisResult, x0, *, dfa: DFA, horizon: int | None,
+                regions: RegionSet | None = None) -> PointStart:
     """The certified bound of an exact first step from ``x0``, then ``result``'s controller.
 
     Parameters
@@ -343,8 +359,8 @@ def point_start(result: SynthesisResult, x0, *, dfa: DFA, horizon: int, regions:
         The known initial state (it need not lie in the grid).
     dfa : DFA
         The automaton of the whole problem (initial state ``q0``).
-    horizon : int
-        Steps of the whole problem (at least 1).
+    horizon : int or None
+        Steps of the whole problem (at least 1); ``None``: unbounded.
     regions : RegionSet, optional
         The regions of the whole problem; checked against the result's when given.
 
@@ -362,7 +378,7 @@ def point_start(result: SynthesisResult, x0, *, dfa: DFA, horizon: int, regions:
     """
     if not isinstance(result, SynthesisResult):
         raise InvalidValueError(f"result must be a SynthesisResult, got {type(result).__name__}")
-    horizon = as_int("horizon", horizon, minimum=1, expected="a number of steps (an integer >= 1)")
+    horizon = _check_steps(horizon)
     problem = result.problem
     system = problem.system
     x = _point(x0, system.n)

@@ -847,7 +847,7 @@ def parse_case(data: Mapping[str, Any], *, source: str = "<string>", path: Path 
     if grid is not None and grid.start == "point":
         if x0 is None:
             raise top.error("x0", "required by [grid] start = 'point' (the first step is taken from x0)")
-        if horizon is None or horizon < 1:
+        if horizon is not None and horizon < 1:
             raise top.sub("spec").error("horizon", "[grid] start = 'point' needs a horizon of at least 1 step")
         if waypoints is not None:
             raise top.sub("grid").error("start", "'point' is for grid layers only, not with [waypoints]")

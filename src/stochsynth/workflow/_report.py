@@ -101,14 +101,14 @@ class SubProblemReport:
     ----------
     dfa_initial_state : str
         The DFA state after x0's label, where the sub-problem's automaton starts.
-    horizon : int
-        Its steps (one less than the case's).
+    horizon : int or None
+        Its steps (one less than the case's; ``None``: unbounded).
     value_stats : ValueStats or None
         Its bound over cells (from x1, each cell's DFA state after its own label).
     """
 
     dfa_initial_state: str
-    horizon: int
+    horizon: int | None
     value_stats: ValueStats | None
 
     NOTE = ("the sub-problem's values bound the specification from x1 (DFA re-rooted, one step less), "
@@ -179,6 +179,9 @@ class RunReport:
     coverage : float or None
         Share of X inside a goal-connected waypoint ellipsoid (when the roadmap reports it).
     iterations : int
+    evaluation_sweeps : int
+        Sweeps of the stored stationary policy's evaluation (0 with a horizon): an unbounded
+        bound holds within this many steps.
     converged : bool
     x0 : tuple of float or None
     probability_x0 : float or None
@@ -232,6 +235,7 @@ class RunReport:
     edges: int | None
     coverage: float | None
     iterations: int
+    evaluation_sweeps: int
     converged: bool
     x0: tuple[float, ...] | None
     probability_x0: float | None
@@ -314,7 +318,8 @@ def _summary_rows(r: RunReport) -> list[tuple[str, str]]:
         used = {"reach": "delta = 0 (reach relation)", "lmi": "(eps, delta) of Lemma A.1"}.get(r.relation_used or "", "")
         rows.append(("relation", f"{r.relation}: {used}" if r.relation == "auto" else used))
     if r.invariant_label_margins is not None:
-        rows.append(("label margins", f"{_fmt(list(r.invariant_label_margins))} at every step (invariant error set)"))
+        rows.append(("label margins", f"{[round(v, 6) for v in r.invariant_label_margins]} at every step "
+                                      "(invariant error set)"))
     elif r.label_margins is not None:
         steps = len(r.label_margins) - 1
         rows.append(("label margins", f"step 0: {_fmt(list(r.label_margins[0]))}, step {steps}: "
@@ -337,16 +342,21 @@ def _summary_rows(r: RunReport) -> list[tuple[str, str]]:
             rows.append(("coverage", f"{100 * r.coverage:.1f}% of X in a goal-connected ellipsoid"))
     label = "lower bound" if r.certified else "bound (NOT certified)"
     rows += [
-        ("sweeps", _fmt(r.iterations)),
+        ("sweeps", _fmt(r.iterations) + ("" if not r.evaluation_sweeps else
+                                          f" (the stored policy evaluated in {r.evaluation_sweeps})")),
         ("converged", _fmt(r.converged)),
         (f"{label} {x0}", _fmt(r.probability_x0)),
     ]
+    if r.horizon is None and r.evaluation_sweeps:
+        rows.append(("bound holds within", f"{r.evaluation_sweeps} steps (the evaluation's sweeps: a closed loop "
+                                           "simulated at least this long compares like with like)"))
     if r.value_stats is not None:
         rows.append(("bound over cells (from each cell)", _fmt_stats(r.value_stats)))
     sp = r.sub_problem
     if sp is not None and sp.value_stats is not None:
+        steps = "unbounded" if sp.horizon is None else f"{sp.horizon} steps"
         rows.append(("sub-problem over cells", f"{_fmt_stats(sp.value_stats)}: from x1 with the DFA in "
-                     f"{sp.dfa_initial_state!r}, {sp.horizon} steps (not bounds of the formula from a cell)"))
+                     f"{sp.dfa_initial_state!r}, {steps} (not bounds of the formula from a cell)"))
     for phase in PHASES:
         value = getattr(r.timings_s, phase)
         if value is not None:
@@ -390,7 +400,7 @@ def report_to_json(report: RunReport) -> dict:
         ``eps``, ``delta``,
         ``delta_source``, ``delta_computed``, ``deviation``, ``deviation_source``, ``K``,
         ``eps_w``, ``eps_w_source``, ``eps_w_computed``, ``eps_w_tube``, ``waypoints``, ``edges``, ``coverage``,
-        ``iterations``, ``converged``, ``x0``, ``probability_x0``, ``value_stats``, ``sub_problem``
+        ``iterations``, ``evaluation_sweeps``, ``converged``, ``x0``, ``probability_x0``, ``value_stats``, ``sub_problem``
         (a point start's sub-problem, its per-cell values labelled as its own), ``timings_s``,
         ``peak_memory_mb``, ``simulation``, ``plots``.
     """
@@ -429,6 +439,7 @@ def report_to_json(report: RunReport) -> dict:
         "edges": r.edges,
         "coverage": r.coverage,
         "iterations": r.iterations,
+        "evaluation_sweeps": r.evaluation_sweeps,
         "converged": r.converged,
         "x0": None if r.x0 is None else list(r.x0),
         "probability_x0": r.probability_x0,

@@ -148,9 +148,11 @@ def _stage_quantification(case: Case, g: GridConfig, state: _State) -> None:
     try:
         state.similarity = _quantify(case, g, kernel_dev, K)
     except (InfeasiblePrecisionError, SolverError) as exc:
-        if g.delta is None:
+        if g.delta is None and g.deviation is None:
             raise
-        state.reasons.append(f"the delta override could not be verified: {exc}")
+        what = "delta" if g.deviation is None else "deviation"
+        state.reasons.append(f"the {what} override could not be verified: for the kernel's own deviation "
+                             f"{[round(float(v), 6) for v in kernel_dev]}, {exc}")
     if g.deviation is not None and not np.array_equal(g.deviation, kernel_dev):
         gain = state.similarity.K if isinstance(K, str) and state.similarity is not None else K
         state.similarity_used = _quantify(case, g, g.deviation, gain)
@@ -211,8 +213,9 @@ def _stage_synthesis(case: Case, state: _State) -> None:
     dfa, horizon = state.built_dfa(), case.horizon
     point = case.grid is not None and case.grid.start == "point"
     if point:  # the grid sub-problem from x1: the DFA after x0's label, one step less
-        assert case.x0 is not None and horizon is not None  # checked by the case-file reader
-        dfa, horizon = dfa.rerooted(first_label_state(dfa, case.regions, case.system, case.x0)), horizon - 1
+        assert case.x0 is not None  # checked by the case-file reader
+        dfa = dfa.rerooted(first_label_state(dfa, case.regions, case.system, case.x0))
+        horizon = None if horizon is None else horizon - 1
     problem = SynthesisProblem(case.system, dfa, case.regions, grid=grid, roadmap=state.roadmap,
                                horizon=horizon, waypoint_operator=operator)
     surrogate = None
@@ -226,7 +229,6 @@ def _stage_synthesis(case: Case, state: _State) -> None:
     state.result = synthesize(problem, switching=switching, surrogate=surrogate, tolerance=cfg.tolerance,
                               max_iterations=cfg.max_iterations, progress=cfg.progress, discount=cfg.discount)
     if point:
-        assert case.horizon is not None  # checked by the case-file reader
         state.point = point_start(state.result, case.x0, dfa=state.built_dfa(), horizon=case.horizon,
                                   regions=case.regions)
 
@@ -326,6 +328,7 @@ def _build_report(case: Case, state: _State) -> RunReport:
         edges=None if roadmap is None else int(len(roadmap.edges)),
         coverage=None if roadmap is None else getattr(roadmap, "coverage", None),
         iterations=int(result.stats.sweeps),
+        evaluation_sweeps=int(result.stats.evaluation_sweeps),
         converged=bool(result.stats.converged),
         x0=None if case.x0 is None else tuple(float(v) for v in case.x0),
         probability_x0=probability,
@@ -346,7 +349,7 @@ def _point_description(point: PointStart) -> str:
         return f"point start: x0's label decides (bound {point.bound:g})"
     u = ", ".join(f"{v:.6g}" for v in np.atleast_1d(point.u))
     return (f"point start: exact first step from x0 with u = ({u}), P(x1 in the grid) >= "
-            f"{point.first_masses_total:.6f}; then the grid of the {point.horizon - 1}-step sub-problem from x1")
+            f"{point.first_masses_total:.6f}; then the grid of the sub-problem from x1 ({point.sub_steps})")
 
 
 def _invariant_margins(layers) -> tuple[float, ...] | None:
@@ -373,7 +376,8 @@ def _input_share_left(case: Case, layers) -> tuple[float, ...] | None:
 
 def _sub_problem_description(point: PointStart, stats: ValueStats | None) -> SubProblemReport:
     """What a point start's sub-problem is, with its per-cell values labelled as its own."""
-    return SubProblemReport(dfa_initial_state=str(point.dfa.states[point.q]), horizon=int(point.horizon - 1),
+    return SubProblemReport(dfa_initial_state=str(point.dfa.states[point.q]),
+                            horizon=None if point.horizon is None else int(point.horizon - 1),
                             value_stats=stats)
 
 
