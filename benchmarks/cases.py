@@ -63,8 +63,8 @@ def _run(case) -> tuple[dict, dict]:
 
 
 def homogeneous(name: str, switching: str):
-    """Two homogeneous grid layers of a shipped case (sec. 7.1 / 7.2), ``switching`` given."""
-    case = load_case(name)
+    """The paper's two homogeneous grid layers of a shipped case (sec. 7.1 / 7.2), ``switching`` given."""
+    case = load_case(f"{name}_paper")
     return _run(dataclasses.replace(case, grid=dataclasses.replace(case.grid, switching=switching)))
 
 
@@ -75,7 +75,7 @@ def grid_only():
 
 def heterogeneous(samples: int):
     """Grid 318x180 on [-9,5]x[-5,3] plus a waypoint layer of ``samples`` waypoints (sec. 7.3)."""
-    case = load_case("package_delivery_heterogeneous")
+    case = load_case("package_delivery_heterogeneous_paper")
     return _run(dataclasses.replace(case, waypoints=dataclasses.replace(case.waypoints, samples=samples)))
 
 

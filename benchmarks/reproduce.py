@@ -177,15 +177,17 @@ def table1_variants(quick: bool):
                 grid=dict(delta=np.array([[0.1217]])), quick=quick),
         variant("DF waypoints only (paper: Alg. 1, App. B)", "package_delivery_waypoints_only", quick=quick),
         variant("DB+DF, paper's setting (box [-9,5]x[-5,3], Alg. 1, App. B, eq:Bel_PRM)",
-                "package_delivery_heterogeneous", grid=paper_grid, waypoints=paper_wp, quick=quick),
+                "package_delivery_heterogeneous_paper", grid=paper_grid, waypoints=paper_wp, quick=quick),
         variant("DB+DF, paper's box, goal-directed roadmap, covariance tube",
-                "package_delivery_heterogeneous", grid=paper_grid, quick=quick),
+                "package_delivery_heterogeneous_paper", grid=paper_grid, quick=quick),
         variant("DB+DF, shipped (box to y = -7, goal roadmap, covariance tube)",
-                "package_delivery_heterogeneous", quick=quick),
-        variant("DB+DF, shipped, uniform sampling (Alg. 1)", "package_delivery_heterogeneous",
+                "package_delivery_heterogeneous_paper", quick=quick),
+        variant("DB+DF, shipped, uniform sampling (Alg. 1)", "package_delivery_heterogeneous_paper",
                 waypoints=dict(sampler="uniform"), quick=quick),
-        variant("DB+DF, shipped, 180 samples per round", "package_delivery_heterogeneous",
+        variant("DB+DF, shipped, 180 samples per round", "package_delivery_heterogeneous_paper",
                 waypoints=dict(samples=180), quick=quick),
+        variant("DB+DF, shipped, delta = 0 grid relation (the default: package_delivery_heterogeneous)",
+                "package_delivery_heterogeneous", quick=quick),
     ]
 
 
@@ -219,7 +221,7 @@ def table1(quick: bool) -> list:
             rm = result.problem.roadmap
             row.update(eps_w=float(rm.eps_w), waypoints=rm.n_waypoints, edges=len(rm.edges), coverage=rm.coverage)
         row["ratio"] = np.divide(bounds, grid_only_bounds, out=np.full_like(bounds, np.nan), where=grid_only_bounds > 0)
-        if result.problem.roadmap is not None and report.certified and "shipped (box" in label:
+        if result.problem.roadmap is not None and report.certified and ("shipped (box" in label or "delta = 0" in label):
             row["closed_loop"] = [closed_loop(report, x, runs, k) for k, x in enumerate(STARTS)]
         rows.append(row)
     return rows
@@ -250,7 +252,7 @@ def measure_run(case: str, repeat: int) -> dict:
 def cost(repeat: int) -> dict:
     out = {}
     for _ in range(repeat):  # interleaved: both cases see the same machine load
-        for case in ("package_delivery_heterogeneous", "package_delivery_grid_only"):
+        for case in ("package_delivery_heterogeneous_paper", "package_delivery_grid_only"):
             m = measure_run(case, 1)
             entry = out.setdefault(case, dict(times=[], peaks=[]))
             entry["times"] += m["times"]
@@ -352,9 +354,8 @@ def render(homog, rows, costs, quick, best=()) -> str:
     for r in rows:
         if r["reasons"]:
             lines.append(f"- {r['label']}: not certified because " + "; ".join(r["reasons"]) + ".")
-    shipped = next((r for r in rows if "closed_loop" in r), None)
-    if shipped is not None:
-        lines += ["", "### The shipped heterogeneous bound against the closed loop", ""]
+    for shipped in (r for r in rows if "closed_loop" in r):
+        lines += ["", f"### {shipped['label']}: the bound against the closed loop", ""]
         lines.append("Refined heterogeneous controller, Monte Carlo until decided (at most 400 steps), 99% "
                      "Clopper-Pearson interval.")
         lines.append("")
@@ -365,11 +366,11 @@ def render(homog, rows, costs, quick, best=()) -> str:
             lines.append(f"| ({x[0]:g}, {x[1]:g}) | {b:.4f} | {g:.4f} | {rate:.4f} | [{lo:.4f}, {hi:.4f}] | "
                          f"{'yes' if b <= hi else 'NO'} |")
     if costs:
-        het, grid = costs["package_delivery_heterogeneous"], costs["package_delivery_grid_only"]
+        het, grid = costs["package_delivery_heterogeneous_paper"], costs["package_delivery_grid_only"]
         lines += ["", "### Cost of `stochsynth run` (median of fresh processes, interleaved)", ""]
         lines.append("| case | wall time (s) | peak memory (MB) |")
         lines.append("|---|---|---|")
-        lines.append(f"| package_delivery_heterogeneous | {het['time']:.2f} | {het['peak']:.0f} |")
+        lines.append(f"| package_delivery_heterogeneous_paper | {het['time']:.2f} | {het['peak']:.0f} |")
         lines.append(f"| package_delivery_grid_only | {grid['time']:.2f} | {grid['peak']:.0f} |")
         lines.append(f"| ratio | {het['time'] / grid['time']:.2f} | {het['peak'] / grid['peak']:.2f} |")
         lines.append("")

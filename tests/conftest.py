@@ -24,5 +24,5 @@ def car_park_case():
 
 @pytest.fixture(scope="session")
 def hetero_case():
-    """Package delivery with heterogeneous layers (paper sec. 7.3), from its case file."""
-    return load_case("package_delivery_heterogeneous")
+    """Package delivery with heterogeneous layers (paper sec. 7.3), the paper's grid relation."""
+    return load_case("package_delivery_heterogeneous_paper")

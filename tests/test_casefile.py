@@ -381,6 +381,7 @@ SHIPPED = [
     "package_delivery",
     "package_delivery_paper",
     "package_delivery_heterogeneous",
+    "package_delivery_heterogeneous_paper",
     "package_delivery_grid_only",
     "package_delivery_waypoints_only",
 ]
@@ -440,7 +441,11 @@ def test_package_delivery_parameters():
 
 
 def test_heterogeneous_parameters():
-    case = load_case("package_delivery_heterogeneous")
+    tight, case = load_case("package_delivery_heterogeneous"), load_case("package_delivery_heterogeneous_paper")
+    assert tight.grid.relation == "auto" and case.grid.relation == "lmi"
+    assert tight.system.same_model(case.system) and tight.regions.same_regions(case.regions)
+    assert tight.grid.cells == case.grid.cells and tight.grid.region == case.grid.region
+    assert tight.waypoints.samples == case.waypoints.samples
     assert case.system.states.lower.tolist() == [-20, -20]
     assert case.system.inputs.upper.tolist() == [5, 5]
     # the paper's cell size (14/318 x 8/180) on a box that reaches down to y = -7 (see the file)

@@ -21,6 +21,9 @@ SHIPPED = [
     "package_delivery",
     "package_delivery_grid_only",
     "package_delivery_heterogeneous",
+    "package_delivery_heterogeneous_paper",
+    "car_park_paper",
+    "package_delivery_paper",
     "package_delivery_waypoints_only",
 ]
 REQUIRED_JSON_KEYS = {
@@ -193,7 +196,7 @@ def test_run_heterogeneous_case_reports_each_layer():
     # The shipped start x0 = [-15, -15] lies outside the gridded box: only the waypoints reach it.
     from stochsynth.workflow import format_summary, run_case
 
-    report = run_case(load_case("package_delivery_heterogeneous"), quiet=True)
+    report = run_case(load_case("package_delivery_heterogeneous_paper"), quiet=True)
     assert report.kind == "heterogeneous" and report.certified
     assert report.delta_source == "computed"
     assert report.delta[0][0] == pytest.approx(0.0355, abs=5e-4)  # notes sec. 4; the paper has 0.1217

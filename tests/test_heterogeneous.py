@@ -239,7 +239,7 @@ def test_switch_sets_equal_the_all_pairs_definition():
     D = np.array([[2.0, 0.0], [0.0, 1.5]])
     points = rng.uniform([-3, -2], [4, 3], size=(25, 2))
     roadmap = SimpleNamespace(points=points, Dw=Dw, eps_w=0.9, n_waypoints=25)
-    layers = SimpleNamespace(grid=grid, eps=np.array([0.15, 0.3]), D=D)
+    layers = SimpleNamespace(grid=grid, eps=np.array([0.15, 0.3]), D=D, reach=None)
     sets = SwitchSets.build(layers, roadmap, chunk_elements=97)  # tiny chunks: several per waypoint set
     centres = grid.centers()
     diff = centres[:, None, :] - points[None, :, :]

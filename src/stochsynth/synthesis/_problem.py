@@ -359,8 +359,8 @@ def _check_horizon(horizon) -> int | None:
     return as_int("horizon", horizon, minimum=0, expected="a number of steps (an integer >= 0)")
 
 
-def _check_reach_problem(reach, roadmap, horizon: int | None) -> None:
-    """A reach relation bounds the error for its steps only (every step when unbounded), and only on the grid."""
+def _check_reach_problem(reach, horizon: int | None) -> None:
+    """A reach relation bounds the error for its steps only (every step when unbounded)."""
     if not reach.covers(horizon):
         if horizon is None:
             raise InvalidValueError(
@@ -370,11 +370,6 @@ def _check_reach_problem(reach, roadmap, horizon: int | None) -> None:
         raise InvalidValueError(
             f"the reach relation covers {reach.steps} steps, fewer than the horizon {horizon}; "
             f"compute it with steps={horizon} (or steps=None)"
-        )
-    if roadmap is not None:
-        raise InvalidValueError(
-            "a reach relation cannot be combined with waypoints yet: the switches assume "
-            "ellipsoidal relations ||x - xhat||_D <= eps"
         )
 
 
@@ -480,7 +475,7 @@ class SynthesisProblem:
                 raise InvalidValueError("the grid abstraction was built for a different system")
             reasons += grid.certification.reasons
             if grid.reach is not None:
-                _check_reach_problem(grid.reach, roadmap, _check_horizon(horizon))
+                _check_reach_problem(grid.reach, _check_horizon(horizon))
         if roadmap is not None:
             built_for = getattr(roadmap, "system", None)
             if built_for is not None and not system.same_model(built_for):

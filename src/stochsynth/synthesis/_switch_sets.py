@@ -1,11 +1,15 @@
 """Switching sets between grid layers and waypoints (Def. 6.1), sound over-approximations.
 
 1. grid -> waypoint at ``xhat`` to ``x_w`` when ``R_i(xhat)`` lies in ``E(x_w)``:
-   ``||xhat - x_w||_Dw + eps_i kappa <= eps_w`` with ``kappa = ||Dw^1/2 D^-1/2||``;
-2. waypoint -> grid layer i at ``x_w``: allowed when ``E(x_w)`` lies in the gridded box and the
-   half cell diagonal in the D-norm is at most ``eps_i`` (so every ``x`` in ``E(x_w)`` is related
-   to its own cell); the value is the minimum over the cells ``||xhat - x_w||_Dw <= eps_w +
-   eps_i kappa``, a superset of the cells ``Pi(x)`` that can occur.
+   ``||xhat - x_w||_Dw + rho_i <= eps_w``, ``rho_i`` the Dw-radius of the relation around
+   ``xhat`` (``eps_i kappa`` with ``kappa = ||Dw^1/2 D^-1/2||``; a reach relation: the largest
+   ``||e||_Dw`` over the box of its error bounds at every step);
+2. waypoint -> grid layer i at ``x_w``: allowed when ``E(x_w)`` lies in the gridded box and every
+   ``x`` in ``E(x_w)`` is related to its own cell ``Pi(x)`` (the half cell diagonal in the D-norm
+   at most ``eps_i``; a reach relation starts from the half cell, so always); the value is the
+   minimum over the cells ``||xhat - x_w||_Dw <= eps_w + sigma_i`` with ``sigma_i`` the
+   Dw-radius of ``x - Pi(x)`` (``eps_i kappa``; the half cell for a reach relation), a superset
+   of the cells ``Pi(x)`` that can occur.
 """
 
 from __future__ import annotations
@@ -49,6 +53,26 @@ def _candidate_pairs(grid, points: np.ndarray, reach: np.ndarray, chunk: int):
             rem = rem // sz
         yield w_rep, np.ravel_multi_index(tuple(multi.T), grid.cells), multi
         start = stop
+
+
+def _relation_radii(layers, Dw) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Per layer: ``rho`` (Dw-radius of ``R_i(xhat)`` around ``xhat``), ``sigma`` (Dw-radius of
+    ``x - Pi(x)`` for a related own cell) and whether every ``x`` is related to its own cell."""
+    grid = layers.grid
+    if layers.reach is not None:
+        # the error of every step lies in the box of its bounds; x - Pi(x) in the half cell,
+        # where a reach relation starts (its initial box is at least the half cell)
+        # (entered at step t0, the error at t lies in E_{t - t0}, inside E_t when the sets grow:
+        # the initial box inside the deviation's, or an invariant set)
+        reach = layers.reach
+        rho = half_cell_norm(2.0 * np.asarray(reach.state_bound(None), dtype=float), Dw)
+        sigma = half_cell_norm(grid.h, Dw)
+        grows = reach.unbounded or bool(np.all(np.asarray(reach.initial) <= np.asarray(reach.deviation)))
+        return np.array([rho]), np.array([sigma]), np.array([grows])
+    eps = np.asarray(layers.eps, dtype=float)
+    kappa = norm_ratio(layers.D, Dw)
+    half_diag = half_cell_norm(grid.h, layers.D)
+    return eps * kappa, eps * kappa, half_diag <= eps
 
 
 def _cat(parts) -> np.ndarray:
@@ -96,29 +120,29 @@ class SwitchSets:
         """
         grid = layers.grid
         eps = np.asarray(layers.eps, dtype=float)
-        kappa = norm_ratio(layers.D, roadmap.Dw)
         n_w = int(roadmap.n_waypoints)
         if n_w:
             inside = Ellipsoid(roadmap.points, roadmap.Dw, roadmap.eps_w).inside_box(grid.box)
         else:
             inside = np.zeros(0, dtype=bool)
-        half_diag = half_cell_norm(grid.h, layers.D)
-        to_grid = np.array([inside & (half_diag <= e) for e in eps], dtype=bool).reshape(eps.size, n_w)
+        rho, sigma, own = _relation_radii(layers, roadmap.Dw)
+        to_grid = np.array([inside & ok for ok in own], dtype=bool).reshape(eps.size, n_w)
         L = np.linalg.cholesky(np.asarray(roadmap.Dw, dtype=float))
         to_wp = [([], []) for _ in eps]
         related = [([], []) for _ in eps]
         up, down = 1.0 + RADIUS_SLACK, 1.0 - RADIUS_SLACK
         points = np.asarray(roadmap.points, float)
-        reach = axis_reach(roadmap.eps_w + float(eps.max(initial=0.0)) * kappa, roadmap.Dw) + np.asarray(grid.h)
+        reach = axis_reach(roadmap.eps_w + float(max(rho.max(initial=0.0), sigma.max(initial=0.0))), roadmap.Dw)
+        reach = reach + np.asarray(grid.h)
         for w, cells, multi in (_candidate_pairs(grid, points, reach, chunk_elements) if n_w else ()):
             diff = (grid.lower + (multi + 0.5) * grid.h - points[w]) @ L
             dist = np.sqrt(np.einsum("ki,ki->k", diff, diff))
-            for k, e in enumerate(eps):
-                sel = dist * up + e * kappa <= roadmap.eps_w
+            for k in range(eps.size):
+                sel = dist * up + rho[k] <= roadmap.eps_w
                 to_wp[k][0].append(cells[sel])
                 to_wp[k][1].append(w[sel])
                 if to_grid[k].any():
-                    sel = (dist * down <= roadmap.eps_w + e * kappa) & to_grid[k][w]
+                    sel = (dist * down <= roadmap.eps_w + sigma[k]) & to_grid[k][w]
                     related[k][0].append(w[sel])
                     related[k][1].append(cells[sel])
         to_wp_sorted = []

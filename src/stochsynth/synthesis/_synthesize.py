@@ -141,7 +141,7 @@ def synthesize(
         raise InvalidValueError(f"switching must be one of {SWITCHINGS}, got {switching!r}")
     tol = Tolerance(float(tolerance), int(max_iterations))
     bar = bool(sys.stderr.isatty()) if progress is None else bool(progress)
-    gamma = _check_discount(problem, default_discount(problem) if discount is None else discount)
+    gamma = _check_discount(default_discount(problem) if discount is None else discount)
     with blas_threads():
         return _solve(problem, switching, surrogate, tol, evaluate_policy, bar, gamma)
 
@@ -160,12 +160,10 @@ def default_discount(problem: SynthesisProblem) -> float:
     return DELTA0_POLICY_DISCOUNT if problem.horizon is None and delta0 else 1.0
 
 
-def _check_discount(problem: SynthesisProblem, discount) -> float:
+def _check_discount(discount) -> float:
     gamma = float(discount)
     if not 0.0 < gamma <= 1.0:
         raise InvalidValueError(f"discount must lie in (0, 1], got {discount!r}")
-    if gamma < 1.0 and problem.roadmap is not None and problem.horizon is None:
-        raise InvalidValueError("discount < 1 is for grid-only problems: a waypoint edge takes n_s steps")
     return gamma
 
 

@@ -273,9 +273,9 @@ def _layer_descriptions(case: Case, state: _State) -> tuple:
             if rel.unbounded:
                 when = f"({last}) {when}"
             layers.append(f"grid {cells} ({case.grid.kernel}), reach relation (delta = 0, label margins {when})")
-            return tuple(layers)
-        for eps in case.grid.eps:
-            layers.append(f"grid {cells} ({case.grid.kernel}), eps={float(eps):g}")
+        else:
+            for eps in case.grid.eps:
+                layers.append(f"grid {cells} ({case.grid.kernel}), eps={float(eps):g}")
     if state.roadmap is not None:
         layers.append(f"waypoints ({state.roadmap.n_waypoints}, n_s={state.roadmap.steps})")
     return tuple(layers)
