@@ -97,6 +97,30 @@ def test_random_sequences_never_leave_and_every_E_t_lies_inside():
     assert rel.covers(None) and not finite.covers(None) and finite.covers(60) and not finite.covers(61)
 
 
+def test_the_rounding_of_A_plus_BK_itself_is_covered():
+    """Large A cancelled by B K (M = A + B K near 0.5 .. 0.97): against the exact series in rationals."""
+    from fractions import Fraction
+
+    rng = np.random.default_rng(11)
+    for _ in range(100):
+        a, b, m = float(rng.uniform(100, 5000)), float(rng.uniform(0.01, 1)), float(rng.uniform(0.5, 0.97))
+        k = (m - a) / b
+        s = LinearStochasticSystem(A=[[a]], B=[[b]], Bw=[[1.0]], C=[[1.0]], states=([-1.0], [1.0]),
+                                   inputs=([-1e6], [1e6]))
+        rel = reach_relation(s, [1.0], [1.0], steps=None, K=[[k]])
+        exact = 1 / (1 - abs(Fraction(a) + Fraction(b) * Fraction(k)))  # sum_k |M|^k of the real M
+        assert Fraction(float(rel.invariant.state[0])) >= exact
+        assert Fraction(float(rel.invariant.output[0])) >= exact
+
+
+def test_an_axis_without_error_keeps_a_zero_bound():
+    s = LinearStochasticSystem(A=0.5 * np.eye(2), B=np.eye(2), Bw=np.eye(2), C=np.eye(2), states=([-5, -5], [5, 5]),
+                               inputs=([-1, -1], [1, 1]))
+    rel = reach_relation(s, [0.1, 0.0], [0.05, 0.0], steps=None)
+    np.testing.assert_allclose(rel.invariant.state, [0.2, 0.0])
+    assert rel.invariant.state[1] == 0.0
+
+
 def test_scalar_bound_is_the_geometric_series():
     s = LinearStochasticSystem(A=[[0.5]], B=[[1.0]], Bw=[[0.1]], C=[[2.0]], states=([-1.0], [1.0]),
                                inputs=([-1.0], [1.0]))

@@ -344,7 +344,7 @@ def test_coupling_rate_in_closed_loop_matches_shift_norms():
     mode = controller.grid_mode
     u = controller.control(state, idx, 0, x)
     i, j = state.grid.layer, state.grid.next_layer
-    g = np.einsum("rkn,rn->rk", mode.F[i, j], x - mode.centres[state.grid.cell])
+    g = np.einsum("rkn,rn->rk", mode.F[i, j], x - mode.grid.centers_of(state.grid.cell))
     p = coupling_probability(g)
     x_next = system.step(x, u, rng.standard_normal((20000, 2)))
     controller.observe(state, idx, 0, x, u, x_next, rng=rng)

@@ -22,9 +22,10 @@ A minimal session (the car park of the paper's section 7.1)::
     result.probability([-4.0, 4.0])
 """
 
-from .controller import RefinedController
+from .controller import RefinedController, load_controller, verify_controller
 from .errors import (
     CaseFileError,
+    ControllerFileError,
     InfeasiblePrecisionError,
     InputMarginError,
     InvalidValueError,
@@ -38,7 +39,7 @@ from .errors import (
 )
 from .layers import Grid, GridAbstraction, InputGrid, WaypointRoadmap, build_abstraction, build_roadmap, export_prism
 from .layers.kernels import kernel_deviation
-from .model import Box, BoxRegion, LinearStochasticSystem, PolytopeRegion, RegionSet
+from .model import Box, BoxRegion, LinearStochasticSystem, PolytopeRegion, RegionSet, discretise, from_state_space
 from .similarity import (
     ReachRelation,
     SimilarityResult,
@@ -67,6 +68,7 @@ __all__ = [
     "Case",
     "Certification",
     "CaseFileError",
+    "ControllerFileError",
     "DFA",
     "Grid",
     "GridLayers",
@@ -95,7 +97,10 @@ __all__ = [
     "WaypointRoadmap",
     "build_abstraction",
     "build_roadmap",
+    "discretise",
+    "from_state_space",
     "kernel_deviation",
+    "load_controller",
     "export_prism",
     "load_case",
     "parse_scltl",
@@ -107,5 +112,6 @@ __all__ = [
     "scltl_to_dfa",
     "simulate",
     "synthesize",
+    "verify_controller",
     "waypoint_precision",
 ]

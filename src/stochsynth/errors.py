@@ -81,6 +81,10 @@ class ExportSizeError(StochsynthError, ValueError):
     """The files of an export would exceed ``max_size`` or the free disk space (the message gives the estimate)."""
 
 
+class ControllerFileError(StochsynthError, ValueError):
+    """A controller file that cannot be honoured: missing, foreign, damaged, altered or of a newer format."""
+
+
 def one_line(message: str) -> str:
     """``message`` on one line: its lines stripped and joined, caret-only pointer lines dropped.
 

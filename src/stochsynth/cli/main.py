@@ -2,14 +2,19 @@
 
 ::
 
-    stochsynth run [CASE] [--out DIR] [--json FILE] [--save-values FILE.npz] [--quiet]
+    stochsynth run [CASE] [--out DIR] [--json FILE] [--save-values FILE.npz] [--save-controller FILE] [--quiet]
     stochsynth cases
     stochsynth export CASE (--prism DIR | --storm DIR) [--max-size SIZE]
+    stochsynth simulate FILE --x0 X [X ...] [--runs N] [--horizon H] [--seed S]
+    stochsynth verify FILE
+    stochsynth table FILE [--csv FILE] [--c-header FILE]
     stochsynth --version
 
 CASE is a path to a TOML case file or the name of a shipped case (see ``stochsynth cases``);
-``run`` without CASE runs the default case (the car park).  User mistakes (an invalid case
-file, a missing file, ...) end with a one-line ``stochsynth: error: ...`` and exit status 2.
+``run`` without CASE runs the default case (the car park).  FILE of ``simulate``, ``verify`` and
+``table`` is a controller file written by ``run --save-controller``.  User mistakes (an invalid
+case file, a missing or damaged file, ...) end with a one-line ``stochsynth: error: ...`` and
+exit status 2; a ``verify`` that fails exits with status 1.
 """
 
 from __future__ import annotations
@@ -18,7 +23,8 @@ import argparse
 import sys
 from collections.abc import Sequence
 
-from ..errors import StochsynthError, one_line
+from ..controller import verify_controller, write_policy_table
+from ..errors import InvalidValueError, StochsynthError, one_line
 from ..workflow import (
     DEFAULT_CASE,
     export_case,
@@ -27,6 +33,7 @@ from ..workflow import (
     run_case,
     save_values,
     shipped_cases,
+    simulate_controller,
     write_json,
 )
 
@@ -67,6 +74,9 @@ def _add_run(subparsers) -> None:
     run.add_argument(
         "--save-values", metavar="FILE.npz", help="save the value arrays (NR, n_states, N) to FILE.npz"
     )
+    run.add_argument("--save-controller", metavar="FILE",
+                     help="write the controller (policy, relation, certified values) to one file: "
+                     "stochsynth simulate / verify / table read it, stochsynth.load_controller loads it")
     run.add_argument("--quiet", action="store_true", help="print nothing but errors")
     run.add_argument("--threads", type=int, metavar="N",
                      help="BLAS threads of the hot loops (overrides [synthesis] threads of the case; "
@@ -99,6 +109,30 @@ def _add_export(subparsers) -> None:
     export.set_defaults(handler=_cmd_export)
 
 
+def _add_controller_commands(subparsers) -> None:
+    sim = subparsers.add_parser("simulate", help="Monte Carlo of a saved controller from x0",
+                                description="Load a controller file and run its closed loop from X0.")
+    sim.add_argument("file", metavar="FILE", help="controller file (run --save-controller)")
+    sim.add_argument("--x0", type=float, nargs="+", required=True, metavar="X", help="initial state")
+    sim.add_argument("--runs", type=int, default=1000, metavar="N", help="runs (default 1000)")
+    sim.add_argument("--horizon", type=int, default=None, metavar="H",
+                     help="steps (default: the stored horizon, else 1000)")
+    sim.add_argument("--seed", type=int, default=0, metavar="S", help="seed of the noise (default 0)")
+    sim.set_defaults(handler=_cmd_simulate)
+    verify = subparsers.add_parser("verify", help="re-evaluate a saved controller on a rebuilt abstraction",
+                                   description="Rebuild the abstraction and the relation from a controller file, "
+                                   "evaluate the stored policy and compare with the stored certified values.")
+    verify.add_argument("file", metavar="FILE", help="controller file")
+    verify.set_defaults(handler=_cmd_verify)
+    table = subparsers.add_parser("table", help="write a saved stationary grid policy as a plain table",
+                                  description="Write the policy table of a controller file as CSV and/or a C "
+                                  "header with the grid, the DFA, the regions and a step function.")
+    table.add_argument("file", metavar="FILE", help="controller file")
+    table.add_argument("--csv", metavar="FILE", help="CSV: one row per (DFA state, cell)")
+    table.add_argument("--c-header", metavar="FILE", help="C header with the tables and stochsynth_step()")
+    table.set_defaults(handler=_cmd_table)
+
+
 def build_parser() -> argparse.ArgumentParser:
     """The ``argparse`` parser of the ``stochsynth`` command."""
     parser = argparse.ArgumentParser(
@@ -111,6 +145,7 @@ def build_parser() -> argparse.ArgumentParser:
     _add_run(subparsers)
     _add_cases(subparsers)
     _add_export(subparsers)
+    _add_controller_commands(subparsers)
     return parser
 
 
@@ -121,8 +156,32 @@ def _cmd_run(args) -> int:
         write_json(report, args.json)
     if args.save_values:
         save_values(report, args.save_values)
+    if args.save_controller:
+        assert report.result is not None  # run_case sets it
+        report.result.save(args.save_controller)
     if not args.quiet:
         print(format_summary(report))
+        if args.save_controller:
+            print(f"wrote the controller to {args.save_controller}")
+    return 0
+
+
+def _cmd_simulate(args) -> int:
+    print(simulate_controller(args.file, args.x0, runs=args.runs, horizon=args.horizon, seed=args.seed))
+    return 0
+
+
+def _cmd_verify(args) -> int:
+    report = verify_controller(args.file)
+    print(report)
+    return 0 if report.passed else 1
+
+
+def _cmd_table(args) -> int:
+    if not args.csv and not args.c_header:
+        raise InvalidValueError("table needs --csv FILE and/or --c-header FILE")
+    for path in write_policy_table(args.file, csv=args.csv, c_header=args.c_header):
+        print(f"wrote {path}")
     return 0
 
 

@@ -10,6 +10,7 @@ import numpy as np
 from ..errors import InvalidValueError, ShapeError
 from ..synthesis import PointStart, SynthesisResult
 from ._grid_mode import RELATION_TOLERANCE, GridMode
+from ._online import OnlineStepping
 from ._state import GRID_MODE, WAYPOINT_MODE, LoopState
 from ._switching import HeterogeneousSwitching
 from ._waypoint_mode import WaypointMode
@@ -20,7 +21,7 @@ if TYPE_CHECKING:
 __all__ = ["RefinedController"]
 
 
-class RefinedController:
+class RefinedController(OnlineStepping):
     """Refined controller of a :class:`~stochsynth.synthesis.SynthesisResult`.
 
     Grid layers are refined by maximal coupling of the noises (:class:`GridMode`), waypoints by
@@ -38,9 +39,10 @@ class RefinedController:
 
     Notes
     -----
-    Use it with :func:`stochsynth.simulate`, or step it by hand: ``state = c.start(x0)``; per
-    step ``u = c.control(state, idx, t, x)``, apply ``u``, then
-    ``c.observe(state, idx, t, x, u, x_next, rng=rng)``.
+    Use it with :func:`stochsynth.simulate`, or on the real system one measured state at a
+    time: ``c.reset(x0)``, then ``u = c.step(x)`` per step (:class:`OnlineStepping`), or step
+    many runs by hand: ``state = c.start(x0)``; per step ``u = c.control(state, idx, t, x)``,
+    apply ``u``, then ``c.observe(state, idx, t, x, u, x_next, rng=rng)``.
     """
 
     def __init__(self, result: SynthesisResult, *, dfa_state: int | str | None = None,
@@ -69,6 +71,9 @@ class RefinedController:
         """The result's :class:`~stochsynth.synthesis.Certification`: whether the bounds of
         :meth:`start` are certified (reported by :func:`stochsynth.simulate`)."""
         return self.result.certification
+
+    def _bound(self, x: np.ndarray) -> float:
+        return self.result.probability(x, dfa_state=self.dfa_state)
 
     @property
     def modes(self) -> tuple:
@@ -109,6 +114,10 @@ class RefinedController:
         return state
 
     def _by_mode(self, state: LoopState, idx: np.ndarray):
+        if self.switching is None:  # one mode: every run is in it
+            mode = self.modes[0]
+            yield mode, np.arange(idx.size)
+            return
         modes = state.mode[idx]
         for key, mode in self._modes.items():
             if mode is None:

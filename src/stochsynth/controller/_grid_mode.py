@@ -69,7 +69,7 @@ class GridMode:
                   else np.asarray(sim.F, dtype=float).reshape(self.nr, self.nr, system.nw, system.n))
         self.r = None if sim is None else np.asarray(sim.r, dtype=float).reshape(self.nr, self.nr)
         self.K = layers.K
-        self.centres = np.asarray(self.grid.centers(), dtype=float)
+        self.unshifted = not np.any(self.F)
         self.input_points = np.asarray(abstraction.inputs.points, dtype=float)
         self.left_inverse = noise_recovery_matrix(system.Bw)
         self.snap = _snap_function(abstraction)
@@ -135,7 +135,7 @@ class GridMode:
             Step (a reach relation's bounds depend on it).
         """
         cells = self.grid.nearest_cell(x)
-        diff = x - self.centres[cells]
+        diff = x - self.grid.centers_of(cells)
         holds = np.stack([self.in_relation(diff, np.full(cells.shape, i), t) for i in range(self.nr)], axis=1)
         score = np.where(holds, self.values[:, q, cells].T, -np.inf)
         layer = np.where(holds.any(axis=1), np.argmax(score, axis=1), int(np.argmax(self.eps)))
@@ -165,7 +165,7 @@ class GridMode:
         cells = self.grid.project(x)
         in_grid = cells < self.grid.n_cells
         cells = np.where(in_grid, cells, self.grid.nearest_cell(x))
-        holds = in_grid & self.in_relation(x - self.centres[cells], layer)
+        holds = in_grid & self.in_relation(x - self.grid.centers_of(cells), layer)
         mem, _ = self.memory(state)
         mem.cell[idx] = cells
         mem.layer[idx] = layer
@@ -185,7 +185,7 @@ class GridMode:
         ndarray of int64, shape (k,)
             Next cells; ``grid.sink`` outside the grid.
         """
-        mean = self.snap(self.system.mean_next(self.centres[cell], self.input_points[u_index]))
+        mean = self.snap(self.system.mean_next(self.grid.centers_of(cell), self.input_points[u_index]))
         return np.asarray(self.grid.project(mean + what @ self.system.Bw.T), dtype=np.int64)
 
     # -- protocol -------------------------------------------------------------------------------
@@ -252,7 +252,7 @@ class GridMode:
         mem.next_layer[idx] = np.asarray(grid_layer[layer, q, cell], dtype=np.int64)
         u = self.input_points[u_index]
         if self.K is not None:
-            u = u + (x - self.centres[cell]) @ self.K.T
+            u = u + (x - self.grid.centers_of(cell)) @ self.K.T
             u = self._saturate_unrelated(state, idx, u)
         return u
 
@@ -290,17 +290,21 @@ class GridMode:
         mem, stats = self.memory(state)
         cell, i, j = mem.cell[idx], mem.layer[idx], mem.next_layer[idx]
         w = recover_noise(self.system, x, u, x_next, left_inverse=self.left_inverse)
-        g = np.einsum("rkn,rn->rk", self.F[i, j], x - self.centres[cell])
-        what, coupled = sample_coupled_noise(w, g, rng)
+        if self.unshifted:  # no noise shift (a reach relation, F = 0): the abstract noise is the real one
+            what, coupled = w, np.ones(w.shape[0], dtype=bool)
+            g = None
+        else:
+            g = np.einsum("rkn,rn->rk", self.F[i, j], x - self.grid.centers_of(cell))
+            what, coupled = sample_coupled_noise(w, g, rng)
         cell_next = self.abstract_successor(cell, mem.u_index[idx], what)
         in_grid = cell_next < self.grid.n_cells
         safe_cell = np.where(in_grid, cell_next, 0)
-        holds = in_grid & self.in_relation(x_next - self.centres[safe_cell], j, t + 1)
+        holds = in_grid & self.in_relation(x_next - self.grid.centers_of(safe_cell), j, t + 1)
 
         counted = state.related[idx]
         self._count(stats, i[counted], j[counted], coupled[counted], holds[counted], in_grid[counted])
         stats.losses_while_coupled += int(np.count_nonzero(counted & coupled & in_grid & ~holds))
-        if self.r is not None and counted.any():
+        if self.r is not None and g is not None and counted.any():
             radius = self.r[i[counted], j[counted]]
             norm_g = np.linalg.norm(g[counted], axis=1)
             ratio = np.divide(norm_g, radius, out=np.zeros_like(norm_g), where=radius > 0)

@@ -10,6 +10,7 @@ import numpy as np
 from ..errors import InvalidValueError, ShapeError
 from ._controller import RefinedController
 from ._grid_mode import RELATION_TOLERANCE
+from ._online import OnlineStepping
 from ._state import LoopState
 
 if TYPE_CHECKING:
@@ -64,7 +65,7 @@ class PointStartState:
         return int(self.bound.shape[0])
 
 
-class PointStartController:
+class PointStartController(OnlineStepping):
     """Apply a :class:`~stochsynth.synthesis.PointStart`'s input at ``t = 0``, then from ``x1``
     the sub-problem's :class:`RefinedController` (its time ``t - 1``).
 
@@ -104,6 +105,9 @@ class PointStartController:
     def certification(self) -> Certification:
         """Whether the bound of :meth:`start` is certified (the sub-problem's certification)."""
         return self.point.certification
+
+    def _bound(self, x: np.ndarray) -> float:
+        return self.point.probability(x)
 
     def start(self, x0, *, rng: np.random.Generator | None = None) -> PointStartState:
         """Memory for runs starting at ``x0`` (shape ``(runs, n)`` or ``(n,)``).

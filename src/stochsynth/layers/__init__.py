@@ -10,7 +10,7 @@ from ._abstraction import GridAbstraction, build_abstraction
 from ._grid import Grid, InputGrid
 from ._prism import ImdpExport, PrismExport, TransitionIntervals, export_imdp, export_prism, transition_intervals
 from ._roadmap import RoadmapStats, WaypointEdges, WaypointRoadmap
-from ._waypoints import build_roadmap
+from ._waypoints import build_roadmap, roadmap_graph
 from .kernels import TransitionKernel
 
 __all__ = [
@@ -28,5 +28,6 @@ __all__ = [
     "build_roadmap",
     "export_imdp",
     "export_prism",
+    "roadmap_graph",
     "transition_intervals",
 ]

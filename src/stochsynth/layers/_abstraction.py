@@ -24,7 +24,7 @@ from ._grid import Grid, InputGrid
 from ._memory import check_memory
 from ._noise import NoiseModel
 from .kernels import CONVOLUTIONS, FixedInputOperator, SuccessorMeans, TransitionKernel, select_kernel
-from .kernels._base import check_values
+from .kernels._base import check_values, snap_to_sublattice
 from .kernels._means import diagonal_structure
 
 __all__ = ["GridAbstraction", "build_abstraction"]
@@ -51,9 +51,10 @@ class GridAbstraction:
     halfwidth : tuple of int
         Noise window half-width per axis (cells); the exact Kronecker path does not truncate
         and reports the axis length.
-    transition_kernel : TransitionKernel
+    transition_kernel : TransitionKernel or None
         The kernel implementation (``kernels.TensorKernel``, ``KroneckerKernel`` or
-        ``SparseKernel``).
+        ``SparseKernel``); ``None`` for an abstraction restored from a controller file
+        (:meth:`restored`), which can run a controller but not compute expectations.
     dynamics : callable or None
         The custom deterministic map ``f(x, u)`` of a tensor abstraction, else ``None``.
     """
@@ -66,8 +67,39 @@ class GridAbstraction:
     truncation: float
     deviation: np.ndarray
     halfwidth: tuple[int, ...]
-    transition_kernel: TransitionKernel = field(repr=False)
+    transition_kernel: TransitionKernel | None = field(repr=False)
     dynamics: Callable | None = field(default=None, repr=False)
+
+    @classmethod
+    def restored(cls, system, grid: Grid, inputs: InputGrid, *, kernel: str, sublattice: int, truncation: float,
+                 deviation, halfwidth) -> GridAbstraction:
+        """An abstraction without its transition kernel: what a controller needs (the grid, the
+        inputs, the kernel's snap of the mean, its deviation), read back from a file.
+
+        Parameters
+        ----------
+        system : LinearStochasticSystem
+        grid : Grid
+        inputs : InputGrid
+        kernel : {"tensor", "exact"}
+        sublattice : int
+        truncation : float
+        deviation : array_like, shape (n,)
+        halfwidth : sequence of int
+        """
+        _check_build_arguments(system, grid, inputs, kernel, sublattice, truncation, None, "auto")
+        return cls(system=system, grid=grid, inputs=inputs, kernel=kernel, sublattice=int(sublattice),
+                   truncation=float(truncation), deviation=readonly_array(deviation),
+                   halfwidth=tuple(int(h) for h in halfwidth), transition_kernel=None)
+
+    @property
+    def kernel_impl(self) -> TransitionKernel:
+        """The transition kernel; refused for an abstraction restored without one."""
+        if self.transition_kernel is None:
+            raise InvalidValueError("this abstraction was restored from a controller file without its transition "
+                                    "kernel: rebuild it with build_abstraction (stochsynth verify does) to compute "
+                                    "expectations")
+        return self.transition_kernel
 
     @property
     def n_cells(self) -> int:
@@ -83,7 +115,7 @@ class GridAbstraction:
 
         Used for memory estimates (:mod:`stochsynth.layers._memory`).
         """
-        return self.transition_kernel.blurred_shape
+        return self.kernel_impl.blurred_shape
 
     def max_expectation_bytes(self, batch: int) -> int | None:
         """Peak bytes of one recording ``max_expectation`` on ``batch`` value arrays, when the
@@ -94,13 +126,13 @@ class GridAbstraction:
         batch : int
             Value arrays expected at once (the live DFA states).
         """
-        count = getattr(self.transition_kernel, "max_expectation_bytes", None)
+        count = getattr(self.kernel_impl, "max_expectation_bytes", None)
         return None if count is None else count(batch, argmax=True)
 
     @property
     def uses_separable_max(self) -> bool:
         """Whether :meth:`max_expectation` uses the separable max fast path."""
-        return bool(self.transition_kernel.separable_max)
+        return bool(self.kernel_impl.separable_max)
 
     def snap_mean(self, mean) -> np.ndarray:
         """The kernel's treatment of a successor mean before the noise is added.
@@ -119,6 +151,8 @@ class GridAbstraction:
         m = np.asarray(mean, dtype=float)
         if m.ndim == 0 or m.shape[-1] != self.grid.dim:
             raise ShapeError(f"mean must have last dimension {self.grid.dim}, got shape {m.shape}")
+        if self.transition_kernel is None:  # restored: the kernel family's own rule
+            return snap_to_sublattice(self.grid, self.sublattice, m) if self.kernel == "tensor" else np.array(m)
         return self.transition_kernel.snap_mean(m)
 
     def expectation(self, W) -> np.ndarray:
@@ -133,7 +167,7 @@ class GridAbstraction:
         -------
         ndarray, shape (..., N, M)
         """
-        return self.transition_kernel.expectation(check_values(W, self.n_cells))
+        return self.kernel_impl.expectation(check_values(W, self.n_cells))
 
     def max_expectation(self, W, *, return_argmax: bool = False):
         """``max_u E[W(x+) | cell, u]``, shape ``(..., N)`` [and the first maximising input index].
@@ -147,7 +181,7 @@ class GridAbstraction:
         return_argmax : bool
             Also return the maximising input indices (int64, shape ``(..., N)``).
         """
-        return self.transition_kernel.max_expectation(check_values(W, self.n_cells),
+        return self.kernel_impl.max_expectation(check_values(W, self.n_cells),
                                                       return_argmax=bool(return_argmax))
 
     def transition_row(self, cell: int, input: int) -> tuple[np.ndarray, np.ndarray]:
@@ -162,7 +196,7 @@ class GridAbstraction:
         """
         cell = check_index("cell", cell, self.n_cells)
         input = check_index("input", input, self.n_inputs)
-        idx, p = self.transition_kernel.row(cell, input)
+        idx, p = self.kernel_impl.row(cell, input)
         keep = p > 0.0
         idx, p = idx[keep], p[keep]
         order = np.argsort(idx, kind="stable")
@@ -192,7 +226,7 @@ class GridAbstraction:
             raise InvalidValueError(f"threshold must be finite and >= 0, got {threshold!r}")
         if cells is not None:
             cells = check_cells(cells, self.n_cells)
-        P = self.transition_kernel.matrix(input, float(threshold), cells).tocsr()
+        P = self.kernel_impl.matrix(input, float(threshold), cells).tocsr()
         P.eliminate_zeros()
         P.sort_indices()
         return P
@@ -214,7 +248,7 @@ class GridAbstraction:
                 f"inputs must be integer indices of shape (..., {self.n_cells}), got {U.dtype} {U.shape}"
             )
         _check_range("input", U, self.n_inputs)
-        return self.transition_kernel.fixed_input(U.astype(np.int64))
+        return self.kernel_impl.fixed_input(U.astype(np.int64))
 
     def __repr__(self):
         return (

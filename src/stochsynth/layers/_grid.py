@@ -14,6 +14,7 @@ separable max fast path of the tensor kernel needs them).
 
 from __future__ import annotations
 
+import functools
 from dataclasses import dataclass, field
 from numbers import Integral
 
@@ -113,7 +114,7 @@ class Grid:
         """Cell counts per axis (same as ``cells``)."""
         return self.cells
 
-    @property
+    @functools.cached_property
     def n_cells(self) -> int:
         """Number of cells N."""
         return int(np.prod(self.cells, dtype=np.int64))
@@ -138,6 +139,20 @@ class Grid:
         """Cell centres, shape ``(N, d)``, in C order of the multi-index."""
         mesh = np.meshgrid(*self.axes, indexing="ij")
         return np.stack([m.ravel() for m in mesh], axis=-1)
+
+    def centers_of(self, flat) -> np.ndarray:
+        """Centres ``(..., d)`` of the given cells (the rows of :meth:`centers`, bit for bit).
+
+        Parameters
+        ----------
+        flat : array_like of int, shape (...)
+            Flat cell indices in ``0..N-1``.
+        """
+        f = np.asarray(flat)
+        if f.dtype.kind not in "iu" or (f.size and (f.min() < 0 or f.max() >= self.n_cells)):
+            self.to_multi(f)  # raises the message of a bad index
+        multi = np.stack(np.unravel_index(f, self.cells), axis=-1)
+        return self.lower + (multi + 0.5) * self.h
 
     def lattice_index(self, x) -> np.ndarray:
         """Per-axis index of the cell containing ``x`` on the infinite lattice extending the grid.

@@ -151,7 +151,7 @@ class _AxisTables:
     """Per-axis bound tables of a Kronecker abstraction, one per distinct shift ``(B u + c)_i``."""
 
     def __init__(self, abstraction: GridAbstraction):
-        kernel = abstraction.transition_kernel
+        kernel = abstraction.kernel_impl
         if not isinstance(kernel, KroneckerKernel) or abstraction.dynamics is not None:
             reason = (f"kernel={abstraction.kernel!r}" if abstraction.kernel != "exact"
                       else "a non-diagonal A or noise covariance")
@@ -168,7 +168,7 @@ class _AxisTables:
     @staticmethod
     def nbytes(abstraction: GridAbstraction) -> int:
         """Bytes of all tables."""
-        k = abstraction.transition_kernel
+        k = abstraction.kernel_impl
         shifts = k.shifts  # pyright: ignore[reportAttributeAccessIssue]  (only the Kronecker kernel is accepted)
         return int(sum(len(s) * (2 * n * n + 6 * n) * 8 for s, n in zip(shifts, abstraction.grid.cells)))
 

@@ -56,6 +56,7 @@ from ._wp_geometry import (
 )
 
 __all__ = [
+    "roadmap_graph",
     "ENDPOINT_TOLERANCE",
     "GEOMETRY_TOLERANCE",
     "SAMPLERS",
@@ -142,7 +143,16 @@ def _points_option(name, value, n) -> np.ndarray | None:
     return pts
 
 
-def _build_graph(points, letters, source, target) -> nx.DiGraph:
+def roadmap_graph(points, letters, source, target) -> nx.DiGraph:
+    """The roadmap's directed graph: one node per waypoint (its point and letter), one edge per
+    edge index ``e`` (attribute ``edge``).
+
+    Parameters
+    ----------
+    points : ndarray, shape (W, n)
+    letters : ndarray of int, shape (W,)
+    source, target : ndarray of int, shape (E,)
+    """
     graph = nx.DiGraph()
     graph.add_nodes_from((w, {"point": tuple(points[w]), "letter": int(letters[w])}) for w in range(points.shape[0]))
     graph.add_edges_from((int(s), int(t), {"edge": e}) for e, (s, t) in enumerate(zip(source, target)))
@@ -356,7 +366,7 @@ def _finish(b, system, regions, K, Dw, eps_w, radii, tube, slack, steps, delta_w
         letters=_readonly(letters, np.int64),
         atoms=tuple(regions.atoms),
         edges=edges,
-        graph=_build_graph(points, letters, edges.source, edges.target),
+        graph=roadmap_graph(points, letters, edges.source, edges.target),
         strongly_connected=bool(connected),
         n_components=int(n_components),
         tube=tube,

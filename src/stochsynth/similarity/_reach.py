@@ -173,23 +173,41 @@ class InvariantBounds:
 
 
 def _support_bounds(V: np.ndarray, powers: np.ndarray, initial: np.ndarray, deviation: np.ndarray,
-                    absolute: np.ndarray) -> np.ndarray:
+                    absolute: np.ndarray, perturbed: np.ndarray) -> np.ndarray:
     """``h_t(v) = |v M^t| initial + sum_{k<t} |v M^k| deviation`` for every row ``v`` of ``V``.
 
-    Rounded up by ``2 (n (t + 1) + 2) u`` times the same sum on the entrywise absolute values
-    (``|V| |M|^k``), which bounds the round-off of the products and sums.
+    ``powers`` are the computed powers of the computed ``M``; ``absolute`` those of ``|M|``;
+    ``perturbed`` those of ``|M| + E``, ``E`` a bound on the rounding of ``M`` itself (the true
+    ``|M^k|`` is at most ``|M|^k + ((|M| + E)^k - |M|^k)``, which is added).  The products and
+    sums are rounded up by ``2 (n (t + 1) + 2) u`` times the same sum on ``|V| (|M| + E)^k``.
+    A support that is 0 in exact arithmetic (a zero row, an axis without error) stays 0.
     """
     n_steps = powers.shape[0]
     n = V.shape[1]
+    r = V.shape[0]
+    absV = np.abs(V)
     rows = np.abs(np.einsum("rn,knm->krm", V, powers))  # |v M^k|, shape (steps+1, r, n)
-    upper = np.einsum("rn,knm->krm", np.abs(V), absolute)  # |v| |M|^k >= |v M^k| entrywise
-    on_dev = np.concatenate([np.zeros((1, V.shape[0])), np.cumsum(rows @ deviation, axis=0)[:-1]])
-    on_dev_abs = np.concatenate([np.zeros((1, V.shape[0])), np.cumsum(upper @ deviation, axis=0)[:-1]])
-    exact = rows @ initial + on_dev
-    scale = upper @ initial + on_dev_abs
+    upper = np.einsum("rn,knm->krm", absV, perturbed)  # |v| (|M| + E)^k >= |v M^k| entrywise
+    slack = upper - np.einsum("rn,knm->krm", absV, absolute)  # the rounding of M itself, >= 0
+
+    def applied(terms: np.ndarray) -> np.ndarray:  # terms @ initial + sum_{k<t} terms_k @ deviation
+        on_dev = np.concatenate([np.zeros((1, r)), np.cumsum(terms @ deviation, axis=0)[:-1]])
+        return terms @ initial + on_dev
+
+    exact, scale, extra = applied(rows), applied(upper), applied(np.maximum(slack, 0.0))
     t = np.arange(n_steps, dtype=float)[:, None]
-    bound = exact + 2.0 * (n * (t + 1.0) + 2.0) * UNIT_ROUNDOFF * scale
-    return np.nextafter(bound, np.inf)
+    bound = exact + extra + 2.0 * (n * (t + 1.0) + 2.0) * UNIT_ROUNDOFF * scale
+    return np.where(scale == 0.0, 0.0, np.nextafter(bound, np.inf))
+
+
+def _closed_loop_matrix(system: LinearStochasticSystem, gain: np.ndarray | None) -> tuple[np.ndarray, np.ndarray]:
+    """``M = A + B K`` as computed and a bound ``E`` on its rounding (0 without a gain)."""
+    A, B = np.asarray(system.A, float), np.asarray(system.B, float)
+    if gain is None:
+        return A, np.zeros_like(A)
+    M = A + B @ gain
+    E = np.nextafter(2.0 * (B.shape[1] + 2) * UNIT_ROUNDOFF * (np.abs(A) + np.abs(B) @ np.abs(gain)), np.inf)
+    return M, E
 
 
 def _matrix_powers(M: np.ndarray, steps: int) -> np.ndarray:
@@ -206,33 +224,35 @@ INVARIANT_MAX_TERMS = 5000
 INVARIANT_ALPHA = 1e-9
 
 
-def _contraction_powers(M: np.ndarray, box: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """``M^k`` and ``|M|^k`` for ``k = 0 .. s``, ``s`` the first power with ``M^s W`` inside
-    ``INVARIANT_ALPHA W`` (estimated; the certified alphas are computed afterwards), at most
-    :data:`INVARIANT_MAX_TERMS`."""
+def _contraction_powers(M: np.ndarray, E: np.ndarray, box: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """``M^k``, ``|M|^k`` and ``(|M| + E)^k`` for ``k = 0 .. s``, ``s`` the first power with
+    ``M^s W`` inside ``INVARIANT_ALPHA W`` (estimated; the certified alphas are computed
+    afterwards), at most :data:`INVARIANT_MAX_TERMS`."""
     n = M.shape[0]
-    powers, absolute = [np.eye(n)], [np.eye(n)]
-    A = np.abs(M)
+    powers, absolute, perturbed = [np.eye(n)], [np.eye(n)], [np.eye(n)]
+    A, P = np.abs(M), np.abs(M) + E
     positive = box > 0
     for _ in range(INVARIANT_MAX_TERMS):
         powers.append(M @ powers[-1])
         absolute.append(A @ absolute[-1])
+        perturbed.append(P @ perturbed[-1])
         image = np.abs(powers[-1]) @ box
         if np.all(image[~positive] == 0) and np.all(image[positive] <= INVARIANT_ALPHA * box[positive]):
             break
-        if not np.all(np.isfinite(absolute[-1])):
+        if not np.all(np.isfinite(perturbed[-1])):
             break
-    return np.stack(powers), np.stack(absolute)
+    return np.stack(powers), np.stack(absolute), np.stack(perturbed)
 
 
-def invariant_bounds(M: np.ndarray, box: np.ndarray,
-                     rows: tuple[np.ndarray, ...]) -> tuple[tuple[np.ndarray, ...], float, int]:
+def invariant_bounds(M: np.ndarray, box: np.ndarray, rows: tuple[np.ndarray, ...],
+                     error: np.ndarray | None = None) -> tuple[tuple[np.ndarray, ...], float, int]:
     """Per row ``v`` of each matrix in ``rows``: an upper bound of ``sum_{k>=0} |v M^k| box``.
 
     That is the support of ``F = sum_k M^k B(box)`` in the direction ``v``.  For every ``s`` with
     ``M^s W`` inside ``alpha_s W`` (``alpha_s < 1``, certified), ``h_F(v) <= S_s(v) / (1 - alpha_s)``
     with ``S_s(v) = sum_{k<s} |v M^k| box``; the smallest of these per row, every number rounded
-    up.  Returns ``(bounds per matrix, smallest alpha, terms)``.
+    up; ``error`` bounds the rounding of ``M`` itself.  Returns ``(bounds per matrix, smallest
+    alpha, terms)``.
 
     Raises
     ------
@@ -241,10 +261,10 @@ def invariant_bounds(M: np.ndarray, box: np.ndarray,
         Schur stable, or too slowly).
     """
     n = M.shape[0]
-    powers, absolute = _contraction_powers(M, box)
+    powers, absolute, perturbed = _contraction_powers(M, np.zeros_like(M) if error is None else error, box)
     terms = powers.shape[0] - 1
     # certified |M^s| box per axis: the support of M^s W in the unit directions
-    image = _support_bounds(np.eye(n), powers, box, np.zeros(n), absolute)  # (terms + 1, n)
+    image = _support_bounds(np.eye(n), powers, box, np.zeros(n), absolute, perturbed)  # (terms + 1, n)
     positive = box > 0
     with np.errstate(divide="ignore", invalid="ignore"):
         ratio = np.where(positive, image / np.where(positive, box, 1.0), np.where(image > 0, np.inf, 0.0))
@@ -259,16 +279,18 @@ def invariant_bounds(M: np.ndarray, box: np.ndarray,
     factor = np.where(usable, np.nextafter(1.0 / np.nextafter(1.0 - alpha, 0.0), np.inf), np.inf)
     out = []
     for V in rows:
-        partial = _support_bounds(np.asarray(V, dtype=float), powers, np.zeros(n), box, absolute)  # S_s per s
-        candidates = np.where(usable[:, None], np.nextafter(partial * factor[:, None], np.inf), np.inf)
+        partial = _support_bounds(np.asarray(V, dtype=float), powers, np.zeros(n), box, absolute, perturbed)  # S_s
+        product = partial * np.where(usable, factor, 0.0)[:, None]
+        candidates = np.where(usable[:, None], np.where(product == 0.0, 0.0, np.nextafter(product, np.inf)), np.inf)
         out.append(candidates.min(axis=0))
     return tuple(out), float(alpha[usable].min()), int(terms)
 
 
-def _invariant(system, gain: np.ndarray | None, M: np.ndarray, dev: np.ndarray, init: np.ndarray) -> InvariantBounds:
+def _invariant(system, gain: np.ndarray | None, M: np.ndarray, E: np.ndarray, dev: np.ndarray,
+               init: np.ndarray) -> InvariantBounds:
     box = np.maximum(dev, init)  # B(initial) inside W, so every E_t lies in sum_k M^k W
     rows = (np.eye(system.n), np.asarray(system.C, dtype=float), np.zeros((system.m, system.n)) if gain is None else gain)
-    (state, output, reach), alpha, terms = invariant_bounds(M, box, rows)
+    (state, output, reach), alpha, terms = invariant_bounds(M, box, rows, E)
     if gain is None:
         reach = np.zeros(system.m)
     radius = float(np.max(np.abs(np.linalg.eigvals(M)), initial=0.0))
@@ -329,18 +351,18 @@ def reach_relation(system: LinearStochasticSystem, deviation, initial, *, steps:
             raise InvalidValueError(f"{name} must be finite and >= 0 per axis, got {v.tolist()}")
     unbounded = steps is None
     steps = 0 if unbounded else as_int("steps", steps, minimum=0, expected="a number of steps (an integer >= 0) or None")
-    A, B = np.asarray(system.A, float), np.asarray(system.B, float)
     gain = None if K is None else as_matrix("K", K, (system.m, n))
-    M = A if gain is None else A + B @ gain
-    invariant = _invariant(system, gain, M, dev, init) if unbounded else None
+    M, E = _closed_loop_matrix(system, gain)
+    invariant = _invariant(system, gain, M, E, dev, init) if unbounded else None
     powers = _matrix_powers(M, steps)
     absolute = _matrix_powers(np.abs(M), steps)
-    state = _support_bounds(np.eye(n), powers, init, dev, absolute)
-    output = _support_bounds(np.asarray(system.C, float), powers, init, dev, absolute)
+    perturbed = _matrix_powers(np.abs(M) + E, steps)
+    state = _support_bounds(np.eye(n), powers, init, dev, absolute, perturbed)
+    output = _support_bounds(np.asarray(system.C, float), powers, init, dev, absolute, perturbed)
     if gain is None:
         reach = np.zeros(system.m)
     else:
-        reach = _support_bounds(gain, powers, init, dev, absolute).max(axis=0)
+        reach = _support_bounds(gain, powers, init, dev, absolute, perturbed).max(axis=0)
         if invariant is not None:
             reach = np.maximum(reach, invariant.input)
     box = _input_box(system.inputs, reach)

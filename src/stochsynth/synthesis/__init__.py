@@ -8,6 +8,7 @@
   (:func:`point_start_problem`); returns a :class:`PointStart`.
 """
 
+from ._evaluate import evaluate_policy
 from ._operator import Values
 from ._point_start import PointStart, first_label_state, point_start, point_start_problem
 from ._policy import Decisions, StationaryPolicy, TimeVaryingPolicy
@@ -32,6 +33,7 @@ __all__ = [
     "ValueStats",
     "Values",
     "default_discount",
+    "evaluate_policy",
     "first_label_state",
     "point_start",
     "point_start_problem",

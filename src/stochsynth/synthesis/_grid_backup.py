@@ -225,31 +225,48 @@ class GridBackup:
         np.clip(out, 0.0, 1.0, out=out)
         return out, choice
 
-    def fixed(self, grid_input: np.ndarray, grid_layer: np.ndarray) -> FixedGridStep:
-        """The step under fixed inputs and layer switches (full ``(NR, n_states, N)`` arrays)."""
-        return FixedGridStep(self, grid_input, grid_layer)
+    def fixed(self, grid_input: np.ndarray, grid_layer: np.ndarray, rows: np.ndarray | None = None) -> FixedGridStep:
+        """The step under fixed inputs and layer switches (full ``(NR, n_states, N)`` arrays).
+
+        ``rows``: the positions in ``live`` of the DFA states to compute (default all).
+        """
+        return FixedGridStep(self, grid_input, grid_layer, rows)
 
 
 class FixedGridStep:
-    """One grid step under a fixed (input, switch) policy: live values ``(NR, n_live, N)``."""
+    """One grid step under a fixed (input, switch) policy: live values ``(NR, n_live, N)``.
 
-    def __init__(self, backup: GridBackup, grid_input: np.ndarray, grid_layer: np.ndarray):
-        live = backup.live
+    ``rows`` (positions in ``live``) restricts the step to those DFA states (the others get 0),
+    as a sweep of a bounded problem does; ``t`` of the call is the step of the successors (the
+    labels of a reach relation depend on it).
+    """
+
+    def __init__(self, backup: GridBackup, grid_input: np.ndarray, grid_layer: np.ndarray,
+                 rows: np.ndarray | None = None):
         self.backup = backup
+        self.rows = rows
+        self.states = backup.live if rows is None else backup.live[rows]
         abstraction = backup.abstraction
-        self.operators = [abstraction.fixed_input_operator(np.asarray(grid_input[i][live], np.int64))
+        self.operators = [abstraction.fixed_input_operator(np.asarray(grid_input[i][self.states], np.int64))
                           for i in range(backup.n_layers)]
-        layers = [np.asarray(grid_layer[i][live], np.int64) for i in range(backup.n_layers)]
+        layers = [np.asarray(grid_layer[i][self.states], np.int64) for i in range(backup.n_layers)]
         self.choices = [[(int(j), layers[i] == j) for j in np.unique(layers[i])] for i in range(backup.n_layers)]
 
-    def __call__(self, values: np.ndarray) -> np.ndarray:
+    def __call__(self, values: np.ndarray, t: int | None = None) -> np.ndarray:
         b = self.backup
-        prepared = [self.operators[0].prepare(b._worst(values, j)) for j in range(b.n_layers)]
         new = np.zeros((b.n_layers, b.live.size, b.n_cells))
+        if not self.states.size:
+            return new
+        states = None if self.rows is None else self.states
+        prepared = [self.operators[0].prepare(b._worst(values, j, t, states)) for j in range(b.n_layers)]
+        part = np.zeros((b.n_layers, self.states.size, b.n_cells))
         for i in range(b.n_layers):
             for j, chosen in self.choices[i]:
-                np.copyto(new[i], self.operators[i].finish(prepared[j]) - b.delta[i, j], where=chosen)
-        np.clip(new, 0.0, 1.0, out=new)
+                np.copyto(part[i], self.operators[i].finish(prepared[j]) - b.delta[i, j], where=chosen)
+        np.clip(part, 0.0, 1.0, out=part)
         if b.masks is not None:
-            new = np.where(b.masks[:, None, :], new, 0.0)
+            part = np.where(b.masks[:, None, :], part, 0.0)
+        if self.rows is None:
+            return part
+        new[:, self.rows] = part
         return new

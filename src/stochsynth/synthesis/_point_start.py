@@ -145,6 +145,18 @@ class PointStart:
 
         return PointStartController(self, **options)
 
+    def save(self, path):
+        """Write this point start, its sub-problem and its controller to one file
+        (:func:`stochsynth.controller.save_controller`).
+
+        Parameters
+        ----------
+        path : path-like
+        """
+        from ..controller import save_controller
+
+        return save_controller(self, path)
+
     def value_stats(self, *args, **kwargs):
         """Refused: a point start has no per-cell bound of the stated specification.
 

@@ -138,8 +138,10 @@ class GridLayers:
     delta, D and K are taken from it, so none can be forgotten.  Without it, ``eps``, ``delta``
     and ``D`` are required and the bound is reported as not certified (nothing verified delta).
     A :class:`~stochsynth.similarity.ReachRelation` instead gives one layer with delta = 0 whose
-    labels at step ``t`` use the error box of that step (finite horizons only); its ``eps`` is
-    the largest label margin (reported only) and ``D`` the identity (unused).
+    labels at step ``t`` use the error box of that step (or of every step, for an unbounded
+    relation); its ``eps`` is the largest label margin (reported only) and ``D`` the identity
+    (unused).  ``reach`` is the relation used (recomputed from its parameters and padded by the
+    rounding of the grid's coordinates), ``reach_given`` the one given.
 
     Parameters
     ----------
@@ -169,6 +171,7 @@ class GridLayers:
     abstraction: GridAbstraction
     similarity: SimilarityResult | None
     reach: ReachRelation | None
+    reach_given: ReachRelation | None
     eps: np.ndarray
     delta: np.ndarray
     D: np.ndarray
@@ -185,6 +188,7 @@ class GridLayers:
         n = system.n
         reasons: list[str] = []
         reach = similarity if isinstance(similarity, ReachRelation) else None
+        given = reach
         if reach is not None:
             similarity = None
             if eps is not None or delta is not None or D is not None or K is not None:
@@ -226,6 +230,7 @@ class GridLayers:
         object.__setattr__(self, "abstraction", abstraction)
         object.__setattr__(self, "similarity", similarity)
         object.__setattr__(self, "reach", reach)
+        object.__setattr__(self, "reach_given", given)
         object.__setattr__(self, "eps", readonly_array(eps))
         object.__setattr__(self, "delta", readonly_array(delta))
         object.__setattr__(self, "D", D)

@@ -74,7 +74,8 @@ class SolverStats:
         Sweeps of the stored stationary policy's evaluation (0 when not evaluated).
     evaluation_converged : bool or None
     policy_gap : float or None
-        Largest ``fixed point - certified value`` over live states (``None`` if not evaluated).
+        Largest ``fixed point - certified value`` over live states (``None`` if not evaluated,
+        or when the fixed point is discounted).
     timings : mapping of str to float
         Seconds per phase.
     discount : float
@@ -344,6 +345,17 @@ class SynthesisResult:
 
         return RefinedController(self, **options)
 
+    def save(self, path):
+        """Write this result and its controller to one file (:func:`stochsynth.controller.save_controller`).
+
+        Parameters
+        ----------
+        path : path-like
+        """
+        from ..controller import save_controller
+
+        return save_controller(self, path)
+
     def summary(self) -> str:
         """A few lines: problem, termination, certification, bound over cells and timings."""
         p, s = self.problem, self.stats
@@ -358,11 +370,12 @@ class SynthesisResult:
         crit = f"horizon {term.steps}" if isinstance(term, FixedHorizon) else f"tolerance {term.tolerance:.1e}"
         lines.append(f"  sweeps = {s.sweeps}, converged = {s.converged} ({crit}, last change {s.final_change:.2e})")
         if s.discount != 1.0:
-            lines.append(f"  the stationary policy was chosen with discount {s.discount:g} (it prefers early success); "
-                         "the bound is its undiscounted evaluation")
+            lines.append(f"  the stationary policy was chosen with discount {s.discount:g} (it prefers early success)"
+                         + ("; the bound is its undiscounted evaluation" if s.evaluation_sweeps else ""))
         if s.evaluation_sweeps:
-            lines.append(f"  stored policy evaluated in {s.evaluation_sweeps} sweeps; largest gap to the "
-                         f"fixed point {s.policy_gap:.2e}")
+            gap = "" if s.policy_gap is None else f"; largest gap to the fixed point {s.policy_gap:.2e}"
+            stop = "" if s.evaluation_converged else " (stopped at max_iterations: a bound within that many steps)"
+            lines.append(f"  stored policy evaluated in {s.evaluation_sweeps} sweeps{stop}{gap}")
         st = self.value_stats()
         mn = "none" if st.min_nonzero is None else f"{st.min_nonzero:.6g}"
         lines.append(f"  bound from each {'cell' if self.values.grid is not None else 'waypoint'} (its own first label): "

@@ -215,7 +215,8 @@ def _solve(problem: SynthesisProblem, switching: str, surrogate: GridAbstraction
             timings["policy_evaluation"] = time.perf_counter() - t0
             values = evaluation.values.frozen()
             eval_sweeps, eval_converged = evaluation.sweeps, evaluation.converged
-            gap = _gap(fixed_point, values, operator.live)
+            # a discounted fixed point is no optimum: the gap would mean nothing
+            gap = _gap(fixed_point, values, operator.live) if discount == 1.0 else None
         else:
             values = fixed_point
             certification = certification.extended(

@@ -18,7 +18,7 @@ from ._case import (
     shipped_cases,
 )
 from ._report import RunReport, SimulationSummary, Timings, format_summary, report_to_json, save_values, write_json
-from ._run import export_case, run_case
+from ._run import export_case, run_case, simulate_controller
 
 __all__ = [
     "DEFAULT_CASE",
@@ -40,5 +40,6 @@ __all__ = [
     "save_values",
     "shipped_case_path",
     "shipped_cases",
+    "simulate_controller",
     "write_json",
 ]

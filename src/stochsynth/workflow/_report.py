@@ -180,8 +180,9 @@ class RunReport:
         Share of X inside a goal-connected waypoint ellipsoid (when the roadmap reports it).
     iterations : int
     evaluation_sweeps : int
-        Sweeps of the stored stationary policy's evaluation (0 with a horizon): an unbounded
-        bound holds within this many steps.
+        Sweeps of the stored stationary policy's evaluation (0 with a horizon; one more for a
+        point start, whose sub-problem runs from x1): an unbounded bound holds within this many
+        steps.
     converged : bool
     x0 : tuple of float or None
     probability_x0 : float or None

@@ -43,7 +43,7 @@ if TYPE_CHECKING:
     from ..synthesis._problem import GridLayers
     from ..synthesis._result import SynthesisResult, ValueStats
 
-__all__ = ["export_case", "run_case"]
+__all__ = ["UNBOUNDED_SIMULATION_STEPS", "export_case", "run_case", "simulate_controller"]
 
 
 @dataclass
@@ -328,7 +328,9 @@ def _build_report(case: Case, state: _State) -> RunReport:
         edges=None if roadmap is None else int(len(roadmap.edges)),
         coverage=None if roadmap is None else getattr(roadmap, "coverage", None),
         iterations=int(result.stats.sweeps),
-        evaluation_sweeps=int(result.stats.evaluation_sweeps),
+        # a point start's sub-problem runs from x1: its bound holds one step later
+        evaluation_sweeps=int(result.stats.evaluation_sweeps) + (0 if state.point is None or
+                                                                 not result.stats.evaluation_sweeps else 1),
         converged=bool(result.stats.converged),
         x0=None if case.x0 is None else tuple(float(v) for v in case.x0),
         probability_x0=probability,
@@ -441,6 +443,40 @@ def run_case(case: Case, *, out=None, quiet: bool = False, threads: int | None =
         log(f"wrote {out / 'summary.txt'}, {out / 'report.json'}"
             + (f" and {', '.join(str(out / p) for p in report.plots)}" if report.plots else ""))
     return report
+
+
+#: Steps a saved controller of an unbounded specification is simulated by default.
+UNBOUNDED_SIMULATION_STEPS = 1000
+
+
+def simulate_controller(path, x0, *, runs: int = 1000, horizon: int | None = None, seed: int = 0) -> SimulationResult:
+    """The closed loop of a saved controller from ``x0`` (``stochsynth simulate``).
+
+    Parameters
+    ----------
+    path : path-like
+        A controller file (``run --save-controller``, ``result.save``).
+    x0 : array_like, shape (n,)
+    runs : int
+    horizon : int, optional
+        Steps; default the stored specification's horizon, else 1000.
+    seed : int
+        Seed of the noise and of the coupling's draws.
+
+    Returns
+    -------
+    SimulationResult
+    """
+    from ..controller import load_controller
+    from ..simulation import simulate
+
+    controller = load_controller(path)
+    assert controller.file is not None  # set by load_controller
+    header = controller.file.header
+    stored = header["point_start"]["horizon"] if header["start"] == "point" else header["result"]["horizon"]
+    steps = horizon if horizon is not None else (UNBOUNDED_SIMULATION_STEPS if stored is None else int(stored))
+    return simulate(controller.system, controller, np.asarray(x0, dtype=float), runs=runs, horizon=steps,
+                    rng=np.random.default_rng(seed))
 
 
 def export_case(case: Case, *, prism=None, storm=None, max_size=None) -> Path:

@@ -6,7 +6,7 @@ and :class:`SparseKernel` (exact, general A or correlated noise).
 """
 
 from ..._options import KERNELS
-from ._base import MATRIX_BUDGET, FixedInputOperator, TransitionKernel, kernel_deviation
+from ._base import MATRIX_BUDGET, FixedInputOperator, TransitionKernel, kernel_deviation, snap_to_sublattice
 from ._kronecker import KRONECKER_CACHE_BUDGET, KroneckerKernel
 from ._means import SuccessorMeans
 from ._select import select_kernel
@@ -22,6 +22,7 @@ __all__ = [
     "SparseKernel",
     "select_kernel",
     "kernel_deviation",
+    "snap_to_sublattice",
     "KERNELS",
     "CONVOLUTIONS",
     "MATRIX_BUDGET",

@@ -59,6 +59,25 @@ def kernel_deviation(grid: Grid, kernel: str, sublattice: int = DEFAULT_SUBLATTI
     raise InvalidValueError(f"kernel must be one of {KERNELS}, got {kernel!r}")
 
 
+def snap_to_sublattice(grid: Grid, sublattice: int, mean: np.ndarray) -> np.ndarray:
+    """The point of the lattice of spacing ``h / k`` centred in the cell of ``mean``.
+
+    ``lower + (floor((mean - lower) / (h / k)) + 0.5) h / k``: the tensor kernel's treatment of
+    a successor mean (for ``k = 1`` the centre of the cell of the infinite lattice).
+
+    Parameters
+    ----------
+    grid : Grid
+    sublattice : int
+        ``k``.
+    mean : ndarray (..., d)
+    """
+    mean = np.asarray(mean, dtype=float)
+    step = np.asarray(grid.h, dtype=float) / int(sublattice)
+    lower = np.asarray(grid.lower, dtype=float)
+    return lower + (np.floor((mean - lower) / step) + 0.5) * step
+
+
 def c_strides(shape) -> np.ndarray:
     """Element strides of a C-order array of ``shape`` (flat index ``sum_i idx_i stride_i``).
 
@@ -273,7 +292,7 @@ class TransitionKernel(abc.ABC):
 
 
 def max_over(pairs, shape, return_argmax: bool):
-    """Running maximum over ``(u, values)`` pairs in increasing ``u`` (ties: the first, smallest ``u``).
+    """Running maximum over ``(u, values)`` pairs in any order (ties: the smallest ``u``).
 
     Parameters
     ----------
@@ -288,9 +307,9 @@ def max_over(pairs, shape, return_argmax: bool):
         for _, vals in pairs:
             np.maximum(best, vals, out=best)
         return best
-    arg = np.zeros(shape, dtype=np.int64)
+    arg = np.full(shape, np.iinfo(np.int64).max, dtype=np.int64)
     for u, vals in pairs:
-        better = vals > best
+        better = (vals > best) | ((vals == best) & (arg > u))
         np.copyto(arg, u, where=better)
         np.copyto(best, vals, where=better)
     return best, arg
@@ -326,7 +345,7 @@ class ExactKernel(TransitionKernel):
         """
 
     def input_expectations(self, W: np.ndarray, inputs=None):
-        """``(u, P_u W)`` for the inputs ``u`` (default all) in increasing order.
+        """``(u, P_u W)`` for the inputs ``u`` (default all), each once, in an order of the kernel's.
 
         A subclass may share work between inputs (the Kronecker kernel shares its per-axis
         products).

@@ -110,23 +110,21 @@ class KroneckerKernel(ExactKernel):
         return self.apply(W.reshape(W.shape[:-1] + self.grid.cells), u).reshape(W.shape)
 
     def input_expectations(self, W: np.ndarray, inputs=None):
-        """``(u, P_u W)`` in increasing ``u``; inputs that share the per-axis shifts of the first
-        axes share those products (3 x 3 inputs on a 2-D grid: 3 + 9 products instead of 18)."""
-        wanted = range(self.inputs.n_inputs) if inputs is None else sorted(int(u) for u in inputs)
+        """``(u, P_u W)`` depth first over the per-axis shifts: inputs that share the shifts of the
+        first axes share those products (3 x 3 inputs on a 2-D grid: 3 + 9 products instead of
+        18), and at most one partial product per axis is held at a time."""
+        wanted = range(self.inputs.n_inputs) if inputs is None else sorted({int(u) for u in inputs})
         keys = np.stack(self.keys, axis=1)  # (M, d)
-        out: dict[int, np.ndarray] = {}
-        self._tree(np.ascontiguousarray(W), 0, [int(u) for u in wanted], keys, out)
-        for u in wanted:
-            yield u, out.pop(int(u))
+        yield from self._tree(np.ascontiguousarray(W), 0, [int(u) for u in wanted], keys)
 
-    def _tree(self, X: np.ndarray, axis: int, inputs: list[int], keys: np.ndarray, out: dict) -> None:
+    def _tree(self, X: np.ndarray, axis: int, inputs: list[int], keys: np.ndarray):
         if axis == self.grid.dim:
             for u in inputs:
-                out[u] = X
+                yield u, X
             return
         for key in dict.fromkeys(int(keys[u, axis]) for u in inputs):
             group = [u for u in inputs if keys[u, axis] == key]
-            self._tree(self._axis_product(X, axis, key), axis + 1, group, keys, out)
+            yield from self._tree(self._axis_product(X, axis, key), axis + 1, group, keys)
 
     def matrix(self, u: int, threshold: float, cells: np.ndarray | None = None) -> sparse.csr_matrix:
         """Rows of the Kronecker product of the per-axis matrices, entries ``> threshold`` kept.

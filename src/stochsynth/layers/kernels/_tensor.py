@@ -23,6 +23,7 @@ from ._base import (
     c_strides,
     check_matrix_budget,
     kernel_deviation,
+    snap_to_sublattice,
     window_matrix,
 )
 from ._means import SuccessorMeans
@@ -141,10 +142,7 @@ class TensorKernel(TransitionKernel):
         ``lower + (floor((mean - lower) / (h / k)) + 0.5) h / k``: the centre of the cell of the
         infinite lattice for ``k = 1``; the same point :meth:`snap_axis` indexes.
         """
-        mean = np.asarray(mean, dtype=float)
-        step = np.asarray(self.grid.h, dtype=float) / self.k
-        lower = np.asarray(self.grid.lower, dtype=float)
-        return lower + (np.floor((mean - lower) / step) + 0.5) * step
+        return snap_to_sublattice(self.grid, self.k, mean)
 
     # --- kernels -----------------------------------------------------------------------------
     def _axis_kernel(self, sigma: float, axis: int) -> np.ndarray:

@@ -1,0 +1,145 @@
+"""``verify_controller``: does a stored controller still certify what its file claims?
+
+The abstraction is rebuilt from the stored system, grid, inputs and kernel, the relation from
+its stored parameters (Lemma A.1's LMIs solved again for an (eps, delta) relation), and the
+stored policy is evaluated on it from 0 (:func:`stochsynth.synthesis.evaluate_policy`); its
+values must agree with the stored certified values to a stated tolerance.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from ..layers import build_abstraction
+from ..similarity import quantify
+from ..synthesis import (
+    GridLayers,
+    PointStart,
+    SynthesisProblem,
+    SynthesisResult,
+    Tolerance,
+    Values,
+    evaluate_policy,
+    point_start,
+)
+from ._file import ControllerFile, read_controller_file, restore_result
+
+__all__ = ["VERIFY_TOLERANCE", "VerifyReport", "verify_controller"]
+
+#: Largest difference between recomputed and stored values accepted by :func:`verify_controller`.
+VERIFY_TOLERANCE = 1e-9
+
+
+@dataclass(frozen=True, eq=False)
+class VerifyReport:
+    """The outcome of :func:`verify_controller`.
+
+    Attributes
+    ----------
+    file : ControllerFile
+    passed : bool
+        The recomputed values agree with the stored ones within :attr:`tolerance`, the stored
+        bound was certified, and so is the rebuilt problem.
+    max_difference : float
+        Largest ``|recomputed - stored|`` over every value.
+    tolerance : float
+    stored_bound, recomputed_bound : float or None
+        At the stored point start's x0 (``None`` for a cell start).
+    reasons : tuple of str
+        Why it did not pass (empty when it did).
+    sweeps : int
+        Sweeps of the re-evaluation.
+    """
+
+    file: ControllerFile
+    passed: bool
+    max_difference: float
+    tolerance: float
+    stored_bound: float | None
+    recomputed_bound: float | None
+    reasons: tuple[str, ...]
+    sweeps: int
+
+    def __str__(self) -> str:
+        head = "PASSED" if self.passed else "FAILED"
+        lines = [f"{head}: {self.file.path}",
+                 f"  stored policy re-evaluated on a rebuilt abstraction in {self.sweeps} sweeps; largest "
+                 f"difference to the stored values {self.max_difference:.3g} (tolerance {self.tolerance:.1g})"]
+        if self.stored_bound is not None:
+            lines.append(f"  bound at x0: stored {self.stored_bound:.10g}, recomputed {self.recomputed_bound:.10g}")
+        lines += [f"  {why}" for why in self.reasons]
+        return "\n".join(lines)
+
+
+def _rebuilt_layers(restored: GridLayers) -> GridLayers:
+    """The restored layers on a freshly built abstraction, their relation recomputed."""
+    old = restored.abstraction
+    ab = build_abstraction(old.system, old.grid, old.inputs, kernel=old.kernel, sublattice=old.sublattice,
+                           truncation=old.truncation)
+    if restored.reach_given is not None:
+        return GridLayers(ab, restored.reach_given, masks=restored.masks)
+    sim = restored.similarity
+    if sim is not None:
+        fresh = quantify(old.system, sim.deviation, sim.eps, K=sim.K, D=sim.D, input_share=sim.input_share)
+        return GridLayers(ab, fresh, delta=restored.delta, masks=restored.masks)
+    return GridLayers(ab, eps=restored.eps, delta=restored.delta, D=restored.D, K=restored.K, masks=restored.masks)
+
+
+def _difference(a: Values, b: Values) -> float:
+    out = 0.0
+    for x, y in ((a.grid, b.grid), (a.waypoint, b.waypoint)):
+        if x is not None and y is not None:
+            out = max(out, float(np.max(np.abs(np.asarray(x) - np.asarray(y)), initial=0.0)))
+    return out
+
+
+def verify_controller(path, *, tolerance: float = VERIFY_TOLERANCE) -> VerifyReport:
+    """Re-evaluate a stored controller on a rebuilt abstraction and compare with what it stores.
+
+    Parameters
+    ----------
+    path : path-like
+        A controller file (:func:`save_controller`).
+    tolerance : float
+        Largest accepted ``|recomputed - stored|``.
+
+    Returns
+    -------
+    VerifyReport
+
+    Raises
+    ------
+    ControllerFileError
+        A file that cannot be read (see :func:`load_controller`).
+    """
+    file, arrays = read_controller_file(path)
+    restored = restore_result(file, arrays)
+    point = restored if isinstance(restored, PointStart) else None
+    result = restored.sub_result if isinstance(restored, PointStart) else restored
+    assert isinstance(result, SynthesisResult)  # restore_result gives one of the two
+    old = result.problem
+    grid = None if old.grid is None else _rebuilt_layers(old.grid)
+    problem = SynthesisProblem(old.system, old.dfa, old.regions, grid=grid, roadmap=old.roadmap, horizon=old.horizon,
+                               waypoint_operator=old.waypoint_operator)
+    term = result.stats.termination
+    tol = term.tolerance if isinstance(term, Tolerance) else 0.0
+    sweeps_max = term.max_sweeps if isinstance(term, Tolerance) else 0
+    values, sweeps, _ = evaluate_policy(problem, result.policy, tolerance=tol, max_sweeps=sweeps_max)
+    diff = _difference(values, result.values)
+    reasons = []
+    if diff > tolerance:
+        reasons.append(f"the stored policy's values differ from the stored certified values by up to {diff:.3g}")
+    if not file.certified:
+        reasons.append("the file's bound was not certified: " + "; ".join(file.header["certification"]))
+    reasons += [f"the rebuilt problem is not certified: {why}" for why in problem.certification.reasons]
+    stored_bound = recomputed = None
+    if point is not None:
+        fresh = SynthesisResult(problem, result.policy, values, values, result.stats, problem.certification,
+                                result.switching)
+        stored_bound = float(point.bound)
+        recomputed = float(point_start(fresh, point.x0, dfa=point.dfa, horizon=point.horizon).bound)
+        if abs(recomputed - stored_bound) > tolerance:
+            reasons.append(f"the point start's bound differs: stored {stored_bound:.10g}, recomputed {recomputed:.10g}")
+    return VerifyReport(file, not reasons, diff, float(tolerance), stored_bound, recomputed, tuple(reasons), int(sweeps))

@@ -1,0 +1,305 @@
+"""Controllers a user keeps: save, load (no kernel), step, verify, tables; bad files refused.
+
+References: the in-memory result the file was written from (bounds and inputs on the same
+states, the same random draws), the closed loop of the loaded controller in a fresh process,
+a re-evaluation on a rebuilt abstraction, and a C compiler for the exported step function.
+"""
+
+from __future__ import annotations
+
+import json
+import shutil
+import subprocess
+import sys
+import zipfile
+from pathlib import Path
+
+import numpy as np
+import pytest
+from scipy.stats import binomtest
+
+from stochsynth import (
+    GridLayers,
+    LinearStochasticSystem,
+    RegionSet,
+    SynthesisProblem,
+    reach_relation,
+    scltl_to_dfa,
+    synthesize,
+)
+from stochsynth.controller import (
+    load_controller,
+    read_controller_file,
+    save_controller,
+    verify_controller,
+    write_policy_table,
+)
+from stochsynth.errors import ControllerFileError, InvalidValueError
+from stochsynth.layers import Grid, InputGrid, build_abstraction
+from stochsynth.synthesis import point_start, point_start_problem
+from stochsynth.workflow import load_case, parse_case, run_case
+
+CAR = LinearStochasticSystem(0.9 * np.eye(2), 0.5 * np.eye(2), np.sqrt(0.5) * np.eye(2), states=([-5, -5], [5, 5]),
+                             inputs=([-1, -1], [1, 1]))
+CAR_REGIONS = RegionSet({"p1": {"lower": [3, -1], "upper": [5, 0]}, "p2": {"lower": [3, 0], "upper": [5, 1]}})
+X0 = np.array([-4.0, 4.0])
+
+
+def _car_result(steps=None, formula="!p2 U p1", kernel="tensor"):
+    grid = Grid(CAR.states, (41, 41))
+    from stochsynth.layers.kernels import kernel_deviation
+
+    rel = reach_relation(CAR, kernel_deviation(grid, kernel), 0.5 * np.asarray(grid.h), steps=steps, K=-1.8 * np.eye(2))
+    ab = build_abstraction(CAR, grid, InputGrid.from_box(rel.abstract_inputs, (3, 3)), kernel=kernel)
+    dfa = scltl_to_dfa(formula, atoms=CAR_REGIONS.atoms)
+    return synthesize(SynthesisProblem(CAR, dfa, CAR_REGIONS, grid=GridLayers(ab, rel), horizon=steps))
+
+
+@pytest.fixture(scope="module")
+def unbounded():
+    return _car_result()
+
+
+@pytest.fixture(scope="module")
+def bounded():
+    return _car_result(steps=12, formula="!p2 U<=12 p1", kernel="exact")
+
+
+@pytest.fixture(scope="module")
+def point():
+    grid = Grid(CAR.states, (41, 41))
+    rel = reach_relation(CAR, 0.5 * np.asarray(grid.h), 0.5 * np.asarray(grid.h), steps=None, K=-1.8 * np.eye(2))
+    ab = build_abstraction(CAR, grid, InputGrid.from_box(rel.abstract_inputs, (3, 3)), kernel="exact")
+    dfa = scltl_to_dfa("!p2 U p1", atoms=CAR_REGIONS.atoms)
+    sub = synthesize(point_start_problem(ab, dfa, CAR_REGIONS, X0, horizon=None, K=-1.8 * np.eye(2)))
+    return point_start(sub, X0, dfa=dfa, horizon=None)
+
+
+@pytest.fixture(scope="module")
+def paper_lmi():
+    """The paper's two (eps, delta) layers (car park) on a coarse grid: a coupling with random draws."""
+    text = Path(load_case("car_park_paper").path).read_text(encoding="utf-8")
+    import tomllib
+
+    data = tomllib.loads(text)
+    data["grid"].update(cells=[81, 81], switching="optimal")
+    data["grid"].pop("surrogate_cells")
+    data.pop("simulate")
+    return run_case(parse_case(data, source="c41"), quiet=True).result
+
+
+@pytest.fixture(scope="module")
+def hetero():
+    import dataclasses
+
+    case = load_case("package_delivery_heterogeneous")
+    case = dataclasses.replace(case, grid=dataclasses.replace(case.grid, cells=(140, 100)), simulate=None)
+    return run_case(case, quiet=True).result
+
+
+def _same_inputs(original, loaded, x0, system, steps=60, seed=0):
+    """Both controllers on one trajectory with the same coupling draws: the same inputs."""
+    rng = np.random.default_rng(seed)
+    A, B, Bw, c = (np.asarray(getattr(system, k)) for k in ("A", "B", "Bw", "offset"))
+    original.reset(x0, rng=np.random.default_rng(seed + 1))
+    loaded.reset(x0, rng=np.random.default_rng(seed + 1))
+    x = np.asarray(x0, dtype=float)
+    for _ in range(steps):
+        u = original.step(x)
+        np.testing.assert_array_equal(loaded.step(x), u)
+        assert loaded.current_dfa_state == original.current_dfa_state
+        if original.decided:
+            return
+        x = A @ x + B @ u + c + Bw @ rng.standard_normal(Bw.shape[1])
+
+
+@pytest.mark.parametrize("name", ["unbounded", "bounded", "point", "paper_lmi", "hetero"])
+def test_round_trip_keeps_the_bound_and_the_inputs(tmp_path, request, name):
+    result = request.getfixturevalue(name)
+    path = result.save(tmp_path / f"{name}.ctrl")
+    loaded = load_controller(path)
+    assert loaded.file is not None and loaded.file.start == ("point" if name == "point" else "cell")
+    system = loaded.system
+    x0 = np.array([-15.0, -15.0]) if name == "hetero" else X0
+    assert loaded.bound(x0) == result.probability(x0)
+    for x in ([-2.0, 1.0], [0.5, -3.0]):
+        if name != "point":
+            assert loaded.bound(np.array(x)) == result.probability(np.array(x))
+    _same_inputs(result.controller(), loaded, x0, system)
+    if name in ("unbounded", "bounded"):  # the restored abstraction has no kernel: nothing recomputed
+        ab = loaded.result.problem.grid.abstraction
+        assert ab.transition_kernel is None
+        with pytest.raises(InvalidValueError, match="without its transition kernel"):
+            ab.expectation(np.zeros(ab.n_cells))
+
+
+def test_loaded_controller_closed_loop_in_a_fresh_process(tmp_path, unbounded):
+    path = unbounded.save(tmp_path / "c.ctrl")
+    code = (f"import numpy as np; from stochsynth.controller import load_controller; from stochsynth import simulate; "
+            f"c = load_controller({str(path)!r}); "
+            f"out = simulate(c.system, c, np.array([-4.0, 4.0]), runs=1500, horizon=600, rng=np.random.default_rng(5)); "
+            f"print(out.successes, out.runs, out.bound)")
+    proc = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=300, check=True)
+    successes, runs, bound = proc.stdout.split()
+    assert float(bound) == unbounded.probability(X0)
+    assert float(bound) <= binomtest(int(successes), int(runs)).proportion_ci(0.999, method="exact").high
+
+
+def test_verify_passes_and_fails_on_an_altered_policy(tmp_path, bounded, point):
+    for name, result in (("bounded", bounded), ("point", point)):
+        path = result.save(tmp_path / f"{name}.ctrl")
+        report = verify_controller(path)
+        assert report.passed, str(report)
+        assert report.max_difference <= 1e-9
+    # alter one decision of the stored policy and re-seal the file: it loads, but no longer verifies
+    path = tmp_path / "bounded.ctrl"
+    file, arrays = read_controller_file(path)
+    key = "policy/by_step/grid_input/data"
+    data = arrays[key].copy()
+    flat = data.reshape(-1)
+    flat[np.argmax(flat != flat.max())] = flat.max()  # the first decision not already the last input
+    arrays[key] = data
+    altered = _reseal(tmp_path / "altered.ctrl", file.header, arrays)
+    load_controller(altered)  # intact as a file
+    report = verify_controller(altered)
+    assert not report.passed and "differ" in " ".join(report.reasons)
+
+
+def _reseal(path: Path, header: dict, arrays: dict) -> Path:
+    """A controller file with these contents and a valid checksum (what a tamperer would write)."""
+    from stochsynth.controller._file import _checksum
+
+    header = {k: v for k, v in header.items() if k != "checksum"}
+    header["checksum"] = _checksum(header, arrays)
+    members = {"header": np.frombuffer(json.dumps(header, sort_keys=True).encode(), dtype=np.uint8), **arrays}
+    with open(path, "wb") as fh:
+        np.savez(fh, **members)
+    return path
+
+
+def test_bad_files_are_refused_in_one_line(tmp_path, unbounded):
+    good = unbounded.save(tmp_path / "good.ctrl")
+    file, arrays = read_controller_file(good)
+    cases = {}
+    raw = bytearray(good.read_bytes())
+    raw[len(raw) // 2] ^= 0xFF  # one flipped byte in the middle of an array
+    cases["corrupted"] = (raw, "checksum mismatch|damaged")
+    cases["truncated"] = (good.read_bytes()[: len(raw) // 3], "damaged")
+    cases["text"] = (b"x = 1\n", "not a stochsynth controller file")
+    for name, (content, match) in cases.items():
+        bad = tmp_path / f"{name}.ctrl"
+        bad.write_bytes(bytes(content))
+        with pytest.raises(ControllerFileError, match=match) as info:
+            load_controller(bad)
+        assert "\n" not in str(info.value) and str(bad) in str(info.value)
+    future = _reseal(tmp_path / "future.ctrl", {**file.header, "format_version": 99}, arrays)
+    with pytest.raises(ControllerFileError, match="format 99.*reads format 1"):
+        load_controller(future)
+    foreign = tmp_path / "foreign.npz"
+    np.savez(foreign, values=np.zeros(3))
+    with pytest.raises(ControllerFileError, match="no header"):
+        load_controller(foreign)
+    other = _reseal(tmp_path / "other.ctrl", {**file.header, "format": "something-else"}, arrays)
+    with pytest.raises(ControllerFileError, match="format 'something-else'"):
+        load_controller(other)
+    with pytest.raises(ControllerFileError, match="no such controller file"):
+        load_controller(tmp_path / "missing.ctrl")
+    with zipfile.ZipFile(good) as z:  # a member removed, the rest intact
+        names = [n for n in z.namelist() if not n.startswith("policy/grid_input/data")]
+        with zipfile.ZipFile(tmp_path / "partial.ctrl", "w") as out:
+            for n in names:
+                out.writestr(n, z.read(n))
+    with pytest.raises(ControllerFileError, match="checksum mismatch|missing"):
+        load_controller(tmp_path / "partial.ctrl")
+    assert not list(tmp_path.glob("*.part"))  # nothing half-written by save
+
+
+def test_online_stepping_refuses_misuse(unbounded):
+    c = unbounded.controller()
+    with pytest.raises(InvalidValueError, match=r"reset\(x0\)"):
+        c.step(X0)
+    c.reset(X0)
+    with pytest.raises(InvalidValueError, match="first step must be at the x0"):
+        c.step(X0 + 0.1)
+    with pytest.raises(Exception, match=r"shape \(2,\)"):
+        c.step(np.zeros(3))
+    assert c.bound(X0) == unbounded.probability(X0)
+
+
+def test_csv_and_c_header_tables(tmp_path, unbounded, bounded, paper_lmi):
+    path = unbounded.save(tmp_path / "c.ctrl")
+    csv_path, header = write_policy_table(path, csv=tmp_path / "p.csv", c_header=tmp_path / "policy.h")
+    lines = csv_path.read_text().splitlines()
+    live = len(unbounded.dfa.live_indices)
+    assert len(lines) == 1 + live * 41 * 41
+    first = lines[1].split(",")
+    assert first[0] == unbounded.dfa.states[unbounded.dfa.live_indices[0]] and first[1] == "0"
+    u = int(first[6])
+    assert u == int(unbounded.policy.at(0).grid_input[0, unbounded.dfa.live_indices[0], 0])
+    with pytest.raises(InvalidValueError, match="time-varying"):
+        write_policy_table(bounded, csv=tmp_path / "x.csv")
+    with pytest.raises(InvalidValueError, match="one grid layer"):
+        write_policy_table(paper_lmi, c_header=tmp_path / "x.h")
+    if shutil.which("gcc") is None:
+        pytest.skip("no C compiler to check the step function")
+    main = tmp_path / "main.c"
+    main.write_text(C_MAIN, encoding="utf-8")
+    exe = tmp_path / "run"
+    subprocess.run(["gcc", "-O2", "-std=c99", "-Wall", "-Wextra", "-Werror", "-o", str(exe), str(main), "-lm"],
+                   check=True, capture_output=True, cwd=tmp_path)
+    loaded = load_controller(path)
+    rng = np.random.default_rng(9)
+    A, B, Bw = np.asarray(CAR.A), np.asarray(CAR.B), np.asarray(CAR.Bw)
+    steps = 0
+    for _ in range(8):
+        x = X0 + rng.uniform(-0.5, 0.5, 2)
+        loaded.reset(x)
+        xs, us = [], []
+        for _ in range(80):
+            u = loaded.step(x)
+            xs.append(x)
+            us.append(u)
+            if loaded.decided:
+                break
+            x = A @ x + B @ u + Bw @ rng.standard_normal(2)
+        feed = "\n".join(" ".join(repr(float(v)) for v in p) for p in xs) + "\n"
+        out = subprocess.run([str(exe)], input=feed, capture_output=True, text=True, check=True).stdout.split("\n")
+        uc = np.array([[float(v) for v in line.split()[:2]] for line in out if line])
+        np.testing.assert_array_equal(uc, np.array(us))  # the same floating-point steps
+        steps += len(us)
+    assert steps > 100
+
+
+C_MAIN = r"""
+#include <stdio.h>
+#include "policy.h"
+int main(void) {
+    stochsynth_state s; double x[SS_N], u[SS_M]; int first = 1;
+    for (;;) {
+        for (int i = 0; i < SS_N; ++i) if (scanf("%lf", &x[i]) != 1) return 0;
+        if (first) { stochsynth_reset(&s, x, u); first = 0; } else stochsynth_step(&s, x, u);
+        for (int i = 0; i < SS_M; ++i) printf("%.17g ", u[i]);
+        printf("\n");
+    }
+}
+"""
+
+
+def test_cli_save_simulate_verify_table(tmp_path):
+    from stochsynth.cli.main import main
+
+    case = tmp_path / "small.toml"
+    text = Path(load_case("car_park").path).read_text(encoding="utf-8").replace("cells = [283, 283]", "cells = [41, 41]")
+    case.write_text(text.replace("runs = 1000", "runs = 200"), encoding="utf-8")
+    ctrl = tmp_path / "small.ctrl"
+    assert main(["run", str(case), "--quiet", "--save-controller", str(ctrl)]) == 0
+    assert main(["verify", str(ctrl)]) == 0
+    assert main(["simulate", str(ctrl), "--x0", "-4", "4", "--runs", "300", "--horizon", "400"]) == 0
+    assert main(["table", str(ctrl), "--csv", str(tmp_path / "t.csv")]) == 0 and (tmp_path / "t.csv").is_file()
+    assert main(["table", str(ctrl)]) == 2  # one-line error: what to write is missing
+    assert main(["verify", str(tmp_path / "nope.ctrl")]) == 2
+
+
+def test_save_refuses_what_it_cannot_hold(tmp_path):
+    with pytest.raises(InvalidValueError, match="SynthesisResult or a PointStart"):
+        save_controller("not a result", tmp_path / "x.ctrl")
