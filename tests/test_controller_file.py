@@ -97,6 +97,13 @@ def hetero():
     return run_case(case, quiet=True).result
 
 
+@pytest.fixture(scope="module")
+def waypoints():
+    import dataclasses
+
+    return run_case(dataclasses.replace(load_case("package_delivery_waypoints_only"), simulate=None), quiet=True).result
+
+
 def _same_inputs(original, loaded, x0, system, steps=60, seed=0):
     """Both controllers on one trajectory with the same coupling draws: the same inputs."""
     rng = np.random.default_rng(seed)
@@ -113,14 +120,14 @@ def _same_inputs(original, loaded, x0, system, steps=60, seed=0):
         x = A @ x + B @ u + c + Bw @ rng.standard_normal(Bw.shape[1])
 
 
-@pytest.mark.parametrize("name", ["unbounded", "bounded", "point", "paper_lmi", "hetero"])
+@pytest.mark.parametrize("name", ["unbounded", "bounded", "point", "paper_lmi", "hetero", "waypoints"])
 def test_round_trip_keeps_the_bound_and_the_inputs(tmp_path, request, name):
     result = request.getfixturevalue(name)
     path = result.save(tmp_path / f"{name}.ctrl")
     loaded = load_controller(path)
     assert loaded.file is not None and loaded.file.start == ("point" if name == "point" else "cell")
     system = loaded.system
-    x0 = np.array([-15.0, -15.0]) if name == "hetero" else X0
+    x0 = np.array([-15.0, -15.0]) if name in ("hetero", "waypoints") else X0
     assert loaded.bound(x0) == result.probability(x0)
     for x in ([-2.0, 1.0], [0.5, -3.0]):
         if name != "point":
@@ -251,8 +258,8 @@ def test_csv_and_c_header_tables(tmp_path, unbounded, bounded, paper_lmi):
     rng = np.random.default_rng(9)
     A, B, Bw = np.asarray(CAR.A), np.asarray(CAR.B), np.asarray(CAR.Bw)
     steps = 0
-    for _ in range(8):
-        x = X0 + rng.uniform(-0.5, 0.5, 2)
+    starts = [X0 + rng.uniform(-0.5, 0.5, 2) for _ in range(6)] + [np.array([5.3, 0.4]), np.array([-4.9, -4.9])]
+    for x in starts:  # the last two start outside the grid and at its corner (relation lost and re-anchored)
         loaded.reset(x)
         xs, us = [], []
         for _ in range(80):
@@ -265,16 +272,18 @@ def test_csv_and_c_header_tables(tmp_path, unbounded, bounded, paper_lmi):
         feed = "\n".join(" ".join(repr(float(v)) for v in p) for p in xs) + "\n"
         out = subprocess.run([str(exe)], input=feed, capture_output=True, text=True, check=True).stdout.split("\n")
         uc = np.array([[float(v) for v in line.split()[:2]] for line in out if line])
-        np.testing.assert_array_equal(uc, np.array(us))  # the same floating-point steps
+        np.testing.assert_array_equal(uc, np.array(us))  # the same floating-point steps (A, B, K diagonal)
         steps += len(us)
     assert steps > 100
+    nan = subprocess.run([str(exe)], input="-4 4\nnan 1\n", capture_output=True, text=True, check=True).stdout
+    assert nan.splitlines()[0] == nan.splitlines()[1]  # a non-finite measurement leaves the state and u as they were
 
 
 C_MAIN = r"""
 #include <stdio.h>
 #include "policy.h"
 int main(void) {
-    stochsynth_state s; double x[SS_N], u[SS_M]; int first = 1;
+    stochsynth_state s; double x[SS_N], u[SS_M] = {0}; int first = 1;
     for (;;) {
         for (int i = 0; i < SS_N; ++i) if (scanf("%lf", &x[i]) != 1) return 0;
         if (first) { stochsynth_reset(&s, x, u); first = 0; } else stochsynth_step(&s, x, u);
@@ -303,3 +312,55 @@ def test_cli_save_simulate_verify_table(tmp_path):
 def test_save_refuses_what_it_cannot_hold(tmp_path):
     with pytest.raises(InvalidValueError, match="SynthesisResult or a PointStart"):
         save_controller("not a result", tmp_path / "x.ctrl")
+
+
+def test_tampered_files_do_not_verify_or_do_not_load(tmp_path, point, hetero, unbounded):
+    # NaN or raised values: refused at loading
+    path = unbounded.save(tmp_path / "u.ctrl")
+    file, arrays = read_controller_file(path)
+    for name, change in (("nan", np.nan), ("raised", 1.5)):
+        bad = {k: v.copy() for k, v in arrays.items()}
+        bad["values/grid/data"].reshape(-1)[0] = change
+        with pytest.raises(ControllerFileError, match="outside \\[0, 1\\]"):
+            load_controller(_reseal(tmp_path / f"{name}.ctrl", file.header, bad))
+    # a reach relation smaller than its kernel's deviation: the controller says so, verify fails
+    bad = {k: v.copy() for k, v in arrays.items()}
+    bad["relation/deviation"] = 0.5 * bad["relation/deviation"]
+    small = _reseal(tmp_path / "small.ctrl", file.header, bad)
+    assert not load_controller(small).certification.certified
+    assert not verify_controller(small).passed
+    # a point start whose first input was changed (index and input together): verify fails
+    path = point.save(tmp_path / "p.ctrl")
+    file, arrays = read_controller_file(path)
+    header = json.loads(json.dumps(file.header))
+    points = point.sub_result.problem.grid.abstraction.inputs.points
+    other = next(k for k in range(points.shape[0]) if k != point.u_index)
+    header["point_start"]["u_index"] = other
+    bad = {**arrays, "point_start/u": np.array(points[other])}
+    report = verify_controller(_reseal(tmp_path / "p2.ctrl", header, bad))
+    assert not report.passed and "first input" in " ".join(report.reasons)
+    # a roadmap whose edge letters were forged: verify fails
+    path = hetero.save(tmp_path / "h.ctrl")
+    file, arrays = read_controller_file(path)
+    bad = {k: v.copy() for k, v in arrays.items()}
+    bad["roadmap/edges/letters"] = (bad["roadmap/edges/letters"] + 1) % 16
+    report = verify_controller(_reseal(tmp_path / "h2.ctrl", file.header, bad))
+    assert not report.passed and "letters" in " ".join(report.reasons)
+    bad = {k: v.copy() for k, v in arrays.items()}
+    bad["roadmap/edges/inputs"] = -bad["roadmap/edges/inputs"]
+    assert not verify_controller(_reseal(tmp_path / "h3.ctrl", file.header, bad)).passed
+
+
+def test_a_stored_lmi_certificate_is_checked_not_trusted(tmp_path, paper_lmi):
+    from stochsynth.similarity import check_similarity
+
+    sim = paper_lmi.problem.grid.similarity
+    assert check_similarity(paper_lmi.problem.system, sim) == ()
+    path = paper_lmi.save(tmp_path / "l.ctrl")
+    assert verify_controller(path).passed
+    file, arrays = read_controller_file(path)
+    bad = {k: v.copy() for k, v in arrays.items()}
+    bad["relation/delta_matrix"] = 0.5 * bad["relation/delta_matrix"]
+    bad["layers/delta"] = 0.5 * bad["layers/delta"]
+    report = verify_controller(_reseal(tmp_path / "l2.ctrl", file.header, bad))
+    assert not report.passed and "delta" in " ".join(report.reasons)

@@ -39,6 +39,16 @@ def test_noise_covariance_is_the_integral_not_a_hold():
     assert np.all(np.linalg.eigvalsh(Qd) > 0) and np.array_equal(Qd, Qd.T)
 
 
+@pytest.mark.parametrize("A", [[[-1.0, 1.0], [0.0, -30.0]], [[-1.0, 1.0], [0.0, -60.0]], [[-200.0, 3.0], [1.0, -0.5]]])
+def test_stiff_models_keep_their_accuracy(A):
+    """Van Loan's exponential of a stiff A over a long step is short of digits: short steps, doubled."""
+    A = np.asarray(A)
+    Q = np.array([[1.0, 0.2], [0.2, 2.0]])
+    _, _, Qd = discretise(A, np.zeros((2, 1)), np.eye(2), Q, 1.0)
+    ref, _ = quad_vec(lambda s: expm(A * s) @ Q @ expm(A.T * s), 0.0, 1.0, epsabs=1e-15, epsrel=1e-13, limit=500)
+    np.testing.assert_allclose(Qd, ref, rtol=1e-11)
+
+
 def test_A_and_B_match_the_zero_order_holds_of_scipy_and_python_control():
     control = pytest.importorskip("control")
     dt = 0.1

@@ -21,8 +21,9 @@ from pathlib import Path
 import numpy as np
 
 from .._provenance import provenance
-from ..errors import ControllerFileError, InvalidValueError
+from ..errors import ControllerFileError, InvalidValueError, StochsynthError, one_line
 from ..layers import Grid, GridAbstraction, InputGrid, RoadmapStats, WaypointEdges, WaypointRoadmap, roadmap_graph
+from ..layers.kernels import kernel_deviation
 from ..model import Box, BoxRegion, LinearStochasticSystem, PolytopeRegion, RegionSet
 from ..similarity import SimilarityResult, reach_relation
 from ..spec import DFA
@@ -391,12 +392,23 @@ class _Reader:
     def maybe(self, name: str) -> np.ndarray | None:
         return self.arrays.get(name)
 
+    def shape(self, name: str) -> tuple[int, ...]:
+        raw = self.get(f"{name}/shape")
+        if raw.ndim != 1 or raw.dtype.kind not in "iu" or np.any(raw < 0):
+            raise ControllerFileError(f"{self.path}: damaged controller file: {name!r} has a bad shape")
+        return tuple(int(s) for s in raw)
+
     def rows(self, name: str, default: np.ndarray, q_axis: int, timed: bool = False) -> np.ndarray:
-        shape = tuple(int(s) for s in self.get(f"{name}/shape"))
+        shape = self.shape(name)
         data = self.get(f"{name}/data")
+        index = self.get(f"{name}/rows")
+        count = shape[q_axis] * (shape[0] if timed else 1)
+        row_shape = tuple(s for k, s in enumerate(shape) if k != q_axis and not (timed and k == 0))
+        if (index.ndim != 1 or index.dtype.kind not in "iu" or np.any(index < 0) or np.any(index >= count)
+                or np.unique(index).size != index.size or data.shape != (index.size,) + row_shape):
+            raise ControllerFileError(f"{self.path}: damaged controller file: {name!r} has rows that do not fit")
         full = np.empty(shape, dtype=data.dtype)
         np.copyto(full, np.broadcast_to(default, shape))
-        index = self.get(f"{name}/rows")
         if timed:  # row k is (time k // Q, state k % Q)
             n_q = shape[q_axis]
             np.moveaxis(full, q_axis, 1)[index // n_q, index % n_q] = data
@@ -428,8 +440,10 @@ def read_controller_file(path) -> tuple[ControllerFile, dict[str, np.ndarray]]:
             arrays = {name: archive[name] for name in archive.files}
     except ControllerFileError:
         raise
-    except (zipfile.BadZipFile, OSError, ValueError, EOFError) as exc:
+    except (zipfile.BadZipFile, OSError, ValueError, EOFError, AttributeError, TypeError) as exc:
         raise ControllerFileError(f"{path}: not a stochsynth controller file, or a damaged one ({exc})") from None
+    if not all(isinstance(a, np.ndarray) for a in arrays.values()):
+        raise ControllerFileError(f"{path}: damaged controller file: a member is not an array")
     try:
         header = json.loads(arrays.pop(_HEADER).tobytes().decode("utf-8"))
     except (UnicodeDecodeError, json.JSONDecodeError, AttributeError) as exc:
@@ -445,10 +459,33 @@ def read_controller_file(path) -> tuple[ControllerFile, dict[str, np.ndarray]]:
         raise ControllerFileError(f"{path}: written in controller-file format {version} (stochsynth {by}); this "
                                   f"stochsynth reads format {CONTROLLER_FORMAT_VERSION} and older: upgrade it")
     stored = header.pop("checksum", None)
-    if stored != _checksum(header, arrays):
-        raise ControllerFileError(f"{path}: checksum mismatch: the file was altered or damaged after it was written")
+    try:
+        computed = _checksum(header, arrays)
+    except (ValueError, TypeError) as exc:  # e.g. NaN in the header, which JSON cannot hold
+        raise ControllerFileError(f"{path}: damaged controller file: its header cannot be checked ({exc})") from None
+    if stored != computed:
+        raise ControllerFileError(f"{path}: checksum mismatch: the file was damaged or edited after it was written")
     header["checksum"] = stored
+    _check_header(path, header)
     return ControllerFile(path, header), arrays
+
+
+#: Keys of the header and their JSON types (checked before anything is read from them).
+_HEADER_KEYS = {"written_by": dict, "created": str, "start": str, "kind": str, "certification": list, "result": dict}
+
+
+def _check_header(path: Path, header: dict) -> None:
+    for key, kind in _HEADER_KEYS.items():
+        if not isinstance(header.get(key), kind):
+            raise ControllerFileError(f"{path}: damaged controller file: header key {key!r} is missing or not a "
+                                      f"{kind.__name__}")
+    wb = header["written_by"]
+    if not isinstance(wb.get("version"), str) or not all(k in wb for k in ("commit", "dirty")):
+        raise ControllerFileError(f"{path}: damaged controller file: header key 'written_by' lacks version/commit/dirty")
+    if header["start"] not in ("cell", "point") or (header["start"] == "point") != isinstance(header.get("point_start"), dict):
+        raise ControllerFileError(f"{path}: damaged controller file: start {header['start']!r} without its point_start")
+    if not all(isinstance(r, str) for r in header["certification"]):
+        raise ControllerFileError(f"{path}: damaged controller file: certification must be a list of reasons")
 
 
 def _restore_system(r: _Reader) -> LinearStochasticSystem:
@@ -477,9 +514,13 @@ def _restore_layers(r: _Reader, spec: dict, system: LinearStochasticSystem) -> G
     grid_spec, rel = spec["grid"], spec["relation"]
     grid = Grid(Box(r.get("grid/lower"), r.get("grid/upper")), grid_spec["cells"])
     factors = [r.get(f"inputs/factor/{i}") for i in range(grid_spec["input_factors"])] or None
+    deviation = kernel_deviation(grid, grid_spec["kernel"], grid_spec["sublattice"])  # the kernel's own, not trusted
+    if not np.array_equal(deviation, r.get("grid/deviation")):
+        raise ControllerFileError(f"{r.path}: damaged controller file: the stored deviation is not the one of its "
+                                  f"{grid_spec['kernel']!r} kernel on its grid")
     ab = GridAbstraction.restored(system, grid, InputGrid(r.get("inputs/points"), factors), kernel=grid_spec["kernel"],
                                   sublattice=grid_spec["sublattice"], truncation=grid_spec["truncation"],
-                                  deviation=r.get("grid/deviation"), halfwidth=grid_spec["halfwidth"])
+                                  deviation=deviation, halfwidth=grid_spec["halfwidth"])
     masks = r.maybe("layers/masks")
     if rel["kind"] == "reach":
         relation = reach_relation(system, r.get("relation/deviation"), r.get("relation/initial"), steps=rel["steps"],
@@ -523,7 +564,9 @@ def _restore_roadmap(r: _Reader, spec: dict, system, regions) -> WaypointRoadmap
 def _restore_decisions(r: _Reader, prefix: str, names: list[str], timed: bool = False) -> Decisions:
     out = {}
     for name in names:
-        shape = tuple(int(s) for s in r.get(f"{prefix}/{name}/shape"))
+        if name not in _DECISIONS:
+            raise ControllerFileError(f"{r.path}: damaged controller file: unknown decision {name!r}")
+        shape = r.shape(f"{prefix}/{name}")
         dtype = r.get(f"{prefix}/{name}/data").dtype
         probe = np.zeros(shape, dtype=dtype)
         q_axis = len(shape) - 2
@@ -534,10 +577,31 @@ def _restore_decisions(r: _Reader, prefix: str, names: list[str], timed: bool = 
 def _restore_values(r: _Reader, prefix: str, names: list[str], accepting: np.ndarray) -> Values:
     out = {}
     for name in names:
-        shape = tuple(int(s) for s in r.get(f"{prefix}/{name}/shape"))
+        shape = r.shape(f"{prefix}/{name}")
         q_axis = 1 if name == "grid" else 0
-        out[name] = r.rows(f"{prefix}/{name}", _value_default(np.zeros(shape), accepting, q_axis), q_axis)
+        values = r.rows(f"{prefix}/{name}", _value_default(np.zeros(shape), accepting, q_axis), q_axis)
+        if values.dtype.kind != "f" or not np.all((values >= 0.0) & (values <= 1.0)):  # NaN fails too
+            raise ControllerFileError(f"{r.path}: damaged controller file: {prefix}/{name} holds values outside "
+                                      "[0, 1] or not finite")
+        out[name] = values
     return Values(grid=out.get("grid"), waypoint=out.get("waypoint"))  # read-only already
+
+
+def _check_decisions(path: Path, policy, problem: SynthesisProblem) -> None:
+    """Every stored decision indexes what it selects (an input, a layer, a waypoint, an edge)."""
+    nr = 0 if problem.grid is None else problem.grid.n_layers
+    n_inputs = 0 if problem.grid is None else problem.grid.abstraction.inputs.n_inputs
+    roadmap = problem.roadmap
+    n_w, n_e = (0, 0) if roadmap is None else (roadmap.n_waypoints, len(roadmap.edges))
+    ranges = {"grid_input": (0, n_inputs), "grid_layer": (0, nr), "grid_to_waypoint": (-1, n_w),
+              "waypoint_edge": (-1, n_e), "waypoint_to_grid": (-1, nr)}
+    parts = [policy.decisions] if isinstance(policy, StationaryPolicy) else [policy.by_step, policy.after]
+    for d in parts:
+        for name, (lo, hi) in ranges.items():
+            arr = getattr(d, name)
+            if arr is not None and arr.size and (arr.dtype.kind not in "iu" or arr.min() < lo or arr.max() >= hi):
+                raise ControllerFileError(f"{path}: damaged controller file: the stored {name} decisions lie "
+                                          f"outside {lo}..{hi - 1}")
 
 
 def _restore_stats(spec: dict) -> SolverStats:
@@ -558,35 +622,52 @@ def restore_result(file: ControllerFile, arrays: dict[str, np.ndarray]) -> Synth
         From :func:`read_controller_file`.
     """
     r = _Reader(file.path, arrays)
-    header, spec = file.header, file.header["result"]
     try:
-        system = _restore_system(r)
-        regions = _restore_regions(r, spec["regions"])
-        dfa = _restore_dfa(r, spec["dfa"])
-        grid = None if "grid" not in spec else _restore_layers(r, spec, system)
-        roadmap = None if "roadmap" not in spec else _restore_roadmap(r, spec["roadmap"], system, regions)
-        problem = SynthesisProblem(system, dfa, regions, grid=grid, roadmap=roadmap, horizon=spec["horizon"],
-                                   waypoint_operator=spec["waypoint_operator"])
-        pol = spec["policy"]
-        policy = (StationaryPolicy(_restore_decisions(r, "policy", pol["fields"])) if pol["type"] == "stationary" else
-                  TimeVaryingPolicy(_restore_decisions(r, "policy/by_step", pol["fields"], timed=True), pol["horizon"],
-                                    _restore_decisions(r, "policy/after", pol["after"])))
-        accepting = np.asarray(dfa.accepting_mask, dtype=bool)
-        values = _restore_values(r, "values", spec["values"], accepting)
-        fixed = values if spec["fixed_point_is_values"] else _restore_values(r, "fixed_point", spec["fixed_point"],
-                                                                                 accepting)
-        certification = Certification(tuple(spec["certification"]))
-        result = SynthesisResult(problem, policy, values, fixed, _restore_stats(spec["stats"]), certification,
-                                 spec["switching"])
-        if header["start"] != "point":
-            return result
-        ps = header["point_start"]
-        u = r.maybe("point_start/u")
-        return PointStart(bound=ps["bound"], q=ps["q"], u=u, u_index=ps["u_index"],
-                          first_masses_total=ps["first_masses_total"], x0=r.get("point_start/x0"), horizon=ps["horizon"],
-                          sub_result=result, dfa=dfa.rerooted(ps["dfa_initial"]), certification=certification)
-    except (KeyError, TypeError) as exc:
-        raise ControllerFileError(f"{file.path}: damaged controller file: {exc!r} in its header") from None
+        return _restore(r, file.header)
+    except ControllerFileError:
+        raise
+    except StochsynthError as exc:  # the stored model is refused where it is rebuilt
+        raise ControllerFileError(f"{file.path}: the stored model is invalid: {one_line(str(exc))}") from None
+    except (KeyError, TypeError, ValueError, IndexError, AttributeError) as exc:
+        raise ControllerFileError(f"{file.path}: damaged controller file: {type(exc).__name__} {exc}") from None
+
+
+def _restore(r: _Reader, header: dict) -> SynthesisResult | PointStart:
+    spec = header["result"]
+    system = _restore_system(r)
+    regions = _restore_regions(r, spec["regions"])
+    dfa = _restore_dfa(r, spec["dfa"])
+    grid = None if "grid" not in spec else _restore_layers(r, spec, system)
+    roadmap = None if "roadmap" not in spec else _restore_roadmap(r, spec["roadmap"], system, regions)
+    problem = SynthesisProblem(system, dfa, regions, grid=grid, roadmap=roadmap, horizon=spec["horizon"],
+                               waypoint_operator=spec["waypoint_operator"])
+    pol = spec["policy"]
+    policy = (StationaryPolicy(_restore_decisions(r, "policy", pol["fields"])) if pol["type"] == "stationary" else
+              TimeVaryingPolicy(_restore_decisions(r, "policy/by_step", pol["fields"], timed=True), pol["horizon"],
+                                _restore_decisions(r, "policy/after", pol["after"])))
+    accepting = np.asarray(dfa.accepting_mask, dtype=bool)
+    values = _restore_values(r, "values", spec["values"], accepting)
+    fixed = values if spec["fixed_point_is_values"] else _restore_values(r, "fixed_point", spec["fixed_point"],
+                                                                             accepting)
+    _check_decisions(r.path, policy, problem)
+    # what the file claims, and what the rebuilt problem finds itself (a relation below the
+    # kernel's deviation, an input outside the relation's box, ...)
+    certification = Certification(tuple(spec["certification"])).extended(*problem.certification.reasons)
+    result = SynthesisResult(problem, policy, values, fixed, _restore_stats(spec["stats"]), certification,
+                             spec["switching"])
+    if header["start"] != "point":
+        return result
+    ps = header["point_start"]
+    u = r.maybe("point_start/u")
+    bound, u_index = float(ps["bound"]), int(ps["u_index"])
+    points = None if problem.grid is None else problem.grid.abstraction.inputs.points
+    if not 0.0 <= bound <= 1.0 or (u is not None and (points is None or not 0 <= u_index < points.shape[0]
+                                                      or not np.array_equal(u, points[u_index]))):
+        raise ControllerFileError(f"{r.path}: damaged controller file: the point start's bound or first input")
+    point_cert = Certification(tuple(header["certification"])).extended(*problem.certification.reasons)
+    return PointStart(bound=bound, q=int(ps["q"]), u=u, u_index=u_index,
+                      first_masses_total=ps["first_masses_total"], x0=r.get("point_start/x0"), horizon=ps["horizon"],
+                      sub_result=result, dfa=dfa.rerooted(ps["dfa_initial"]), certification=point_cert)
 
 
 def load_controller(path) -> RefinedController | PointStartController:

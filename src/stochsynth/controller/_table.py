@@ -20,6 +20,7 @@ from ..synthesis import PointStart, StationaryPolicy, SynthesisResult
 from ._controller import RefinedController
 from ._coupling import noise_recovery_matrix
 from ._file import load_controller
+from ._grid_mode import RELATION_TOLERANCE
 
 __all__ = ["write_policy_table"]
 
@@ -98,15 +99,34 @@ def _c_array(name: str, ctype: str, values) -> str:
 
 
 _C_CODE = r"""
+static void ss_centre(long cell, double *c) {
+    for (int i = SS_N - 1; i >= 0; --i) {
+        long j = cell % ss_cells[i];
+        cell /= ss_cells[i];
+        c[i] = ss_lower[i] + ((double)j + 0.5) * ss_h[i];
+    }
+}
+
 typedef struct {
     int q;          /* DFA state */
     long cell;      /* abstract state: flat cell index */
     int t;          /* steps made */
-    int lost;       /* 1 after the abstract state left the grid (no guarantee from then on) */
+    int lost;       /* 1 while the error x - centre(cell) is outside its bound (the run is not related) */
     double x[SS_N]; /* the last measured state */
     double u[SS_M]; /* the last input applied */
     int u_index;    /* its abstract input */
 } stochsynth_state;
+
+/* the relation: |x - centre(cell)| within the error bound of the step, per axis (step 0: ss_bound0) */
+static int ss_related(const double *x, long cell, int t) {
+    double c[SS_N];
+    ss_centre(cell, c);
+    for (int i = 0; i < SS_N; ++i) {
+        double bound = (t == 0 ? ss_bound0[i] : ss_bound[i]) * (1.0 + SS_RELATION_TOLERANCE);
+        if (!(fabs(x[i] - c[i]) <= bound)) return 0;
+    }
+    return 1;
+}
 
 static int ss_label(const double *x) {
     double y[SS_P];
@@ -151,13 +171,6 @@ static long ss_nearest(const double *y) {
     return flat;
 }
 
-static void ss_centre(long cell, double *c) {
-    for (int i = SS_N - 1; i >= 0; --i) {
-        long j = cell % ss_cells[i];
-        cell /= ss_cells[i];
-        c[i] = ss_lower[i] + ((double)j + 0.5) * ss_h[i];
-    }
-}
 
 /* A z + B v + c, in the order of stochsynth's mean_next: (A z) + (B v) + c */
 static void ss_mean(const double *z, const double *v, double *out) {
@@ -183,21 +196,34 @@ static void ss_input(stochsynth_state *s, const double *x) {
     s->u_index = k;
 }
 
-/* Start at the measured x0 and return the first input in u. */
-static void stochsynth_reset(stochsynth_state *s, const double *x0, double *u) {
+static int ss_finite(const double *x) {
+    for (int i = 0; i < SS_N; ++i) if (!isfinite(x[i])) return 0;
+    return 1;
+}
+
+/* Start at the measured x0 and return the first input in u (0; -2 for a non-finite x0, nothing set). */
+static int stochsynth_reset(stochsynth_state *s, const double *x0, double *u) {
+    if (!ss_finite(x0)) return -2;
     s->q = ss_dfa[SS_INITIAL][ss_label(x0)];
     s->cell = ss_project(x0);
-    s->lost = s->cell < 0;
-    if (s->lost) s->cell = ss_nearest(x0);
+    if (s->cell >= 0) {
+        s->lost = 0;                            /* the start's own cell */
+    } else {
+        s->cell = ss_nearest(x0);               /* outside the grid: no guarantee */
+        s->lost = !ss_related(x0, s->cell, 0);
+    }
     s->t = 0;
     for (int i = 0; i < SS_N; ++i) s->x[i] = x0[i];
     ss_input(s, x0);
     for (int i = 0; i < SS_M; ++i) u[i] = s->u[i];
+    return 0;
 }
 
-/* The next input at the measured state x.  Returns 1 once accepted, -1 once trapped, else 0. */
+/* The next input at the measured state x.  Returns 1 once accepted, -1 once trapped, 0 while
+   running; -2 for a non-finite x (the state is left as it was). */
 static int stochsynth_step(stochsynth_state *s, const double *x, double *u) {
     double mean[SS_N], r[SS_N], w[SS_NW], c[SS_N], y[SS_N];
+    if (!ss_finite(x)) return -2;
     ss_mean(s->x, s->u, mean);
     for (int i = 0; i < SS_N; ++i) r[i] = x[i] - mean[i];
     for (int i = 0; i < SS_NW; ++i) {           /* the real noise of the step */
@@ -218,10 +244,12 @@ static int stochsynth_step(stochsynth_state *s, const double *x, double *u) {
         y[i] = m + v;
     }
     long next = ss_project(y);
-    if (next < 0) {                             /* left the grid: re-anchored, no guarantee */
-        s->lost = 1;
+    int holds = next >= 0 && ss_related(x, next, s->t + 1);
+    if (!holds) {                               /* lost (left the grid): re-anchored at x's nearest cell */
         next = ss_nearest(x);
+        holds = ss_related(x, next, s->t + 1);
     }
+    s->lost = !holds;
     s->cell = next;
     s->q = ss_dfa[s->q][ss_label(x)];
     for (int i = 0; i < SS_N; ++i) s->x[i] = x[i];
@@ -252,10 +280,14 @@ def _write_c_header(result: SynthesisResult, path: Path, source: str) -> Path:
     p = result.problem
     layers = p.grid
     assert layers is not None  # checked
-    if layers.similarity is not None and np.any(np.asarray(layers.similarity.F) != 0):
-        raise InvalidValueError("the C step holds controllers without random draws (a delta = 0 relation); this "
-                                "(eps, delta) relation's coupling draws the abstract noise at random")
+    reach = layers.reach
+    if reach is None or not reach.unbounded:
+        raise InvalidValueError("the C step holds a delta = 0 relation with an invariant error set (the abstract "
+                                "state follows the real noise); an (eps, delta) relation's coupling draws the abstract "
+                                "noise at random")
     grid, points, _, table, _ = _rows(result)
+    if points.shape[0] > 65535:
+        raise InvalidValueError(f"the C policy table holds at most 65535 inputs, this one has {points.shape[0]}")
     system = p.system
     ab = layers.abstraction
     H, h, rows = _regions_as_halfspaces(p.regions)
@@ -268,13 +300,16 @@ def _write_c_header(result: SynthesisResult, path: Path, source: str) -> Path:
              "   uhat[policy[q][cell]] + K (x - centre(cell)).  Certification: "
              + ("certified" if result.certified else "NOT certified: " + "; ".join(result.certification.reasons)) + ".",
              "   Usage: stochsynth_state s; double u[SS_M]; stochsynth_reset(&s, x0, u); then, after each",
-             "   measurement x, stochsynth_step(&s, x, u) (returns 1 accepted, -1 trapped, 0 running). */",
+             "   measurement x, stochsynth_step(&s, x, u) (returns 1 accepted, -1 trapped, 0 running, -2 for a",
+             "   non-finite x).  The arithmetic follows stochsynth's order: with non-diagonal A, B or K the",
+             "   inputs may differ from the Python controller's in the last bits. */",
              f"#ifndef {guard}", f"#define {guard}", "#include <math.h>", "",
              f"#define SS_N {system.n}", f"#define SS_M {system.m}", f"#define SS_P {system.p}",
              f"#define SS_NW {system.nw}", f"#define SS_CELLS {grid.n_cells}L", f"#define SS_STATES {p.dfa.n_states}",
              f"#define SS_INPUTS {points.shape[0]}", f"#define SS_REGIONS {len(p.regions)}",
              f"#define SS_INITIAL {p.dfa.initial_index}", f"#define SS_TENSOR {1 if ab.kernel == 'tensor' else 0}",
-             f"#define SS_SUBLATTICE {int(ab.sublattice)}", "",
+             f"#define SS_SUBLATTICE {int(ab.sublattice)}", f"#define SS_RELATION_TOLERANCE {float(RELATION_TOLERANCE)!r}",
+             "",
              _c_array("ss_A", "double", system.A), _c_array("ss_B", "double", system.B),
              _c_array("ss_c", "double", system.offset), _c_array("ss_C", "double", system.C),
              _c_array("ss_Bw", "double", system.Bw), _c_array("ss_Linv", "double", noise_recovery_matrix(system.Bw)),
@@ -282,6 +317,7 @@ def _write_c_header(result: SynthesisResult, path: Path, source: str) -> Path:
              _c_array("ss_h", "double", grid.h), _c_array("ss_cells", "long", grid.cells),
              _c_array("ss_uhat", "double", points), _c_array("ss_K", "double", K),
              _c_array("ss_u_lower", "double", system.inputs.lower), _c_array("ss_u_upper", "double", system.inputs.upper),
+             _c_array("ss_bound0", "double", reach.state_bound(0)), _c_array("ss_bound", "double", reach.state_bound(None)),
              _c_array("ss_region_H", "double", H), _c_array("ss_region_h", "double", h),
              _c_array("ss_region_rows", "int", rows),
              _c_array("ss_dfa", "int", p.dfa.table), _c_array("ss_accepting", "unsigned char", p.dfa.accepting_mask),

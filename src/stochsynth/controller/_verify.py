@@ -1,9 +1,11 @@
 """``verify_controller``: does a stored controller still certify what its file claims?
 
 The abstraction is rebuilt from the stored system, grid, inputs and kernel, the relation from
-its stored parameters (Lemma A.1's LMIs solved again for an (eps, delta) relation), and the
-stored policy is evaluated on it from 0 (:func:`stochsynth.synthesis.evaluate_policy`); its
-values must agree with the stored certified values to a stated tolerance.
+its stored parameters (a reach relation recomputed; an (eps, delta) relation's multipliers,
+gains and radii checked against Lemma A.1's LMIs), a roadmap's edges recomputed from their
+inputs and checked, and the stored policy is evaluated on it from 0
+(:func:`stochsynth.synthesis.evaluate_policy`); its values must agree with the stored certified
+values to a stated tolerance, and a point start's first input with the one recomputed.
 """
 
 from __future__ import annotations
@@ -12,8 +14,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from ..layers import build_abstraction
-from ..similarity import quantify
+from ..layers import build_abstraction, check_roadmap
+from ..similarity import check_similarity
 from ..synthesis import (
     GridLayers,
     PointStart,
@@ -73,18 +75,22 @@ class VerifyReport:
         return "\n".join(lines)
 
 
-def _rebuilt_layers(restored: GridLayers) -> GridLayers:
-    """The restored layers on a freshly built abstraction, their relation recomputed."""
+def _rebuilt_layers(restored: GridLayers) -> tuple[GridLayers, tuple[str, ...]]:
+    """The restored layers on a freshly built abstraction, and why their relation is no certificate.
+
+    A reach relation is recomputed from its parameters; an (eps, delta) relation's stored
+    multipliers, gains and radii are checked against the LMIs of Lemma A.1 (not solved again:
+    the controller's coupling uses the stored F)."""
     old = restored.abstraction
     ab = build_abstraction(old.system, old.grid, old.inputs, kernel=old.kernel, sublattice=old.sublattice,
                            truncation=old.truncation)
     if restored.reach_given is not None:
-        return GridLayers(ab, restored.reach_given, masks=restored.masks)
+        return GridLayers(ab, restored.reach_given, masks=restored.masks), ()
     sim = restored.similarity
     if sim is not None:
-        fresh = quantify(old.system, sim.deviation, sim.eps, K=sim.K, D=sim.D, input_share=sim.input_share)
-        return GridLayers(ab, fresh, delta=restored.delta, masks=restored.masks)
-    return GridLayers(ab, eps=restored.eps, delta=restored.delta, D=restored.D, K=restored.K, masks=restored.masks)
+        reasons = tuple(f"the stored (eps, delta) relation: {why}" for why in check_similarity(old.system, sim))
+        return GridLayers(ab, sim, delta=restored.delta, masks=restored.masks), reasons
+    return GridLayers(ab, eps=restored.eps, delta=restored.delta, D=restored.D, K=restored.K, masks=restored.masks), ()
 
 
 def _difference(a: Values, b: Values) -> float:
@@ -120,7 +126,10 @@ def verify_controller(path, *, tolerance: float = VERIFY_TOLERANCE) -> VerifyRep
     result = restored.sub_result if isinstance(restored, PointStart) else restored
     assert isinstance(result, SynthesisResult)  # restore_result gives one of the two
     old = result.problem
-    grid = None if old.grid is None else _rebuilt_layers(old.grid)
+    grid, reasons = (None, ()) if old.grid is None else _rebuilt_layers(old.grid)
+    reasons = list(reasons)
+    if old.roadmap is not None:
+        reasons += [f"the stored roadmap: {why}" for why in check_roadmap(old.roadmap, old.system, old.regions)]
     problem = SynthesisProblem(old.system, old.dfa, old.regions, grid=grid, roadmap=old.roadmap, horizon=old.horizon,
                                waypoint_operator=old.waypoint_operator)
     term = result.stats.termination
@@ -128,8 +137,7 @@ def verify_controller(path, *, tolerance: float = VERIFY_TOLERANCE) -> VerifyRep
     sweeps_max = term.max_sweeps if isinstance(term, Tolerance) else 0
     values, sweeps, _ = evaluate_policy(problem, result.policy, tolerance=tol, max_sweeps=sweeps_max)
     diff = _difference(values, result.values)
-    reasons = []
-    if diff > tolerance:
+    if not diff <= tolerance:  # NaN included
         reasons.append(f"the stored policy's values differ from the stored certified values by up to {diff:.3g}")
     if not file.certified:
         reasons.append("the file's bound was not certified: " + "; ".join(file.header["certification"]))
@@ -139,7 +147,14 @@ def verify_controller(path, *, tolerance: float = VERIFY_TOLERANCE) -> VerifyRep
         fresh = SynthesisResult(problem, result.policy, values, values, result.stats, problem.certification,
                                 result.switching)
         stored_bound = float(point.bound)
-        recomputed = float(point_start(fresh, point.x0, dfa=point.dfa, horizon=point.horizon).bound)
-        if abs(recomputed - stored_bound) > tolerance:
+        again = point_start(fresh, point.x0, dfa=point.dfa, horizon=point.horizon)
+        recomputed = float(again.bound)
+        if not abs(recomputed - stored_bound) <= tolerance:
             reasons.append(f"the point start's bound differs: stored {stored_bound:.10g}, recomputed {recomputed:.10g}")
+        same_input = (point.u is None and again.u is None) or (
+            point.u is not None and again.u is not None and np.array_equal(point.u, again.u))
+        if point.q != again.q or point.u_index != again.u_index or not same_input:
+            reasons.append("the point start's first DFA state or first input is not the one its bound was computed "
+                           f"for (stored input {None if point.u is None else point.u.tolist()}, recomputed "
+                           f"{None if again.u is None else again.u.tolist()})")
     return VerifyReport(file, not reasons, diff, float(tolerance), stored_bound, recomputed, tuple(reasons), int(sweeps))

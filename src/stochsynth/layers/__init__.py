@@ -10,6 +10,7 @@ from ._abstraction import GridAbstraction, build_abstraction
 from ._grid import Grid, InputGrid
 from ._prism import ImdpExport, PrismExport, TransitionIntervals, export_imdp, export_prism, transition_intervals
 from ._roadmap import RoadmapStats, WaypointEdges, WaypointRoadmap
+from ._roadmap_check import check_roadmap
 from ._waypoints import build_roadmap, roadmap_graph
 from .kernels import TransitionKernel
 
@@ -26,6 +27,7 @@ __all__ = [
     "WaypointRoadmap",
     "build_abstraction",
     "build_roadmap",
+    "check_roadmap",
     "export_imdp",
     "export_prism",
     "roadmap_graph",

@@ -62,11 +62,30 @@ def discretise(A, B, G, Qc, dt: float) -> tuple[np.ndarray, np.ndarray, np.ndarr
     block[:n, :n], block[:n, n:] = A * dt, B * dt
     E = expm(block)
     Ad, Bd = E[:n, :n], E[:n, n:]
-    vl = np.zeros((2 * n, 2 * n))  # Van Loan: e^{[[-A, G Qc G^T], [0, A^T]] dt}
-    vl[:n, :n], vl[:n, n:], vl[n:, n:] = -A * dt, G @ Qc @ G.T * dt, A.T * dt
+    return Ad, Bd, _noise_covariance(A, G @ Qc @ G.T, dt)
+
+
+def _noise_covariance(A: np.ndarray, W: np.ndarray, dt: float) -> np.ndarray:
+    """``int_0^dt e^{A s} W e^{A^T s} ds`` by Van Loan's exponential on a short step, then doubling.
+
+    Van Loan's block ``e^{[[-A, W], [0, A^T]] h}`` holds ``e^{-A h}``, which overflows the
+    accuracy for a stiff ``A`` and a long step; on ``h = dt / 2^k`` with ``||A|| h <= 1/2`` it is
+    accurate, and ``Q(2h) = Q(h) + e^{A h} Q(h) e^{A^T h}`` doubles it back (exact in real
+    arithmetic: the integral over ``[h, 2h]`` is the first one moved by ``e^{A h}``).
+    """
+    n = A.shape[0]
+    norm = float(np.linalg.norm(A, 1)) * dt
+    k = max(0, int(np.ceil(np.log2(norm / 0.5)))) if norm > 0.5 else 0
+    h = dt / 2.0**k
+    vl = np.zeros((2 * n, 2 * n))  # Van Loan: e^{[[-A, W], [0, A^T]] h}
+    vl[:n, :n], vl[:n, n:], vl[n:, n:] = -A * h, W * h, A.T * h
     F = expm(vl)
-    Qd = F[n:, n:].T @ F[:n, n:]
-    return Ad, Bd, 0.5 * (Qd + Qd.T)
+    step = F[n:, n:].T  # e^{A h}
+    Q = step @ F[:n, n:]
+    for _ in range(k):
+        Q = Q + step @ Q @ step.T
+        step = step @ step
+    return 0.5 * (Q + Q.T)
 
 
 def _attribute(model, name: str):

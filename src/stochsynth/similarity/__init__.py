@@ -14,6 +14,7 @@
 Theory: ``docs/theory/similarity.md``.
 """
 
+from ._certify import check_similarity
 from ._formulas import delta_from_r, r_from_delta
 from ._gain import interface_gain
 from ._interface import interface_input_box
@@ -32,6 +33,7 @@ __all__ = [
     "ReachRelation",
     "SimilarityResult",
     "WaypointPrecision",
+    "check_similarity",
     "delta_from_r",
     "interface_gain",
     "interface_input_box",
