@@ -431,9 +431,10 @@ def results_table(timings: dict, rows: dict) -> list[str]:
         lines.append(f"| `{name}` | {_ours(name, timing, row)} | {_sim(_sim_json(timing['report']))} | "
                      f"{timing['time_s']:.1f} ({min(timing['times_s']):.1f}-{max(timing['times_s']):.1f}) | "
                      f"{timing['peak_mb']:.0f} | {pub['figure']} | {pub['source']} |")
-    return lines + ["", "Closed loop: the refined controller of the same run, simulated from x0 with the "
-                    "specification's horizon (200 steps for the unbounded package delivery); a certified bound "
-                    "must not exceed the upper end of the interval."]
+    return lines + ["", "Closed loop: the controller of the same run, simulated from x0 for the specification's "
+                    "horizon, or for the steps its case file gives (1000 for the unbounded package delivery, whose "
+                    "bound holds within its policy evaluation's sweeps); a certified bound must not exceed the upper "
+                    "end of the interval."]
 
 
 def target_lines(timings: dict, rows: dict) -> list[str]:

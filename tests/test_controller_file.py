@@ -228,7 +228,7 @@ def test_online_stepping_refuses_misuse(unbounded):
     c.reset(X0)
     with pytest.raises(InvalidValueError, match="first step must be at the x0"):
         c.step(X0 + 0.1)
-    with pytest.raises(Exception, match=r"shape \(2,\)"):
+    with pytest.raises(Exception, match=r"x must have length 2"):
         c.step(np.zeros(3))
     assert c.bound(X0) == unbounded.probability(X0)
 

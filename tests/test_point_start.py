@@ -199,7 +199,7 @@ def test_first_label_state_reads_x0_exactly():
 
 def test_bad_input_is_refused_with_a_clear_message():
     dfa, sub, _ = _point_start(SYS1, AB1, SAFE1, 0.62, 3)
-    with pytest.raises(ShapeError, match=r"x0 must have shape \(1,\)"):
+    with pytest.raises(ShapeError, match=r"x0 must have length 1"):
         point_start(sub, [0.62, 0.0], dfa=dfa, horizon=3)
     with pytest.raises(InvalidValueError, match="needs the sub-problem's horizon 3, the result has 2"):
         point_start(sub, [0.62], dfa=dfa, horizon=4)

@@ -12,7 +12,8 @@ from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
-from ..errors import InvalidValueError, ShapeError
+from .._validation import as_vector
+from ..errors import InvalidValueError
 
 if TYPE_CHECKING:
     from ..model._system import LinearStochasticSystem
@@ -160,10 +161,4 @@ class OnlineStepping(abc.ABC):
         return float(self._bound(self._measured("x", x)))
 
     def _measured(self, name: str, x) -> np.ndarray:
-        n = int(self.system.n)
-        arr = np.asarray(x, dtype=float)
-        if arr.shape != (n,):
-            raise ShapeError(f"{name} must have shape ({n},), got shape {arr.shape}")
-        if not np.all(np.isfinite(arr)):
-            raise InvalidValueError(f"{name} must be finite, got {arr.tolist()}")
-        return arr
+        return as_vector(name, x, int(self.system.n))

@@ -20,8 +20,8 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
-from .._validation import as_int
-from ..errors import InvalidValueError, ShapeError
+from .._validation import as_int, as_vector
+from ..errors import InvalidValueError
 from ..layers._noise import _U, normal_interval_mass
 from ._grid_backup import GridBackup, worst_case_successor_values
 from ._problem import Certification, GridLayers, SynthesisProblem, coordinate_rounding
@@ -116,7 +116,7 @@ class PointStart:
         InvalidValueError
             ``x0``'s first label leads to another DFA state: the sub-problem does not apply.
         """
-        x = _point(x0, self.x0.size)
+        x = as_vector("x0", x0, self.x0.size)
         if np.array_equal(x, self.x0):
             return self
         return point_start(self.sub_result, x, dfa=self.dfa, horizon=self.horizon)
@@ -201,15 +201,6 @@ class PointStart:
         return self.explain()
 
 
-def _point(x0, n: int) -> np.ndarray:
-    x = np.asarray(x0, dtype=float)
-    if x.shape != (n,):
-        raise ShapeError(f"x0 must have shape ({n},), got shape {x.shape}")
-    if not np.all(np.isfinite(x)):
-        raise InvalidValueError(f"x0 must be finite, got {x.tolist()}")
-    return x
-
-
 def first_label_state(dfa: DFA, regions: RegionSet, system: LinearStochasticSystem, x0) -> int:
     """``q0' = tau(q0, L(C x0))``: the DFA state after reading ``x0``'s exact label.
 
@@ -221,7 +212,7 @@ def first_label_state(dfa: DFA, regions: RegionSet, system: LinearStochasticSyst
     system : LinearStochasticSystem
     x0 : array_like, shape (n,)
     """
-    x = _point(x0, system.n)
+    x = as_vector("x0", x0, system.n)
     letter = int(regions.label((x @ np.asarray(system.C, dtype=float).T)[None, :])[0])
     return int(dfa.table[dfa.initial_index, letter])
 
@@ -393,7 +384,7 @@ def point_start(result: SynthesisResult, x0, *, dfa: DFA, horizon: int | None,
     horizon = _check_steps(horizon)
     problem = result.problem
     system = problem.system
-    x = _point(x0, system.n)
+    x = as_vector("x0", x0, system.n)
     q = first_label_state(dfa, problem.regions, system, x)
     _check_result(result, dfa, regions, horizon, q)
     sigma = _axis_sigmas(system)
