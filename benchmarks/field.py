@@ -447,6 +447,13 @@ def target_lines(timings: dict, rows: dict) -> list[str]:
 REPRODUCTION_HEADING = "## The field's benchmarks"
 
 
+def _remeasured_note(remeasured: dict) -> str:
+    """``"; re-measured later: NAME (date), ..."`` for the cases run again on a reused measurement."""
+    if not remeasured:
+        return ""
+    return "; re-measured later: " + ", ".join(f"`{name}` ({date})" for name, date in sorted(remeasured.items()))
+
+
 def reproduction_section(measured: dict | None) -> str:
     """The field-benchmark section of ``docs/reproduction.md`` (with the table of ``measured``).
 
@@ -467,7 +474,8 @@ def reproduction_section(measured: dict | None) -> str:
              "standard-deviation/variance comparison and the parameters of each case."]
     if measured:
         m = measured["machine"]
-        lines += ["", f"Measured on {measured.get('generated', 'an earlier run')} ({m['cpu']}, {m['cores']} cores, "
+        when = measured.get("generated", "an earlier run") + _remeasured_note(measured.get("remeasured", {}))
+        lines += ["", f"Measured on {when} ({m['cpu']}, {m['cores']} cores, "
                   f"load average at the start {', '.join(f'{v:.2f}' for v in m['load_average_start'])}):", "",
                   *results_table(measured["timings"], measured["rows"]), "", "Targets of the issue:", "",
                   *target_lines(measured["timings"], measured["rows"])]
@@ -629,12 +637,13 @@ def main(argv=None) -> int:
     env = dict(os.environ)
     machine = machine_description(env)
     env_note = f"OPENBLAS_NUM_THREADS={env.get('OPENBLAS_NUM_THREADS', 'unset')}"
-    timings, rows, old_tradeoff = {}, {}, {}
+    timings, rows, old_tradeoff, remeasured = {}, {}, {}, {}
     if args.reuse:
         old = json.loads(Path(args.reuse).read_text(encoding="utf-8"))
         timings, rows, machine = old["timings"], old["rows"], old["machine"]
         old.setdefault("generated", time.strftime("%Y-%m-%d %H:%M", time.localtime(Path(args.reuse).stat().st_mtime)))
         old_tradeoff = {entry[1]: entry[2] for entry in old["tradeoff"] if len(entry) == 3}
+        remeasured = dict(old.get("remeasured", {}))
     for name in args.cases:
         if name in timings and name in rows:
             continue
@@ -642,6 +651,8 @@ def main(argv=None) -> int:
         timings[name] = time_case(name, args.repeat, env)
         print(f"[field] {name}: times {[round(t, 1) for t in timings[name]['times_s']]}", file=sys.stderr, flush=True)
         rows[name] = worker_run(name, {}, env)
+        if args.reuse:
+            remeasured[name] = time.strftime("%Y-%m-%d %H:%M")
     tradeoff = []
     if not args.no_tradeoff:
         for group, label, name, overrides in TRADEOFF:
@@ -654,10 +665,10 @@ def main(argv=None) -> int:
             tag = " [later run]" if args.reuse else ""
             tradeoff.append((group, label + tag, worker_run(name, overrides, env)))
     timings = {name: timings[name] for name in args.cases}
-    write_markdown(Path(args.out), machine, env_note, timings, rows, tradeoff,
-                   reused=old.get("generated") if args.reuse else None)
+    reused = None if not args.reuse else old.get("generated") + _remeasured_note(remeasured)
+    write_markdown(Path(args.out), machine, env_note, timings, rows, tradeoff, reused=reused)
     measured = dict(generated=old.get("generated") if args.reuse else time.strftime("%Y-%m-%d %H:%M"),
-                    machine=machine, timings=timings, rows=rows, tradeoff=tradeoff)
+                    machine=machine, timings=timings, rows=rows, tradeoff=tradeoff, remeasured=remeasured)
     if args.json:
         Path(args.json).write_text(json.dumps(measured, indent=2, default=str) + "\n")
     if args.reproduction and set(args.cases) == set(CASES):
