@@ -320,6 +320,12 @@ class GridMode:
 
     def _count(self, stats: GridStats, i, j, coupled, holds, in_grid) -> None:
         nr = self.nr
+        if nr == 1:  # one switch: the counts are sums
+            stats.transitions[0, 0] += i.size
+            stats.coupled[0, 0] += int(np.count_nonzero(coupled))
+            stats.relation_losses[0, 0] += int(np.count_nonzero(in_grid & ~holds))
+            stats.sink_exits[0, 0] += int(np.count_nonzero(~in_grid))
+            return
         pair = i * nr + j
 
         def count(sel):

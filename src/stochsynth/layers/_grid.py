@@ -151,8 +151,17 @@ class Grid:
         f = np.asarray(flat)
         if f.dtype.kind not in "iu" or (f.size and (f.min() < 0 or f.max() >= self.n_cells)):
             self.to_multi(f)  # raises the message of a bad index
-        multi = np.stack(np.unravel_index(f, self.cells), axis=-1)
+        multi = (f[..., None] // self._strides) % self._counts
         return self.lower + (multi + 0.5) * self.h
+
+    @functools.cached_property
+    def _counts(self) -> np.ndarray:
+        return np.asarray(self.cells, dtype=np.int64)
+
+    @functools.cached_property
+    def _strides(self) -> np.ndarray:
+        """Element strides of the C-order flat index (``flat = multi @ strides``)."""
+        return np.concatenate([np.cumprod(self._counts[:0:-1])[::-1], [1]]).astype(np.int64)
 
     def lattice_index(self, x) -> np.ndarray:
         """Per-axis index of the cell containing ``x`` on the infinite lattice extending the grid.
@@ -181,10 +190,8 @@ class Grid:
         ndarray of int64, shape (...)
         """
         j = self.lattice_index(x)
-        inside = np.all((j >= 0) & (j < np.asarray(self.cells)), axis=-1)
-        flat = np.ravel_multi_index(tuple(np.moveaxis(np.where(inside[..., None], j, 0), -1, 0)),
-                                    self.cells)
-        return np.where(inside, flat, self.sink).astype(np.int64)
+        inside = np.all((j >= 0) & (j < self._counts), axis=-1)
+        return np.where(inside, j @ self._strides, self.sink).astype(np.int64)
 
     def nearest_cell(self, x) -> np.ndarray:
         """Flat index of the cell containing each point, or of the nearest cell outside the grid.

@@ -10,6 +10,7 @@ box tests (:class:`BoxMargin`, per-axis half-widths) do the same for an axis-ali
 
 from __future__ import annotations
 
+import functools
 import re
 from collections.abc import Iterable, Mapping
 from dataclasses import dataclass, field
@@ -503,10 +504,29 @@ class RegionSet:
         ndarray of int64, shape (...)
         """
         y = np.asarray(y, dtype=float)
+        boxes = self._box_corners
+        if boxes is not None:  # every region a box: one comparison for all (the same closed tests)
+            if y.ndim == 0 or y.shape[-1] != boxes[0].shape[1]:
+                return self._label_each(y)  # the regions name the bad shape
+            inside = np.all((y[..., None, :] >= boxes[0]) & (y[..., None, :] <= boxes[1]), axis=-1)
+            return inside.astype(np.int64) @ boxes[2]
+        return self._label_each(y)
+
+    def _label_each(self, y: np.ndarray) -> np.ndarray:
         mask = np.zeros(y.shape[:-1], dtype=np.int64)
         for i, r in enumerate(self.regions):
             mask |= r.contains(y).astype(np.int64) << i
         return mask
+
+    @functools.cached_property
+    def _box_corners(self) -> tuple[np.ndarray, np.ndarray, np.ndarray] | None:
+        """``(lower (R, p), upper (R, p), bits (R,))`` when every region is a box, else ``None``."""
+        boxes = [r for r in self.regions if isinstance(r, BoxRegion)]
+        if not boxes or len(boxes) != len(self.regions):
+            return None
+        lower = np.stack([r.lower for r in boxes])
+        upper = np.stack([r.upper for r in boxes])
+        return lower, upper, (np.int64(1) << np.arange(len(self.regions), dtype=np.int64))
 
     def letter_to_set(self, mask: int) -> frozenset:
         """The atom names of a letter mask.
