@@ -233,6 +233,43 @@ def test_online_stepping_refuses_misuse(unbounded):
     assert c.bound(X0) == unbounded.probability(X0)
 
 
+@pytest.mark.parametrize("name, x0", [(name, X0) for name in ("unbounded", "bounded", "point", "paper_lmi")]
+                         + [(name, np.array([-6.0, 5.5])) for name in ("unbounded", "bounded", "paper_lmi")],
+                         ids=lambda v: v if isinstance(v, str) else ("x0" if v[0] == X0[0] else "outside-grid"))
+def test_online_fast_path_equals_the_simulation_protocol(request, name, x0):
+    """``step`` (a grid-only run keeps scalars) against the vectorised protocol driven for one run.
+
+    Every seventh noise is tripled so that relations are lost and runs re-anchor; the run goes on
+    after the DFA decides, where it leaves the grid.  (A point start serves only starts whose
+    first label leads to its DFA state: not the one outside the grid.)
+    """
+    from stochsynth.controller._grid_run import GridRun
+
+    result = request.getfixturevalue(name)
+    online, reference = result.controller(), result.controller()
+    system = online.system
+    online_draws = np.random.default_rng(5)
+    online.reset(x0, rng=online_draws)
+    inner = online._online.run if name != "point" else None
+    assert inner is None or isinstance(inner, GridRun)
+    state, idx, draws = reference.start(x0), np.zeros(1, np.int64), np.random.default_rng(5)
+    rng, x, losses = np.random.default_rng(11), np.asarray(x0, float), 0
+    for t in range(150):
+        u = online.step(x)
+        np.testing.assert_array_equal(u, reference.control(state, idx, t, x[None, :])[0])
+        assert online.current_dfa_state == result.dfa.states[int(state.q[0])]
+        if inner is not None:
+            assert inner.related == bool(state.related[0])
+        scale = 3.0 if t % 7 == 6 else 1.0
+        x_next = system.mean_next(x, u) + scale * (system.Bw @ rng.standard_normal(system.nw))
+        reference.observe(state, idx, t, x[None, :], u[None, :], x_next[None, :], rng=draws)
+        x = x_next
+        losses = int(state.violations[0])
+    assert losses > 0  # the re-anchoring was exercised
+    np.testing.assert_array_equal(online.step(x), reference.control(state, idx, 150, x[None, :])[0])
+    assert online_draws.bit_generator.state == draws.bit_generator.state  # the same coupling draws
+
+
 def test_csv_and_c_header_tables(tmp_path, unbounded, bounded, paper_lmi):
     path = unbounded.save(tmp_path / "c.ctrl")
     csv_path, header = write_policy_table(path, csv=tmp_path / "p.csv", c_header=tmp_path / "policy.h")

@@ -52,6 +52,27 @@ def test_project_outside_is_sink_and_faces():
     assert g.project(np.zeros((3, 4, 2))).shape == (3, 4)
 
 
+def test_nearest_cell_and_locate_against_their_definitions():
+    """nearest_cell: the cell of the per-axis index clipped to the grid; locate: project and the
+    centre of the infinite lattice's cell (a cell's own centre inside), from the lattice formula."""
+    g = Grid(([-9.0, -5.0, 0.0], [5.0, 3.0, 1.0]), (14, 8, 3))
+    rng = np.random.default_rng(3)
+    x = np.vstack([rng.uniform([-12, -7, -1], [8, 5, 2], size=(500, 3)), g.centers()[[0, -1]],
+                   [[5.0, 3.0, 1.0], [-9.0, -5.0, 0.0]]])
+    j = np.floor((x - g.lower) / g.h).astype(int)
+    j = np.where((x == g.upper) & (j == np.asarray(g.cells)), j - 1, j)  # the upper face: the last cell
+    inside = np.all((j >= 0) & (j < np.asarray(g.cells)), axis=1)
+    assert inside.any() and (~inside).any()
+    clipped = np.clip(j, 0, np.asarray(g.cells) - 1)
+    np.testing.assert_array_equal(g.nearest_cell(x), [g.to_flat(c[None])[0] for c in clipped])
+    flat, centers = g.locate(x)
+    np.testing.assert_array_equal(flat, np.where(inside, g.project(x), g.sink))
+    np.testing.assert_array_equal(flat[inside], [g.to_flat(c[None])[0] for c in j[inside]])
+    np.testing.assert_array_equal(centers[inside], g.centers_of(flat[inside]))
+    np.testing.assert_allclose(centers, g.lower + (j + 0.5) * g.h, rtol=0, atol=1e-12)
+    assert g.nearest_cell(np.zeros((2, 5, 3))).shape == (2, 5)
+
+
 def test_grid_is_immutable():
     g = Grid(([0.0, 0.0], [1.0, 1.0]), 4)
     assert g.cells == (4, 4)

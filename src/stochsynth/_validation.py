@@ -18,7 +18,7 @@ __all__ = ["as_int", "as_matrix", "as_positive_definite", "as_vector", "readonly
 def require_finite(name: str, array) -> None:
     """Raise :class:`InvalidValueError` when ``array`` holds NaN or inf."""
     a = np.asarray(array)
-    if a.dtype.kind in "fc" and not np.all(np.isfinite(a)):
+    if a.dtype.kind in "fc" and not np.isfinite(a).all():
         bad = np.argwhere(~np.isfinite(a))[0]
         raise InvalidValueError(
             f"{name} must be finite, but entry {tuple(int(i) for i in bad)} is {a[tuple(bad)]}"
@@ -76,7 +76,8 @@ def as_vector(name: str, value, length: int | None = None) -> np.ndarray:
     if length is not None and a.shape[0] != length:
         raise ShapeError(f"{name} must have length {length}, got length {a.shape[0]}")
     require_finite(name, a)
-    return readonly_array(a)
+    a.setflags(write=False)  # np.array made a copy of its own
+    return a
 
 
 def as_positive_definite(name: str, value, n: int) -> np.ndarray:

@@ -10,6 +10,7 @@ import numpy as np
 from ..errors import InvalidValueError, ShapeError
 from ..synthesis import PointStart, SynthesisResult
 from ._grid_mode import RELATION_TOLERANCE, GridMode
+from ._grid_run import GridRun
 from ._online import OnlineStepping
 from ._state import GRID_MODE, WAYPOINT_MODE, LoopState
 from ._switching import HeterogeneousSwitching
@@ -74,6 +75,11 @@ class RefinedController(OnlineStepping):
 
     def _bound(self, x: np.ndarray) -> float:
         return self.result.probability(x, dfa_state=self.dfa_state)
+
+    def _single_run(self, x0: np.ndarray, rng: np.random.Generator):
+        if self.grid_mode is not None and self.waypoint_mode is None:
+            return GridRun(self, x0, rng)
+        return super()._single_run(x0, rng)
 
     @property
     def modes(self) -> tuple:

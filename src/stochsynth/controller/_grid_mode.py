@@ -77,6 +77,7 @@ class GridMode:
         self.D = np.asarray(layers.D, dtype=float)
         self.reach = layers.reach
         self.tol = float(relation_tolerance)
+        self._reach_bounds: dict[int | None, np.ndarray] = {}
 
     @staticmethod
     def memory(state: LoopState) -> tuple[GridMemory, GridStats]:
@@ -111,8 +112,11 @@ class GridMode:
         """
         if self.reach is not None:
             step = 0 if t is None else int(t)
-            bounds = self.reach.state_bound(step if step <= self.reach.steps or self.reach.unbounded else None)
-            return np.all(np.abs(diff) <= bounds * (1.0 + self.tol), axis=-1)
+            key = step if step <= self.reach.steps else None  # past its steps: the invariant set's, else the last
+            bounds = self._reach_bounds.get(key)
+            if bounds is None:
+                bounds = self._reach_bounds[key] = self.reach.state_bound(key) * (1.0 + self.tol)
+            return np.logical_and.reduce(np.abs(diff) <= bounds, axis=-1)
         eps = self.eps[layer]
         return self._d_norm_sq(diff) <= eps * eps * (1.0 + self.tol)
 
@@ -134,15 +138,35 @@ class GridMode:
         t : int, optional
             Step (a reach relation's bounds depend on it).
         """
-        cells = self.grid.nearest_cell(x)
-        diff = x - self.grid.centers_of(cells)
-        holds = np.stack([self.in_relation(diff, np.full(cells.shape, i), t) for i in range(self.nr)], axis=1)
-        score = np.where(holds, self.values[:, q, cells].T, -np.inf)
-        layer = np.where(holds.any(axis=1), np.argmax(score, axis=1), int(np.argmax(self.eps)))
+        cells, layer, related, _ = self.anchor_choice(x, q, t)
         mem, _ = self.memory(state)
         mem.cell[idx] = cells
         mem.layer[idx] = layer
-        state.related[idx] = holds.any(axis=1)
+        state.related[idx] = related
+
+    def anchor_choice(self, x: np.ndarray, q: np.ndarray,
+                      t: int | None = None) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """The re-anchoring of :meth:`anchor`: ``(cells, layers, related, centres)`` for states ``x`` (k, n).
+
+        Parameters
+        ----------
+        x : ndarray, shape (k, n)
+        q : ndarray of int, shape (k,)
+            DFA states (the layer is chosen by the value at ``q``).
+        t : int, optional
+            Step (a reach relation's bounds depend on it).
+        """
+        cells = self.grid.nearest_cell(x)
+        centers = self.grid.centers_of(cells)
+        diff = x - centers
+        if self.nr == 1:  # one layer: the only choice
+            related = self.in_relation(diff, np.zeros(cells.shape, np.int64), t)
+            return cells, np.zeros(cells.shape, np.int64), related, centers
+        holds = np.stack([self.in_relation(diff, np.full(cells.shape, i), t) for i in range(self.nr)], axis=1)
+        score = np.where(holds, self.values[:, q, cells].T, -np.inf)
+        related = np.asarray(holds.any(axis=1))
+        layer = np.where(related, np.argmax(score, axis=1), int(np.argmax(self.eps)))
+        return cells, layer, related, centers
 
     def enter(self, state: LoopState, idx: np.ndarray, x: np.ndarray, layer: np.ndarray) -> np.ndarray:
         """Switch runs at ``x`` into ``layer`` at their own cell ``Pi(x)``; whether the relation holds.
@@ -171,7 +195,7 @@ class GridMode:
         mem.layer[idx] = layer
         return holds
 
-    def abstract_successor(self, cell, u_index, what) -> np.ndarray:
+    def abstract_successor(self, cell, u_index, what, *, center: np.ndarray | None = None) -> np.ndarray:
         """``Pi(snap(A xhat + B uhat + c) + Bw what)``: the abstraction's kernel driven by ``what``.
 
         Parameters
@@ -179,14 +203,29 @@ class GridMode:
         cell, u_index : ndarray of int, shape (k,)
         what : ndarray, shape (k, nw)
             Abstract noise (``N(0, I)``).
+        center : ndarray, shape (k, n), optional
+            ``xhat``, the centres of ``cell`` when the caller has them.
 
         Returns
         -------
         ndarray of int64, shape (k,)
             Next cells; ``grid.sink`` outside the grid.
         """
-        mean = self.snap(self.system.mean_next(self.grid.centers_of(cell), self.input_points[u_index]))
-        return np.asarray(self.grid.project(mean + what @ self.system.Bw.T), dtype=np.int64)
+        return self.successor(cell, u_index, what, center=center)[0]
+
+    def successor(self, cell, u_index, what, *, center: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
+        """:meth:`abstract_successor` and the centres of the next cells (meaningless at the sink).
+
+        Parameters
+        ----------
+        cell, u_index : ndarray of int, shape (k,)
+        what : ndarray, shape (k, nw)
+        center : ndarray, shape (k, n), optional
+            The centres of ``cell`` when the caller has them.
+        """
+        xhat = self.grid.centers_of(cell) if center is None else center
+        mean = self.snap(self.system.mean_next(xhat, self.input_points[u_index]))
+        return self.grid.locate(mean + what @ self.system.Bw.T)
 
     # -- protocol -------------------------------------------------------------------------------
 
@@ -250,19 +289,32 @@ class GridMode:
         u_index = np.asarray(grid_input[layer, q, cell], dtype=np.int64)
         mem.u_index[idx] = u_index
         mem.next_layer[idx] = np.asarray(grid_layer[layer, q, cell], dtype=np.int64)
-        u = self.input_points[u_index]
-        if self.K is not None:
-            u = u + (x - self.grid.centers_of(cell)) @ self.K.T
-            u = self._saturate_unrelated(state, idx, u)
-        return u
+        return self.input_of(u_index, x, cell, state.related[idx], stats=self.memory(state)[1])
 
-    def _saturate_unrelated(self, state: LoopState, idx: np.ndarray, u: np.ndarray) -> np.ndarray:
-        """Clip ``u`` into ``U`` for unrelated runs; count related ones outside ``U``."""
+    def input_of(self, u_index: np.ndarray, x: np.ndarray, cell: np.ndarray, related: np.ndarray, *,
+                 stats: GridStats | None = None, center: np.ndarray | None = None) -> np.ndarray:
+        """``uhat`` or ``uhat + K (x - xhat)``; with ``K``, unrelated runs' inputs outside ``U`` clipped.
+
+        Parameters
+        ----------
+        u_index : ndarray of int, shape (k,)
+        x : ndarray, shape (k, n)
+        cell : ndarray of int, shape (k,)
+        related : ndarray of bool, shape (k,)
+        stats : GridStats, optional
+            Counts related runs whose input leaves ``U``.
+        center : ndarray, shape (k, n), optional
+            The centres of ``cell`` when the caller has them.
+        """
+        u = self.input_points[u_index]
+        if self.K is None:
+            return u
+        xhat = self.grid.centers_of(cell) if center is None else center
+        u = u + (x - xhat) @ self.K.T
         box = self.system.inputs
-        related = state.related[idx]
         outside = ~box.contains(u)
-        _, stats = self.memory(state)
-        stats.inputs_outside_U += int(np.count_nonzero(outside & related))
+        if stats is not None:
+            stats.inputs_outside_U += int(np.count_nonzero(outside & related))
         clip = outside & ~related
         if clip.any():
             u = u.copy()
@@ -290,16 +342,17 @@ class GridMode:
         mem, stats = self.memory(state)
         cell, i, j = mem.cell[idx], mem.layer[idx], mem.next_layer[idx]
         w = recover_noise(self.system, x, u, x_next, left_inverse=self.left_inverse)
+        xhat = self.grid.centers_of(cell)
         if self.unshifted:  # no noise shift (a reach relation, F = 0): the abstract noise is the real one
             what, coupled = w, np.ones(w.shape[0], dtype=bool)
             g = None
         else:
-            g = np.einsum("rkn,rn->rk", self.F[i, j], x - self.grid.centers_of(cell))
+            g = np.einsum("rkn,rn->rk", self.F[i, j], x - xhat)
             what, coupled = sample_coupled_noise(w, g, rng)
-        cell_next = self.abstract_successor(cell, mem.u_index[idx], what)
+        cell_next, xhat_next = self.successor(cell, mem.u_index[idx], what, center=xhat)
         in_grid = cell_next < self.grid.n_cells
         safe_cell = np.where(in_grid, cell_next, 0)
-        holds = in_grid & self.in_relation(x_next - self.grid.centers_of(safe_cell), j, t + 1)
+        holds = in_grid & self.in_relation(x_next - xhat_next, j, t + 1)
 
         counted = state.related[idx]
         self._count(stats, i[counted], j[counted], coupled[counted], holds[counted], in_grid[counted])

@@ -20,14 +20,46 @@ if TYPE_CHECKING:
     from ..spec._dfa import DFA
     from ._file import ControllerFile
 
-__all__ = ["OnlineStepping"]
+__all__ = ["OnlineStepping", "ProtocolRun"]
+
+
+class ProtocolRun:
+    """One online run through the simulation protocol (``start``, ``control``, ``observe``).
+
+    The general path of :meth:`OnlineStepping.step`; a controller may offer a faster run of its
+    own (:meth:`OnlineStepping._single_run`) with the same interface and the same inputs.
+
+    Parameters
+    ----------
+    controller : OnlineStepping
+    x0 : ndarray, shape (n,)
+    rng : numpy.random.Generator
+    """
+
+    def __init__(self, controller: OnlineStepping, x0: np.ndarray, rng: np.random.Generator):
+        self._controller = controller
+        self._rng = rng
+        self._idx = np.zeros(1, dtype=np.int64)
+        self.state = controller.start(x0[None, :])
+
+    @property
+    def q(self) -> int:
+        """The DFA state after the last measured state."""
+        return int(self.state.q[0])
+
+    def control(self, t: int, x: np.ndarray) -> np.ndarray:
+        """The input ``(1, m)`` at time ``t`` in the state ``x`` ``(1, n)``."""
+        return np.asarray(self._controller.control(self.state, self._idx, t, x), dtype=float)
+
+    def observe(self, t: int, x: np.ndarray, u: np.ndarray, x_next: np.ndarray) -> None:
+        """Advance the memory after the step ``x -> x_next`` under ``u`` (all ``(1, .)``)."""
+        self._controller.observe(self.state, self._idx, t, x, u, x_next, rng=self._rng)
 
 
 @dataclass(eq=False)
 class _Run:
-    state: Any
+    run: Any
     x0: np.ndarray
-    rng: np.random.Generator
     t: int = 0
     x: np.ndarray | None = None
     u: np.ndarray | None = None
@@ -100,7 +132,11 @@ class OnlineStepping(abc.ABC):
         if rng is not None and not isinstance(rng, np.random.Generator):
             raise InvalidValueError(f"rng must be a numpy.random.Generator, got {type(rng).__name__}")
         generator = np.random.default_rng() if rng is None else rng
-        self._online = _Run(state=self.start(x[None, :]), x0=x, rng=generator)
+        self._online = _Run(run=self._single_run(x, generator), x0=x)
+
+    def _single_run(self, x0: np.ndarray, rng: np.random.Generator) -> Any:
+        """The memory of one online run from ``x0`` (``control``, ``observe``, ``q``); overridable."""
+        return ProtocolRun(self, x0, rng)
 
     def step(self, x) -> np.ndarray:
         """The input to apply at the measured state ``x`` (the DFA and the abstract state advance inside).
@@ -123,32 +159,31 @@ class OnlineStepping(abc.ABC):
         run = self._online
         if run is None:
             raise InvalidValueError("call reset(x0) before step(x)")
-        x = self._measured("x", x)
-        idx = np.zeros(1, dtype=np.int64)
+        x = self._measured("x", x)[None, :]
         if run.t == 0:
-            if not np.array_equal(x, run.x0):
+            if not np.array_equal(x[0], run.x0):
                 raise InvalidValueError(f"the first step must be at the x0 given to reset ({run.x0.tolist()}), "
-                                        f"got {x.tolist()}")
+                                        f"got {x[0].tolist()}")
         else:
             assert run.x is not None and run.u is not None  # set by the previous step
-            self.observe(run.state, idx, run.t - 1, run.x[None, :], run.u[None, :], x[None, :], rng=run.rng)
-        u = np.asarray(self.control(run.state, idx, run.t, x[None, :]), dtype=float)[0]
+            run.run.observe(run.t - 1, run.x, run.u, x)
+        u = run.run.control(run.t, x)
         run.x, run.u, run.t = x, u, run.t + 1
-        return u.copy()
+        return u[0].copy()
 
     @property
     def current_dfa_state(self) -> str | None:
         """The DFA state of the online run after the last measured state (``None`` before :meth:`reset`)."""
         if self._online is None:
             return None
-        return self.dfa.states[int(self._online.state.q[0])]
+        return self.dfa.states[self._online.run.q]
 
     @property
     def decided(self) -> bool:
         """Whether the online run's specification is decided (accepted or trapped)."""
         if self._online is None:
             return False
-        q = int(self._online.state.q[0])
+        q = self._online.run.q
         return bool(self.dfa.accepting_mask[q] or self.dfa.trap_mask[q])
 
     def bound(self, x) -> float:

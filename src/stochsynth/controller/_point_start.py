@@ -109,6 +109,9 @@ class PointStartController(OnlineStepping):
     def _bound(self, x: np.ndarray) -> float:
         return self.point.probability(x)
 
+    def _single_run(self, x0: np.ndarray, rng: np.random.Generator) -> _PointStartRun:
+        return _PointStartRun(self, x0, rng)
+
     def start(self, x0, *, rng: np.random.Generator | None = None) -> PointStartState:
         """Memory for runs starting at ``x0`` (shape ``(runs, n)`` or ``(n,)``).
 
@@ -190,3 +193,33 @@ class PointStartController(OnlineStepping):
         out = {} if state.inner is None else self.inner.diagnostics(state.inner)
         out["point_start_inputs"] = np.unique(state.first_input, axis=0)
         return out
+
+
+class _PointStartRun:
+    """One online run of a point start: its first input, then the inner controller's own run from ``x1``."""
+
+    def __init__(self, controller: PointStartController, x0: np.ndarray, rng: np.random.Generator):
+        self._controller = controller
+        self._rng = rng
+        self._first = controller.start(x0[None, :])
+        self._inner = None
+
+    @property
+    def q(self) -> int:
+        """The DFA state after the last measured state."""
+        return self._first.first_q if self._inner is None else self._inner.q
+
+    def control(self, t: int, x: np.ndarray) -> np.ndarray:
+        """The input ``(1, m)`` at time ``t`` in the state ``x`` ``(1, n)``."""
+        if t == 0:
+            return self._first.first_input.copy()
+        assert self._inner is not None  # observed at t = 0
+        return self._inner.control(t - 1, x)
+
+    def observe(self, t: int, x: np.ndarray, u: np.ndarray, x_next: np.ndarray) -> None:
+        """Start the inner run at ``x1`` after the first step; later, pass the step on."""
+        if t == 0:
+            self._inner = self._controller.inner._single_run(x_next[0], self._rng)
+            return
+        assert self._inner is not None  # observed at t = 0
+        self._inner.observe(t - 1, x, u, x_next)

@@ -151,7 +151,10 @@ class Grid:
         f = np.asarray(flat)
         if f.dtype.kind not in "iu" or (f.size and (f.min() < 0 or f.max() >= self.n_cells)):
             self.to_multi(f)  # raises the message of a bad index
-        multi = (f[..., None] // self._strides) % self._counts
+        return self._center_at((f[..., None] // self._strides) % self._counts)
+
+    def _center_at(self, multi: np.ndarray) -> np.ndarray:
+        """Centre of the lattice cell of per-axis index ``multi`` (inside the grid or not)."""
         return self.lower + (multi + 0.5) * self.h
 
     @functools.cached_property
@@ -175,8 +178,8 @@ class Grid:
         """
         p = self._points(x)
         j = np.floor((p - self.lower) / self.h).astype(np.int64)
-        on_upper = (p == self.upper) & (j == np.asarray(self.cells))
-        return np.where(on_upper, j - 1, j)
+        j -= (p == self.upper) & (j == self._counts)  # the upper face belongs to the last cell
+        return j
 
     def project(self, x) -> np.ndarray:
         """Flat index of the cell containing each point; ``sink`` (= N) outside the grid.
@@ -189,9 +192,29 @@ class Grid:
         -------
         ndarray of int64, shape (...)
         """
+        return self._flat_of(self.lattice_index(x))
+
+    def locate(self, x) -> tuple[np.ndarray, np.ndarray]:
+        """:meth:`project` and the centre of each point's cell of the infinite lattice.
+
+        The centres of points in the grid are their cells' (:meth:`centers_of`, bit for bit).
+
+        Parameters
+        ----------
+        x : array_like, shape (..., d)
+
+        Returns
+        -------
+        flat : ndarray of int64, shape (...)
+            As :meth:`project`.
+        centers : ndarray, shape (..., d)
+        """
         j = self.lattice_index(x)
-        inside = np.all((j >= 0) & (j < self._counts), axis=-1)
-        return np.where(inside, j @ self._strides, self.sink).astype(np.int64)
+        return self._flat_of(j), self._center_at(j)
+
+    def _flat_of(self, j: np.ndarray) -> np.ndarray:
+        inside = ((j >= 0) & (j < self._counts)).all(axis=-1)
+        return np.where(inside, j @ self._strides, self.sink)
 
     def nearest_cell(self, x) -> np.ndarray:
         """Flat index of the cell containing each point, or of the nearest cell outside the grid.
@@ -207,8 +230,7 @@ class Grid:
         -------
         ndarray of int64, shape (...)
         """
-        j = np.clip(self.lattice_index(x), 0, np.asarray(self.cells) - 1)
-        return np.ravel_multi_index(tuple(np.moveaxis(j, -1, 0)), self.cells).astype(np.int64)  # pyright: ignore[reportReturnType]  # numpy stubs take a tuple of arrays for the scalar overload
+        return np.clip(self.lattice_index(x), 0, self._counts - 1) @ self._strides
 
     def to_multi(self, flat) -> np.ndarray:
         """Multi-index ``(..., d)`` of flat cell indices (sink not allowed).

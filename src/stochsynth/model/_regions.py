@@ -508,7 +508,7 @@ class RegionSet:
         if boxes is not None:  # every region a box: one comparison for all (the same closed tests)
             if y.ndim == 0 or y.shape[-1] != boxes[0].shape[1]:
                 return self._label_each(y)  # the regions name the bad shape
-            inside = np.all((y[..., None, :] >= boxes[0]) & (y[..., None, :] <= boxes[1]), axis=-1)
+            inside = ((y[..., None, :] >= boxes[0]) & (y[..., None, :] <= boxes[1])).all(axis=-1)
             return inside.astype(np.int64) @ boxes[2]
         return self._label_each(y)
 

@@ -89,7 +89,9 @@ class Box:
             raise ShapeError(
                 f"points for {self.name} must have last dimension {self.dim}, got shape {p.shape}"
             )
-        return np.all((p >= self.lower + margin) & (p <= self.upper - margin), axis=-1)
+        if isinstance(margin, float) and margin == 0.0:
+            return np.logical_and.reduce((p >= self.lower) & (p <= self.upper), axis=-1)
+        return np.logical_and.reduce((p >= self.lower + margin) & (p <= self.upper - margin), axis=-1)
 
     def sub_box_of(self, other: Box) -> bool:
         """Whether this box lies inside ``other`` (faces may touch).
