@@ -189,7 +189,12 @@ def test_bad_files_are_refused_in_one_line(tmp_path, unbounded):
     file, arrays = read_controller_file(good)
     cases = {}
     raw = bytearray(good.read_bytes())
-    raw[len(raw) // 2] ^= 0xFF  # one flipped byte in the middle of an array
+    with zipfile.ZipFile(good) as z:  # one flipped byte in the middle of the largest array's data
+        member = max(z.infolist(), key=lambda info: info.compress_size)
+    start = member.header_offset
+    data = start + 30 + int.from_bytes(raw[start + 26:start + 28], "little") + int.from_bytes(raw[start + 28:start + 30],
+                                                                                              "little")
+    raw[data + member.compress_size // 2] ^= 0xFF
     cases["corrupted"] = (raw, "checksum mismatch|damaged")
     cases["truncated"] = (good.read_bytes()[: len(raw) // 3], "damaged")
     cases["text"] = (b"x = 1\n", "not a stochsynth controller file")

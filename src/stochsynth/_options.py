@@ -5,6 +5,7 @@ from __future__ import annotations
 from typing import Literal, get_args
 
 __all__ = [
+    "DEFAULT_EVALUATION",
     "DEFAULT_KERNEL",
     "DEFAULT_RELATION",
     "DEFAULT_MAX_ITERATIONS",
@@ -16,6 +17,8 @@ __all__ = [
     "DEFAULT_TOLERANCE",
     "DELTA0_POLICY_DISCOUNT",
     "DEFAULT_TUBE",
+    "EVALUATIONS",
+    "Evaluation",
     "KERNELS",
     "Kernel",
     "RELATIONS",
@@ -44,6 +47,9 @@ Sampler = Literal["uniform", "goal"]
 Tube = Literal["appendix_b", "covariance"]
 Switching = Literal["optimal", "surrogate"]
 WaypointOperator = Literal["multiplicative", "subtractive"]
+#: How the stationary policy of an unbounded problem is evaluated: sweeps from a certified warm
+#: start (an accelerated discounted fixed point, checked to lie below its image) or from 0.
+Evaluation = Literal["accelerated", "sweeps"]
 
 KERNELS: tuple[str, ...] = get_args(Kernel)
 RELATIONS: tuple[str, ...] = get_args(Relation)
@@ -52,6 +58,7 @@ SWITCHINGS: tuple[str, ...] = get_args(Switching)
 WAYPOINT_OPERATORS: tuple[str, ...] = get_args(WaypointOperator)
 SAMPLERS: tuple[str, ...] = get_args(Sampler)
 TUBES: tuple[str, ...] = get_args(Tube)
+EVALUATIONS: tuple[str, ...] = get_args(Evaluation)
 
 DEFAULT_KERNEL: Kernel = "tensor"
 DEFAULT_RELATION: Relation = "auto"
@@ -70,3 +77,4 @@ DEFAULT_TOLERANCE: float = 1e-6
 #: is always the policy's undiscounted evaluation (docs/theory/synthesis.md).
 DELTA0_POLICY_DISCOUNT: float = 0.9999
 DEFAULT_MAX_ITERATIONS: int = 1000
+DEFAULT_EVALUATION: Evaluation = "accelerated"

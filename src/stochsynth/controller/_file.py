@@ -20,6 +20,7 @@ from pathlib import Path
 
 import numpy as np
 
+from .._options import EVALUATIONS
 from .._provenance import provenance
 from ..errors import ControllerFileError, InvalidValueError, StochsynthError, one_line
 from ..layers import Grid, GridAbstraction, InputGrid, RoadmapStats, WaypointEdges, WaypointRoadmap, roadmap_graph
@@ -264,7 +265,8 @@ def _stats(stats: SolverStats) -> dict:
     return {"termination": termination, "sweeps": int(stats.sweeps), "converged": bool(stats.converged),
             "final_change": float(stats.final_change), "evaluation_sweeps": int(stats.evaluation_sweeps),
             "evaluation_converged": stats.evaluation_converged, "policy_gap": stats.policy_gap,
-            "timings": {k: float(v) for k, v in stats.timings.items()}, "discount": float(stats.discount)}
+            "timings": {k: float(v) for k, v in stats.timings.items()}, "discount": float(stats.discount),
+            "evaluation_method": stats.evaluation_method}
 
 
 def _roadmap(w: _Writer, rm: WaypointRoadmap) -> dict:
@@ -606,10 +608,14 @@ def _check_decisions(path: Path, policy, problem: SynthesisProblem) -> None:
 
 def _restore_stats(spec: dict) -> SolverStats:
     term = spec["termination"]
+    method = spec.get("evaluation_method", "sweeps" if spec["evaluation_sweeps"] else None)
+    if method not in (None, *EVALUATIONS):
+        raise ValueError(f"the stored evaluation method {method!r} is none of {EVALUATIONS}")
     termination = (FixedHorizon(term["steps"]) if term["type"] == "horizon" else
                    Tolerance(term["tolerance"], term["max_sweeps"]))
     return SolverStats(termination, spec["sweeps"], spec["converged"], spec["final_change"], spec["evaluation_sweeps"],
-                       spec["evaluation_converged"], spec["policy_gap"], dict(spec["timings"]), spec["discount"])
+                       spec["evaluation_converged"], spec["policy_gap"], dict(spec["timings"]), spec["discount"],
+                       method)
 
 
 def restore_result(file: ControllerFile, arrays: dict[str, np.ndarray]) -> SynthesisResult | PointStart:

@@ -11,9 +11,11 @@ values to a stated tolerance, and a point start's first input with the one recom
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import cast
 
 import numpy as np
 
+from .._options import Evaluation
 from ..layers import build_abstraction, check_roadmap
 from ..similarity import check_similarity
 from ..synthesis import (
@@ -135,7 +137,9 @@ def verify_controller(path, *, tolerance: float = VERIFY_TOLERANCE) -> VerifyRep
     term = result.stats.termination
     tol = term.tolerance if isinstance(term, Tolerance) else 0.0
     sweeps_max = term.max_sweeps if isinstance(term, Tolerance) else 0
-    values, sweeps, _ = evaluate_policy(problem, result.policy, tolerance=tol, max_sweeps=sweeps_max)
+    method = cast(Evaluation, result.stats.evaluation_method or "sweeps")  # checked when the file was read
+    values, sweeps, _ = evaluate_policy(problem, result.policy, tolerance=tol, max_sweeps=sweeps_max,
+                                        evaluation=method)
     diff = _difference(values, result.values)
     if not diff <= tolerance:  # NaN included
         reasons.append(f"the stored policy's values differ from the stored certified values by up to {diff:.3g}")

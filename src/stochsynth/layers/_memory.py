@@ -140,7 +140,7 @@ def estimate_abstraction_bytes(n_cells, n_inputs, dim, *, kernel: str, window: i
 
 def estimate_synthesis_bytes(n_cells, n_inputs, n_layers, n_dfa_states, *, kernel: str, blurred_shape,
                              horizon=None, argmax: bool = True, n_live=None, expectation_bytes=None,
-                             batch=None) -> int:
+                             batch=None, evaluation_bytes: int = 0) -> int:
     """Bytes the robust value iteration (:func:`~stochsynth.synthesis.synthesize`) allocates.
 
     Parameters
@@ -163,6 +163,8 @@ def estimate_synthesis_bytes(n_cells, n_inputs, n_layers, n_dfa_states, *, kerne
     batch : int, optional
         DFA states a sweep computes (``SynthesisProblem.states_by_step``; default: the live
         ones); the others are filled in afterwards.
+    evaluation_bytes : int
+        Arrays of the stored policy's evaluation beside the values (the accelerated window).
 
     Returns
     -------
@@ -185,6 +187,7 @@ def estimate_synthesis_bytes(n_cells, n_inputs, n_layers, n_dfa_states, *, kerne
     persistent += cell_state * S  # successor tables Q+_eps (bool)
     if horizon is not None:
         persistent += _check_count("horizon", horizon) * cell_state * (_input_index_bytes(M) + 1)
+    persistent += int(evaluation_bytes)
     per_live = rows * N * _FLOAT
     # worst-case successor values, M_j stack, switching (out, best, candidate), change
     sweep = per_live * (1 + R + 3 + 2 * R)

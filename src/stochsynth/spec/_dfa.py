@@ -219,6 +219,43 @@ class DFA:
         """Indices of the states that are neither accepting nor traps (sorted, int64)."""
         return np.flatnonzero(~(self._accepting_mask | self._trap_mask)).astype(np.int64)
 
+    def live_components(self) -> list[np.ndarray]:
+        """The live states grouped into strongly connected components of the transition graph.
+
+        In reverse topological order: every state a component's states reach by one letter lies
+        in that component, in an earlier one, or is accepting or a trap.  So the values of a
+        product can be computed one component at a time, in this order.
+
+        Returns
+        -------
+        list of ndarray of int64
+            Each component's state indices (sorted).
+        """
+        from scipy.sparse import csr_matrix
+        from scipy.sparse.csgraph import connected_components
+
+        live = self.live_indices
+        if not live.size:
+            return []
+        position = np.full(self.n_states, -1, dtype=np.int64)
+        position[live] = np.arange(live.size)
+        src = np.repeat(np.arange(live.size), self.table.shape[1])
+        dst = position[self.table[live].ravel()]
+        keep = dst >= 0
+        graph = csr_matrix((np.ones(int(keep.sum())), (src[keep], dst[keep])), shape=(live.size, live.size))
+        n_comp, labels = connected_components(graph, directed=True, connection="strong")
+        # the condensation: component a -> b when a state of a moves to one of b
+        edges = {(int(labels[a]), int(labels[b])) for a, b in zip(src[keep], dst[keep], strict=True)
+                 if labels[a] != labels[b]}
+        done: list[int] = []
+        pending = set(range(n_comp))
+        while pending:  # a few DFA states: Kahn's order of the components, successors first
+            ready = sorted(c for c in pending if all(b in done for a, b in edges if a == c))
+            assert ready  # the condensation of a graph is acyclic
+            done += ready
+            pending -= set(ready)
+        return [live[labels == c] for c in done]
+
     def states_at_steps(self, steps: int) -> np.ndarray:
         """The states the DFA can be in at steps ``0..steps-1`` from its initial state.
 

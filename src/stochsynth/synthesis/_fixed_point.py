@@ -75,7 +75,7 @@ def _stack(steps: list[Decisions]) -> Decisions:
 
 
 def iterate(operator, termination: Termination, *, record: bool, progress: bool = False,
-            discount: float = 1.0) -> FixedPointRun:
+            discount: float = 1.0, start: Values | None = None) -> FixedPointRun:
     """Iterate ``operator`` from ``V_0`` until ``termination`` says stop.
 
     Parameters
@@ -90,13 +90,16 @@ def iterate(operator, termination: Termination, *, record: bool, progress: bool 
         Factor on the grid values of every sweep (``1``: none).  Values iterated with a
         discount below 1 are no bound: they only choose a policy that prefers early success,
         whose undiscounted evaluation is the bound.
+    start : Values, optional
+        ``V_0`` instead of ``operator.initial()`` (not copied): a certified lower bound below
+        its own image, so that every iterate stays one (``_evaluate.certified_warm_start``).
 
     Returns
     -------
     FixedPointRun
     """
     live = operator.live
-    values = operator.initial()
+    values = operator.initial() if start is None else start
     horizon = isinstance(termination, FixedHorizon)
     lagged = deque([None if values.waypoint is None else values.waypoint.copy()], maxlen=operator.lag)
     bar = _progress_bar(termination.max_sweeps, progress)

@@ -71,7 +71,8 @@ class SolverStats:
     final_change : float
         Sup-norm change of the last sweep over live states.
     evaluation_sweeps : int
-        Sweeps of the stored stationary policy's evaluation (0 when not evaluated).
+        Applications of the stored stationary policy's operator in its evaluation, the
+        accelerated warm start included (0 when not evaluated).
     evaluation_converged : bool or None
     policy_gap : float or None
         Largest ``fixed point - certified value`` over live states (``None`` if not evaluated,
@@ -81,6 +82,9 @@ class SolverStats:
     discount : float
         The discount of the sweeps that chose the stationary policy (1: none); with a discount
         below 1 :attr:`SynthesisResult.fixed_point_values` are discounted values, no bound.
+    evaluation_method : {"accelerated", "sweeps"} or None
+        How the stored stationary policy was evaluated: sweeps from a certified warm start, or
+        from 0 (``None``: not evaluated).
     """
 
     termination: FixedHorizon | Tolerance
@@ -92,6 +96,7 @@ class SolverStats:
     policy_gap: float | None = None
     timings: Mapping[str, float] = field(default_factory=dict)
     discount: float = 1.0
+    evaluation_method: str | None = None
 
 
 @dataclass(frozen=True)
@@ -374,8 +379,11 @@ class SynthesisResult:
                          + ("; the bound is its undiscounted evaluation" if s.evaluation_sweeps else ""))
         if s.evaluation_sweeps:
             gap = "" if s.policy_gap is None else f"; largest gap to the fixed point {s.policy_gap:.2e}"
-            stop = "" if s.evaluation_converged else " (stopped at max_iterations: a bound within that many steps)"
-            lines.append(f"  stored policy evaluated in {s.evaluation_sweeps} sweeps{stop}{gap}")
+            accelerated = s.evaluation_method == "accelerated"
+            within = "" if accelerated else ": a bound within that many steps"
+            stop = "" if s.evaluation_converged else f" (stopped at max_iterations{within})"
+            how = " from a certified accelerated warm start" if accelerated else ""
+            lines.append(f"  stored policy evaluated in {s.evaluation_sweeps} sweeps{how}{stop}{gap}")
         st = self.value_stats()
         mn = "none" if st.min_nonzero is None else f"{st.min_nonzero:.6g}"
         lines.append(f"  bound from each {'cell' if self.values.grid is not None else 'waypoint'} (its own first label): "

@@ -9,16 +9,20 @@ from typing import TYPE_CHECKING
 import numpy as np
 
 from .._options import (
+    DEFAULT_EVALUATION,
     DEFAULT_MAX_ITERATIONS,
     DEFAULT_SWITCHING,
     DEFAULT_TOLERANCE,
     DELTA0_POLICY_DISCOUNT,
+    EVALUATIONS,
     SWITCHINGS,
+    Evaluation,
     Switching,
 )
 from .._threads import blas_threads
 from ..errors import InvalidValueError
 from ..layers._memory import check_memory, estimate_synthesis_bytes
+from ._evaluate import evaluate_stationary, evaluation_window_bytes
 from ._fixed_point import iterate
 from ._operator import ProductOperator, Values
 from ._policy import StationaryPolicy, TimeVaryingPolicy
@@ -44,10 +48,12 @@ def estimate_problem_bytes(problem: SynthesisProblem) -> int:
     ab = problem.grid.abstraction
     live = problem.dfa.live_indices
     batch = problem.states_per_sweep
+    window = 0 if problem.horizon is not None else evaluation_window_bytes(problem.grid.n_layers * int(live.size)
+                                                                             * ab.grid.n_cells)
     return estimate_synthesis_bytes(
         ab.grid.n_cells, ab.inputs.n_inputs, problem.grid.n_layers, problem.dfa.n_states, kernel=ab.kernel,
         blurred_shape=ab.blurred_shape, horizon=problem.horizon, n_live=int(live.size),
-        expectation_bytes=ab.max_expectation_bytes(max(batch, 1)), batch=max(batch, 1),
+        expectation_bytes=ab.max_expectation_bytes(max(batch, 1)), batch=max(batch, 1), evaluation_bytes=window,
     )
 
 
@@ -65,7 +71,7 @@ def _surrogate_layers(problem: SynthesisProblem, layers: GridLayers, surrogate: 
     """Alg. 2: the layer switches of optimal switching on ``surrogate``, mapped to the fine grid."""
     coarse = GridLayers(surrogate, eps=layers.eps, delta=layers.delta, D=layers.D, K=layers.K)
     coarse_problem = SynthesisProblem(problem.system, problem.dfa, problem.regions, grid=coarse)
-    result = _solve(coarse_problem, "optimal", None, tol, False, False)
+    result = _solve(coarse_problem, "optimal", None, tol, False, False, evaluation="sweeps")
     policy = result.policy
     assert isinstance(policy, StationaryPolicy)  # the coarse problem has no horizon
     nearest = surrogate.grid.nearest_cell(layers.grid.centers())
@@ -94,6 +100,7 @@ def synthesize(
     evaluate_policy: bool = True,
     progress: bool | None = None,
     discount: float | None = None,
+    evaluation: Evaluation = DEFAULT_EVALUATION,
 ) -> SynthesisResult:
     """Robust value iteration on a problem's layers (eq:Tmu-epsdel, eq:Bel_PRM, eq:overallBell).
 
@@ -127,6 +134,11 @@ def synthesize(
         undiscounted evaluation.  Default :func:`default_discount` (0.9999 with a reach
         relation, whose delta = 0 otherwise leaves the greedy policy no reason to hurry; else 1).
         Ignored with a horizon.
+    evaluation : {"accelerated", "sweeps"}
+        Unbounded problems: the sweeps of the stored policy's evaluation start from a certified
+        warm start (an Anderson-accelerated discounted fixed point lowered until it lies below
+        its own image; docs/theory/synthesis.md section 7), or from 0.  Both stop when a sweep
+        changes no value by more than ``tolerance``; every iterate of either is a lower bound.
 
     Returns
     -------
@@ -139,11 +151,13 @@ def synthesize(
         )
     if switching not in SWITCHINGS:
         raise InvalidValueError(f"switching must be one of {SWITCHINGS}, got {switching!r}")
+    if evaluation not in EVALUATIONS:
+        raise InvalidValueError(f"evaluation must be one of {EVALUATIONS}, got {evaluation!r}")
     tol = Tolerance(float(tolerance), int(max_iterations))
     bar = bool(sys.stderr.isatty()) if progress is None else bool(progress)
     gamma = _check_discount(default_discount(problem) if discount is None else discount)
     with blas_threads():
-        return _solve(problem, switching, surrogate, tol, evaluate_policy, bar, gamma)
+        return _solve(problem, switching, surrogate, tol, evaluate_policy, bar, gamma, evaluation=evaluation)
 
 
 def default_discount(problem: SynthesisProblem) -> float:
@@ -168,7 +182,8 @@ def _check_discount(discount) -> float:
 
 
 def _solve(problem: SynthesisProblem, switching: str, surrogate: GridAbstraction | None, tol: Tolerance,
-           evaluate_policy: bool, progress: bool, discount: float = 1.0) -> SynthesisResult:
+           evaluate_policy: bool, progress: bool, discount: float = 1.0, *,
+           evaluation: Evaluation = DEFAULT_EVALUATION) -> SynthesisResult:
     t_start = time.perf_counter()
     timings: dict[str, float] = {}
     _check_memory(problem)
@@ -194,7 +209,7 @@ def _solve(problem: SynthesisProblem, switching: str, surrogate: GridAbstraction
     timings["sweeps"] = time.perf_counter() - t0
     fixed_point = run.values.frozen()
     certification = problem.certification
-    eval_sweeps, eval_converged, gap = 0, None, None
+    eval_sweeps, eval_converged, gap, eval_method = 0, None, None, None
 
     policy: StationaryPolicy | TimeVaryingPolicy
     if problem.horizon is not None:
@@ -211,10 +226,10 @@ def _solve(problem: SynthesisProblem, switching: str, surrogate: GridAbstraction
         policy = StationaryPolicy(run.decisions)
         if evaluate_policy:
             t0 = time.perf_counter()
-            evaluation = iterate(operator.fixed(run.decisions), tol, record=False, progress=False)
+            evaluated = evaluate_stationary(operator.fixed(run.decisions), tol, evaluation=evaluation)
             timings["policy_evaluation"] = time.perf_counter() - t0
-            values = evaluation.values.frozen()
-            eval_sweeps, eval_converged = evaluation.sweeps, evaluation.converged
+            values = evaluated.values
+            eval_sweeps, eval_converged, eval_method = evaluated.sweeps, evaluated.converged, evaluated.method
             # a discounted fixed point is no optimum: the gap would mean nothing
             gap = _gap(fixed_point, values, operator.live) if discount == 1.0 else None
         else:
@@ -225,6 +240,7 @@ def _solve(problem: SynthesisProblem, switching: str, surrogate: GridAbstraction
             )
     timings["total"] = time.perf_counter() - t_start
     stats = SolverStats(termination, run.sweeps, run.converged, run.final_change, eval_sweeps,
-                        eval_converged, gap, dict(timings), discount if problem.horizon is None else 1.0)
+                        eval_converged, gap, dict(timings), discount if problem.horizon is None else 1.0,
+                        eval_method)
     return SynthesisResult(problem, policy, values, fixed_point, stats, certification, used_switching,
                            operator.switches)

@@ -18,6 +18,7 @@ from typing import Any, cast, overload
 import numpy as np
 
 from .._options import (
+    DEFAULT_EVALUATION,
     DEFAULT_KERNEL,
     DEFAULT_MAX_ITERATIONS,
     DEFAULT_MAX_ROUNDS,
@@ -29,6 +30,7 @@ from .._options import (
     DEFAULT_TOLERANCE,
     DEFAULT_TUBE,
     DEFAULT_WAYPOINT_OPERATOR,
+    EVALUATIONS,
     KERNELS,
     RELATIONS,
     SAMPLERS,
@@ -36,6 +38,7 @@ from .._options import (
     SWITCHINGS,
     TUBES,
     WAYPOINT_OPERATORS,
+    Evaluation,
     Kernel,
     Relation,
     Sampler,
@@ -138,6 +141,7 @@ _SYNTHESIS = {
     "progress": ("boolean", False),
     "threads": ("integer", False),
     "discount": ("number", False),
+    "evaluation": ("string", False),
 }
 _SIMULATE = {"runs": ("integer", False), "horizon": ("integer", False), "seed": ("integer", False)}
 _BOX = {"lower": ("vector", True), "upper": ("vector", True)}
@@ -298,6 +302,8 @@ class SynthesisConfig:
     discount : float or None
         Discount of the sweeps that choose an unbounded problem's policy; ``None``: the
         library's choice (:func:`stochsynth.synthesis.default_discount`).
+    evaluation : {"accelerated", "sweeps"}
+        How an unbounded problem's stored policy is evaluated (:func:`stochsynth.synthesize`).
     """
 
     tolerance: float = DEFAULT_TOLERANCE
@@ -305,6 +311,7 @@ class SynthesisConfig:
     progress: bool | None = None
     threads: int | None = None
     discount: float | None = None
+    evaluation: Evaluation = DEFAULT_EVALUATION
 
 
 @dataclass(frozen=True)
@@ -769,6 +776,7 @@ def _parse_synthesis(table: Mapping, where: _Where) -> SynthesisConfig:
         progress=sec.get("progress"),
         threads=_positive_int(sec, "threads", where, None),
         discount=None if discount is None else float(discount),
+        evaluation=cast(Evaluation, _choice(sec, "evaluation", where, EVALUATIONS, DEFAULT_EVALUATION)),
     )
 
 

@@ -181,8 +181,10 @@ class RunReport:
     iterations : int
     evaluation_sweeps : int
         Sweeps of the stored stationary policy's evaluation (0 with a horizon; one more for a
-        point start, whose sub-problem runs from x1): an unbounded bound holds within this many
-        steps.
+        point start, whose sub-problem runs from x1); with ``evaluation_method = "sweeps"`` an
+        unbounded bound holds within this many steps.
+    evaluation_method : {"accelerated", "sweeps"} or None
+        How the stored stationary policy was evaluated (``None``: it was not).
     converged : bool
     x0 : tuple of float or None
     probability_x0 : float or None
@@ -237,6 +239,7 @@ class RunReport:
     coverage: float | None
     iterations: int
     evaluation_sweeps: int
+    evaluation_method: str | None
     converged: bool
     x0: tuple[float, ...] | None
     probability_x0: float | None
@@ -348,7 +351,10 @@ def _summary_rows(r: RunReport) -> list[tuple[str, str]]:
         ("converged", _fmt(r.converged)),
         (f"{label} {x0}", _fmt(r.probability_x0)),
     ]
-    if r.horizon is None and r.evaluation_sweeps:
+    if r.horizon is None and r.evaluation_sweeps and r.evaluation_method == "accelerated":
+        rows.append(("bound holds", "at any time (the evaluation started from a certified warm start: no step count; "
+                                    "a closed loop simulated for fewer steps than it needs may stay below it)"))
+    elif r.horizon is None and r.evaluation_sweeps:
         rows.append(("bound holds within", f"{r.evaluation_sweeps} steps (the evaluation's sweeps: a closed loop "
                                            "simulated at least this long compares like with like)"))
     if r.value_stats is not None:
@@ -401,7 +407,8 @@ def report_to_json(report: RunReport) -> dict:
         ``eps``, ``delta``,
         ``delta_source``, ``delta_computed``, ``deviation``, ``deviation_source``, ``K``,
         ``eps_w``, ``eps_w_source``, ``eps_w_computed``, ``eps_w_tube``, ``waypoints``, ``edges``, ``coverage``,
-        ``iterations``, ``evaluation_sweeps``, ``converged``, ``x0``, ``probability_x0``, ``value_stats``, ``sub_problem``
+        ``iterations``, ``evaluation_sweeps``, ``evaluation_method``, ``converged``, ``x0``, ``probability_x0``,
+        ``value_stats``, ``sub_problem``
         (a point start's sub-problem, its per-cell values labelled as its own), ``timings_s``,
         ``peak_memory_mb``, ``simulation``, ``plots``.
     """
@@ -441,6 +448,7 @@ def report_to_json(report: RunReport) -> dict:
         "coverage": r.coverage,
         "iterations": r.iterations,
         "evaluation_sweeps": r.evaluation_sweeps,
+        "evaluation_method": r.evaluation_method,
         "converged": r.converged,
         "x0": None if r.x0 is None else list(r.x0),
         "probability_x0": r.probability_x0,

@@ -227,7 +227,8 @@ def _stage_synthesis(case: Case, state: _State) -> None:
         surrogate = _build_abstraction(case, box, cells=case.grid.surrogate_cells)
     cfg = case.synthesis
     state.result = synthesize(problem, switching=switching, surrogate=surrogate, tolerance=cfg.tolerance,
-                              max_iterations=cfg.max_iterations, progress=cfg.progress, discount=cfg.discount)
+                              max_iterations=cfg.max_iterations, progress=cfg.progress, discount=cfg.discount,
+                              evaluation=cfg.evaluation)
     if point:
         state.point = point_start(state.result, case.x0, dfa=state.built_dfa(), horizon=case.horizon,
                                   regions=case.regions)
@@ -331,6 +332,7 @@ def _build_report(case: Case, state: _State) -> RunReport:
         # a point start's sub-problem runs from x1: its bound holds one step later
         evaluation_sweeps=int(result.stats.evaluation_sweeps) + (0 if state.point is None or
                                                                  not result.stats.evaluation_sweeps else 1),
+        evaluation_method=result.stats.evaluation_method,
         converged=bool(result.stats.converged),
         x0=None if case.x0 is None else tuple(float(v) for v in case.x0),
         probability_x0=probability,

@@ -1,0 +1,202 @@
+"""The accelerated evaluation of a stationary policy: Anderson's fixed point, the certificate, the order.
+
+References are independent: a linear fixed point solved by ``numpy.linalg.solve``; the exact
+values of the synthesised policy, from its Markov chain written out here with scipy.stats.norm
+(exact cell masses, the invariant margin in closed form) and solved as a linear system; the DFA's
+successor relation read off its table.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from scipy.stats import norm
+
+from stochsynth import (
+    CaseFileError,
+    GridLayers,
+    LinearStochasticSystem,
+    RegionSet,
+    SynthesisProblem,
+    reach_relation,
+    scltl_to_dfa,
+    synthesize,
+)
+from stochsynth.layers import Grid, InputGrid, build_abstraction
+from stochsynth.synthesis._anderson import anderson_fixed_point
+from stochsynth.synthesis._evaluate import (
+    ROUNDING_SLACK,
+    _components,
+    _Flat,
+    evaluate_stationary,
+    is_sub_solution,
+    lowered_sub_solution,
+    warm_start_discount,
+)
+from stochsynth.synthesis._operator import ProductOperator
+from stochsynth.synthesis._termination import Tolerance
+from stochsynth.workflow import parse_case, run_case
+
+A1, B1, K1, SIGMA, H, U, LOW, CELLS = 0.9, 1.0, -0.6, 0.25, 0.08, 0.3, -2.0, 50
+SYS1 = LinearStochasticSystem(A=[[A1]], B=[[B1]], Bw=[[SIGMA]], states=([LOW], [LOW + CELLS * H]), inputs=([-U], [U]))
+REGIONS = RegionSet({"goal": {"lower": [0.93], "upper": [1.61]}, "safe": {"lower": [-1.57], "upper": [1.61]}})
+
+
+def _problem(formula="safe U goal", regions=REGIONS):
+    rel = reach_relation(SYS1, [H / 2], [H / 2], steps=None, K=[[K1]])
+    ab = build_abstraction(SYS1, Grid(SYS1.states, (CELLS,)), InputGrid.from_box(rel.abstract_inputs, [5]),
+                           kernel="exact")
+    return SynthesisProblem(SYS1, scltl_to_dfa(formula, atoms=regions.atoms), regions, grid=GridLayers(ab, rel))
+
+
+def _exact_policy_values(result):
+    """``V = b + Q V`` of the policy's chain (``safe U goal``), solved exactly, written out here."""
+    r = (H / 2) / (1 - abs(A1 + K1))
+    centres = LOW + H * (np.arange(CELLS) + 0.5)
+    edges = LOW + H * np.arange(CELLS + 1)
+    u_half = U - abs(K1) * r
+    inputs = np.linspace(-u_half, u_half, 11)[1::2]
+    np.testing.assert_allclose(result.problem.grid.abstraction.inputs.points[:, 0], inputs, rtol=1e-12)
+    q = result.initial_dfa_state([0.0])
+    chosen = inputs[np.asarray(result.policy.decisions.grid_input[0, q], dtype=int)]
+    mean = A1 * centres + B1 * chosen
+    P = np.diff(norm.cdf((edges[None, :] - mean[:, None]) / SIGMA), axis=-1)  # (cell, next cell)
+    goal = (centres - r >= 0.93) & (centres + r <= 1.61)
+    live = (centres - r >= -1.57) & (centres + r <= 1.61) & ~goal
+    b = P[:, goal].sum(axis=1)
+    Q = np.where(live[None, :], P, 0.0)
+    return q, np.linalg.solve(np.eye(CELLS) - Q, b)
+
+
+# -- Anderson's fixed point ---------------------------------------------------------------------------
+
+def test_anderson_solves_a_slow_linear_fixed_point_in_far_fewer_evaluations():
+    rng = np.random.default_rng(4)
+    n = 300
+    Q = rng.random((n, n))
+    Q *= 0.995 / Q.sum(axis=1, keepdims=True)  # sub-stochastic, spectral radius 0.995
+    b = 0.005 * rng.random(n)
+    exact = np.linalg.solve(np.eye(n) - Q, b)
+
+    def F(x):
+        return b + Q @ x
+
+    run = anderson_fixed_point(F, np.zeros(n), memory=10, residual_target=1e-13, max_evaluations=2000)
+    assert run.residual <= 1e-13 and np.max(np.abs(run.x - exact)) < 1e-10
+    plain, x = 0, np.zeros(n)
+    while np.max(np.abs(F(x) - x)) > 1e-13:
+        x, plain = F(x), plain + 1
+    assert run.evaluations * 10 < plain
+
+
+# -- the certificate ----------------------------------------------------------------------------------
+
+@pytest.fixture(scope="module")
+def result():
+    return synthesize(_problem())
+
+
+def test_accelerated_values_lie_below_and_near_the_policys_exact_values(result):
+    q, exact = _exact_policy_values(result)
+    ours = np.asarray(result.values.grid[0, q])
+    assert result.stats.evaluation_method == "accelerated" and result.certified
+    assert np.all(ours <= exact + 1e-12)
+    assert np.max(exact - ours) < 1e-5
+    plain = synthesize(_problem(), evaluation="sweeps")
+    assert np.all(np.asarray(plain.values.grid[0, q]) <= exact + 1e-12)
+    assert result.stats.evaluation_sweeps * 3 < plain.stats.evaluation_sweeps
+
+
+def test_the_certificate_refuses_optimistic_candidates_and_keeps_sound_ones(result):
+    q, exact = _exact_policy_values(result)
+    operator = ProductOperator(result.problem).fixed(result.policy.decisions)
+    flat = _Flat(operator)
+    gamma = warm_start_discount(1e-6)
+
+    def F(x):
+        return gamma * flat.apply(x)
+
+    assert flat.size == CELLS
+    positive = exact > 1e-3
+    # above the policy's values where they are positive: refused
+    assert not is_sub_solution(F, np.where(positive, exact + 1e-6, 0.0))
+    assert not is_sub_solution(F, np.minimum(exact * (1 + 1e-5), 1.0))
+    # the discounted fixed point, slightly disturbed, lowered: sound and close
+    discounted = anderson_fixed_point(F, np.zeros(CELLS), memory=8, residual_target=1e-14, max_evaluations=5000).x
+    rng = np.random.default_rng(0)
+    for scale in (0.0, 1e-12, 1e-9, 1e-4):
+        x = np.clip(discounted + scale * rng.standard_normal(CELLS), 0, 1)
+        W, shift = lowered_sub_solution(F, x, F(x), gamma)
+        assert W is not None and np.all(W <= exact + 1e-12)
+        if scale <= 1e-12:
+            assert shift < 1e-4 and np.max(exact - W) < 2e-4
+    # a candidate far above is lowered to nothing useful, but never above
+    W, _ = lowered_sub_solution(F, np.ones(CELLS), F(np.ones(CELLS)), gamma)
+    assert W is None or np.all(W <= exact + 1e-12)
+    assert ROUNDING_SLACK > 0
+
+
+def test_a_warm_start_that_fails_its_check_starts_from_zero(result, monkeypatch):
+    import stochsynth.synthesis._evaluate as evaluate
+
+    operator = ProductOperator(result.problem).fixed(result.policy.decisions)
+    monkeypatch.setattr(evaluate, "is_sub_solution", lambda F, W: False)
+    out = evaluate_stationary(operator, Tolerance(1e-6, 5000))
+    assert out.warm_starts[0].values is None
+    reference = evaluate_stationary(operator, Tolerance(1e-6, 5000), evaluation="sweeps")
+    np.testing.assert_array_equal(out.values.grid, reference.values.grid)
+
+
+# -- one DFA component at a time ------------------------------------------------------------------------
+
+@pytest.mark.parametrize("formula", ["safe U goal", "F a & F b", "!o U (p & (!o U d))", "F (a & F (b & F c))",
+                                     "(a U b) & F c", "!p4 U (p1 & (!(p4 | p2) U p3))"])
+def test_live_components_come_successors_first(formula):
+    dfa = scltl_to_dfa(formula)
+    components = dfa.live_components()
+    assert sorted(int(q) for c in components for q in c) == sorted(int(q) for q in dfa.live_indices)
+    table = np.asarray(dfa.table)
+    seen: set[int] = set()
+    for comp in components:
+        members = {int(q) for q in comp}
+        for q in members:  # a live successor lies in this component or an earlier one
+            for nxt in table[q]:
+                nxt = int(nxt)
+                assert nxt in members or nxt in seen or nxt not in set(dfa.live_indices.tolist())
+        seen |= members
+
+
+def test_a_sequence_is_evaluated_one_component_at_a_time_with_the_same_values():
+    regions = RegionSet({"a": {"lower": [-1.9], "upper": [-1.2]}, "b": {"lower": [0.93], "upper": [1.61]}})
+    result = synthesize(_problem("F (a & F b)", regions))
+    operator = ProductOperator(result.problem).fixed(result.policy.decisions)
+    assert len(_components(operator)) == 2
+    ours = evaluate_stationary(operator, Tolerance(1e-10, 20000))
+    whole = evaluate_stationary(operator, Tolerance(1e-10, 20000), evaluation="sweeps")
+    assert ours.converged and whole.converged and len(ours.warm_starts) == 2
+    assert all(w.values is not None for w in ours.warm_starts)
+    assert np.max(np.abs(ours.values.grid - whole.values.grid)) < 1e-6
+    assert np.max(ours.values.grid) > 0.5
+
+
+# -- the case file ----------------------------------------------------------------------------------------
+
+def _case(evaluation):
+    return {
+        "name": "evaluation", "x0": [0.0],
+        "system": {"A": [[A1]], "B": [[B1]], "Bw": [[SIGMA]], "states": {"lower": [LOW], "upper": [LOW + CELLS * H]},
+                   "inputs": {"lower": [-U], "upper": [U]}},
+        "regions": {"goal": {"lower": [0.93], "upper": [1.61]}, "safe": {"lower": [-1.57], "upper": [1.61]}},
+        "spec": {"formula": "safe U goal"},
+        "grid": {"cells": [CELLS], "inputs": [5], "kernel": "exact"},
+        "synthesis": {"evaluation": evaluation},
+    }
+
+
+def test_the_case_file_chooses_the_evaluation_and_names_the_choices():
+    fast = run_case(parse_case(_case("accelerated"), source="e"), quiet=True).result
+    slow = run_case(parse_case(_case("sweeps"), source="e"), quiet=True).result
+    assert fast.stats.evaluation_method == "accelerated" and slow.stats.evaluation_method == "sweeps"
+    assert abs(fast.probability([0.0]) - slow.probability([0.0])) < 1e-4
+    with pytest.raises(CaseFileError, match=r"\[synthesis\] evaluation: expected 'accelerated' or 'sweeps', got 'fast'"):
+        parse_case(_case("fast"), source="e")
