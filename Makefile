@@ -7,7 +7,7 @@ BIN    := $(VENV)/bin
 # and win nothing on an idle machine (benchmarks/results/benchmarks.md).
 export OPENBLAS_NUM_THREADS ?= 1
 
-.PHONY: demo test lint bench reproduce clean
+.PHONY: demo test check lint bench reproduce clean
 
 $(BIN)/python:
 	$(PYTHON) -m venv $(VENV)
@@ -24,8 +24,13 @@ $(VENV)/.installed-test: pyproject.toml | $(BIN)/python
 demo: $(VENV)/.installed
 	$(BIN)/stochsynth run --out demo-output
 
+# Everything (what CI runs); the slowest tests are listed at the end.
 test: lint
-	MPLBACKEND=Agg $(BIN)/python -m pytest -q
+	MPLBACKEND=Agg $(BIN)/python -m pytest -q --durations=15
+
+# The developer's fast loop: lint, types and the tests not marked slow.
+check: lint
+	MPLBACKEND=Agg $(BIN)/python -m pytest -q -m "not slow" --durations=10
 
 # ruff always; pyright (basic) needs Node.js, which the set-up contract does not promise: it is
 # skipped with a message when no `node` is on the PATH.

@@ -22,6 +22,7 @@ A minimal session (the car park of the paper's section 7.1)::
     result.probability([-4.0, 4.0])
 """
 
+from ._provenance import package_version
 from .controller import RefinedController, load_controller, verify_controller
 from .errors import (
     CaseFileError,
@@ -60,7 +61,8 @@ from .synthesis import (
 )
 from .workflow import Case, RunReport, load_case, run_case
 
-__version__ = "0.1.0"
+#: The installed distribution's version (its one source is ``pyproject.toml``).
+__version__ = package_version()
 
 __all__ = [
     "Box",
