@@ -346,7 +346,7 @@ def render(homog, rows, costs, quick, best=()) -> str:
     lines.append("")
     lines.append("The paper's Table 1 (min nonzero bound over the state space): grid only 0.6846, heterogeneous "
                  "0.7343, waypoints only 0, with delta = 0.1217 for the grid layer. Lemma A.1 gives 0.0355 for "
-                 "that layer (notes section 4); with 0.1217 subtracted at every step no cell keeps a positive "
+                 "that layer (docs/notes/method.md section 4); with 0.1217 subtracted at every step no cell keeps a positive "
                  "bound for phi_PD (second row), so the paper's bounds match a per-step delta of the size "
                  "Lemma A.1 gives. In the paper's box the path from P1 to P3 must pass below P4 through a "
                  "1-unit strip at the grid's edge (leaving the grid is failure), which caps every bound at "

@@ -1,4 +1,4 @@
-"""Tests of the grid abstraction and its kernels (stochsynth.layers, notes section 2)."""
+"""Tests of the grid abstraction and its kernels (stochsynth.layers, docs/notes/method.md section 2)."""
 
 import numpy as np
 import pytest

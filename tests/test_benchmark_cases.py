@@ -1,6 +1,6 @@
 """The field's benchmark cases (BAS 4-D, integrator chains, SySCoRe package delivery).
 
-Definitions and published numbers: ``/work/shared/notes/benchmarks.md``.  Every shipped case
+Definitions and published numbers: ``docs/notes/benchmarks.md``.  Every shipped case
 parses and models what its header says (checked against the definitions, computed here
 independently); a reduced version of each (coarser grid, a few seconds) runs and its certified
 bound at x0 does not exceed the upper end of the 99% Clopper-Pearson interval of the closed loop;

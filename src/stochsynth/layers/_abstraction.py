@@ -1,4 +1,4 @@
-"""Grid abstractions ``xhat+ = Pi(A xhat + B uhat + Bw what)`` (eq:model_MLAbsLTI, notes section 2).
+"""Grid abstractions ``xhat+ = Pi(A xhat + B uhat + Bw what)`` (eq:model_MLAbsLTI, docs/notes/method.md section 2).
 
 :class:`GridAbstraction` is the facade the synthesis, the export and the controllers use; the
 transition kernel behind it is chosen by :func:`~stochsynth.layers.kernels.select_kernel`.

@@ -1,4 +1,4 @@
-"""Uniform state grids and finite input sets (the discretization-based layer, notes section 2).
+"""Uniform state grids and finite input sets (the discretization-based layer, docs/notes/method.md section 2).
 
 A :class:`Grid` partitions a box (the state space X or a sub-box of it) into
 ``cells[0] x ... x cells[d-1]`` equal cells; the abstract states are the cell centres, in C

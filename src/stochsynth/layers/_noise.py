@@ -1,4 +1,4 @@
-"""Gaussian noise on the grid axes: sound cell masses (notes section 2, eq:model_MLAbsLTI).
+"""Gaussian noise on the grid axes: sound cell masses (docs/notes/method.md section 2, eq:model_MLAbsLTI).
 
 Per-axis interval masses, bivariate rectangle masses from one CDF value per corner of a
 rectangle lattice, independent covariance blocks, truncation half-widths, and lower bounds on

@@ -192,7 +192,7 @@ class SynthesisResult:
         return x0
 
     def initial_dfa_state(self, x0) -> int:
-        """Index of ``qbar0 = tau(q0, L(C x0))`` (notes section 1): the DFA state after the first label.
+        """Index of ``qbar0 = tau(q0, L(C x0))`` (docs/notes/method.md section 1): the DFA state after the first label.
 
         Parameters
         ----------

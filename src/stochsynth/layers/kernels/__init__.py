@@ -1,4 +1,4 @@
-"""Transition kernels of grid abstractions behind one protocol (notes section 2).
+"""Transition kernels of grid abstractions behind one protocol (docs/notes/method.md section 2).
 
 :class:`TransitionKernel` is the protocol; :func:`select_kernel` chooses the implementation:
 :class:`TensorKernel` (snap and blur), :class:`KroneckerKernel` (exact, A and noise diagonal)

@@ -1,4 +1,4 @@
-"""The transition-kernel protocol of grid abstractions (notes section 2).
+"""The transition-kernel protocol of grid abstractions (docs/notes/method.md section 2).
 
 A kernel gives ``P(cell' | cell, u)`` for every cell and input of a grid (plus an implicit
 sink of value 0 that takes the mass leaving the grid or dropped); it never renormalises.

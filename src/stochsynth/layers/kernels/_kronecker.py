@@ -1,4 +1,4 @@
-"""Exact Kronecker kernel: A and the noise covariance diagonal (notes section 2).
+"""Exact Kronecker kernel: A and the noise covariance diagonal (docs/notes/method.md section 2).
 
 ``P(cell' | cell, u) = prod_i P_i[x_i, j_i]`` with dense per-axis matrices of the exact
 Gaussian cell masses around the true mean (full rows, nothing truncated); ``E[W]`` is ``d``

@@ -1,4 +1,4 @@
-"""The one place that chooses the transition kernel of a grid abstraction (notes section 2)."""
+"""The one place that chooses the transition kernel of a grid abstraction (docs/notes/method.md section 2)."""
 
 from __future__ import annotations
 

@@ -1,4 +1,4 @@
-"""Exact sparse kernel: general A or correlated noise (notes section 2).
+"""Exact sparse kernel: general A or correlated noise (docs/notes/method.md section 2).
 
 One sparse ``N x N`` matrix per input; row ``(cell, u)`` holds the Gaussian masses (sound lower
 bounds for correlated blocks, :mod:`stochsynth.layers._noise`) of a window of ``2 L_i + 1``

@@ -1,4 +1,4 @@
-"""Tensor (snap-and-blur) kernel: ``xhat+ = Pi(snap(A xhat + B uhat) + Bw what)`` (notes section 2).
+"""Tensor (snap-and-blur) kernel: ``xhat+ = Pi(snap(A xhat + B uhat) + Bw what)`` (docs/notes/method.md section 2).
 
 The mean is snapped to the lattice of cell centres extended beyond the grid (spacing ``h / k``
 with a sub-lattice) and spread by the cell masses of the noise relative to the snapped point:
