@@ -14,7 +14,7 @@ from pathlib import Path
 SRC = Path(__file__).resolve().parents[1] / "src" / "stochsynth"
 
 #: Left to right: a package may import only those to its left (the shared helpers first).
-ORDER = ["errors", "_validation", "_options", "_threads", "_provenance", "model", "spec", "similarity", "layers",
+ORDER = ["errors", "_numerics", "_validation", "_options", "_threads", "_provenance", "model", "spec", "similarity", "layers",
          "synthesis", "controller", "simulation", "report", "workflow", "cli", "__init__"]
 
 #: Imports against the order that are known, with the reason they are still there.

@@ -17,6 +17,7 @@ from pathlib import Path
 
 import numpy as np
 
+from .._numerics import UNIT_ROUNDOFF
 from .._validation import as_int
 from ..errors import ExportSizeError, InvalidValueError, ShapeError, SpecificationError
 from ._abstraction import GridAbstraction
@@ -39,7 +40,6 @@ DEFAULT_THRESHOLD = 1e-15
 #: Target working memory of one chunk of rows (the chunk shrinks to a quarter of the free memory).
 CHUNK_BYTES = 192 * MB
 
-_U = 2.0**-53
 # bytes of working memory per row entry / per written line (upper-bound style, see export.md)
 _KERNEL_ENTRY_BYTES = 96
 _ENTRY_BYTES = 2 * DECIMAL_WIDTH + 200
@@ -266,7 +266,7 @@ def sum_up(total: np.ndarray, terms: np.ndarray) -> np.ndarray:
     terms : ndarray of int
         Number of terms of each sum.
     """
-    return np.nextafter(total * (1.0 + 2.0 * (terms + 1) * _U), np.inf)
+    return np.nextafter(total * (1.0 + 2.0 * (terms + 1) * UNIT_ROUNDOFF), np.inf)
 
 
 def sum_down(total: np.ndarray, terms: np.ndarray) -> np.ndarray:
@@ -277,7 +277,7 @@ def sum_down(total: np.ndarray, terms: np.ndarray) -> np.ndarray:
     total : ndarray
     terms : ndarray of int
     """
-    return np.maximum(np.nextafter(total * (1.0 - 2.0 * (terms + 1) * _U), -np.inf), 0.0)
+    return np.maximum(np.nextafter(total * (1.0 - 2.0 * (terms + 1) * UNIT_ROUNDOFF), -np.inf), 0.0)
 
 
 @dataclass(frozen=True)

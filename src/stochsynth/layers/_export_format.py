@@ -12,6 +12,8 @@ import functools
 
 import numpy as np
 
+from .._numerics import UNIT_ROUNDOFF
+
 __all__ = [
     "DIGITS",
     "DECIMAL_WIDTH",
@@ -29,7 +31,6 @@ DIGITS = 18
 #: Columns of the byte field of one decimal (:func:`decimal_field`).
 DECIMAL_WIDTH = 29
 
-_U = 2.0**-53
 _SPLIT = 134217729.0  # 2^27 + 1 (Veltkamp)
 _EXACT_POW10 = np.array([float(10**k) for k in range(23)])  # exact in float64
 _EXACT_FLOOR = 1e-280  # Dekker's products stay exact (no underflow) above this
@@ -124,7 +125,7 @@ def scaled_integer(p: np.ndarray, k: np.ndarray, *, up: bool) -> np.ndarray:
             y *= c
             steps += left > 0
             left = np.maximum(left - 22, 0)
-        margin = 4.0 * (steps + 2) * _U
+        margin = 4.0 * (steps + 2) * UNIT_ROUNDOFF
         if up:
             out[many] = np.ceil(y * (1.0 + margin)).astype(np.int64) + 1
         else:

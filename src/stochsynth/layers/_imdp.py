@@ -14,6 +14,7 @@ from pathlib import Path
 import numpy as np
 from scipy import sparse
 
+from .._numerics import UNIT_ROUNDOFF
 from ..errors import InvalidValueError
 from ._abstraction import GridAbstraction, check_cells, check_index
 from ._export import (
@@ -51,7 +52,6 @@ __all__ = ["IMDP_FLAVOURS", "ImdpExport", "TransitionIntervals", "transition_int
 #: PRISM explicit files with ``[lo,hi]`` transitions.
 IMDP_FLAVOURS = ("storm", "prism")
 
-_U = 2.0**-53
 _TINY = 2.0**-1022
 
 
@@ -112,7 +112,7 @@ def _mass_upper(za: np.ndarray, zb: np.ndarray) -> np.ndarray:
 def _standardised(e: np.ndarray, m: np.ndarray, sigma: float, outward: float) -> np.ndarray:
     """``(e - m) / sigma`` moved by its rounding bound (``outward`` = +1 up, -1 down)."""
     z = (e - m) / sigma
-    return z + outward * (4.0 * _U * np.abs(z) + _TINY)
+    return z + outward * (4.0 * UNIT_ROUNDOFF * np.abs(z) + _TINY)
 
 
 def axis_bounds(edges: np.ndarray, m_lo: np.ndarray, m_hi: np.ndarray, sigma: float):
@@ -196,7 +196,7 @@ class _AxisTables:
         edges = g.lower[axis] + np.arange(n + 1) * g.h[axis]
         a, shift, sigma = float(self.a[axis]), float(self.kernel.shifts[axis][key]), float(self.sigma[axis])
         m1, m2 = a * edges[:-1] + shift, a * edges[1:] + shift
-        slack = 4.0 * _U * (np.abs(a) * np.maximum(np.abs(edges[:-1]), np.abs(edges[1:])) + abs(shift)) + _TINY
+        slack = 4.0 * UNIT_ROUNDOFF * (np.abs(a) * np.maximum(np.abs(edges[:-1]), np.abs(edges[1:])) + abs(shift)) + _TINY
         m_lo, m_hi = np.minimum(m1, m2) - slack, np.maximum(m1, m2) + slack
         lo, hi = axis_bounds(edges, m_lo, m_hi, sigma)
         box = np.array([edges[0], edges[-1]])
@@ -240,7 +240,7 @@ def _intervals(tables: _AxisTables, u: int, cells: np.ndarray, threshold: float)
         all_hi *= row_hi[x]
     assert acc is not None  # the grid has at least one axis
     indptr, cols, plo, phi, _ = acc
-    rel = 2.0 * d * _U
+    rel = 2.0 * d * UNIT_ROUNDOFF
     lo_b = np.maximum(plo * (1.0 - rel), 0.0)
     hi_b = np.minimum(phi * (1.0 + rel) + d * _TINY, 1.0)
     listed = hi_b > threshold

@@ -14,6 +14,7 @@ import numpy as np
 from scipy import sparse, special
 from scipy.sparse.csgraph import connected_components
 
+from .._numerics import UNIT_ROUNDOFF
 from .._validation import readonly_array
 from ..errors import InvalidValueError
 
@@ -38,13 +39,12 @@ NORMAL_CDF_MARGIN = 1e-14
 BIVARIATE_CDF_ERROR = 4e-15
 #: Subtracted from every bivariate rectangle mass: four corner errors plus the rounding of the
 #: three subtractions of the inclusion-exclusion.
-BIVARIATE_MARGIN = 4 * BIVARIATE_CDF_ERROR + 3 * 2.0**-53
+BIVARIATE_MARGIN = 4 * BIVARIATE_CDF_ERROR + 3 * UNIT_ROUNDOFF
 #: Predicted relative mass lost per conditioning level of a block of 3+ correlated axes.
 CONDITIONING_TOLERANCE = 1e-4
 #: Most extra nodes per row on a conditioning axis.
 MAX_NODES = 4096
 
-_U = 2.0**-53
 _ARG_CLIP = 40.0  # |h| > 40: Phi(-40) < 1e-300, clipping changes no value beyond the error bound
 _PLACKETT_RHO = 0.925  # |rho| below: Gauss-Legendre on the Plackett integral; above: Owen's T
 _PLACKETT_NODES = ((0.3, 6), (0.75, 12), (_PLACKETT_RHO, 20))
@@ -54,7 +54,7 @@ _TINY = 2.0**-1074  # the smallest subnormal
 # double; with log and exp within 4 ulp (8 u) the chord (two logs, a difference, a product, a sum,
 # the end chosen by the computed slope's sign) is off by at most 31 u 745, exp by 8 u, the product
 # with P^(I) by u (docs/theory/correlated_noise.md, section 6).
-_TERM_ERROR = (64.0 * 745.0 + 10.0) * _U
+_TERM_ERROR = (64.0 * 745.0 + 10.0) * UNIT_ROUNDOFF
 _COND_ENCLOSURE = 1e-9  # slack of the conditional-mean position (see _conditional_position)
 _ROW_CHUNK_ENTRIES = 1 << 22  # floats per chunk of the conditioning bound's temporaries
 _PHI13 = (6.0 * math.pi) ** 1.5 / math.sqrt(2.0 * math.pi)  # (int phi^(1/3))^3
@@ -309,7 +309,7 @@ def _conditional_position(za: np.ndarray, zb: np.ndarray):
         mass = tail_difference(za, zb)[0]
         num = np.exp(-0.5 * za * za) - np.exp(-0.5 * zb * zb)
         ratio = (num / (math.sqrt(2.0 * math.pi) * mass) - za) / d
-        slack = np.where(narrow, x**5, 64.0 * _U * (1.0 + np.abs(m)) ** 2 / (d * d))
+        slack = np.where(narrow, x**5, 64.0 * UNIT_ROUNDOFF * (1.0 + np.abs(m)) ** 2 / (d * d))
     t = np.where(narrow, series, ratio)
     bad = ~np.isfinite(t) | ~np.isfinite(slack) | (mass <= 0.0) & ~narrow
     t = np.where(bad, 0.5, t)
@@ -400,7 +400,7 @@ def _sum_down(terms: np.ndarray, starts: np.ndarray, term_error: float) -> np.nd
     summed = np.add.reduceat(terms, starts, axis=0)
     n = np.diff(starts, append=terms.shape[0]).astype(float)
     shape = (-1,) + (1,) * (terms.ndim - 1)
-    summed *= (1.0 - 2.0 * (term_error + (n + 4.0) * _U)).reshape(shape)
+    summed *= (1.0 - 2.0 * (term_error + (n + 4.0) * UNIT_ROUNDOFF)).reshape(shape)
     summed -= ((8.0 * n + 1.0) * _TINY).reshape(shape)
     return np.fmax(summed, 0.0, out=summed)
 

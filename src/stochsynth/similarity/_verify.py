@@ -12,6 +12,8 @@ from fractions import Fraction
 import numpy as np
 from scipy.linalg import solve_triangular
 
+from .._numerics import UNIT_ROUNDOFF
+
 __all__ = [
     "certified_operator_norm",
     "certified_psd",
@@ -23,8 +25,6 @@ __all__ = [
     "product_error",
 ]
 
-#: Unit round-off of float64.
-UNIT_ROUNDOFF = np.finfo(float).eps / 2
 #: Factor of the eigenvalue error bound ``EIG_SAFETY * k * u * ||M||_2`` (LAPACK's symmetric
 #: eigensolvers are backward stable with a modest polynomial in k; 64 k leaves a wide margin).
 EIG_SAFETY = 64

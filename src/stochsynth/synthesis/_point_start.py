@@ -20,9 +20,10 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
+from .._numerics import UNIT_ROUNDOFF
 from .._validation import as_int, as_vector
 from ..errors import InvalidValueError
-from ..layers._noise import _U, normal_interval_mass
+from ..layers._noise import normal_interval_mass
 from ._grid_backup import GridBackup, worst_case_successor_values
 from ._problem import Certification, GridLayers, SynthesisProblem, coordinate_rounding
 from ._result import SynthesisResult
@@ -319,8 +320,8 @@ def _first_step_masses(system, grid, x0: np.ndarray, u: np.ndarray, sigma: np.nd
     n, m = A.shape[0], B.shape[1]
     mean = _first_mean(system, x0, u)
     scale = np.abs(A) @ np.abs(x0) + np.abs(B) @ np.abs(u) + np.abs(c)
-    mean_error = np.nextafter(2.0 * (n + m + 2) * _U * scale, np.inf)
-    relative = 2.0 * (int(np.asarray(system.Bw).shape[1]) + 6) * _U  # sigma's sqrt(sum of squares), a - m, a / sigma
+    mean_error = np.nextafter(2.0 * (n + m + 2) * UNIT_ROUNDOFF * scale, np.inf)
+    relative = 2.0 * (int(np.asarray(system.Bw).shape[1]) + 6) * UNIT_ROUNDOFF  # sigma's sqrt(sum of squares), a - m, a / sigma
     lower, h = np.asarray(grid.lower, dtype=float), np.asarray(grid.h, dtype=float)
     eta = coordinate_rounding(grid)
     out = []
@@ -345,7 +346,7 @@ def _contract(W: np.ndarray, masses: list[np.ndarray]) -> float:
     for mass in reversed(masses):
         v = v @ mass
     k = len(masses) + 1 + sum(int(mv.size) for mv in masses)
-    gamma = 2.0 * k * _U
+    gamma = 2.0 * k * UNIT_ROUNDOFF
     return max(float(np.nextafter(float(v) * (1.0 - gamma), 0.0)), 0.0)
 
 
@@ -416,6 +417,6 @@ def point_start(result: SynthesisResult, x0, *, dfa: DFA, horizon: int | None,
     total = 1.0
     for mass in best_masses:
         total *= float(mass.sum())
-    total = max(float(np.nextafter(total * (1.0 - 2.0 * (len(best_masses) + sum(mv.size for mv in best_masses)) * _U),
+    total = max(float(np.nextafter(total * (1.0 - 2.0 * (len(best_masses) + sum(mv.size for mv in best_masses)) * UNIT_ROUNDOFF),
                                    0.0)), 0.0)
     return outcome(best, points[best_k].copy(), best_k, total)
