@@ -24,6 +24,7 @@ from pathlib import Path
 
 import numpy as np
 
+from _stamp import stamp
 from stochsynth.synthesis._evaluate import evaluate_stationary
 from stochsynth.synthesis._operator import ProductOperator
 from stochsynth.workflow import load_case, run_case
@@ -65,7 +66,7 @@ def main(argv=None) -> int:
     rows = [measure(name, args.repeats) for name in args.cases]
     peak_mb = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
     lines = [f"# Policy evaluation: accelerated beside sweeps from 0 ({os.cpu_count()} cores, load average at the "
-             f"end {os.getloadavg()[0]:.2f}, peak RSS {peak_mb:.0f} MB)", "",
+             f"end {os.getloadavg()[0]:.2f}, peak RSS {peak_mb:.0f} MB)", "", stamp("bench_evaluation.py"), "",
              f"Median of {args.repeats} interleaved evaluations of each case's stored policy (its own tolerance); "
              "share: evaluation / (optimal sweeps + evaluation).", "",
              "| case | optimal sweeps (s) | from 0: s (sweeps) | accelerated: s (sweeps) | speed-up | share of the "

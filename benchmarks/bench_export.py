@@ -167,8 +167,12 @@ def main(argv=None) -> int:
 
 
 def _report(runs, machine, args) -> str:
+    from _stamp import stamp
+
     lines = [
         "# Explicit export: streamed (new) against f94aa4e (old) (benchmarks/bench_export.py)",
+        "",
+        stamp("bench_export.py"),
         "",
         f"`python benchmarks/bench_export.py --repeats {args.repeats} --old-cells "
         f"{' '.join(str(c) for c in args.old_cells)}`; car park (sec. 7.1), 3 x 3 inputs, "

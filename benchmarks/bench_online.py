@@ -28,6 +28,7 @@ from pathlib import Path
 
 import numpy as np
 
+from _stamp import stamp
 from stochsynth.controller._online import ProtocolRun
 from stochsynth.workflow import load_case, run_case
 
@@ -89,7 +90,7 @@ def main(argv=None) -> int:
     rows = [row for name in args.cases for row in measure(name, args.steps, args.repeats)]
     peak_mb = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
     lines = [f"# Online `step`: grid fast path against the general protocol path ({os.cpu_count()} cores, "
-             f"load average at the end {os.getloadavg()[0]:.2f}, peak RSS {peak_mb:.0f} MB)", "",
+             f"load average at the end {os.getloadavg()[0]:.2f}, peak RSS {peak_mb:.0f} MB)", "", stamp("bench_online.py"), "",
              f"Median of {args.repeats} interleaved replays of one closed loop; the inputs of the two paths "
              "are equal bit for bit.", "",
              "| case | steps replayed | steps | fast path (us/step) | protocol path (us/step) | ratio |",

@@ -5,6 +5,8 @@ from __future__ import annotations
 import time
 from pathlib import Path
 
+from _stamp import stamp
+
 __all__ = ["write_markdown", "write_plot"]
 
 PHASES = ("abstraction", "quantification", "roadmap", "labelling", "surrogate", "sweeps", "policy",
@@ -142,7 +144,7 @@ def _scaling_lines(results) -> list:
 
 def write_markdown(results, path: Path) -> Path:
     """Write the benchmark report as markdown."""
-    out = [f"# stochsynth benchmarks ({time.strftime('%Y-%m-%d %H:%M')})", ""]
+    out = [f"# stochsynth benchmarks ({time.strftime('%Y-%m-%d %H:%M')})", "", stamp("run.py"), ""]
     out += _machine_lines(results) + [""]
     out += ["## Paper cases: ours vs the paper", ""] + _case_table(results) + [""]
     out += ["### Per phase (median seconds)", ""] + _phase_table(results) + [""]

@@ -231,8 +231,12 @@ def main(argv=None) -> int:
 
 
 def _report(rows, machine, args, failed) -> str:
+    from _stamp import stamp
+
     lines = [
         "# stochsynth against Storm on the same product MDP (benchmarks/bench_storm.py)",
+        "",
+        stamp("bench_storm.py"),
         "",
         f"`python benchmarks/bench_storm.py --repeats {args.repeats} --synth-repeats {args.synth_repeats}`.  "
         "Car park (sec. 7.1), tensor kernel, "

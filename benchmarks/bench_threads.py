@@ -19,6 +19,8 @@ import sys
 import time
 from pathlib import Path
 
+from _stamp import stamp
+
 THREAD_VARS = ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS", "BLIS_NUM_THREADS",
                "VECLIB_MAXIMUM_THREADS", "NUMEXPR_NUM_THREADS")
 
@@ -46,7 +48,7 @@ def main(argv=None) -> int:
     med = {v: statistics.median(t) for v, t in times.items()}
     best = min(med.values())
     lines = [f"# BLAS threads: `stochsynth run {args.case}` ({os.cpu_count()} cores, load average at the end "
-             f"{os.getloadavg()[0]:.2f})", "",
+             f"{os.getloadavg()[0]:.2f})", "", stamp("bench_threads.py"), "",
              "| threads | median wall time (s) | runs (s) | ratio to the best |", "|---|---|---|---|"]
     for v in variants:
         label = "default (no --threads, no environment variable)" if v is None else str(v)

@@ -18,7 +18,6 @@ from __future__ import annotations
 import argparse
 import json
 import os
-import platform
 import subprocess
 import sys
 import tempfile
@@ -323,38 +322,6 @@ def _fit_exponent(points) -> dict | None:
     return dict(exponent=float(b), log_prefactor=float(a), exponent_from_1e5=b_tail)
 
 
-def machine_description(env: dict) -> dict:
-    """CPU model, cores, RAM, library versions and BLAS of this machine."""
-    import numpy as np
-    import scipy
-
-    cpu = "unknown"
-    try:
-        for line in Path("/proc/cpuinfo").read_text().splitlines():
-            if line.startswith("model name"):
-                cpu = line.split(":", 1)[1].strip()
-                break
-    except OSError:
-        pass
-    mem_total = None
-    try:
-        for line in Path("/proc/meminfo").read_text().splitlines():
-            if line.startswith("MemTotal:"):
-                mem_total = int(line.split()[1]) / 2**20
-    except OSError:
-        pass
-    try:
-        cfg = np.show_config(mode="dicts")
-        blas = cfg["Build Dependencies"]["blas"]
-        blas_desc = f"{blas.get('name')} {blas.get('version')}"
-    except Exception:  # noqa: BLE001 - older numpy
-        blas_desc = "unknown"
-    return dict(cpu=cpu, cores=os.cpu_count(), ram_gb=mem_total, python=platform.python_version(),
-                numpy=np.__version__, scipy=scipy.__version__, blas=blas_desc,
-                blas_threads=env.get("OPENBLAS_NUM_THREADS", "default (all cores)"),
-                platform=platform.platform(), load_average_start=os.getloadavg())
-
-
 def main(argv=None) -> int:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--quick", action="store_true", help="one run per case, small baseline and scaling, no profile")
@@ -378,6 +345,7 @@ def main(argv=None) -> int:
 def drive(args) -> int:
     """Run every benchmark and write the results."""
     sys.path.insert(0, str(HERE.parent / "src"))
+    from _stamp import machine_description
     from bench_report import write_markdown, write_plot
     from stochsynth.layers._memory import MB, available_memory_bytes
 
