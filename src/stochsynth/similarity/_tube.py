@@ -29,7 +29,7 @@ __all__ = [
     "waypoint_gain",
     "waypoint_precision",
     "waypoint_shape",
-    "weighted_norm",
+    "induced_norm",
 ]
 
 #: Relative inflation of every computed radius (covers floating-point error in norms/eigenvalues).
@@ -56,7 +56,7 @@ def _sqrt_and_inverse_sqrt(Dw: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     return (vecs * np.sqrt(vals)) @ vecs.T, (vecs / np.sqrt(vals)) @ vecs.T
 
 
-def weighted_norm(M, Dw=None) -> float:
+def induced_norm(M, Dw=None) -> float:
     """Induced norm ``||M||_Dw = ||Dw^{1/2} M Dw^{-1/2}||_2`` of a square matrix.
 
     Parameters
@@ -413,7 +413,7 @@ def waypoint_bound(system, K, delta_w: float, *, Dw=None, tube: str = DEFAULT_TU
     Dw = _check_Dw(system.n, Dw)
     roots = _sqrt_and_inverse_sqrt(Dw)
     closed_loop = system.A + system.B @ K
-    norm = float(np.linalg.norm(roots[0] @ closed_loop @ roots[1], 2))  # weighted_norm(closed_loop, Dw)
+    norm = float(np.linalg.norm(roots[0] @ closed_loop @ roots[1], 2))  # induced_norm(closed_loop, Dw)
     gain = float(np.linalg.norm(roots[0] @ system.Bw, 2))  # ||Dw^{1/2} Bw||_2
     quantile = float(special.chdtri(system.nw, delta_w))  # exactly chi2.isf(delta_w, nw)
     if tube == "covariance":
