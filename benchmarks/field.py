@@ -433,7 +433,8 @@ def results_table(timings: dict, rows: dict) -> list[str]:
                      f"{timing['peak_mb']:.0f} | {pub['figure']} | {pub['source']} |")
     return lines + ["", "Closed loop: the controller of the same run, simulated from x0 for the specification's "
                     "horizon, or for the steps its case file gives (1000 for the unbounded package delivery, whose "
-                    "bound holds at any time); a certified bound must not exceed the upper end of the interval."]
+                    "bound holds for success at some step, with no step count); a certified bound must not exceed "
+                    "the upper end of the interval."]
 
 
 def target_lines(timings: dict, rows: dict) -> list[str]:

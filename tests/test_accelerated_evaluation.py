@@ -136,11 +136,31 @@ def test_the_certificate_refuses_optimistic_candidates_and_keeps_sound_ones(resu
     assert ROUNDING_SLACK > 0
 
 
+def test_the_shift_does_not_depend_on_the_last_bits_of_the_operator(result):
+    """A converged candidate is lowered by a constant: an operator one rounding away (another
+    BLAS thread count, another machine) gives the same shift and values within 1e-14."""
+    operator = ProductOperator(result.problem).fixed(result.policy.decisions)
+    flat = _Flat(operator)
+    gamma = warm_start_discount(1e-6)
+
+    def F(x):
+        return gamma * flat.apply(x)
+
+    def F_rounded(x):
+        return F(x) * (1.0 - 2.0**-52)
+
+    x = anderson_fixed_point(F, np.zeros(CELLS), memory=8, residual_target=1e-14, max_evaluations=5000).x
+    W1, c1 = lowered_sub_solution(F, x, F(x), gamma)
+    W2, c2 = lowered_sub_solution(F_rounded, x, F_rounded(x), gamma)
+    assert W1 is not None and W2 is not None and c1 == c2
+    assert np.max(np.abs(W1 - W2)) < 1e-14
+
+
 def test_a_warm_start_that_fails_its_check_starts_from_zero(result, monkeypatch):
     import stochsynth.synthesis._evaluate as evaluate
 
     operator = ProductOperator(result.problem).fixed(result.policy.decisions)
-    monkeypatch.setattr(evaluate, "is_sub_solution", lambda F, W: False)
+    monkeypatch.setattr(evaluate, "is_sub_solution", lambda F, W, slack: False)
     out = evaluate_stationary(operator, Tolerance(1e-6, 5000))
     assert out.warm_starts[0].values is None
     reference = evaluate_stationary(operator, Tolerance(1e-6, 5000), evaluation="sweeps")

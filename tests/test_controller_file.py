@@ -172,6 +172,19 @@ def test_verify_passes_and_fails_on_an_altered_policy(tmp_path, bounded, point):
     assert not report.passed and "differ" in " ".join(report.reasons)
 
 
+def test_an_accelerated_evaluation_verifies_whatever_the_callers_blas_threads(tmp_path, unbounded):
+    """The certificate's shift does not depend on the last bits of the sweeps, and verify runs
+    them with the synthesis's threads: the caller's thread count changes nothing."""
+    from threadpoolctl import threadpool_limits
+
+    assert unbounded.stats.evaluation_method == "accelerated"
+    path = unbounded.save(tmp_path / "unbounded.ctrl")
+    for threads in (1, 2):
+        with threadpool_limits(limits=threads, user_api="blas"):
+            report = verify_controller(path)
+        assert report.passed and report.max_difference <= 1e-12, str(report)
+
+
 def _reseal(path: Path, header: dict, arrays: dict) -> Path:
     """A controller file with these contents and a valid checksum (what a tamperer would write)."""
     from stochsynth.controller._file import _checksum
@@ -273,6 +286,40 @@ def test_online_fast_path_equals_the_simulation_protocol(request, name, x0):
     assert losses > 0  # the re-anchoring was exercised
     np.testing.assert_array_equal(online.step(x), reference.control(state, idx, 150, x[None, :])[0])
     assert online_draws.bit_generator.state == draws.bit_generator.state  # the same coupling draws
+
+
+def test_online_fast_path_labels_a_state_on_a_face_as_the_protocol_does():
+    """A general C: the output of a measured state on a region's face is computed with the same
+    product as the vectorised protocol, so both read the same letter (two ways of writing C^T
+    differ in the last bit for 12% of states)."""
+    C = np.array([[1.0, 0.3], [0.2, 1.0]])
+    rng = np.random.default_rng(0)
+    while True:  # a state whose output differs in the last bit between the two ways of writing C^T
+        x1 = rng.uniform(-1.0, 1.0, 2)
+        y = (x1[None, :] @ C.T)[0]
+        if y[1] != (x1[None, :] @ np.ascontiguousarray(C.T))[0][1]:
+            break
+    system = LinearStochasticSystem(A=0.8 * np.eye(2), B=0.5 * np.eye(2), Bw=0.2 * np.eye(2), C=C,
+                                    states=([-3, -3], [3, 3]), inputs=([-1, -1], [1, 1]))
+    regions = RegionSet({"d": {"lower": [y[0] - 1.0, y[1] - 1.0], "upper": [y[0] + 1.0, y[1]]},
+                         "o": {"lower": [2.5, 2.5], "upper": [3.5, 3.5]}})
+    grid = Grid(system.states, (30, 30))
+    from stochsynth.layers.kernels import kernel_deviation
+
+    rel = reach_relation(system, kernel_deviation(grid, "tensor"), grid.h / 2, steps=None, K=-0.5 * np.eye(2))
+    ab = build_abstraction(system, grid, InputGrid.from_box(rel.abstract_inputs, (3, 3)))
+    dfa = scltl_to_dfa("!o U d", atoms=regions.atoms)
+    result = synthesize(SynthesisProblem(system, dfa, regions, grid=GridLayers(ab, rel)))
+    x0 = np.array([-2.5, 2.0])
+    online, reference = result.controller(), result.controller()
+    online.reset(x0, rng=np.random.default_rng(1))
+    state, idx = reference.start(x0), np.zeros(1, np.int64)
+    u0 = online.step(x0)
+    np.testing.assert_array_equal(u0, reference.control(state, idx, 0, x0[None, :])[0])
+    u1 = online.step(x1)
+    reference.observe(state, idx, 0, x0[None, :], u0[None, :], x1[None, :], rng=np.random.default_rng(1))
+    assert online.current_dfa_state == dfa.states[int(state.q[0])]
+    np.testing.assert_array_equal(u1, reference.control(state, idx, 1, x1[None, :])[0])
 
 
 def test_csv_and_c_header_tables(tmp_path, unbounded, bounded, paper_lmi):

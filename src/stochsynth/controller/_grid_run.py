@@ -1,7 +1,8 @@
 """One online run of a grid-only controller, its memory held as scalars (the fast path of ``step``).
 
 The arithmetic is :class:`GridMode`'s own, on arrays of one run (shape ``(1, n)``), so the inputs
-are those of the vectorised simulation bit for bit; only the bookkeeping over many runs and the
+are those of the vectorised protocol driven for one run, bit for bit (a batch of many runs may
+round its products differently in the last bit); only the bookkeeping over many runs and the
 Monte-Carlo counters are left out.
 """
 
@@ -41,7 +42,7 @@ class GridRun:
         self._rng = rng
         self._table = np.asarray(controller.dfa.table)
         self._regions = controller.regions
-        self._C_T = np.ascontiguousarray(np.asarray(controller.system.C, dtype=float).T)
+        self._C = controller._C  # the protocol's own array: the same product, the same last bits
         self._n_cells = mode.grid.n_cells
         self.q = int(state.q[0])
         self._related: np.ndarray = state.related[:1].copy()
@@ -69,7 +70,7 @@ class GridRun:
     def observe(self, t: int, x: np.ndarray, u: np.ndarray, x_next: np.ndarray) -> None:
         """Advance the DFA and ``xhat`` after the step ``x -> x_next`` under ``u`` (all ``(1, .)``)."""
         mode = self._mode
-        self.q = int(self._table[self.q, int(self._regions.label(x_next @ self._C_T)[0])])
+        self.q = int(self._table[self.q, int(self._regions.label(x_next @ self._C.T)[0])])
         w = recover_noise(mode.system, x, u, x_next, left_inverse=mode.left_inverse)
         j = self._next_layer
         if mode.unshifted:

@@ -244,17 +244,27 @@ class DFA:
         keep = dst >= 0
         graph = csr_matrix((np.ones(int(keep.sum())), (src[keep], dst[keep])), shape=(live.size, live.size))
         n_comp, labels = connected_components(graph, directed=True, connection="strong")
-        # the condensation: component a -> b when a state of a moves to one of b
-        edges = {(int(labels[a]), int(labels[b])) for a, b in zip(src[keep], dst[keep], strict=True)
-                 if labels[a] != labels[b]}
-        done: list[int] = []
-        pending = set(range(n_comp))
-        while pending:  # a few DFA states: Kahn's order of the components, successors first
-            ready = sorted(c for c in pending if all(b in done for a, b in edges if a == c))
-            assert ready  # the condensation of a graph is acyclic
-            done += ready
-            pending -= set(ready)
-        return [live[labels == c] for c in done]
+        # the condensation (component a -> b when a state of a moves to one of b), acyclic; its
+        # depth-first post-order puts every component after those it reaches
+        succ: list[set[int]] = [set() for _ in range(n_comp)]
+        for a, b in zip(labels[src[keep]], labels[dst[keep]], strict=True):
+            if a != b:
+                succ[int(a)].add(int(b))
+        order: list[int] = []
+        visited = [False] * n_comp
+        for root in range(n_comp):
+            stack = [(root, iter(sorted(succ[root])))] if not visited[root] else []
+            visited[root] = True
+            while stack:
+                node, children = stack[-1]
+                child = next(children, None)
+                if child is None:
+                    order.append(node)
+                    stack.pop()
+                elif not visited[child]:
+                    visited[child] = True
+                    stack.append((child, iter(sorted(succ[child]))))
+        return [live[labels == c] for c in order]
 
     def states_at_steps(self, steps: int) -> np.ndarray:
         """The states the DFA can be in at steps ``0..steps-1`` from its initial state.

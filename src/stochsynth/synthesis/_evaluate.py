@@ -15,7 +15,9 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from .._numerics import UNIT_ROUNDOFF
 from .._options import EVALUATIONS, Evaluation
+from .._threads import blas_threads
 from ..errors import InvalidValueError
 from ._anderson import anderson_fixed_point
 from ._fixed_point import iterate
@@ -32,7 +34,8 @@ ANDERSON_MEMORY = 24
 ANDERSON_WINDOW_BYTES = 512 * 2**20
 #: Residual ``max |gamma T_pi(V) - V|`` at which the accelerated fixed point stops.
 ANDERSON_RESIDUAL = 1e-13
-#: Absolute slack for the rounding of one computed value of ``T_pi`` in the certificate.
+#: Least absolute slack for the rounding of one computed value of ``T_pi`` in the certificate
+#: (:func:`rounding_slack` raises it for kernels with long rows).
 ROUNDING_SLACK = 1e-13
 #: Sweeps from 0 before the accelerated evaluation decides whether a warm start pays (then a few
 #: more measure the rate); a warm start is built when more than ``ACCELERATE_AFTER`` sweeps
@@ -59,6 +62,23 @@ def evaluation_window_bytes(n_values: int) -> int:
     n_values : int
     """
     return 16 * anderson_memory(n_values) * int(n_values)
+
+
+def rounding_slack(problem: SynthesisProblem | None) -> float:
+    """A bound on the rounding of one computed value of ``T_pi`` (values in [0, 1]).
+
+    ``max(ROUNDING_SLACK, 2 (terms + 8) u)`` with ``terms = prod(2 L_i + 1)`` the grid kernel's
+    masses per row (an upper bound on the products summed for one value, separable or not) and
+    ``u`` the unit round-off; a waypoint edge multiplies one value by its probability.
+
+    Parameters
+    ----------
+    problem : SynthesisProblem or None
+    """
+    if problem is None or problem.grid is None:
+        return ROUNDING_SLACK
+    terms = float(np.prod([2 * int(L) + 1 for L in problem.grid.abstraction.halfwidth]))
+    return max(ROUNDING_SLACK, 2.0 * (terms + 8.0) * UNIT_ROUNDOFF)
 
 
 def warm_start_discount(tolerance: float) -> float:
@@ -132,7 +152,7 @@ class _ComponentOperator:
     lag = 1
 
     def __init__(self, operator: FixedPolicyOperator, rows: np.ndarray, values: Values):
-        base = operator.base
+        base = self.base = operator.base
         assert base.grid is not None and operator.decisions.grid_input is not None  # grid layers only
         assert operator.decisions.grid_layer is not None
         self.rows = rows
@@ -239,16 +259,19 @@ def certified_warm_start(operator, tolerance: Tolerance, *, start: Values | None
     run = anderson_fixed_point(F, x0, memory=anderson_memory(flat.size),
                                residual_target=ANDERSON_RESIDUAL,
                                max_evaluations=tolerance.max_sweeps)
-    W, shift = lowered_sub_solution(F, run.x, run.fx, gamma)
+    W, shift = lowered_sub_solution(F, run.x, run.fx, gamma, slack=rounding_slack(_problem_of(operator)))
     return WarmStart(None if W is None else flat.values(W), run.evaluations + 1, gamma, shift, run.residual)
 
 
-def lowered_sub_solution(F, x: np.ndarray, fx: np.ndarray, gamma: float) -> tuple[np.ndarray | None, float]:
+def lowered_sub_solution(F, x: np.ndarray, fx: np.ndarray, gamma: float, *,
+                         slack: float = ROUNDING_SLACK) -> tuple[np.ndarray | None, float]:
     """``W = max(x - c, 0)`` with ``W <= F(W)`` checked, for ``F = gamma T`` (``T`` monotone, ``T(V - c)
     >= T(V) - c``, values in [0, 1]); ``(None, c)`` when the check fails.
 
-    ``c = (max(x - fx)^+ + 2 s) / (1 - gamma)`` with ``s`` = :data:`ROUNDING_SLACK`; the check
-    asks ``W <= F(W) - s`` wherever ``W > 0``.  One evaluation of ``F``.
+    ``c = (max(e, ANDERSON_RESIDUAL) + 2 s) / (1 - gamma)`` with ``e = max(x - fx)^+`` and ``s``
+    the rounding slack; the check asks ``W <= F(W) - s`` wherever ``W > 0``.  A converged
+    candidate has ``e <= ANDERSON_RESIDUAL``, so ``c`` does not depend on the last bits of ``F``
+    (which change with the BLAS threads): the values are reproducible.  One evaluation of ``F``.
 
     Parameters
     ----------
@@ -257,25 +280,33 @@ def lowered_sub_solution(F, x: np.ndarray, fx: np.ndarray, gamma: float) -> tupl
         A candidate and ``F(x)``.
     gamma : float
         ``< 1``.
+    slack : float
+        ``s``, a bound on the rounding of one computed value of ``F``.
     """
-    excess = max(0.0, float(np.max(x - fx, initial=0.0)))
-    shift = (excess + 2.0 * ROUNDING_SLACK) / (1.0 - gamma)
+    excess = max(ANDERSON_RESIDUAL, float(np.max(x - fx, initial=0.0)))
+    shift = (excess + 2.0 * slack) / (1.0 - gamma)
     W = np.maximum(x - shift, 0.0)
-    return (W if is_sub_solution(F, W) else None), shift
+    return (W if is_sub_solution(F, W, slack=slack) else None), shift
 
 
-def is_sub_solution(F, W: np.ndarray) -> bool:
-    """``W <= F(W) - s`` wherever ``W > 0`` (``s`` = :data:`ROUNDING_SLACK`): then ``W`` lies below
-    the fixed point of the contraction ``F`` (one evaluation of ``F``).
+def is_sub_solution(F, W: np.ndarray, *, slack: float = ROUNDING_SLACK) -> bool:
+    """``W <= F(W) - s`` wherever ``W > 0`` (``s = slack``): then ``W`` lies below the fixed point
+    of the contraction ``F`` (one evaluation of ``F``).
 
     Parameters
     ----------
     F : callable
     W : ndarray
+    slack : float
     """
     FW = F(W)
     positive = W > 0.0
-    return bool(np.all(W[positive] <= FW[positive] - ROUNDING_SLACK))
+    return bool(np.all(W[positive] <= FW[positive] - slack))
+
+
+def _problem_of(operator) -> SynthesisProblem | None:
+    base = getattr(operator, "base", None)
+    return None if base is None else base.problem
 
 
 def evaluate_stationary(operator: FixedPolicyOperator, tolerance: Tolerance, *,
@@ -326,7 +357,10 @@ def _accelerated(part, tolerance: Tolerance):
     if more.converged or done >= budget:
         return _counted(more, done), None
     rate = (more.final_change / first_change) ** (1.0 / more.sweeps) if first_change > 0 else 0.0
-    remaining = np.inf if rate >= 1.0 else np.log(tolerance.tolerance / more.final_change) / np.log(rate)
+    if rate >= 1.0 or tolerance.tolerance <= 0.0:
+        remaining = np.inf
+    else:
+        remaining = np.log(tolerance.tolerance / more.final_change) / np.log(rate)
     start, warm = more.values, None
     if remaining > ACCELERATE_AFTER:
         warm = certified_warm_start(part, tolerance, start=start)
@@ -369,6 +403,11 @@ def evaluate_policy(problem: SynthesisProblem, policy: StationaryPolicy | TimeVa
         A policy of the wrong type or horizon for the problem, or a time-varying policy with
         waypoints (not supported).
     """
+    with blas_threads():  # the threads of the synthesis, so that the sums round alike
+        return _evaluate_policy(problem, policy, tolerance, max_sweeps, evaluation)
+
+
+def _evaluate_policy(problem, policy, tolerance, max_sweeps, evaluation) -> tuple[Values, int, bool]:
     operator = ProductOperator(problem)
     if problem.horizon is None:
         if not isinstance(policy, StationaryPolicy):

@@ -352,8 +352,9 @@ def _summary_rows(r: RunReport) -> list[tuple[str, str]]:
         (f"{label} {x0}", _fmt(r.probability_x0)),
     ]
     if r.horizon is None and r.evaluation_sweeps and r.evaluation_method == "accelerated":
-        rows.append(("bound holds", "at any time (the evaluation started from a certified warm start: no step count; "
-                                    "a closed loop simulated for fewer steps than it needs may stay below it)"))
+        rows.append(("bound holds", "for success at some step, with no step count (the evaluation started from a "
+                                    "certified warm start); a closed loop simulated for fewer steps than it needs "
+                                    "may stay below it"))
     elif r.horizon is None and r.evaluation_sweeps:
         rows.append(("bound holds within", f"{r.evaluation_sweeps} steps (the evaluation's sweeps: a closed loop "
                                            "simulated at least this long compares like with like)"))
