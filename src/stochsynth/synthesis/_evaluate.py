@@ -67,9 +67,10 @@ def evaluation_window_bytes(n_values: int) -> int:
 def rounding_slack(problem: SynthesisProblem | None) -> float:
     """A bound on the rounding of one computed value of ``T_pi`` (values in [0, 1]).
 
-    ``max(ROUNDING_SLACK, 2 (terms + 8) u)`` with ``terms = prod(2 L_i + 1)`` the grid kernel's
-    masses per row (an upper bound on the products summed for one value, separable or not) and
-    ``u`` the unit round-off; a waypoint edge multiplies one value by its probability.
+    ``max(ROUNDING_SLACK, 2 (terms + 8) u)`` with ``terms`` the products the grid kernel sums for
+    one value (``TransitionKernel.summed_terms``: ``sum`` over the axes for the separable tensor
+    and Kronecker kernels, ``prod(2 L_i + 1)`` for a window per row) and ``u`` the unit
+    round-off; a waypoint edge multiplies one value by its probability.
 
     Parameters
     ----------
@@ -77,7 +78,7 @@ def rounding_slack(problem: SynthesisProblem | None) -> float:
     """
     if problem is None or problem.grid is None:
         return ROUNDING_SLACK
-    terms = float(np.prod([2 * int(L) + 1 for L in problem.grid.abstraction.halfwidth]))
+    terms = float(problem.grid.abstraction.kernel_impl.summed_terms)
     return max(ROUNDING_SLACK, 2.0 * (terms + 8.0) * UNIT_ROUNDOFF)
 
 

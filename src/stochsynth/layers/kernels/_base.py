@@ -213,6 +213,16 @@ class TransitionKernel(abc.ABC):
         """Shape of one array the expectation works on (memory estimates)."""
         return tuple(int(v) for v in self.grid.cells)
 
+    @property
+    def summed_terms(self) -> int:
+        """Products summed one after another for one computed expectation value, at most.
+
+        The rounding of one value of ``E[W]`` (``W`` in [0, 1]) is then below
+        ``(summed_terms + 4) u`` (``u`` the unit round-off).  A kernel that keeps a whole window
+        per row sums ``prod(2 L_i + 1)``; separable kernels sum ``sum`` of their axes' lengths.
+        """
+        return int(np.prod([2 * int(L) + 1 for L in self.halfwidth]))
+
     # --- the mean before the noise -----------------------------------------------------------
     @abc.abstractmethod
     def snap_mean(self, mean: np.ndarray) -> np.ndarray:

@@ -61,6 +61,11 @@ class KroneckerKernel(ExactKernel):
     def halfwidth(self) -> tuple[int, ...]:
         return tuple(int(n) for n in self.grid.cells)
 
+    @property
+    def summed_terms(self) -> int:
+        """One dense axis product after the other: ``sum(n_i)``."""
+        return int(sum(int(n) for n in self.grid.cells))
+
     def axis_matrix(self, axis: int, key: int) -> np.ndarray:
         """``P_i[x_i, j_i]`` for the ``key``-th distinct input shift of this axis (dense)."""
         if self._cache is not None and (axis, key) in self._cache:

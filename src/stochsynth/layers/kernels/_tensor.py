@@ -124,6 +124,11 @@ class TensorKernel(TransitionKernel):
         return tuple(int(v) for v in self.L)
 
     @property
+    def summed_terms(self) -> int:
+        """One axis after the other: ``sum(2 L_i + 1)`` (an FFT blur also subtracts its own margin)."""
+        return int(sum(2 * int(L) + 1 for L in self.L))
+
+    @property
     def deviation(self) -> np.ndarray:
         """``h/2 + h/(2k)``: the snap error plus the quantisation of the successor."""
         return kernel_deviation(self.grid, "tensor", self.k)
