@@ -120,7 +120,7 @@ def compare_files(old_dir: Path, new_dir: Path) -> dict:
 
 
 def main(argv=None) -> int:
-    from run import machine_description
+    from _stamp import machine_description
 
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--repeats", type=int, default=3)

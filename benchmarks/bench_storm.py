@@ -155,7 +155,7 @@ def _available_mb() -> float:
 def main(argv=None) -> int:
     import numpy as np
 
-    from run import machine_description
+    from _stamp import machine_description
 
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--cells", type=int, nargs="*", default=[20, 30, 40, 50, 60])

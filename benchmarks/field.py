@@ -1,4 +1,4 @@
-"""The field's LTI benchmarks as shipped cases, run end to end, beside the published figures.
+"""The field's benchmarks (LTI and nonlinear) as shipped cases, run end to end, beside the published figures.
 
 Usage::
 
@@ -40,7 +40,14 @@ DEFAULT_JSON = HERE / "results" / "field.json"
 DEFAULT_REPRODUCTION = ROOT / "docs" / "reproduction.md"
 
 #: The shipped benchmark cases, in table order.
-CASES = ("bas4d", "bas4d_variance", "integrator_chain_2", "integrator_chain_3", "package_delivery_syscore")
+CASES = ("bas4d", "bas4d_variance", "integrator_chain_2", "integrator_chain_3", "package_delivery_syscore",
+         "van_der_pol", "patrol_robot")
+#: Van der Pol target (issue 22): certified bound at x0, within 5 minutes end to end.
+VDP_TARGET = 0.5
+#: Patrol robot: the share of X whose certified bound is at least this (issue 22).
+ROBOT_THRESHOLD = 0.9
+#: The tag of a trade-off row measured after the reused ones.
+LATER_RUN = " [later run]"
 #: Certified share threshold of the integrator-chain figure (SReachTools ARCH 2020).
 SHARE_THRESHOLD = 0.8
 #: Best achievable share >= 0.8 for n = 2 (fine-grid dynamic programming, benchmarks note):
@@ -78,6 +85,17 @@ PUBLISHED = {
         figure="no probability published; 'Expected runtime = approx 10 seconds' (MATLAB)", value=None,
         source="SySCoRe tutorial (BirgitVanHuijgevoort/SySCoRe-software, Tutorials/PackageDelivery.m)",
         notes="eps = 0.075, 400 x 400, 3 x 3 inputs"),
+    "van_der_pol": dict(
+        figure="no probability published; 'expected runtime = approx 60 minutes' (MATLAB: a PWA approximation "
+               "on 41 x 41, 600 x 600 cells, eps = 0.1, its remainder sampled, not certified)", value=None,
+        source="SySCoRe tutorial (BirgitVanHuijgevoort/SySCoRe-software, Tutorials/VanderPol.m)",
+        notes="Bw = sqrt(0.2) I and X = [-3, 3]^2 as the benchmarks note reads SySCoRe 2.0; another snapshot "
+              "of its files has Bw = 0.2 I and X = [-4, 4]^2"),
+    "patrol_robot": dict(
+        figure="no probability published; IMPaCT: 1,681 states x 441 inputs, abstraction 20.7 s (lower) / "
+               "59.8 s (upper), synthesis 1,047-1,549 s on 2x AMD EPYC 7702", value=None,
+        source="IMPaCT (Wooding et al. 2024, robot example) and AMYTISS code",
+        notes="the origin lies in the obstacle (bound 0 by the specification); x0 = (0, -4) instead"),
 }
 
 #: Trade-off rows: (group, label, case, overrides).  Overrides are ``{section: {key: value or
@@ -287,11 +305,13 @@ def _worker(case_name: str, overrides: dict, out: Path) -> None:
         not_certified_because=list(report.not_certified_because),
         probability_x0=report.probability_x0, x0=list(report.x0) if report.x0 else None,
         eps=report.eps, delta=report.delta, deviation=report.deviation, K=report.K,
-        cells=list(case.grid.cells), inputs=list(case.grid.inputs), kernel=case.grid.kernel,
+        cells=list(case.grid.cells), inputs=list(case.grid.inputs),
+        kernel="robust" if report.relation_used == "robust" else case.grid.kernel,
         sublattice=case.grid.sublattice, n_cells=int(case.grid.n_cells),
         share=slice_share(result) if case_name.startswith("integrator_chain") else None,
         volume_share=None if point else float(np.mean(bounds >= SHARE_THRESHOLD)),
         max_bound=None if point else float(bounds.max()),
+        share_robot=None if point else float(np.mean(bounds >= ROBOT_THRESHOLD)),
         x0_cell_value=None if x0_cell is None else float(bounds[x0_cell]),
         simulation=None if sim is None else dict(runs=sim.runs, successes=sim.successes, rate=sim.rate,
                                                  ci_low=sim.ci_low, ci_high=sim.ci_high, horizon=sim.horizon),
@@ -386,6 +406,9 @@ def _ours(name: str, timing: dict, row: dict) -> str:
     if name.startswith("integrator_chain"):
         return (f"share >= 0.8 of the slice x3 = 0: {row['share']:.3f}; of the 3-D box: "
                 f"{row['volume_share']:.3f} (max bound {row['max_bound']:.4f})")
+    if name == "patrol_robot":
+        return (f"{_f(timing['report']['probability_x0'])} at x0; share of X with bound >= {ROBOT_THRESHOLD}: "
+                f"{row.get('share_robot', float('nan')):.3f}")
     return f"{_f(timing['report']['probability_x0'])} at x0"
 
 
@@ -396,6 +419,10 @@ def _targets(name: str, timing: dict, row: dict) -> list[str]:
         p = timing["report"]["probability_x0"]
         out.append(f"bound {p:.4f} {'>=' if p >= BAS_TARGET else '<'} {BAS_TARGET}: "
                    + ("met" if p >= BAS_TARGET else f"MISSED by {BAS_TARGET - p:.3f}"))
+    if name == "van_der_pol":
+        p = timing["report"]["probability_x0"]
+        out.append(f"bound {p:.4f} {'>=' if p >= VDP_TARGET else '<'} {VDP_TARGET}: "
+                   + ("met" if p >= VDP_TARGET else f"MISSED by {VDP_TARGET - p:.3f}"))
     if name.startswith("integrator_chain"):
         ref = PUBLISHED[name]["value"]
         low = (1 - SHARE_TOLERANCE) * ref
@@ -464,11 +491,13 @@ def reproduction_section(measured: dict | None) -> str:
         the text.
     """
     lines = [REPRODUCTION_HEADING, "",
-             "The standard LTI benchmarks of the field are shipped as case files, each with its sources and "
+             "The standard benchmarks of the field are shipped as case files, each with its sources and "
              "conventions in its header comment: `bas4d` (BAS 4-D, ARCH-COMP CS1, noise as standard deviations, "
              "SReachTools' reading), `bas4d_variance` (the same numbers read as variances), `integrator_chain_2`, "
              "`integrator_chain_3` (SReachTools ARCH 2020: safe at t = 0..4, target at t = 5) and "
-             "`package_delivery_syscore` (the SySCoRe tutorial).  `python benchmarks/field.py` runs them "
+             "`package_delivery_syscore` (the SySCoRe tutorial); the nonlinear `van_der_pol` (SySCoRe's "
+             "tutorial) and `patrol_robot` (AMYTISS/IMPaCT) through the robust abstraction "
+             "([theory](theory/nonlinear.md)).  `python benchmarks/field.py` runs them "
              "(`stochsynth run NAME`, median of 3 fresh processes) and writes "
              "[`field_benchmarks.md`](field_benchmarks.md): the trade-offs (grid, kernel, relation), the BAS "
              "standard-deviation/variance comparison and the parameters of each case."]
@@ -633,7 +662,7 @@ def main(argv=None) -> int:
         _worker(args.worker, json.loads(args.override), Path(args.result))
         return 0
     sys.path.insert(0, str(HERE))
-    from run import machine_description
+    from _stamp import machine_description
 
     env = dict(os.environ)
     machine = machine_description(env)
@@ -643,7 +672,8 @@ def main(argv=None) -> int:
         old = json.loads(Path(args.reuse).read_text(encoding="utf-8"))
         timings, rows, machine = old["timings"], old["rows"], old["machine"]
         old.setdefault("generated", time.strftime("%Y-%m-%d %H:%M", time.localtime(Path(args.reuse).stat().st_mtime)))
-        old_tradeoff = {entry[1]: entry[2] for entry in old["tradeoff"] if len(entry) == 3}
+        # keyed by the label without its "[later run]" tag, so a reused later row is not run again
+        old_tradeoff = {entry[1].removesuffix(LATER_RUN): entry[2] for entry in old["tradeoff"] if len(entry) == 3}
         remeasured = dict(old.get("remeasured", {}))
     for name in args.cases:
         if name in timings and name in rows:
@@ -660,10 +690,11 @@ def main(argv=None) -> int:
             if name not in args.cases:
                 continue
             if label in old_tradeoff and "error" not in old_tradeoff[label]:
-                tradeoff.append((group, label, old_tradeoff[label]))
+                old_label = next(e[1] for e in old["tradeoff"] if e[1].removesuffix(LATER_RUN) == label)
+                tradeoff.append((group, old_label, old_tradeoff[label]))
                 continue
             print(f"[field] trade-off: {label}", file=sys.stderr, flush=True)
-            tag = " [later run]" if args.reuse else ""
+            tag = LATER_RUN if args.reuse else ""
             tradeoff.append((group, label + tag, worker_run(name, overrides, env)))
     timings = {name: timings[name] for name in args.cases}
     reused = None if not args.reuse else old.get("generated") + _remeasured_note(remeasured)

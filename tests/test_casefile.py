@@ -387,7 +387,8 @@ SHIPPED = [
 ]
 PHI_PD = "!p4 U (p1 & (!(p4 | p2) U p3))"
 #: The field's benchmark cases, checked in tests/test_benchmark_cases.py.
-FIELD_BENCHMARKS = ["bas4d", "bas4d_variance", "integrator_chain_2", "integrator_chain_3", "package_delivery_syscore"]
+FIELD_BENCHMARKS = ["bas4d", "bas4d_variance", "integrator_chain_2", "integrator_chain_3", "package_delivery_syscore",
+                    "patrol_robot", "van_der_pol"]
 
 
 def test_shipped_cases_listed_with_descriptions():

@@ -38,9 +38,28 @@ from .errors import (
     SpecificationError,
     StochsynthError,
 )
-from .layers import Grid, GridAbstraction, InputGrid, WaypointRoadmap, build_abstraction, build_roadmap, export_prism
+from .layers import (
+    Grid,
+    GridAbstraction,
+    InputGrid,
+    RobustAbstraction,
+    WaypointRoadmap,
+    build_abstraction,
+    build_roadmap,
+    build_robust_abstraction,
+    export_prism,
+)
 from .layers.kernels import kernel_deviation
-from .model import Box, BoxRegion, LinearStochasticSystem, PolytopeRegion, RegionSet, discretise, from_state_space
+from .model import (
+    Box,
+    BoxRegion,
+    LinearStochasticSystem,
+    NonlinearStochasticSystem,
+    PolytopeRegion,
+    RegionSet,
+    discretise,
+    from_state_space,
+)
 from .similarity import (
     ReachRelation,
     SimilarityResult,
@@ -81,11 +100,13 @@ __all__ = [
     "InvalidValueError",
     "LinearStochasticSystem",
     "MemoryBudgetError",
+    "NonlinearStochasticSystem",
     "NotCoSafeError",
     "PolytopeRegion",
     "ReachRelation",
     "RefinedController",
     "RegionSet",
+    "RobustAbstraction",
     "RunReport",
     "ScLTLSyntaxError",
     "ShapeError",
@@ -99,6 +120,7 @@ __all__ = [
     "WaypointRoadmap",
     "build_abstraction",
     "build_roadmap",
+    "build_robust_abstraction",
     "discretise",
     "from_state_space",
     "kernel_deviation",

@@ -11,6 +11,7 @@ __all__ = [
     "DEFAULT_MAX_ITERATIONS",
     "DEFAULT_MAX_ROUNDS",
     "DEFAULT_SAMPLER",
+    "DEFAULT_STEP_LOSS",
     "DEFAULT_SUBLATTICE",
     "DEFAULT_SWITCHING",
     "DEFAULT_WAYPOINT_OPERATOR",
@@ -78,3 +79,6 @@ DEFAULT_TOLERANCE: float = 1e-6
 DELTA0_POLICY_DISCOUNT: float = 0.9999
 DEFAULT_MAX_ITERATIONS: int = 1000
 DEFAULT_EVALUATION: Evaluation = "accelerated"
+#: Interpolation loss per step of the robust abstraction of a nonlinear system: the mean
+#: lattice is made fine enough that one step takes at most this off every value.
+DEFAULT_STEP_LOSS: float = 1e-4

@@ -77,7 +77,7 @@ class RefinedController(OnlineStepping):
         return self.result.probability(x, dfa_state=self.dfa_state)
 
     def _single_run(self, x0: np.ndarray, rng: np.random.Generator):
-        if self.grid_mode is not None and self.waypoint_mode is None:
+        if self.grid_mode is not None and self.waypoint_mode is None and not self.grid_mode.robust:
             return GridRun(self, x0, rng)
         return super()._single_run(x0, rng)
 

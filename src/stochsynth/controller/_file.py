@@ -353,6 +353,9 @@ def save_controller(result, path) -> Path:
     base = result.sub_result if point is not None else result
     if not isinstance(base, SynthesisResult):
         raise InvalidValueError(f"save_controller needs a SynthesisResult or a PointStart, got {type(result).__name__}")
+    if not isinstance(base.problem.system, LinearStochasticSystem):
+        raise InvalidValueError("a controller file holds a linear system (A, B, c, Bw); a controller of a nonlinear "
+                                "system cannot be saved yet (keep the SynthesisResult, or rerun the case)")
     _system(w, base.problem.system)
     header = {"format": CONTROLLER_FORMAT, "format_version": CONTROLLER_FORMAT_VERSION, "written_by": provenance(),
               "created": datetime.now(UTC).isoformat(timespec="seconds"),

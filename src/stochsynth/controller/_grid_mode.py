@@ -30,7 +30,7 @@ RELATION_TOLERANCE = 1e-9
 def _snap_function(abstraction):
     """The abstraction's own treatment of the mean ``A xhat + B uhat + c`` before the noise
     (identity for ``exact``, the lattice snap for ``tensor``), so the two cannot drift apart."""
-    if abstraction.dynamics is not None:
+    if getattr(abstraction, "dynamics", None) is not None:
         raise InvalidValueError(
             "the abstraction was built with custom dynamics f(x, u); the refined controller "
             "implements the linear model A x + B u + c only"
@@ -72,7 +72,9 @@ class GridMode:
         self.unshifted = not np.any(self.F)
         self.input_points = np.asarray(abstraction.inputs.points, dtype=float)
         self.left_inverse = noise_recovery_matrix(system.Bw)
-        self.snap = _snap_function(abstraction)
+        self.robust = bool(layers.robust)  # a nonlinear system's robust abstraction: xhat is x's own cell
+        self.snap = None if self.robust else _snap_function(abstraction)
+        self.half_cell = 0.5 * np.asarray(self.grid.h, dtype=float)
         self.eps = np.asarray(layers.eps, dtype=float)
         self.D = np.asarray(layers.D, dtype=float)
         self.reach = layers.reach
@@ -110,6 +112,8 @@ class GridMode:
         t : int, optional
             Step (used by a reach relation only; default 0).
         """
+        if self.robust:
+            return np.logical_and.reduce(np.abs(diff) <= self.half_cell * (1.0 + self.tol), axis=-1)
         if self.reach is not None:
             step = 0 if t is None else int(t)
             key = step if step <= self.reach.steps else None  # past its steps: the invariant set's, else the last
@@ -224,6 +228,7 @@ class GridMode:
             The centres of ``cell`` when the caller has them.
         """
         xhat = self.grid.centers_of(cell) if center is None else center
+        assert self.snap is not None  # a robust abstraction moves xhat to x's own cell, without a kernel
         mean = self.snap(self.system.mean_next(xhat, self.input_points[u_index]))
         return self.grid.locate(mean + what @ self.system.Bw.T)
 
@@ -341,6 +346,9 @@ class GridMode:
         """
         mem, stats = self.memory(state)
         cell, i, j = mem.cell[idx], mem.layer[idx], mem.next_layer[idx]
+        if self.robust:
+            self._advance_to_own_cell(state, idx, t, i, j, x_next)
+            return
         w = recover_noise(self.system, x, u, x_next, left_inverse=self.left_inverse)
         xhat = self.grid.centers_of(cell)
         if self.unshifted:  # no noise shift (a reach relation, F = 0): the abstract noise is the real one
@@ -370,6 +378,22 @@ class GridMode:
         if lost.any():
             state.record_loss(idx[lost], t)
             self.anchor(state, idx[lost], x_next[lost], q_next[lost], t + 1)
+
+    def _advance_to_own_cell(self, state: LoopState, idx: np.ndarray, t: int, i: np.ndarray, j: np.ndarray,
+                             x_next: np.ndarray) -> None:
+        """Robust abstraction: the next abstract state is the cell of ``x_next``; leaving the grid is the loss."""
+        mem, stats = self.memory(state)
+        cell_next = self.grid.project(x_next)
+        in_grid = cell_next < self.grid.n_cells
+        counted = state.related[idx]
+        self._count(stats, i[counted], j[counted], np.ones(int(np.count_nonzero(counted)), bool),
+                    in_grid[counted], in_grid[counted])
+        mem.cell[idx] = np.where(in_grid, cell_next, self.grid.nearest_cell(x_next))
+        mem.layer[idx] = j
+        state.related[idx] = in_grid
+        lost = ~in_grid
+        if lost.any():
+            state.record_loss(idx[lost], t)
 
     def _count(self, stats: GridStats, i, j, coupled, holds, in_grid) -> None:
         nr = self.nr

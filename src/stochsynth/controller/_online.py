@@ -16,6 +16,7 @@ from .._validation import as_vector
 from ..errors import InvalidValueError
 
 if TYPE_CHECKING:
+    from ..model import NonlinearStochasticSystem
     from ..model._system import LinearStochasticSystem
     from ..spec._dfa import DFA
     from ._file import ControllerFile
@@ -72,7 +73,7 @@ class OnlineStepping(abc.ABC):
     ``control``, ``observe``), ``system``, ``dfa`` and ``_bound``.
     """
 
-    system: LinearStochasticSystem
+    system: LinearStochasticSystem | NonlinearStochasticSystem
     dfa: DFA
     #: What the controller file said of itself (set by :func:`load_controller`), else ``None``.
     file: ControllerFile | None = None

@@ -15,7 +15,7 @@ from pathlib import Path
 import numpy as np
 
 from ..errors import InvalidValueError
-from ..model import BoxRegion
+from ..model import BoxRegion, LinearStochasticSystem
 from ..synthesis import PointStart, StationaryPolicy, SynthesisResult
 from ._controller import RefinedController
 from ._coupling import noise_recovery_matrix
@@ -280,6 +280,9 @@ def _write_c_header(result: SynthesisResult, path: Path, source: str) -> Path:
     p = result.problem
     layers = p.grid
     assert layers is not None  # checked
+    if layers.robust:
+        raise InvalidValueError("the C step implements the linear model's coupling; a nonlinear system's robust "
+                                "abstraction has no C table yet")
     reach = layers.reach
     if reach is None or not reach.unbounded:
         raise InvalidValueError("the C step holds a delta = 0 relation with an invariant error set (the abstract "
@@ -289,6 +292,7 @@ def _write_c_header(result: SynthesisResult, path: Path, source: str) -> Path:
     if points.shape[0] > 65535:
         raise InvalidValueError(f"the C policy table holds at most 65535 inputs, this one has {points.shape[0]}")
     system = p.system
+    assert isinstance(system, LinearStochasticSystem)  # a robust (nonlinear) layer is refused above
     ab = layers.abstraction
     H, h, rows = _regions_as_halfspaces(p.regions)
     K = np.zeros((system.m, system.n)) if layers.K is None else np.asarray(layers.K, float)

@@ -11,6 +11,7 @@ from ._grid import Grid, InputGrid
 from ._prism import ImdpExport, PrismExport, TransitionIntervals, export_imdp, export_prism, transition_intervals
 from ._roadmap import RoadmapStats, WaypointEdges, WaypointRoadmap
 from ._roadmap_check import check_roadmap
+from ._robust import RobustAbstraction, build_robust_abstraction
 from ._waypoints import build_roadmap, roadmap_graph
 from .kernels import TransitionKernel
 
@@ -21,12 +22,14 @@ __all__ = [
     "InputGrid",
     "PrismExport",
     "RoadmapStats",
+    "RobustAbstraction",
     "TransitionIntervals",
     "TransitionKernel",
     "WaypointEdges",
     "WaypointRoadmap",
     "build_abstraction",
     "build_roadmap",
+    "build_robust_abstraction",
     "check_roadmap",
     "export_imdp",
     "export_prism",

@@ -24,6 +24,7 @@ from .._numerics import UNIT_ROUNDOFF
 from .._validation import as_int, as_vector
 from ..errors import InvalidValueError
 from ..layers._noise import normal_interval_mass
+from ..model import LinearStochasticSystem
 from ._grid_backup import GridBackup, worst_case_successor_values
 from ._problem import Certification, GridLayers, SynthesisProblem, coordinate_rounding
 from ._result import SynthesisResult
@@ -385,6 +386,9 @@ def point_start(result: SynthesisResult, x0, *, dfa: DFA, horizon: int | None,
     horizon = _check_steps(horizon)
     problem = result.problem
     system = problem.system
+    if not isinstance(system, LinearStochasticSystem):
+        raise InvalidValueError("a point start takes the exact first step of a linear system; a nonlinear system "
+                                "starts in x0's cell (start = 'cell')")
     x = as_vector("x0", x0, system.n)
     q = first_label_state(dfa, problem.regions, system, x)
     _check_result(result, dfa, regions, horizon, q)

@@ -22,9 +22,11 @@ from ..model._system import LinearStochasticSystem
 from ..spec import check_same_atoms
 
 if TYPE_CHECKING:
+    from ..layers import RobustAbstraction
     from ..layers._abstraction import GridAbstraction
     from ..layers._grid import Grid
     from ..layers._roadmap import WaypointRoadmap
+    from ..model import NonlinearStochasticSystem
     from ..model._regions import RegionSet
     from ..similarity._reach import ReachRelation
     from ..similarity._result import SimilarityResult
@@ -179,9 +181,12 @@ class GridLayers:
     masks: np.ndarray | None
     label_eps: np.ndarray
     certification: Certification
+    cell_margin: np.ndarray | None
 
-    def __init__(self, abstraction: GridAbstraction, similarity: SimilarityResult | ReachRelation | None = None, *,
+    def __init__(self, abstraction: GridAbstraction | RobustAbstraction,
+                 similarity: SimilarityResult | ReachRelation | None = None, *,
                  eps=None, delta=None, D=None, K=None, masks=None):
+        from ..layers import RobustAbstraction
         from ..similarity._reach import ReachRelation
 
         system = abstraction.system
@@ -189,7 +194,17 @@ class GridLayers:
         reasons: list[str] = []
         reach = similarity if isinstance(similarity, ReachRelation) else None
         given = reach
-        if reach is not None:
+        cell_margin = None
+        if isinstance(abstraction, RobustAbstraction):
+            if similarity is not None or eps is not None or delta is not None or D is not None or K is not None:
+                raise InvalidValueError("a robust abstraction (nonlinear system) is its own relation: the state is in "
+                                        "its cell; give no similarity, eps, delta, D or K")
+            cell_margin = readonly_array(abstraction.label_margin + coordinate_rounding(abstraction.grid)
+                                         @ np.abs(np.asarray(system.C, float)).T)
+            eps, delta, D = np.array([float(np.max(cell_margin))]), np.zeros((1, 1)), np.eye(n)
+            if not getattr(system, "certified_enclosure", True):
+                reasons.append("the enclosure of f on the cells was given by the user (not verified by the tool)")
+        elif reach is not None:
             similarity = None
             if eps is not None or delta is not None or D is not None or K is not None:
                 raise InvalidValueError("with a ReachRelation give no eps, delta, D or K: they are the relation's")
@@ -214,13 +229,14 @@ class GridLayers:
             reasons.append("delta was given without a similarity quantification (not verified by Lemma A.1)")
         D = as_positive_definite("D", D, n)
         # eq:LMI_D matters only for layers with a relation (eps > 0): labels of eps = 0 are exact
-        gain = output_gain(np.asarray(system.C, float), D) if np.any(eps > 0) and reach is None else 0.0
+        gain = (output_gain(np.asarray(system.C, float), D)
+                if np.any(eps > 0) and reach is None and cell_margin is None else 0.0)
         if gain > 1.0 + LMI_D_TOLERANCE:
             raise InvalidValueError(
                 f"D violates C^T C <= D (eq:LMI_D): lambda_max(C D^-1 C^T) = {gain:.6g} > 1; "
                 "use the D of the similarity quantification"
             )
-        if np.any(eps == 0):
+        if np.any(eps == 0) and cell_margin is None:
             zero = [int(i) for i in np.flatnonzero(eps == 0)]
             reasons.append(f"layer(s) {zero} have eps = 0: no simulation relation, no guarantee")
         if K is not None:
@@ -238,6 +254,12 @@ class GridLayers:
         object.__setattr__(self, "masks", self._check_masks(masks, nr, abstraction.grid.n_cells))
         object.__setattr__(self, "label_eps", readonly_array(label_eps))
         object.__setattr__(self, "certification", Certification(tuple(reasons)))
+        object.__setattr__(self, "cell_margin", cell_margin)
+
+    @property
+    def robust(self) -> bool:
+        """Whether the layer is a robust abstraction of a nonlinear system (the state is in its cell)."""
+        return self.cell_margin is not None
 
     @staticmethod
     def _from_similarity(abstraction, similarity, eps, delta, D, K, reasons):
@@ -330,9 +352,12 @@ class GridLayers:
             Step of the successor; with a reach relation ``None`` means every step (an unbounded
             relation's invariant margins; else its last step's, used past a horizon).
         """
+        from ..model import BoxMargin
+
+        if self.cell_margin is not None:
+            return BoxMargin(self.cell_margin)
         if self.reach is None:
             return float(self.label_eps[layer])
-        from ..model._regions import BoxMargin
 
         return BoxMargin(self.reach.label_margin(t))
 
@@ -445,7 +470,7 @@ class SynthesisProblem:
         The reasons, if any, why a bound of this problem is not certified.
     """
 
-    system: LinearStochasticSystem
+    system: LinearStochasticSystem | NonlinearStochasticSystem
     dfa: DFA
     regions: RegionSet
     grid: GridLayers | None
@@ -454,11 +479,20 @@ class SynthesisProblem:
     waypoint_operator: WaypointOperator
     certification: Certification
 
-    def __init__(self, system: LinearStochasticSystem, dfa: DFA, regions: RegionSet, *, grid: GridLayers | None = None,
+    def __init__(self, system: LinearStochasticSystem | NonlinearStochasticSystem, dfa: DFA, regions: RegionSet, *,
+                 grid: GridLayers | None = None,
                  roadmap: WaypointRoadmap | None = None,
                  horizon: int | None = None, waypoint_operator: WaypointOperator = DEFAULT_WAYPOINT_OPERATOR):
-        if not isinstance(system, LinearStochasticSystem):
-            raise InvalidValueError(f"system must be a LinearStochasticSystem, got {type(system).__name__}")
+        from ..model import NonlinearStochasticSystem
+
+        if isinstance(system, NonlinearStochasticSystem):
+            if grid is None or not getattr(grid, "robust", False) or roadmap is not None:
+                raise InvalidValueError("a nonlinear system is solved on the grid layer of its robust abstraction "
+                                        "only (GridLayers(build_robust_abstraction(system, grid, inputs))); "
+                                        "waypoints need a linear system")
+        elif not isinstance(system, LinearStochasticSystem):
+            raise InvalidValueError(f"system must be a LinearStochasticSystem or a NonlinearStochasticSystem, "
+                                    f"got {type(system).__name__}")
         if grid is None and roadmap is None:
             raise InvalidValueError("a synthesis problem needs grid layers (grid=...), a roadmap (roadmap=...) or both")
         if grid is not None and not isinstance(grid, GridLayers):

@@ -224,7 +224,7 @@ class SynthesisResult:
         if layers is None:
             raise InvalidValueError("related_cells needs grid layers; this problem has none")
         grid = layers.grid
-        if layers.reach is not None:  # the error box of step 0 holds the half cell around x0's own cell
+        if layers.reach is not None or layers.robust:  # x0's own cell (a reach relation's first error box holds it)
             cell = np.asarray(grid.project(x0[None, :]), dtype=np.int64)
             return cell[cell < grid.n_cells]
         eps = float(layers.eps[layer])

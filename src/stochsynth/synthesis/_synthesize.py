@@ -50,11 +50,14 @@ def estimate_problem_bytes(problem: SynthesisProblem) -> int:
     batch = problem.states_per_sweep
     window = 0 if problem.horizon is not None else evaluation_window_bytes(problem.grid.n_layers * int(live.size)
                                                                              * ab.grid.n_cells)
-    return estimate_synthesis_bytes(
-        ab.grid.n_cells, ab.inputs.n_inputs, problem.grid.n_layers, problem.dfa.n_states, kernel=ab.kernel,
-        blurred_shape=ab.blurred_shape, horizon=problem.horizon, n_live=int(live.size),
-        expectation_bytes=ab.max_expectation_bytes(max(batch, 1)), batch=max(batch, 1), evaluation_bytes=window,
+    robust = problem.grid.robust  # its own peak of one sweep, beside the exact kernel's arrays
+    total = estimate_synthesis_bytes(
+        ab.grid.n_cells, ab.inputs.n_inputs, problem.grid.n_layers, problem.dfa.n_states,
+        kernel="exact" if robust else ab.kernel, blurred_shape=ab.blurred_shape, horizon=problem.horizon,
+        n_live=int(live.size), expectation_bytes=None if robust else ab.max_expectation_bytes(max(batch, 1)),
+        batch=max(batch, 1), evaluation_bytes=window,
     )
+    return total + (int(ab.max_expectation_bytes(max(batch, 1)) or 0) if robust else 0)
 
 
 def _check_memory(problem: SynthesisProblem) -> None:
@@ -170,7 +173,7 @@ def default_discount(problem: SynthesisProblem) -> float:
     ----------
     problem : SynthesisProblem
     """
-    delta0 = problem.grid is not None and problem.grid.reach is not None
+    delta0 = problem.grid is not None and (problem.grid.reach is not None or problem.grid.robust)
     return DELTA0_POLICY_DISCOUNT if problem.horizon is None and delta0 else 1.0
 
 

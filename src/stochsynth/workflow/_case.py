@@ -25,6 +25,7 @@ from .._options import (
     DEFAULT_RELATION,
     DEFAULT_SAMPLER,
     DEFAULT_START,
+    DEFAULT_STEP_LOSS,
     DEFAULT_SUBLATTICE,
     DEFAULT_SWITCHING,
     DEFAULT_TOLERANCE,
@@ -49,6 +50,7 @@ from .._options import (
 )
 from .._validation import as_matrix, readonly_array
 from ..errors import CaseFileError, SpecificationError, StochsynthError, one_line
+from ..model import NonlinearStochasticSystem
 from ..model._regions import RegionSet
 from ..model._system import Box, LinearStochasticSystem
 from ..spec import parse_scltl
@@ -90,6 +92,8 @@ _TOP = {
 _SYSTEM = {
     "A": ("matrix", True),
     "B": ("matrix", True),
+    "f": ("string_list", False),  # a nonlinear system instead of A, B (_parse_nonlinear_system)
+    "parameters": ("number_table", False),
     "Bw": ("matrix", False),
     "noise_cov": ("matrix", False),
     "C": ("matrix", False),
@@ -113,7 +117,10 @@ _GRID = {
     "surrogate_cells": ("int_vector", False),
     "sublattice": ("integer", False),
     "start": ("string", False),
+    "step_loss": ("number", False),  # nonlinear systems only
 }
+#: The [grid] keys of a nonlinear system (its robust abstraction is its own relation).
+_NONLINEAR_GRID = ("cells", "inputs", "region", "step_loss")
 _WAYPOINTS = {
     "samples": ("integer", True),
     "steps": ("integer", True),
@@ -157,6 +164,8 @@ _TYPE_NAMES = {
     "matrix_or_auto": 'a matrix (an array of rows) or "auto"',
     "matrix_or_stationary": 'a matrix (an array of rows) or "stationary"',
     "table": "a table",
+    "string_list": "an array of strings (one expression per state)",
+    "number_table": "a table of numbers { name = value, ... }",
     "box": "a table { lower = [...], upper = [...] }",
 }
 
@@ -204,6 +213,9 @@ class GridConfig:
     start : {"cell", "point"}
         The bound at x0: its grid cell's, or an exact first step from x0 and a grid sub-problem
         from x1 on (delta = 0 relations only; the grid need not contain x0).
+    step_loss : float or None
+        A nonlinear system's robust abstraction: the interpolation loss per step
+        (:func:`stochsynth.build_robust_abstraction`); ``None`` for a linear system.
     """
 
     cells: tuple[int, ...]
@@ -220,6 +232,7 @@ class GridConfig:
     surrogate_cells: tuple[int, ...] | None
     sublattice: int
     start: StartMode = "cell"
+    step_loss: float | None = None
 
     @property
     def n_layers(self) -> int:
@@ -344,7 +357,7 @@ class Case:
         The file read, ``None`` for :func:`parse_case` on an in-memory dict.
     x0 : ndarray, shape (n,) or None
         Initial state for the probability at ``x0`` and the simulation.
-    system : LinearStochasticSystem
+    system : LinearStochasticSystem or NonlinearStochasticSystem
     regions : RegionSet
         In the order of the ``[regions]`` table (this order defines the letter bits).
     formula : str
@@ -361,7 +374,7 @@ class Case:
     name: str
     path: Path | None
     x0: np.ndarray | None
-    system: LinearStochasticSystem
+    system: LinearStochasticSystem | NonlinearStochasticSystem
     regions: RegionSet
     formula: str
     horizon: int | None
@@ -471,6 +484,8 @@ def _check_kind(value, kind: str, where: _Where, key: str) -> None:
         "number": _is_number,
         "boolean": lambda v: isinstance(v, bool),
         "table": lambda v: isinstance(v, dict),
+        "string_list": lambda v: isinstance(v, list) and all(isinstance(x, str) for x in v),
+        "number_table": lambda v: isinstance(v, dict) and all(_is_number(x) for x in v.values()),
         "box": lambda v: isinstance(v, dict),
         "vector": lambda v: isinstance(v, list) and all(_is_number(x) for x in v),
         "int_vector": lambda v: isinstance(v, list) and all(_is_integer(x) for x in v),
@@ -569,7 +584,12 @@ def _matrix(where: _Where, key: str, value, shape) -> np.ndarray:
         raise where.error(key, str(exc)) from exc
 
 
-def _parse_system(table: Mapping, where: _Where) -> LinearStochasticSystem:
+def _parse_system(table: Mapping, where: _Where) -> LinearStochasticSystem | NonlinearStochasticSystem:
+    if "f" in table:
+        return _parse_nonlinear_system(table, where)
+    if "parameters" in table:
+        raise where.error("parameters", "parameters are the named constants of the expressions f; a linear "
+                                        "system (A, B) has none")
     sec = _read_section(table, _SYSTEM, where)
     if ("Bw" in sec) == ("noise_cov" in sec):
         raise where.error(None, "give exactly one of 'Bw' and 'noise_cov'")
@@ -594,6 +614,32 @@ def _parse_system(table: Mapping, where: _Where) -> LinearStochasticSystem:
         )
     except StochsynthError as exc:
         raise where.error(noise_key, str(exc)) from exc
+
+
+def _parse_nonlinear_system(table: Mapping, where: _Where) -> NonlinearStochasticSystem:
+    """``f = ["x1 + 0.1*x2", ...]`` (one expression per state), ``parameters``, no A or B."""
+    schema = {k: v for k, v in _SYSTEM.items() if k not in ("A", "B", "offset")}
+    schema["f"] = ("string_list", True)
+    for key in ("A", "B", "offset"):
+        if key in table:
+            raise where.error(key, "not used with f (the dynamics x+ = f(x, u) + Bw w are the expressions)")
+    sec = _read_section(table, schema, where)
+    if ("Bw" in sec) == ("noise_cov" in sec):
+        raise where.error(None, "give exactly one of 'Bw' and 'noise_cov'")
+    n = len(sec["f"])
+    if n == 0:
+        raise where.error("f", "expected one expression per state, got none")
+    states = _read_box(sec["states"], where, "states", dim=n)
+    inputs_dim = len(sec["inputs"].get("lower", [])) if isinstance(sec["inputs"], dict) else 0
+    inputs = _read_box(sec["inputs"], where, "inputs", dim=inputs_dim)
+    noise_key = "Bw" if "Bw" in sec else "noise_cov"
+    noise = _matrix(where, noise_key, sec[noise_key], (n, None) if noise_key == "Bw" else (n, n))
+    C = _matrix(where, "C", sec["C"], (None, n)) if "C" in sec else None
+    try:
+        return NonlinearStochasticSystem(sec["f"], **{noise_key: noise}, C=C, states=states, inputs=inputs,
+                                         parameters=sec.get("parameters"))
+    except StochsynthError as exc:
+        raise where.error("f", str(exc)) from exc
 
 
 def _parse_regions(table: Mapping, where: _Where, *, dim: int) -> RegionSet:
@@ -636,7 +682,11 @@ def _grid_relation(table: Mapping, where: _Where) -> Relation:
 _LMI_ONLY = ("eps", "delta", "deviation", "optimize_D", "switching", "surrogate_cells")
 
 
-def _parse_grid(table: Mapping, where: _Where, system: LinearStochasticSystem) -> GridConfig:
+def _parse_grid(table: Mapping, where: _Where, system) -> GridConfig:
+    if isinstance(system, NonlinearStochasticSystem):
+        return _parse_nonlinear_grid(table, where, system)
+    if "step_loss" in table:
+        raise where.error("step_loss", "only for a nonlinear system (f): the loss of its robust abstraction")
     relation = _grid_relation(table, where)
     keys = _GRID if relation == "lmi" else {**_GRID, "eps": ("vector", False)}
     sec = _read_section(table, keys, where)
@@ -693,7 +743,26 @@ def _parse_grid(table: Mapping, where: _Where, system: LinearStochasticSystem) -
     )
 
 
-def _grid_region(sec: Mapping, where: _Where, system: LinearStochasticSystem) -> Box:
+def _parse_nonlinear_grid(table: Mapping, where: _Where, system: NonlinearStochasticSystem) -> GridConfig:
+    """The robust abstraction of a nonlinear system: cells, inputs, region and step_loss only."""
+    for key in table:
+        if key in _GRID and key not in _NONLINEAR_GRID:
+            raise where.error(key, "not used with a nonlinear system (f): its robust abstraction is its own "
+                                   f"relation (the state is in its cell); valid keys are: {', '.join(_NONLINEAR_GRID)}")
+    sec = _read_section(table, {k: _GRID[k] for k in _NONLINEAR_GRID}, where)
+    loss = float(sec.get("step_loss", DEFAULT_STEP_LOSS))
+    if not 0.0 < loss <= 0.1:
+        raise where.error("step_loss", f"expected a number in (0, 0.1], got {sec['step_loss']}")
+    return GridConfig(
+        cells=_int_vector(sec, "cells", where, length=system.n, what="state axis"),
+        inputs=_int_vector(sec, "inputs", where, length=system.m, what="input axis"),
+        region=_grid_region(sec, where, system),
+        kernel="exact", relation="auto", eps=readonly_array([0.0]), delta=None, deviation=None, K=None,
+        optimize_D=False, switching="optimal", surrogate_cells=None, sublattice=1, step_loss=loss,
+    )
+
+
+def _grid_region(sec: Mapping, where: _Where, system) -> Box:
     if "region" not in sec:
         return system.states
     region = _read_box(sec["region"], where, "region", dim=system.n)
@@ -789,7 +858,7 @@ def _parse_simulate(table: Mapping, where: _Where) -> SimulateConfig:
     )
 
 
-def _parse_x0(value, where: _Where, system: LinearStochasticSystem) -> np.ndarray | None:
+def _parse_x0(value, where: _Where, system: LinearStochasticSystem | NonlinearStochasticSystem) -> np.ndarray | None:
     if value is None:
         return None
     x0 = readonly_array(value)
@@ -843,8 +912,14 @@ def parse_case(data: Mapping[str, Any], *, source: str = "<string>", path: Path 
     if "grid" not in doc and "waypoints" not in doc:
         raise top.error(None, "expected at least one of the sections [grid] and [waypoints]")
     grid = _parse_grid(doc["grid"], top.sub("grid"), system) if "grid" in doc else None
+    if isinstance(system, NonlinearStochasticSystem):
+        if "waypoints" in doc:
+            raise top.error("waypoints", "not available for a nonlinear system (f): its tubes need a linear model")
+        if grid is None:
+            raise top.error(None, "a nonlinear system (f) needs a [grid] section (its robust abstraction)")
     waypoints = (
-        _parse_waypoints(doc["waypoints"], top.sub("waypoints"), system, has_grid="grid" in doc)
+        _parse_waypoints(doc["waypoints"], top.sub("waypoints"), cast(LinearStochasticSystem, system),
+                         has_grid="grid" in doc)
         if "waypoints" in doc
         else None
     )

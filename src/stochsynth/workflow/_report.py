@@ -145,13 +145,14 @@ class RunReport:
         live states in all (``SynthesisProblem.states_by_step``); ``None`` when every state is.
     relation : {"auto", "lmi", "reach"} or None
         The grid layers' relation as the case asks for it (``None`` without grid layers).
-    relation_used : {"lmi", "reach"} or None
-        The relation that gave the bound.
+    relation_used : {"lmi", "reach", "robust"} or None
+        The relation that gave the bound (``"robust"``: a nonlinear system's robust abstraction).
     label_margins : tuple of tuple of float or None
         With the reach relation: the output half-widths of the labels at steps ``0..N`` (``0``
         only, for an unbounded relation).
     invariant_label_margins : tuple of float or None
-        With an unbounded reach relation: the label margins of every step (an invariant error set).
+        With an unbounded reach relation: the label margins of every step (an invariant error set);
+        with a robust abstraction: the cell's half width in the outputs.
     gain_choice : str or None
         How the tool chose the reach relation's gain (``None``: the case gave it).
     input_share_left : tuple of float or None
@@ -319,9 +320,14 @@ def _summary_rows(r: RunReport) -> list[tuple[str, str]]:
                                              f"{r.dfa_states_per_step[1]} live ones: those that can occur at its step)")),
     ]
     if r.relation is not None:
-        used = {"reach": "delta = 0 (reach relation)", "lmi": "(eps, delta) of Lemma A.1"}.get(r.relation_used or "", "")
+        used = {"reach": "delta = 0 (reach relation)", "lmi": "(eps, delta) of Lemma A.1",
+                "robust": "robust abstraction of a nonlinear f (the state is in its cell; every step takes the "
+                          "worst mean of the cell's enclosure of f; delta = 0)"}.get(r.relation_used or "", "")
         rows.append(("relation", f"{r.relation}: {used}" if r.relation == "auto" else used))
-    if r.invariant_label_margins is not None:
+    if r.relation_used == "robust" and r.invariant_label_margins is not None:
+        rows.append(("label margins", f"{[round(v, 6) for v in r.invariant_label_margins]} at every step "
+                                      "(the cell's half width in the outputs)"))
+    elif r.invariant_label_margins is not None:
         rows.append(("label margins", f"{[round(v, 6) for v in r.invariant_label_margins]} at every step "
                                       "(invariant error set)"))
     elif r.label_margins is not None:

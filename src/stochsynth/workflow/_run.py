@@ -20,6 +20,8 @@ import numpy as np
 from .._options import DEFAULT_WAYPOINT_OPERATOR, Switching
 from .._threads import blas_threads
 from ..errors import CaseFileError, InfeasiblePrecisionError, InputMarginError, InvalidValueError, SolverError
+from ..layers import RobustAbstraction
+from ..model import LinearStochasticSystem, NonlinearStochasticSystem
 from ._case import Case, GridConfig, SimulateConfig, WaypointConfig
 from ._report import (
     RunReport,
@@ -51,7 +53,7 @@ class _State:
     """Scratch space of one run; each stage sets its part (``None`` before, or when it did not run)."""
 
     dfa: DFA | None = None
-    abstraction: GridAbstraction | None = None
+    abstraction: GridAbstraction | RobustAbstraction | None = None
     similarity: SimilarityResult | None = None
     similarity_used: SimilarityResult | None = None
     reach: ReachRelation | None = None
@@ -65,7 +67,7 @@ class _State:
     timings: dict[str, float] = field(default_factory=dict)
     plots: list[str] = field(default_factory=list)
 
-    def built_abstraction(self) -> GridAbstraction:
+    def built_abstraction(self) -> GridAbstraction | RobustAbstraction:
         assert self.abstraction is not None  # the abstraction stage runs first for a [grid]
         return self.abstraction
 
@@ -91,15 +93,33 @@ def _timed(state: _State, phase: str, log: Callable[[str], None]) -> Iterator[No
     log(f"{phase}: {state.timings[phase]:.2f} s")
 
 
-def _build_abstraction(case: Case, inputs_box: Box | None = None, cells: tuple[int, ...] | None = None) -> GridAbstraction:
+def _build_abstraction(case: Case, inputs_box: Box | None = None,
+                       cells: tuple[int, ...] | None = None) -> GridAbstraction | RobustAbstraction:
     from ..layers import Grid, InputGrid, build_abstraction
 
     g = case.grid
     if g is None:
         raise CaseFileError(f"{case.path or case.name}: a grid abstraction needs a [grid] section")
+    if isinstance(case.system, NonlinearStochasticSystem):
+        from ..layers import build_robust_abstraction
+
+        assert g.step_loss is not None  # set by the case-file reader for a nonlinear system
+        return build_robust_abstraction(case.system, Grid(g.region, g.cells),
+                                        InputGrid.from_box(case.system.inputs, g.inputs), step_loss=g.step_loss)
     box = case.system.inputs if inputs_box is None else inputs_box
-    return build_abstraction(case.system, Grid(g.region, g.cells if cells is None else cells),
+    return build_abstraction(_linear(case), Grid(g.region, g.cells if cells is None else cells),
                              InputGrid.from_box(box, g.inputs), kernel=g.kernel, sublattice=g.sublattice)
+
+
+def _nonlinear(case: Case) -> bool:
+    return isinstance(case.system, NonlinearStochasticSystem)
+
+
+def _linear(case: Case) -> LinearStochasticSystem:
+    """The case's system, for the stages of linear systems only (the case-file reader keeps a
+    nonlinear system out of them)."""
+    assert isinstance(case.system, LinearStochasticSystem)
+    return case.system
 
 
 def _quantify(case: Case, grid: GridConfig, deviation, K) -> SimilarityResult:
@@ -107,8 +127,8 @@ def _quantify(case: Case, grid: GridConfig, deviation, K) -> SimilarityResult:
 
     try:
         if isinstance(K, str):  # "auto": the gain that minimises delta for these precisions
-            return interface_gain(case.system, deviation, grid.eps, optimize_D=grid.optimize_D)[1]
-        return quantify(case.system, deviation, grid.eps, K=K, optimize_D=grid.optimize_D)
+            return interface_gain(_linear(case), deviation, grid.eps, optimize_D=grid.optimize_D)[1]
+        return quantify(_linear(case), deviation, grid.eps, K=K, optimize_D=grid.optimize_D)
     except InputMarginError as exc:
         raise CaseFileError(f"{case.path or case.name}: [grid] K: {exc}") from exc
 
@@ -125,10 +145,10 @@ def _stage_reach(case: Case, g: GridConfig, state: _State) -> None:
     steps = None if case.horizon is None else case.horizon - (1 if g.start == "point" else 0)  # a point start's grid begins at x1
     try:
         if isinstance(g.K, str):
-            state.reach = reach_gain(case.system, deviation, initial, steps=steps, regions=case.regions)
+            state.reach = reach_gain(_linear(case), deviation, initial, steps=steps, regions=case.regions)
         else:
             K = None if g.K is None or not np.any(np.asarray(g.K)) else g.K
-            state.reach = reach_relation(case.system, deviation, initial, steps=steps, K=K)
+            state.reach = reach_relation(_linear(case), deviation, initial, steps=steps, K=K)
     except (InputMarginError, InvalidValueError) as exc:
         raise CaseFileError(f"{case.path or case.name}: [grid] relation = {g.relation!r}, K: {exc}") from exc
 
@@ -138,6 +158,8 @@ def _stage_quantification(case: Case, g: GridConfig, state: _State) -> None:
     from ..layers import Grid
     from ..layers.kernels import kernel_deviation
 
+    if _nonlinear(case):  # the robust abstraction is its own relation
+        return
     if g.relation != "lmi":
         _stage_reach(case, g, state)
         return
@@ -174,6 +196,8 @@ def _grid_layers(case: Case, g: GridConfig, state: _State) -> GridLayers:
 
     if state.reach is not None:
         return GridLayers(state.built_abstraction(), state.reach)
+    if _nonlinear(case):
+        return GridLayers(state.built_abstraction())
     if state.similarity_used is None:
         if g.delta is None:  # eps = 0 without delta is refused by the case-file reader
             raise CaseFileError(f"{case.path or case.name}: [grid] delta is required with eps = 0")
@@ -194,14 +218,14 @@ def _stage_waypoints(case: Case, wp: WaypointConfig, state: _State) -> None:
         if wp.start_states == "x0" and case.x0 is not None:
             extra["start_states"] = np.asarray(case.x0)[None, :]
     state.roadmap = build_roadmap(
-        case.system, case.regions, state.built_dfa(), eps_w=wp.eps_w, K=wp.K, Dw=wp.Dw, samples=wp.samples,
+        _linear(case), case.regions, state.built_dfa(), eps_w=wp.eps_w, K=wp.K, Dw=wp.Dw, samples=wp.samples,
         steps=wp.steps, delta_w=wp.delta, rng=np.random.default_rng(wp.seed), max_rounds=wp.max_rounds,
         require_strongly_connected=wp.max_rounds > 1, tube=wp.tube, sampler=wp.sampler, **extra,
     )
     rm = state.roadmap
     # When the tube cannot be computed, the synthesis problem's certification says why.
     with suppress(InvalidValueError):
-        state.eps_w_computed = float(waypoint_bound(case.system, rm.K, rm.delta_w, Dw=rm.Dw, tube=rm.tube,
+        state.eps_w_computed = float(waypoint_bound(_linear(case), rm.K, rm.delta_w, Dw=rm.Dw, tube=rm.tube,
                                                     steps=rm.steps).eps_w)
 
 
@@ -214,7 +238,7 @@ def _stage_synthesis(case: Case, state: _State) -> None:
     point = case.grid is not None and case.grid.start == "point"
     if point:  # the grid sub-problem from x1: the DFA after x0's label, one step less
         assert case.x0 is not None  # checked by the case-file reader
-        dfa = dfa.rerooted(first_label_state(dfa, case.regions, case.system, case.x0))
+        dfa = dfa.rerooted(first_label_state(dfa, case.regions, _linear(case), case.x0))
         horizon = None if horizon is None else horizon - 1
     problem = SynthesisProblem(case.system, dfa, case.regions, grid=grid, roadmap=state.roadmap,
                                horizon=horizon, waypoint_operator=operator)
@@ -226,6 +250,7 @@ def _stage_synthesis(case: Case, state: _State) -> None:
         box = None if sim is None or case.grid.K is None else sim.abstract_inputs
         surrogate = _build_abstraction(case, box, cells=case.grid.surrogate_cells)
     cfg = case.synthesis
+    assert not isinstance(surrogate, RobustAbstraction)  # surrogate switching needs several (eps, delta) layers
     state.result = synthesize(problem, switching=switching, surrogate=surrogate, tolerance=cfg.tolerance,
                               max_iterations=cfg.max_iterations, progress=cfg.progress, discount=cfg.discount,
                               evaluation=cfg.evaluation)
@@ -267,7 +292,12 @@ def _layer_descriptions(case: Case, state: _State) -> tuple:
     layers = []
     if case.grid is not None:
         cells = "x".join(str(c) for c in case.grid.cells)
-        if state.reach is not None:
+        ab = state.abstraction
+        if isinstance(ab, RobustAbstraction):
+            margins = ", ".join(f"{v:.4g}" for v in ab.label_margin)
+            layers.append(f"grid {cells} (robust abstraction of f: the state is in its cell, label margins "
+                          f"({margins}), {ab.step_loss:.3g} off every value per step)")
+        elif state.reach is not None:
             rel = state.reach
             last = ", ".join(f"{v:.4g}" for v in rel.label_margin(None))
             when = "at every step (invariant error set)" if rel.unbounded else f"up to ({last}) at step {rel.steps}"
@@ -309,7 +339,8 @@ def _build_report(case: Case, state: _State) -> RunReport:
         dfa_states_per_step=_states_per_step(result.problem),
         start=None if state.point is None else _point_description(state.point),
         relation=None if g is None else g.relation,
-        relation_used=None if layers is None else ("reach" if layers.reach is not None else "lmi"),
+        relation_used=None if layers is None else ("robust" if layers.robust else
+                                                   "reach" if layers.reach is not None else "lmi"),
         label_margins=None if layers is None or layers.reach is None else _nested(layers.reach.output_bounds),
         invariant_label_margins=_invariant_margins(layers),
         gain_choice=None if state.reach is None or state.reach.gain_choice is None else state.reach.gain_choice.explain(),
@@ -357,7 +388,9 @@ def _point_description(point: PointStart) -> str:
 
 
 def _invariant_margins(layers) -> tuple[float, ...] | None:
-    """The label margins of every step of an unbounded reach relation (``None`` otherwise)."""
+    """The label margins of every step of an unbounded reach relation or a robust abstraction (``None`` otherwise)."""
+    if layers is not None and layers.robust:
+        return tuple(float(v) for v in layers.cell_margin)
     if layers is None or layers.reach is None or layers.reach.invariant is None:
         return None
     return tuple(float(v) for v in layers.reach.invariant.output)
@@ -509,6 +542,10 @@ def export_case(case: Case, *, prism=None, storm=None, max_size=None) -> Path:
         raise CaseFileError("give exactly one of prism= and storm=")
     if case.grid is None:
         raise CaseFileError(f"{case.path or case.name}: export needs a [grid] section")
+    if _nonlinear(case):
+        raise CaseFileError(f"{case.path or case.name}: export writes the MDP of a linear system's grid; a "
+                            "nonlinear system's robust abstraction is a set of successor distributions per cell "
+                            "(no single MDP), so it is not exported")
     limit = parse_size(max_size)
     with blas_threads(case.synthesis.threads):
         abstraction = _build_abstraction(case)
@@ -516,6 +553,7 @@ def export_case(case: Case, *, prism=None, storm=None, max_size=None) -> Path:
         target = prism if prism is not None else storm
         assert target is not None  # exactly one was given (checked above)
         directory = Path(target)
+        assert not isinstance(abstraction, RobustAbstraction)  # refused above
         export_prism(abstraction, dfa, case.regions, directory, flavour="prism" if prism is not None else "storm",
                      max_size=limit)
     return directory

@@ -1,0 +1,428 @@
+"""Robust grid abstractions of nonlinear systems ``x+ = f(x, u) + Bw w`` (docs/theory/nonlinear.md).
+
+The abstract state is the cell that contains ``x``.  For a cell ``X_c`` and an input ``u`` the
+mean ``f(x, u)`` lies in the enclosure ``R(c, u)`` of ``f`` on the cell, and the successor is
+``N(m, Sigma)`` for some ``m`` in ``R``.  With ``g(m) = E[W(cell(m + Bw w))]`` (the sink counts
+0) a lower bound of ``min_{m in R} g(m)`` is the minimum of ``g`` over the points of a mean
+lattice covering ``R``, less the interpolation loss ``sum_i s_i^2 kappa / (8 sigma_i^2)`` and
+the rounding of the computation: the abstraction never averages over ``m``, it takes the worst.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+import numpy as np
+from scipy.special import ndtr
+
+from .._numerics import UNIT_ROUNDOFF
+from .._options import DEFAULT_STEP_LOSS
+from .._validation import readonly_array
+from ..errors import InvalidValueError, ShapeError
+from ..model import NonlinearStochasticSystem
+from ._grid import Grid, InputGrid
+from ._memory import check_memory
+from .kernels._base import c_strides, check_values
+
+__all__ = ["CURVATURE", "RobustAbstraction", "build_robust_abstraction"]
+
+#: ``sup |d^2/dm^2 E[W(m + sigma z)]| <= CURVATURE / sigma^2`` for values in [0, 1]:
+#: ``int (phi'')^+ = 2 phi(sigma) / sigma`` of the density of N(0, sigma^2).
+CURVATURE = 2.0 * math.exp(-0.5) / math.sqrt(2.0 * math.pi) * (1.0 + 1e-12)
+
+#: Lattice means farther than this many standard deviations outside the grid are not kept:
+#: a reach box that reaches them gets the value 0 (a lower bound, as every value is >= 0).
+LATTICE_REACH = 6.0
+
+_MEMORY_QUERIES = 200_000  # enclosures computed at once (cells x inputs)
+
+
+@dataclass(frozen=True, eq=False)
+class RobustAbstraction:
+    """The robust abstraction of a nonlinear system on a grid (build with :func:`build_robust_abstraction`).
+
+    Attributes
+    ----------
+    system : NonlinearStochasticSystem
+    grid : Grid
+    inputs : InputGrid
+    reach_lower, reach_upper : ndarray, shape (N, M, n)
+        The enclosure ``R(c, u)`` of the mean for every cell and input.
+    lattice : tuple of ndarray
+        The mean lattice per axis (increasing points).
+    sigma : ndarray, shape (n,)
+        Noise standard deviation per axis (the covariance is diagonal).
+    step_loss : float
+        What one step takes off every value: the interpolation loss of the lattice plus the
+        rigorous bound on the rounding of one computed value.
+    """
+
+    system: NonlinearStochasticSystem
+    grid: Grid
+    inputs: InputGrid
+    reach_lower: np.ndarray = field(repr=False)
+    reach_upper: np.ndarray = field(repr=False)
+    lattice: tuple[np.ndarray, ...] = field(repr=False)
+    sigma: np.ndarray = field(repr=False)
+    step_loss: float
+    _masses: tuple[np.ndarray, ...] = field(repr=False, init=False)
+    _query: _Queries = field(repr=False, init=False)
+
+    kernel = "robust"
+
+    @property
+    def n_cells(self) -> int:
+        return self.grid.n_cells
+
+    @property
+    def n_inputs(self) -> int:
+        return self.inputs.n_inputs
+
+    @property
+    def kernel_impl(self) -> RobustAbstraction:
+        """The operator itself (the synthesis asks a kernel for its rounding)."""
+        return self
+
+    @property
+    def summed_terms(self) -> int:
+        """Products summed for one lattice value (the operator subtracts its own rounding)."""
+        return int(sum(int(n) for n in self.grid.cells))
+
+    @property
+    def blurred_shape(self) -> tuple[int, ...]:
+        """Shape of the mean lattice (one blurred value array)."""
+        return tuple(int(p.size) for p in self.lattice)
+
+    @property
+    def label_margin(self) -> np.ndarray:
+        """Per output axis, how far ``C x`` may be from ``C`` of its cell centre: ``|C| h / 2``."""
+        return np.abs(np.asarray(self.system.C, float)) @ (0.5 * np.asarray(self.grid.h, float))
+
+    def max_expectation_bytes(self, batch: int) -> int:
+        """Peak bytes of one ``max_expectation`` on ``batch`` value arrays.
+
+        Parameters
+        ----------
+        batch : int
+        """
+        lattice = int(np.prod(self.blurred_shape))
+        tables = lattice * 8 * (int(np.prod(self._query.levels)) + 2)
+        return tables + self._query.size * 8 * 4 + int(batch) * self.n_cells * 16
+
+    # --- the operator ---------------------------------------------------------------------------
+    def expectation(self, W) -> np.ndarray:
+        """A lower bound of ``E[W(x+) | x, u]`` over the cell of ``x``, every cell and input.
+
+        Parameters
+        ----------
+        W : array_like, shape (..., N)
+            Values in [0, 1] on the cells (the sink's value 0 is implicit).
+
+        Returns
+        -------
+        ndarray, shape (..., N, M)
+        """
+        w = _check_unit_values(W, self.n_cells)
+        out = np.empty(w.shape + (self.n_inputs,))
+        for index in np.ndindex(*w.shape[:-1]):
+            out[index] = self._bounds(self._table(w[index]), self._query).reshape(self.n_cells, self.n_inputs)
+        return out
+
+    def max_expectation(self, W, *, return_argmax: bool = False):
+        """``max_u`` of :meth:`expectation`, shape ``(..., N)`` [and the first maximising input].
+
+        Parameters
+        ----------
+        W : array_like, shape (..., N)
+        return_argmax : bool
+        """
+        vals = self.expectation(W)
+        best = vals.max(axis=-1)
+        if not return_argmax:
+            return best
+        return best, vals.argmax(axis=-1).astype(np.int64)
+
+    def fixed_input_operator(self, inputs) -> _FixedInput:
+        """``W -> expectation(W)[c, u(c)]`` for a fixed input index per cell (policy evaluation).
+
+        Parameters
+        ----------
+        inputs : array_like of int, shape (..., N)
+        """
+        U = np.asarray(inputs)
+        if U.dtype.kind not in "iu" or U.ndim == 0 or U.shape[-1] != self.n_cells:
+            raise ShapeError(f"inputs must be integer indices of shape (..., {self.n_cells}), got {U.dtype} {U.shape}")
+        if U.size and (U.min() < 0 or U.max() >= self.n_inputs):
+            raise InvalidValueError(f"input indices must lie in 0..{self.n_inputs - 1}")
+        return _FixedInput(self, U.astype(np.int64))
+
+    def _table(self, w: np.ndarray) -> np.ndarray:
+        """The sparse table of ``g`` on the lattice: ``(L_a, ..., K_0, ..., K_{n-1})``.
+
+        Entry ``[l_a, ..., k]`` is the minimum of ``g`` over ``2^l_i`` points from ``k_i`` along
+        every table axis ``i`` (the last ones; the others hold the lattice as it is).
+        """
+        g = w.reshape(self.grid.cells)
+        for axis, P in enumerate(self._masses):
+            g = np.moveaxis(np.tensordot(P, g, axes=(1, axis)), 0, axis)
+        q = self._query
+        table = g
+        first_axis = g.ndim - len(q.levels)
+        for j, count in enumerate(q.levels):
+            axis = j + first_axis + j  # j level axes precede the lattice axes in the table
+            levels = [table]
+            for level in range(1, count):
+                prev, k = levels[-1], 1 << (level - 1)
+                nxt = prev.copy()
+                head = [slice(None)] * prev.ndim
+                tail = list(head)
+                head[axis], tail[axis] = slice(None, -k), slice(k, None)
+                np.minimum(nxt[tuple(head)], prev[tuple(tail)], out=nxt[tuple(head)])
+                levels.append(nxt)
+            table = np.stack(levels, axis=j)
+        return table
+
+    def _bounds(self, table: np.ndarray, q: _Queries, rows: np.ndarray | None = None) -> np.ndarray:
+        """``max(min over the covering lattice box - step_loss, 0)`` of the queries ``rows``."""
+        sel = slice(None) if rows is None else rows
+        a, b, corners, valid = q.a[sel], q.b[sel], q.corners[:, sel], q.valid[sel]
+        flat = table.reshape(-1)
+        best = np.full(a.shape[0], np.inf)
+        free = len(q.max_width)
+        for offset in np.ndindex(*q.max_width):
+            base = np.zeros(a.shape[0], dtype=np.int64)
+            for axis in range(free):
+                base += np.minimum(a[:, axis] + offset[axis], b[:, axis]) * q.strides[axis]
+            for corner in corners:
+                np.minimum(best, flat[base + corner], out=best)
+        out = np.maximum(best - self.step_loss, 0.0)
+        out[~valid] = 0.0
+        return out
+
+
+class _FixedInput:
+    """The policy-evaluation operator of a :class:`RobustAbstraction` (``prepare`` / ``finish``)."""
+
+    def __init__(self, abstraction: RobustAbstraction, inputs: np.ndarray):
+        self.abstraction, self.inputs = abstraction, inputs
+
+    def __call__(self, W) -> np.ndarray:
+        return self.finish(self.prepare(W))
+
+    def prepare(self, W):
+        """The lattice tables of the values (shared by every operator of the abstraction).
+
+        Parameters
+        ----------
+        W : array_like (..., N)
+        """
+        w = _check_unit_values(W, self.abstraction.n_cells)
+        return w.shape, [self.abstraction._table(w[i]) for i in np.ndindex(*w.shape[:-1])]
+
+    def finish(self, prepared) -> np.ndarray:
+        """The bounds under this operator's inputs from :meth:`prepare`.
+
+        Parameters
+        ----------
+        prepared
+        """
+        shape, tables = prepared
+        ab = self.abstraction
+        inputs = np.broadcast_to(self.inputs, shape)
+        out = np.empty(shape)
+        cells = np.arange(ab.n_cells, dtype=np.int64)
+        for k, index in enumerate(np.ndindex(*shape[:-1])):
+            rows = cells * ab.n_inputs + inputs[index]
+            out[index] = ab._bounds(tables[k], ab._query, rows)
+        return out
+
+
+@dataclass(frozen=True, eq=False)
+class _Queries:
+    """Per (cell, input), in C order: the covering lattice box ``a..b`` and its sparse-table reads.
+
+    The last ``len(levels)`` lattice axes have sparse tables (``levels[j]`` levels each); a
+    query reads ``2^len(levels)`` corners of them (``corners``: flat offsets of the levels and
+    positions) and, on every other axis ``i``, the ``max_width[i]`` points from ``a_i`` (clipped
+    at ``b_i``) at the table's ``strides[i]``.
+    """
+
+    a: np.ndarray
+    b: np.ndarray
+    valid: np.ndarray
+    levels: tuple[int, ...]
+    corners: np.ndarray
+    max_width: tuple[int, ...]
+    strides: tuple[int, ...]
+
+    @property
+    def size(self) -> int:
+        return int(self.valid.size)
+
+
+def _check_unit_values(W, n_cells: int) -> np.ndarray:
+    w = check_values(W, n_cells)
+    if w.size and (w.min() < 0.0 or w.max() > 1.0):
+        raise InvalidValueError("the robust abstraction bounds expectations of values in [0, 1] "
+                                f"(its interpolation loss assumes it), got values in [{w.min():.3g}, {w.max():.3g}]")
+    return w
+
+
+def build_robust_abstraction(system: NonlinearStochasticSystem, grid: Grid, inputs: InputGrid, *,
+                             step_loss: float = DEFAULT_STEP_LOSS) -> RobustAbstraction:
+    """The robust abstraction of ``system`` on ``grid`` with the abstract inputs ``inputs``.
+
+    Parameters
+    ----------
+    system : NonlinearStochasticSystem
+        With a diagonal noise covariance ``Bw Bw^T``.
+    grid : Grid
+        Cells of the state space (leaving the grid is failure).
+    inputs : InputGrid
+        Abstract inputs, applied exactly by the controller; inside the input box.
+    step_loss : float
+        Target interpolation loss per step, in (0, 0.1]: the mean lattice spacing is
+        ``s_i = sigma_i sqrt(8 step_loss / (n kappa))``.  Smaller is tighter and slower.
+
+    Raises
+    ------
+    InvalidValueError, ShapeError
+        Naming the argument: a correlated noise, inputs outside U, a map without enclosure.
+    """
+    if not isinstance(system, NonlinearStochasticSystem):
+        raise InvalidValueError(f"system must be a NonlinearStochasticSystem, got {type(system).__name__}")
+    if not isinstance(grid, Grid) or not isinstance(inputs, InputGrid):
+        raise InvalidValueError("grid must be a Grid and inputs an InputGrid")
+    n = system.n
+    if grid.dim != n:
+        raise ShapeError(f"the grid has dimension {grid.dim}, the system {n}")
+    if inputs.dim != system.m:
+        raise ShapeError(f"the inputs have dimension {inputs.dim}, the system {system.m}")
+    if not np.all(system.inputs.contains(inputs.points)):
+        raise InvalidValueError("every abstract input must lie in the input box U")
+    loss = float(step_loss)
+    if not 0.0 < loss <= 0.1:
+        raise InvalidValueError(f"step_loss must lie in (0, 0.1], got {step_loss!r}")
+    sigma = _axis_deviations(system)
+    spacing = sigma * math.sqrt(8.0 * loss / (n * CURVATURE))
+    lower, upper = _reach_boxes(system, grid, inputs)
+    lattice = tuple(_lattice_axis(lower[..., i], upper[..., i], grid, i, sigma[i], spacing[i]) for i in range(n))
+    check_memory(int(np.prod([p.size for p in lattice], dtype=float)) * 8 * 8,
+                 what=f"the mean lattice of {tuple(p.size for p in lattice)} points")
+    masses = tuple(_axis_masses(lattice[i], grid, i, sigma[i]) for i in range(n))
+    queries = _queries(lower, upper, lattice)
+    used = np.array([float(np.max(np.diff(p), initial=0.0)) for p in lattice])
+    interpolation = float(np.sum(used**2 * CURVATURE / (8.0 * sigma**2))) * (1.0 + 1e-12)
+    out = RobustAbstraction(system=system, grid=grid, inputs=inputs, reach_lower=readonly_array(lower),
+                            reach_upper=readonly_array(upper), lattice=lattice, sigma=readonly_array(sigma),
+                            step_loss=interpolation + _rounding(grid, sigma))
+    object.__setattr__(out, "_masses", masses)
+    object.__setattr__(out, "_query", queries)
+    return out
+
+
+def _axis_deviations(system: NonlinearStochasticSystem) -> np.ndarray:
+    cov = np.asarray(system.noise_cov, dtype=float)
+    off = cov - np.diag(np.diag(cov))
+    if np.any(off != 0.0):
+        i, j = (int(v) for v in np.argwhere(off != 0.0)[0])
+        raise InvalidValueError(f"the robust abstraction needs independent noise per axis (Bw Bw^T diagonal); "
+                                f"the covariance has entry ({i}, {j}) = {cov[i, j]:.3g}")
+    sigma = np.sqrt(np.diag(cov))
+    if np.any(sigma <= 0.0):
+        raise InvalidValueError(f"every state axis needs noise for the robust abstraction; axis "
+                                f"{int(np.flatnonzero(sigma <= 0)[0]) + 1} has none")
+    return sigma
+
+
+def _reach_boxes(system, grid: Grid, inputs: InputGrid) -> tuple[np.ndarray, np.ndarray]:
+    """``R(c, u)`` for every cell and input, ``(N, M, n)``, in chunks of inputs."""
+    N, M, n = grid.n_cells, inputs.n_inputs, grid.dim
+    cell_lo, cell_hi = grid.cell_bounds(np.arange(N, dtype=np.int64))
+    lower, upper = np.empty((N, M, n)), np.empty((N, M, n))
+    chunk = max(1, _MEMORY_QUERIES // max(N, 1))
+    for start in range(0, M, chunk):
+        us = inputs.points[start:start + chunk]
+        lo, hi = system.enclose(np.broadcast_to(cell_lo[:, None, :], (N, us.shape[0], n)),
+                                np.broadcast_to(cell_hi[:, None, :], (N, us.shape[0], n)),
+                                np.broadcast_to(us[None, :, :], (N, us.shape[0], us.shape[1])))
+        lower[:, start:start + chunk], upper[:, start:start + chunk] = lo, hi
+    return lower, upper
+
+
+def _lattice_axis(lo: np.ndarray, hi: np.ndarray, grid: Grid, axis: int, sigma: float, spacing: float) -> np.ndarray:
+    """Lattice points covering the reach boxes on ``axis``, clipped to the grid +- 6 sigma."""
+    first = max(float(lo.min()), float(grid.lower[axis]) - LATTICE_REACH * sigma)
+    last = min(float(hi.max()), float(grid.upper[axis]) + LATTICE_REACH * sigma)
+    if last <= first:
+        return readonly_array(np.array([first]))
+    count = int(math.ceil((last - first) / spacing)) + 1
+    return readonly_array(first + spacing * np.arange(count))
+
+
+def _axis_masses(points: np.ndarray, grid: Grid, axis: int, sigma: float) -> np.ndarray:
+    """``P[k, j]``: the N(points[k], sigma^2) mass of cell ``j`` of ``axis`` (no truncation)."""
+    edges = grid.lower[axis] + grid.h[axis] * np.arange(grid.cells[axis] + 1)
+    edges[-1] = grid.upper[axis]
+    z = (edges[None, :] - points[:, None]) / sigma
+    za, zb = z[:, :-1], z[:, 1:]
+    upper_tail = za > 0.0  # both edges above the mean: the tails avoid cancellation
+    mass = np.where(upper_tail, ndtr(-za) - ndtr(-zb), ndtr(zb) - ndtr(za))
+    return np.maximum(mass, 0.0)
+
+
+def _rounding(grid: Grid, sigma: np.ndarray) -> float:
+    """A bound on the rounding of one computed lattice value (docs/theory/nonlinear.md section 3).
+
+    Per axis: the masses (``ndtr`` and a difference, 16 u each, summed over the cells), the
+    products of the tensor contraction (``2 (n_i + 2) u``), and the slivers between a cell as
+    the grid locates points and its exact edges (4 ulps of the largest coordinate per edge, at
+    the peak density ``1 / (sigma sqrt(2 pi))``).
+    """
+    u = UNIT_ROUNDOFF
+    total = 0.0
+    for i, n_i in enumerate(grid.cells):
+        scale = float(max(abs(grid.lower[i]), abs(grid.upper[i]), 1.0))
+        sliver = (n_i + 1) * 8.0 * u * scale / (sigma[i] * math.sqrt(2.0 * math.pi))
+        total += 16.0 * u * n_i + 2.0 * (n_i + 2) * u + sliver
+    return 2.0 * total + 8.0 * u
+
+
+#: Bytes one sparse table of the mean lattice may take; more axes get tables while it fits.
+TABLE_BUDGET = 64 * 2**20
+
+
+def _queries(lower: np.ndarray, upper: np.ndarray, lattice: tuple[np.ndarray, ...]) -> _Queries:
+    """The covering lattice index boxes (``a`` the last point ``<= lo``, ``b`` the first ``>= hi``)
+    and where a query reads the sparse table."""
+    n = lower.shape[-1]
+    lo, hi = lower.reshape(-1, n), upper.reshape(-1, n)
+    a = np.empty(lo.shape, dtype=np.int64)
+    b = np.empty(lo.shape, dtype=np.int64)
+    valid = np.ones(lo.shape[0], dtype=bool)
+    for i, p in enumerate(lattice):
+        a[:, i] = np.searchsorted(p, lo[:, i], side="right") - 1
+        b[:, i] = np.searchsorted(p, hi[:, i], side="left")
+        valid &= (a[:, i] >= 0) & (b[:, i] < p.size)
+    a = np.where(valid[:, None], a, 0)
+    b = np.where(valid[:, None], b, 0)
+    width = b - a + 1
+    level = np.floor(np.log2(width)).astype(np.int64)
+    counts = [int(level[:, i].max(initial=0)) + 1 for i in range(n)]
+    points = int(np.prod([p.size for p in lattice], dtype=np.int64))
+    k = 1  # the last axis always; more while the table fits its budget
+    while k < n and points * int(np.prod(counts[n - k - 1:])) * 8 <= TABLE_BUDGET:
+        k += 1
+    levels = tuple(counts[n - k:])
+    shape = levels + tuple(p.size for p in lattice)
+    strides = c_strides(shape)
+    corners = np.zeros((1 << k, lo.shape[0]), dtype=np.int64)
+    for corner in range(1 << k):
+        for j in range(k):
+            i = n - k + j
+            pos = a[:, i] if not corner >> j & 1 else b[:, i] - (1 << level[:, i]) + 1
+            corners[corner] += level[:, i] * strides[j] + pos * strides[k + i]
+    free = tuple(int(v) for v in width[:, :n - k].max(axis=0, initial=1)) if n > k else ()
+    return _Queries(a=a[:, :n - k], b=b[:, :n - k], valid=valid, levels=levels, corners=corners, max_width=free,
+                    strides=tuple(int(strides[k + i]) for i in range(n - k)))

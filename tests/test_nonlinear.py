@@ -1,0 +1,317 @@
+"""The robust abstraction of nonlinear systems (issue 22): sound against exact expectations,
+tight up to its lattice, its value iteration against an independent robust dynamic programme,
+the linear special case against the linear path, and every bound against its closed loop.
+
+References: exact Gaussian cell masses computed in the test (scipy.stats.norm), a robust DP
+written here over sampled means of each enclosure, the linear path of the same model, Monte
+Carlo with 99% Clopper-Pearson intervals.
+"""
+
+import dataclasses
+import json
+
+import numpy as np
+import pytest
+from scipy.stats import norm
+
+import stochsynth as ss
+from stochsynth import CaseFileError, InvalidValueError, NonlinearStochasticSystem
+from stochsynth.layers import Grid, InputGrid, build_robust_abstraction
+from stochsynth.simulation import clopper_pearson_interval
+from stochsynth.synthesis import GridLayers, SynthesisProblem, synthesize
+
+VDP = ["x1 + 0.1*x2", "x2 + 0.1*(-x1 + (1 - x1^2)*x2) + u1"]
+X = ([-3.0, -3.0], [3.0, 3.0])
+
+
+def vdp_system():
+    return NonlinearStochasticSystem(VDP, np.sqrt(0.2) * np.eye(2), states=X, inputs=([-1.0], [1.0]))
+
+
+def exact_expectation(W, grid, sigma, means):
+    """``E[W(cell(m + w))]`` for means ``(Q, n)``: products of exact per-axis cell masses (sink 0)."""
+    n = grid.dim
+    masses = []
+    for i in range(n):
+        edges = grid.lower[i] + grid.h[i] * np.arange(grid.cells[i] + 1)
+        cdf = norm.cdf((edges[None, :] - means[:, i, None]) / sigma[i])
+        masses.append(np.diff(cdf, axis=1))
+    Wg = W.reshape(grid.cells)
+    if n == 2:
+        return np.einsum("qi,ij,qj->q", masses[0], Wg, masses[1])
+    return np.einsum("qi,ijk,qj,qk->q", masses[0], Wg, masses[1], masses[2])
+
+
+@pytest.fixture(scope="module")
+def vdp_abstraction():
+    s = vdp_system()
+    return build_robust_abstraction(s, Grid(X, 40), InputGrid.from_box(s.inputs, 7))
+
+
+def test_the_bound_is_below_the_exact_expectation_from_every_state_of_its_cell(vdp_abstraction):
+    ab = vdp_abstraction
+    s, grid = ab.system, ab.grid
+    rng = np.random.default_rng(0)
+    W = rng.uniform(0, 1, grid.n_cells)
+    bound = ab.expectation(W)
+    cells = rng.integers(grid.n_cells, size=200)
+    inputs = rng.integers(ab.n_inputs, size=200)
+    lo, hi = grid.cell_bounds(cells)
+    x = lo[:, None, :] + rng.uniform(0, 1, (200, 60, 2)) * (hi - lo)[:, None, :]
+    means = s.mean_next(x, ab.inputs.points[inputs][:, None, :].repeat(60, axis=1)).reshape(-1, 2)
+    exact = exact_expectation(W, grid, ab.sigma, means).reshape(200, 60)
+    gap = exact - bound[cells, inputs][:, None]
+    assert gap.min() >= 0.0
+    assert np.median(gap.min(axis=1)) < 0.01  # and not by much (the cell's spread of means)
+
+
+def test_a_three_dimensional_abstraction_without_tables_on_every_axis_is_sound(monkeypatch):
+    """Three axes, the sparse table on the last one only (the other axes read point by point)."""
+    import stochsynth.layers._robust as robust
+
+    monkeypatch.setattr(robust, "TABLE_BUDGET", 1)
+    s = NonlinearStochasticSystem(["0.9*x1 + 0.1*sin(x2)", "x2 + 0.1*x3*x1", "0.8*x3 + u1"], 0.5 * np.eye(3),
+                                  states=([-2.0] * 3, [2.0] * 3), inputs=([-1.0], [1.0]))
+    grid = Grid(s.states, 9)
+    ab = build_robust_abstraction(s, grid, InputGrid.from_box(s.inputs, 3), step_loss=1e-2)
+    assert len(ab._query.levels) == 1 and len(ab._query.max_width) == 2
+    rng = np.random.default_rng(1)
+    W = rng.uniform(0, 1, grid.n_cells)
+    bound = ab.expectation(W)
+    cells = rng.integers(grid.n_cells, size=100)
+    inputs = rng.integers(3, size=100)
+    lo, hi = grid.cell_bounds(cells)
+    x = lo[:, None, :] + rng.uniform(0, 1, (100, 30, 3)) * (hi - lo)[:, None, :]
+    means = s.mean_next(x, ab.inputs.points[inputs][:, None, :].repeat(30, axis=1)).reshape(-1, 3)
+    exact = exact_expectation(W, grid, ab.sigma, means).reshape(100, 30)
+    assert (exact - bound[cells, inputs][:, None]).min() >= 0.0
+    # the same bounds with a table on every axis
+    monkeypatch.setattr(robust, "TABLE_BUDGET", 2**40)
+    again = build_robust_abstraction(s, grid, InputGrid.from_box(s.inputs, 3), step_loss=1e-2)
+    assert len(again._query.levels) == 3
+    np.testing.assert_array_equal(again.expectation(W), bound)
+
+
+def test_the_bound_is_the_worst_mean_of_the_enclosure_up_to_its_lattice(vdp_abstraction):
+    """``bound >= min_{m in R} g(m) - sum_i L_i (s_i + d_i / 2) - step_loss``: the minimum over a
+    dense sample of the enclosure ``R`` (spacing ``d``) is within ``L d / 2`` of the true one, and
+    the lattice's cover of ``R`` reaches at most one spacing ``s`` further (``L_i = 1 / (sigma_i
+    sqrt(2 pi))`` bounds the slope of ``g`` for values in [0, 1])."""
+    ab = vdp_abstraction
+    rng = np.random.default_rng(2)
+    W = rng.uniform(0, 1, ab.n_cells)
+    bound = ab.expectation(W)
+    L = 1.0 / (ab.sigma * np.sqrt(2 * np.pi))
+    s = np.array([np.max(np.diff(p)) for p in ab.lattice])
+    k = 41
+    for cell, u in zip(rng.integers(ab.n_cells, size=40), rng.integers(ab.n_inputs, size=40), strict=True):
+        lo, hi = ab.reach_lower[cell, u], ab.reach_upper[cell, u]
+        axes = [np.linspace(lo[i], hi[i], k) for i in range(2)]
+        means = np.stack(np.meshgrid(*axes, indexing="ij"), axis=-1).reshape(-1, 2)
+        sampled = exact_expectation(W, ab.grid, ab.sigma, means).min()
+        d = (hi - lo) / (k - 1)
+        assert bound[cell, u] <= sampled + 1e-12
+        assert bound[cell, u] >= sampled - float(np.sum(L * (s + d / 2))) - ab.step_loss
+
+
+def test_the_policy_operator_reads_the_bound_of_its_input(vdp_abstraction):
+    ab = vdp_abstraction
+    rng = np.random.default_rng(3)
+    W = rng.uniform(0, 1, (2, ab.n_cells))
+    inputs = rng.integers(ab.n_inputs, size=(2, ab.n_cells))
+    full = ab.expectation(W)
+    picked = np.take_along_axis(full, inputs[..., None], axis=-1)[..., 0]
+    np.testing.assert_array_equal(ab.fixed_input_operator(inputs)(W), picked)
+    best, arg = ab.max_expectation(W, return_argmax=True)
+    np.testing.assert_array_equal(best, full.max(axis=-1))
+    np.testing.assert_array_equal(arg, full.argmax(axis=-1))
+
+
+def test_bad_arguments_of_the_robust_abstraction_are_named():
+    s = vdp_system()
+    grid, U = Grid(X, 10), InputGrid.from_box(s.inputs, 3)
+    ab = build_robust_abstraction(s, grid, U)
+    with pytest.raises(InvalidValueError, match="values in \\[0, 1\\]"):
+        ab.expectation(np.full(grid.n_cells, 2.0))
+    with pytest.raises(InvalidValueError, match="step_loss"):
+        build_robust_abstraction(s, grid, U, step_loss=0.5)
+    with pytest.raises(InvalidValueError, match="input box U"):
+        build_robust_abstraction(s, grid, InputGrid(np.array([[2.0]])))
+    corr = NonlinearStochasticSystem(VDP, [[0.4, 0.1], [0.0, 0.4]], states=X, inputs=([-1.0], [1.0]))
+    with pytest.raises(InvalidValueError, match="independent noise per axis"):
+        build_robust_abstraction(corr, grid, U)
+    with pytest.raises(ss.ShapeError, match="dimension"):
+        build_robust_abstraction(s, Grid(([-1.0], [1.0]), 5), U)
+    with pytest.raises(InvalidValueError, match="robust abstraction .* is its own relation"):
+        GridLayers(ab, eps=[0.1], delta=[[0.0]])
+
+
+def _regions_and_dfa(formula, **boxes):
+    regions = ss.RegionSet({k: {"lower": lo, "upper": hi} for k, (lo, hi) in boxes.items()}, dim=2)
+    return regions, ss.scltl_to_dfa(formula, atoms=regions.atoms)
+
+
+def test_the_value_iteration_against_an_independent_robust_dynamic_programme():
+    """``F p2`` within 6 steps on 16 x 16 cells (p2 holds 9 of them): the DP of the test takes, per cell and input, the
+    worst of 21 x 21 means of the enclosure (exact cell masses; a target cell is one inside p2).
+    The tool's values are below it (it covers every mean of the enclosure) and within the
+    lattice terms of the previous test, paid once per step."""
+    s = vdp_system()
+    grid = Grid(X, 16)
+    ab = build_robust_abstraction(s, grid, InputGrid.from_box(s.inputs, 5))
+    regions, dfa = _regions_and_dfa("F p2", p2=([-1.6, -2.9], [-0.3, -1.4]))
+    H = 6
+    res = synthesize(SynthesisProblem(s, dfa, regions, grid=GridLayers(ab), horizon=H))
+    ours = res.values.grid[0, dfa.initial_index]
+
+    lo_c, hi_c = grid.cell_bounds(np.arange(grid.n_cells))
+    target = np.all((lo_c >= [-1.6, -2.9]) & (hi_c <= [-0.3, -1.4]), axis=1)
+    assert target.sum() == 9
+    k = 21
+    t = np.linspace(0, 1, k)
+    lo, hi = ab.reach_lower, ab.reach_upper  # (N, M, 2)
+    m1 = lo[..., 0, None] + t * (hi - lo)[..., 0, None]
+    m2 = lo[..., 1, None] + t * (hi - lo)[..., 1, None]
+    means = np.stack(np.broadcast_arrays(m1[..., :, None], m2[..., None, :]), axis=-1).reshape(-1, 2)
+    V = np.zeros(grid.n_cells)
+    for _ in range(H):
+        W = np.where(target, 1.0, V)
+        g = exact_expectation(W, grid, ab.sigma, means).reshape(grid.n_cells, ab.n_inputs, k * k)
+        V = g.min(axis=-1).max(axis=-1)
+    assert np.all(ours <= V + 1e-12)
+    L = 1.0 / (ab.sigma * np.sqrt(2 * np.pi))
+    s_lat = np.array([np.max(np.diff(p)) for p in ab.lattice])
+    d = ((hi - lo) / (k - 1)).max(axis=(0, 1))
+    per_step = float(np.sum(L * (s_lat + d / 2))) + ab.step_loss
+    assert np.all(ours >= V - H * per_step)
+    assert V.max() > 0.3  # a problem with something to lose
+
+
+@pytest.mark.slow
+def test_a_linear_model_through_the_nonlinear_path_certifies_at_most_and_close_to_the_linear_path():
+    """The car park (paper 7.1) on 60 x 60 cells, 5 x 5 inputs: the linear path (exact kernel, the
+    delta = 0 relation with the gain the tool chooses) against the same model written as
+    expressions through the robust abstraction; both below the closed loop of their controllers."""
+    case = ss.load_case("car_park")
+    lin = case.system
+    grid = Grid(lin.states, 60)
+    dfa = ss.scltl_to_dfa(case.formula, atoms=case.regions.atoms)
+    from stochsynth.layers.kernels import kernel_deviation
+
+    rel = ss.reach_gain(lin, kernel_deviation(grid, "exact"), 0.5 * grid.h, steps=None, regions=case.regions)
+    ab = ss.build_abstraction(lin, grid, InputGrid.from_box(rel.abstract_inputs, 5), kernel="exact")
+    linear = synthesize(SynthesisProblem(lin, dfa, case.regions, grid=GridLayers(ab, rel)))
+    nl = NonlinearStochasticSystem.from_linear(lin)
+    robust = synthesize(SynthesisProblem(nl, dfa, case.regions,
+                                         grid=GridLayers(build_robust_abstraction(nl, grid, InputGrid.from_box(lin.inputs, 5)))))
+    x0 = case.x0
+    b_lin, b_rob = linear.probability(x0), robust.probability(x0)
+    assert robust.certified and linear.certified
+    assert b_rob <= b_lin
+    assert b_rob >= 0.9 * b_lin
+    for result, system in ((linear, lin), (robust, nl)):
+        sim = ss.simulate(system, result.controller(), x0, runs=1000, horizon=400, rng=np.random.default_rng(4))
+        assert result.probability(x0) <= clopper_pearson_interval(sim.successes, sim.runs, level=0.99)[1]
+
+
+def _reduced(name, **grid):
+    case = ss.load_case(name)
+    return dataclasses.replace(case, grid=dataclasses.replace(case.grid, **grid),
+                               simulate=dataclasses.replace(case.simulate, runs=2000, horizon=400))
+
+
+@pytest.mark.parametrize("name, grid, at_least", [
+    ("van_der_pol", {"cells": (60, 60), "inputs": (11,)}, 0.4),
+    ("patrol_robot", {"cells": (41, 41), "inputs": (11, 11)}, 0.9),
+])
+def test_each_shipped_nonlinear_case_is_certified_below_its_closed_loop(name, grid, at_least, tmp_path):
+    report = ss.run_case(_reduced(name, **grid), out=tmp_path, quiet=True)
+    assert report.certified and report.relation_used == "robust"
+    assert report.probability_x0 >= at_least
+    assert report.probability_x0 <= report.simulation.ci_high
+    data = json.loads((tmp_path / "report.json").read_text())
+    assert data["relation_used"] == "robust" and data["probability_x0"] == report.probability_x0
+    assert (tmp_path / "values.png").is_file() and (tmp_path / "trajectories.png").is_file()
+
+
+def test_the_closed_loop_applies_the_input_of_its_cell_and_counts_grid_exits():
+    s = vdp_system()
+    grid = Grid(X, 20)
+    regions, dfa = _regions_and_dfa("p1 U p2", p1=X, p2=([-1.4, -2.9], [-0.7, -2.0]))
+    res = synthesize(SynthesisProblem(s, dfa, regions, grid=GridLayers(build_robust_abstraction(
+        s, grid, InputGrid.from_box(s.inputs, 5)))))
+    ctrl = res.controller()
+    x0 = np.array([[-1.0, 1.0], [2.9, 2.9]])
+    state = ctrl.start(x0)
+    u = ctrl.control(state, np.arange(2), 0, x0)
+    cells = grid.project(x0)
+    expected = res.policy.at(0).grid_input[0, state.q, cells]
+    np.testing.assert_array_equal(u[:, 0], res.problem.grid.abstraction.inputs.points[expected, 0])
+    sim = ss.simulate(s, ctrl, x0[0], runs=500, horizon=300, rng=np.random.default_rng(5))
+    d = sim.diagnostics
+    assert d["relation_losses"].sum() == 0  # the state is always in its own cell
+    assert d["sink_exits"].sum() > 0  # some runs leave X: failures, counted
+
+
+def test_case_files_of_nonlinear_systems_name_what_does_not_belong():
+    base = {
+        "name": "t", "x0": [-1.0, 1.0],
+        "system": {"f": VDP, "Bw": [[0.4, 0.0], [0.0, 0.4]], "states": {"lower": X[0], "upper": X[1]},
+                   "inputs": {"lower": [-1.0], "upper": [1.0]}},
+        "regions": {"p2": {"lower": [-1.4, -2.9], "upper": [-0.7, -2.0]}},
+        "spec": {"formula": "F p2"},
+        "grid": {"cells": [10, 10], "inputs": [3]},
+    }
+    case = ss.workflow.parse_case(base)
+    assert isinstance(case.system, NonlinearStochasticSystem) and case.grid.step_loss == 1e-4
+
+    def bad(message, **changes):
+        data = json.loads(json.dumps(base))
+        for path, value in changes.items():
+            section, key = path.split("__")
+            if value is None:
+                data[section].pop(key)
+            else:
+                data[section][key] = value
+        with pytest.raises(CaseFileError, match=message) as err:
+            ss.workflow.parse_case(data)
+        assert "\n" not in str(err.value)
+
+    bad(r"\[system\] f: f\[2\] = .*unknown name 'y'", system__f=["x1", "x2 + y"])
+    bad(r"\[system\] A: not used with f", system__A=[[1.0, 0.0], [0.0, 1.0]])
+    bad(r"\[grid\] relation: not used with a nonlinear system", grid__relation="reach")
+    bad(r"\[grid\] eps: not used with a nonlinear system", grid__eps=[0.1])
+    bad(r"\[grid\] step_loss: expected a number in \(0, 0.1\]", grid__step_loss=0.5)
+    bad(r"\[system\] f: .*mu", system__f=["x1 + mu", "x2"])
+    ok = json.loads(json.dumps(base))
+    ok["system"]["parameters"] = {"mu": 0.5}
+    ok["system"]["f"] = ["x1 + mu*x2", "x2"]
+    assert ss.workflow.parse_case(ok).system.parameters == {"mu": 0.5}
+    wp = json.loads(json.dumps(base))
+    wp["waypoints"] = {"samples": 10, "steps": 5, "delta": 0.01}
+    with pytest.raises(CaseFileError, match="not available for a nonlinear system"):
+        ss.workflow.parse_case(wp)
+    lin_params = {"name": "l", "system": {"A": [[1.0]], "B": [[1.0]], "Bw": [[1.0]], "parameters": {"a": 1.0},
+                                          "states": {"lower": [-1.0], "upper": [1.0]},
+                                          "inputs": {"lower": [-1.0], "upper": [1.0]}},
+                  "regions": {"p": {"lower": [0.0], "upper": [1.0]}}, "spec": {"formula": "F p"},
+                  "grid": {"cells": [4], "inputs": [3]}}
+    with pytest.raises(CaseFileError, match="parameters are the named constants"):
+        ss.workflow.parse_case(lin_params)
+
+
+def test_what_a_nonlinear_result_cannot_do_is_refused_in_one_line(tmp_path):
+    s = vdp_system()
+    grid = Grid(X, 8)
+    regions, dfa = _regions_and_dfa("F p2", p2=([-1.4, -2.9], [-0.7, -2.0]))
+    res = synthesize(SynthesisProblem(s, dfa, regions, grid=GridLayers(build_robust_abstraction(
+        s, grid, InputGrid.from_box(s.inputs, 3)))))
+    with pytest.raises(InvalidValueError, match="controller of a nonlinear system cannot be saved"):
+        res.save(tmp_path / "c.npz")
+    with pytest.raises(InvalidValueError, match="point start takes the exact first step of a linear system"):
+        ss.synthesis.point_start(res, [-1.0, 1.0], dfa=dfa, horizon=None)
+    with pytest.raises(InvalidValueError, match="waypoints need a linear system"):
+        SynthesisProblem(s, dfa, regions)
+    case = ss.load_case("van_der_pol")
+    with pytest.raises(CaseFileError, match="not exported"):
+        ss.workflow.export_case(case, storm=tmp_path / "storm")
