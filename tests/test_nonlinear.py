@@ -306,8 +306,6 @@ def test_what_a_nonlinear_result_cannot_do_is_refused_in_one_line(tmp_path):
     regions, dfa = _regions_and_dfa("F p2", p2=([-1.4, -2.9], [-0.7, -2.0]))
     res = synthesize(SynthesisProblem(s, dfa, regions, grid=GridLayers(build_robust_abstraction(
         s, grid, InputGrid.from_box(s.inputs, 3)))))
-    with pytest.raises(InvalidValueError, match="controller of a nonlinear system cannot be saved"):
-        res.save(tmp_path / "c.npz")
     with pytest.raises(InvalidValueError, match="point start takes the exact first step of a linear system"):
         ss.synthesis.point_start(res, [-1.0, 1.0], dfa=dfa, horizon=None)
     with pytest.raises(InvalidValueError, match="waypoints need a linear system"):
@@ -315,3 +313,75 @@ def test_what_a_nonlinear_result_cannot_do_is_refused_in_one_line(tmp_path):
     case = ss.load_case("van_der_pol")
     with pytest.raises(CaseFileError, match="not exported"):
         ss.workflow.export_case(case, storm=tmp_path / "storm")
+
+
+def test_a_map_that_overflows_on_a_cell_is_refused_before_anything_is_written(tmp_path):
+    s = NonlinearStochasticSystem(["x1 + exp(400*x2)", "x2"], 0.3 * np.eye(2), states=X, inputs=([-1.0], [1.0]))
+    with pytest.raises(InvalidValueError, match=r"f is not finite \(or not bounded\) on the cell") as err:
+        build_robust_abstraction(s, Grid(X, 6), InputGrid.from_box(s.inputs, 3))
+    assert "\n" not in str(err.value)
+    case = dataclasses.replace(ss.load_case("van_der_pol"), system=s, simulate=None)
+    case = dataclasses.replace(case, grid=dataclasses.replace(case.grid, cells=(6, 6), inputs=(3,)))
+    with pytest.raises(InvalidValueError, match="not finite"):
+        ss.run_case(case, out=tmp_path / "out", quiet=True)
+    assert not (tmp_path / "out").exists()
+
+
+def test_a_function_with_a_user_enclosure_runs_and_is_reported_as_not_certified():
+    def f(x, u):
+        return np.stack([x[..., 0] + 0.1 * x[..., 1], x[..., 1] + 0.1 * (-x[..., 0] + (1 - x[..., 0] ** 2) * x[..., 1])
+                         + u[..., 0]], axis=-1)
+
+    reference = vdp_system()
+
+    def enclosure(lower, upper, u):  # the tool's own enclosure: correct, but not verified as the user's
+        return reference.enclose(lower, upper, u)
+
+    s = NonlinearStochasticSystem(f, np.sqrt(0.2) * np.eye(2), states=X, inputs=([-1.0], [1.0]), enclosure=enclosure)
+    assert not s.certified_enclosure
+    grid, U = Grid(X, 20), InputGrid.from_box(s.inputs, 5)
+    regions, dfa = _regions_and_dfa("F p2", p2=([-1.4, -2.9], [-0.7, -2.0]))
+    user = synthesize(SynthesisProblem(s, dfa, regions, grid=GridLayers(build_robust_abstraction(s, grid, U))))
+    own = synthesize(SynthesisProblem(reference, dfa, regions,
+                                      grid=GridLayers(build_robust_abstraction(reference, grid, U))))
+    assert not user.certified and "given by the user" in str(user.certification)
+    assert own.certified
+    np.testing.assert_array_equal(user.values.grid, own.values.grid)
+    bad = NonlinearStochasticSystem(f, np.eye(2), states=X, inputs=([-1.0], [1.0]),
+                                    enclosure=lambda lo, hi, u: (lo, hi[..., :1]))
+    with pytest.raises(ss.ShapeError, match="enclosure\\(lower, upper, u\\) must return two arrays"):
+        build_robust_abstraction(bad, grid, U)
+
+
+def test_a_nonlinear_controller_is_kept_in_a_file_and_verified(tmp_path):
+    """Saved with its expressions, loaded without the operator, stepped online, re-evaluated on a
+    rebuilt abstraction (verify), and its closed loop in a fresh simulation."""
+    s = vdp_system()
+    regions, dfa = _regions_and_dfa("p1 U p2", p1=X, p2=([-1.4, -2.9], [-0.7, -2.0]))
+    res = synthesize(SynthesisProblem(s, dfa, regions, grid=GridLayers(build_robust_abstraction(
+        s, Grid(X, 30), InputGrid.from_box(s.inputs, 5), step_loss=1e-3))))
+    path = res.save(tmp_path / "vdp.ctrl")
+    ctrl = ss.load_controller(path)
+    x0 = np.array([-1.0, 1.0])
+    assert ctrl.result.certified and ctrl.bound(x0) == res.probability(x0)
+    assert ctrl.result.problem.grid.abstraction.loss_target == 1e-3
+    with pytest.raises(InvalidValueError, match="restored from a controller file without its operator"):
+        ctrl.result.problem.grid.abstraction.expectation(np.zeros(900))
+    ctrl.reset(x0)
+    fresh = res.controller()
+    state = fresh.start(x0[None, :])
+    np.testing.assert_array_equal(ctrl.step(x0), fresh.control(state, np.arange(1), 0, x0[None, :])[0])
+    report = ss.verify_controller(path)
+    assert report.passed and report.max_difference == 0.0
+    sim = ss.workflow.simulate_controller(path, x0, runs=500, horizon=300)
+    assert res.probability(x0) <= sim.interval(level=0.99)[1]
+    table = ss.controller.write_policy_table(path, csv=tmp_path / "p.csv")  # the CSV lookup table holds it
+    assert table[0].read_text().count("\n") > 900
+    with pytest.raises(InvalidValueError, match="robust abstraction has no C table"):
+        ss.controller.write_policy_table(path, c_header=tmp_path / "p.h")
+    function_f = NonlinearStochasticSystem(lambda x, u: x, np.eye(2), states=X, inputs=([-1.0], [1.0]),
+                                           enclosure=lambda lo, hi, u: (lo, hi))
+    fres = synthesize(SynthesisProblem(function_f, dfa, regions, grid=GridLayers(build_robust_abstraction(
+        function_f, Grid(X, 6), InputGrid.from_box(s.inputs, 3), step_loss=1e-2))))
+    with pytest.raises(InvalidValueError, match="Python function, which a file cannot hold"):
+        fres.save(tmp_path / "f.ctrl")

@@ -23,9 +23,18 @@ import numpy as np
 from .._options import EVALUATIONS
 from .._provenance import provenance
 from ..errors import ControllerFileError, InvalidValueError, StochsynthError, one_line
-from ..layers import Grid, GridAbstraction, InputGrid, RoadmapStats, WaypointEdges, WaypointRoadmap, roadmap_graph
+from ..layers import (
+    Grid,
+    GridAbstraction,
+    InputGrid,
+    RoadmapStats,
+    RobustAbstraction,
+    WaypointEdges,
+    WaypointRoadmap,
+    roadmap_graph,
+)
 from ..layers.kernels import kernel_deviation
-from ..model import Box, BoxRegion, LinearStochasticSystem, PolytopeRegion, RegionSet
+from ..model import Box, BoxRegion, LinearStochasticSystem, NonlinearStochasticSystem, PolytopeRegion, RegionSet
 from ..similarity import SimilarityResult, reach_relation
 from ..spec import DFA
 from ..synthesis import (
@@ -115,12 +124,21 @@ class _Writer:
         self.arrays[name] = np.ascontiguousarray(value)
 
 
-def _system(w: _Writer, system: LinearStochasticSystem) -> None:
-    for name in ("A", "B", "Bw", "C", "offset"):
+def _system(w: _Writer, system: LinearStochasticSystem | NonlinearStochasticSystem) -> dict:
+    """The model's arrays; the header entry says which kind (a nonlinear one keeps its expressions)."""
+    linear = isinstance(system, LinearStochasticSystem)
+    if not linear and system.expressions is None:
+        raise InvalidValueError("a controller file keeps a nonlinear system as its expressions; this one's f is a "
+                                "Python function, which a file cannot hold")
+    for name in ("A", "B", "Bw", "C", "offset") if linear else ("Bw", "C"):
         w.put(f"system/{name}", np.asarray(getattr(system, name), dtype=float))
     for box in ("states", "inputs"):
         w.put(f"system/{box}/lower", getattr(system, box).lower)
         w.put(f"system/{box}/upper", getattr(system, box).upper)
+    if linear:
+        return {"type": "linear"}
+    assert isinstance(system, NonlinearStochasticSystem) and system.expressions is not None  # refused above
+    return {"type": "nonlinear", "f": list(system.expressions), "parameters": dict(system.parameters)}
 
 
 def _regions(w: _Writer, regions: RegionSet) -> list:
@@ -143,7 +161,15 @@ def _dfa(w: _Writer, dfa: DFA) -> dict:
             "atoms": list(dfa.atoms), "traps": sorted(dfa.traps), "labels": list(dfa.labels)}
 
 
-def _abstraction(w: _Writer, ab: GridAbstraction) -> dict:
+def _abstraction(w: _Writer, ab: GridAbstraction | RobustAbstraction) -> dict:
+    if isinstance(ab, RobustAbstraction):
+        w.put("grid/lower", ab.grid.lower)
+        w.put("grid/upper", ab.grid.upper)
+        w.put("inputs/points", ab.inputs.points)
+        for i, f in enumerate(ab.inputs.factors or ()):
+            w.put(f"inputs/factor/{i}", f)
+        return {"cells": [int(c) for c in ab.grid.cells], "kernel": "robust", "step_loss": float(ab.loss_target),
+                "input_factors": 0 if ab.inputs.factors is None else len(ab.inputs.factors)}
     if ab.dynamics is not None:
         raise InvalidValueError("a result on custom dynamics f(x, u) cannot be saved: the file stores the linear model")
     w.put("grid/lower", ab.grid.lower)
@@ -165,6 +191,8 @@ def _relation(w: _Writer, layers: GridLayers) -> dict:
         w.put("layers/K", layers.K)
     if layers.masks is not None:
         w.put("layers/masks", layers.masks)
+    if layers.robust:
+        return {"kind": "robust"}
     given = layers.reach_given
     if given is not None:
         w.put("relation/deviation", given.deviation)
@@ -353,12 +381,9 @@ def save_controller(result, path) -> Path:
     base = result.sub_result if point is not None else result
     if not isinstance(base, SynthesisResult):
         raise InvalidValueError(f"save_controller needs a SynthesisResult or a PointStart, got {type(result).__name__}")
-    if not isinstance(base.problem.system, LinearStochasticSystem):
-        raise InvalidValueError("a controller file holds a linear system (A, B, c, Bw); a controller of a nonlinear "
-                                "system cannot be saved yet (keep the SynthesisResult, or rerun the case)")
-    _system(w, base.problem.system)
+    system = _system(w, base.problem.system)
     header = {"format": CONTROLLER_FORMAT, "format_version": CONTROLLER_FORMAT_VERSION, "written_by": provenance(),
-              "created": datetime.now(UTC).isoformat(timespec="seconds"),
+              "created": datetime.now(UTC).isoformat(timespec="seconds"), "system": system,
               "start": "cell" if point is None else "point", "result": _result(w, base)}
     header["kind"] = header["result"]["kind"]
     header["certification"] = list((result.certification if point is None else point.certification).reasons)
@@ -493,8 +518,16 @@ def _check_header(path: Path, header: dict) -> None:
         raise ControllerFileError(f"{path}: damaged controller file: certification must be a list of reasons")
 
 
-def _restore_system(r: _Reader) -> LinearStochasticSystem:
+def _restore_system(r: _Reader, spec: dict) -> LinearStochasticSystem | NonlinearStochasticSystem:
+    """The model (``spec`` is the header's ``system``; files without one hold a linear model)."""
     g = r.get
+    if spec.get("type", "linear") == "nonlinear":
+        return NonlinearStochasticSystem(list(spec["f"]), g("system/Bw"), C=g("system/C"),
+                                         parameters=dict(spec["parameters"]),
+                                         states=(g("system/states/lower"), g("system/states/upper")),
+                                         inputs=(g("system/inputs/lower"), g("system/inputs/upper")))
+    if spec.get("type", "linear") != "linear":
+        raise ControllerFileError(f"{r.path}: damaged controller file: unknown system type {spec.get('type')!r}")
     return LinearStochasticSystem(g("system/A"), g("system/B"), g("system/Bw"), C=g("system/C"), offset=g("system/offset"),
                                   states=(g("system/states/lower"), g("system/states/upper")),
                                   inputs=(g("system/inputs/lower"), g("system/inputs/upper")))
@@ -515,10 +548,19 @@ def _restore_dfa(r: _Reader, spec: dict) -> DFA:
                table=r.get("dfa/table"), traps=spec["traps"], labels=spec["labels"])
 
 
-def _restore_layers(r: _Reader, spec: dict, system: LinearStochasticSystem) -> GridLayers:
+def _restore_layers(r: _Reader, spec: dict, system) -> GridLayers:
     grid_spec, rel = spec["grid"], spec["relation"]
     grid = Grid(Box(r.get("grid/lower"), r.get("grid/upper")), grid_spec["cells"])
     factors = [r.get(f"inputs/factor/{i}") for i in range(grid_spec["input_factors"])] or None
+    if (rel["kind"] == "robust") != isinstance(system, NonlinearStochasticSystem) or (
+            rel["kind"] == "robust") != (grid_spec["kernel"] == "robust"):
+        raise ControllerFileError(f"{r.path}: damaged controller file: a robust abstraction belongs to a nonlinear "
+                                  "system, and only there")
+    if rel["kind"] == "robust":
+        ab_robust = RobustAbstraction.restored(system, grid, InputGrid(r.get("inputs/points"), factors),
+                                               step_loss=grid_spec["step_loss"])
+        return GridLayers(ab_robust, masks=r.maybe("layers/masks"))
+    assert isinstance(system, LinearStochasticSystem)  # checked above
     deviation = kernel_deviation(grid, grid_spec["kernel"], grid_spec["sublattice"])  # the kernel's own, not trusted
     if not np.array_equal(deviation, r.get("grid/deviation")):
         raise ControllerFileError(f"{r.path}: damaged controller file: the stored deviation is not the one of its "
@@ -643,7 +685,7 @@ def restore_result(file: ControllerFile, arrays: dict[str, np.ndarray]) -> Synth
 
 def _restore(r: _Reader, header: dict) -> SynthesisResult | PointStart:
     spec = header["result"]
-    system = _restore_system(r)
+    system = _restore_system(r, header.get("system", {"type": "linear"}))
     regions = _restore_regions(r, spec["regions"])
     dfa = _restore_dfa(r, spec["dfa"])
     grid = None if "grid" not in spec else _restore_layers(r, spec, system)

@@ -15,6 +15,7 @@ from pathlib import Path
 import numpy as np
 
 from ..errors import InvalidValueError
+from ..layers import RobustAbstraction
 from ..model import BoxRegion, LinearStochasticSystem
 from ..synthesis import PointStart, StationaryPolicy, SynthesisResult
 from ._controller import RefinedController
@@ -292,8 +293,8 @@ def _write_c_header(result: SynthesisResult, path: Path, source: str) -> Path:
     if points.shape[0] > 65535:
         raise InvalidValueError(f"the C policy table holds at most 65535 inputs, this one has {points.shape[0]}")
     system = p.system
-    assert isinstance(system, LinearStochasticSystem)  # a robust (nonlinear) layer is refused above
     ab = layers.abstraction
+    assert isinstance(system, LinearStochasticSystem) and not isinstance(ab, RobustAbstraction)  # refused above
     H, h, rows = _regions_as_halfspaces(p.regions)
     K = np.zeros((system.m, system.n)) if layers.K is None else np.asarray(layers.K, float)
     dtype = "unsigned char" if points.shape[0] <= 256 else "unsigned short"

@@ -16,7 +16,7 @@ from typing import cast
 import numpy as np
 
 from .._options import Evaluation
-from ..layers import build_abstraction, check_roadmap
+from ..layers import RobustAbstraction, build_abstraction, build_robust_abstraction, check_roadmap
 from ..similarity import check_similarity
 from ..synthesis import (
     GridLayers,
@@ -84,6 +84,9 @@ def _rebuilt_layers(restored: GridLayers) -> tuple[GridLayers, tuple[str, ...]]:
     multipliers, gains and radii are checked against the LMIs of Lemma A.1 (not solved again:
     the controller's coupling uses the stored F)."""
     old = restored.abstraction
+    if isinstance(old, RobustAbstraction):  # its own relation: the operator is rebuilt from the model
+        rebuilt = build_robust_abstraction(old.system, old.grid, old.inputs, step_loss=old.loss_target)
+        return GridLayers(rebuilt, masks=restored.masks), ()
     ab = build_abstraction(old.system, old.grid, old.inputs, kernel=old.kernel, sublattice=old.sublattice,
                            truncation=old.truncation)
     if restored.reach_given is not None:

@@ -56,6 +56,8 @@ class RobustAbstraction:
     step_loss : float
         What one step takes off every value: the interpolation loss of the lattice plus the
         rigorous bound on the rounding of one computed value.
+    loss_target : float
+        The ``step_loss`` asked of :func:`build_robust_abstraction` (it sets the lattice).
     """
 
     system: NonlinearStochasticSystem
@@ -66,10 +68,37 @@ class RobustAbstraction:
     lattice: tuple[np.ndarray, ...] = field(repr=False)
     sigma: np.ndarray = field(repr=False)
     step_loss: float
+    loss_target: float
     _masses: tuple[np.ndarray, ...] = field(repr=False, init=False)
     _query: _Queries = field(repr=False, init=False)
 
     kernel = "robust"
+
+    @classmethod
+    def restored(cls, system: NonlinearStochasticSystem, grid: Grid, inputs: InputGrid, *,
+                 step_loss: float) -> RobustAbstraction:
+        """An abstraction without its operator: what a controller needs (the grid and the inputs),
+        read back from a file.  :meth:`expectation` and the operators refuse to run on it.
+
+        Parameters
+        ----------
+        system : NonlinearStochasticSystem
+        grid : Grid
+        inputs : InputGrid
+        step_loss : float
+            The ``step_loss`` it was built with (:attr:`loss_target`; a rebuilt one uses it).
+        """
+        empty = readonly_array(np.zeros((0, 0, grid.dim)))
+        return cls(system=system, grid=grid, inputs=inputs, reach_lower=empty, reach_upper=empty, lattice=(),
+                   sigma=readonly_array(_axis_deviations(system)), step_loss=float("nan"),
+                   loss_target=float(step_loss))
+
+    def _operator_query(self) -> _Queries:
+        query = self.__dict__.get("_query")
+        if query is None:
+            raise InvalidValueError("this robust abstraction was restored from a controller file without its operator: "
+                                    "rebuild it with build_robust_abstraction (stochsynth verify does) to compute bounds")
+        return query
 
     @property
     def n_cells(self) -> int:
@@ -106,9 +135,10 @@ class RobustAbstraction:
         ----------
         batch : int
         """
+        query = self._operator_query()
         lattice = int(np.prod(self.blurred_shape))
-        tables = lattice * 8 * (int(np.prod(self._query.levels)) + 2)
-        return tables + self._query.size * 8 * 4 + int(batch) * self.n_cells * 16
+        tables = lattice * 8 * (int(np.prod(query.levels)) + 2)
+        return tables + query.size * 8 * 4 + int(batch) * self.n_cells * 16
 
     # --- the operator ---------------------------------------------------------------------------
     def expectation(self, W) -> np.ndarray:
@@ -123,10 +153,11 @@ class RobustAbstraction:
         -------
         ndarray, shape (..., N, M)
         """
+        query = self._operator_query()
         w = _check_unit_values(W, self.n_cells)
         out = np.empty(w.shape + (self.n_inputs,))
         for index in np.ndindex(*w.shape[:-1]):
-            out[index] = self._bounds(self._table(w[index]), self._query).reshape(self.n_cells, self.n_inputs)
+            out[index] = self._bounds(self._table(w[index]), query).reshape(self.n_cells, self.n_inputs)
         return out
 
     def max_expectation(self, W, *, return_argmax: bool = False):
@@ -155,6 +186,7 @@ class RobustAbstraction:
             raise ShapeError(f"inputs must be integer indices of shape (..., {self.n_cells}), got {U.dtype} {U.shape}")
         if U.size and (U.min() < 0 or U.max() >= self.n_inputs):
             raise InvalidValueError(f"input indices must lie in 0..{self.n_inputs - 1}")
+        self._operator_query()
         return _FixedInput(self, U.astype(np.int64))
 
     def _table(self, w: np.ndarray) -> np.ndarray:
@@ -316,7 +348,7 @@ def build_robust_abstraction(system: NonlinearStochasticSystem, grid: Grid, inpu
     interpolation = float(np.sum(used**2 * CURVATURE / (8.0 * sigma**2))) * (1.0 + 1e-12)
     out = RobustAbstraction(system=system, grid=grid, inputs=inputs, reach_lower=readonly_array(lower),
                             reach_upper=readonly_array(upper), lattice=lattice, sigma=readonly_array(sigma),
-                            step_loss=interpolation + _rounding(grid, sigma))
+                            step_loss=interpolation + _rounding(grid, sigma), loss_target=loss)
     object.__setattr__(out, "_masses", masses)
     object.__setattr__(out, "_query", queries)
     return out

@@ -170,7 +170,7 @@ class GridLayers:
         Naming the argument (e.g. ``C^T C <= D`` failing, with the offending eigenvalue).
     """
 
-    abstraction: GridAbstraction
+    abstraction: GridAbstraction | RobustAbstraction
     similarity: SimilarityResult | None
     reach: ReachRelation | None
     reach_given: ReachRelation | None
