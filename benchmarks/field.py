@@ -665,7 +665,7 @@ def main(argv=None) -> int:
     from _stamp import machine_description
 
     env = dict(os.environ)
-    machine = machine_description(env)
+    machine = current = machine_description(env)
     env_note = f"OPENBLAS_NUM_THREADS={env.get('OPENBLAS_NUM_THREADS', 'unset')}"
     timings, rows, old_tradeoff, remeasured = {}, {}, {}, {}
     if args.reuse:
@@ -682,8 +682,8 @@ def main(argv=None) -> int:
         timings[name] = time_case(name, args.repeat, env)
         print(f"[field] {name}: times {[round(t, 1) for t in timings[name]['times_s']]}", file=sys.stderr, flush=True)
         rows[name] = worker_run(name, {}, env)
-        if args.reuse:
-            remeasured[name] = time.strftime("%Y-%m-%d %H:%M")
+        if args.reuse:  # the reused rows' machine is the old one: say on which this row ran
+            remeasured[name] = f"{time.strftime('%Y-%m-%d %H:%M')} on {current['cpu']}"
     tradeoff = []
     if not args.no_tradeoff:
         for group, label, name, overrides in TRADEOFF:
