@@ -166,3 +166,32 @@ def test_a_linear_model_written_as_expressions_is_the_same_map():
     lo, hi = nl.enclose(x - 0.01, x + 0.01, u)
     spread = np.abs(lin.A) @ np.full(lin.n, 0.01)
     np.testing.assert_allclose(hi - lo, np.broadcast_to(2 * spread, lo.shape), rtol=1e-9, atol=1e-12)
+
+
+@pytest.mark.parametrize("text, lo, hi", [
+    ("abs(x1) - x1", -0.3, 0.5),               # the kink inside the cell: Taylor's theorem does not apply
+    ("0.5*(abs(x1 + 1) - abs(x1 - 1))", 0.9, 1.2),
+    ("abs(x1)", -0.1, 0.1),
+    ("sqrt(x1 + 0.05) + x1^1.5*0", 0.0, 0.2),   # sqrt's argument reaches its domain's edge
+])
+def test_non_smooth_points_of_a_cell_fall_back_to_the_natural_extension(text, lo, hi):
+    s = NonlinearStochasticSystem([text], [[0.1]], states=([-2.0], [2.0]), inputs=([-1.0], [1.0]))
+    enc_lo, enc_hi = s.enclose(np.array([[lo]]), np.array([[hi]]), np.zeros((1, 1)))
+    x = np.linspace(lo, hi, 10001)[:, None]
+    fx = s.mean_next(x, np.zeros((x.shape[0], 1)))
+    assert np.all(fx >= enc_lo[0]) and np.all(fx <= enc_hi[0])
+
+
+def test_decimal_literals_are_enclosed_and_integers_exact():
+    for text, value in [("1.00000000000000001", "1.00000000000000001"), ("0.1", "0.1"), ("1e-400", "1e-400")]:
+        box = parse_expression(text, n=1, m=0).enclose({})
+        from decimal import Decimal
+        assert Decimal(float(box.lo)) < Decimal(value) < Decimal(float(box.hi))
+    box = parse_expression("2", n=1, m=0).enclose({})
+    assert box.lo == box.hi == 2.0  # an integer literal is exact (sums are still rounded outward)
+    with pytest.raises(InvalidValueError, match="too large for a float"):
+        parse_expression("1e400", n=1, m=0)
+    with pytest.raises(InvalidValueError, match="may be negative on a cell"):
+        parse_expression("sqrt(x1)", n=1, m=0).enclose({"x1": Interval(np.asarray(-0.5), np.asarray(1.0))})
+    edge = parse_expression("sqrt(x1 + 1)", n=1, m=0).enclose({"x1": Interval(np.asarray(-1.0), np.asarray(0.0))})
+    assert edge.lo == 0.0 and edge.hi >= 1.0

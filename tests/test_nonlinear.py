@@ -74,7 +74,7 @@ def test_a_three_dimensional_abstraction_without_tables_on_every_axis_is_sound(m
                                   states=([-2.0] * 3, [2.0] * 3), inputs=([-1.0], [1.0]))
     grid = Grid(s.states, 9)
     ab = build_robust_abstraction(s, grid, InputGrid.from_box(s.inputs, 3), step_loss=1e-2)
-    assert len(ab._query.levels) == 1 and len(ab._query.max_width) == 2
+    assert len(ab._query.levels) == 1 and len(ab._query.large.max_width) == 2
     rng = np.random.default_rng(1)
     W = rng.uniform(0, 1, grid.n_cells)
     bound = ab.expectation(W)
@@ -385,3 +385,57 @@ def test_a_nonlinear_controller_is_kept_in_a_file_and_verified(tmp_path):
         function_f, Grid(X, 6), InputGrid.from_box(s.inputs, 3), step_loss=1e-2))))
     with pytest.raises(InvalidValueError, match="Python function, which a file cannot hold"):
         fres.save(tmp_path / "f.ctrl")
+
+
+def test_a_kink_in_the_cell_is_no_certified_escape():
+    """An abs kink inside a cell (the review's example): from -0.08 the map sends the state out
+    of X (f = 2.25), so the bound must be 0, as the closed loop says."""
+    X1 = ([-0.6], [1.4])
+    s = NonlinearStochasticSystem(["0.65 + 10*(abs(x1) - x1) + 0*u1"], [[0.05]], states=X1, inputs=([-1.0], [1.0]))
+    regions = ss.RegionSet({"safe": {"lower": X1[0], "upper": X1[1]}, "goal": {"lower": [0.35], "upper": [0.95]}},
+                           dim=1)
+    dfa = ss.scltl_to_dfa("safe U goal", atoms=regions.atoms)
+    res = synthesize(SynthesisProblem(s, dfa, regions, grid=GridLayers(build_robust_abstraction(
+        s, Grid(X1, 4), InputGrid.from_box(s.inputs, 1)))))
+    sim = ss.simulate(s, res.controller(), [-0.08], runs=500, horizon=50, rng=np.random.default_rng(0))
+    assert sim.successes == 0
+    assert res.probability([-0.08]) <= sim.interval(level=0.99)[1]
+
+
+def test_the_policy_evaluation_reads_the_interpolant_and_stays_below_the_exact_expectation():
+    """Small covering boxes: the fixed-input operator takes the exact minimum of the multilinear
+    interpolant over R, at least the covering minimum and below the exact expectation of every
+    state of the cell."""
+    s = vdp_system()
+    grid = Grid(X, 120)
+    ab = build_robust_abstraction(s, grid, InputGrid.from_box(s.inputs, 5), step_loss=1e-2)
+    assert ab._query.is_small.mean() > 0.5
+    rng = np.random.default_rng(6)
+    W = rng.uniform(0, 1, grid.n_cells)
+    inputs = rng.integers(5, size=grid.n_cells)
+    tight = ab.fixed_input_operator(inputs[None])(W[None])[0]
+    covering = ab.expectation(W)[np.arange(grid.n_cells), inputs]
+    assert np.all(tight >= covering) and np.mean(tight > covering) > 0.3
+    cells = rng.choice(grid.n_cells, 300, replace=False)
+    lo, hi = grid.cell_bounds(cells)
+    x = lo[:, None, :] + rng.uniform(0, 1, (300, 40, 2)) * (hi - lo)[:, None, :]
+    x[:, :4] = np.stack([lo, hi, np.stack([lo[:, 0], hi[:, 1]], -1), np.stack([hi[:, 0], lo[:, 1]], -1)], axis=1)
+    u = ab.inputs.points[inputs[cells]][:, None, :].repeat(40, axis=1)
+    exact = exact_expectation(W, grid, ab.sigma, s.mean_next(x, u).reshape(-1, 2)).reshape(300, 40)
+    assert np.all(exact.min(axis=1) >= tight[cells])
+
+
+def test_a_region_on_the_grid_face_labels_its_edge_cells_as_inside():
+    """p1 = X: a successor of the abstraction lies in the grid (else the sink), so the edge cells
+    are inside p1; p1 wider than X gives the same values, and both stay below the closed loop."""
+    s = vdp_system()
+    grid, U = Grid(X, 30), InputGrid.from_box(s.inputs, 5)
+    ab = build_robust_abstraction(s, grid, U)
+    out = []
+    for p1 in (X, ([-4.0, -4.0], [4.0, 4.0])):
+        regions, dfa = _regions_and_dfa("p1 U p2", p1=p1, p2=([-1.4, -2.9], [-0.7, -2.0]))
+        out.append(synthesize(SynthesisProblem(s, dfa, regions, grid=GridLayers(ab))))
+    np.testing.assert_array_equal(out[0].values.grid, out[1].values.grid)
+    x0 = np.array([-1.0, 1.0])
+    sim = ss.simulate(s, out[0].controller(), x0, runs=1000, horizon=400, rng=np.random.default_rng(7))
+    assert out[0].probability(x0) <= sim.interval(level=0.99)[1]

@@ -215,19 +215,24 @@ class RobustAbstraction:
             table = np.stack(levels, axis=j)
         return table
 
-    def _bounds(self, table: np.ndarray, q: _Queries, rows: np.ndarray | None = None) -> np.ndarray:
-        """``max(min over the covering lattice box - step_loss, 0)`` of the queries ``rows``."""
-        sel = slice(None) if rows is None else rows
-        a, b, corners, valid = q.a[sel], q.b[sel], q.corners[:, sel], q.valid[sel]
+    def _bounds(self, table: np.ndarray, q: _Queries, rows: np.ndarray | None = None, *,
+                tight: bool = False) -> np.ndarray:
+        """``max(min over the covering lattice box - step_loss, 0)`` of the queries ``rows``.
+
+        ``tight``: small covering boxes (at most 3 lattice points per axis) take the exact
+        minimum of the multilinear interpolant over ``R`` instead (never lower; a few times the
+        cost, so only the policy's evaluation, with one input per cell, asks for it).
+        """
         flat = table.reshape(-1)
-        best = np.full(a.shape[0], np.inf)
-        free = len(q.max_width)
-        for offset in np.ndindex(*q.max_width):
-            base = np.zeros(a.shape[0], dtype=np.int64)
-            for axis in range(free):
-                base += np.minimum(a[:, axis] + offset[axis], b[:, axis]) * q.strides[axis]
-            for corner in corners:
-                np.minimum(best, flat[base + corner], out=best)
+        if rows is None:  # every query (the optimal sweeps): no copies of the per-query arrays
+            best = _covering_minimum(flat, q.large, None)
+            valid = q.valid
+        else:
+            small = q.is_small[rows] if tight else np.zeros(rows.shape[0], dtype=bool)
+            best = np.empty(rows.shape[0])
+            best[small] = _interpolated_minimum(flat, q.small, q.slot[rows[small]])
+            best[~small] = _covering_minimum(flat, q.large, rows[~small])
+            valid = q.valid[rows]
         out = np.maximum(best - self.step_loss, 0.0)
         out[~valid] = 0.0
         return out
@@ -266,13 +271,13 @@ class _FixedInput:
         cells = np.arange(ab.n_cells, dtype=np.int64)
         for k, index in enumerate(np.ndindex(*shape[:-1])):
             rows = cells * ab.n_inputs + inputs[index]
-            out[index] = ab._bounds(tables[k], ab._query, rows)
+            out[index] = ab._bounds(tables[k], ab._query, rows, tight=True)
         return out
 
 
 @dataclass(frozen=True, eq=False)
-class _Queries:
-    """Per (cell, input), in C order: the covering lattice box ``a..b`` and its sparse-table reads.
+class _Covering:
+    """Queries read as the minimum over their covering lattice box, by sparse tables.
 
     The last ``len(levels)`` lattice axes have sparse tables (``levels[j]`` levels each); a
     query reads ``2^len(levels)`` corners of them (``corners``: flat offsets of the levels and
@@ -282,15 +287,110 @@ class _Queries:
 
     a: np.ndarray
     b: np.ndarray
-    valid: np.ndarray
     levels: tuple[int, ...]
     corners: np.ndarray
     max_width: tuple[int, ...]
     strides: tuple[int, ...]
 
+
+@dataclass(frozen=True, eq=False)
+class _Interpolated:
+    """Queries whose covering box has at most 3 lattice points per axis: the exact minimum of
+    the multilinear interpolant over ``R`` (docs/theory/nonlinear.md section 3).
+
+    ``base``: flat index of the box's lowest lattice point (in the table's level-0 block);
+    ``width`` (1..3) per axis; ``t_lo`` / ``t_hi``: where ``lo`` and ``hi`` lie in their lattice
+    cells, as fractions rounded outward (``t_lo`` down, ``t_hi`` up; float32); ``code``: the
+    width pattern, ``sum_i (width_i - 1) 3^i``; ``strides``: of the lattice axes in the table.
+    """
+
+    base: np.ndarray
+    width: np.ndarray
+    t_lo: np.ndarray
+    t_hi: np.ndarray
+    code: np.ndarray
+    strides: tuple[int, ...]
+
+
+@dataclass(frozen=True, eq=False)
+class _Queries:
+    """Per (cell, input), in C order: valid (the covering box inside the lattice), the covering
+    reading of every query (``large``), and for the small ones (``is_small``) the interpolated
+    reading at position ``slot`` of ``small``."""
+
+    valid: np.ndarray
+    is_small: np.ndarray
+    slot: np.ndarray
+    small: _Interpolated
+    large: _Covering
+
+    @property
+    def levels(self) -> tuple[int, ...]:
+        return self.large.levels
+
     @property
     def size(self) -> int:
         return int(self.valid.size)
+
+
+def _covering_minimum(flat: np.ndarray, q: _Covering, rows: np.ndarray | None) -> np.ndarray:
+    """The minimum of the lattice values over each query's covering box (``rows``; None: all)."""
+    if rows is None:
+        a, b, corners = q.a, q.b, q.corners
+    else:
+        a, b, corners = q.a[rows], q.b[rows], q.corners[:, rows]
+    count = corners.shape[1]
+    best = np.full(count, np.inf)
+    for offset in np.ndindex(*q.max_width):
+        if not q.max_width:  # tables on every axis: the corners are the whole index
+            for corner in corners:
+                np.minimum(best, flat[corner], out=best)
+            continue
+        base = np.zeros(count, dtype=np.int64)
+        for axis in range(len(q.max_width)):
+            base += np.minimum(a[:, axis] + offset[axis], b[:, axis]) * q.strides[axis]
+        for corner in corners:
+            np.minimum(best, flat[base + corner], out=best)
+    return best
+
+
+def _interpolated_minimum(flat: np.ndarray, q: _Interpolated, rows: np.ndarray) -> np.ndarray:
+    """``min`` of the multilinear interpolant over ``R``: at the points whose coordinates are
+    ``lo_i``, the lattice point strictly inside (width 3) and ``hi_i`` (the vertices of ``R`` cut
+    by the lattice cells), one width pattern at a time."""
+    out = np.empty(rows.shape[0])
+    n = q.width.shape[1]
+    codes = q.code[rows]
+    for code in np.unique(codes):
+        sel = np.flatnonzero(codes == code)
+        r = rows[sel]
+        widths = [int(code) // 3**i % 3 + 1 for i in range(n)]
+        index = q.base[r].astype(np.int64)
+        index = index.reshape((-1,) + (1,) * n)
+        for i, w in enumerate(widths):
+            shape = [1] * (n + 1)
+            shape[1 + i] = w
+            index = index + (np.arange(w, dtype=np.int64) * q.strides[i]).reshape(shape)
+        values = flat[index]  # (G, w_0, ..., w_{n-1})
+        for i, w in enumerate(widths):
+            axis = 1 + i
+            if w == 1:
+                continue
+            shape = [-1] + [1] * (values.ndim - 1)
+            t_lo = q.t_lo[r, i].astype(float).reshape(shape)
+            t_hi = q.t_hi[r, i].astype(float).reshape(shape)
+            v0, v1 = np.take(values, 0, axis=axis), np.take(values, 1, axis=axis)
+            t_lo, t_hi = np.squeeze(t_lo, axis=axis), np.squeeze(t_hi, axis=axis)
+            at_lo = v0 + t_lo * (v1 - v0)
+            if w == 2:
+                at_hi = v0 + t_hi * (v1 - v0)
+                values = np.stack([at_lo, at_hi], axis=axis)
+            else:
+                v2 = np.take(values, 2, axis=axis)
+                at_hi = v1 + t_hi * (v2 - v1)
+                values = np.stack([at_lo, v1, at_hi], axis=axis)
+        out[sel] = values.reshape(sel.size, -1).min(axis=1)
+    return out
 
 
 def _check_unit_values(W, n_cells: int) -> np.ndarray:
@@ -372,6 +472,9 @@ def _reach_boxes(system, grid: Grid, inputs: InputGrid) -> tuple[np.ndarray, np.
     """``R(c, u)`` for every cell and input, ``(N, M, n)``, in chunks of inputs."""
     N, M, n = grid.n_cells, inputs.n_inputs, grid.dim
     cell_lo, cell_hi = grid.cell_bounds(np.arange(N, dtype=np.int64))
+    # the points the grid locates in a cell (floor((x - lower) / h)) may miss its float edges by an ulp
+    cell_lo = np.nextafter(np.nextafter(cell_lo, -np.inf), -np.inf)
+    cell_hi = np.nextafter(np.nextafter(cell_hi, np.inf), np.inf)
     lower, upper = np.empty((N, M, n)), np.empty((N, M, n))
     chunk = max(1, _MEMORY_QUERIES // max(N, 1))
     for start in range(0, M, chunk):
@@ -410,15 +513,16 @@ def _rounding(grid: Grid, sigma: np.ndarray) -> float:
     Per axis: the masses (``ndtr`` and a difference, 16 u each, summed over the cells), the
     products of the tensor contraction (``2 (n_i + 2) u``), and the slivers between a cell as
     the grid locates points and its exact edges (4 ulps of the largest coordinate per edge, at
-    the peak density ``1 / (sigma sqrt(2 pi))``).
+    the peak density ``1 / (sigma sqrt(2 pi))``); and the interpolation's arithmetic, 16 u per axis.
     """
     u = UNIT_ROUNDOFF
     total = 0.0
     for i, n_i in enumerate(grid.cells):
         scale = float(max(abs(grid.lower[i]), abs(grid.upper[i]), 1.0))
         sliver = (n_i + 1) * 8.0 * u * scale / (sigma[i] * math.sqrt(2.0 * math.pi))
-        total += 16.0 * u * n_i + 2.0 * (n_i + 2) * u + sliver
-    return 2.0 * total + 8.0 * u
+        total += 16.0 * u * n_i + 2.0 * (n_i + 2) * u + sliver + 8.0 * u  # 8 u: sigma's sqrt and division
+    interpolation = 16.0 * u * len(grid.cells)  # v0 + t (v1 - v0) per axis, nested
+    return 2.0 * total + 8.0 * u + interpolation
 
 
 #: Bytes one sparse table of the mean lattice may take; more axes get tables while it fits.
@@ -426,8 +530,8 @@ TABLE_BUDGET = 64 * 2**20
 
 
 def _queries(lower: np.ndarray, upper: np.ndarray, lattice: tuple[np.ndarray, ...]) -> _Queries:
-    """The covering lattice index boxes (``a`` the last point ``<= lo``, ``b`` the first ``>= hi``)
-    and where a query reads the sparse table."""
+    """The covering lattice index boxes (``a`` the last point ``<= lo``, ``b`` the first ``>= hi``),
+    split into the interpolated queries (at most 3 points per axis) and the covering ones."""
     n = lower.shape[-1]
     lo, hi = lower.reshape(-1, n), upper.reshape(-1, n)
     a = np.empty(lo.shape, dtype=np.int64)
@@ -440,7 +544,46 @@ def _queries(lower: np.ndarray, upper: np.ndarray, lattice: tuple[np.ndarray, ..
     a = np.where(valid[:, None], a, 0)
     b = np.where(valid[:, None], b, 0)
     width = b - a + 1
-    level = np.floor(np.log2(width)).astype(np.int64)
+    is_small = np.all(width <= 3, axis=1)
+    slot = np.zeros(lo.shape[0], dtype=np.int64)
+    slot[is_small] = np.arange(int(is_small.sum()))
+    # every query has a covering reading (the optimal sweeps use it); small ones an interpolated one too
+    large = _covering(a, b, lattice)
+    level0 = c_strides(tuple(p.size for p in lattice))
+    small = _interpolated(a[is_small], width[is_small], lo[is_small], hi[is_small], lattice,
+                          tuple(int(v) for v in level0))
+    return _Queries(valid=valid, is_small=is_small, slot=slot, small=small, large=large)
+
+
+def _interpolated(a, width, lo, hi, lattice, strides) -> _Interpolated:
+    n = a.shape[1]
+    t_lo = np.zeros(a.shape, dtype=np.float32)
+    t_hi = np.ones(a.shape, dtype=np.float32)
+    for i, p in enumerate(lattice):
+        wide = width[:, i] >= 2
+        if not wide.any():
+            continue
+        ai = a[wide, i]
+        cell_lo = p[ai], p[ai + 1]
+        top = ai + width[wide, i] - 1  # b: the cell of hi is [b - 1, b]
+        cell_hi = p[top - 1], p[top]
+        with np.errstate(invalid="ignore", divide="ignore"):
+            f_lo = (lo[wide, i] - cell_lo[0]) / (cell_lo[1] - cell_lo[0])
+            f_hi = (hi[wide, i] - cell_hi[0]) / (cell_hi[1] - cell_hi[0])
+        # outward: lo's point moves down, hi's up (float64 error < 4 u, far below a float32 step)
+        t_lo[wide, i] = np.clip(np.nextafter(np.float32(f_lo), np.float32(-1.0)), 0.0, 1.0)
+        t_hi[wide, i] = np.clip(np.nextafter(np.float32(f_hi), np.float32(2.0)), 0.0, 1.0)
+    base = (a * np.asarray(strides, dtype=np.int64)).sum(axis=1) if n else np.zeros(0, np.int64)
+    code = ((width - 1) * (3 ** np.arange(n))).sum(axis=1).astype(np.int16)
+    return _Interpolated(base=base.astype(np.int64), width=width.astype(np.int8), t_lo=t_lo, t_hi=t_hi, code=code,
+                         strides=strides)
+
+
+def _covering(a: np.ndarray, b: np.ndarray, lattice: tuple[np.ndarray, ...]) -> _Covering:
+    """Sparse-table reads of the covering boxes ``a..b`` (tables on the last axes while they fit)."""
+    n = len(lattice)
+    width = b - a + 1
+    level = np.floor(np.log2(np.maximum(width, 1))).astype(np.int64)
     counts = [int(level[:, i].max(initial=0)) + 1 for i in range(n)]
     points = int(np.prod([p.size for p in lattice], dtype=np.int64))
     k = 1  # the last axis always; more while the table fits its budget
@@ -449,12 +592,12 @@ def _queries(lower: np.ndarray, upper: np.ndarray, lattice: tuple[np.ndarray, ..
     levels = tuple(counts[n - k:])
     shape = levels + tuple(p.size for p in lattice)
     strides = c_strides(shape)
-    corners = np.zeros((1 << k, lo.shape[0]), dtype=np.int64)
+    corners = np.zeros((1 << k, a.shape[0]), dtype=np.int64)
     for corner in range(1 << k):
         for j in range(k):
             i = n - k + j
             pos = a[:, i] if not corner >> j & 1 else b[:, i] - (1 << level[:, i]) + 1
             corners[corner] += level[:, i] * strides[j] + pos * strides[k + i]
     free = tuple(int(v) for v in width[:, :n - k].max(axis=0, initial=1)) if n > k else ()
-    return _Queries(a=a[:, :n - k], b=b[:, :n - k], valid=valid, levels=levels, corners=corners, max_width=free,
-                    strides=tuple(int(strides[k + i]) for i in range(n - k)))
+    return _Covering(a=a[:, :n - k], b=b[:, :n - k], levels=levels, corners=corners, max_width=free,
+                     strides=tuple(int(strides[k + i]) for i in range(n - k)))

@@ -12,13 +12,20 @@ from __future__ import annotations
 import math
 import re
 from dataclasses import dataclass
+from decimal import Decimal, InvalidOperation
+from fractions import Fraction
 
 import numpy as np
 
 from ..errors import InvalidValueError
 from ._intervals import Interval
 
-__all__ = ["Expr", "FUNCTIONS", "parse_expression"]
+__all__ = ["Expr", "FUNCTIONS", "NoTaylorForm", "parse_expression"]
+
+
+class NoTaylorForm(Exception):
+    """A derivative the tree cannot state exactly (an exponent ``k - 1`` that rounds): the
+    component is enclosed by its natural interval extension alone."""
 
 #: The functions an expression may call.
 FUNCTIONS = ("sin", "cos", "exp", "tanh", "sqrt", "abs")
@@ -46,16 +53,23 @@ class Expr:
         """The variables the expression reads."""
         raise NotImplementedError
 
+    def kinks(self, env: dict):
+        """Where (per point of the intervals ``env``) the expression may not be twice
+        differentiable: an ``abs`` argument that may be 0, a ``sqrt`` argument or the base of a
+        non-integer power that may be <= 0.  ``False`` or a bool array."""
+        return False
+
 
 @dataclass(frozen=True)
 class Num(Expr):
     value: float
+    exact: bool = True  # the float is the constant (False: a decimal literal or pi it rounds)
 
     def evaluate(self, env):
         return np.asarray(self.value)
 
     def enclose(self, env):
-        return Interval.of_decimal(self.value)
+        return Interval.of_constant(self.value, self.exact)
 
     def derivative(self, name):
         return ZERO
@@ -106,6 +120,9 @@ class Neg(Expr):
     def names(self):
         return self.arg.names()
 
+    def kinks(self, env):
+        return self.arg.kinks(env)
+
     def __str__(self):
         return f"(-{self.arg})"
 
@@ -140,6 +157,9 @@ class Bin(Expr):
     def names(self):
         return self.left.names() | self.right.names()
 
+    def kinks(self, env):
+        return np.logical_or(self.left.kinks(env), self.right.kinks(env))
+
     def __str__(self):
         return f"({self.left} {self.op} {self.right})"
 
@@ -157,10 +177,18 @@ class Pow(Expr):
 
     def derivative(self, name):
         k = self.exponent
+        if Fraction(k) - 1 != Fraction(k - 1.0):
+            raise NoTaylorForm(f"the exponent {k!r} - 1 rounds")
         return mul(mul(Num(k), power(self.base, k - 1.0)), self.base.derivative(name))
 
     def names(self):
         return self.base.names()
+
+    def kinks(self, env):
+        inner = self.base.kinks(env)
+        if float(self.exponent) == int(self.exponent):
+            return inner
+        return np.logical_or(inner, self.base.enclose(env).lo <= 0.0)
 
     def __str__(self):
         return f"({self.base}^{self.exponent:g})"
@@ -200,6 +228,14 @@ class Call(Expr):
     def names(self):
         return self.arg.names()
 
+    def kinks(self, env):
+        inner = self.arg.kinks(env)
+        if self.fn == "abs":
+            return np.logical_or(inner, self.arg.enclose(env).contains_zero())
+        if self.fn == "sqrt":
+            return np.logical_or(inner, self.arg.enclose(env).lo <= 0.0)
+        return inner
+
     def __str__(self):
         return f"{self.fn}({self.arg})"
 
@@ -209,9 +245,14 @@ def _const(e: Expr) -> float | None:
     return e.value if isinstance(e, Num) else None
 
 
+def _exact_integer(e: Expr) -> bool:
+    return isinstance(e, Num) and e.exact and float(e.value) == int(e.value)
+
+
 def neg(a: Expr) -> Expr:
-    c = _const(a)
-    return Num(-c) if c is not None else (a.arg if isinstance(a, Neg) else Neg(a))
+    if isinstance(a, Num):
+        return Num(-a.value, a.exact)
+    return a.arg if isinstance(a, Neg) else Neg(a)
 
 
 def add(a: Expr, b: Expr) -> Expr:
@@ -238,8 +279,8 @@ def mul(a: Expr, b: Expr) -> Expr:
     if b == ONE:
         return a
     ca, cb = _const(a), _const(b)
-    if ca is not None and cb is not None and float(ca) == int(ca) and float(cb) == int(cb):
-        return Num(ca * cb)  # integer products are exact
+    if ca is not None and cb is not None and _exact_integer(a) and _exact_integer(b) and abs(ca * cb) < 2**53:
+        return Num(ca * cb)  # products of exact integers below 2^53 are exact
     return Bin("*", a, b)
 
 
@@ -346,7 +387,14 @@ class _Parser:
     def atom(self) -> Expr:
         kind, value, at = self.take()
         if kind == "num":
-            return Num(float(value))
+            number = float(value)
+            if not math.isfinite(number):
+                self.fail(f"the number {value} is too large for a float", at)
+            try:
+                exact = Decimal(value) == Decimal(number)
+            except InvalidOperation:  # the tokenizer only passes decimal literals
+                exact = False
+            return Num(number, exact)
         if kind == "name":
             nxt = self.peek()
             if nxt is not None and nxt[1] == "(":
@@ -387,7 +435,7 @@ def parse_expression(text: str, *, n: int, m: int, parameters: dict | None = Non
     """
     if not isinstance(text, str):
         raise InvalidValueError(f"{where} must be a string expression, got {type(text).__name__}")
-    names: dict[str, Expr] = {"pi": Num(math.pi)}
+    names: dict[str, Expr] = {"pi": Num(math.pi, exact=False)}
     for key, value in (parameters or {}).items():
         if not isinstance(key, str) or not re.fullmatch(r"[A-Za-z_][A-Za-z_0-9]*", key):
             raise InvalidValueError(f"parameter name {key!r} is not a name")

@@ -3,7 +3,7 @@
 An :class:`Interval` holds arrays ``lo <= hi`` of one shape.  Every operation returns an
 interval that contains the exact result for every point of its arguments: the float result is
 moved outward by one ulp for the correctly rounded operations of IEEE 754 (``+ - * /``,
-``sqrt``) and by :data:`LIBM_ULPS` ulps for the library functions (``exp``, ``sin``, ``cos``,
+``sqrt``) and by :data:`LIBM_ULPS` (8) ulps for the library functions (``exp``, ``sin``, ``cos``,
 ``tanh``, ``**`` with a real exponent), whose accuracy IEEE 754 does not fix.
 docs/theory/nonlinear.md gives the rules.
 """
@@ -18,10 +18,16 @@ from ..errors import InvalidValueError
 
 __all__ = ["Interval", "LIBM_ULPS"]
 
-#: Ulps an enclosure of a library function moves outward (glibc documents < 4 for these).
-LIBM_ULPS = 4
+#: Ulps an enclosure of a library function moves outward: numpy's own SIMD kernels and glibc
+#: stay within 4 for exp, sin, cos, tanh and power (measured up to 2 against each other).
+LIBM_ULPS = 8
 
 _TWO_PI = 2.0 * np.pi
+
+#: How far below 0 the rounded-down end of a ``sqrt`` argument or a real power's base may lie
+#: and still be read as the domain's edge 0 (relative to ``1 + |hi|``; only outward rounding
+#: puts it there).
+DOMAIN_SLACK = 1e-12
 
 
 def _down(x: np.ndarray, ulps: int = 1) -> np.ndarray:
@@ -60,15 +66,17 @@ class Interval:
         return cls(a, a)
 
     @classmethod
-    def of_decimal(cls, x: float) -> Interval:
-        """An enclosure of a decimal constant read as the float ``x`` (one ulp either side).
+    def of_constant(cls, x: float, exact: bool) -> Interval:
+        """``[x, x]`` for a constant the float holds exactly, else the floats on either side.
 
         Parameters
         ----------
         x : float
+        exact : bool
+            Whether ``x`` is the constant itself (a literal whose decimal value is the float's).
         """
         a = np.asarray(float(x))
-        if float(x) == int(x) and abs(x) < 2**53:  # an integer is exact
+        if exact:
             return cls(a, a)
         return cls(_down(a), _up(a))
 
@@ -122,9 +130,10 @@ class Interval:
                 return Interval.point(np.ones(np.broadcast(self.lo, self.hi).shape))
             base = self if n > 0 else self.reciprocal(f"the base of {what}")
             return base._integer_power(abs(n))
-        if np.any(self.lo < 0.0) or (k < 0 and np.any(self.lo <= 0.0)):
-            raise InvalidValueError(f"the base of {what} with exponent {k:g} may be negative on a cell")
-        lo, hi = np.power(self.lo, k), np.power(self.hi, k)
+        base = self.nonnegative(f"the base of {what} with exponent {k:g}")
+        if k < 0 and np.any(base.lo <= 0.0):
+            raise InvalidValueError(f"the base of {what} with exponent {k:g} may be 0 on a cell (unbounded there)")
+        lo, hi = np.power(base.lo, k), np.power(base.hi, k)
         if k < 0:
             lo, hi = hi, lo
         return Interval(np.maximum(_down(lo, LIBM_ULPS), 0.0), _up(hi, LIBM_ULPS))
@@ -145,10 +154,16 @@ class Interval:
     def sign(self) -> Interval:
         return Interval(np.sign(self.lo), np.sign(self.hi))
 
+    def nonnegative(self, what: str) -> Interval:
+        """The interval with ``lo`` raised to 0 where only the outward rounding of an exact 0
+        made it negative (``lo >= -DOMAIN_SLACK (1 + |hi|)``); clearly negative: refused."""
+        if np.any(self.lo < -DOMAIN_SLACK * (1.0 + np.abs(self.hi))):
+            raise InvalidValueError(f"{what} may be negative on a cell (outside its domain)")
+        return Interval(np.maximum(self.lo, 0.0), np.maximum(self.hi, 0.0))
+
     def sqrt(self, what: str = "sqrt") -> Interval:
-        if np.any(self.lo < 0.0):
-            raise InvalidValueError(f"the argument of {what} may be negative on a cell")
-        return Interval(np.maximum(_down(np.sqrt(self.lo)), 0.0), _up(np.sqrt(self.hi)))
+        x = self.nonnegative(f"the argument of {what}")
+        return Interval(np.maximum(_down(np.sqrt(x.lo)), 0.0), _up(np.sqrt(x.hi)))
 
     def exp(self) -> Interval:
         return Interval(np.maximum(_down(np.exp(self.lo), LIBM_ULPS), 0.0), _up(np.exp(self.hi), LIBM_ULPS))

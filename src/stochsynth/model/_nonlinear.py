@@ -15,7 +15,7 @@ import numpy as np
 
 from .._validation import as_matrix, readonly_array, require_finite
 from ..errors import InvalidValueError, ShapeError
-from ._expressions import Expr, parse_expression
+from ._expressions import Expr, NoTaylorForm, parse_expression
 from ._intervals import Interval, _up
 from ._system import Box, LinearStochasticSystem, _as_box, _noise_matrix_from_covariance
 
@@ -280,40 +280,68 @@ class _ExpressionMap:
 
 
 def _derivative_trees(trees, n: int) -> tuple:
-    """``(J, H)``: ``J[i][k] = df_i/dx_k``, ``H[i][k][l] = d2 f_i / dx_k dx_l`` (``k <= l``)."""
+    """``(J, H)``: ``J[i][k] = df_i/dx_k``, ``H[i][k][l] = d2 f_i / dx_k dx_l`` (``k <= l``); the
+    rows of a component whose derivatives the trees cannot state exactly are ``None``."""
     names = [f"x{k + 1}" for k in range(n)]
-    J = [[t.derivative(a) for a in names] for t in trees]
-    H = [[[J[i][k].derivative(names[l]) if l >= k else None for l in range(n)] for k in range(n)]
-         for i in range(len(trees))]
+    J, H = [], []
+    for t in trees:
+        try:
+            row = [t.derivative(a) for a in names]
+            H.append([[row[k].derivative(names[l]) if l >= k else None for l in range(n)] for k in range(n)])
+            J.append(row)
+        except NoTaylorForm:
+            J.append(None)
+            H.append(None)
     return J, H
 
 
 def _taylor_enclosure(trees, derivatives, lower, upper, u):
-    """``f(c) + J(c) d + 1/2 d^T H(X) d`` for ``d`` in ``[-r, r]``, intersected with ``f(X)``."""
-    n = lower.shape[-1]
+    """``f(c) + J(c) d + 1/2 d^T H(X) d`` for ``d`` in ``[-r, r]``, intersected with ``f(X)``.
+
+    Where a component may not be twice differentiable on a box (an ``abs`` kink, a ``sqrt`` or
+    a real power at 0: :meth:`Expr.kinks`), or its derivatives cannot be stated exactly, the
+    natural extension alone encloses it (Taylor's theorem needs ``f`` in C^2 on the box).
+    """
+    shape = lower.shape
+    n = shape[-1]
+    lower, upper, u = lower.reshape(-1, n), upper.reshape(-1, n), u.reshape(-1, u.shape[-1])
     J, H = derivatives
-    c = 0.5 * (lower + upper)
-    r = np.maximum(_up(upper - c), _up(c - lower))  # [lower, upper] within [c - r, c + r]
-    d = [Interval(-r[..., k], r[..., k]) for k in range(n)]
-    squares = [Interval(np.zeros_like(r[..., k]), _up(r[..., k] * r[..., k])) for k in range(n)]
-    u_env = {f"u{j + 1}": Interval.point(u[..., j]) for j in range(u.shape[-1])}
-    at_c = {f"x{k + 1}": Interval.point(c[..., k]) for k in range(n)} | u_env
-    on_box = {f"x{k + 1}": Interval(lower[..., k], upper[..., k]) for k in range(n)} | u_env
+    u_env = {f"u{j + 1}": Interval.point(u[:, j]) for j in range(u.shape[-1])}
+    on_box = {f"x{k + 1}": Interval(lower[:, k], upper[:, k]) for k in range(n)} | u_env
     lo, hi = np.empty(lower.shape), np.empty(lower.shape)
-    half = Interval.point(0.5)
     with np.errstate(all="ignore"):
         for i, tree in enumerate(trees):
-            total = _broadcast(tree.enclose(at_c), r[..., 0])
-            for k in range(n):
-                total = total + _broadcast(J[i][k].enclose(at_c), r[..., k]) * d[k]
-            for k in range(n):
-                total = total + half * _broadcast(H[i][k][k].enclose(on_box), r[..., k]) * squares[k]
-                for l in range(k + 1, n):
-                    total = total + _broadcast(H[i][k][l].enclose(on_box), r[..., k]) * (d[k] * d[l])
-            natural = _broadcast(tree.enclose(on_box), r[..., 0])
-            box = total.intersect(natural)
-            lo[..., i], hi[..., i] = box.lo, box.hi
-    return lo, hi
+            natural = _broadcast(tree.enclose(on_box), lower[:, 0])
+            lo[:, i], hi[:, i] = natural.lo, natural.hi
+            smooth = ~np.broadcast_to(np.asarray(tree.kinks(on_box), dtype=bool), lower[:, 0].shape)
+            if J[i] is None or not smooth.any():
+                continue
+            rows = np.flatnonzero(smooth)
+            taylor = _second_order_form(tree, J[i], H[i], lower[rows], upper[rows],
+                                        {k: Interval(v.lo[rows], v.hi[rows]) for k, v in u_env.items()})
+            box = taylor.intersect(Interval(natural.lo[rows], natural.hi[rows]))
+            lo[rows, i], hi[rows, i] = box.lo, box.hi
+    return lo.reshape(shape), hi.reshape(shape)
+
+
+def _second_order_form(tree, J, H, lower, upper, u_env) -> Interval:
+    """Taylor's theorem with the Lagrange remainder on the boxes ``[lower, upper]`` (``(Q, n)``)."""
+    n = lower.shape[-1]
+    c = 0.5 * (lower + upper)
+    r = np.maximum(_up(upper - c), _up(c - lower))  # [lower, upper] within [c - r, c + r]
+    d = [Interval(-r[:, k], r[:, k]) for k in range(n)]
+    squares = [Interval(np.zeros_like(r[:, k]), _up(r[:, k] * r[:, k])) for k in range(n)]
+    at_c = {f"x{k + 1}": Interval.point(c[:, k]) for k in range(n)} | u_env
+    on_box = {f"x{k + 1}": Interval(lower[:, k], upper[:, k]) for k in range(n)} | u_env
+    half = Interval.point(0.5)
+    total = _broadcast(tree.enclose(at_c), r[:, 0])
+    for k in range(n):
+        total = total + _broadcast(J[k].enclose(at_c), r[:, k]) * d[k]
+    for k in range(n):
+        total = total + half * _broadcast(H[k][k].enclose(on_box), r[:, k]) * squares[k]
+        for l in range(k + 1, n):
+            total = total + _broadcast(H[k][l].enclose(on_box), r[:, k]) * (d[k] * d[l])
+    return total
 
 
 def _broadcast(iv: Interval, like: np.ndarray) -> Interval:

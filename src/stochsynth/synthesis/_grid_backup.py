@@ -102,7 +102,7 @@ class GridBackup:
         self.masks = layers.masks
         self.fixed_layer = fixed_layer
         grid = self.abstraction.grid
-        self.regions = regions
+        self.regions = layers.labelling_regions(regions)
         C = np.asarray(self.abstraction.system.C, dtype=float)
         self.outputs, self.output_index = _distinct_outputs(grid, C)
         self.lattice = _output_lattice(grid, C) if all(isinstance(r, BoxRegion) for r in regions.regions) else None

@@ -256,6 +256,37 @@ class GridLayers:
         object.__setattr__(self, "certification", Certification(tuple(reasons)))
         object.__setattr__(self, "cell_margin", cell_margin)
 
+    def labelling_regions(self, regions: RegionSet) -> RegionSet:
+        """The regions the labels of the successor cells are tested against.
+
+        A robust abstraction's successors lie in the grid (the rest is the sink, of value 0): a
+        box region whose face lies on or beyond a face of the grid (in the outputs, for a ``C``
+        that selects state axes) is extended past it, so that the cells on that face lie
+        inside it.  The extended region meets the grid where the region does, so a letter read
+        on a cell is the true letter of its points (docs/theory/nonlinear.md section 1).
+        Other layers: ``regions`` unchanged.
+
+        Parameters
+        ----------
+        regions : RegionSet
+        """
+        from ..model import BoxRegion, RegionSet
+
+        C = np.asarray(self.abstraction.system.C, dtype=float)
+        units = (C != 0).sum(axis=1) == 1
+        axes = np.argmax(C != 0, axis=1)
+        if not self.robust or not np.all(units) or not np.all(C[np.arange(C.shape[0]), axes] == 1.0) \
+                or len(set(axes.tolist())) != axes.size:
+            return regions
+        lo, hi = np.asarray(self.grid.lower)[axes], np.asarray(self.grid.upper)[axes]
+        span = hi - lo + 1.0
+        out = []
+        for r in regions.regions:
+            if isinstance(r, BoxRegion):
+                r = BoxRegion(r.name, np.where(r.lower <= lo, lo - span, r.lower), np.where(r.upper >= hi, hi + span, r.upper))
+            out.append(r)
+        return RegionSet(out)
+
     @property
     def robust(self) -> bool:
         """Whether the layer is a robust abstraction of a nonlinear system (the state is in its cell)."""
