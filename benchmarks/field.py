@@ -569,6 +569,24 @@ def write_markdown(path: Path, machine: dict, env_note: str, timings: dict, rows
                   "Under the variance reading the zone temperatures have standard deviation 0.28 per step against "
                   "a band of half width 0.5: even the best controller keeps them in the band for 6 steps with "
                   "probability about 0.26, and every label margin takes a visible share of what is left."]
+    if "van_der_pol" in timings or "patrol_robot" in timings:
+        lines += ["", "## Nonlinear benchmarks: definitions and sources", "",
+                  "Both run through the robust abstraction ([theory](theory/nonlinear.md)): the state is in its "
+                  "cell, the mean in the cell's rigorous enclosure of f (a second-order Taylor form with an "
+                  "interval Hessian, outward rounding), every step takes the worst mean of that box; no "
+                  "simulation relation and no delta.  Peers abstract these systems differently (SySCoRe: a PWA "
+                  "approximation with a sampled remainder; IMPaCT and AMYTISS: interval MDPs of grid points), "
+                  "and none publishes a probability for them, so the comparison is of model size and time.", "",
+                  "| case | dynamics | noise | X, U | specification, x0 | source |", "|---|---|---|---|---|---|",
+                  "| `van_der_pol` | x1+ = x1 + 0.1 x2, x2+ = x2 + 0.1 (-x1 + (1 - x1^2) x2) + u | Bw = sqrt(0.2) I "
+                  "| [-3, 3]^2, [-1, 1] | p1 U p2, P1 = X, P2 = [-1.4, -0.7] x [-2.9, -2.0]; x0 = (-1, 1) | "
+                  "SySCoRe's tutorial `Tutorials/VanderPol.m` as the benchmarks note reads version 2.0 (another "
+                  "snapshot of its files has Bw = 0.2 I and X = [-4, 4]^2); several peers' files write "
+                  "(1 - x1)^2 x2, another system |",
+                  "| `patrol_robot` | x+ = x + 2 u1 [cos u2, sin u2] | covariance 0.75 I | [-10, 10]^2, [-1, 1]^2 | "
+                  "(inside & !obstacle) U target, target [5, 8]^2, obstacle [-1.5, 1.5]^2; x0 = (0, -4) (the "
+                  "origin lies in the obstacle: bound 0 by the specification) | AMYTISS and IMPaCT code "
+                  "(IMPaCT's paper writes 10 u1); IMPaCT's model sizes 1,681 states x 441 inputs |"]
     chain = [(label, row) for group, label, row in tradeoff if group == "chain"]
     bas = [(label, row) for group, label, row in tradeoff if group == "bas"]
     if chain:
