@@ -440,8 +440,10 @@ def build_robust_abstraction(system: NonlinearStochasticSystem, grid: Grid, inpu
     spacing = sigma * math.sqrt(8.0 * loss / (n * CURVATURE))
     lower, upper = _reach_boxes(system, grid, inputs)
     lattice = tuple(_lattice_axis(lower[..., i], upper[..., i], grid, i, sigma[i], spacing[i]) for i in range(n))
+    per_sigma = math.sqrt(n * CURVATURE / (8.0 * loss))
     check_memory(int(np.prod([p.size for p in lattice], dtype=float)) * 8 * 8,
-                 what=f"the mean lattice of {tuple(p.size for p in lattice)} points")
+                 what=f"the mean lattice of {tuple(p.size for p in lattice)} points ({per_sigma:.0f} per noise "
+                      f"standard deviation and axis at step_loss {loss:g}; a larger step_loss makes it coarser)")
     masses = tuple(_axis_masses(lattice[i], grid, i, sigma[i]) for i in range(n))
     queries = _queries(lower, upper, lattice)
     used = np.array([float(np.max(np.diff(p), initial=0.0)) for p in lattice])
