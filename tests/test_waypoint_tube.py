@@ -225,7 +225,7 @@ def test_bad_tube_options(kwargs, message):
 
 def test_auto_gain_fits_the_inputs_and_beats_the_papers_gain():
     system = paper_system()
-    K = waypoint_gain(system, delta_w=1e-4, steps=3, input_reserve=0.25)
+    K = waypoint_gain(system, delta_w=1e-4, steps=3, tube="covariance", input_reserve=0.25)
     prec = waypoint_bound(system, K, 1e-4, tube="covariance", steps=3)
     paper = waypoint_bound(system, -1.4 * np.eye(2), 1e-4, tube="covariance", steps=3)
     assert prec.eps_w <= paper.eps_w + 1e-9  # -1.4 I is an LQR gain that fits too
@@ -240,7 +240,7 @@ def test_auto_gain_reports_when_nothing_fits():
     system = LinearStochasticSystem(1.1 * np.eye(2), 0.5 * np.eye(2), 2.0 * np.eye(2),  # unstable A
                                     states=([-20, -20], [5, 5]), inputs=([-0.5, -0.5], [0.5, 0.5]))
     with pytest.raises(InvalidValueError, match="no LQR gain whose tube fits"):
-        waypoint_gain(system, delta_w=1e-4, steps=3)
+        waypoint_gain(system, delta_w=1e-4, steps=3, tube="covariance")
 
 
 def test_stationary_shape_whitens_the_stationary_error():

@@ -5,6 +5,20 @@ from __future__ import annotations
 from typing import Literal, get_args
 
 __all__ = [
+    "CONVOLUTIONS",
+    "Convolution",
+    "DEFAULT_CONVOLUTION",
+    "DEFAULT_GAIN_METHOD",
+    "DEFAULT_INFEASIBLE_SWITCH",
+    "DEFAULT_INTERVAL",
+    "FLAVOURS",
+    "Flavour",
+    "GAIN_METHODS",
+    "GainMethod",
+    "INFEASIBLE_SWITCHES",
+    "INTERVALS",
+    "InfeasibleSwitch",
+    "IntervalMethod",
     "DEFAULT_EVALUATION",
     "DEFAULT_KERNEL",
     "DEFAULT_RELATION",
@@ -60,8 +74,27 @@ WAYPOINT_OPERATORS: tuple[str, ...] = get_args(WaypointOperator)
 SAMPLERS: tuple[str, ...] = get_args(Sampler)
 TUBES: tuple[str, ...] = get_args(Tube)
 EVALUATIONS: tuple[str, ...] = get_args(Evaluation)
+#: How the tensor kernel blurs: chosen by size, separable 1-D products, or FFT.
+Convolution = Literal["auto", "separable", "fft"]
+CONVOLUTIONS: tuple[str, ...] = get_args(Convolution)
+#: The file formats of an export (each exporter has its own default: PRISM's or Storm's).
+Flavour = Literal["prism", "storm"]
+FLAVOURS: tuple[str, ...] = get_args(Flavour)
+#: A switch i -> j whose LMIs are infeasible: an error, or keep one layer (no switch).
+InfeasibleSwitch = Literal["raise", "one"]
+INFEASIBLE_SWITCHES: tuple[str, ...] = get_args(InfeasibleSwitch)
+#: How interface_gain chooses K: the LMI of Lemma A.1 or an LQR sweep.
+GainMethod = Literal["lmi", "lqr"]
+GAIN_METHODS: tuple[str, ...] = get_args(GainMethod)
+#: Confidence intervals of a Monte-Carlo rate.
+IntervalMethod = Literal["clopper-pearson", "wilson"]
+INTERVALS: tuple[str, ...] = get_args(IntervalMethod)
 
 DEFAULT_KERNEL: Kernel = "tensor"
+DEFAULT_CONVOLUTION: Convolution = "auto"
+DEFAULT_INFEASIBLE_SWITCH: InfeasibleSwitch = "raise"
+DEFAULT_GAIN_METHOD: GainMethod = "lmi"
+DEFAULT_INTERVAL: IntervalMethod = "clopper-pearson"
 DEFAULT_RELATION: Relation = "auto"
 DEFAULT_START: StartMode = "cell"
 #: Sub-lattice refinement of the tensor kernel (1 = the paper's kernel).

@@ -15,7 +15,7 @@ from numbers import Integral
 import numpy as np
 from scipy import sparse
 
-from .._options import DEFAULT_KERNEL, DEFAULT_SUBLATTICE, KERNELS
+from .._options import DEFAULT_CONVOLUTION, DEFAULT_KERNEL, DEFAULT_SUBLATTICE, KERNELS, Convolution, Kernel
 from .._threads import blas_threads
 from .._validation import as_int, readonly_array
 from ..errors import InvalidValueError, ShapeError
@@ -62,7 +62,7 @@ class GridAbstraction:
     system: LinearStochasticSystem
     grid: Grid
     inputs: InputGrid
-    kernel: str
+    kernel: Kernel
     sublattice: int
     truncation: float
     deviation: np.ndarray
@@ -71,7 +71,7 @@ class GridAbstraction:
     dynamics: Callable | None = field(default=None, repr=False)
 
     @classmethod
-    def restored(cls, system, grid: Grid, inputs: InputGrid, *, kernel: str, sublattice: int, truncation: float,
+    def restored(cls, system, grid: Grid, inputs: InputGrid, *, kernel: Kernel, sublattice: int, truncation: float,
                  deviation, halfwidth) -> GridAbstraction:
         """An abstraction without its transition kernel: what a controller needs (the grid, the
         inputs, the kernel's snap of the mean, its deviation), read back from a file.
@@ -298,11 +298,11 @@ def build_abstraction(
     grid: Grid,
     inputs: InputGrid,
     *,
-    kernel: str = DEFAULT_KERNEL,
+    kernel: Kernel = DEFAULT_KERNEL,
     sublattice: int = DEFAULT_SUBLATTICE,
     truncation: float = 1e-12,
     dynamics: Callable | None = None,
-    convolution: str = "auto",
+    convolution: Convolution = DEFAULT_CONVOLUTION,
 ) -> GridAbstraction:
     """Build the grid abstraction of ``system`` (eq:model_MLAbsLTI).
 

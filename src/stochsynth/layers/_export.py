@@ -18,6 +18,7 @@ from pathlib import Path
 import numpy as np
 
 from .._numerics import UNIT_ROUNDOFF
+from .._options import Flavour
 from .._validation import as_int
 from ..errors import ExportSizeError, InvalidValueError, ShapeError, SpecificationError
 from ._abstraction import GridAbstraction
@@ -738,7 +739,7 @@ def export_prism(
     regions,
     directory,
     *,
-    flavour: str = "prism",
+    flavour: Flavour = "prism",
     initial=None,
     threshold: float = DEFAULT_THRESHOLD,
     max_size=None,

@@ -15,6 +15,7 @@ import numpy as np
 from scipy import sparse
 
 from .._numerics import UNIT_ROUNDOFF
+from .._options import FLAVOURS, Flavour
 from ..errors import InvalidValueError
 from ._abstraction import GridAbstraction, check_cells, check_index
 from ._export import (
@@ -50,7 +51,7 @@ __all__ = ["IMDP_FLAVOURS", "ImdpExport", "TransitionIntervals", "transition_int
 
 #: ``"storm"``: Storm's DRN with ``@value_type: double-interval``; ``"prism"``: IntervalMDP.jl's
 #: PRISM explicit files with ``[lo,hi]`` transitions.
-IMDP_FLAVOURS = ("storm", "prism")
+IMDP_FLAVOURS = FLAVOURS  # the option's values (stochsynth._options)
 
 _TINY = 2.0**-1022
 
@@ -360,7 +361,7 @@ def export_imdp(
     regions,
     directory,
     *,
-    flavour: str = "storm",
+    flavour: Flavour = "storm",
     initial=None,
     threshold: float = DEFAULT_THRESHOLD,
     max_size=None,

@@ -7,6 +7,7 @@ from dataclasses import dataclass, field
 import networkx as nx
 import numpy as np
 
+from .._options import Sampler, Tube
 from .._validation import readonly_array as _readonly
 from ..errors import ShapeError
 from ..model._geometry import Ellipsoid
@@ -88,7 +89,7 @@ class RoadmapStats:
     build_seconds : float
     """
 
-    sampler: str
+    sampler: Sampler
     stop_reason: str
     rounds: int
     n_candidates: int
@@ -173,7 +174,7 @@ class WaypointRoadmap:
     graph: nx.DiGraph = field(repr=False)
     strongly_connected: bool
     n_components: int
-    tube: str
+    tube: Tube
     tube_radii: np.ndarray
     endpoint_slack: float
     goal: np.ndarray

@@ -19,7 +19,7 @@ import time
 import networkx as nx
 import numpy as np
 
-from .._options import DEFAULT_MAX_ROUNDS, DEFAULT_SAMPLER, DEFAULT_TUBE, SAMPLERS
+from .._options import DEFAULT_MAX_ROUNDS, DEFAULT_SAMPLER, DEFAULT_TUBE, SAMPLERS, Sampler, Tube
 from .._validation import as_int, as_matrix, require_finite
 from .._validation import readonly_array as _readonly
 from ..errors import InvalidValueError, ShapeError, SpecificationError
@@ -175,8 +175,8 @@ def build_roadmap(
     require_strongly_connected: bool = True,
     extra_waypoints=None,
     qp_fallback: bool = True,
-    tube: str = DEFAULT_TUBE,
-    sampler: str = DEFAULT_SAMPLER,
+    tube: Tube = DEFAULT_TUBE,
+    sampler: Sampler = DEFAULT_SAMPLER,
     entry_box=None,
     start_states=None,
     include_start_states: bool = True,

@@ -10,6 +10,7 @@ from collections.abc import Sequence
 import numpy as np
 from scipy.linalg import solve_discrete_are
 
+from .._options import DEFAULT_GAIN_METHOD, DEFAULT_INFEASIBLE_SWITCH, GAIN_METHODS, GainMethod, InfeasibleSwitch
 from ..errors import InfeasiblePrecisionError, InvalidValueError, SolverError
 from ._checks import check_D, check_deviation, check_eps, check_K, check_system, default_D
 from ._interface import feedback_input_bound
@@ -41,10 +42,11 @@ def _lqr_gain(A, B, Q, R) -> np.ndarray | None:
     return K if np.all(np.isfinite(K)) else None
 
 
-def interface_gain(system, deviation, eps, *, method: str = "lmi", D=None,
+def interface_gain(system, deviation, eps, *, method: GainMethod = DEFAULT_GAIN_METHOD, D=None,
                    input_share: float = 0.5, optimize_D: bool = False,
                    lqr_weights: Sequence[float] = DEFAULT_LQR_WEIGHTS,
-                   solver: str | Sequence[str] | None = None, infeasible_switch: str = "raise",
+                   solver: str | Sequence[str] | None = None,
+                   infeasible_switch: InfeasibleSwitch = DEFAULT_INFEASIBLE_SWITCH,
                    margin: float = DEFAULT_MARGIN) -> tuple[np.ndarray, SimilarityResult]:
     """A gain K of ``u = uh + K (x - xh)`` that (approximately) minimises delta for ``eps``.
 
@@ -102,7 +104,7 @@ def interface_gain(system, deviation, eps, *, method: str = "lmi", D=None,
     system = check_system(system)
     deviation = check_deviation(system, deviation)
     precisions, scalar = check_eps(eps)
-    if method not in ("lmi", "lqr"):
+    if method not in GAIN_METHODS:
         raise InvalidValueError(f"method must be 'lmi' or 'lqr', got {method!r}")
     share = float(input_share)
     if not 0.0 < share < 1.0:

@@ -8,6 +8,7 @@ from collections.abc import Sequence
 
 import numpy as np
 
+from .._options import DEFAULT_INFEASIBLE_SWITCH, INFEASIBLE_SWITCHES, InfeasibleSwitch
 from ..errors import InfeasiblePrecisionError, InvalidValueError, SolverError
 from ._checks import abar_of, check_D, check_deviation, check_eps, check_K, check_system, default_D
 from ._interface import abstract_inputs
@@ -22,7 +23,8 @@ __all__ = ["quantify"]
 
 def quantify(system, deviation, eps, *, D=None, K=None, input_share: float | None = None,
              optimize_D: bool = False, solver: str | Sequence[str] | None = None,
-             infeasible_switch: str = "raise", margin: float = DEFAULT_MARGIN) -> SimilarityResult:
+             infeasible_switch: InfeasibleSwitch = DEFAULT_INFEASIBLE_SWITCH,
+             margin: float = DEFAULT_MARGIN) -> SimilarityResult:
     """Certified deviation bounds (eps, delta) of a grid abstraction by Lemma A.1.
 
     Parameters
@@ -77,7 +79,7 @@ def quantify(system, deviation, eps, *, D=None, K=None, input_share: float | Non
     deviation = check_deviation(system, deviation)
     precisions, scalar = check_eps(eps)
     K = check_K(system, K)
-    if infeasible_switch not in ("raise", "one"):
+    if infeasible_switch not in INFEASIBLE_SWITCHES:
         raise InvalidValueError(
             f"infeasible_switch must be 'raise' or 'one', got {infeasible_switch!r}"
         )

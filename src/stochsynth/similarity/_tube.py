@@ -16,7 +16,7 @@ from dataclasses import dataclass
 import numpy as np
 from scipy import special
 
-from .._options import DEFAULT_TUBE, TUBES
+from .._options import DEFAULT_TUBE, TUBES, Tube
 from .._validation import as_int, as_matrix, as_positive_definite
 from ..errors import InvalidValueError
 from ._checks import check_system
@@ -116,7 +116,7 @@ class WaypointPrecision:
     noise_gain: float
     chi2_quantile: float
     delta_w: float
-    tube: str = DEFAULT_TUBE
+    tube: Tube = DEFAULT_TUBE
     steps: int | None = None
     tube_radii: tuple[float, ...] | None = None
     exit_bounds: tuple[float, ...] | None = None
@@ -367,7 +367,7 @@ def appendix_b_slack(system, K, Dw, delta_w: float, eps: float) -> float:
     return _appendix_b_slack(norm_ub, step_ub, float(eps))
 
 
-def waypoint_bound(system, K, delta_w: float, *, Dw=None, tube: str = DEFAULT_TUBE, steps: int | None = None,
+def waypoint_bound(system, K, delta_w: float, *, Dw=None, tube: Tube = DEFAULT_TUBE, steps: int | None = None,
                    eps_w: float | None = None) -> WaypointPrecision:
     """Waypoint precision and tube radii.
 
@@ -519,7 +519,7 @@ def _input_margin(K, Dw, radii_in) -> np.ndarray:
     return support * float(np.max(radii_in))
 
 
-def waypoint_gain(system, *, delta_w: float, steps: int, tube: str = "covariance", Dw=None,
+def waypoint_gain(system, *, delta_w: float, steps: int, tube: Tube = DEFAULT_TUBE, Dw=None,
                   input_reserve: float = 0.3, weights=None) -> np.ndarray:
     """A tracking gain ``K`` minimising the waypoint radius under the input bounds.
 

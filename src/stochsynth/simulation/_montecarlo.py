@@ -18,6 +18,7 @@ from typing import TYPE_CHECKING, Any, Protocol
 import numpy as np
 from scipy.special import betaincinv, ndtri
 
+from .._options import DEFAULT_INTERVAL, IntervalMethod
 from .._threads import blas_threads
 from .._validation import require_finite
 from ..errors import InvalidValueError, ShapeError
@@ -259,7 +260,7 @@ class SimulationResult:
     def _successes_within(self, steps: int) -> int:
         return int(np.count_nonzero((self.accept_step >= 0) & (self.accept_step <= steps)))
 
-    def interval(self, *, level: float = 0.99, method: str = "clopper-pearson", steps: int | None = None):
+    def interval(self, *, level: float = 0.99, method: IntervalMethod = DEFAULT_INTERVAL, steps: int | None = None):
         """Two-sided confidence interval of the satisfaction probability.
 
         Parameters

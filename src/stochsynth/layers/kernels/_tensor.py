@@ -12,7 +12,8 @@ import math
 import numpy as np
 from scipy import sparse
 
-from ..._options import DEFAULT_SUBLATTICE
+from ..._options import CONVOLUTIONS as _CONVOLUTIONS
+from ..._options import DEFAULT_CONVOLUTION, DEFAULT_SUBLATTICE, Convolution
 from ...errors import AbstractionSizeError, InvalidValueError
 from .._grid import Grid, InputGrid
 from .._memory import estimate_abstraction_bytes
@@ -35,7 +36,7 @@ GATHER_CACHE_BUDGET = 25_000_000
 #: Largest n-D noise kernel (entries, all sub-lattice offsets together).
 ND_KERNEL_BUDGET = 50_000_000
 #: The ``convolution`` options.
-CONVOLUTIONS = ("auto", "separable", "fft")
+CONVOLUTIONS = _CONVOLUTIONS  # the option's values (stochsynth._options)
 _FFT_SAFETY = 32.0
 #: Per-block cost (entries) when choosing the height of the banded blur blocks.
 _BLOCK_OVERHEAD = 4096
@@ -65,7 +66,7 @@ class TensorKernel(TransitionKernel):
     family = "tensor"
 
     def __init__(self, means: SuccessorMeans, grid: Grid, inputs: InputGrid, noise: NoiseModel, *,
-                 sublattice: int = DEFAULT_SUBLATTICE, convolution: str = "auto"):
+                 sublattice: int = DEFAULT_SUBLATTICE, convolution: Convolution = DEFAULT_CONVOLUTION):
         super().__init__(means, grid, inputs, noise)
         k = self.k = int(sublattice)
         d = grid.dim
@@ -99,7 +100,8 @@ class TensorKernel(TransitionKernel):
 
     @classmethod
     def check_size(cls, grid: Grid, inputs: InputGrid, noise: NoiseModel, *, diagonal: bool,
-                   sublattice: int = DEFAULT_SUBLATTICE, convolution: str = "auto", **_) -> int:
+                   sublattice: int = DEFAULT_SUBLATTICE, convolution: Convolution = DEFAULT_CONVOLUTION,
+                   **_) -> int:
         """Refuse an n-D kernel beyond :data:`ND_KERNEL_BUDGET`; bytes of the gather cache."""
         N, M, d = grid.n_cells, inputs.n_inputs, grid.dim
         if cls.resolve_convolution(noise, convolution) == "fft":
