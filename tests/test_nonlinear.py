@@ -439,3 +439,32 @@ def test_a_region_on_the_grid_face_labels_its_edge_cells_as_inside():
     x0 = np.array([-1.0, 1.0])
     sim = ss.simulate(s, out[0].controller(), x0, runs=1000, horizon=400, rng=np.random.default_rng(7))
     assert out[0].probability(x0) <= sim.interval(level=0.99)[1]
+
+
+@pytest.mark.slow
+def test_a_bounded_robust_problem_evaluates_its_policy_with_the_tight_operator():
+    """With a horizon the certified values are the time-varying policy's evaluation with the
+    interpolated reading (at least the sweeps' fixed point), below a DP over sampled means."""
+    s = vdp_system()
+    grid = Grid(X, 40)
+    ab = build_robust_abstraction(s, grid, InputGrid.from_box(s.inputs, 5), step_loss=1e-2)
+    assert ab._query.is_small.mean() > 0.3
+    regions, dfa = _regions_and_dfa("F p2", p2=([-1.6, -2.9], [-0.3, -1.4]))
+    H = 5
+    res = synthesize(SynthesisProblem(s, dfa, regions, grid=GridLayers(ab), horizon=H))
+    q0 = dfa.initial_index
+    ours, fixed = res.values.grid[0, q0], res.fixed_point_values.grid[0, q0]
+    assert res.stats.evaluation_sweeps == H and np.all(ours >= fixed) and np.any(ours > fixed + 1e-6)
+    lo_c, hi_c = grid.cell_bounds(np.arange(grid.n_cells))
+    target = np.all((lo_c >= [-1.6, -2.9]) & (hi_c <= [-0.3, -1.4]), axis=1)
+    k = 7
+    t = np.linspace(0, 1, k)
+    lo, hi = ab.reach_lower, ab.reach_upper
+    m1 = lo[..., 0, None] + t * (hi - lo)[..., 0, None]
+    m2 = lo[..., 1, None] + t * (hi - lo)[..., 1, None]
+    means = np.stack(np.broadcast_arrays(m1[..., :, None], m2[..., None, :]), axis=-1).reshape(-1, 2)
+    V = np.zeros(grid.n_cells)
+    for _ in range(H):  # the robust DP over sampled means: an upper estimate of the exact robust DP
+        W = np.where(target, 1.0, V)
+        V = exact_expectation(W, grid, ab.sigma, means).reshape(grid.n_cells, ab.n_inputs, k * k).min(-1).max(-1)
+    assert np.all(ours <= V + 1e-12)

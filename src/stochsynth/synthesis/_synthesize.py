@@ -22,7 +22,7 @@ from .._options import (
 from .._threads import blas_threads
 from ..errors import InvalidValueError
 from ..layers._memory import check_memory, estimate_synthesis_bytes
-from ._evaluate import evaluate_stationary, evaluation_window_bytes
+from ._evaluate import _evaluate_policy, evaluate_stationary, evaluation_window_bytes
 from ._fixed_point import iterate
 from ._operator import ProductOperator, Values
 from ._policy import StationaryPolicy, TimeVaryingPolicy
@@ -224,6 +224,13 @@ def _solve(problem: SynthesisProblem, switching: str, surrogate: GridAbstraction
         policy = TimeVaryingPolicy(run.by_step if run.by_step is not None else after._map(lambda a: a[None][:0]),
                                    problem.horizon, after)
         values = fixed_point
+        if evaluate_policy and problem.horizon > 0 and problem.grid is not None and problem.grid.robust:
+            # a robust abstraction's policy operator reads small reach boxes tighter than its sweeps
+            t0 = time.perf_counter()
+            evaluated, eval_sweeps, eval_converged = _evaluate_policy(problem, policy, tol.tolerance, tol.max_sweeps,
+                                                                      "sweeps")
+            values, eval_method = evaluated.frozen(), "sweeps"
+            timings["policy_evaluation"] = time.perf_counter() - t0
     else:
         assert run.decisions is not None  # iterate(record=True) records the final greedy decisions
         policy = StationaryPolicy(run.decisions)
