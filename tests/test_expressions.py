@@ -101,7 +101,8 @@ def test_interval_enclosures_contain_every_sample_of_the_box(which, c1, c2, r1, 
     pts = lo + rng.uniform(0, 1, (2000, 2)) * (hi - lo)
     pts = np.vstack([pts, [lo, hi, [lo[0], hi[1]], [hi[0], lo[1]]]])
     vals = e.evaluate({"x1": pts[:, 0], "x2": pts[:, 1]})
-    assert np.all(vals >= box.lo) and np.all(vals <= box.hi)
+    ulps = 8 * np.spacing(np.abs(vals) + 1.0)  # the float evaluation itself may round past the exact map
+    assert np.all(vals >= box.lo - ulps) and np.all(vals <= box.hi + ulps)
 
 
 def test_sin_and_cos_enclosures_reach_their_extrema_inside_the_interval():
@@ -194,4 +195,6 @@ def test_decimal_literals_are_enclosed_and_integers_exact():
     with pytest.raises(InvalidValueError, match="may be negative on a cell"):
         parse_expression("sqrt(x1)", n=1, m=0).enclose({"x1": Interval(np.asarray(-0.5), np.asarray(1.0))})
     edge = parse_expression("sqrt(x1 + 1)", n=1, m=0).enclose({"x1": Interval(np.asarray(-1.0), np.asarray(0.0))})
-    assert edge.lo == 0.0 and edge.hi >= 1.0
+    assert edge.lo == 0.0 and edge.hi >= 1.0  # -1 + 1 is exact: no rounding outward
+    with pytest.raises(InvalidValueError, match="may be negative on a cell"):  # no slack below the edge
+        parse_expression("sqrt(x1^9)", n=1, m=0).enclose({"x1": Interval(np.asarray(-0.04), np.asarray(0.0))})

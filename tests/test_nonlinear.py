@@ -387,6 +387,32 @@ def test_a_nonlinear_controller_is_kept_in_a_file_and_verified(tmp_path):
         fres.save(tmp_path / "f.ctrl")
 
 
+def test_a_map_outside_its_domain_on_a_cell_is_refused_and_the_lower_face_is_exact():
+    """sqrt(x1^9) is NaN for x1 < 0: refused however small the negative part (the review's
+    example certified 0.9999 where the closed loop never succeeds); sqrt(x1 + 1) on a grid whose
+    lower face is x1 = -1 is defined at every located point and accepted."""
+    bad = NonlinearStochasticSystem(["0.5 + 0.1*sqrt(x1^9) + 0*u1"], [[0.05]], states=([-0.04], [1.0]),
+                                    inputs=([-1.0], [1.0]))
+    with pytest.raises(InvalidValueError, match="may be negative on a cell"):
+        build_robust_abstraction(bad, Grid(bad.states, 26), InputGrid.from_box(bad.inputs, 1))
+    edge = NonlinearStochasticSystem(["0.5*sqrt(x1 + 1) - 0.5 + u1"], [[0.05]], states=([-1.0], [1.0]),
+                                     inputs=([-0.5], [0.5]))
+    ab = build_robust_abstraction(edge, Grid(edge.states, 20), InputGrid.from_box(edge.inputs, 3))
+    assert np.all(ab.reach_lower[0] >= -0.5 - 0.5 - 1e-12)
+
+
+def test_regions_beyond_a_face_of_a_small_grid_are_labelled_without_error():
+    """The review's crash: regions wholly beyond a face are only grown, never inverted."""
+    s = NonlinearStochasticSystem(["0.9*x1 + u1"], [[0.05]], states=([0.0], [10.0]), inputs=([-0.1], [0.1]))
+    ab = build_robust_abstraction(s, Grid(([0.0], [1.0]), 20), InputGrid.from_box(s.inputs, 3))
+    for avoid in (([5.0], [10.0]), ([-10.0], [-5.0])):
+        regions = ss.RegionSet({"a": {"lower": avoid[0], "upper": avoid[1]},
+                                "g": {"lower": [0.4], "upper": [0.6]}}, dim=1)
+        dfa = ss.scltl_to_dfa("!a U g", atoms=regions.atoms)
+        res = synthesize(SynthesisProblem(s, dfa, regions, grid=GridLayers(ab)))
+        assert res.certified and res.probability([0.5]) == 1.0
+
+
 def test_a_kink_in_the_cell_is_no_certified_escape():
     """An abs kink inside a cell (the review's example): from -0.08 the map sends the state out
     of X (f = 2.25), so the bound must be 0, as the closed loop says."""

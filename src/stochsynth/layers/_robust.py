@@ -474,9 +474,12 @@ def _reach_boxes(system, grid: Grid, inputs: InputGrid) -> tuple[np.ndarray, np.
     """``R(c, u)`` for every cell and input, ``(N, M, n)``, in chunks of inputs."""
     N, M, n = grid.n_cells, inputs.n_inputs, grid.dim
     cell_lo, cell_hi = grid.cell_bounds(np.arange(N, dtype=np.int64))
-    # the points the grid locates in a cell (floor((x - lower) / h)) may miss its float edges by an ulp
-    cell_lo = np.nextafter(np.nextafter(cell_lo, -np.inf), -np.inf)
-    cell_hi = np.nextafter(np.nextafter(cell_hi, np.inf), np.inf)
+    # the points the grid locates in a cell (floor((x - lower) / h)) may miss its float edges by a
+    # few ulps of the coordinates' scale; none lies below the lower face (fl(x - lower) keeps its sign)
+    lower = np.asarray(grid.lower, dtype=float)
+    pad = 8.0 * UNIT_ROUNDOFF * np.maximum(np.abs(lower), np.abs(np.asarray(grid.upper, dtype=float)))
+    cell_lo = np.maximum(cell_lo - 2.0 * pad, lower)
+    cell_hi = cell_hi + 2.0 * pad
     lower, upper = np.empty((N, M, n)), np.empty((N, M, n))
     chunk = max(1, _MEMORY_QUERIES // max(N, 1))
     for start in range(0, M, chunk):
@@ -576,7 +579,7 @@ def _interpolated(a, width, lo, hi, lattice, strides) -> _Interpolated:
         t_lo[wide, i] = np.clip(np.nextafter(np.float32(f_lo), np.float32(-1.0)), 0.0, 1.0)
         t_hi[wide, i] = np.clip(np.nextafter(np.float32(f_hi), np.float32(2.0)), 0.0, 1.0)
     base = (a * np.asarray(strides, dtype=np.int64)).sum(axis=1) if n else np.zeros(0, np.int64)
-    code = ((width - 1) * (3 ** np.arange(n))).sum(axis=1).astype(np.int16)
+    code = ((width - 1) * (3 ** np.arange(n, dtype=np.int64))).sum(axis=1)
     return _Interpolated(base=base.astype(np.int64), width=width.astype(np.int8), t_lo=t_lo, t_hi=t_hi, code=code,
                          strides=strides)
 

@@ -1,11 +1,11 @@
 """Interval arithmetic on numpy arrays with outward rounding (enclosures of nonlinear maps).
 
 An :class:`Interval` holds arrays ``lo <= hi`` of one shape.  Every operation returns an
-interval that contains the exact result for every point of its arguments: the float result is
-moved outward by one ulp for the correctly rounded operations of IEEE 754 (``+ - * /``,
-``sqrt``) and by :data:`LIBM_ULPS` (8) ulps for the library functions (``exp``, ``sin``, ``cos``,
-``tanh``, ``**`` with a real exponent), whose accuracy IEEE 754 does not fix.
-docs/theory/nonlinear.md gives the rules.
+interval that contains the exact result for every point of its arguments: a sum is rounded
+outward exactly (TwoSum: one ulp only where it rounded the other way); a product, quotient or
+``sqrt`` (correctly rounded in IEEE 754) is moved outward by one ulp; the library functions
+(``exp``, ``sin``, ``cos``, ``tanh``, ``**`` with a real exponent), whose accuracy IEEE 754
+does not fix, by :data:`LIBM_ULPS` (8) ulps.  docs/theory/nonlinear.md gives the rules.
 """
 
 from __future__ import annotations
@@ -24,10 +24,26 @@ LIBM_ULPS = 8
 
 _TWO_PI = 2.0 * np.pi
 
-#: How far below 0 the rounded-down end of a ``sqrt`` argument or a real power's base may lie
-#: and still be read as the domain's edge 0 (relative to ``1 + |hi|``; only outward rounding
-#: puts it there).
-DOMAIN_SLACK = 1e-12
+
+def _sum_error(a: np.ndarray, b: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """``(s, e)`` with ``s = fl(a + b)`` and ``a + b = s + e`` exactly (Knuth's TwoSum)."""
+    s = a + b
+    bb = s - a
+    return s, (a - (s - bb)) + (b - bb)
+
+
+def _sum_down(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """The largest float at most ``a + b``: ``fl(a + b)``, one ulp down only when it rounded up."""
+    with np.errstate(invalid="ignore"):
+        s, e = _sum_error(a, b)
+    return np.where(e < 0.0, np.nextafter(s, -np.inf), s)
+
+
+def _sum_up(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """The smallest float at least ``a + b``: ``fl(a + b)``, one ulp up only when it rounded down."""
+    with np.errstate(invalid="ignore"):
+        s, e = _sum_error(a, b)
+    return np.where(e > 0.0, np.nextafter(s, np.inf), s)
 
 
 def _down(x: np.ndarray, ulps: int = 1) -> np.ndarray:
@@ -93,10 +109,10 @@ class Interval:
 
     # --- arithmetic ---------------------------------------------------------------------------
     def __add__(self, other: Interval) -> Interval:
-        return Interval(_down(self.lo + other.lo), _up(self.hi + other.hi))
+        return Interval(_sum_down(self.lo, other.lo), _sum_up(self.hi, other.hi))
 
     def __sub__(self, other: Interval) -> Interval:
-        return Interval(_down(self.lo - other.hi), _up(self.hi - other.lo))
+        return Interval(_sum_down(self.lo, -other.hi), _sum_up(self.hi, -other.lo))
 
     def __neg__(self) -> Interval:
         return Interval(-self.hi, -self.lo)
@@ -155,11 +171,10 @@ class Interval:
         return Interval(np.sign(self.lo), np.sign(self.hi))
 
     def nonnegative(self, what: str) -> Interval:
-        """The interval with ``lo`` raised to 0 where only the outward rounding of an exact 0
-        made it negative (``lo >= -DOMAIN_SLACK (1 + |hi|)``); clearly negative: refused."""
-        if np.any(self.lo < -DOMAIN_SLACK * (1.0 + np.abs(self.hi))):
+        """The interval itself when ``lo >= 0``, else refused: the map leaves its domain there."""
+        if np.any(self.lo < 0.0):
             raise InvalidValueError(f"{what} may be negative on a cell (outside its domain)")
-        return Interval(np.maximum(self.lo, 0.0), np.maximum(self.hi, 0.0))
+        return self
 
     def sqrt(self, what: str = "sqrt") -> Interval:
         x = self.nonnegative(f"the argument of {what}")

@@ -283,7 +283,9 @@ class GridLayers:
         out = []
         for r in regions.regions:
             if isinstance(r, BoxRegion):
-                r = BoxRegion(r.name, np.where(r.lower <= lo, lo - span, r.lower), np.where(r.upper >= hi, hi + span, r.upper))
+                # only ever grown: a region beyond a face keeps its own far bound
+                r = BoxRegion(r.name, np.where(r.lower <= lo, np.minimum(r.lower, lo - span), r.lower),
+                              np.where(r.upper >= hi, np.maximum(r.upper, hi + span), r.upper))
             out.append(r)
         return RegionSet(out)
 
