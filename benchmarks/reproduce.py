@@ -109,9 +109,10 @@ def homogeneous(name: str, quick: bool) -> dict:
 # Today's best certificate of each homogeneous case, beside the paper's relation and the closed loop
 # -----------------------------------------------------------------------------------------------
 
-#: The shipped tight cases and the (eps, delta) relation each is compared with (the paper's or SySCoRe's).
+#: The shipped tight cases and the (eps, delta) relation each is compared with (the paper's or
+#: SySCoRe's: eps = 0.075 on its own abstraction, the exact kernel).
 BEST = {"car_park": "car_park_paper", "package_delivery": "package_delivery_paper",
-        "package_delivery_syscore": {"relation": "lmi", "eps": [0.075]}}
+        "package_delivery_syscore": {"relation": "lmi", "eps": [0.075], "kernel": "exact"}}
 
 
 def _case_variant(name: str, grid: dict, quick: bool):
@@ -137,7 +138,8 @@ def best_certificates(quick: bool) -> list:
         other = (_case_variant(lmi, {}, quick) if isinstance(lmi, str) else _case_variant(name, lmi, quick))
         paper = run_case(dataclasses.replace(other, simulate=None), quiet=True)
         rows.append(dict(name=name, tight=tight, paper=paper, time=elapsed,
-                         compared=lmi if isinstance(lmi, str) else f"{name} with eps = {lmi['eps']}"))
+                         compared=lmi if isinstance(lmi, str) else
+                         f"{name} with " + ", ".join(f"{k} = {v}" for k, v in lmi.items() if k != "relation")))
     return rows
 
 
