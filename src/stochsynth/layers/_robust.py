@@ -530,6 +530,11 @@ def _rounding(grid: Grid, sigma: np.ndarray) -> float:
     return 2.0 * total + 8.0 * u + interpolation
 
 
+def _index_dtype(size: int):
+    """int32 for flat indices of an array of ``size`` elements below 2^31, else int64 (half the memory)."""
+    return np.int32 if size < 2**31 else np.int64
+
+
 #: Bytes one sparse table of the mean lattice may take; more axes get tables while it fits.
 TABLE_BUDGET = 64 * 2**20
 
@@ -550,8 +555,8 @@ def _queries(lower: np.ndarray, upper: np.ndarray, lattice: tuple[np.ndarray, ..
     b = np.where(valid[:, None], b, 0)
     width = b - a + 1
     is_small = np.all(width <= 3, axis=1)
-    slot = np.zeros(lo.shape[0], dtype=np.int64)
-    slot[is_small] = np.arange(int(is_small.sum()))
+    slot = np.zeros(lo.shape[0], dtype=np.int32)  # a query count below 2^31 (the lattice's memory check)
+    slot[is_small] = np.arange(int(is_small.sum()), dtype=np.int32)
     # every query has a covering reading (the optimal sweeps use it); small ones an interpolated one too
     large = _covering(a, b, lattice)
     level0 = c_strides(tuple(p.size for p in lattice))
@@ -580,7 +585,8 @@ def _interpolated(a, width, lo, hi, lattice, strides) -> _Interpolated:
         t_hi[wide, i] = np.clip(np.nextafter(np.float32(f_hi), np.float32(2.0)), 0.0, 1.0)
     base = (a * np.asarray(strides, dtype=np.int64)).sum(axis=1) if n else np.zeros(0, np.int64)
     code = ((width - 1) * (3 ** np.arange(n, dtype=np.int64))).sum(axis=1)
-    return _Interpolated(base=base.astype(np.int64), width=width.astype(np.int8), t_lo=t_lo, t_hi=t_hi, code=code,
+    return _Interpolated(base=base.astype(_index_dtype(int(np.prod([p.size for p in lattice])))),
+                         width=width.astype(np.int8), t_lo=t_lo, t_hi=t_hi, code=code,
                          strides=strides)
 
 
@@ -597,12 +603,14 @@ def _covering(a: np.ndarray, b: np.ndarray, lattice: tuple[np.ndarray, ...]) -> 
     levels = tuple(counts[n - k:])
     shape = levels + tuple(p.size for p in lattice)
     strides = c_strides(shape)
-    corners = np.zeros((1 << k, a.shape[0]), dtype=np.int64)
+    corners = np.zeros((1 << k, a.shape[0]), dtype=_index_dtype(int(np.prod(shape, dtype=np.int64))))
     for corner in range(1 << k):
+        offset = np.zeros(a.shape[0], dtype=np.int64)
         for j in range(k):
             i = n - k + j
             pos = a[:, i] if not corner >> j & 1 else b[:, i] - (1 << level[:, i]) + 1
-            corners[corner] += level[:, i] * strides[j] + pos * strides[k + i]
+            offset += level[:, i] * strides[j] + pos * strides[k + i]
+        corners[corner] = offset
     free = tuple(int(v) for v in width[:, :n - k].max(axis=0, initial=1)) if n > k else ()
     return _Covering(a=a[:, :n - k], b=b[:, :n - k], levels=levels, corners=corners, max_width=free,
                      strides=tuple(int(strides[k + i]) for i in range(n - k)))
