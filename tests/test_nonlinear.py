@@ -494,3 +494,17 @@ def test_a_bounded_robust_problem_evaluates_its_policy_with_the_tight_operator()
         W = np.where(target, 1.0, V)
         V = exact_expectation(W, grid, ab.sigma, means).reshape(grid.n_cells, ab.n_inputs, k * k).min(-1).max(-1)
     assert np.all(ours <= V + 1e-12)
+
+
+def test_the_queries_built_in_chunks_read_the_same_bounds(monkeypatch):
+    import stochsynth.layers._robust as robust
+
+    s = vdp_system()
+    grid, U = Grid(X, 40), InputGrid.from_box(s.inputs, 5)
+    whole = build_robust_abstraction(s, grid, U, step_loss=1e-2)
+    monkeypatch.setattr(robust, "_QUERY_CHUNK", 37)
+    chunked = build_robust_abstraction(s, grid, U, step_loss=1e-2)
+    W = np.random.default_rng(8).uniform(0, 1, (1, grid.n_cells))
+    inputs = np.random.default_rng(9).integers(5, size=(1, grid.n_cells))
+    np.testing.assert_array_equal(chunked.expectation(W), whole.expectation(W))
+    np.testing.assert_array_equal(chunked.fixed_input_operator(inputs)(W), whole.fixed_input_operator(inputs)(W))

@@ -348,7 +348,7 @@ def _covering_minimum(flat: np.ndarray, q: _Covering, rows: np.ndarray | None) -
             continue
         base = np.zeros(count, dtype=np.int64)
         for axis in range(len(q.max_width)):
-            base += np.minimum(a[:, axis] + offset[axis], b[:, axis]) * q.strides[axis]
+            base += np.minimum(a[:, axis] + offset[axis], b[:, axis]).astype(np.int64) * q.strides[axis]
         for corner in corners:
             np.minimum(best, flat[base + corner], out=best)
     return best
@@ -539,11 +539,13 @@ def _index_dtype(size: int):
 TABLE_BUDGET = 64 * 2**20
 
 
-def _queries(lower: np.ndarray, upper: np.ndarray, lattice: tuple[np.ndarray, ...]) -> _Queries:
-    """The covering lattice index boxes (``a`` the last point ``<= lo``, ``b`` the first ``>= hi``),
-    split into the interpolated queries (at most 3 points per axis) and the covering ones."""
-    n = lower.shape[-1]
-    lo, hi = lower.reshape(-1, n), upper.reshape(-1, n)
+#: Queries whose index boxes are worked out at once (bounds the temporaries of the build).
+_QUERY_CHUNK = 500_000
+
+
+def _index_boxes(lo: np.ndarray, hi: np.ndarray, lattice) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """``(a, b, valid)`` of some queries: ``a`` the last lattice point ``<= lo``, ``b`` the first
+    ``>= hi``; an invalid query (its box leaves the lattice) gets ``a = b = 0``."""
     a = np.empty(lo.shape, dtype=np.int64)
     b = np.empty(lo.shape, dtype=np.int64)
     valid = np.ones(lo.shape[0], dtype=bool)
@@ -551,18 +553,89 @@ def _queries(lower: np.ndarray, upper: np.ndarray, lattice: tuple[np.ndarray, ..
         a[:, i] = np.searchsorted(p, lo[:, i], side="right") - 1
         b[:, i] = np.searchsorted(p, hi[:, i], side="left")
         valid &= (a[:, i] >= 0) & (b[:, i] < p.size)
-    a = np.where(valid[:, None], a, 0)
-    b = np.where(valid[:, None], b, 0)
-    width = b - a + 1
-    is_small = np.all(width <= 3, axis=1)
-    slot = np.zeros(lo.shape[0], dtype=np.int32)  # a query count below 2^31 (the lattice's memory check)
+    a[~valid] = 0
+    b[~valid] = 0
+    return a, b, valid
+
+
+def _queries(lower: np.ndarray, upper: np.ndarray, lattice: tuple[np.ndarray, ...]) -> _Queries:
+    """The covering lattice index boxes, split into the interpolated queries (at most 3 points per
+    axis) and the covering reading every query has; two passes over chunks of queries (the first
+    finds the sparse table's levels)."""
+    n = lower.shape[-1]
+    lo, hi = lower.reshape(-1, n), upper.reshape(-1, n)
+    total = lo.shape[0]
+    chunks = [slice(start, min(start + _QUERY_CHUNK, total)) for start in range(0, total, _QUERY_CHUNK)]
+    counts, widest = np.ones(n, dtype=np.int64), np.ones(n, dtype=np.int64)
+    for c in chunks:  # pass 1: the sparse table's levels per axis
+        a, b, _ = _index_boxes(lo[c], hi[c], lattice)
+        width = b - a + 1
+        counts = np.maximum(counts, _levels(width).max(axis=0, initial=0) + 1)
+        widest = np.maximum(widest, width.max(axis=0, initial=1))
+    table = _Table.choose(lattice, [int(v) for v in counts])
+    valid = np.empty(total, dtype=bool)
+    is_small = np.empty(total, dtype=bool)
+    corners = np.empty((1 << table.k, total), dtype=_index_dtype(table.size))
+    free_a = np.empty((total, n - table.k), dtype=np.int32)
+    free_b = np.empty((total, n - table.k), dtype=np.int32)
+    level0 = tuple(int(v) for v in c_strides(tuple(p.size for p in lattice)))
+    parts = []
+    for c in chunks:  # pass 2: the reads of every query, the interpolation data of the small ones
+        a, b, valid[c] = _index_boxes(lo[c], hi[c], lattice)
+        width = b - a + 1
+        small = np.all(width <= 3, axis=1)
+        is_small[c] = small
+        corners[:, c] = table.corners(a, b)
+        free_a[c], free_b[c] = a[:, :n - table.k], b[:, :n - table.k]
+        parts.append(_interpolated(a[small], width[small], lo[c][small], hi[c][small], lattice, level0))
+    slot = np.zeros(total, dtype=np.int32)  # a query count below 2^31 (the lattice's memory check)
     slot[is_small] = np.arange(int(is_small.sum()), dtype=np.int32)
-    # every query has a covering reading (the optimal sweeps use it); small ones an interpolated one too
-    large = _covering(a, b, lattice)
-    level0 = c_strides(tuple(p.size for p in lattice))
-    small = _interpolated(a[is_small], width[is_small], lo[is_small], hi[is_small], lattice,
-                          tuple(int(v) for v in level0))
-    return _Queries(valid=valid, is_small=is_small, slot=slot, small=small, large=large)
+    small_part = _Interpolated(base=np.concatenate([q.base for q in parts]), width=np.concatenate([q.width for q in parts]),
+                               t_lo=np.concatenate([q.t_lo for q in parts]), t_hi=np.concatenate([q.t_hi for q in parts]),
+                               code=np.concatenate([q.code for q in parts]), strides=level0)
+    free = tuple(int(v) for v in widest[:n - table.k])
+    large = _Covering(a=free_a, b=free_b, levels=table.levels, corners=corners, max_width=free,
+                      strides=tuple(int(table.strides[table.k + i]) for i in range(n - table.k)))
+    return _Queries(valid=valid, is_small=is_small, slot=slot, small=small_part, large=large)
+
+
+def _levels(width: np.ndarray) -> np.ndarray:
+    """``floor(log2(width))`` per entry: the sparse-table level that covers a box of that width."""
+    return np.floor(np.log2(np.maximum(width, 1))).astype(np.int64)
+
+
+@dataclass(frozen=True)
+class _Table:
+    """The sparse table's layout: tables on the last ``k`` lattice axes (``levels`` each)."""
+
+    k: int
+    levels: tuple[int, ...]
+    strides: np.ndarray
+    size: int
+
+    @classmethod
+    def choose(cls, lattice, counts: list[int]) -> _Table:
+        """Tables on the last axis always, on more while one table fits :data:`TABLE_BUDGET`."""
+        n = len(lattice)
+        points = int(np.prod([p.size for p in lattice], dtype=np.int64))
+        k = 1
+        while k < n and points * int(np.prod(counts[n - k - 1:])) * 8 <= TABLE_BUDGET:
+            k += 1
+        levels = tuple(counts[n - k:])
+        shape = levels + tuple(p.size for p in lattice)
+        return cls(k, levels, c_strides(shape), int(np.prod(shape, dtype=np.int64)))
+
+    def corners(self, a: np.ndarray, b: np.ndarray) -> np.ndarray:
+        """The ``2^k`` flat reads of each box ``a..b`` on the table axes (levels and positions)."""
+        n, k = a.shape[1], self.k
+        level = _levels(b - a + 1)
+        out = np.zeros((1 << k, a.shape[0]), dtype=np.int64)
+        for corner in range(1 << k):
+            for j in range(k):
+                i = n - k + j
+                pos = a[:, i] if not corner >> j & 1 else b[:, i] - (1 << level[:, i]) + 1
+                out[corner] += level[:, i] * self.strides[j] + pos * self.strides[k + i]
+        return out
 
 
 def _interpolated(a, width, lo, hi, lattice, strides) -> _Interpolated:
@@ -588,29 +661,3 @@ def _interpolated(a, width, lo, hi, lattice, strides) -> _Interpolated:
     return _Interpolated(base=base.astype(_index_dtype(int(np.prod([p.size for p in lattice])))),
                          width=width.astype(np.int8), t_lo=t_lo, t_hi=t_hi, code=code,
                          strides=strides)
-
-
-def _covering(a: np.ndarray, b: np.ndarray, lattice: tuple[np.ndarray, ...]) -> _Covering:
-    """Sparse-table reads of the covering boxes ``a..b`` (tables on the last axes while they fit)."""
-    n = len(lattice)
-    width = b - a + 1
-    level = np.floor(np.log2(np.maximum(width, 1))).astype(np.int64)
-    counts = [int(level[:, i].max(initial=0)) + 1 for i in range(n)]
-    points = int(np.prod([p.size for p in lattice], dtype=np.int64))
-    k = 1  # the last axis always; more while the table fits its budget
-    while k < n and points * int(np.prod(counts[n - k - 1:])) * 8 <= TABLE_BUDGET:
-        k += 1
-    levels = tuple(counts[n - k:])
-    shape = levels + tuple(p.size for p in lattice)
-    strides = c_strides(shape)
-    corners = np.zeros((1 << k, a.shape[0]), dtype=_index_dtype(int(np.prod(shape, dtype=np.int64))))
-    for corner in range(1 << k):
-        offset = np.zeros(a.shape[0], dtype=np.int64)
-        for j in range(k):
-            i = n - k + j
-            pos = a[:, i] if not corner >> j & 1 else b[:, i] - (1 << level[:, i]) + 1
-            offset += level[:, i] * strides[j] + pos * strides[k + i]
-        corners[corner] = offset
-    free = tuple(int(v) for v in width[:, :n - k].max(axis=0, initial=1)) if n > k else ()
-    return _Covering(a=a[:, :n - k], b=b[:, :n - k], levels=levels, corners=corners, max_width=free,
-                     strides=tuple(int(strides[k + i]) for i in range(n - k)))
