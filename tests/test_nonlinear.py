@@ -151,6 +151,7 @@ def _regions_and_dfa(formula, **boxes):
     return regions, ss.scltl_to_dfa(formula, atoms=regions.atoms)
 
 
+@pytest.mark.slow
 def test_the_value_iteration_against_an_independent_robust_dynamic_programme():
     """``F p2`` within 6 steps on 16 x 16 cells (p2 holds 9 of them): the DP of the test takes, per cell and input, the
     worst of 21 x 21 means of the enclosure (exact cell masses; a target cell is one inside p2).
@@ -221,7 +222,7 @@ def _reduced(name, **grid):
 
 
 @pytest.mark.parametrize("name, grid, at_least", [
-    ("van_der_pol", {"cells": (60, 60), "inputs": (11,)}, 0.4),
+    pytest.param("van_der_pol", {"cells": (60, 60), "inputs": (11,)}, 0.4, marks=pytest.mark.slow),
     ("patrol_robot", {"cells": (41, 41), "inputs": (11, 11)}, 0.9),
 ])
 def test_each_shipped_nonlinear_case_is_certified_below_its_closed_loop(name, grid, at_least, tmp_path):
