@@ -23,7 +23,7 @@ from ..errors import InvalidValueError, ShapeError
 from ..model import NonlinearStochasticSystem
 from ._grid import Grid, InputGrid
 from ._memory import check_memory
-from .kernels._base import c_strides, check_values
+from .kernels._base import FixedInputOperator, c_strides, check_values
 
 __all__ = ["CURVATURE", "RobustAbstraction", "build_robust_abstraction"]
 
@@ -238,24 +238,13 @@ class RobustAbstraction:
         return out
 
 
-class _FixedInput:
-    """The policy-evaluation operator of a :class:`RobustAbstraction` (``prepare`` / ``finish``)."""
+class _FixedInput(FixedInputOperator):
+    """The policy-evaluation operator of a :class:`RobustAbstraction` (``prepare`` / ``finish``);
+    ``prepare`` builds the lattice tables, which every operator of the abstraction shares."""
 
-    def __init__(self, abstraction: RobustAbstraction, inputs: np.ndarray):
-        self.abstraction, self.inputs = abstraction, inputs
-
-    def __call__(self, W) -> np.ndarray:
-        return self.finish(self.prepare(W))
-
-    def prepare(self, W):
-        """The lattice tables of the values (shared by every operator of the abstraction).
-
-        Parameters
-        ----------
-        W : array_like (..., N)
-        """
-        w = _check_unit_values(W, self.abstraction.n_cells)
-        return w.shape, [self.abstraction._table(w[i]) for i in np.ndindex(*w.shape[:-1])]
+    def _prepare(self, W: np.ndarray):
+        w = _check_unit_values(W, self.kernel.n_cells)
+        return w.shape, [self.kernel._table(w[i]) for i in np.ndindex(*w.shape[:-1])]
 
     def finish(self, prepared) -> np.ndarray:
         """The bounds under this operator's inputs from :meth:`prepare`.
@@ -265,7 +254,7 @@ class _FixedInput:
         prepared
         """
         shape, tables = prepared
-        ab = self.abstraction
+        ab = self.kernel
         inputs = np.broadcast_to(self.inputs, shape)
         out = np.empty(shape)
         cells = np.arange(ab.n_cells, dtype=np.int64)

@@ -17,13 +17,13 @@ from .._validation import as_matrix, readonly_array, require_finite
 from ..errors import InvalidValueError, ShapeError
 from ._expressions import Expr, NoTaylorForm, parse_expression
 from ._intervals import Interval, _up
-from ._system import Box, LinearStochasticSystem, _as_box, _noise_matrix_from_covariance
+from ._system import AdditiveGaussianNoise, Box, LinearStochasticSystem, _as_box, _noise_matrix_from_covariance
 
 __all__ = ["NonlinearStochasticSystem"]
 
 
 @dataclass(frozen=True, eq=False, init=False)
-class NonlinearStochasticSystem:
+class NonlinearStochasticSystem(AdditiveGaussianNoise):
     """``x+ = f(x, u) + Bw w``, ``y = C x`` with ``w ~ N(0, I)`` i.i.d.
 
     Parameters
@@ -134,21 +134,6 @@ class NonlinearStochasticSystem:
         return self.inputs.dim
 
     @property
-    def nw(self) -> int:
-        """Noise dimension."""
-        return int(self.Bw.shape[1])
-
-    @property
-    def p(self) -> int:
-        """Output dimension."""
-        return int(self.C.shape[0])
-
-    @property
-    def noise_cov(self) -> np.ndarray:
-        """Covariance ``Bw Bw^T`` of the additive noise."""
-        return self.Bw @ self.Bw.T
-
-    @property
     def certified_enclosure(self) -> bool:
         """Whether the tool encloses ``f`` itself (expressions), rather than trusting a user enclosure."""
         return self._trees is not None
@@ -171,27 +156,6 @@ class NonlinearStochasticSystem:
         if out.shape != shape:
             raise ShapeError(f"f(x, u) must return shape {shape}, got {out.shape}")
         return out
-
-    def step(self, x, u, w) -> np.ndarray:
-        """``f(x, u) + Bw w`` for batches.
-
-        Parameters
-        ----------
-        x : array_like, shape (..., n)
-        u : array_like, shape (..., m)
-        w : array_like, shape (..., nw)
-            Standard normal noise.
-        """
-        return self.mean_next(x, u) + np.asarray(w, float) @ self.Bw.T
-
-    def output(self, x) -> np.ndarray:
-        """``C x`` for batches.
-
-        Parameters
-        ----------
-        x : array_like, shape (..., n)
-        """
-        return np.asarray(x, float) @ self.C.T
 
     def enclose(self, lower, upper, u) -> tuple[np.ndarray, np.ndarray]:
         """A box ``[lo, hi]`` containing ``f(x, u)`` for every ``x`` in ``[lower, upper]``.

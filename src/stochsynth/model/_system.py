@@ -14,7 +14,7 @@ import numpy as np
 from .._validation import as_matrix, as_vector, readonly_array
 from ..errors import InvalidValueError, ShapeError
 
-__all__ = ["Box", "LinearStochasticSystem"]
+__all__ = ["AdditiveGaussianNoise", "Box", "LinearStochasticSystem"]
 
 
 @dataclass(frozen=True, eq=False)
@@ -154,8 +154,62 @@ def _noise_matrix_from_covariance(cov: np.ndarray) -> np.ndarray:
         return eigvecs[:, keep] * np.sqrt(eigvals[keep])
 
 
+class AdditiveGaussianNoise:
+    """What every system ``x+ = mean_next(x, u) + Bw w``, ``y = C x`` shares (the subclass gives
+    ``Bw``, ``C`` and :meth:`mean_next`)."""
+
+    Bw: np.ndarray
+    C: np.ndarray
+
+    def mean_next(self, x, u) -> np.ndarray:
+        """The mean of the successor.
+
+        Parameters
+        ----------
+        x : array_like, shape (..., n)
+        u : array_like, shape (..., m)
+        """
+        raise NotImplementedError
+
+    @property
+    def nw(self) -> int:
+        """Noise dimension."""
+        return int(self.Bw.shape[1])
+
+    @property
+    def p(self) -> int:
+        """Output dimension."""
+        return int(self.C.shape[0])
+
+    @property
+    def noise_cov(self) -> np.ndarray:
+        """Covariance ``Bw Bw^T`` of the additive noise."""
+        return self.Bw @ self.Bw.T
+
+    def step(self, x, u, w) -> np.ndarray:
+        """``mean_next(x, u) + Bw w`` for batches.
+
+        Parameters
+        ----------
+        x : array_like, shape (..., n)
+        u : array_like, shape (..., m)
+        w : array_like, shape (..., nw)
+            Standard normal noise.
+        """
+        return self.mean_next(x, u) + np.asarray(w, float) @ self.Bw.T
+
+    def output(self, x) -> np.ndarray:
+        """``C x`` for batches.
+
+        Parameters
+        ----------
+        x : array_like, shape (..., n)
+        """
+        return np.asarray(x, float) @ self.C.T
+
+
 @dataclass(frozen=True, eq=False, init=False)
-class LinearStochasticSystem:
+class LinearStochasticSystem(AdditiveGaussianNoise):
     """``x+ = A x + B u + c + Bw w``, ``y = C x`` with ``w ~ N(0, I)`` i.i.d. (eq:model_MLLTI).
 
     Parameters
@@ -223,21 +277,6 @@ class LinearStochasticSystem:
         return int(self.B.shape[1])
 
     @property
-    def nw(self) -> int:
-        """Noise dimension."""
-        return int(self.Bw.shape[1])
-
-    @property
-    def p(self) -> int:
-        """Output dimension."""
-        return int(self.C.shape[0])
-
-    @property
-    def noise_cov(self) -> np.ndarray:
-        """Covariance ``Bw Bw^T`` of the additive noise."""
-        return self.Bw @ self.Bw.T
-
-    @property
     def has_offset(self) -> bool:
         """Whether the affine term ``c`` is nonzero."""
         return bool(np.any(self.offset))
@@ -251,27 +290,6 @@ class LinearStochasticSystem:
         u : array_like, shape (..., m)
         """
         return np.asarray(x, float) @ self.A.T + np.asarray(u, float) @ self.B.T + self.offset
-
-    def step(self, x, u, w) -> np.ndarray:
-        """``A x + B u + c + Bw w`` for batches.
-
-        Parameters
-        ----------
-        x : array_like, shape (..., n)
-        u : array_like, shape (..., m)
-        w : array_like, shape (..., nw)
-            Standard normal noise.
-        """
-        return self.mean_next(x, u) + np.asarray(w, float) @ self.Bw.T
-
-    def output(self, x) -> np.ndarray:
-        """``C x`` for batches.
-
-        Parameters
-        ----------
-        x : array_like, shape (..., n)
-        """
-        return np.asarray(x, float) @ self.C.T
 
     def same_model(self, other) -> bool:
         """Whether ``other`` has the same matrices, offset, state and input boxes.
