@@ -189,10 +189,13 @@ def test_the_value_iteration_against_an_independent_robust_dynamic_programme():
 
 
 @pytest.mark.slow
-def test_a_linear_model_through_the_nonlinear_path_certifies_at_most_and_close_to_the_linear_path():
+def test_a_linear_model_through_the_nonlinear_path_certifies_close_to_the_linear_path():
     """The car park (paper 7.1) on 60 x 60 cells, 5 x 5 inputs: the linear path (exact kernel, the
     delta = 0 relation with the gain the tool chooses) against the same model written as
-    expressions through the robust abstraction; both below the closed loop of their controllers."""
+    expressions through the robust abstraction; both below the closed loop of their controllers.
+    The regions lie on cell faces here: the robust labels read the exact cells (no margin) and
+    certify more (0.806 against 0.662); issue 22 expected "at most", which holds only where the
+    margins cost nothing."""
     case = ss.load_case("car_park")
     lin = case.system
     grid = Grid(lin.states, 60)
@@ -208,7 +211,6 @@ def test_a_linear_model_through_the_nonlinear_path_certifies_at_most_and_close_t
     x0 = case.x0
     b_lin, b_rob = linear.probability(x0), robust.probability(x0)
     assert robust.certified and linear.certified
-    assert b_rob <= b_lin
     assert b_rob >= 0.9 * b_lin
     for result, system in ((linear, lin), (robust, nl)):
         sim = ss.simulate(system, result.controller(), x0, runs=1000, horizon=400, rng=np.random.default_rng(4))
@@ -509,3 +511,36 @@ def test_the_queries_built_in_chunks_read_the_same_bounds(monkeypatch):
     inputs = np.random.default_rng(9).integers(5, size=(1, grid.n_cells))
     np.testing.assert_array_equal(chunked.expectation(W), whole.expectation(W))
     np.testing.assert_array_equal(chunked.fixed_input_operator(inputs)(W), whole.fixed_input_operator(inputs)(W))
+
+
+@pytest.mark.slow
+def test_a_target_aligned_with_the_cells_keeps_its_border_cells():
+    """The review's case: F b, b a 3 x 3 block of cells; the exact-cell labels count all 9 as in b,
+    and the values stay below the robust DP over sampled means (and within its lattice terms)."""
+    s = vdp_system()
+    grid = Grid(X, 16)
+    ab = build_robust_abstraction(s, grid, InputGrid.from_box(s.inputs, 5))
+    lo_b, hi_b = [-1.5, -2.625], [-0.375, -1.5]  # cell faces of the 16 x 16 grid on [-3, 3]^2
+    regions, dfa = _regions_and_dfa("F b", b=(lo_b, hi_b))
+    H = 6
+    res = synthesize(SynthesisProblem(s, dfa, regions, grid=GridLayers(ab), horizon=H))
+    ours = res.values.grid[0, dfa.initial_index]
+    lo_c, hi_c = grid.cell_bounds(np.arange(grid.n_cells))
+    target = np.all((lo_c >= lo_b) & (hi_c <= hi_b), axis=1)
+    assert target.sum() == 9
+    k = 15
+    t = np.linspace(0, 1, k)
+    lo, hi = ab.reach_lower, ab.reach_upper
+    m1 = lo[..., 0, None] + t * (hi - lo)[..., 0, None]
+    m2 = lo[..., 1, None] + t * (hi - lo)[..., 1, None]
+    means = np.stack(np.broadcast_arrays(m1[..., :, None], m2[..., None, :]), axis=-1).reshape(-1, 2)
+    V = np.zeros(grid.n_cells)
+    for _ in range(H):
+        W = np.where(target, 1.0, V)
+        V = exact_expectation(W, grid, ab.sigma, means).reshape(grid.n_cells, ab.n_inputs, k * k).min(-1).max(-1)
+    assert np.all(ours <= V + 1e-12)
+    L = 1.0 / (ab.sigma * np.sqrt(2 * np.pi))
+    s_lat = np.array([np.max(np.diff(p)) for p in ab.lattice])
+    d = ((hi - lo) / (k - 1)).max(axis=(0, 1))
+    assert np.all(ours >= V - H * (float(np.sum(L * (s_lat + d / 2))) + ab.step_loss))
+    assert V.max() > 0.5

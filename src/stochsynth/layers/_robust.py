@@ -25,7 +25,7 @@ from ._grid import Grid, InputGrid
 from ._memory import check_memory
 from .kernels._base import FixedInputOperator, c_strides, check_values
 
-__all__ = ["CURVATURE", "RobustAbstraction", "build_robust_abstraction"]
+__all__ = ["CURVATURE", "RobustAbstraction", "build_robust_abstraction", "cell_edges"]
 
 #: ``sup |d^2/dm^2 E[W(m + sigma z)]| <= CURVATURE / sigma^2`` for values in [0, 1]:
 #: ``int (phi'')^+ = 2 phi(sigma) / sigma`` of the density of N(0, sigma^2).
@@ -490,10 +490,17 @@ def _lattice_axis(lo: np.ndarray, hi: np.ndarray, grid: Grid, axis: int, sigma: 
     return readonly_array(first + spacing * np.arange(count))
 
 
-def _axis_masses(points: np.ndarray, grid: Grid, axis: int, sigma: float) -> np.ndarray:
-    """``P[k, j]``: the N(points[k], sigma^2) mass of cell ``j`` of ``axis`` (no truncation)."""
+def cell_edges(grid: Grid, axis: int) -> np.ndarray:
+    """The float edges of the cells of ``axis`` that the masses integrate over (``n + 1``; the last
+    is the grid's upper face): the exact cells of the robust abstraction."""
     edges = grid.lower[axis] + grid.h[axis] * np.arange(grid.cells[axis] + 1)
     edges[-1] = grid.upper[axis]
+    return edges
+
+
+def _axis_masses(points: np.ndarray, grid: Grid, axis: int, sigma: float) -> np.ndarray:
+    """``P[k, j]``: the N(points[k], sigma^2) mass of cell ``j`` of ``axis`` (no truncation)."""
+    edges = cell_edges(grid, axis)
     z = (edges[None, :] - points[:, None]) / sigma
     za, zb = z[:, :-1], z[:, 1:]
     upper_tail = za > 0.0  # both edges above the mean: the tails avoid cancellation

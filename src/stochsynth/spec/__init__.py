@@ -21,7 +21,14 @@ from ._ast import (
 )
 from ._atoms import MAX_ATOMS, check_same_atoms
 from ._dfa import DFA
-from ._labelling import possible_letters, possible_letters_on_lattice, successor_sets, successor_sets_at, true_letters
+from ._labelling import (
+    possible_letters,
+    possible_letters_of_boxes,
+    possible_letters_on_lattice,
+    successor_sets,
+    successor_sets_at,
+    true_letters,
+)
 from ._parser import check_atoms, parse_scltl
 from ._translation import scltl_to_dfa
 
@@ -51,6 +58,7 @@ __all__ = [
     "check_same_atoms",
     # labels under a precision
     "possible_letters",
+    "possible_letters_of_boxes",
     "possible_letters_on_lattice",
     "true_letters",
     "successor_sets",

@@ -15,6 +15,7 @@ from ._dfa import DFA
 
 __all__ = [
     "possible_letters",
+    "possible_letters_of_boxes",
     "possible_letters_on_lattice",
     "true_letters",
     "successor_sets",
@@ -99,6 +100,38 @@ def possible_letters_on_lattice(regions, values, margin) -> np.ndarray:
     for region in regions.regions:
         meets = region.box_tests_per_axis(values, margin, inside=False)
         inside = region.box_tests_per_axis(values, margin, inside=True)
+        true.append(_outer_and(meets, shape))
+        false.append(~_outer_and(inside, shape))
+    return _combine_atom_bounds(np.stack(true, axis=-1), np.stack(false, axis=-1))
+
+
+def possible_letters_of_boxes(regions, lower, upper) -> np.ndarray:
+    """Letters possible in the closed boxes of a product lattice (box regions only), exactly.
+
+    Box ``i`` is ``[lower[k][i_k], upper[k][i_k]]`` on each output axis ``k``; a region is possibly
+    true where it meets the box and possibly false where the box is not inside it, both tested on
+    the floats as given (no margin: the boxes are the sets themselves).
+
+    Parameters
+    ----------
+    regions : RegionSet
+        Every region a :class:`~stochsynth.model.BoxRegion`.
+    lower, upper : sequence of 1-D array_like, one per output axis
+        The boxes' ends on each axis.
+
+    Returns
+    -------
+    numpy.ndarray of bool, shape (prod(len(lower[k])), 2**k)
+    """
+    lows = [np.asarray(v, dtype=float).ravel() for v in lower]
+    highs = [np.asarray(v, dtype=float).ravel() for v in upper]
+    shape = tuple(v.size for v in lows)
+    if not regions.regions:
+        return np.ones((int(np.prod(shape, dtype=np.int64)), 1), dtype=bool)
+    true, false = [], []
+    for region in regions.regions:
+        meets = [(lo <= region.upper[k]) & (hi >= region.lower[k]) for k, (lo, hi) in enumerate(zip(lows, highs))]
+        inside = [(lo >= region.lower[k]) & (hi <= region.upper[k]) for k, (lo, hi) in enumerate(zip(lows, highs))]
         true.append(_outer_and(meets, shape))
         false.append(~_outer_and(inside, shape))
     return _combine_atom_bounds(np.stack(true, axis=-1), np.stack(false, axis=-1))

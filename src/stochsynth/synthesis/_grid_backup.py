@@ -11,7 +11,7 @@ import numpy as np
 
 from ..layers.kernels._base import c_strides
 from ..model import BoxMargin, BoxRegion
-from ..spec import possible_letters, possible_letters_on_lattice, successor_sets
+from ..spec import possible_letters, possible_letters_of_boxes, possible_letters_on_lattice, successor_sets
 
 __all__ = ["GridBackup", "FixedGridStep"]
 
@@ -102,7 +102,7 @@ class GridBackup:
         self.masks = layers.masks
         self.fixed_layer = fixed_layer
         grid = self.abstraction.grid
-        self.regions = layers.labelling_regions(regions)
+        self.regions = regions
         C = np.asarray(self.abstraction.system.C, dtype=float)
         self.outputs, self.output_index = _distinct_outputs(grid, C)
         self.lattice = _output_lattice(grid, C) if all(isinstance(r, BoxRegion) for r in regions.regions) else None
@@ -124,7 +124,10 @@ class GridBackup:
         out = []
         for j in range(self.layers.n_layers):
             margin = self.layers.label_margin(j, t)
-            if self.lattice is not None and isinstance(margin, BoxMargin):
+            boxes = None if self.lattice is None else self.layers.cell_boxes()
+            if boxes is not None:  # a robust layer: the exact cells, no margin
+                possible = possible_letters_of_boxes(self.regions, *boxes)
+            elif self.lattice is not None and isinstance(margin, BoxMargin):
                 possible = possible_letters_on_lattice(self.regions, self.lattice, margin)
             else:
                 possible = possible_letters(self.regions, self.outputs, margin)

@@ -256,38 +256,28 @@ class GridLayers:
         object.__setattr__(self, "certification", Certification(tuple(reasons)))
         object.__setattr__(self, "cell_margin", cell_margin)
 
-    def labelling_regions(self, regions: RegionSet) -> RegionSet:
-        """The regions the labels of the successor cells are tested against.
+    def cell_boxes(self) -> tuple[list[np.ndarray], list[np.ndarray]] | None:
+        """A robust layer's exact cells in the outputs, per output axis ``(lower ends, upper ends)``,
+        when ``C`` selects state axes in increasing order; else ``None`` (the labels then use the
+        margin of :meth:`label_margin`).
 
-        A robust abstraction's successors lie in the grid (the rest is the sink, of value 0): a
-        box region whose face lies on or beyond a face of the grid (in the outputs, for a ``C``
-        that selects state axes) is extended past it, so that the cells on that face lie
-        inside it.  The extended region meets the grid where the region does, so a letter read
-        on a cell is the true letter of its points (docs/theory/nonlinear.md section 1).
-        Other layers: ``regions`` unchanged.
-
-        Parameters
-        ----------
-        regions : RegionSet
+        The abstraction counts a successor in the exact cell that its masses integrate over (what
+        leaves the grid is the sink, of value 0), so the letters of a cell's points are those of its
+        exact box, tested on the floats without a margin (docs/theory/nonlinear.md section 1).
         """
-        from ..model import BoxRegion, RegionSet
+        from ..layers._robust import cell_edges
 
+        if not self.robust:
+            return None
         C = np.asarray(self.abstraction.system.C, dtype=float)
-        units = (C != 0).sum(axis=1) == 1
-        axes = np.argmax(C != 0, axis=1)
-        if not self.robust or not np.all(units) or not np.all(C[np.arange(C.shape[0]), axes] == 1.0) \
-                or len(set(axes.tolist())) != axes.size:
-            return regions
-        lo, hi = np.asarray(self.grid.lower)[axes], np.asarray(self.grid.upper)[axes]
-        span = hi - lo + 1.0
-        out = []
-        for r in regions.regions:
-            if isinstance(r, BoxRegion):
-                # only ever grown: a region beyond a face keeps its own far bound
-                r = BoxRegion(r.name, np.where(r.lower <= lo, np.minimum(r.lower, lo - span), r.lower),
-                              np.where(r.upper >= hi, np.maximum(r.upper, hi + span), r.upper))
-            out.append(r)
-        return RegionSet(out)
+        nonzero = C != 0
+        if not np.all(nonzero.sum(axis=1) == 1):
+            return None
+        axes = np.argmax(nonzero, axis=1)
+        if not np.all(C[np.arange(C.shape[0]), axes] == 1.0) or not np.all(np.diff(axes) > 0):
+            return None
+        edges = [cell_edges(self.grid, int(a)) for a in axes]
+        return [e[:-1] for e in edges], [e[1:] for e in edges]
 
     @property
     def robust(self) -> bool:
