@@ -544,3 +544,32 @@ def test_a_target_aligned_with_the_cells_keeps_its_border_cells():
     d = ((hi - lo) / (k - 1)).max(axis=(0, 1))
     assert np.all(ours >= V - H * (float(np.sum(L * (s_lat + d / 2))) + ab.step_loss))
     assert V.max() > 0.5
+
+
+def test_the_exact_cell_labels_hold_the_letter_of_every_point_of_the_cell():
+    """A 3-D state whose outputs skip an axis (C = [[1, 0, 0], [0, 0, 1]]), regions on cell faces
+    and a degenerate one: the successor sets of each cell (through the backup's output mapping)
+    hold the DFA step of the true letter of its corners, face midpoints and random points."""
+    from stochsynth.synthesis._grid_backup import GridBackup
+
+    s = NonlinearStochasticSystem(["0.5*x1", "0.5*x2", "0.5*x3 + u1"], 0.3 * np.eye(3), C=[[1, 0, 0], [0, 0, 1]],
+                                  states=([0.0] * 3, [5.0, 4.0, 6.0]), inputs=([-1.0], [1.0]))
+    grid = Grid(s.states, (5, 4, 6))
+    ab = build_robust_abstraction(s, grid, InputGrid.from_box(s.inputs, 3), step_loss=1e-2)
+    regions = ss.RegionSet({"a": {"lower": [1.0, 2.0], "upper": [3.0, 4.0]},
+                            "b": {"lower": [2.0, 0.5], "upper": [4.0, 0.5]}}, dim=2)
+    dfa = ss.scltl_to_dfa("!a U b", atoms=regions.atoms)
+    layers = GridLayers(ab)
+    backup = GridBackup(layers, dfa, regions)
+    assert backup.cell_boxes is not None
+    succ = backup.successors_at(None)[0]  # (n_states, N, n_states)
+    rng = np.random.default_rng(10)
+    lo, hi = grid.cell_bounds(np.arange(grid.n_cells))
+    corners = np.stack(np.meshgrid(*[[0.0, 0.5, 1.0]] * 3, indexing="ij"), axis=-1).reshape(-1, 3)
+    fractions = np.vstack([corners, rng.uniform(0, 1, (50, 3))])
+    table = np.asarray(dfa.table)
+    for q in dfa.live_indices:
+        points = lo[:, None, :] + fractions[None] * (hi - lo)[:, None, :]
+        letters = regions.label(points.reshape(-1, 3) @ np.asarray(s.C).T).reshape(grid.n_cells, -1)
+        nxt = table[q][letters]
+        assert np.all(np.take_along_axis(succ[q], nxt, axis=1))

@@ -106,6 +106,7 @@ class GridBackup:
         C = np.asarray(self.abstraction.system.C, dtype=float)
         self.outputs, self.output_index = _distinct_outputs(grid, C)
         self.lattice = _output_lattice(grid, C) if all(isinstance(r, BoxRegion) for r in regions.regions) else None
+        self.cell_boxes = None if self.lattice is None else layers.cell_boxes()  # a robust layer's exact cells
         self.time_varying = layers.reach is not None
         self._succ_key: tuple | None = None
         self.succ = None if self.time_varying else self._successors(None)
@@ -124,9 +125,8 @@ class GridBackup:
         out = []
         for j in range(self.layers.n_layers):
             margin = self.layers.label_margin(j, t)
-            boxes = None if self.lattice is None else self.layers.cell_boxes()
-            if boxes is not None:  # a robust layer: the exact cells, no margin
-                possible = possible_letters_of_boxes(self.regions, *boxes)
+            if self.cell_boxes is not None:  # a robust layer: the exact cells, no margin
+                possible = possible_letters_of_boxes(self.regions, *self.cell_boxes)
             elif self.lattice is not None and isinstance(margin, BoxMargin):
                 possible = possible_letters_on_lattice(self.regions, self.lattice, margin)
             else:
