@@ -42,6 +42,31 @@ def exact_expectation(W, grid, sigma, means):
     return np.einsum("qi,ijk,qj,qk->q", masses[0], Wg, masses[1], masses[2])
 
 
+def sampled_robust_dp(ab, target, H: int, k: int) -> np.ndarray:
+    """``F target`` within ``H`` steps by the robust DP over ``k x k`` sampled means of each enclosure
+    (exact cell masses): an upper estimate of the exact robust DP, which the tool's values stay below."""
+    grid = ab.grid
+    t = np.linspace(0, 1, k)
+    lo, hi = ab.reach_lower, ab.reach_upper  # (N, M, 2)
+    m1 = lo[..., 0, None] + t * (hi - lo)[..., 0, None]
+    m2 = lo[..., 1, None] + t * (hi - lo)[..., 1, None]
+    means = np.stack(np.broadcast_arrays(m1[..., :, None], m2[..., None, :]), axis=-1).reshape(-1, 2)
+    V = np.zeros(grid.n_cells)
+    for _ in range(H):
+        W = np.where(target, 1.0, V)
+        V = exact_expectation(W, grid, ab.sigma, means).reshape(grid.n_cells, ab.n_inputs, k * k).min(-1).max(-1)
+    return V
+
+
+def lattice_terms_per_step(ab, k: int) -> float:
+    """What the tool may lose per step against :func:`sampled_robust_dp`: the slope of ``g`` over one
+    lattice spacing and half a sample spacing per axis, and the step loss."""
+    L = 1.0 / (ab.sigma * np.sqrt(2 * np.pi))
+    s_lat = np.array([np.max(np.diff(p)) for p in ab.lattice])
+    d = ((ab.reach_upper - ab.reach_lower) / (k - 1)).max(axis=(0, 1))
+    return float(np.sum(L * (s_lat + d / 2))) + ab.step_loss
+
+
 @pytest.fixture(scope="module")
 def vdp_abstraction():
     s = vdp_system()
@@ -168,23 +193,9 @@ def test_the_value_iteration_against_an_independent_robust_dynamic_programme():
     lo_c, hi_c = grid.cell_bounds(np.arange(grid.n_cells))
     target = np.all((lo_c >= [-1.6, -2.9]) & (hi_c <= [-0.3, -1.4]), axis=1)
     assert target.sum() == 9
-    k = 21
-    t = np.linspace(0, 1, k)
-    lo, hi = ab.reach_lower, ab.reach_upper  # (N, M, 2)
-    m1 = lo[..., 0, None] + t * (hi - lo)[..., 0, None]
-    m2 = lo[..., 1, None] + t * (hi - lo)[..., 1, None]
-    means = np.stack(np.broadcast_arrays(m1[..., :, None], m2[..., None, :]), axis=-1).reshape(-1, 2)
-    V = np.zeros(grid.n_cells)
-    for _ in range(H):
-        W = np.where(target, 1.0, V)
-        g = exact_expectation(W, grid, ab.sigma, means).reshape(grid.n_cells, ab.n_inputs, k * k)
-        V = g.min(axis=-1).max(axis=-1)
+    V = sampled_robust_dp(ab, target, H, k=21)
     assert np.all(ours <= V + 1e-12)
-    L = 1.0 / (ab.sigma * np.sqrt(2 * np.pi))
-    s_lat = np.array([np.max(np.diff(p)) for p in ab.lattice])
-    d = ((hi - lo) / (k - 1)).max(axis=(0, 1))
-    per_step = float(np.sum(L * (s_lat + d / 2))) + ab.step_loss
-    assert np.all(ours >= V - H * per_step)
+    assert np.all(ours >= V - H * lattice_terms_per_step(ab, 21))
     assert V.max() > 0.3  # a problem with something to lose
 
 
@@ -486,17 +497,7 @@ def test_a_bounded_robust_problem_evaluates_its_policy_with_the_tight_operator()
     assert res.stats.evaluation_sweeps == H and np.all(ours >= fixed) and np.any(ours > fixed + 1e-6)
     lo_c, hi_c = grid.cell_bounds(np.arange(grid.n_cells))
     target = np.all((lo_c >= [-1.6, -2.9]) & (hi_c <= [-0.3, -1.4]), axis=1)
-    k = 7
-    t = np.linspace(0, 1, k)
-    lo, hi = ab.reach_lower, ab.reach_upper
-    m1 = lo[..., 0, None] + t * (hi - lo)[..., 0, None]
-    m2 = lo[..., 1, None] + t * (hi - lo)[..., 1, None]
-    means = np.stack(np.broadcast_arrays(m1[..., :, None], m2[..., None, :]), axis=-1).reshape(-1, 2)
-    V = np.zeros(grid.n_cells)
-    for _ in range(H):  # the robust DP over sampled means: an upper estimate of the exact robust DP
-        W = np.where(target, 1.0, V)
-        V = exact_expectation(W, grid, ab.sigma, means).reshape(grid.n_cells, ab.n_inputs, k * k).min(-1).max(-1)
-    assert np.all(ours <= V + 1e-12)
+    assert np.all(ours <= sampled_robust_dp(ab, target, H, k=7) + 1e-12)
 
 
 def test_the_queries_built_in_chunks_read_the_same_bounds(monkeypatch):
@@ -528,21 +529,9 @@ def test_a_target_aligned_with_the_cells_keeps_its_border_cells():
     lo_c, hi_c = grid.cell_bounds(np.arange(grid.n_cells))
     target = np.all((lo_c >= lo_b) & (hi_c <= hi_b), axis=1)
     assert target.sum() == 9
-    k = 15
-    t = np.linspace(0, 1, k)
-    lo, hi = ab.reach_lower, ab.reach_upper
-    m1 = lo[..., 0, None] + t * (hi - lo)[..., 0, None]
-    m2 = lo[..., 1, None] + t * (hi - lo)[..., 1, None]
-    means = np.stack(np.broadcast_arrays(m1[..., :, None], m2[..., None, :]), axis=-1).reshape(-1, 2)
-    V = np.zeros(grid.n_cells)
-    for _ in range(H):
-        W = np.where(target, 1.0, V)
-        V = exact_expectation(W, grid, ab.sigma, means).reshape(grid.n_cells, ab.n_inputs, k * k).min(-1).max(-1)
+    V = sampled_robust_dp(ab, target, H, k=15)
     assert np.all(ours <= V + 1e-12)
-    L = 1.0 / (ab.sigma * np.sqrt(2 * np.pi))
-    s_lat = np.array([np.max(np.diff(p)) for p in ab.lattice])
-    d = ((hi - lo) / (k - 1)).max(axis=(0, 1))
-    assert np.all(ours >= V - H * (float(np.sum(L * (s_lat + d / 2))) + ab.step_loss))
+    assert np.all(ours >= V - H * lattice_terms_per_step(ab, 15))
     assert V.max() > 0.5
 
 

@@ -243,7 +243,7 @@ class _FixedInput(FixedInputOperator):
     ``prepare`` builds the lattice tables, which every operator of the abstraction shares."""
 
     def _prepare(self, W: np.ndarray):
-        w = _check_unit_values(W, self.kernel.n_cells)
+        w = _require_unit(W)  # the base class has checked the shape and finiteness
         return w.shape, [self.kernel._table(w[i]) for i in np.ndindex(*w.shape[:-1])]
 
     def finish(self, prepared) -> np.ndarray:
@@ -383,7 +383,11 @@ def _interpolated_minimum(flat: np.ndarray, q: _Interpolated, rows: np.ndarray) 
 
 
 def _check_unit_values(W, n_cells: int) -> np.ndarray:
-    w = check_values(W, n_cells)
+    return _require_unit(check_values(W, n_cells))
+
+
+def _require_unit(w: np.ndarray) -> np.ndarray:
+    """``w`` (finite, checked) when its values lie in [0, 1], which the curvature term assumes."""
     if w.size and (w.min() < 0.0 or w.max() > 1.0):
         raise InvalidValueError("the robust abstraction bounds expectations of values in [0, 1] "
                                 f"(its interpolation loss assumes it), got values in [{w.min():.3g}, {w.max():.3g}]")

@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import numpy as np
 
+from ..layers._robust import cell_edges
 from ..layers.kernels._base import c_strides
 from ..model import BoxMargin, BoxRegion
 from ..spec import possible_letters, possible_letters_of_boxes, possible_letters_on_lattice, successor_sets
@@ -65,12 +66,12 @@ def _distinct_outputs(grid, C: np.ndarray) -> tuple[np.ndarray, np.ndarray | Non
     return sub_centres @ C[:, used].T, index.ravel()
 
 
-def _output_lattice(grid, C: np.ndarray) -> list[np.ndarray] | None:
-    """Per output axis, the values of the cell centres when ``y`` selects state axes in order.
+def _selected_axes(C: np.ndarray) -> np.ndarray | None:
+    """The state axis each output reads when ``y`` selects state axes in increasing order.
 
     ``None`` unless every row of ``C`` is a unit vector and the rows read increasing state axes
-    (``y = (x1, x2)`` of the BAS, ``C = I``): the outputs of the cells are then the product
-    lattice of these values, in the C order of :func:`_distinct_outputs`.
+    (``y = (x1, x2)`` of the BAS, ``C = I``): the outputs of the cells are then a product lattice,
+    in the C order of :func:`_distinct_outputs`.
     """
     nonzero = C != 0
     if not np.all(nonzero.sum(axis=1) == 1):
@@ -78,7 +79,18 @@ def _output_lattice(grid, C: np.ndarray) -> list[np.ndarray] | None:
     axes = np.argmax(nonzero, axis=1)
     if not np.all(C[np.arange(C.shape[0]), axes] == 1.0) or not np.all(np.diff(axes) > 0):
         return None
-    return [np.asarray(grid.axes[a], dtype=float) for a in axes]
+    return axes
+
+
+def _exact_cell_boxes(grid, axes: np.ndarray) -> tuple[list[np.ndarray], list[np.ndarray]]:
+    """A robust layer's exact cells in the outputs, per output axis ``(lower ends, upper ends)``.
+
+    The abstraction counts a successor in the exact cell that its masses integrate over (what
+    leaves the grid is the sink, of value 0), so the letters of a cell's points are those of its
+    exact box, tested on the floats without a margin (docs/theory/nonlinear.md section 1).
+    """
+    edges = [cell_edges(grid, int(a)) for a in axes]
+    return [e[:-1] for e in edges], [e[1:] for e in edges]
 
 
 class GridBackup:
@@ -105,8 +117,10 @@ class GridBackup:
         self.regions = regions
         C = np.asarray(self.abstraction.system.C, dtype=float)
         self.outputs, self.output_index = _distinct_outputs(grid, C)
-        self.lattice = _output_lattice(grid, C) if all(isinstance(r, BoxRegion) for r in regions.regions) else None
-        self.cell_boxes = None if self.lattice is None else layers.cell_boxes()  # a robust layer's exact cells
+        axes = _selected_axes(C) if all(isinstance(r, BoxRegion) for r in regions.regions) else None
+        self.lattice = None if axes is None else [np.asarray(grid.axes[a], dtype=float) for a in axes]
+        # a robust layer labels its exact cells (another C: the margin of label_margin)
+        self.cell_boxes = None if axes is None or not layers.robust else _exact_cell_boxes(grid, axes)
         self.time_varying = layers.reach is not None
         self._succ_key: tuple | None = None
         self.succ = None if self.time_varying else self._successors(None)

@@ -256,29 +256,6 @@ class GridLayers:
         object.__setattr__(self, "certification", Certification(tuple(reasons)))
         object.__setattr__(self, "cell_margin", cell_margin)
 
-    def cell_boxes(self) -> tuple[list[np.ndarray], list[np.ndarray]] | None:
-        """A robust layer's exact cells in the outputs, per output axis ``(lower ends, upper ends)``,
-        when ``C`` selects state axes in increasing order; else ``None`` (the labels then use the
-        margin of :meth:`label_margin`).
-
-        The abstraction counts a successor in the exact cell that its masses integrate over (what
-        leaves the grid is the sink, of value 0), so the letters of a cell's points are those of its
-        exact box, tested on the floats without a margin (docs/theory/nonlinear.md section 1).
-        """
-        from ..layers._robust import cell_edges
-
-        if not self.robust:
-            return None
-        C = np.asarray(self.abstraction.system.C, dtype=float)
-        nonzero = C != 0
-        if not np.all(nonzero.sum(axis=1) == 1):
-            return None
-        axes = np.argmax(nonzero, axis=1)
-        if not np.all(C[np.arange(C.shape[0]), axes] == 1.0) or not np.all(np.diff(axes) > 0):
-            return None
-        edges = [cell_edges(self.grid, int(a)) for a in axes]
-        return [e[:-1] for e in edges], [e[1:] for e in edges]
-
     @property
     def robust(self) -> bool:
         """Whether the layer is a robust abstraction of a nonlinear system (the state is in its cell)."""
