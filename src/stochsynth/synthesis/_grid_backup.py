@@ -82,6 +82,13 @@ def _selected_axes(C: np.ndarray) -> np.ndarray | None:
     return axes
 
 
+def _output_lattice(grid, C: np.ndarray) -> list[np.ndarray] | None:
+    """Per output axis, the values of the cell centres when ``y`` selects state axes in order
+    (:func:`_selected_axes`), else ``None``."""
+    axes = _selected_axes(C)
+    return None if axes is None else [np.asarray(grid.axes[a], dtype=float) for a in axes]
+
+
 def _exact_cell_boxes(grid, axes: np.ndarray) -> tuple[list[np.ndarray], list[np.ndarray]]:
     """A robust layer's exact cells in the outputs, per output axis ``(lower ends, upper ends)``.
 
@@ -118,7 +125,7 @@ class GridBackup:
         C = np.asarray(self.abstraction.system.C, dtype=float)
         self.outputs, self.output_index = _distinct_outputs(grid, C)
         axes = _selected_axes(C) if all(isinstance(r, BoxRegion) for r in regions.regions) else None
-        self.lattice = None if axes is None else [np.asarray(grid.axes[a], dtype=float) for a in axes]
+        self.lattice = None if axes is None else _output_lattice(grid, C)
         # a robust layer labels its exact cells (another C: the margin of label_margin)
         self.cell_boxes = None if axes is None or not layers.robust else _exact_cell_boxes(grid, axes)
         self.time_varying = layers.reach is not None
