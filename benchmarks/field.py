@@ -55,8 +55,9 @@ SHARE_THRESHOLD = 0.8
 OPTIMAL_SHARE_N2 = 0.638
 #: Time target of every shipped benchmark case (seconds, ``stochsynth run NAME``).
 TIME_TARGET_S = 60.0
-#: BAS 4-D target (standard-deviation reading): certified bound at x0.
-BAS_TARGET = 0.9
+#: BAS 4-D target (standard-deviation reading): certified bound at x0 (the tight-certificates
+#: issue; the field-benchmarks issue asked for 0.9).
+BAS_TARGET = 0.99
 #: Integrator chains: certified share within this fraction of SReachTools' figure.
 SHARE_TOLERANCE = 0.10
 
@@ -103,17 +104,26 @@ PUBLISHED = {
 #: integrator chain by ``C = I`` with the plain boxes (the same event; the default weighting D = I).
 _LMI = {"relation": None}  # back to Lemma A.1's (eps, delta) relation (the paper's)
 _CELL_START = {"start": None, "region": None}  # bas4d: x0's cell, on the grid of the whole X
+#: bas4d's grid before the shipped one (x3, x4 on [27.75, 35.75], 9 inputs).
+_BAS_80 = {"cells": [80, 80, 32, 32], "inputs": [9],
+           "region": {"lower": [19.5, 19.5, 27.75, 27.75], "upper": [20.5, 20.5, 35.75, 35.75]}}
 _NO_RELATION = {"__identity_output__": True, "grid": {"relation": None, "eps": [0.0], "delta": [[0.0]], "K": None}}
 TRADEOFF = (
-    ("chain", "reach, 2000^2, sub-lattice 2 (shipped)", "integrator_chain_2", {}),
-    ("chain", "reach, 1200^2, sub-lattice 2", "integrator_chain_2", {"grid": {"cells": [1200, 1200]}}),
-    ("chain", "reach, 1000^2, tensor", "integrator_chain_2", {"grid": {"cells": [1000, 1000], "sublattice": 1}}),
-    ("chain", "reach, 2800^2, sub-lattice 2", "integrator_chain_2", {"grid": {"cells": [2800, 2800]}}),
+    ("chain", "reach, 2000^2, sub-lattice 2, 21 inputs (shipped)", "integrator_chain_2", {}),
+    ("chain", "reach, 2000^2, sub-lattice 2, 9 inputs", "integrator_chain_2", {"grid": {"inputs": [9]}}),
+    ("chain", "reach, 2000^2, sub-lattice 2", "integrator_chain_2", {"grid": {"inputs": [5]}}),
+    ("chain", "reach, 1200^2, sub-lattice 2, 21 inputs", "integrator_chain_2", {"grid": {"cells": [1200, 1200]}}),
+    ("chain", "reach, 1200^2, sub-lattice 2", "integrator_chain_2", {"grid": {"cells": [1200, 1200], "inputs": [5]}}),
+    ("chain", "reach, 1000^2, tensor", "integrator_chain_2",
+     {"grid": {"cells": [1000, 1000], "sublattice": 1, "inputs": [5]}}),
+    ("chain", "reach, 2800^2, sub-lattice 2", "integrator_chain_2", {"grid": {"cells": [2800, 2800], "inputs": [5]}}),
     ("chain", "LMI, 1200^2, sub-lattice 2, K auto, eps 0.2", "integrator_chain_2",
-     {"grid": {**_LMI, "cells": [1200, 1200], "eps": [0.2], "K": "auto"}}),
+     {"grid": {**_LMI, "cells": [1200, 1200], "inputs": [5], "eps": [0.2], "K": "auto"}}),
     ("chain", "LMI, 1200^2, sub-lattice 2, K auto, eps 0.2, optimize_D", "integrator_chain_2",
-     {"grid": {**_LMI, "cells": [1200, 1200], "eps": [0.2], "K": "auto", "optimize_D": True}}),
+     {"grid": {**_LMI, "cells": [1200, 1200], "inputs": [5], "eps": [0.2], "K": "auto", "optimize_D": True}}),
     ("chain", "no relation (eps = 0, delta = 0: NOT a bound), 2000^2, sub-lattice 2, 5 inputs on U",
+     "integrator_chain_2", {**_NO_RELATION, "grid": {**_NO_RELATION["grid"], "inputs": [5]}}),
+    ("chain", "no relation (eps = 0, delta = 0: NOT a bound), 2000^2, sub-lattice 2, 21 inputs on U",
      "integrator_chain_2", _NO_RELATION),
     ("chain", "n = 3: reach, 300x300x71, sub-lattice 2, 3 inputs (shipped)", "integrator_chain_3", {}),
     ("chain", "n = 3: reach, 100^3, sub-lattice 2, 5 inputs", "integrator_chain_3",
@@ -131,18 +141,25 @@ TRADEOFF = (
     ("bas", "variance reading: 25x25x24x24, reach", "bas4d_variance", {"grid": {"cells": [25, 25, 24, 24]}}),
     ("bas", "variance reading: 25x25x24x24, LMI eps 0.32 (delta = 0)", "bas4d_variance",
      {"grid": {**_LMI, "cells": [25, 25, 24, 24], "eps": [0.32]}}),
-    ("bas", "80x80x32x32 (x3, x4 on [27.75, 35.75]), 9 inputs, reach, point start (shipped)", "bas4d", {}),
+    ("bas", "120x120x22x29 (x3 on [30.25, 35.75], x4 on [28.5, 35.75]), 33 inputs, reach, point start (shipped)",
+     "bas4d", {}),
+    ("bas", "120x120x22x29, 17 inputs, reach, point start", "bas4d", {"grid": {"inputs": [17]}}),
+    ("bas", "80x80x32x32 (x3, x4 on [27.75, 35.75]), 33 inputs, reach, point start", "bas4d",
+     {"grid": {**_BAS_80, "inputs": [33]}}),
+    ("bas", "80x80x32x32 (x3, x4 on [27.75, 35.75]), 9 inputs, reach, point start", "bas4d", {"grid": _BAS_80}),
     ("bas", "50x50x32x32 (x3, x4 on [27.75, 35.75]), 9 inputs, reach, point start", "bas4d",
-     {"grid": {"cells": [50, 50, 32, 32]}}),
-    ("bas", "80x80x32x32, 9 inputs, reach", "bas4d", {"grid": _CELL_START}),
-    ("bas", "50x50x32x32, 9 inputs, reach", "bas4d", {"grid": {**_CELL_START, "cells": [50, 50, 32, 32]}}),
-    ("bas", "100x100x32x32, 9 inputs, reach", "bas4d", {"grid": {**_CELL_START, "cells": [100, 100, 32, 32]}}),
+     {"grid": {**_BAS_80, "cells": [50, 50, 32, 32]}}),
+    ("bas", "80x80x32x32, 9 inputs, reach", "bas4d", {"grid": {**_CELL_START, **_BAS_80, "region": None}}),
+    ("bas", "50x50x32x32, 9 inputs, reach", "bas4d",
+     {"grid": {**_CELL_START, **_BAS_80, "region": None, "cells": [50, 50, 32, 32]}}),
+    ("bas", "100x100x32x32, 9 inputs, reach", "bas4d",
+     {"grid": {**_CELL_START, **_BAS_80, "region": None, "cells": [100, 100, 32, 32]}}),
     ("bas", "50x50x32x32, 9 inputs, LMI eps 0.168 (delta = 0)", "bas4d",
-     {"grid": {**_LMI, **_CELL_START, "cells": [50, 50, 32, 32], "eps": [0.168]}}),
+     {"grid": {**_LMI, **_CELL_START, "cells": [50, 50, 32, 32], "inputs": [9], "eps": [0.168]}}),
     ("bas", "50x50x32x32, 9 inputs, LMI eps 0.15", "bas4d",
-     {"grid": {**_LMI, **_CELL_START, "cells": [50, 50, 32, 32], "eps": [0.15]}}),
+     {"grid": {**_LMI, **_CELL_START, "cells": [50, 50, 32, 32], "inputs": [9], "eps": [0.15]}}),
     ("bas", "no relation (eps = 0, delta = 0: NOT a bound), 50x50x32x32, 9 inputs", "bas4d",
-     {"grid": {**_LMI, **_CELL_START, "cells": [50, 50, 32, 32], "eps": [0.0], "delta": [[0.0]]}}),
+     {"grid": {**_LMI, **_CELL_START, "cells": [50, 50, 32, 32], "inputs": [9], "eps": [0.0], "delta": [[0.0]]}}),
 )
 
 
@@ -431,6 +448,8 @@ def _targets(name: str, timing: dict, row: dict) -> list[str]:
         out.append(f"share {share:.3f} vs >= {low:.3f} (within 10% of {ref}): "
                    + ("met" if ok else f"MISSED by {low - share:.3f} ({share / ref:.0%} of SReachTools')"))
         if name == "integrator_chain_2":
+            out.append(f"share {share:.4f} {'>=' if share >= ref else '<'} {ref} (SReachTools' own): "
+                       + ("met" if share >= ref else f"MISSED by {ref - share:.4f}"))
             out.append(f"share <= {OPTIMAL_SHARE_N2} (optimum): {'yes' if share <= OPTIMAL_SHARE_N2 else 'NO: UNSOUND'}")
         edge = row.get("edge_cells")
         if edge:

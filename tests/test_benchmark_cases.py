@@ -267,10 +267,10 @@ def test_full_case_bound_within_closed_loop(name):
     assert run["certified"], run["reasons"]
     assert run["probability_x0"] <= run["sim"]["ci_high"]
     if name == "bas4d":
-        assert run["probability_x0"] >= 0.9  # issue target; 0.9805 with the point start (docs/field_benchmarks.md)
+        assert run["probability_x0"] >= 0.99  # issue target (0.9910, docs/field_benchmarks.md; SReachTools 0.9978)
     if name == "integrator_chain_2":
         assert run["share"] <= OPTIMAL_SHARE_N2  # soundness: above the true optimum is impossible
-        assert run["share"] >= 0.9 * SREACH_SHARE_N2  # the target: within 10% of SReachTools' 0.629
+        assert run["share"] >= SREACH_SHARE_N2  # the target: at least SReachTools' 0.629 (0.6305)
     if name == "integrator_chain_3":
         # the target: within 10% of SReachTools' 0.596, which is the share of the slice x3 = 0
         assert run["slice_share"] >= 0.9 * SREACH_SHARE_N3  # 0.543 (0.000 under Lemma A.1)
