@@ -227,16 +227,73 @@ def test_a_result_without_a_reach_relation_is_refused():
         point_start(lmi, [0.2], dfa=dfa, horizon=3)
 
 
-def test_correlated_noise_is_refused():
-    system = LinearStochasticSystem(A=0.9 * np.eye(2), B=np.eye(2), noise_cov=[[0.04, 0.01], [0.01, 0.04]],
-                                    C=np.eye(2), states=([-1, -1], [1, 1]), inputs=([-0.1, -0.1], [0.1, 0.1]))
-    regions = RegionSet({"safe": {"lower": [-0.8, -0.8], "upper": [0.8, 0.8]}})
-    ab = build_abstraction(system, Grid(system.states, (10, 10)), InputGrid.from_box(system.inputs, [3, 3]),
+#: Correlated noise (rho = 0.5) on [-1, 1]^2 with 10 x 10 cells: safe [-0.8, 0.8]^2 lies on cell faces.
+CORR_SYS = LinearStochasticSystem(A=0.9 * np.eye(2), B=np.eye(2), noise_cov=[[0.04, 0.02], [0.02, 0.04]],
+                                  C=np.eye(2), states=([-1, -1], [1, 1]), inputs=([-0.1, -0.1], [0.1, 0.1]))
+CORR_SAFE = RegionSet({"safe": {"lower": [-0.8, -0.8], "upper": [0.8, 0.8]}})
+
+
+def _correlated_point_start(x0, steps):
+    ab = build_abstraction(CORR_SYS, Grid(CORR_SYS.states, (10, 10)), InputGrid.from_box(CORR_SYS.inputs, [3, 3]),
                            kernel="exact")
-    dfa = scltl_to_dfa("G<=2 safe", atoms=regions.atoms)
-    sub = synthesize(point_start_problem(ab, dfa, regions, [0.0, 0.0], horizon=2))
-    with pytest.raises(InvalidValueError, match="needs a diagonal noise covariance.*axes 0 and 1 are correlated"):
-        point_start(sub, [0.0, 0.0], dfa=dfa, horizon=2)
+    dfa = scltl_to_dfa(f"G<={steps} safe", atoms=CORR_SAFE.atoms)
+    sub = synthesize(point_start_problem(ab, dfa, CORR_SAFE, x0, horizon=steps))
+    return ab, point_start(sub, x0, dfa=dfa, horizon=steps, regions=CORR_SAFE)
+
+
+@pytest.mark.parametrize("x0", [[0.0, 0.0], [0.5, -0.3], [-0.7, -0.7]])
+def test_correlated_first_step_equals_the_exact_bivariate_mass(x0):
+    """G<=1 safe: the sub-problem has no step, so the bound is max_u P(x1 in the cells surely safe
+    from their centre with the half cell (the tool pads its margins by the coordinates' rounding,
+    so the border cells on the faces -0.8, 0.8 are out): the rectangle [-0.6, 0.6]^2), written with
+    scipy's bivariate normal CDF."""
+    from scipy.stats import multivariate_normal
+
+    _, ps = _correlated_point_start(x0, 1)
+    cov = np.asarray(CORR_SYS.Bw @ CORR_SYS.Bw.T)
+
+    def box_mass(u, half):
+        F = multivariate_normal(mean=0.9 * np.asarray(x0) + u, cov=cov, abseps=1e-12, releps=1e-12).cdf
+        return F([half, half]) - F([-half, half]) - F([half, -half]) + F([-half, -half])
+
+    points = InputGrid.from_box(CORR_SYS.inputs, [3, 3]).points
+    refs = [box_mass(u, 0.6) for u in points]
+    ref, best = max(refs), int(np.argmax(refs))
+    assert ps.certified and 0.2 < ps.bound <= ref + 1e-9
+    assert ps.bound >= ref - 1e-9  # only the window's truncation, the ellipse and the slabs are lost
+    assert ps.u == pytest.approx(points[best])
+    inside = box_mass(points[best], 1.0)  # P(x1 in the grid [-1, 1]^2)
+    assert inside - 1e-6 <= ps.first_masses_total <= inside + 1e-9
+
+
+@pytest.mark.parametrize("x0", [[0.0, 0.0], [-0.5, 0.6]])
+def test_correlated_point_start_is_confirmed_by_the_closed_loop(x0):
+    ab, ps = _correlated_point_start(x0, 3)
+    out = simulate(CORR_SYS, PointStartController(ps), np.array(x0), runs=4000, horizon=3,
+                   rng=np.random.default_rng(5))
+    hi = binomtest(out.successes, out.runs).proportion_ci(0.99, method="exact").high
+    assert ps.certified and out.bound == ps.bound and 0.1 < ps.bound <= hi
+
+
+def test_case_file_point_start_with_correlated_noise_runs_unbounded():
+    """An unbounded reach-avoid with correlated noise from x0 outside the grid, as a user writes it."""
+    from stochsynth.workflow import parse_case, run_case
+
+    case = {"name": "corr-point", "x0": [-1.6, 0.3],
+            "system": {"A": [[0.9, 0.0], [0.0, 0.9]], "B": [[1.0, 0.0], [0.0, 1.0]],
+                       "noise_cov": [[0.02, 0.012], [0.012, 0.02]], "C": [[1.0, 0.0], [0.0, 1.0]],
+                       "states": {"lower": [-2.0, -1.0], "upper": [1.0, 1.0]},
+                       "inputs": {"lower": [-0.3, -0.3], "upper": [0.3, 0.3]}},
+            "regions": {"goal": {"lower": [0.4, -0.3], "upper": [0.8, 0.3]},
+                        "bad": {"lower": [-0.4, 0.2], "upper": [0.0, 1.0]}},
+            "spec": {"formula": "!bad U goal"},
+            "grid": {"cells": [30, 20], "inputs": [5, 5], "kernel": "exact", "start": "point",
+                     "region": {"lower": [-1.5, -1.0], "upper": [1.0, 1.0]}},
+            "simulate": {"runs": 2000, "horizon": 200, "seed": 3}}
+    report = run_case(parse_case(case, source="corr-point"), quiet=True)
+    assert report.certified and report.start is not None and "exact first step from x0" in report.start
+    sim = report.simulation
+    assert sim is not None and 0.5 < report.probability_x0 <= sim.ci_high
 
 
 # -- the case file: [grid] start = "point" ----------------------------------------------------------

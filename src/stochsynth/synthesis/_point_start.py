@@ -23,14 +23,14 @@ import numpy as np
 from .._numerics import UNIT_ROUNDOFF
 from .._validation import as_int, as_vector
 from ..errors import InvalidValueError
-from ..layers._noise import normal_interval_mass
+from ..layers import GridAbstraction
+from ..layers._noise import NoiseModel, normal_interval_mass
 from ..model import LinearStochasticSystem
 from ._grid_backup import GridBackup, worst_case_successor_values
 from ._problem import Certification, GridLayers, SynthesisProblem, coordinate_rounding
 from ._result import SynthesisResult
 
 if TYPE_CHECKING:
-    from ..layers._abstraction import GridAbstraction
     from ..model._regions import RegionSet
     from ..model._system import LinearStochasticSystem
     from ..spec._dfa import DFA
@@ -293,16 +293,10 @@ def _check_result(result, dfa: DFA, regions, horizon: int | None, q: int) -> Non
                                 f"{dfa.states[q]!r}: solve point_start_problem(..., x0) for this x0")
 
 
-def _axis_sigmas(system) -> np.ndarray:
-    """Per-axis standard deviations of ``Bw w``; refuses a correlated covariance."""
+def _noise(system, truncation: float) -> NoiseModel:
+    """The noise ``Bw w`` of the first step, split into independent blocks."""
     Bw = np.asarray(system.Bw, dtype=float)
-    cov = Bw @ Bw.T
-    off = cov - np.diag(np.diag(cov))
-    if np.any(off != 0.0):
-        i, j = (int(k) for k in np.argwhere(off != 0.0)[0])
-        raise InvalidValueError(f"a point start needs a diagonal noise covariance Bw Bw^T (independent axes); "
-                                f"axes {i} and {j} are correlated")
-    return np.sqrt(np.clip(np.diag(cov), 0.0, None))
+    return NoiseModel(Bw @ Bw.T, truncation)
 
 
 def _first_mean(system, x0: np.ndarray, u: np.ndarray) -> np.ndarray:
@@ -310,23 +304,29 @@ def _first_mean(system, x0: np.ndarray, u: np.ndarray) -> np.ndarray:
     return np.asarray(system.A, float) @ x0 + np.asarray(system.B, float) @ u + np.asarray(system.offset, float)
 
 
-def _first_step_masses(system, grid, x0: np.ndarray, u: np.ndarray, sigma: np.ndarray) -> list[np.ndarray]:
-    """Per axis, lower bounds on ``P(x1_i in [edge_k, edge_k+1))`` under ``u``.
-
-    Each cell's interval is shrunk by the rounding of the grid's coordinates (so every point
-    left is projected to that cell), of the mean ``A x0 + B u + c`` and of the standardisation
-    (the relative error of ``sigma`` included); :func:`normal_interval_mass` rounds down.
-    """
+def _first_mean_rounding(system, x0: np.ndarray, u: np.ndarray) -> tuple[np.ndarray, np.ndarray, float]:
+    """The computed mean, a per-axis bound on its rounding, and the relative rounding of an edge
+    relative to the mean and of its standardisation (the relative error of ``sigma`` included)."""
     A, B, c = (np.asarray(v, dtype=float) for v in (system.A, system.B, system.offset))
     n, m = A.shape[0], B.shape[1]
-    mean = _first_mean(system, x0, u)
     scale = np.abs(A) @ np.abs(x0) + np.abs(B) @ np.abs(u) + np.abs(c)
     mean_error = np.nextafter(2.0 * (n + m + 2) * UNIT_ROUNDOFF * scale, np.inf)
     relative = 2.0 * (int(np.asarray(system.Bw).shape[1]) + 6) * UNIT_ROUNDOFF  # sigma's sqrt(sum of squares), a - m, a / sigma
+    return _first_mean(system, x0, u), mean_error, relative
+
+
+def _first_step_masses(system, grid, x0: np.ndarray, u: np.ndarray, sigma: np.ndarray) -> list[np.ndarray]:
+    """Independent axes: per axis, lower bounds on ``P(x1_i in [edge_k, edge_k+1))`` under ``u``.
+
+    Each cell's interval is shrunk by the rounding of the grid's coordinates (so every point
+    left is projected to that cell), of the mean ``A x0 + B u + c`` and of the standardisation;
+    :func:`normal_interval_mass` rounds down.
+    """
+    mean, mean_error, relative = _first_mean_rounding(system, x0, u)
     lower, h = np.asarray(grid.lower, dtype=float), np.asarray(grid.h, dtype=float)
     eta = coordinate_rounding(grid)
     out = []
-    for i in range(n):
+    for i in range(mean.size):
         edges = lower[i] + h[i] * np.arange(int(grid.cells[i]) + 1)
         a = (edges[:-1] + eta[i]) - mean[i]
         b = (edges[1:] - eta[i]) - mean[i]
@@ -337,18 +337,61 @@ def _first_step_masses(system, grid, x0: np.ndarray, u: np.ndarray, sigma: np.nd
     return out
 
 
-def _contract(W: np.ndarray, masses: list[np.ndarray]) -> float:
-    """``sum_j W_j prod_i masses_i[j_i]``, axis by axis, rounded down.
+def _round_down_sum(value: float, terms: int) -> float:
+    """A lower bound on an exact sum of ``terms`` non-negative products computed as ``value``:
+    within a factor ``1 +- k u / (1 - k u)`` of it, ``k <= terms``."""
+    return max(float(np.nextafter(float(value) * (1.0 - 2.0 * terms * UNIT_ROUNDOFF), 0.0)), 0.0)
 
-    Every term is non-negative; with ``k`` products and sums on its path the computed sum is
-    within a factor ``1 +- k u / (1 - k u)`` of the exact one, ``k <= d + 1 + sum(cells)``.
-    """
+
+def _contract(W: np.ndarray, masses: list[np.ndarray]) -> float:
+    """``sum_j W_j prod_i masses_i[j_i]``, axis by axis, rounded down (``k <= d + 1 + sum(cells)``
+    products and sums on the path of every term)."""
     v = W
     for mass in reversed(masses):
         v = v @ mass
-    k = len(masses) + 1 + sum(int(mv.size) for mv in masses)
-    gamma = 2.0 * k * UNIT_ROUNDOFF
-    return max(float(np.nextafter(float(v) * (1.0 - gamma), 0.0)), 0.0)
+    return _round_down_sum(float(v), len(masses) + 1 + sum(int(mv.size) for mv in masses))
+
+
+def _independent_first_step(system, grid, x0, u, W, sigma) -> tuple[float, float]:
+    """Independent axes: the bound of ``u`` (every cell of the grid) and ``P(x1 in the grid)``."""
+    masses = _first_step_masses(system, grid, x0, u, sigma)
+    total = 1.0
+    for mass in masses:
+        total *= float(mass.sum())
+    return _contract(W, masses), _round_down_sum(total, len(masses) + sum(int(mv.size) for mv in masses))
+
+
+def _correlated_first_step(system, grid, x0, u, W, noise: NoiseModel) -> tuple[float, float]:
+    """Correlated noise: the bound of ``u`` and ``P(x1 in the grid)``, both rounded down.
+
+    The sound rectangle masses of the noise model (docs/theory/correlated_noise.md) on the
+    cells of a window of ``L_i + 1`` cells either side of the mean's cell (the mass outside it
+    counts as failure), with the computed edges relative to the computed mean.  Those edges are
+    within ``d_i`` (coordinates, mean, subtraction) of the exact ones, so the point of a cell can
+    differ from the computed rectangle's only in slabs of width ``2 d_i`` around the window's
+    edges; with ``W <= 1`` their mass, at most ``2 d_i`` times the marginal density
+    ``1 / (sigma_i sqrt(2 pi))`` per edge, is taken off once.
+    """
+    mean, mean_error, relative = _first_mean_rounding(system, x0, u)
+    lower, h = np.asarray(grid.lower, dtype=float), np.asarray(grid.h, dtype=float)
+    cells = np.asarray(grid.cells, dtype=np.int64)
+    eta = coordinate_rounding(grid)
+    L = np.asarray(noise.halfwidths(h), dtype=np.int64) + 1
+    centre = np.floor((mean - lower) / h).astype(np.int64)
+    lo, hi = np.maximum(centre - L, 0), np.minimum(centre + L, cells - 1)
+    if np.any(lo > hi):  # the window misses the grid: every x1 leaves it
+        return 0.0, 0.0
+    edges = [lower[i] + h[i] * np.arange(lo[i], hi[i] + 2) - mean[i] for i in range(mean.size)]
+    slack = np.array([eta[i] + mean_error[i] + relative * float(np.max(np.abs(e))) for i, e in enumerate(edges)])
+    density = 1.0 / (np.asarray(noise.sigma, dtype=float) * (1.0 - 1e-12) * np.sqrt(2.0 * np.pi))
+    slabs = float(np.nextafter(sum(2.0 * slack[i] * density[i] * e.size for i, e in enumerate(edges)) * (1.0 + 1e-12),
+                               np.inf))
+    masses = noise.window_masses([e[None, :] for e in edges])[0]
+    window = W[tuple(slice(int(a), int(b) + 1) for a, b in zip(lo, hi))]
+    terms = int(masses.size) + mean.size + 1  # a dot product of products of d block masses
+    value = _round_down_sum(float(np.dot(window.ravel(), masses.ravel())), terms) - slabs
+    total = _round_down_sum(float(masses.sum()), terms) - slabs
+    return max(float(np.nextafter(value, -np.inf)), 0.0), max(float(np.nextafter(total, -np.inf)), 0.0)
 
 
 def point_start(result: SynthesisResult, x0, *, dfa: DFA, horizon: int | None,
@@ -379,7 +422,7 @@ def point_start(result: SynthesisResult, x0, *, dfa: DFA, horizon: int | None,
         ``x0`` of the wrong shape.
     InvalidValueError
         A result without grid layers or a reach relation, with another horizon, DFA or regions,
-        a correlated noise covariance, or no abstract input inside U.
+        or no abstract input inside U.
     """
     if not isinstance(result, SynthesisResult):
         raise InvalidValueError(f"result must be a SynthesisResult, got {type(result).__name__}")
@@ -392,7 +435,6 @@ def point_start(result: SynthesisResult, x0, *, dfa: DFA, horizon: int | None,
     x = as_vector("x0", x0, system.n)
     q = first_label_state(dfa, problem.regions, system, x)
     _check_result(result, dfa, regions, horizon, q)
-    sigma = _axis_sigmas(system)
     sub = result.dfa
     def outcome(bound: float, u: np.ndarray | None, u_index: int, total: float) -> PointStart:
         return PointStart(bound=bound, q=q, u=u, u_index=u_index, first_masses_total=total, x0=x,
@@ -411,16 +453,18 @@ def point_start(result: SynthesisResult, x0, *, dfa: DFA, horizon: int | None,
     allowed = np.flatnonzero(system.inputs.contains(points))
     if allowed.size == 0:
         raise InvalidValueError("a point start needs an abstract input inside U; every input point lies outside")
-    best, best_k, best_masses = -1.0, -1, None
+    abstraction = layers.abstraction
+    assert isinstance(abstraction, GridAbstraction)  # a linear system's (checked above)
+    noise = _noise(system, abstraction.truncation)
+    if noise.is_diagonal:
+        def first_step(u):
+            return _independent_first_step(system, grid, x, u, W, noise.sigma)
+    else:
+        def first_step(u):
+            return _correlated_first_step(system, grid, x, u, W, noise)
+    best, best_k, total = -1.0, -1, 0.0
     for k in allowed:
-        masses = _first_step_masses(system, grid, x, points[k], sigma)
-        value = _contract(W, masses)
+        value, mass = first_step(points[k])
         if value > best:
-            best, best_k, best_masses = value, int(k), masses
-    assert best_masses is not None
-    total = 1.0
-    for mass in best_masses:
-        total *= float(mass.sum())
-    total = max(float(np.nextafter(total * (1.0 - 2.0 * (len(best_masses) + sum(mv.size for mv in best_masses)) * UNIT_ROUNDOFF),
-                                   0.0)), 0.0)
+            best, best_k, total = value, int(k), mass
     return outcome(best, points[best_k].copy(), best_k, total)
