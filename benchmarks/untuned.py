@@ -38,6 +38,7 @@ _WORKER = textwrap.dedent("""
     sim = report.simulation
     print(json.dumps(dict(bound=report.probability_x0, certified=report.certified, relation=report.relation_used,
                           rate=sim.rate, ci_low=sim.ci_low, ci_high=sim.ci_high, horizon=sim.horizon,
+                          in_grid=sim.in_grid, runs=sim.runs,
                           grid=data["grid"], time_s=time.perf_counter() - t0,
                           peak_mb=resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0)))
 """)
@@ -59,19 +60,26 @@ def write_markdown(rows: dict, path: Path) -> None:
              "Each shipped field case with its `[grid]` cut to `cells` and `inputs` (the defaults choose the "
              "kernel, the relation and its gain; no sub-lattice, region or point start); one run each in a "
              "fresh process; closed loop: 1000 runs of the same controller from x0, 99% Clopper-Pearson.  "
-             "Gap: how far below the closed loop's rate the bound is, relative to the rate.", "",
-             "| case | grid kept | relation | certified at x0 | closed loop | gap | time (s) | peak RSS (MB) |",
-             "|---|---|---|---|---|---|---|---|"]
+             "The bound counts a step out of the grid as failure, so it bounds the runs that succeed without "
+             "leaving the grid first (the next column); a run may leave the grid, come back and still satisfy "
+             "the formula, which the plain closed loop counts.  Gap: how far below that in-grid rate the bound "
+             "is, relative to it (in brackets: below the plain rate).", "",
+             "| case | grid kept | relation | certified at x0 | closed loop | without leaving the grid | gap "
+             "| time (s) | peak RSS (MB) |",
+             "|---|---|---|---|---|---|---|---|---|"]
     for name, r in rows.items():
         if "error" in r:
-            lines.append(f"| `{name}` | | | error: {r['error']} | | | | |")
+            lines.append(f"| `{name}` | | | error: {r['error']} | | | | | |")
             continue
         grid = ", ".join(f"{k} {'x'.join(str(c) for c in v)}" for k, v in r["grid"].items())
-        gap = (r["rate"] - r["bound"]) / r["rate"] if r["rate"] > 0 else float("nan")
+        k, lo, hi = r["in_grid"]
+        inside = k / r["runs"]
+        gap = (inside - r["bound"]) / inside if inside > 0 else float("nan")
+        plain = (r["rate"] - r["bound"]) / r["rate"] if r["rate"] > 0 else float("nan")
         cert = "" if r["certified"] else " (NOT certified)"
         lines.append(f"| `{name}` | {grid} | {r['relation']} | {r['bound']:.4f}{cert} | {r['rate']:.4f} "
-                     f"[{r['ci_low']:.4f}, {r['ci_high']:.4f}] ({r['horizon']} steps) | {100 * gap:.1f}% | "
-                     f"{r['time_s']:.1f} | {r['peak_mb']:.0f} |")
+                     f"[{r['ci_low']:.4f}, {r['ci_high']:.4f}] ({r['horizon']} steps) | {inside:.4f} [{lo:.4f}, "
+                     f"{hi:.4f}] | {100 * gap:.1f}% ({100 * plain:.1f}%) | {r['time_s']:.1f} | {r['peak_mb']:.0f} |")
     path.parent.mkdir(parents=True, exist_ok=True)
     path.write_text("\n".join(lines) + "\n", encoding="utf-8")
 

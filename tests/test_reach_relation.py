@@ -358,3 +358,35 @@ def test_inputs_outside_U_and_custom_dynamics_are_not_certified():
         for layers in (GridLayers(ab, rel), GridLayers(ab, sim)):
             p = SynthesisProblem(SYS1, dfa, SAFE, grid=layers, horizon=3)
             assert not p.certification.certified and why in " ".join(p.certification.reasons)
+
+
+# -- the event of a grid bound: success without leaving the grid first --------------------------
+
+def test_runs_that_leave_the_grid_are_counted_and_the_bound_holds_for_the_in_grid_event():
+    """F goal with the goal [1.6, 3] mostly outside the grid [-2, 2]: runs may succeed out of the grid,
+    which the grid bound counts as failure.  The simulation flags, independently recomputed from
+    the trajectories, every run with a state out of [-2, 2] at or before its decision."""
+    system = LinearStochasticSystem(A=[[0.9]], B=[[1.0]], Bw=[[0.5]], C=[[1.0]], states=([-2.0], [2.0]),
+                                    inputs=([-0.5], [0.5]))
+    regions = RegionSet({"goal": {"lower": [1.6], "upper": [3.0]}})
+    rel = reach_relation(system, [0.05], [0.05], steps=None, K=[[-0.9]])  # deadbeat: margins of 0.05
+    ab = build_abstraction(system, Grid(system.states, (40,)), InputGrid.from_box(rel.abstract_inputs, [5]),
+                           kernel="exact")
+    result = synthesize(SynthesisProblem(system, scltl_to_dfa("F goal", atoms=regions.atoms), regions,
+                                         grid=GridLayers(ab, rel)))
+    out = simulate(system, RefinedController(result), np.array([-1.0]), runs=4000, horizon=300,
+                   rng=np.random.default_rng(4), keep_trajectories=True)
+    assert out.left_grid is not None and out.trajectories is not None and out.undecided < 0.01 * out.runs
+    T = out.trajectories[:, :, 0]
+    decided = np.where(out.accept_step >= 0, out.accept_step, out.steps_run)
+    outside = np.nan_to_num(np.abs(T) > 2.0, nan=0.0).astype(bool)
+    outside &= np.arange(T.shape[1])[None, :] <= decided[:, None]
+    outside[:, 0] = False  # x0 is not a step
+    np.testing.assert_array_equal(out.left_grid, outside.any(axis=1))
+    inside = out.satisfied_in_grid
+    assert inside is not None and np.all(inside <= out.satisfied)
+    assert np.count_nonzero(out.satisfied & out.left_grid) > 100  # the events differ on this case
+    lo, hi = out.interval_in_grid()
+    bound = result.probability([-1.0])
+    assert 0.3 < bound <= hi and hi < out.interval()[0]  # the bound is about the smaller event
+    assert "without leaving the grid first" in out.summary()

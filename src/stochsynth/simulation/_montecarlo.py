@@ -202,6 +202,11 @@ class SimulationResult:
         Controller statistics (per-switch transition and violation counts, coupling rate, ...).
     certification : Certification or None
         The controller's certification of ``bound`` (``None``: the controller reports none).
+    left_grid : ndarray of bool, shape (runs,), or None
+        The run stepped out of the controller's grid before its specification was decided
+        (``None`` for a controller without one, e.g. with waypoints).  A grid bound counts such a
+        step as failure, so it bounds the rate of :attr:`satisfied_in_grid`, not only of
+        :attr:`satisfied` (a run may leave, come back and still satisfy the formula).
     """
 
     satisfied: np.ndarray
@@ -216,6 +221,24 @@ class SimulationResult:
     elapsed: float
     diagnostics: dict = field(default_factory=dict)
     certification: Certification | None = None
+    left_grid: np.ndarray | None = None
+
+    @property
+    def satisfied_in_grid(self) -> np.ndarray | None:
+        """Runs that satisfied the specification without stepping out of the grid first (the
+        event a grid bound is about); ``None`` without :attr:`left_grid`."""
+        return None if self.left_grid is None else self.satisfied & ~self.left_grid
+
+    def interval_in_grid(self, *, level: float = 0.99, method: IntervalMethod = DEFAULT_INTERVAL):
+        """Confidence interval of the rate of :attr:`satisfied_in_grid` (``None`` without a grid).
+
+        Parameters
+        ----------
+        level : float
+        method : {"clopper-pearson", "wilson"}
+        """
+        inside = self.satisfied_in_grid
+        return None if inside is None else _interval(int(np.count_nonzero(inside)), self.runs, level, method)
 
     @property
     def bound_certified(self) -> bool:
@@ -275,14 +298,8 @@ class SimulationResult:
         -------
         (lower, upper) : tuple of float
         """
-        try:
-            fn = _INTERVALS[method]
-        except KeyError:
-            raise InvalidValueError(
-                f"method must be one of {sorted(_INTERVALS)}, got {method!r}"
-            ) from None
         k = self.successes if steps is None else self._successes_within(steps)
-        return fn(k, self.runs, level=level)
+        return _interval(k, self.runs, level, method)
 
     def summary(self, *, level: float = 0.99) -> str:
         """A few lines: runs, satisfied with the Clopper-Pearson interval, violations, the bound.
@@ -302,6 +319,13 @@ class SimulationResult:
             f"  runs with relation violations {int(np.count_nonzero(self.violations > 0))} "
             f"({self.violation_rate:.4f})",
         ]
+        inside = self.satisfied_in_grid
+        if inside is not None:
+            assert self.left_grid is not None
+            k = int(np.count_nonzero(inside))
+            g_lo, g_hi = _interval(k, self.runs, level, DEFAULT_INTERVAL)
+            lines.append(f"  satisfied without leaving the grid first {k} ({k / self.runs:.4f}) [{g_lo:.4f}, {g_hi:.4f}]; "
+                         f"left it before its decision {int(np.count_nonzero(self.left_grid))}")
         if self.bound is not None:
             verdict = "consistent" if self.bound <= hi else "VIOLATED"
             if self.bound_certified:
@@ -314,6 +338,14 @@ class SimulationResult:
 
     def __str__(self):
         return self.summary()
+
+
+def _interval(k: int, runs: int, level: float, method: str):
+    try:
+        fn = _INTERVALS[method]
+    except KeyError:
+        raise InvalidValueError(f"method must be one of {sorted(_INTERVALS)}, got {method!r}") from None
+    return fn(k, runs, level=level)
 
 
 def _initial_states(x0, runs: int, n: int) -> np.ndarray:
@@ -400,6 +432,8 @@ def _simulate(system, controller, x0, runs, horizon, rng, keep_trajectories, sto
         trajectories = np.full((runs, horizon + 1, n), np.nan)
         trajectories[:, 0] = x
 
+    grid = getattr(controller, "grid_domain", None)  # where a grid bound holds (leaving it is failure)
+    left = None if grid is None else np.zeros(runs, dtype=bool)
     steps_run = 0
     for t in range(horizon):
         if stop_when_decided:
@@ -412,6 +446,9 @@ def _simulate(system, controller, x0, runs, horizon, rng, keep_trajectories, sto
         u = controller.control(state, active, t, xa)
         w = rng.standard_normal((active.size, system.nw))
         x_next = system.step(xa, u, w)
+        if left is not None and grid is not None:
+            undecided = (accept_step[active] < 0) & ~trapped[active]
+            left[active] |= undecided & (grid.project(x_next) == grid.sink)
         controller.observe(state, active, t, xa, u, x_next, rng=rng)
         x[active] = x_next
         if trajectories is not None:
@@ -441,4 +478,5 @@ def _simulate(system, controller, x0, runs, horizon, rng, keep_trajectories, sto
         elapsed=time.perf_counter() - t_start,
         diagnostics=diagnostics,
         certification=getattr(controller, "certification", None),
+        left_grid=left,
     )

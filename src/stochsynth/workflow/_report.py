@@ -69,6 +69,9 @@ class SimulationSummary:
     confidence : float
     horizon : int
         Steps simulated per run.
+    in_grid : tuple of (int, float, float) or None
+        Successes without leaving the grid first, with their interval (the event a grid bound
+        counts: a step out of the grid is failure there); ``None`` with waypoints.
     """
 
     runs: int
@@ -78,9 +81,11 @@ class SimulationSummary:
     ci_high: float
     confidence: float
     horizon: int
+    in_grid: tuple[int, float, float] | None = None
 
     @classmethod
-    def from_counts(cls, successes: int, runs: int, *, horizon: int, confidence: float = 0.99) -> SimulationSummary:
+    def from_counts(cls, successes: int, runs: int, *, horizon: int, confidence: float = 0.99,
+                    in_grid: int | None = None) -> SimulationSummary:
         """Rate with the exact (Clopper-Pearson) interval at level ``confidence``.
 
         Parameters
@@ -88,9 +93,15 @@ class SimulationSummary:
         successes, runs : int
         horizon : int
         confidence : float
+        in_grid : int, optional
+            Successes without leaving the grid first.
         """
         low, high = clopper_pearson_interval(successes, runs, level=confidence)
-        return cls(int(runs), int(successes), successes / runs, low, high, float(confidence), int(horizon))
+        grid = None
+        if in_grid is not None:
+            grid = (int(in_grid),) + tuple(float(v) for v in clopper_pearson_interval(in_grid, runs, level=confidence))
+        return cls(int(runs), int(successes), successes / runs, low, high, float(confidence), int(horizon),
+                   grid)  # type: ignore[arg-type]
 
 
 @dataclass(frozen=True)
@@ -297,8 +308,13 @@ def _fmt_simulation(r: RunReport) -> str:
     s = r.simulation
     if s is None:
         return "not requested"
-    return (f"{s.rate:.4f} over {s.runs} runs within {s.horizon} steps, {100 * s.confidence:g}% "
+    text = (f"{s.rate:.4f} over {s.runs} runs within {s.horizon} steps, {100 * s.confidence:g}% "
             f"Clopper-Pearson [{s.ci_low:.4f}, {s.ci_high:.4f}]")
+    if s.in_grid is not None and s.in_grid[0] != s.successes:
+        k, lo, hi = s.in_grid
+        text += (f"; without leaving the grid first (the event of the bound: a step out of it is failure) "
+                 f"{k / s.runs:.4f} [{lo:.4f}, {hi:.4f}]")
+    return text
 
 
 def _fmt_stats(s: ValueStats) -> str:
@@ -466,6 +482,7 @@ def report_to_json(report: RunReport) -> dict:
         "simulation": None if sim is None else {
             "runs": sim.runs, "successes": sim.successes, "rate": sim.rate, "ci_low": sim.ci_low,
             "ci_high": sim.ci_high, "confidence": sim.confidence, "horizon": sim.horizon,
+            "in_grid": None if sim.in_grid is None else dict(zip(("successes", "ci_low", "ci_high"), sim.in_grid)),
         },
         "plots": list(r.plots),
     }

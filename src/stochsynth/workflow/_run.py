@@ -267,7 +267,9 @@ def _stage_simulation(case: Case, sim: SimulateConfig, state: _State) -> None:
     out = simulate(case.system, controller, case.x0, runs=sim.runs, horizon=horizon,
                    rng=np.random.default_rng(sim.seed), keep_trajectories=True)
     state.simulation = out
-    state.summary = SimulationSummary.from_counts(out.successes, out.runs, horizon=horizon)
+    inside = out.satisfied_in_grid
+    state.summary = SimulationSummary.from_counts(out.successes, out.runs, horizon=horizon,
+                                                  in_grid=None if inside is None else int(np.count_nonzero(inside)))
 
 
 def _stage_plots(case: Case, state: _State, out: Path) -> None:
