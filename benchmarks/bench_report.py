@@ -163,6 +163,9 @@ def write_markdown(results, path: Path) -> Path:
             "eps = 0; median over 3-5 sweeps after a warm-up.  The noise is fixed in state units, so the blur "
             "window (2L+1 cells per axis) grows with the resolution.", ""]
     out += _scaling_lines(results) + ["", "![scaling](scaling.png)", ""]
+    if "storm" in results:
+        out += ["## Storm on the same product MDP", "",
+                f"`bench_storm.py`, written to `storm.md` beside this file: {results['storm']}.", ""]
     out.append(f"Total benchmark wall time: {results.get('wall_s', 0):.0f} s.")
     path.write_text("\n".join(out) + "\n")
     return path

@@ -8,17 +8,19 @@ Usage::
 The case is the car park (sec. 7.1; tensor kernel, 3 x 3 inputs, ``!p2 U p1``, 3 DFA states)
 on n x n grids.  For each grid, in fresh interpreters:
 
-* stochsynth: ``synthesize`` on ``GridLayers(abstraction, eps=0, delta=0)`` (one layer, so the
-  robust Bellman operator is the plain one of the product MDP), ``evaluate_policy=False``
-  (the value iteration only, as Storm), tolerance 1e-9 (and the time at the default 1e-6);
-  median of ``--synth-repeats`` runs; the values are ``fixed_point_values.grid[0]``.
+* stochsynth, as the user waits: ``build_abstraction`` and ``synthesize`` on
+  ``GridLayers(abstraction, eps=0, delta=0)`` (one layer, so the robust Bellman operator is the
+  plain one of the product MDP) with its policy evaluation (the certified values
+  ``values.grid[0]``), tolerance 1e-11 (and the time at the default 1e-6); median of
+  ``--synth-repeats`` runs.
 * Storm: the product written by ``export_prism(..., flavour="storm", threshold=0.0)`` (every
   kernel entry), ``stormpy.build_model_from_explicit`` (build time), then
-  ``model_checking(Pmax=? [F "accept"], environment=environments.sound())`` (Storm's sound
-  value iteration, relative precision 1e-6; median of ``--repeats`` checks on the built model).
+  ``model_checking(Pmax=? [F "accept"])`` with ``environments.sound()`` at relative precision
+  1e-10 (Storm's sound value iteration; median of ``--repeats`` checks on the built model).
 
-Values are compared on every product state: the run fails (exit status 1) when the largest
-difference exceeds 1e-6.  Before each Storm run its peak memory is extrapolated from the
+Values are compared on every product state: the run fails (exit status 1) when Storm's value is
+more than 1e-8 above ours (ours are lower bounds of the abstraction's optimum, Storm's within
+1e-10 of it) or ours more than 2e-10 above Storm's.  Before each Storm run its peak memory is extrapolated from the
 previous grids; a grid whose estimated peak
 memory (a line through the last two grids, plus 20 %) exceeds half the available memory, or
 whose files would exceed 60 % of the free disk, is skipped (and the larger ones), with the reason
@@ -39,8 +41,14 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT / "benchmarks"))
 
-TOLERANCE = 1e-9
-AGREEMENT = 1e-6
+#: stochsynth's tolerance, Storm's relative precision, and how far Storm's value may lie above ours
+#: (ours below the optimum by about tolerance / (1 - contraction)) or ours above Storm's.
+TOLERANCE = 1e-10
+STORM_PRECISION = 1e-10
+AGREEMENT = 1e-8
+ABOVE = 2e-10
+#: The #25 targets: Storm's check time over ours (everything between the model and the certified values).
+TARGET_RATIOS = {30: 20.0, 50: 100.0}
 
 _COMMON = r"""
 import json, sys, time
@@ -63,22 +71,22 @@ def peak_mb():  # VmHWM is reset by exec (ru_maxrss keeps the forked parent's)
 _SYNTH = _COMMON + r"""
 from stochsynth.synthesis import GridLayers, SynthesisProblem, synthesize
 n, repeats, tolerance, out = json.loads(sys.argv[1])
-ab = build_abstraction(system, Grid(system.states, (n, n)), InputGrid.from_box(system.inputs, 3))
-problem = SynthesisProblem(system, dfa, regions, grid=GridLayers(ab, eps=0.0, delta=0.0))
 def run(tol):
     t = time.perf_counter()
-    r = synthesize(problem, tolerance=tol, max_iterations=100000, evaluate_policy=False, progress=False)
+    ab = build_abstraction(system, Grid(system.states, (n, n)), InputGrid.from_box(system.inputs, 3))
+    problem = SynthesisProblem(system, dfa, regions, grid=GridLayers(ab, eps=0.0, delta=0.0))
+    r = synthesize(problem, tolerance=tol, max_iterations=100000, progress=False)
     return time.perf_counter() - t, r
 times, result = [], None
 for _ in range(repeats):
     dt, result = run(tolerance)
     times.append(dt)
-np.save(out, result.fixed_point_values.grid[0].T.ravel())  # product state s = cell * n_q + q
+np.save(out, result.values.grid[0].T.ravel())  # product state s = cell * n_q + q
 default_times = []
 for _ in range(repeats):
     dt, default = run(1e-6)
     default_times.append(dt)
-np.save(out.replace(".npy", "-default.npy"), default.fixed_point_values.grid[0].T.ravel())
+np.save(out.replace(".npy", "-default.npy"), default.values.grid[0].T.ravel())
 print(json.dumps({"time_s": float(np.median(times)), "times": times,
                   "time_default_tol_s": float(np.median(default_times)), "times_default_tol": default_times,
                   "peak_mb": peak_mb()}))
@@ -104,12 +112,13 @@ def peak_mb():
         for line in fh:
             if line.startswith("VmHWM:"):
                 return int(line.split()[1]) / 1024
-tra, lab, repeats, out = json.loads(sys.argv[1])
+tra, lab, repeats, precision, out = json.loads(sys.argv[1])
 t = time.perf_counter()
 model = stormpy.build_model_from_explicit(tra, lab)
 build = time.perf_counter() - t
 prop = stormpy.parse_properties('Pmax=? [F "accept"]')[0]
 env = environments.sound()
+env.solver().min_max().precision = environments.Rational(precision)  # relative (the sound default)
 times = []
 for _ in range(repeats):
     t = time.perf_counter()
@@ -191,7 +200,7 @@ def main(argv=None) -> int:
                     break
             storm_values = work / f"storm-{n}.npy"
             row["storm"] = _run(_STORM, [str(directory / "model.tra"), str(directory / "model.lab"), args.repeats,
-                                         str(storm_values)])
+                                         STORM_PRECISION, str(storm_values)])
             print(n, "storm", json.dumps(row["storm"]), flush=True)
             shutil.rmtree(directory, ignore_errors=True)
             if "error" in row["storm"]:
@@ -199,14 +208,15 @@ def main(argv=None) -> int:
             observed.append((transitions, row["storm"]["peak_mb"]))
             sink = row["export"]["sink"]
             storm, mine = np.load(storm_values), np.load(ours)
-            diff = float(np.max(np.abs(storm[:sink] - mine)))
-            row["max_abs_difference"] = diff
+            below, above = float(np.max(storm[:sink] - mine)), float(np.max(mine - storm[:sink]))
+            row["max_abs_difference"] = max(below, above)
+            row["storm_above_ours"], row["ours_above_storm"] = below, above
             default = np.load(str(ours).replace(".npy", "-default.npy"))
             row["max_abs_difference_default_tol"] = float(np.max(np.abs(storm[:sink] - default)))
             row["sink_value"] = float(storm[sink])
-            if diff > AGREEMENT or storm[sink] != 0.0:
-                failed.append(f"{n}x{n}: max |stochsynth - Storm| = {diff:.2e} > {AGREEMENT:g} "
-                              f"(sink value {storm[sink]})")
+            if below > AGREEMENT or above > ABOVE or storm[sink] != 0.0:
+                failed.append(f"{n}x{n}: Storm - stochsynth in [{-above:.2e}, {below:.2e}], allowed "
+                              f"[{-ABOVE:g}, {AGREEMENT:g}] (sink value {storm[sink]})")
             # the next grid's files must fit the disk
             free_mb = shutil.disk_usage(work).free / 2**20
             if n != args.cells[-1]:
@@ -240,23 +250,20 @@ def _report(rows, machine, args, failed) -> str:
         "",
         f"`python benchmarks/bench_storm.py --repeats {args.repeats} --synth-repeats {args.synth_repeats}`.  "
         "Car park (sec. 7.1), tensor kernel, "
-        "3 x 3 inputs, 3 DFA states, eps = delta = 0.  stochsynth: `synthesize` (value iteration only, "
-        f"`evaluate_policy=False`), tolerance {TOLERANCE:g}, median of {args.synth_repeats}; in brackets the time at "
-        "the default tolerance 1e-6.  Storm (stormpy "
+        "3 x 3 inputs, 3 DFA states, eps = delta = 0.  stochsynth, as the user waits: `build_abstraction` and "
+        f"`synthesize` with its policy evaluation (the certified values), tolerance {TOLERANCE:g}, median of "
+        f"{args.synth_repeats}; in brackets the time at the default tolerance 1e-6.  Storm (stormpy "
         f"{_stormpy_version()}): explicit engine, `build_model_from_explicit` on the exported files (every "
         "kernel entry, threshold 0), then `model_checking(Pmax=? [F \"accept\"])` with "
-        f"`environments.sound()` (sound value iteration, relative precision 1e-6), median of {args.repeats} "
-        "checks.  Each side runs in its own fresh process; peak = peak RSS (VmHWM) of that process.  Ratios are "
-        "Storm time / stochsynth time (tolerance 1e-9).",
-        "",
-        f"Machine: {machine['cpu']}, {machine['cores']} cores (shared with other jobs), {machine['ram_gb']:.0f} GB "
-        f"RAM, no swap; Python {machine['python']}, numpy {machine['numpy']}, scipy {machine['scipy']}, "
-        "OPENBLAS_NUM_THREADS=1.",
+        f"`environments.sound()` (sound value iteration, relative precision {STORM_PRECISION:g}), median of "
+        f"{args.repeats} checks.  Each side runs in its own fresh process; peak = peak RSS (VmHWM) of that "
+        f"process.  Ratios are Storm time / stochsynth time (tolerance {TOLERANCE:g}).",
         "",
         "| cells | product states | transitions | stochsynth [s] | Storm build [s] | Storm check [s] | "
         "check / stochsynth | (build + check) / stochsynth | max abs difference | peak stochsynth / Storm [MB] |",
         "|---|---|---|---|---|---|---|---|---|---|",
-        "| | | | tol 1e-9 (1e-6) | | | tol 1e-9 (1e-6) | tol 1e-9 (1e-6) | tol 1e-9 (1e-6) | |",
+        f"| | | | tol {TOLERANCE:g} (1e-6) | | | tol {TOLERANCE:g} (1e-6) | tol {TOLERANCE:g} (1e-6) "
+        f"| tol {TOLERANCE:g} (1e-6) | |",
     ]
     for r in rows:
         n = r["cells"]
@@ -275,9 +282,24 @@ def _report(rows, machine, args, failed) -> str:
             f"{(st['build_s'] + st['check_s']) / t:.0f}x ({(st['build_s'] + st['check_s']) / t6:.0f}x) | "
             f"{r['max_abs_difference']:.1e} ({r['max_abs_difference_default_tol']:.1e}) | "
             f"{s['peak_mb']:.0f} / {st['peak_mb']:.0f} |")
-    lines += ["", "Every row: the tolerance-1e-9 values agree with Storm's within 1e-6 on every product state "
-              "(the sink's Storm value is 0)." if not failed else "FAILED: " + "; ".join(failed)]
+    lines += ["", f"Every row: on every product state Storm's value is at most {AGREEMENT:g} above our certified "
+              f"value (tolerance {TOLERANCE:g}) and never more than {ABOVE:g} (its own precision) below it; the "
+              "sink's Storm value is 0." if not failed else "FAILED: " + "; ".join(failed)]
+    lines += ["", "Targets (speed issue): " + "; ".join(_target_lines(rows))]
     return "\n".join(lines) + "\n"
+
+
+def _target_lines(rows) -> list[str]:
+    out = []
+    for n, goal in TARGET_RATIOS.items():
+        row = next((r for r in rows if r["cells"] == n and "check_s" in r.get("storm", {})), None)
+        if row is None:
+            out.append(f"{n}x{n}: not run")
+            continue
+        ratio = row["storm"]["check_s"] / row["stochsynth"]["time_s"]
+        out.append(f"{n}x{n} check / stochsynth {ratio:.0f}x {'>=' if ratio >= goal else '<'} {goal:.0f}x: "
+                   + ("met" if ratio >= goal else "MISSED"))
+    return out
 
 
 def _stormpy_version() -> str:

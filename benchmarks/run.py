@@ -8,7 +8,9 @@ Every measurement runs in a fresh subprocess (``--worker``), so peak resident me
 (``ru_maxrss`` at the end of the worker) and caches do not leak between cases.  "Time" is the
 whole pipeline (abstraction + quantification + roadmap + synthesis), without the Python and
 library import time, which is reported separately.  Writes ``benchmarks.json``,
-``benchmarks.md`` and ``scaling.png`` to ``--out`` (default ``benchmarks/results``).
+``benchmarks.md`` and ``scaling.png`` to ``--out`` (default ``benchmarks/results``), and with
+stormpy installed the side-by-side comparison with Storm (``bench_storm.py``: ``storm.md``,
+``storm.json``; 30x30 and 50x50, the quick run 30x30 only).
 
 Not part of the test suite; ``make bench`` runs it.
 """
@@ -37,6 +39,9 @@ SCALING_FULL = (1e4, 3e4, 1e5, 3e5, 1e6, 3e6, 1e7)
 SCALING_QUICK = (1e4, 3e4, 1e5, 3e5)
 BASELINE_FULL = (40, 50)
 BASELINE_QUICK = (30,)
+#: Grids of the Storm comparison (the speed issue's targets are at 30x30 and 50x50).
+STORM_FULL = (30, 50)
+STORM_QUICK = (30,)
 
 
 # ============================================================================================
@@ -342,6 +347,20 @@ def main(argv=None) -> int:
     return drive(args)
 
 
+def bench_storm(cells, out: Path, log) -> str:
+    """Storm beside stochsynth on the same product MDP (``bench_storm.py``); a line saying how it went."""
+    import importlib.util
+
+    if importlib.util.find_spec("stormpy") is None:
+        log("storm: skipped (stormpy is not installed: pip install -e '.[test]')")
+        return "skipped: stormpy is not installed"
+    from bench_storm import main as storm_main
+
+    log(f"storm: bench_storm.py on {', '.join(f'{n}x{n}' for n in cells)}")
+    code = storm_main(["--cells", *map(str, cells), "--out", str(out / "storm.md")])
+    return "agreed" if code == 0 else "FAILED: the values disagree (storm.md)"
+
+
 def drive(args) -> int:
     """Run every benchmark and write the results."""
     sys.path.insert(0, str(HERE.parent / "src"))
@@ -369,6 +388,7 @@ def drive(args) -> int:
     log(f"scaling (F p, tensor kernel, 3 inputs per axis; memory budget {budget:.0f} MB):")
     results["scaling"] = bench_scaling(SCALING_QUICK if args.quick else SCALING_FULL, env, budget, log)
     results["memory_budget_mb"] = budget
+    results["storm"] = bench_storm(STORM_QUICK if args.quick else STORM_FULL, args.out, log)
     results["machine"]["load_average_end"] = os.getloadavg()
     results["wall_s"] = time.perf_counter() - t_start
     (args.out / "benchmarks.json").write_text(json.dumps(results, indent=1))
