@@ -24,6 +24,7 @@ from stochsynth.layers._noise import (
     _sum_down,
     bivariate_normal_cdf,
     bivariate_rectangle_masses,
+    correlation_error,
     ellipse_radius,
 )
 
@@ -102,8 +103,23 @@ def test_rectangle_masses_never_exceed_the_reference(rho):
     ref = _genz_rectangles(cov, e0, e1)
     reference_error = 4 * 4e-16
     assert np.all(ours <= ref + reference_error)
-    assert np.all(ours >= ref - BIVARIATE_MARGIN - 4 * BIVARIATE_CDF_ERROR - reference_error)
+    assert np.all(ours >= ref - BIVARIATE_MARGIN - 4 * correlation_error(rho) - 4 * BIVARIATE_CDF_ERROR
+                  - reference_error)
     assert ours.sum() > 0.99
+
+
+@pytest.mark.parametrize("gap", [1e-6, 1e-7, 1e-8, -1e-7])
+def test_rectangle_masses_stay_below_the_reference_as_rho_nears_one(gap):
+    """|rho| -> 1: the cancellation in Owen's k - rho h and the rounding of rho cost about
+    u / (2 pi sqrt(1 - rho^2)) per corner (helper review: 7e-13 above the true mass at
+    1 - rho = 1e-9 with the fixed margin alone); cells of 0.1 standard units along the diagonal."""
+    rho = math.copysign(1.0 - abs(gap), gap)
+    cov = np.array([[0.04, rho * 0.04], [rho * 0.04, 0.04]])
+    e = (np.arange(-6, 7) + 0.013) * 0.02
+    ours = bivariate_rectangle_masses(cov, e, e if rho > 0 else -e[::-1])
+    ref = _genz_rectangles(cov, e, e if rho > 0 else -e[::-1])
+    assert np.all(ours <= ref + 4 * 4e-16)
+    assert ours.sum() > 0.4  # the window holds +-0.6 standard units
 
 
 def test_rectangle_masses_against_2d_quadrature():
@@ -120,7 +136,7 @@ def test_rectangle_masses_against_2d_quadrature():
         ref, err = integrate.dblquad(density, a0, b0, a1, b1, epsabs=1e-14, epsrel=1e-12)
         ours = float(bivariate_rectangle_masses(cov, [a0, b0], [a1, b1])[0, 0])
         assert ours <= ref + err
-        assert ours >= ref - err - BIVARIATE_MARGIN - 4 * BIVARIATE_CDF_ERROR
+        assert ours >= ref - err - BIVARIATE_MARGIN - 4 * correlation_error(-0.8 / math.sqrt(2.0)) - 4 * BIVARIATE_CDF_ERROR
 
 
 def test_rectangle_masses_far_tail_and_batches():

@@ -259,8 +259,8 @@ def test_correlated_first_step_equals_the_exact_bivariate_mass(x0):
     points = InputGrid.from_box(CORR_SYS.inputs, [3, 3]).points
     refs = [box_mass(u, 0.6) for u in points]
     ref, best = max(refs), int(np.argmax(refs))
-    assert ps.certified and 0.2 < ps.bound <= ref + 1e-9
-    assert ps.bound >= ref - 1e-9  # only the window's truncation, the ellipse and the slabs are lost
+    assert ps.certified and 0.2 < ps.bound <= ref + 1e-13
+    assert ps.bound >= ref - 1e-11  # only the window's truncation, the ellipse and the margins are lost
     assert ps.u == pytest.approx(points[best])
     inside = box_mass(points[best], 1.0)  # P(x1 in the grid [-1, 1]^2)
     assert inside - 1e-6 <= ps.first_masses_total <= inside + 1e-9
@@ -273,6 +273,67 @@ def test_correlated_point_start_is_confirmed_by_the_closed_loop(x0):
                    rng=np.random.default_rng(5))
     hi = binomtest(out.successes, out.runs).proportion_ci(0.99, method="exact").high
     assert ps.certified and out.bound == ps.bound and 0.1 < ps.bound <= hi
+
+
+def _threshold(grid, j: int, axis: int) -> float:
+    """The smallest float the grid locates in a cell of index >= j along ``axis`` (near its edge)."""
+    t = float(grid.lower[axis] + j * grid.h[axis])
+    point = np.zeros((1, grid.dim))
+
+    def index(v):
+        point[0, axis] = v
+        return int(grid.lattice_index(point)[0, axis])
+
+    while index(t) >= j:
+        t = float(np.nextafter(t, -np.inf))
+    while index(t) < j:
+        t = float(np.nextafter(t, np.inf))
+    return t
+
+
+@pytest.mark.parametrize("x0", [0.6 / 0.9, float(np.nextafter(0.6 / 0.9, 1.0)), float(np.nextafter(0.6 / 0.9, 0.0))])
+def test_correlated_first_step_pays_for_edges_moved_by_rounding(x0):
+    """sigma = 1e-13 with the mean on the face 0.6 of the cells surely safe (rows 2..7): where the
+    point is located is decided within a few ulps, and the bound must stay below the exact mass,
+    computed with exact rationals for the mean and the grid's own float thresholds (helper
+    review: without the slab term the bound was 4.6e-4 above it)."""
+    from fractions import Fraction
+    from math import erfc, sqrt
+
+    sigma = 1e-13
+    system = LinearStochasticSystem(A=0.9 * np.eye(2), B=np.eye(2), noise_cov=sigma**2 * np.array([[1.0, 0.9], [0.9, 1.0]]),
+                                    C=np.eye(2), states=([-1, -1], [1, 1]), inputs=([0.0, 0.0], [0.0, 0.0]))
+    ab = build_abstraction(system, Grid(system.states, (10, 10)), InputGrid.from_box(system.inputs, [1, 1]),
+                           kernel="exact", truncation=1e-9)
+    dfa = scltl_to_dfa("G<=1 safe", atoms=CORR_SAFE.atoms)
+    sub = synthesize(point_start_problem(ab, dfa, CORR_SAFE, [x0, 0.0], horizon=1))
+    ps = point_start(sub, [x0, 0.0], dfa=dfa, horizon=1, regions=CORR_SAFE)
+    mean = Fraction(float(system.A[0, 0])) * Fraction(x0)
+
+    def cdf(t):
+        return 0.5 * erfc(-float((Fraction(t) - mean) / Fraction(np.sqrt(system.noise_cov[0, 0])) ) / sqrt(2.0))
+
+    exact = cdf(_threshold(ab.grid, 8, 0)) - cdf(_threshold(ab.grid, 2, 0))  # axis 1: both cells at 0 are safe
+    assert ps.certified and 0.4 < ps.bound <= exact  # the slabs of 2 d_i phi(0) / sigma cost about 0.04 per axis here
+
+
+def test_correlated_pair_beside_a_noiseless_axis():
+    """Noise on (x1, x2) correlated, none on x3: x3's mass sits at its mean, like the diagonal path's."""
+    from scipy.stats import multivariate_normal
+
+    system = LinearStochasticSystem(A=0.9 * np.eye(3), B=np.eye(3), Bw=[[0.2, 0, 0], [0.1, 0.2, 0], [0, 0, 0]],
+                                    C=np.eye(3), states=([-1] * 3, [1] * 3), inputs=([0.0] * 3, [0.0] * 3))
+    regions = RegionSet({"safe": {"lower": [-0.6] * 3, "upper": [0.6] * 3}})
+    ab = build_abstraction(system, Grid(system.states, (10, 10, 10)), InputGrid.from_box(system.inputs, [1] * 3),
+                           kernel="exact")
+    dfa = scltl_to_dfa("G<=1 safe", atoms=regions.atoms)
+    x0 = [0.1, 0.0, 0.05]
+    sub = synthesize(point_start_problem(ab, dfa, regions, x0, horizon=1))
+    ps = point_start(sub, x0, dfa=dfa, horizon=1, regions=regions)
+    cov = (system.Bw @ system.Bw.T)[:2, :2]
+    F = multivariate_normal(mean=0.9 * np.asarray(x0[:2]), cov=cov, abseps=1e-12, releps=1e-12).cdf
+    ref = F([0.4, 0.4]) - F([-0.4, 0.4]) - F([0.4, -0.4]) + F([-0.4, -0.4])  # cells surely in [-0.6, 0.6]: [-0.4, 0.4]
+    assert ps.certified and ref - 1e-9 <= ps.bound <= ref + 1e-13  # x1_3 = 0.045 inside
 
 
 def test_case_file_point_start_with_correlated_noise_runs_unbounded():

@@ -31,6 +31,7 @@ __all__ = [
     "BIVARIATE_CDF_ERROR",
     "BIVARIATE_MARGIN",
     "CONDITIONING_TOLERANCE",
+    "correlation_error",
 ]
 
 #: Relative error allowance of the normal CDF, subtracted (times the larger tail value) per cell.
@@ -38,8 +39,12 @@ NORMAL_CDF_MARGIN = 1e-14
 #: Absolute error bound of one :func:`bivariate_normal_cdf` value, argument rounding included.
 BIVARIATE_CDF_ERROR = 4e-15
 #: Subtracted from every bivariate rectangle mass: four corner errors plus the rounding of the
-#: three subtractions of the inclusion-exclusion.
+#: three subtractions of the inclusion-exclusion (for ``|rho| <= 0.99``; see
+#: :func:`correlation_error` beyond).
 BIVARIATE_MARGIN = 4 * BIVARIATE_CDF_ERROR + 3 * UNIT_ROUNDOFF
+#: Units of round-off in ``rho`` and in the cancellation of ``k - rho h`` (Owen's formula), each
+#: costing up to the density bound ``1 / (2 pi sqrt(1 - rho^2))`` per CDF value.
+_CORRELATION_ULPS = 64
 #: Predicted relative mass lost per conditioning level of a block of 3+ correlated axes.
 CONDITIONING_TOLERANCE = 1e-4
 #: Most extra nodes per row on a conditioning axis.
@@ -264,11 +269,24 @@ def bivariate_rectangle_masses(cov2, edges0, edges1, *, radius: float | None = N
     else:
         F = bivariate_normal_cdf(h[..., :, None], k[..., None, :], rho)
     masses = np.diff(np.diff(F, axis=-1), axis=-2)
-    masses -= BIVARIATE_MARGIN
+    masses -= BIVARIATE_MARGIN + 4.0 * correlation_error(rho)
     np.maximum(masses, 0.0, out=masses)
     if need is not None:
         masses *= need
     return masses
+
+
+def correlation_error(rho: float) -> float:
+    """Extra absolute error of one CDF value from the rounding of ``rho`` and the cancellation
+    in ``k - rho h``: ``64 u / (2 pi sqrt(1 - rho^2))`` (``d Phi2 / d rho = phi2 <= 1 / (2 pi
+    sqrt(1 - rho^2))``, docs/theory/correlated_noise.md section 3): ``1.3e-15`` at ``rho = 0.5``,
+    ``8e-15`` at ``0.99``, and what keeps the masses sound as ``|rho| -> 1``.
+
+    Parameters
+    ----------
+    rho : float
+    """
+    return float(_CORRELATION_ULPS * UNIT_ROUNDOFF / (2.0 * math.pi * math.sqrt((1.0 - rho) * (1.0 + rho))))
 
 
 def _inside_ellipse(h: np.ndarray, k: np.ndarray, rho: float, radius: float) -> np.ndarray:

@@ -367,31 +367,48 @@ def _correlated_first_step(system, grid, x0, u, W, noise: NoiseModel) -> tuple[f
     The sound rectangle masses of the noise model (docs/theory/correlated_noise.md) on the
     cells of a window of ``L_i + 1`` cells either side of the mean's cell (the mass outside it
     counts as failure), with the computed edges relative to the computed mean.  Those edges are
-    within ``d_i`` (coordinates, mean, subtraction) of the exact ones, so the point of a cell can
-    differ from the computed rectangle's only in slabs of width ``2 d_i`` around the window's
-    edges; with ``W <= 1`` their mass, at most ``2 d_i`` times the marginal density
-    ``1 / (sigma_i sqrt(2 pi))`` per edge, is taken off once.
+    within ``d_i`` (coordinates, mean, subtraction) of the exact ones, so the cell a point is
+    located in can differ from its computed rectangle only in slabs of width ``2 d_i`` around
+    the window's edges; with ``W <= 1`` their mass (:func:`_slab_mass`) is taken off once.
     """
     mean, mean_error, relative = _first_mean_rounding(system, x0, u)
     lower, h = np.asarray(grid.lower, dtype=float), np.asarray(grid.h, dtype=float)
     cells = np.asarray(grid.cells, dtype=np.int64)
     eta = coordinate_rounding(grid)
     L = np.asarray(noise.halfwidths(h), dtype=np.int64) + 1
-    centre = np.floor((mean - lower) / h).astype(np.int64)
+    position = np.clip(np.floor((mean - lower) / h), -2.0 - L, cells + 1.0 + L)  # clipped before the cast
+    centre = position.astype(np.int64)
     lo, hi = np.maximum(centre - L, 0), np.minimum(centre + L, cells - 1)
     if np.any(lo > hi):  # the window misses the grid: every x1 leaves it
         return 0.0, 0.0
     edges = [lower[i] + h[i] * np.arange(lo[i], hi[i] + 2) - mean[i] for i in range(mean.size)]
-    slack = np.array([eta[i] + mean_error[i] + relative * float(np.max(np.abs(e))) for i, e in enumerate(edges)])
-    density = 1.0 / (np.asarray(noise.sigma, dtype=float) * (1.0 - 1e-12) * np.sqrt(2.0 * np.pi))
-    slabs = float(np.nextafter(sum(2.0 * slack[i] * density[i] * e.size for i, e in enumerate(edges)) * (1.0 + 1e-12),
-                               np.inf))
+    slack = [eta[i] + mean_error[i] + relative * float(np.max(np.abs(e))) for i, e in enumerate(edges)]
+    slabs = _slab_mass(edges, slack, np.asarray(noise.sigma, dtype=float))
     masses = noise.window_masses([e[None, :] for e in edges])[0]
     window = W[tuple(slice(int(a), int(b) + 1) for a, b in zip(lo, hi))]
     terms = int(masses.size) + mean.size + 1  # a dot product of products of d block masses
     value = _round_down_sum(float(np.dot(window.ravel(), masses.ravel())), terms) - slabs
     total = _round_down_sum(float(masses.sum()), terms) - slabs
     return max(float(np.nextafter(value, -np.inf)), 0.0), max(float(np.nextafter(total, -np.inf)), 0.0)
+
+
+def _slab_mass(edges: list[np.ndarray], slack: list[float], sigma: np.ndarray) -> float:
+    """An upper bound on ``P(x1_i within slack_i of an edge, for some axis i)``.
+
+    Per edge ``e`` (relative to the mean) the slab ``[e - d, e + d]`` holds at most ``2 d`` times
+    the largest marginal density on it, ``phi(max(|e| - d, 0) / sigma) / sigma`` (the marginal of
+    a correlated block is still ``N(0, sigma_i^2)``); a noiseless axis puts its point mass in the
+    slab exactly when ``|e| <= d``.  Rounded up.
+    """
+    total = 0.0
+    for e, d, s in zip(edges, slack, sigma):
+        distance = np.maximum(np.abs(e) - d, 0.0) * (1.0 - 1e-12)
+        if s == 0.0:
+            total += float(np.count_nonzero(distance == 0.0))
+            continue
+        density = np.exp(-0.5 * (distance / s) ** 2) * (1.0 + 1e-12) / (s * (1.0 - 1e-12) * np.sqrt(2.0 * np.pi))
+        total += min(1.0, float(np.sum(2.0 * d * density)) * (1.0 + 1e-12))
+    return float(np.nextafter(total, np.inf))
 
 
 def point_start(result: SynthesisResult, x0, *, dfa: DFA, horizon: int | None,
