@@ -220,3 +220,28 @@ def test_the_case_file_chooses_the_evaluation_and_names_the_choices():
     assert abs(fast.probability([0.0]) - slow.probability([0.0])) < 1e-4
     with pytest.raises(CaseFileError, match=r"\[synthesis\] evaluation: expected 'accelerated' or 'sweeps', got 'fast'"):
         parse_case(_case("fast"), source="e")
+
+
+# -- the progress bar's estimate ------------------------------------------------------------------
+
+def test_predicted_sweeps_of_a_geometric_sequence():
+    """Changes 0.9^k: after sweep k the change is 0.9^k, and the tolerance 1e-6 is reached at
+    ceil(log(1e-6) / log(0.9)) = 132 sweeps, whatever k the prediction is made at."""
+    tol = Tolerance(1e-6, 1000)
+    for k in (10, 50, 120):
+        recent = [0.9 ** j for j in range(k - 7, k + 1)]
+        assert tol.predicted_sweeps(k, recent) == 132
+    assert tol.predicted_sweeps(10, [0.1, 0.2, 0.3]) is None  # rising: no estimate yet
+    assert Tolerance(1e-6, 100).predicted_sweeps(50, [0.9 ** j for j in range(43, 51)]) == 100  # the budget
+    assert tol.predicted_sweeps(200, [1e-5, 1e-7]) == 200  # already below the tolerance
+
+
+def test_progress_bars_of_the_solve_and_the_evaluation_end_near_their_sweeps(result, capsys):
+    """The bars' final totals (their estimates) on a real problem: within a few sweeps of the sweeps run."""
+    problem = result.problem
+    out = synthesize(problem, tolerance=1e-8, max_iterations=5000, progress=True, evaluation="sweeps")
+    text = capsys.readouterr().err.replace("\r", "\n")
+    for label, sweeps in (("value iteration", out.stats.sweeps), ("policy evaluation", out.stats.evaluation_sweeps)):
+        last = [line for line in text.splitlines() if line.startswith(label) and "/" in line][-1]
+        done, total = (int(v) for v in last.split("|")[2].split()[0].split("/"))
+        assert done == sweeps and abs(total - sweeps) <= max(3, 0.05 * sweeps), (label, done, total)

@@ -41,6 +41,7 @@ ROUNDING_SLACK = 1e-13
 #: more measure the rate); a warm start is built when more than ``ACCELERATE_AFTER`` sweeps
 #: are predicted to remain.
 PROBE_SWEEPS, RATE_SWEEPS, ACCELERATE_AFTER = 20, 5, 40
+_LABEL = "policy evaluation"
 
 
 def anderson_memory(n_values: int) -> int:
@@ -311,7 +312,7 @@ def _problem_of(operator) -> SynthesisProblem | None:
 
 
 def evaluate_stationary(operator: FixedPolicyOperator, tolerance: Tolerance, *,
-                        evaluation: Evaluation = "accelerated") -> StationaryEvaluation:
+                        evaluation: Evaluation = "accelerated", progress: bool = False) -> StationaryEvaluation:
     """The certified values of a stationary policy: sweeps of ``T_pi`` until a change ``<= tolerance``.
 
     With ``"accelerated"``, per DFA component: :data:`PROBE_SWEEPS` sweeps from 0, a few more
@@ -327,17 +328,19 @@ def evaluate_stationary(operator: FixedPolicyOperator, tolerance: Tolerance, *,
         the accelerated iteration's separately).
     evaluation : {"accelerated", "sweeps"}
         With a certified warm start where it pays, or from 0.
+    progress : bool
+        Progress bars of the sweeps on stderr (their totals predicted from the rate).
     """
     if evaluation not in EVALUATIONS:
         raise InvalidValueError(f"evaluation must be one of {EVALUATIONS}, got {evaluation!r}")
     if evaluation == "sweeps":
-        run = iterate(operator, tolerance, record=False)
+        run = iterate(operator, tolerance, record=False, progress=progress, label=_LABEL)
         return StationaryEvaluation(run.values.frozen(), run.sweeps, run.converged, evaluation, ())
     values = operator.initial()
     sweeps, converged, warm_starts = 0, True, []
     for rows in _components(operator):
         part = operator if rows is None else _ComponentOperator(operator, rows, values)
-        run, warm = _accelerated(part, tolerance)
+        run, warm = _accelerated(part, tolerance, progress)
         if warm is not None:
             warm_starts.append(warm)
             sweeps += warm.sweeps
@@ -345,10 +348,11 @@ def evaluate_stationary(operator: FixedPolicyOperator, tolerance: Tolerance, *,
     return StationaryEvaluation(values.frozen(), sweeps, converged, evaluation, tuple(warm_starts))
 
 
-def _accelerated(part, tolerance: Tolerance):
+def _accelerated(part, tolerance: Tolerance, progress: bool = False):
     """Sweeps of one component from 0, from a certified warm start when the rate says it pays."""
     budget = tolerance.max_sweeps
-    probe = iterate(part, Tolerance(tolerance.tolerance, min(PROBE_SWEEPS, budget)), record=False)
+    probe = iterate(part, Tolerance(tolerance.tolerance, min(PROBE_SWEEPS, budget)), record=False,
+                    progress=progress, label=_LABEL)
     if probe.converged or probe.sweeps >= budget:
         return probe, None
     first_change = probe.final_change
@@ -367,7 +371,8 @@ def _accelerated(part, tolerance: Tolerance):
         warm = certified_warm_start(part, tolerance, start=start)
         if warm.values is not None:
             start = _larger(start, warm.values)
-    run = iterate(part, Tolerance(tolerance.tolerance, budget - done), record=False, start=start)
+    run = iterate(part, Tolerance(tolerance.tolerance, budget - done), record=False, start=start,
+                  progress=progress, label=_LABEL)
     return _counted(run, done + run.sweeps), warm
 
 

@@ -10,7 +10,7 @@ import numpy as np
 
 from ._operator import Values
 from ._policy import Decisions
-from ._termination import FixedHorizon, Termination
+from ._termination import FixedHorizon, Termination, Tolerance
 
 __all__ = ["FixedPointRun", "iterate"]
 
@@ -42,12 +42,29 @@ class FixedPointRun:
     final_change: float
 
 
-def _progress_bar(total: int, enabled: bool):
+#: Changes the progress bar's estimate of the sweeps to go reads (``Tolerance.predicted_sweeps``).
+_RATE_WINDOW = 8
+
+
+def _progress_bar(total: int, enabled: bool, desc: str):
     if not enabled:
         return None
     from tqdm import tqdm
 
-    return tqdm(total=total, desc="value iteration", file=sys.stderr, leave=False, unit="sweep")
+    return tqdm(total=total, desc=desc, file=sys.stderr, leave=False, unit="sweep")
+
+
+def _show(bar, termination: Termination, sweeps: int, change: float, recent: deque) -> None:
+    """One sweep on the bar; with a tolerance its total becomes the predicted number of sweeps
+    (so the bar's remaining time is an estimate), until the changes start to fall."""
+    bar.update(1)
+    bar.set_postfix(change=f"{change:.1e}", refresh=False)
+    if isinstance(termination, Tolerance):
+        recent.append(change)
+        total = termination.predicted_sweeps(sweeps, recent) if len(recent) == recent.maxlen else None
+        if total is not None and total >= sweeps:
+            bar.total = total + 1  # the recording sweep after the criterion
+    bar.refresh()
 
 
 def _change(old: Values, g_new, w_new, live: np.ndarray) -> float:
@@ -75,7 +92,7 @@ def _stack(steps: list[Decisions]) -> Decisions:
 
 
 def iterate(operator, termination: Termination, *, record: bool, progress: bool = False,
-            discount: float = 1.0, start: Values | None = None) -> FixedPointRun:
+            discount: float = 1.0, start: Values | None = None, label: str = "value iteration") -> FixedPointRun:
     """Iterate ``operator`` from ``V_0`` until ``termination`` says stop.
 
     Parameters
@@ -93,6 +110,8 @@ def iterate(operator, termination: Termination, *, record: bool, progress: bool 
     start : Values, optional
         ``V_0`` instead of ``operator.initial()`` (not copied): a certified lower bound below
         its own image, so that every iterate stays one (``_evaluate.certified_warm_start``).
+    label : str
+        The progress bar's name.
 
     Returns
     -------
@@ -102,7 +121,8 @@ def iterate(operator, termination: Termination, *, record: bool, progress: bool 
     values = operator.initial() if start is None else start
     horizon = isinstance(termination, FixedHorizon)
     lagged = deque([None if values.waypoint is None else values.waypoint.copy()], maxlen=operator.lag)
-    bar = _progress_bar(termination.max_sweeps, progress)
+    bar = _progress_bar(termination.max_sweeps, progress, label)
+    recent: deque = deque(maxlen=_RATE_WINDOW)
     sweeps, change, converged = 0, 0.0 if live.size == 0 else np.inf, live.size == 0
     by_step: list = [None] * (termination.steps if horizon else 0)
     decisions = None
@@ -119,8 +139,7 @@ def iterate(operator, termination: Termination, *, record: bool, progress: bool 
         if horizon and values.waypoint is not None:
             lagged.append(values.waypoint.copy())
         if bar is not None:
-            bar.update(1)
-            bar.set_postfix(change=f"{change:.1e}")
+            _show(bar, termination, sweeps, change, recent)
         if horizon:
             if record:
                 by_step[termination.steps - sweeps] = dec

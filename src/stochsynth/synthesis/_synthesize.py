@@ -236,7 +236,8 @@ def _solve(problem: SynthesisProblem, switching: str, surrogate: GridAbstraction
         policy = StationaryPolicy(run.decisions)
         if evaluate_policy:
             t0 = time.perf_counter()
-            evaluated = evaluate_stationary(operator.fixed(run.decisions), tol, evaluation=evaluation)
+            evaluated = evaluate_stationary(operator.fixed(run.decisions), tol, evaluation=evaluation,
+                                            progress=progress)
             timings["policy_evaluation"] = time.perf_counter() - t0
             values = evaluated.values
             eval_sweeps, eval_converged, eval_method = evaluated.sweeps, evaluated.converged, evaluated.method

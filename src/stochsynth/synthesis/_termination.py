@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 from .._options import DEFAULT_MAX_ITERATIONS, DEFAULT_TOLERANCE
@@ -64,6 +65,32 @@ class Tolerance:
             Sweeps done (the loop itself stops after :attr:`max_sweeps`).
         """
         return change <= self.tolerance
+
+    def predicted_sweeps(self, sweeps: int, recent) -> int | None:
+        """The sweeps the loop will take in all, predicted from the changes of the last sweeps.
+
+        The changes of a contraction fall geometrically: with the rate ``r`` of ``recent`` (the
+        changes of sweeps ``sweeps - len(recent) + 1 .. sweeps``), ``log(tolerance / c) / log r``
+        sweeps remain after the last change ``c``.  ``None`` while the changes do not fall (the
+        first sweeps from 0 rise); at most :attr:`max_sweeps`.  For progress bars only.
+
+        Parameters
+        ----------
+        sweeps : int
+            Sweeps done.
+        recent : sequence of float
+            The last changes, oldest first (at least 2).
+        """
+        c = [float(v) for v in recent]
+        if len(c) < 2 or not (c[0] > 0.0 and c[-1] > 0.0) or c[-1] >= c[0]:
+            return None
+        if c[-1] <= self.tolerance:
+            return min(sweeps, self.max_sweeps)
+        rate = (c[-1] / c[0]) ** (1.0 / (len(c) - 1))
+        if self.tolerance <= 0.0:
+            return self.max_sweeps
+        remaining = math.ceil(math.log(self.tolerance / c[-1]) / math.log(rate))
+        return int(min(self.max_sweeps, sweeps + remaining))
 
 
 Termination = FixedHorizon | Tolerance
