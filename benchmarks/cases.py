@@ -25,7 +25,7 @@ import time
 from stochsynth.workflow import load_case
 from stochsynth.workflow import run_case as run_workflow
 
-__all__ = ["CASES", "PAPER", "run_case"]
+__all__ = ["CASES", "PAPER", "run_benchmark"]
 
 
 def _phases(report) -> dict:
@@ -108,6 +108,6 @@ PAPER = {
 }
 
 
-def run_case(name: str):
+def run_benchmark(name: str):
     """Run one case; returns ``(phases, info)``."""
     return CASES[name][0]()

@@ -95,7 +95,7 @@ def _work_case(task: dict) -> dict:
     import cases
 
     def run():
-        return cases.run_case(task["name"])
+        return cases.run_benchmark(task["name"])
 
     t0 = time.perf_counter()
     if task.get("profile"):

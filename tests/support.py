@@ -3,7 +3,23 @@
 import numpy as np
 from scipy.stats import binomtest
 
+from stochsynth.layers._waypoints import build_roadmap
+from stochsynth.model import BoxRegion, LinearStochasticSystem, RegionSet
 from stochsynth.synthesis import GridLayers, SynthesisProblem, synthesize
+
+#: The package delivery's formula (paper sec. 7.2, 7.3).
+PHI_PD = "!p4 U (p1 & (!(p4 | p2) U p3))"
+
+
+def car_park_system():
+    """The car park (paper sec. 7.1): ``x+ = 0.9 x + 0.5 u + sqrt(0.5) w`` on [-5, 5]^2, U = [-1, 1]^2."""
+    return LinearStochasticSystem(0.9 * np.eye(2), 0.5 * np.eye(2), np.sqrt(0.5) * np.eye(2),
+                                  states=([-5, -5], [5, 5]), inputs=([-1, -1], [1, 1]))
+
+
+def car_park_regions():
+    """The car park's regions: ``p1 = [3, 5] x [-1, 0]`` (park), ``p2 = [3, 5] x [0, 1]`` (avoid)."""
+    return RegionSet([BoxRegion("p1", [3, -1], [5, 0]), BoxRegion("p2", [3, 0], [5, 1])])
 
 LEVEL = 0.99
 
@@ -64,3 +80,29 @@ formula = "!p2 U p1"
 {grid.strip()}
 """
     return text + (f"[simulate]\n{simulate.strip()}\n" if simulate else "")
+
+
+# -- small waypoint models -------------------------------------------------------------------
+
+def integrator_1d(*, upper=30.0, u_bound=10.0):
+    return LinearStochasticSystem(
+        [[1.0]], [[1.0]], [[0.1]], states=([0.0], [upper]), inputs=([-u_bound], [u_bound])
+    )
+
+
+def free_integrator_2d():
+    system = LinearStochasticSystem(
+        np.eye(2), np.eye(2), 0.1 * np.eye(2), states=([0, 0], [10, 10]), inputs=([-3, -3], [3, 3])
+    )
+    return system, RegionSet([BoxRegion("p", [8, 8], [10, 10])])
+
+
+def crossing_roadmap():
+    """Waypoints 5 and 25; the 2-step path between them passes z_1 = 15 inside p = [13.5, 16.5]."""
+    system = integrator_1d(upper=40.0, u_bound=12.0)
+    regions = RegionSet([BoxRegion("p", [13.5], [16.5]), BoxRegion("g", [23.5], [40.0])])
+    roadmap = build_roadmap(
+        system, regions, eps_w=1.0, K=[[-0.5]], samples=0, steps=2, delta_w=0.1,
+        rng=np.random.default_rng(0), extra_waypoints=[[5.0], [25.0]],
+    )
+    return regions, roadmap

@@ -17,6 +17,7 @@ from stochsynth.workflow import (
     shipped_case_path,
     shipped_cases,
 )
+from support import PHI_PD
 
 SOURCE = "mine.toml"
 
@@ -385,7 +386,6 @@ SHIPPED = [
     "package_delivery_grid_only",
     "package_delivery_waypoints_only",
 ]
-PHI_PD = "!p4 U (p1 & (!(p4 | p2) U p3))"
 #: The field's benchmark cases, checked in tests/test_benchmark_cases.py.
 FIELD_BENCHMARKS = ["bas4d", "bas4d_variance", "integrator_chain_2", "integrator_chain_3", "package_delivery_syscore",
                     "patrol_robot", "van_der_pol"]

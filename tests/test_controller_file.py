@@ -38,10 +38,10 @@ from stochsynth.errors import ControllerFileError, InvalidValueError
 from stochsynth.layers import Grid, InputGrid, build_abstraction
 from stochsynth.synthesis import point_start, point_start_problem
 from stochsynth.workflow import load_case, parse_case, run_case
+from support import car_park_regions, car_park_system
 
-CAR = LinearStochasticSystem(0.9 * np.eye(2), 0.5 * np.eye(2), np.sqrt(0.5) * np.eye(2), states=([-5, -5], [5, 5]),
-                             inputs=([-1, -1], [1, 1]))
-CAR_REGIONS = RegionSet({"p1": {"lower": [3, -1], "upper": [5, 0]}, "p2": {"lower": [3, 0], "upper": [5, 1]}})
+CAR = car_park_system()
+CAR_REGIONS = car_park_regions()
 X0 = np.array([-4.0, 4.0])
 
 

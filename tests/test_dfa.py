@@ -24,8 +24,7 @@ from stochsynth.spec import (
     parse_scltl,
     scltl_to_dfa,
 )
-
-PD = "!p4 U (p1 & (!(p4 | p2) U p3))"
+from support import PHI_PD as PD
 
 
 def word(*letters):

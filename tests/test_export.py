@@ -11,18 +11,16 @@ from stochsynth.errors import ExportSizeError, InvalidValueError, MemoryBudgetEr
 from stochsynth.layers import Grid, InputGrid, _export, build_abstraction, export_prism
 from stochsynth.layers._export_format import LineBuilder, decimal_field, decimal_parts
 from stochsynth.layers._prism import parse_size
-from stochsynth.model import BoxRegion, LinearStochasticSystem, RegionSet
 from stochsynth.spec import scltl_to_dfa
-from support import car_park_toml
+from support import car_park_regions, car_park_system, car_park_toml
 
 getcontext().prec = 800
 
 
 @pytest.fixture(scope="module")
 def car_park():
-    sys = LinearStochasticSystem(0.9 * np.eye(2), 0.5 * np.eye(2), np.sqrt(0.5) * np.eye(2),
-                                 states=([-5, -5], [5, 5]), inputs=([-1, -1], [1, 1]))
-    regions = RegionSet([BoxRegion("p1", [3, -1], [5, 0]), BoxRegion("p2", [3, 0], [5, 1])])
+    sys = car_park_system()
+    regions = car_park_regions()
     dfa = scltl_to_dfa("!p2 U p1", atoms=regions.atoms)
     return sys, regions, dfa, Grid(sys.states, (9, 8)), InputGrid.from_box(sys.inputs, 2)
 

@@ -9,9 +9,8 @@ import numpy as np
 import pytest
 
 from stochsynth.controller import RefinedController
-from stochsynth.layers import Grid, InputGrid, build_abstraction
+from stochsynth.layers import Grid
 from stochsynth.layers._waypoints import build_roadmap
-from stochsynth.similarity import quantify, waypoint_precision
 from stochsynth.simulation import simulate
 from stochsynth.spec import scltl_to_dfa
 from stochsynth.synthesis import SynthesisProblem, evaluate_policy, synthesize
@@ -19,35 +18,17 @@ from stochsynth.synthesis._switch_sets import SwitchSets
 from stochsynth.synthesis._waypoint_backup import Groups
 from support import assert_bound_below_interval, solve_similar
 
-CHAIN = [[-5.0, 0.0], [-8.5, 0.0], [-12.0, 0.0]]
-
 
 @pytest.fixture(scope="module")
-def case73(hetero_case):
-    case = hetero_case
-    system, regions = case.system, case.regions
-    dfa = scltl_to_dfa(case.formula, atoms=regions.atoms)
-    grid = Grid(case.grid.region, case.grid.cells)
-    abstraction = build_abstraction(system, grid, InputGrid.from_box(system.inputs, case.grid.inputs), kernel="tensor")
-    wp = case.waypoints
-    eps_w = waypoint_precision(system, wp.K, wp.delta)
-    roadmap = build_roadmap(system, regions, dfa, eps_w=eps_w, K=wp.K, samples=wp.samples, steps=wp.steps,
-                            delta_w=wp.delta, rng=np.random.default_rng(0), extra_waypoints=CHAIN,
-                            require_strongly_connected=False)
-    sim = quantify(system, abstraction.deviation, float(case.grid.eps[0]))
-    return case, dfa, abstraction, roadmap, sim
-
-
-@pytest.fixture(scope="module")
-def het73(case73):
-    case, dfa, abstraction, roadmap, sim = case73
+def het73(hetero_roadmap_case):
+    case, dfa, abstraction, roadmap, sim = hetero_roadmap_case
     grid_only = solve_similar(abstraction, dfa, case.regions, sim)
     het = solve_similar(abstraction, dfa, case.regions, sim, roadmap=roadmap)
     return grid_only, het
 
 
-def test_heterogeneous_dominates_grid_only_and_reaches_outside(case73, het73):
-    case, dfa, abstraction, roadmap, sim = case73
+def test_heterogeneous_dominates_grid_only_and_reaches_outside(hetero_roadmap_case, het73):
+    case, dfa, abstraction, roadmap, sim = hetero_roadmap_case
     grid_only, het = het73
     assert het.stats.converged and het.certified
     # On the gridded sub-box the heterogeneous bound is at least the grid-only bound.
@@ -61,8 +42,8 @@ def test_heterogeneous_dominates_grid_only_and_reaches_outside(case73, het73):
     assert v[0] >= v[1] >= v[2] > 0
 
 
-def test_stored_policy_is_evaluated_by_its_own_operator(case73, het73):
-    case, dfa, abstraction, roadmap, sim = case73
+def test_stored_policy_is_evaluated_by_its_own_operator(hetero_roadmap_case, het73):
+    case, dfa, abstraction, roadmap, sim = hetero_roadmap_case
     grid_only, het = het73
     live = dfa.live_indices
     tol = het.stats.termination.tolerance
@@ -90,8 +71,8 @@ def test_stored_policy_is_evaluated_by_its_own_operator(case73, het73):
     assert not off.certified and "not evaluated" in off.certification.reasons[0]
 
 
-def test_switch_sets_follow_def_6_1(case73):
-    case, dfa, abstraction, roadmap, sim = case73
+def test_switch_sets_follow_def_6_1(hetero_roadmap_case):
+    case, dfa, abstraction, roadmap, sim = hetero_roadmap_case
     grid = abstraction.grid
     eps = float(sim.eps)
     problem = SynthesisProblem(case.system, dfa, case.regions, grid=het_layers(abstraction, sim), roadmap=roadmap)
@@ -125,8 +106,8 @@ def het_layers(abstraction, sim):
     return GridLayers(abstraction, sim)
 
 
-def test_heterogeneous_without_useful_waypoints_equals_grid_only(case73, het73):
-    case, dfa, abstraction, roadmap, sim = case73
+def test_heterogeneous_without_useful_waypoints_equals_grid_only(hetero_roadmap_case, het73):
+    case, dfa, abstraction, roadmap, sim = hetero_roadmap_case
     grid_only, _ = het73
     far = build_roadmap(case.system, case.regions, dfa, eps_w=roadmap.eps_w, K=roadmap.K, samples=1, steps=3,
                         delta_w=1e-4, rng=np.random.default_rng(0), extra_waypoints=[[-16.0, -16.0]],
@@ -161,9 +142,9 @@ def test_group_reductions_match_brute_force():
 # ---------------------------------------------------------------------------------------------
 
 
-def test_heterogeneous_horizon_counts_steps_against_the_closed_loop(case73):
+def test_heterogeneous_horizon_counts_steps_against_the_closed_loop(hetero_roadmap_case):
     """x0 = [-2, 2], 3 steps: the bound is at most the closed loop's 3-step rate (0 of 2000 before)."""
-    case, dfa, abstraction, roadmap, sim = case73
+    case, dfa, abstraction, roadmap, sim = hetero_roadmap_case
     x0 = np.array([-2.0, 2.0])
     bounded = solve_similar(abstraction, dfa, case.regions, sim, roadmap=roadmap, horizon=3)
     unbounded = solve_similar(abstraction, dfa, case.regions, sim, roadmap=roadmap)
@@ -183,9 +164,9 @@ def test_heterogeneous_horizon_counts_steps_against_the_closed_loop(case73):
     assert np.all(six.values.waypoint <= unbounded.fixed_point_values.waypoint + 1e-9)
 
 
-def test_waypoint_only_horizon_shorter_than_an_edge_gives_zero(case73):
+def test_waypoint_only_horizon_shorter_than_an_edge_gives_zero(hetero_roadmap_case):
     """A roadmap alone: one step cannot complete an edge of n_s = 3 steps (0.9997 was reported)."""
-    case, dfa, abstraction, roadmap, sim = case73
+    case, dfa, abstraction, roadmap, sim = hetero_roadmap_case
     problem = SynthesisProblem(case.system, dfa, case.regions, roadmap=roadmap, horizon=1)
     one = synthesize(problem, progress=False)
     live = dfa.live_indices
@@ -238,7 +219,6 @@ def test_switch_sets_equal_the_all_pairs_definition():
     """Bounding-box candidates lose no pair: compare with every (cell, waypoint) pair by brute force."""
     from types import SimpleNamespace
 
-    from stochsynth.layers import Grid
     from stochsynth.model import Box
     from stochsynth.model._geometry import norm_ratio
 

@@ -2,8 +2,8 @@
 
 The bound certified for the stored combined policy (``synthesize_heterogeneous`` evaluates it by
 its own operator) is compared with the closed loop simulated until every run is decided: the
-check is ``bound <= upper end of the 99% Clopper-Pearson interval``.  The fixture is the one of
-``tests/test_heterogeneous.py`` (grid 318 x 180 on [-9, 5] x [-5, 3], 14 x 14 inputs, eps 0.18,
+check is ``bound <= upper end of the 99% Clopper-Pearson interval``.  The fixture is ``hetero_roadmap_case`` of
+``tests/conftest.py`` (grid 318 x 180 on [-9, 5] x [-5, 3], 14 x 14 inputs, eps 0.18,
 the seeded roadmap with the chain (-12, 0) -> (-8.5, 0) -> (-5, 0)).
 """
 
@@ -17,15 +17,14 @@ from stochsynth.controller._state import GRID_MODE, WAYPOINT_MODE
 from stochsynth.simulation import simulate
 from stochsynth.synthesis import StationaryPolicy
 from support import assert_bound_below_interval, solve_similar
-from test_heterogeneous import case73  # noqa: F401  (module-scoped fixture, reused)
 
 RUNS = 2000
 HORIZON = 200
 
 
 @pytest.fixture(scope="module")
-def het73(case73):  # noqa: F811
-    case, dfa, abstraction, roadmap, sim = case73
+def het73(hetero_roadmap_case):
+    case, dfa, abstraction, roadmap, sim = hetero_roadmap_case
     het = solve_similar(abstraction, dfa, case.regions, sim, roadmap=roadmap)
     return case.system, case.regions, dfa, abstraction, roadmap, sim, het
 

@@ -8,6 +8,7 @@ from stochsynth.errors import InvalidValueError, ShapeError
 from stochsynth.layers import Grid, InputGrid, build_abstraction, export_imdp, export_prism, transition_intervals
 from stochsynth.model import BoxRegion, LinearStochasticSystem, RegionSet
 from stochsynth.spec import scltl_to_dfa
+from support import car_park_regions, car_park_system
 
 
 @pytest.fixture(scope="module")
@@ -100,9 +101,8 @@ def test_refuses_other_kernels():
 
 @pytest.fixture(scope="module")
 def car_park_exact():
-    sys = LinearStochasticSystem(0.9 * np.eye(2), 0.5 * np.eye(2), np.sqrt(0.5) * np.eye(2),
-                                 states=([-5, -5], [5, 5]), inputs=([-1, -1], [1, 1]))
-    regions = RegionSet([BoxRegion("p1", [3, -1], [5, 0]), BoxRegion("p2", [3, 0], [5, 1])])
+    sys = car_park_system()
+    regions = car_park_regions()
     dfa = scltl_to_dfa("!p2 U p1", atoms=regions.atoms)
     ab = build_abstraction(sys, Grid(sys.states, (10, 10)), InputGrid.from_box(sys.inputs, 2), kernel="exact")
     return ab, regions, dfa

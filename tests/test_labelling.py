@@ -15,8 +15,7 @@ from stochsynth.spec import (
     successor_sets_at,
     true_letters,
 )
-
-PD = "!p4 U (p1 & (!(p4 | p2) U p3))"
+from support import PHI_PD as PD
 
 
 @pytest.fixture

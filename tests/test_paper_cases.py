@@ -19,7 +19,7 @@ from support import solve_similar
 CASES = ("car_park_paper", "package_delivery_paper")  # sec. 7.1 and 7.2, the paper's settings as shipped
 
 
-def run_case(name):
+def solve_paper_case(name):
     case = load_case(name)
     system, regions = case.system, case.regions
     dfa = scltl_to_dfa(case.formula, atoms=regions.atoms)
@@ -40,7 +40,7 @@ def run_case(name):
 @pytest.mark.slow
 @pytest.mark.parametrize("name", sorted(CASES))
 def test_two_layers_dominate_single_layers(name):
-    dfa, delta, two, surr, singles = run_case(name)
+    dfa, delta, two, surr, singles = solve_paper_case(name)
     assert two.stats.converged and surr.stats.converged and two.certified and surr.certified
     live = dfa.live_indices
     best_two = two.fixed_point_values.grid.max(axis=0)

@@ -28,9 +28,8 @@ from stochsynth.report import (  # noqa: E402
 )
 from stochsynth.spec import scltl_to_dfa  # noqa: E402
 from stochsynth.synthesis import GridLayers, SynthesisProblem, synthesize  # noqa: E402
-from support import solve_grid  # noqa: E402
+from support import PHI_PD, solve_grid  # noqa: E402
 
-PHI_PD = "!p4 U (p1 & (!(p4 | p2) U p3))"
 PNG_SIGNATURE = b"\x89PNG\r\n\x1a\n"
 
 

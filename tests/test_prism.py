@@ -8,17 +8,16 @@ import pytest
 from stochsynth.errors import InvalidValueError, SpecificationError
 from stochsynth.layers import Grid, InputGrid, build_abstraction, export_prism
 from stochsynth.model._regions import BoxRegion, RegionSet
-from stochsynth.model._system import LinearStochasticSystem
 from stochsynth.spec import scltl_to_dfa
+from support import car_park_regions, car_park_system
 
 stormpy = pytest.importorskip("stormpy")
 
 
 @pytest.fixture(scope="module")
 def car_park():
-    sys = LinearStochasticSystem(0.9 * np.eye(2), 0.5 * np.eye(2), np.sqrt(0.5) * np.eye(2),
-                                 states=([-5, -5], [5, 5]), inputs=([-1, -1], [1, 1]))
-    regions = RegionSet([BoxRegion("p1", [3, -1], [5, 0]), BoxRegion("p2", [3, 0], [5, 1])])
+    sys = car_park_system()
+    regions = car_park_regions()
     dfa = scltl_to_dfa("!p2 U p1", atoms=regions.atoms)
     g = Grid(sys.states, (8, 7))
     U = InputGrid.from_box(sys.inputs, 2)

@@ -20,7 +20,7 @@ from stochsynth.similarity import quantify
 from stochsynth.simulation import simulate
 from stochsynth.spec import scltl_to_dfa
 from stochsynth.synthesis import SynthesisProblem, synthesize
-from support import LEVEL, solve_grid, solve_similar
+from support import LEVEL, car_park_regions, car_park_system, solve_grid, solve_similar
 from support import assert_bound_below_interval as _below
 
 RUNS = 4000
@@ -29,17 +29,6 @@ RUNS = 4000
 # ---------------------------------------------------------------------------------------------
 # Cases
 # ---------------------------------------------------------------------------------------------
-
-
-def car_park_system():
-    return LinearStochasticSystem(
-        0.9 * np.eye(2), 0.5 * np.eye(2), np.sqrt(0.5) * np.eye(2),
-        states=([-5, -5], [5, 5]), inputs=([-1, -1], [1, 1]),
-    )
-
-
-def car_park_regions():
-    return RegionSet({"p1": {"lower": [3, -1], "upper": [5, 0]}, "p2": {"lower": [3, 0], "upper": [5, 1]}})
 
 
 def correlated_system():

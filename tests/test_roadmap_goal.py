@@ -13,8 +13,8 @@ from stochsynth.model._system import Box, LinearStochasticSystem
 from stochsynth.similarity._tube import waypoint_bound, waypoint_gain
 from stochsynth.spec import scltl_to_dfa
 from stochsynth.synthesis import SynthesisProblem, synthesize
+from support import PHI_PD
 
-PHI_PD = "!p4 U (p1 & (!(p4 | p2) U p3))"
 ENTRY = Box([-9.0, -5.0], [5.0, 3.0])  # the gridded box of sec. 7.3
 STARTS = np.array([[-15.0, -15.0], [-19.0, 4.0], [3.0, -19.0], [-12.0, -5.0], [0.0, -12.0], [-10.0, 3.0]])
 

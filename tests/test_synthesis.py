@@ -9,7 +9,7 @@ from stochsynth.errors import SpecificationError
 from stochsynth.layers import Grid, InputGrid, build_abstraction
 from stochsynth.spec import scltl_to_dfa
 from stochsynth.synthesis import Decisions, GridLayers, synthesize
-from support import solve_grid
+from support import PHI_PD, solve_grid
 
 
 # ---------------------------------------------------------------------------------------------
@@ -204,7 +204,7 @@ def test_values_equal_storm_on_the_exported_product(tmp_path):
         "p3": {"lower": [3, -2], "upper": [5, -0.5]},
         "p4": {"lower": [0, -4], "upper": [1, 0]},
     })
-    dfa = scltl_to_dfa("!p4 U (p1 & (!(p4 | p2) U p3))", atoms=regions.atoms)
+    dfa = scltl_to_dfa(PHI_PD, atoms=regions.atoms)
     assert len(dfa.states) >= 3
     grid = Grid(system.states, (14, 14))
     abstraction = build_abstraction(system, grid, InputGrid.from_box(system.inputs, (3, 3)), kernel="tensor")

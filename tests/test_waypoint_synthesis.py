@@ -10,16 +10,7 @@ from stochsynth.layers._waypoints import build_roadmap
 from stochsynth.model._regions import BoxRegion, RegionSet
 from stochsynth.spec import scltl_to_dfa
 from stochsynth.synthesis import SynthesisProblem, synthesize
-from test_waypoints import (  # noqa: F401  (module-scoped fixtures, reused)
-    crossing_roadmap,
-    delivery_regions,
-    delivery_roadmap,
-    delivery_system,
-    free_integrator_2d,
-    integrator_1d,
-)
-
-PHI_PD = "!p4 U (p1 & (!(p4 | p2) U p3))"
+from support import crossing_roadmap, free_integrator_2d, integrator_1d
 
 
 def solve(system, regions, dfa, roadmap, *, operator="multiplicative", horizon=None):

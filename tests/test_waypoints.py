@@ -2,8 +2,6 @@
 
 from __future__ import annotations
 
-import time
-
 import networkx as nx
 import numpy as np
 import pytest
@@ -16,11 +14,8 @@ from stochsynth.layers._waypoints import (
     shrunk_input_box,
 )
 from stochsynth.model._regions import BoxRegion, PolytopeRegion, RegionSet
-from stochsynth.model._system import Box, LinearStochasticSystem
-from stochsynth.spec import scltl_to_dfa
-
-PHI_PD = "!p4 U (p1 & (!(p4 | p2) U p3))"
-
+from stochsynth.model._system import Box
+from support import crossing_roadmap, free_integrator_2d, integrator_1d
 
 # ---------------------------------------------------------------------------------------------
 # helpers
@@ -36,42 +31,6 @@ def points_in_ellipsoid(rng, center, eps, Dw, count, *, boundary_share=0.5):
     radius[: int(boundary_share * count)] = 1.0
     L = np.linalg.cholesky(np.linalg.inv(Dw))  # x = c + eps L s, |s| <= 1
     return np.asarray(center) + eps * (radius[:, None] * d) @ L.T
-
-
-def integrator_1d(*, upper=30.0, u_bound=10.0):
-    return LinearStochasticSystem(
-        [[1.0]], [[1.0]], [[0.1]], states=([0.0], [upper]), inputs=([-u_bound], [u_bound])
-    )
-
-
-@pytest.fixture(scope="module")
-def delivery_system(hetero_case):
-    """Section 7.3: enlarged package delivery case (the shipped case file's system)."""
-    return hetero_case.system
-
-
-@pytest.fixture(scope="module")
-def delivery_regions(hetero_case):
-    return hetero_case.regions
-
-
-@pytest.fixture(scope="module")
-def delivery_roadmap(delivery_system, delivery_regions):
-    dfa = scltl_to_dfa(PHI_PD, atoms=delivery_regions.atoms)
-    start = time.perf_counter()
-    roadmap = build_roadmap(
-        delivery_system,
-        delivery_regions,
-        dfa,
-        eps_w=2.6825,
-        K=-1.4 * np.eye(2),
-        samples=48,
-        steps=3,
-        delta_w=1e-4,
-        rng=np.random.default_rng(7),
-        max_rounds=3,
-    )
-    return roadmap, dfa, time.perf_counter() - start
 
 
 # ---------------------------------------------------------------------------------------------
@@ -219,17 +178,6 @@ def test_qp_fallback_only_adds_edges(delivery_system, delivery_regions):
 # ---------------------------------------------------------------------------------------------
 
 
-def crossing_roadmap():
-    """Waypoints 5 and 25; the 2-step path between them passes z_1 = 15 inside p = [13.5, 16.5]."""
-    system = integrator_1d(upper=40.0, u_bound=12.0)
-    regions = RegionSet([BoxRegion("p", [13.5], [16.5]), BoxRegion("g", [23.5], [40.0])])
-    roadmap = build_roadmap(
-        system, regions, eps_w=1.0, K=[[-0.5]], samples=0, steps=2, delta_w=0.1,
-        rng=np.random.default_rng(0), extra_waypoints=[[5.0], [25.0]],
-    )
-    return regions, roadmap
-
-
 def test_edge_through_a_region_carries_its_letter():
     regions, roadmap = crossing_roadmap()
     p, g = 1 << regions.atoms.index("p"), 1 << regions.atoms.index("g")
@@ -245,13 +193,6 @@ def test_edge_through_a_region_carries_its_letter():
 # ---------------------------------------------------------------------------------------------
 # resampling and connectivity
 # ---------------------------------------------------------------------------------------------
-
-
-def free_integrator_2d():
-    system = LinearStochasticSystem(
-        np.eye(2), np.eye(2), 0.1 * np.eye(2), states=([0, 0], [10, 10]), inputs=([-3, -3], [3, 3])
-    )
-    return system, RegionSet([BoxRegion("p", [8, 8], [10, 10])])
 
 
 def test_resampling_reaches_strong_connectivity_within_bound():
