@@ -36,7 +36,8 @@ _WORKER = r"""
 import json, sys, time
 from pathlib import Path
 import numpy as np
-from stochsynth.layers import Grid, InputGrid, build_abstraction, export_prism
+from stochsynth.abstraction import Grid, InputGrid, build_abstraction
+from stochsynth.export import export_prism
 from stochsynth.model import BoxRegion, RegionSet
 from stochsynth.model import LinearStochasticSystem
 from stochsynth.spec import scltl_to_dfa
@@ -50,7 +51,7 @@ def status_mb(key):  # VmHWM is reset by exec (ru_maxrss keeps the forked parent
 n, kernel, repeats, out = json.loads(sys.argv[1])
 interval = kernel == "interval"
 if interval:
-    from stochsynth.layers import export_imdp
+    from stochsynth.export import export_imdp
     kernel = "exact"
 system = LinearStochasticSystem(0.9 * np.eye(2), 0.5 * np.eye(2), np.sqrt(0.5) * np.eye(2),
                                 states=([-5, -5], [5, 5]), inputs=([-1, -1], [1, 1]))

@@ -41,7 +41,7 @@ UNBUDGETED_OLD = ("exact-2d-24",)
 _WORKER = r"""
 import json, resource, sys, time
 import numpy as np
-from stochsynth.layers import Grid, InputGrid, build_abstraction
+from stochsynth.abstraction import Grid, InputGrid, build_abstraction
 from stochsynth.model._system import LinearStochasticSystem
 dim, n, counts, kernel, cov, repeats, raise_budget = json.loads(sys.argv[1])
 if raise_budget:  # the old code's CDF budget, lifted to time what it refuses
@@ -75,7 +75,7 @@ _CDF = r"""
 import json, sys, time
 import numpy as np
 from scipy import stats
-from stochsynth.layers._noise import bivariate_normal_cdf
+from stochsynth.abstraction._noise import bivariate_normal_cdf
 out = {}
 rng = np.random.default_rng(0)
 for rho in (0.5, 0.95):

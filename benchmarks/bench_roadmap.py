@@ -60,7 +60,7 @@ if config == "before":
     build = module.build_roadmap
     kwargs = dict(eps_w=waypoint_precision(case.system, wp.K, wp.delta), max_rounds=wp.max_rounds)
 else:
-    from stochsynth.layers._waypoints import build_roadmap as build
+    from stochsynth.roadmap._waypoints import build_roadmap as build
     kwargs = dict(max_rounds=wp.max_rounds)
     if config == "goal":
         kwargs = dict(sampler="goal", entry_box=case.grid.region, tube="covariance", max_rounds=40)

@@ -53,7 +53,7 @@ TARGET_RATIOS = {30: 20.0, 50: 100.0}
 _COMMON = r"""
 import json, sys, time
 import numpy as np
-from stochsynth.layers import Grid, InputGrid, build_abstraction
+from stochsynth.abstraction import Grid, InputGrid, build_abstraction
 from stochsynth.model import BoxRegion, RegionSet
 from stochsynth.model import LinearStochasticSystem
 from stochsynth.spec import scltl_to_dfa
@@ -93,7 +93,7 @@ print(json.dumps({"time_s": float(np.median(times)), "times": times,
 """
 
 _EXPORT = _COMMON + r"""
-from stochsynth.layers import export_prism
+from stochsynth.export import export_prism
 n, directory = json.loads(sys.argv[1])
 ab = build_abstraction(system, Grid(system.states, (n, n)), InputGrid.from_box(system.inputs, 3))
 t = time.perf_counter()
@@ -156,7 +156,7 @@ def _extrapolate(observed, transitions: int) -> float:
 
 def _available_mb() -> float:
     sys.path.insert(0, str(ROOT / "src"))
-    from stochsynth.layers._memory import available_memory_bytes
+    from stochsynth.abstraction._memory import available_memory_bytes
 
     return available_memory_bytes() / 2**20
 

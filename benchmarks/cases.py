@@ -4,11 +4,11 @@ Each case function returns ``(phases, info)``: ``phases`` maps a phase name to s
 ``info`` holds a few result numbers (sweeps, bounds) that make the run checkable.  Phases:
 
 ``abstraction``
-    :func:`stochsynth.layers.build_abstraction` (fine grid, and the surrogate grid).
+    :func:`stochsynth.abstraction.build_abstraction` (fine grid, and the surrogate grid).
 ``quantification``
     :func:`stochsynth.similarity.quantify` (Lemma A.1) and, for waypoints, ``waypoint_precision``.
 ``roadmap``
-    :func:`stochsynth.layers.build_roadmap` (Alg. 1).
+    :func:`stochsynth.roadmap.build_roadmap` (Alg. 1).
 ``labelling``, ``surrogate``, ``sweeps``, ``policy``, ``policy_evaluation``
     As reported by the synthesis functions in ``result.timings``; ``policy`` is the last sweep
     (the one that also extracts the policy), estimated as one mean sweep; other keys of

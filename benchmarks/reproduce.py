@@ -26,8 +26,8 @@ from pathlib import Path
 import numpy as np
 
 from _stamp import stamp
+from stochsynth.abstraction import Grid, InputGrid, build_abstraction
 from stochsynth.controller import RefinedController
-from stochsynth.layers import Grid, InputGrid, build_abstraction
 from stochsynth.model import Box
 from stochsynth.similarity import quantify
 from stochsynth.simulation import clopper_pearson_interval, simulate

@@ -11,8 +11,8 @@ import time  # noqa: E402
 
 import numpy as np  # noqa: E402
 
-from stochsynth.layers import Grid, InputGrid, build_abstraction  # noqa: E402
-from stochsynth.layers._waypoints import build_roadmap  # noqa: E402
+from stochsynth.abstraction import Grid, InputGrid, build_abstraction  # noqa: E402
+from stochsynth.roadmap._waypoints import build_roadmap  # noqa: E402
 from stochsynth.similarity import quantify, waypoint_precision  # noqa: E402
 from stochsynth.spec import scltl_to_dfa  # noqa: E402
 from stochsynth.workflow import load_case  # noqa: E402

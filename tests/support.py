@@ -3,8 +3,8 @@
 import numpy as np
 from scipy.stats import binomtest
 
-from stochsynth.layers._waypoints import build_roadmap
 from stochsynth.model import BoxRegion, LinearStochasticSystem, RegionSet
+from stochsynth.roadmap._waypoints import build_roadmap
 from stochsynth.synthesis import GridLayers, SynthesisProblem, synthesize
 
 #: The package delivery's formula (paper sec. 7.2, 7.3).

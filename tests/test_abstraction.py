@@ -1,11 +1,11 @@
-"""Tests of the grid abstraction and its kernels (stochsynth.layers, docs/notes/method.md section 2)."""
+"""Tests of the grid abstraction and its kernels (stochsynth.abstraction, docs/notes/method.md section 2)."""
 
 import numpy as np
 import pytest
 from scipy import stats
 
+from stochsynth.abstraction import Grid, InputGrid, build_abstraction
 from stochsynth.errors import AbstractionSizeError, InvalidValueError, MemoryBudgetError, ShapeError
-from stochsynth.layers import Grid, InputGrid, build_abstraction
 from stochsynth.model._system import Box, LinearStochasticSystem
 
 
@@ -392,7 +392,7 @@ def test_transition_matrix_matches_rows(kernel):
 
 
 def test_uncached_gather_path_matches_cached(monkeypatch):
-    import stochsynth.layers.kernels._tensor as mod
+    import stochsynth.abstraction.kernels._tensor as mod
 
     sys = _system(np.array([[0.9, 0.2], [-0.1, 0.8]]), 0.5 * np.eye(2), np.diag([0.3, 0.2]))
     g = Grid(sys.states, (12, 11))

@@ -22,7 +22,7 @@ from stochsynth import (
     scltl_to_dfa,
     synthesize,
 )
-from stochsynth.layers import Grid, InputGrid, build_abstraction
+from stochsynth.abstraction import Grid, InputGrid, build_abstraction
 from stochsynth.synthesis._anderson import anderson_fixed_point
 from stochsynth.synthesis._evaluate import (
     ROUNDING_SLACK,

@@ -229,7 +229,7 @@ def test_slice_share_on_a_face_takes_the_smaller_cell_and_refuses_a_slice_outsid
     and the share counts it only where both bounds are >= 0.8 (counted here by hand)."""
     from types import SimpleNamespace
 
-    from stochsynth.layers import Grid
+    from stochsynth.abstraction import Grid
 
     field = _field_module()
     grid = Grid(([-1, -1, -1], [1, 1, 1]), (4, 2, 4))  # x3 = 0 between x3-cells 1 and 2

@@ -8,9 +8,9 @@ reported with ``certified = False`` and the reason.
 import numpy as np
 import pytest
 
+from stochsynth.abstraction import Grid, InputGrid, build_abstraction
 from stochsynth.controller import RefinedController
 from stochsynth.errors import InvalidValueError
-from stochsynth.layers import Grid, InputGrid, build_abstraction
 from stochsynth.model import LinearStochasticSystem, RegionSet
 from stochsynth.similarity import quantify
 from stochsynth.simulation import simulate
@@ -155,8 +155,8 @@ def test_not_evaluated_policy_is_not_certified(scaled_output):
 
 
 def _line_problem(B=0.5, goal=(10.0, 15.0)):
-    from stochsynth.layers import build_roadmap
     from stochsynth.model import BoxRegion
+    from stochsynth.roadmap import build_roadmap
 
     system = LinearStochasticSystem([[0.9]], [[B]], [[0.2]], states=([0.0], [20.0]), inputs=([-12.0], [12.0]))
     regions = RegionSet([BoxRegion("p", [goal[0]], [goal[1]])])
@@ -207,8 +207,8 @@ def test_a_similarity_result_of_another_system_or_inputs_outside_its_box_is_not_
 def test_a_given_radius_below_appendix_b_keeps_its_trusted_slack_uncertified():
     """eps_w = 0.5 < App. B's 0.644 (K = -1.4, Delta_w = 0.01): the roadmap is built with the
     1e-12 relative endpoint tolerance of a trusted radius, and is reported as not certified."""
-    from stochsynth.layers import build_roadmap
     from stochsynth.model import BoxRegion
+    from stochsynth.roadmap import build_roadmap
 
     system = LinearStochasticSystem([[0.9]], [[0.5]], [[0.2]], states=([0.0], [20.0]), inputs=([-12.0], [12.0]))
     regions = RegionSet([BoxRegion("p", [10.0], [15.0])])

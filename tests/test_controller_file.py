@@ -27,6 +27,7 @@ from stochsynth import (
     scltl_to_dfa,
     synthesize,
 )
+from stochsynth.abstraction import Grid, InputGrid, build_abstraction
 from stochsynth.controller import (
     load_controller,
     read_controller_file,
@@ -35,7 +36,6 @@ from stochsynth.controller import (
     write_policy_table,
 )
 from stochsynth.errors import ControllerFileError, InvalidValueError
-from stochsynth.layers import Grid, InputGrid, build_abstraction
 from stochsynth.synthesis import point_start, point_start_problem
 from stochsynth.workflow import load_case, parse_case, run_case
 from support import car_park_regions, car_park_system
@@ -47,7 +47,7 @@ X0 = np.array([-4.0, 4.0])
 
 def _car_result(steps=None, formula="!p2 U p1", kernel="tensor"):
     grid = Grid(CAR.states, (41, 41))
-    from stochsynth.layers.kernels import kernel_deviation
+    from stochsynth.abstraction.kernels import kernel_deviation
 
     rel = reach_relation(CAR, kernel_deviation(grid, kernel), 0.5 * np.asarray(grid.h), steps=steps, K=-1.8 * np.eye(2))
     ab = build_abstraction(CAR, grid, InputGrid.from_box(rel.abstract_inputs, (3, 3)), kernel=kernel)
@@ -304,7 +304,7 @@ def test_online_fast_path_labels_a_state_on_a_face_as_the_protocol_does():
     regions = RegionSet({"d": {"lower": [y[0] - 1.0, y[1] - 1.0], "upper": [y[0] + 1.0, y[1]]},
                          "o": {"lower": [2.5, 2.5], "upper": [3.5, 3.5]}})
     grid = Grid(system.states, (30, 30))
-    from stochsynth.layers.kernels import kernel_deviation
+    from stochsynth.abstraction.kernels import kernel_deviation
 
     rel = reach_relation(system, kernel_deviation(grid, "tensor"), grid.h / 2, steps=None, K=-0.5 * np.eye(2))
     ab = build_abstraction(system, grid, InputGrid.from_box(rel.abstract_inputs, (3, 3)))

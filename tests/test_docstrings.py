@@ -11,7 +11,8 @@ import re
 
 import pytest
 
-PACKAGES = ["stochsynth", "stochsynth.model", "stochsynth.spec", "stochsynth.layers", "stochsynth.similarity",
+PACKAGES = ["stochsynth", "stochsynth.model", "stochsynth.spec", "stochsynth.similarity", "stochsynth.abstraction",
+            "stochsynth.roadmap", "stochsynth.export",
             "stochsynth.synthesis", "stochsynth.controller", "stochsynth.simulation", "stochsynth.report",
             "stochsynth.workflow"]
 

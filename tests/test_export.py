@@ -6,11 +6,12 @@ from fractions import Fraction
 import numpy as np
 import pytest
 
+from stochsynth.abstraction import Grid, InputGrid, build_abstraction
 from stochsynth.cli.main import EXIT_USER_ERROR, main
 from stochsynth.errors import ExportSizeError, InvalidValueError, MemoryBudgetError
-from stochsynth.layers import Grid, InputGrid, _export, build_abstraction, export_prism
-from stochsynth.layers._export_format import LineBuilder, decimal_field, decimal_parts
-from stochsynth.layers._prism import parse_size
+from stochsynth.export import _export, export_prism
+from stochsynth.export._export_format import LineBuilder, decimal_field, decimal_parts
+from stochsynth.export._prism import parse_size
 from stochsynth.spec import scltl_to_dfa
 from support import car_park_regions, car_park_system, car_park_toml
 

@@ -3,8 +3,8 @@
 import numpy as np
 import pytest
 
+from stochsynth.abstraction import Grid, InputGrid
 from stochsynth.errors import InvalidValueError, ShapeError
-from stochsynth.layers import Grid, InputGrid
 from stochsynth.model._system import Box
 
 

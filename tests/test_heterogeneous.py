@@ -8,9 +8,9 @@ hand-placed chain (-12, 0) -> (-8.5, 0) -> (-5, 0) where noted.
 import numpy as np
 import pytest
 
+from stochsynth.abstraction import Grid
 from stochsynth.controller import RefinedController
-from stochsynth.layers import Grid
-from stochsynth.layers._waypoints import build_roadmap
+from stochsynth.roadmap._waypoints import build_roadmap
 from stochsynth.simulation import simulate
 from stochsynth.spec import scltl_to_dfa
 from stochsynth.synthesis import SynthesisProblem, evaluate_policy, synthesize

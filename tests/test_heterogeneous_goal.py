@@ -7,8 +7,8 @@ import numpy as np
 import pytest
 
 from stochsynth import Box
-from stochsynth.layers import Grid, InputGrid, build_abstraction
-from stochsynth.layers._waypoints import build_roadmap
+from stochsynth.abstraction import Grid, InputGrid, build_abstraction
+from stochsynth.roadmap._waypoints import build_roadmap
 from stochsynth.similarity import quantify
 from stochsynth.spec import scltl_to_dfa
 from support import solve_similar

@@ -11,8 +11,9 @@ import pytest
 from scipy.stats import binomtest
 
 from stochsynth import GridLayers, SynthesisProblem, scltl_to_dfa, simulate, synthesize
-from stochsynth.layers import Grid, InputGrid, build_abstraction, build_roadmap
-from stochsynth.layers.kernels import kernel_deviation
+from stochsynth.abstraction import Grid, InputGrid, build_abstraction
+from stochsynth.abstraction.kernels import kernel_deviation
+from stochsynth.roadmap import build_roadmap
 from stochsynth.similarity import reach_gain
 from stochsynth.synthesis._switch_sets import SwitchSets
 from stochsynth.workflow import load_case

@@ -4,8 +4,9 @@ import numpy as np
 import pytest
 from scipy import stats
 
+from stochsynth.abstraction import Grid, InputGrid, build_abstraction
 from stochsynth.errors import InvalidValueError, ShapeError
-from stochsynth.layers import Grid, InputGrid, build_abstraction, export_imdp, export_prism, transition_intervals
+from stochsynth.export import export_imdp, export_prism, transition_intervals
 from stochsynth.model import BoxRegion, LinearStochasticSystem, RegionSet
 from stochsynth.spec import scltl_to_dfa
 from support import car_park_regions, car_park_system

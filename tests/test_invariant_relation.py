@@ -26,7 +26,7 @@ from stochsynth import (
     simulate,
     synthesize,
 )
-from stochsynth.layers import Grid, InputGrid, build_abstraction
+from stochsynth.abstraction import Grid, InputGrid, build_abstraction
 from stochsynth.similarity import reach_gain
 from stochsynth.workflow import parse_case, run_case
 

@@ -1,4 +1,4 @@
-"""The transition-kernel protocol (stochsynth.layers.kernels): selection, snap, streamed rows,
+"""The transition-kernel protocol (stochsynth.abstraction.kernels): selection, snap, streamed rows,
 correlated noise of any dimension (docs/theory/kernels.md, docs/theory/correlated_noise.md)."""
 
 import numpy as np
@@ -6,9 +6,9 @@ import pytest
 from scipy import stats
 
 from stochsynth import Box, LinearStochasticSystem, RegionSet
+from stochsynth.abstraction import Grid, InputGrid, TransitionKernel, build_abstraction
+from stochsynth.abstraction.kernels import KroneckerKernel, SparseKernel, TensorKernel, kernel_deviation, select_kernel
 from stochsynth.errors import AbstractionSizeError, InvalidValueError, ShapeError
-from stochsynth.layers import Grid, InputGrid, TransitionKernel, build_abstraction
-from stochsynth.layers.kernels import KroneckerKernel, SparseKernel, TensorKernel, kernel_deviation, select_kernel
 
 COV3 = np.array([[0.09, 0.03, 0.02], [0.03, 0.16, -0.04], [0.02, -0.04, 0.1]])
 
@@ -145,7 +145,7 @@ def test_full_covariance_4d_runs_with_both_kernels():
 
 
 def test_correlated_work_budget_names_the_size(monkeypatch):
-    import stochsynth.layers.kernels._sparse as mod
+    import stochsynth.abstraction.kernels._sparse as mod
 
     sys = _system(0.9 * np.eye(3), 0.5 * np.eye(3), noise_cov=COV3)
     g = Grid(sys.states, (5, 5, 5))
@@ -161,7 +161,7 @@ def test_full_covariance_3d_values_equal_storm(tmp_path, kernel):
     stormpy = pytest.importorskip("stormpy")
     from stormpy import environments
 
-    from stochsynth.layers import export_prism
+    from stochsynth.export import export_prism
     from stochsynth.spec import scltl_to_dfa
     from support import solve_grid
 
@@ -184,7 +184,7 @@ def test_full_covariance_3d_values_equal_storm(tmp_path, kernel):
 
 @pytest.mark.parametrize("cov", [np.array([[0.1, -0.04], [-0.04, 0.2]]), np.diag([0.1, 0.2])])
 def test_rows_beyond_the_storage_budget_are_recomputed(monkeypatch, cov):
-    import stochsynth.layers.kernels._sparse as mod
+    import stochsynth.abstraction.kernels._sparse as mod
 
     sys = _system(np.array([[0.9, 0.1], [-0.05, 0.8]]), 0.5 * np.eye(2), noise_cov=cov)
     g = Grid(sys.states, (9, 8))
@@ -215,7 +215,7 @@ def test_rows_beyond_the_storage_budget_are_recomputed(monkeypatch, cov):
 @pytest.mark.parametrize("kernel", ["tensor", "exact"])
 def test_correlated_rows_lose_at_most_the_documented_truncation(kernel):
     """A row of d axes and p correlated pairs keeps at least 1 - (d + p) truncation - margins."""
-    from stochsynth.layers._noise import BIVARIATE_MARGIN
+    from stochsynth.abstraction._noise import BIVARIATE_MARGIN
 
     cov = np.array([[0.36, 0.25], [0.25, 0.49]])
     sys = _system(0.9 * np.eye(2), 0.5 * np.eye(2), noise_cov=cov, lo=-20.0, hi=20.0)

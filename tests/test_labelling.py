@@ -256,7 +256,7 @@ def test_grid_outputs_of_the_axes_c_reads_equal_every_cell_centre():
     """The grid backup labels each point of the axes C reads once (BAS: y = (x1, x2) of 4-D)."""
     import numpy as np
 
-    from stochsynth.layers import Grid
+    from stochsynth.abstraction import Grid
     from stochsynth.model import Box
     from stochsynth.synthesis._grid_backup import _distinct_outputs
 

@@ -14,7 +14,8 @@ from pathlib import Path
 SRC = Path(__file__).resolve().parents[1] / "src" / "stochsynth"
 
 #: Left to right: a package may import only those to its left (the shared helpers first).
-ORDER = ["errors", "_numerics", "_validation", "_options", "_threads", "_provenance", "model", "spec", "similarity", "layers",
+ORDER = ["errors", "_numerics", "_validation", "_options", "_threads", "_provenance", "model", "spec", "similarity",
+         "abstraction", "roadmap", "export",
          "synthesis", "controller", "simulation", "report", "workflow", "cli", "__init__"]
 
 #: Imports against the order that are known, with the reason they are still there.
@@ -23,8 +24,8 @@ EXCEPTIONS = {
                                  "refined controller and its file in one call (lazy imports; issue 24)",
 }
 
-#: Imports of another package's private modules (``from ..layers._grid import Grid``): only fewer.
-PRIVATE_REACH_INS_AT_MOST = 81
+#: Imports of another package's private modules (``from ..abstraction._grid import Grid``): only fewer.
+PRIVATE_REACH_INS_AT_MOST = 23
 
 
 def _package(parts: tuple[str, ...]) -> str:

@@ -10,16 +10,16 @@ import numpy as np
 import pytest
 
 from stochsynth import Box, LinearStochasticSystem, RegionSet
-from stochsynth.errors import MemoryBudgetError
-from stochsynth.layers import Grid, InputGrid, build_abstraction
-from stochsynth.layers import _memory as memory
-from stochsynth.layers._memory import (
+from stochsynth.abstraction import Grid, InputGrid, build_abstraction
+from stochsynth.abstraction import _memory as memory
+from stochsynth.abstraction._memory import (
     MB,
     available_memory_bytes,
     check_memory,
     estimate_abstraction_bytes,
     estimate_synthesis_bytes,
 )
+from stochsynth.errors import MemoryBudgetError
 from stochsynth.spec import scltl_to_dfa
 from support import solve_grid
 
@@ -108,8 +108,8 @@ def _measure(script: str) -> dict:
 _MEASURE = textwrap.dedent("""
     import json, resource, sys
     from stochsynth.workflow import load_case
-    from stochsynth.layers import Grid, InputGrid, build_abstraction
-    from stochsynth.layers._memory import estimate_abstraction_bytes, estimate_synthesis_bytes
+    from stochsynth.abstraction import Grid, InputGrid, build_abstraction
+    from stochsynth.abstraction._memory import estimate_abstraction_bytes, estimate_synthesis_bytes
     from stochsynth.spec import scltl_to_dfa
     from stochsynth.synthesis import GridLayers, SynthesisProblem, synthesize
 
@@ -148,8 +148,8 @@ _MEASURE_4D = textwrap.dedent("""
     import json
     import numpy as np
     from stochsynth import load_case
-    from stochsynth.layers import Grid, InputGrid, build_abstraction
-    from stochsynth.layers._memory import estimate_abstraction_bytes, estimate_synthesis_bytes
+    from stochsynth.abstraction import Grid, InputGrid, build_abstraction
+    from stochsynth.abstraction._memory import estimate_abstraction_bytes, estimate_synthesis_bytes
     from stochsynth.similarity import reach_relation
     from stochsynth.spec import scltl_to_dfa
     from stochsynth.synthesis import GridLayers, SynthesisProblem, synthesize
@@ -166,7 +166,7 @@ _MEASURE_4D = textwrap.dedent("""
     peak = status("VmHWM:")
     live = int(dfa.live_indices.size)
     from stochsynth.synthesis._synthesize import estimate_problem_bytes
-    from stochsynth.layers.kernels import TensorKernel
+    from stochsynth.abstraction.kernels import TensorKernel
     cache = TensorKernel.stores_gather_cache(grid.n_cells, inputs.n_inputs, False)  # BAS: coupled A
     est = (estimate_abstraction_bytes(grid.n_cells, inputs.n_inputs, 4, kernel="tensor", gather_cache=cache)
            + estimate_problem_bytes(problem))
@@ -188,8 +188,8 @@ def test_4d_estimate_is_above_and_within_a_factor_2_of_the_measured_peak():
 
 
 def test_exact_kernel_estimate_is_checked_before_allocating(monkeypatch):
-    from stochsynth.layers._noise import NoiseModel
-    from stochsynth.layers.kernels import SparseKernel
+    from stochsynth.abstraction._noise import NoiseModel
+    from stochsynth.abstraction.kernels import SparseKernel
 
     system, grid, inputs = _correlated_case(24)
     noise = NoiseModel(system.noise_cov, 1e-12)
@@ -204,8 +204,8 @@ def test_exact_kernel_estimate_is_checked_before_allocating(monkeypatch):
 
 
 def test_streamed_rows_need_less_memory(monkeypatch):
-    import stochsynth.layers.kernels._sparse as sparse_mod
-    from stochsynth.layers._noise import NoiseModel
+    import stochsynth.abstraction.kernels._sparse as sparse_mod
+    from stochsynth.abstraction._noise import NoiseModel
 
     system, grid, inputs = _correlated_case(24)
     noise = NoiseModel(system.noise_cov, 1e-12)
@@ -219,9 +219,9 @@ _MEASURE_EXACT = textwrap.dedent("""
     import json, resource
     import numpy as np
     from stochsynth import Box, LinearStochasticSystem
-    from stochsynth.layers import Grid, InputGrid, build_abstraction
-    from stochsynth.layers._noise import NoiseModel
-    from stochsynth.layers.kernels import SparseKernel
+    from stochsynth.abstraction import Grid, InputGrid, build_abstraction
+    from stochsynth.abstraction._noise import NoiseModel
+    from stochsynth.abstraction.kernels import SparseKernel
 
     system = LinearStochasticSystem(0.9 * np.eye(2), 0.5 * np.eye(2), noise_cov=[[0.25, 0.15], [0.15, 0.36]],
                                     states=Box([-5, -5], [5, 5]), inputs=Box([-1, -1], [1, 1]))

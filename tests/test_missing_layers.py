@@ -7,11 +7,11 @@ import dataclasses
 import numpy as np
 import pytest
 
+from stochsynth.abstraction import Grid, InputGrid, build_abstraction
 from stochsynth.controller import GridMode, RefinedController, WaypointMode
 from stochsynth.errors import InvalidValueError
-from stochsynth.layers import Grid, InputGrid, build_abstraction
-from stochsynth.layers._waypoints import build_roadmap
 from stochsynth.model import BoxRegion, LinearStochasticSystem, RegionSet
+from stochsynth.roadmap._waypoints import build_roadmap
 from stochsynth.spec import scltl_to_dfa
 from stochsynth.synthesis import SynthesisProblem, synthesize
 from stochsynth.workflow import parse_case, run_case, save_values

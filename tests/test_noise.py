@@ -1,4 +1,4 @@
-"""Sound noise cell masses (stochsynth.layers._noise; docs/theory/correlated_noise.md).
+"""Sound noise cell masses (stochsynth.abstraction._noise; docs/theory/correlated_noise.md).
 
 References are independent: scipy's Genz bivariate CDF (``multivariate_normal.cdf``), 1-D and
 2-D quadrature (``scipy.integrate``), Monte Carlo with Clopper-Pearson confidence limits.
@@ -12,8 +12,7 @@ import numpy as np
 import pytest
 from scipy import integrate, special, stats
 
-from stochsynth.errors import InvalidValueError
-from stochsynth.layers._noise import (
+from stochsynth.abstraction._noise import (
     _TERM_ERROR,
     BIVARIATE_CDF_ERROR,
     BIVARIATE_MARGIN,
@@ -27,6 +26,7 @@ from stochsynth.layers._noise import (
     correlation_error,
     ellipse_radius,
 )
+from stochsynth.errors import InvalidValueError
 
 RHOS = [-0.99, -0.95, -0.925, -0.9, -0.6, -0.2, 0.0, 0.1, 0.3, 0.5, 0.75, 0.9, 0.924, 0.93, 0.97, 0.99]
 

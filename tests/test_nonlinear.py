@@ -16,7 +16,7 @@ from scipy.stats import norm
 
 import stochsynth as ss
 from stochsynth import CaseFileError, InvalidValueError, NonlinearStochasticSystem
-from stochsynth.layers import Grid, InputGrid, build_robust_abstraction
+from stochsynth.abstraction import Grid, InputGrid, build_robust_abstraction
 from stochsynth.simulation import clopper_pearson_interval
 from stochsynth.synthesis import GridLayers, SynthesisProblem, synthesize
 
@@ -92,7 +92,7 @@ def test_the_bound_is_below_the_exact_expectation_from_every_state_of_its_cell(v
 
 def test_a_three_dimensional_abstraction_without_tables_on_every_axis_is_sound(monkeypatch):
     """Three axes, the sparse table on the last one only (the other axes read point by point)."""
-    import stochsynth.layers._robust as robust
+    import stochsynth.abstraction._robust as robust
 
     monkeypatch.setattr(robust, "TABLE_BUDGET", 1)
     s = NonlinearStochasticSystem(["0.9*x1 + 0.1*sin(x2)", "x2 + 0.1*x3*x1", "0.8*x3 + u1"], 0.5 * np.eye(3),
@@ -211,7 +211,7 @@ def test_a_linear_model_through_the_nonlinear_path_certifies_close_to_the_linear
     lin = case.system
     grid = Grid(lin.states, 60)
     dfa = ss.scltl_to_dfa(case.formula, atoms=case.regions.atoms)
-    from stochsynth.layers.kernels import kernel_deviation
+    from stochsynth.abstraction.kernels import kernel_deviation
 
     rel = ss.reach_gain(lin, kernel_deviation(grid, "exact"), 0.5 * grid.h, steps=None, regions=case.regions)
     ab = ss.build_abstraction(lin, grid, InputGrid.from_box(rel.abstract_inputs, 5), kernel="exact")
@@ -501,7 +501,7 @@ def test_a_bounded_robust_problem_evaluates_its_policy_with_the_tight_operator()
 
 
 def test_the_queries_built_in_chunks_read_the_same_bounds(monkeypatch):
-    import stochsynth.layers._robust as robust
+    import stochsynth.abstraction._robust as robust
 
     s = vdp_system()
     grid, U = Grid(X, 40), InputGrid.from_box(s.inputs, 5)

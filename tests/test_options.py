@@ -15,7 +15,8 @@ import pytest
 
 from stochsynth import _options
 
-PACKAGES = ["stochsynth", "stochsynth.model", "stochsynth.spec", "stochsynth.similarity", "stochsynth.layers",
+PACKAGES = ["stochsynth", "stochsynth.model", "stochsynth.spec", "stochsynth.similarity", "stochsynth.abstraction",
+            "stochsynth.roadmap", "stochsynth.export",
             "stochsynth.synthesis", "stochsynth.controller", "stochsynth.simulation", "stochsynth.report",
             "stochsynth.workflow"]
 #: Parameters whose string is free text, not a choice.

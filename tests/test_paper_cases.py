@@ -10,7 +10,7 @@ report that share.
 import numpy as np
 import pytest
 
-from stochsynth.layers import Grid, InputGrid, build_abstraction
+from stochsynth.abstraction import Grid, InputGrid, build_abstraction
 from stochsynth.similarity import quantify
 from stochsynth.spec import scltl_to_dfa
 from stochsynth.workflow import load_case

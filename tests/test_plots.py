@@ -13,9 +13,8 @@ from matplotlib.collections import LineCollection, QuadMesh  # noqa: E402
 from matplotlib.figure import Figure  # noqa: E402
 from matplotlib.patches import Ellipse, Polygon, Rectangle  # noqa: E402
 
+from stochsynth.abstraction import Grid, InputGrid, build_abstraction  # noqa: E402
 from stochsynth.errors import InvalidValueError, ShapeError  # noqa: E402
-from stochsynth.layers import Grid, InputGrid, build_abstraction  # noqa: E402
-from stochsynth.layers._waypoints import build_roadmap  # noqa: E402
 from stochsynth.model._regions import BoxRegion, PolytopeRegion, RegionSet  # noqa: E402
 from stochsynth.model._system import LinearStochasticSystem  # noqa: E402
 from stochsynth.report import (  # noqa: E402
@@ -26,6 +25,7 @@ from stochsynth.report import (  # noqa: E402
     plot_waypoints,
     save_all,
 )
+from stochsynth.roadmap._waypoints import build_roadmap  # noqa: E402
 from stochsynth.spec import scltl_to_dfa  # noqa: E402
 from stochsynth.synthesis import GridLayers, SynthesisProblem, synthesize  # noqa: E402
 from support import PHI_PD, solve_grid  # noqa: E402

@@ -23,9 +23,9 @@ from stochsynth import (
     simulate,
     synthesize,
 )
+from stochsynth.abstraction import Grid, InputGrid, build_abstraction
 from stochsynth.controller import PointStartController
 from stochsynth.errors import ShapeError, SpecificationError
-from stochsynth.layers import Grid, InputGrid, build_abstraction
 from stochsynth.synthesis import first_label_state, point_start, point_start_problem
 
 

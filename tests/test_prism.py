@@ -5,8 +5,9 @@ import math
 import numpy as np
 import pytest
 
+from stochsynth.abstraction import Grid, InputGrid, build_abstraction
 from stochsynth.errors import InvalidValueError, SpecificationError
-from stochsynth.layers import Grid, InputGrid, build_abstraction, export_prism
+from stochsynth.export import export_prism
 from stochsynth.model._regions import BoxRegion, RegionSet
 from stochsynth.spec import scltl_to_dfa
 from support import car_park_regions, car_park_system

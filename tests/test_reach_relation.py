@@ -26,8 +26,8 @@ from stochsynth import (
     simulate,
     synthesize,
 )
+from stochsynth.abstraction import Grid, InputGrid, build_abstraction
 from stochsynth.errors import InputMarginError
-from stochsynth.layers import Grid, InputGrid, build_abstraction
 from stochsynth.model import BoxMargin, BoxRegion, PolytopeRegion
 from stochsynth.workflow import load_case, run_case
 

@@ -12,9 +12,9 @@ from functools import cache
 import numpy as np
 import pytest
 
+from stochsynth.abstraction import Grid, InputGrid, build_abstraction
 from stochsynth.controller import RefinedController, coupling_probability
 from stochsynth.errors import InvalidValueError, NoiseRecoveryError, ShapeError
-from stochsynth.layers import Grid, InputGrid, build_abstraction
 from stochsynth.model import LinearStochasticSystem, RegionSet
 from stochsynth.similarity import quantify
 from stochsynth.simulation import simulate
@@ -348,8 +348,8 @@ def test_coupling_rate_in_closed_loop_matches_shift_norms():
 
 
 def test_waypoint_mode_tracks_edges_and_respects_bound():
-    from stochsynth.layers._waypoints import build_roadmap
     from stochsynth.model._regions import BoxRegion
+    from stochsynth.roadmap._waypoints import build_roadmap
 
     # 1-D integrator, waypoints 5 and 25, the 2-step edge passes z_1 = 15 inside p (as in
     # tests/test_waypoints.py); eps_w = 1 is above the eps_w of delta_w = 0.1 (0.33), so sound.

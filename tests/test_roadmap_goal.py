@@ -7,9 +7,9 @@ import numpy as np
 import pytest
 
 from stochsynth.errors import InvalidValueError, ShapeError
-from stochsynth.layers._waypoints import build_roadmap
 from stochsynth.model._regions import BoxRegion, RegionSet
 from stochsynth.model._system import Box, LinearStochasticSystem
+from stochsynth.roadmap._waypoints import build_roadmap
 from stochsynth.similarity._tube import waypoint_bound, waypoint_gain
 from stochsynth.spec import scltl_to_dfa
 from stochsynth.synthesis import SynthesisProblem, synthesize

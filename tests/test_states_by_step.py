@@ -23,8 +23,8 @@ from stochsynth import (
     scltl_to_dfa,
     synthesize,
 )
+from stochsynth.abstraction import Grid, InputGrid, build_abstraction
 from stochsynth.errors import SpecificationError
-from stochsynth.layers import Grid, InputGrid, build_abstraction
 from stochsynth.report import plot_values
 
 A1, SIGMA, LOW, CELLS, STEPS = 0.9, 0.25, -2.0, 40, 4

@@ -5,8 +5,8 @@ import numpy as np
 import pytest
 
 from stochsynth import Box, BoxRegion, InvalidValueError, LinearStochasticSystem, RegionSet, ShapeError
+from stochsynth.abstraction import Grid, InputGrid, build_abstraction
 from stochsynth.errors import SpecificationError
-from stochsynth.layers import Grid, InputGrid, build_abstraction
 from stochsynth.spec import scltl_to_dfa
 from stochsynth.synthesis import Decisions, GridLayers, synthesize
 from support import PHI_PD, solve_grid
@@ -192,7 +192,7 @@ def test_values_equal_storm_on_the_exported_product(tmp_path):
     stormpy = pytest.importorskip("stormpy")
     from stormpy import environments
 
-    from stochsynth.layers import export_prism
+    from stochsynth.export import export_prism
 
     system = LinearStochasticSystem(
         0.9 * np.eye(2), 0.5 * np.eye(2), 0.5 * np.eye(2),

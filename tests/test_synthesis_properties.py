@@ -4,7 +4,7 @@ import numpy as np
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-from stochsynth.layers import Grid, InputGrid, build_abstraction
+from stochsynth.abstraction import Grid, InputGrid, build_abstraction
 from stochsynth.model import LinearStochasticSystem, RegionSet
 from stochsynth.spec import scltl_to_dfa
 from support import solve_grid

@@ -6,8 +6,8 @@ import numpy as np
 import pytest
 
 from stochsynth.errors import InvalidValueError, SpecificationError
-from stochsynth.layers._waypoints import build_roadmap
 from stochsynth.model._regions import BoxRegion, RegionSet
+from stochsynth.roadmap._waypoints import build_roadmap
 from stochsynth.spec import scltl_to_dfa
 from stochsynth.synthesis import SynthesisProblem, synthesize
 from support import crossing_roadmap, free_integrator_2d, integrator_1d

@@ -7,14 +7,14 @@ import numpy as np
 import pytest
 
 from stochsynth.errors import InvalidValueError
-from stochsynth.layers._waypoints import (
+from stochsynth.model._regions import BoxRegion, PolytopeRegion, RegionSet
+from stochsynth.model._system import Box
+from stochsynth.roadmap._waypoints import (
     build_roadmap,
     ellipsoid_in_box,
     ellipsoid_letters,
     shrunk_input_box,
 )
-from stochsynth.model._regions import BoxRegion, PolytopeRegion, RegionSet
-from stochsynth.model._system import Box
 from support import crossing_roadmap, free_integrator_2d, integrator_1d
 
 # ---------------------------------------------------------------------------------------------

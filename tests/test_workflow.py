@@ -153,7 +153,7 @@ def test_zero_precision_runs_with_any_output_map_and_is_not_certified(tmp_path):
 
 def test_a_case_with_K_builds_its_abstraction_once(tmp_path, monkeypatch):
     """The deviation comes from the kernel family, so the one abstraction uses the quantified inputs."""
-    import stochsynth.layers as layers
+    import stochsynth.abstraction as layers
 
     built = []
     real = layers.build_abstraction

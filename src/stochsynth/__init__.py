@@ -2,7 +2,7 @@
 
 The pipeline, one sub-package per stage::
 
-    model -> spec -> layers -> similarity -> synthesis -> controller -> simulation -> report
+    model -> spec -> similarity -> abstraction -> roadmap -> export -> synthesis -> controller -> simulation -> report
 
 A minimal session (the car park of the paper's section 7.1)::
 
@@ -23,6 +23,15 @@ A minimal session (the car park of the paper's section 7.1)::
 """
 
 from ._provenance import package_version
+from .abstraction import (
+    Grid,
+    GridAbstraction,
+    InputGrid,
+    RobustAbstraction,
+    build_abstraction,
+    build_robust_abstraction,
+)
+from .abstraction.kernels import kernel_deviation
 from .controller import RefinedController, load_controller, verify_controller
 from .errors import (
     CaseFileError,
@@ -38,18 +47,7 @@ from .errors import (
     SpecificationError,
     StochsynthError,
 )
-from .layers import (
-    Grid,
-    GridAbstraction,
-    InputGrid,
-    RobustAbstraction,
-    WaypointRoadmap,
-    build_abstraction,
-    build_roadmap,
-    build_robust_abstraction,
-    export_prism,
-)
-from .layers.kernels import kernel_deviation
+from .export import export_prism
 from .model import (
     Box,
     BoxRegion,
@@ -60,6 +58,7 @@ from .model import (
     discretise,
     from_state_space,
 )
+from .roadmap import WaypointRoadmap, build_roadmap
 from .similarity import (
     ReachRelation,
     SimilarityResult,

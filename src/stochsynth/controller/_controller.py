@@ -17,7 +17,7 @@ from ._switching import HeterogeneousSwitching
 from ._waypoint_mode import WaypointMode
 
 if TYPE_CHECKING:
-    from ..synthesis._problem import Certification
+    from ..synthesis import Certification
 
 __all__ = ["RefinedController"]
 

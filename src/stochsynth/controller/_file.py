@@ -22,19 +22,11 @@ import numpy as np
 
 from .._options import EVALUATIONS
 from .._provenance import provenance
+from ..abstraction import Grid, GridAbstraction, InputGrid, RobustAbstraction
+from ..abstraction.kernels import kernel_deviation
 from ..errors import ControllerFileError, InvalidValueError, StochsynthError, one_line
-from ..layers import (
-    Grid,
-    GridAbstraction,
-    InputGrid,
-    RoadmapStats,
-    RobustAbstraction,
-    WaypointEdges,
-    WaypointRoadmap,
-    roadmap_graph,
-)
-from ..layers.kernels import kernel_deviation
 from ..model import Box, BoxRegion, LinearStochasticSystem, NonlinearStochasticSystem, PolytopeRegion, RegionSet
+from ..roadmap import RoadmapStats, WaypointEdges, WaypointRoadmap, roadmap_graph
 from ..similarity import SimilarityResult, reach_relation
 from ..spec import DFA
 from ..synthesis import (

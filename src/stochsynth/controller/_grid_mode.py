@@ -19,7 +19,7 @@ from ._coupling import noise_recovery_matrix, recover_noise, sample_coupled_nois
 from ._state import GridMemory, GridStats, LoopState
 
 if TYPE_CHECKING:
-    from ..synthesis._result import Start, SynthesisResult
+    from ..synthesis import Start, SynthesisResult
 
 __all__ = ["GridMode", "RELATION_TOLERANCE"]
 

@@ -16,9 +16,8 @@ from .._validation import as_vector
 from ..errors import InvalidValueError
 
 if TYPE_CHECKING:
-    from ..model import NonlinearStochasticSystem
-    from ..model._system import LinearStochasticSystem
-    from ..spec._dfa import DFA
+    from ..model import LinearStochasticSystem, NonlinearStochasticSystem
+    from ..spec import DFA
     from ._file import ControllerFile
 
 __all__ = ["OnlineStepping", "ProtocolRun"]

@@ -14,8 +14,7 @@ from ._online import OnlineStepping
 from ._state import LoopState
 
 if TYPE_CHECKING:
-    from ..synthesis._point_start import PointStart
-    from ..synthesis._problem import Certification
+    from ..synthesis import Certification, PointStart
 
 __all__ = ["PointStartController", "PointStartState"]
 
@@ -89,7 +88,7 @@ class PointStartController(OnlineStepping):
     """
 
     def __init__(self, start: PointStart, *, relation_tolerance: float = RELATION_TOLERANCE):
-        from ..synthesis._point_start import PointStart
+        from ..synthesis import PointStart
 
         if not isinstance(start, PointStart):
             raise InvalidValueError(f"start must be a PointStart (stochsynth.synthesis.point_start), "

@@ -8,7 +8,7 @@ from typing import TYPE_CHECKING, Protocol
 import numpy as np
 
 if TYPE_CHECKING:
-    from ..synthesis._result import Start
+    from ..synthesis import Start
 
 __all__ = [
     "ControlMode",

@@ -14,8 +14,8 @@ from pathlib import Path
 
 import numpy as np
 
+from ..abstraction import RobustAbstraction
 from ..errors import InvalidValueError
-from ..layers import RobustAbstraction
 from ..model import BoxRegion, LinearStochasticSystem
 from ..synthesis import PointStart, StationaryPolicy, SynthesisResult
 from ._controller import RefinedController

@@ -16,7 +16,8 @@ from typing import cast
 import numpy as np
 
 from .._options import Evaluation
-from ..layers import RobustAbstraction, build_abstraction, build_robust_abstraction, check_roadmap
+from ..abstraction import RobustAbstraction, build_abstraction, build_robust_abstraction
+from ..roadmap import check_roadmap
 from ..similarity import check_similarity
 from ..synthesis import (
     GridLayers,

@@ -17,7 +17,7 @@ from ..model._geometry import weighted_norm_sq
 from ._state import LoopState, WaypointMemory, WaypointStats
 
 if TYPE_CHECKING:
-    from ..synthesis._result import Start, SynthesisResult
+    from ..synthesis import Start, SynthesisResult
 
 __all__ = ["WaypointMode"]
 

@@ -33,8 +33,7 @@ from matplotlib.patheffects import withStroke
 
 from .._validation import as_int
 from ..errors import InvalidValueError, ShapeError
-from ..model._regions import BoxRegion
-from ..model._system import Box
+from ..model import Box, BoxRegion
 
 __all__ = [
     "draw_regions",

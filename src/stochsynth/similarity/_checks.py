@@ -6,7 +6,7 @@ import numpy as np
 
 from .._validation import as_matrix, as_positive_definite, as_vector
 from ..errors import InvalidValueError, ShapeError
-from ..model._system import LinearStochasticSystem
+from ..model import LinearStochasticSystem
 from ._verify import UNIT_ROUNDOFF, dominate_output, exact_gram, output_gap, product_error
 
 __all__ = [

@@ -9,7 +9,7 @@ from scipy.linalg import solve_triangular
 
 from .._validation import as_matrix, as_positive_definite
 from ..errors import InputMarginError, InvalidValueError, ShapeError
-from ..model._system import Box
+from ..model import Box
 from ._verify import UNIT_ROUNDOFF
 
 __all__ = ["box_left_to_uhat", "feedback_input_bound", "interface_input_box"]

@@ -21,7 +21,7 @@ import numpy as np
 
 from .._validation import as_int, as_matrix, as_vector, readonly_array
 from ..errors import InvalidValueError
-from ..model._system import Box, LinearStochasticSystem
+from ..model import Box, LinearStochasticSystem
 from ._interface import box_left_to_uhat
 from ._verify import UNIT_ROUNDOFF
 

@@ -16,7 +16,7 @@ import numpy as np
 from scipy.linalg import solve_discrete_are
 
 from ..errors import InputMarginError, InvalidValueError
-from ..model._system import LinearStochasticSystem
+from ..model import LinearStochasticSystem
 from ._reach import ReachRelation, reach_relation
 
 __all__ = ["DEFAULT_LQR_INPUT_WEIGHTS", "DEFAULT_POLE_RADII", "GainCandidate", "GainChoice", "reach_gain"]

@@ -7,7 +7,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from .._validation import readonly_array
-from ..model._system import Box, LinearStochasticSystem
+from ..model import Box, LinearStochasticSystem
 
 __all__ = ["SimilarityResult"]
 

@@ -24,8 +24,8 @@ from .._validation import require_finite
 from ..errors import InvalidValueError, ShapeError
 
 if TYPE_CHECKING:
-    from ..spec._dfa import DFA
-    from ..synthesis._problem import Certification
+    from ..spec import DFA
+    from ..synthesis import Certification
 
 __all__ = ["ClosedLoopController", "SimulationResult", "simulate", "wilson_interval", "clopper_pearson_interval"]
 

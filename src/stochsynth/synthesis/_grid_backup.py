@@ -9,8 +9,8 @@ from __future__ import annotations
 
 import numpy as np
 
-from ..layers._robust import cell_edges
-from ..layers.kernels._base import c_strides
+from ..abstraction._robust import cell_edges
+from ..abstraction.kernels._base import c_strides
 from ..model import BoxMargin, BoxRegion
 from ..spec import possible_letters, possible_letters_of_boxes, possible_letters_on_lattice, successor_sets
 

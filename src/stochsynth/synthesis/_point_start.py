@@ -22,18 +22,17 @@ import numpy as np
 
 from .._numerics import UNIT_ROUNDOFF
 from .._validation import as_int, as_vector
+from ..abstraction import GridAbstraction
+from ..abstraction._noise import NoiseModel, normal_interval_mass
 from ..errors import InvalidValueError
-from ..layers import GridAbstraction
-from ..layers._noise import NoiseModel, normal_interval_mass
 from ..model import LinearStochasticSystem
 from ._grid_backup import GridBackup, worst_case_successor_values
 from ._problem import Certification, GridLayers, SynthesisProblem, coordinate_rounding
 from ._result import SynthesisResult
 
 if TYPE_CHECKING:
-    from ..model._regions import RegionSet
-    from ..model._system import LinearStochasticSystem
-    from ..spec._dfa import DFA
+    from ..model import LinearStochasticSystem, RegionSet
+    from ..spec import DFA
 
 __all__ = ["PointStart", "first_label_state", "point_start", "point_start_problem"]
 
@@ -256,7 +255,7 @@ def point_start_problem(abstraction: GridAbstraction, dfa: DFA, regions: RegionS
     ShapeError
         An ``x0`` of the wrong shape.
     """
-    from ..similarity._reach import reach_relation
+    from ..similarity import reach_relation
 
     horizon = _check_steps(horizon)
     system = abstraction.system

@@ -17,20 +17,16 @@ import numpy as np
 from .._options import DEFAULT_WAYPOINT_OPERATOR, WAYPOINT_OPERATORS, WaypointOperator
 from .._validation import as_int, as_matrix, as_positive_definite, readonly_array
 from ..errors import InvalidValueError, ShapeError
+from ..model import LinearStochasticSystem
 from ..model._geometry import RADIUS_SLACK
-from ..model._system import LinearStochasticSystem
 from ..spec import check_same_atoms
 
 if TYPE_CHECKING:
-    from ..layers import RobustAbstraction
-    from ..layers._abstraction import GridAbstraction
-    from ..layers._grid import Grid
-    from ..layers._roadmap import WaypointRoadmap
-    from ..model import NonlinearStochasticSystem
-    from ..model._regions import RegionSet
-    from ..similarity._reach import ReachRelation
-    from ..similarity._result import SimilarityResult
-    from ..spec._dfa import DFA
+    from ..abstraction import Grid, GridAbstraction, RobustAbstraction
+    from ..model import NonlinearStochasticSystem, RegionSet
+    from ..roadmap import WaypointRoadmap
+    from ..similarity import ReachRelation, SimilarityResult
+    from ..spec import DFA
 
 __all__ = ["Certification", "GridLayers", "SynthesisProblem"]
 
@@ -186,8 +182,8 @@ class GridLayers:
     def __init__(self, abstraction: GridAbstraction | RobustAbstraction,
                  similarity: SimilarityResult | ReachRelation | None = None, *,
                  eps=None, delta=None, D=None, K=None, masks=None):
-        from ..layers import RobustAbstraction
-        from ..similarity._reach import ReachRelation
+        from ..abstraction import RobustAbstraction
+        from ..similarity import ReachRelation
 
         system = abstraction.system
         n = system.n
@@ -302,7 +298,7 @@ class GridLayers:
     @staticmethod
     def _from_reach(abstraction, reach, reasons):
         """Check a reach relation against the abstraction and recompute its bounds (padded)."""
-        from ..similarity._reach import reach_relation
+        from ..similarity import reach_relation
 
         if not reach.system.same_model(abstraction.system):
             raise InvalidValueError("the reach relation was computed for a different system than the abstraction's")

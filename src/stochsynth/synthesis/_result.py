@@ -16,9 +16,9 @@ from ._problem import Certification, SynthesisProblem
 from ._termination import FixedHorizon, Tolerance
 
 if TYPE_CHECKING:
+    from ..abstraction import Grid
     from ..controller import RefinedController
-    from ..layers._grid import Grid
-    from ..spec._dfa import DFA
+    from ..spec import DFA
     from ._switch_sets import SwitchSets
 
 __all__ = ["SolverStats", "Start", "SynthesisResult", "ValueStats"]

@@ -20,8 +20,8 @@ from .._options import (
     Switching,
 )
 from .._threads import blas_threads
+from ..abstraction._memory import check_memory, estimate_synthesis_bytes
 from ..errors import InvalidValueError
-from ..layers._memory import check_memory, estimate_synthesis_bytes
 from ._evaluate import _evaluate_policy, evaluate_stationary, evaluation_window_bytes
 from ._fixed_point import iterate
 from ._operator import ProductOperator, Values
@@ -31,7 +31,7 @@ from ._result import SolverStats, SynthesisResult
 from ._termination import FixedHorizon, Tolerance
 
 if TYPE_CHECKING:
-    from ..layers._abstraction import GridAbstraction
+    from ..abstraction import GridAbstraction
 
 __all__ = ["default_discount", "synthesize"]
 

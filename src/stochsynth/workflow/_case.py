@@ -50,9 +50,7 @@ from .._options import (
 )
 from .._validation import as_matrix, readonly_array
 from ..errors import CaseFileError, SpecificationError, StochsynthError, one_line
-from ..model import NonlinearStochasticSystem
-from ..model._regions import RegionSet
-from ..model._system import Box, LinearStochasticSystem
+from ..model import Box, LinearStochasticSystem, NonlinearStochasticSystem, RegionSet
 from ..spec import parse_scltl
 
 __all__ = [
@@ -278,7 +276,7 @@ class WaypointConfig:
     options : tuple of (str, int or float)
         Options of the goal-directed sampler given in the case file (``n_entry``, ``seed_pool``,
         ``coverage_points``, ``max_waypoints``, ``patience``: int; ``goal_bias``,
-        ``input_reserve``: float), passed to ``stochsynth.layers.build_roadmap``.
+        ``input_reserve``: float), passed to ``stochsynth.roadmap.build_roadmap``.
     """
 
     samples: int

@@ -19,8 +19,8 @@ import numpy as np
 
 from .._options import DEFAULT_WAYPOINT_OPERATOR, Switching
 from .._threads import blas_threads
+from ..abstraction import RobustAbstraction
 from ..errors import CaseFileError, InfeasiblePrecisionError, InputMarginError, InvalidValueError, SolverError
-from ..layers import RobustAbstraction
 from ..model import LinearStochasticSystem, NonlinearStochasticSystem
 from ._case import Case, GridConfig, SimulateConfig, WaypointConfig
 from ._report import (
@@ -34,16 +34,13 @@ from ._report import (
 )
 
 if TYPE_CHECKING:
-    from ..layers._abstraction import GridAbstraction
-    from ..layers._roadmap import WaypointRoadmap
-    from ..model._system import Box
-    from ..similarity._reach import ReachRelation
-    from ..similarity._result import SimilarityResult
-    from ..simulation._montecarlo import SimulationResult
-    from ..spec._dfa import DFA
-    from ..synthesis._point_start import PointStart
-    from ..synthesis._problem import GridLayers
-    from ..synthesis._result import SynthesisResult, ValueStats
+    from ..abstraction import GridAbstraction
+    from ..model import Box
+    from ..roadmap import WaypointRoadmap
+    from ..similarity import ReachRelation, SimilarityResult
+    from ..simulation import SimulationResult
+    from ..spec import DFA
+    from ..synthesis import GridLayers, PointStart, SynthesisResult, ValueStats
 
 __all__ = ["UNBOUNDED_SIMULATION_STEPS", "export_case", "run_case", "simulate_controller"]
 
@@ -95,13 +92,13 @@ def _timed(state: _State, phase: str, log: Callable[[str], None]) -> Iterator[No
 
 def _build_abstraction(case: Case, inputs_box: Box | None = None,
                        cells: tuple[int, ...] | None = None) -> GridAbstraction | RobustAbstraction:
-    from ..layers import Grid, InputGrid, build_abstraction
+    from ..abstraction import Grid, InputGrid, build_abstraction
 
     g = case.grid
     if g is None:
         raise CaseFileError(f"{case.path or case.name}: a grid abstraction needs a [grid] section")
     if isinstance(case.system, NonlinearStochasticSystem):
-        from ..layers import build_robust_abstraction
+        from ..abstraction import build_robust_abstraction
 
         assert g.step_loss is not None  # set by the case-file reader for a nonlinear system
         return build_robust_abstraction(case.system, Grid(g.region, g.cells),
@@ -136,8 +133,8 @@ def _quantify(case: Case, grid: GridConfig, deviation, K) -> SimilarityResult:
 def _stage_reach(case: Case, g: GridConfig, state: _State) -> None:
     """The delta = 0 relation on the kernel's deviation and the grid's half cell, its gain chosen
     unless the case gives one: per-step error bounds for a horizon, an invariant set without."""
-    from ..layers import Grid
-    from ..layers.kernels import kernel_deviation
+    from ..abstraction import Grid
+    from ..abstraction.kernels import kernel_deviation
     from ..similarity import reach_gain, reach_relation
 
     grid = Grid(g.region, g.cells)
@@ -155,8 +152,8 @@ def _stage_reach(case: Case, g: GridConfig, state: _State) -> None:
 
 def _stage_quantification(case: Case, g: GridConfig, state: _State) -> None:
     """The similarity, computed even with overrides (to verify them); needs no abstraction."""
-    from ..layers import Grid
-    from ..layers.kernels import kernel_deviation
+    from ..abstraction import Grid
+    from ..abstraction.kernels import kernel_deviation
 
     if _nonlinear(case):  # the robust abstraction is its own relation
         return
@@ -208,8 +205,8 @@ def _grid_layers(case: Case, g: GridConfig, state: _State) -> GridLayers:
 
 
 def _stage_waypoints(case: Case, wp: WaypointConfig, state: _State) -> None:
-    from ..layers._waypoints import build_roadmap
-    from ..similarity._tube import waypoint_bound
+    from ..roadmap import build_roadmap
+    from ..similarity import waypoint_bound
 
     extra = wp.roadmap_options()
     if wp.sampler == "goal":
@@ -537,7 +534,7 @@ def export_case(case: Case, *, prism=None, storm=None, max_size=None) -> Path:
     ExportSizeError
         When the files would exceed ``max_size`` or the free disk space.
     """
-    from ..layers._prism import export_prism, parse_size
+    from ..export._prism import export_prism, parse_size
     from ..spec import scltl_to_dfa
 
     if (prism is None) == (storm is None):

@@ -20,10 +20,10 @@ import numpy as np
 from .._numerics import UNIT_ROUNDOFF
 from .._options import Flavour
 from .._validation import as_int
+from ..abstraction import GridAbstraction
+from ..abstraction._memory import MB, available_memory_bytes, check_memory
 from ..errors import ExportSizeError, InvalidValueError, ShapeError, SpecificationError
-from ._abstraction import GridAbstraction
 from ._export_format import BLOCK, DECIMAL_WIDTH, LineBuilder, decimal_field, decimal_width
-from ._memory import MB, available_memory_bytes, check_memory
 
 __all__ = [
     "FLAVOURS",

@@ -106,7 +106,7 @@ def _input_index_bytes(n_inputs: int) -> int:
 
 def estimate_abstraction_bytes(n_cells, n_inputs, dim, *, kernel: str, window: int = 1,
                                gather_cache: bool = False, kronecker_entries: int = 0) -> int:
-    """Bytes :func:`~stochsynth.layers.build_abstraction` allocates.
+    """Bytes :func:`~stochsynth.abstraction.build_abstraction` allocates.
 
     Parameters
     ----------

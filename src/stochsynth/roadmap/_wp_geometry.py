@@ -16,9 +16,7 @@ import numpy as np
 from .._validation import as_matrix, as_positive_definite
 from .._validation import readonly_array as _readonly
 from ..errors import ShapeError
-from ..model._geometry import Ellipsoid
-from ..model._regions import BoxRegion, RegionSet
-from ..model._system import Box
+from ..model import Box, BoxRegion, Ellipsoid, RegionSet
 
 __all__ = ["GEOMETRY_TOLERANCE", "ellipsoid_in_box", "ellipsoid_letters", "shrunk_input_box"]
 

@@ -16,8 +16,11 @@ from scipy import sparse
 
 from .._numerics import UNIT_ROUNDOFF
 from .._options import FLAVOURS, Flavour
+from ..abstraction._abstraction import GridAbstraction, check_cells, check_index
+from ..abstraction._noise import NORMAL_CDF_MARGIN, normal_interval_mass, tail_difference
+from ..abstraction.kernels import KroneckerKernel
+from ..abstraction.kernels._kronecker import row_kron_index
 from ..errors import InvalidValueError
-from ._abstraction import GridAbstraction, check_cells, check_index
 from ._export import (
     DEFAULT_THRESHOLD,
     AtomicFiles,
@@ -43,9 +46,6 @@ from ._export import (
     write_sta,
 )
 from ._export_format import BLOCK, DECIMAL_WIDTH, LineBuilder, decimal_field, decimal_width
-from ._noise import NORMAL_CDF_MARGIN, normal_interval_mass, tail_difference
-from .kernels import KroneckerKernel
-from .kernels._kronecker import row_kron_index
 
 __all__ = ["IMDP_FLAVOURS", "ImdpExport", "TransitionIntervals", "transition_intervals", "export_imdp"]
 
@@ -392,7 +392,7 @@ def export_imdp(
     threshold : float
         Successors with upper bound ``<= threshold`` are merged into the sink.
     max_size : int or str, optional
-        Largest total size of the files (see :func:`~stochsynth.layers._prism.parse_size`).
+        Largest total size of the files (see :func:`~stochsynth.export._prism.parse_size`).
     chunk_cells : int, optional
         Cells per chunk.
 

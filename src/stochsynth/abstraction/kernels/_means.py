@@ -9,7 +9,7 @@ import numpy as np
 
 from ..._validation import require_finite
 from ...errors import ShapeError
-from ...model._system import LinearStochasticSystem
+from ...model import LinearStochasticSystem
 from .._grid import Grid, InputGrid
 
 __all__ = ["SuccessorMeans", "diagonal_structure", "is_diagonal"]

@@ -23,7 +23,7 @@ from .._options import DEFAULT_MAX_ROUNDS, DEFAULT_SAMPLER, DEFAULT_TUBE, SAMPLE
 from .._validation import as_int, as_matrix, require_finite
 from .._validation import readonly_array as _readonly
 from ..errors import InvalidValueError, ShapeError, SpecificationError
-from ..model._regions import RegionSet
+from ..model import RegionSet
 from ..model._system import LinearStochasticSystem, _as_box
 from ..similarity._checks import check_system
 from ..similarity._tube import (

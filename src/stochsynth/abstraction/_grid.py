@@ -23,7 +23,7 @@ import numpy as np
 from .._validation import as_int, as_matrix
 from .._validation import readonly_array as _readonly
 from ..errors import InvalidValueError, ShapeError
-from ..model._system import Box
+from ..model import Box
 
 __all__ = ["Grid", "InputGrid"]
 

@@ -10,9 +10,7 @@ import numpy as np
 from .._options import Sampler, Tube
 from .._validation import readonly_array as _readonly
 from ..errors import ShapeError
-from ..model._geometry import Ellipsoid
-from ..model._regions import RegionSet
-from ..model._system import LinearStochasticSystem
+from ..model import Ellipsoid, LinearStochasticSystem, RegionSet
 
 __all__ = ["RoadmapStats", "WaypointEdges", "WaypointRoadmap"]
 
@@ -111,7 +109,7 @@ class RoadmapStats:
 
 @dataclass(frozen=True, eq=False)
 class WaypointRoadmap:
-    """The waypoint model eq:MPRM built by :func:`stochsynth.layers.build_roadmap`.
+    """The waypoint model eq:MPRM built by :func:`stochsynth.roadmap.build_roadmap`.
 
     Attributes
     ----------

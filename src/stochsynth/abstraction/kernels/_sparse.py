@@ -1,7 +1,7 @@
 """Exact sparse kernel: general A or correlated noise (docs/notes/method.md section 2).
 
 One sparse ``N x N`` matrix per input; row ``(cell, u)`` holds the Gaussian masses (sound lower
-bounds for correlated blocks, :mod:`stochsynth.layers._noise`) of a window of ``2 L_i + 1``
+bounds for correlated blocks, :mod:`stochsynth.abstraction._noise`) of a window of ``2 L_i + 1``
 cells per axis around the cell of the true mean.  Beyond a storage budget the rows are
 recomputed in chunks at every use instead.  Derivations: ``docs/theory/kernels.md``.
 """

@@ -16,9 +16,8 @@ import numpy as np
 from scipy.sparse import csr_matrix
 from scipy.sparse.csgraph import connected_components
 
+from ..model import Box, BoxRegion
 from ..model._geometry import axis_reach
-from ..model._regions import BoxRegion
-from ..model._system import Box
 from ._edges import find_edges, pairs_between, reach_box
 from ._wp_geometry import ellipsoid_in_box, letters_from_geometries
 

@@ -1,7 +1,7 @@
 """Grid abstractions ``xhat+ = Pi(A xhat + B uhat + Bw what)`` (eq:model_MLAbsLTI, docs/notes/method.md section 2).
 
 :class:`GridAbstraction` is the facade the synthesis, the export and the controllers use; the
-transition kernel behind it is chosen by :func:`~stochsynth.layers.kernels.select_kernel`.
+transition kernel behind it is chosen by :func:`~stochsynth.abstraction.kernels.select_kernel`.
 Both kernel families are sound: mass is only dropped (it counts as failure, like the sink),
 rows are never renormalised.  Derivations: ``docs/theory/kernels.md``.
 """
@@ -19,7 +19,7 @@ from .._options import DEFAULT_CONVOLUTION, DEFAULT_KERNEL, DEFAULT_SUBLATTICE, 
 from .._threads import blas_threads
 from .._validation import as_int, readonly_array
 from ..errors import InvalidValueError, ShapeError
-from ..model._system import LinearStochasticSystem
+from ..model import LinearStochasticSystem
 from ._grid import Grid, InputGrid
 from ._memory import check_memory
 from ._noise import NoiseModel
@@ -113,7 +113,7 @@ class GridAbstraction:
     def blurred_shape(self) -> tuple[int, ...]:
         """Shape of one blurred value array (tensor kernel), the grid cells otherwise.
 
-        Used for memory estimates (:mod:`stochsynth.layers._memory`).
+        Used for memory estimates (:mod:`stochsynth.abstraction._memory`).
         """
         return self.kernel_impl.blurred_shape
 
@@ -366,9 +366,9 @@ def build_abstraction(
 
 def _check_build_arguments(system, grid, inputs, kernel, sublattice, truncation, dynamics, convolution):
     if not isinstance(grid, Grid):
-        raise InvalidValueError(f"grid must be a stochsynth.layers.Grid, got {type(grid).__name__}")
+        raise InvalidValueError(f"grid must be a stochsynth.abstraction.Grid, got {type(grid).__name__}")
     if not isinstance(inputs, InputGrid):
-        raise InvalidValueError(f"inputs must be a stochsynth.layers.InputGrid, got {type(inputs).__name__}")
+        raise InvalidValueError(f"inputs must be a stochsynth.abstraction.InputGrid, got {type(inputs).__name__}")
     for attr in ("A", "B", "Bw", "states"):
         if not hasattr(system, attr):
             raise InvalidValueError(f"system must be a LinearStochasticSystem (missing {attr!r})")

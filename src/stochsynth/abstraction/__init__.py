@@ -1,0 +1,22 @@
+"""stochsynth.abstraction: grids, the noise model, transition kernels, the grid abstractions.
+
+Grid abstractions ``xhat+ = Pi(A xhat + B uhat + c + Bw what)`` (eq:model_MLAbsLTI) with the
+``exact`` and ``tensor`` kernels behind one protocol (:class:`TransitionKernel`), and the robust
+abstraction of a nonlinear system (the state's own cell, the worst mean of its enclosure).
+Theory: ``docs/theory/kernels.md``, ``correlated_noise.md``, ``nonlinear.md``.
+"""
+
+from ._abstraction import GridAbstraction, build_abstraction
+from ._grid import Grid, InputGrid
+from ._robust import RobustAbstraction, build_robust_abstraction
+from .kernels import TransitionKernel
+
+__all__ = [
+    "Grid",
+    "GridAbstraction",
+    "InputGrid",
+    "RobustAbstraction",
+    "TransitionKernel",
+    "build_abstraction",
+    "build_robust_abstraction",
+]
