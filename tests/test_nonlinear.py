@@ -562,3 +562,31 @@ def test_the_exact_cell_labels_hold_the_letter_of_every_point_of_the_cell():
         letters = regions.label(points.reshape(-1, 3) @ np.asarray(s.C).T).reshape(grid.n_cells, -1)
         nxt = table[q][letters]
         assert np.all(np.take_along_axis(succ[q], nxt, axis=1))
+
+
+def test_the_build_shows_a_progress_bar_that_ends_at_its_predicted_work(monkeypatch):
+    """Every chunk of enclosures and queries is one unit: the bar's total, fixed before the work, is met
+    exactly; smaller chunks make several of each (and the same abstraction)."""
+    import stochsynth.abstraction._robust as robust
+
+    class Bar:
+        def __init__(self, total):
+            self.total, self.n, self.closed = total, 0, False
+
+        def update(self, k):
+            self.n += k
+
+        def close(self):
+            self.closed = True
+
+    bars = []
+    s = vdp_system()
+    grid, U = Grid(X, 30), InputGrid.from_box(s.inputs, 5)
+    whole = build_robust_abstraction(s, grid, U, progress=False)
+    monkeypatch.setattr(robust, "_MEMORY_QUERIES", 2 * grid.n_cells)  # two inputs per chunk: 3 chunks
+    monkeypatch.setattr(robust, "_QUERY_CHUNK", 1000)  # 4500 queries: 5 chunks, two passes
+    monkeypatch.setattr(robust, "progress_bar", lambda total, enabled, **_: bars.append(Bar(total)) or bars[-1])
+    ab = build_robust_abstraction(s, grid, U, progress=True)
+    assert len(bars) == 1 and bars[0].total == bars[0].n == 13 and bars[0].closed  # 3 + 2 * 5
+    np.testing.assert_array_equal(ab.reach_lower, whole.reach_lower)
+    np.testing.assert_array_equal(ab.reach_upper, whole.reach_upper)

@@ -18,6 +18,7 @@ from scipy.special import ndtr
 
 from .._numerics import UNIT_ROUNDOFF
 from .._options import DEFAULT_STEP_LOSS
+from .._progress import progress_bar, wants_progress
 from .._validation import readonly_array
 from ..errors import InvalidValueError, ShapeError
 from ..model import NonlinearStochasticSystem
@@ -395,7 +396,7 @@ def _require_unit(w: np.ndarray) -> np.ndarray:
 
 
 def build_robust_abstraction(system: NonlinearStochasticSystem, grid: Grid, inputs: InputGrid, *,
-                             step_loss: float = DEFAULT_STEP_LOSS) -> RobustAbstraction:
+                             step_loss: float = DEFAULT_STEP_LOSS, progress: bool | None = None) -> RobustAbstraction:
     """The robust abstraction of ``system`` on ``grid`` with the abstract inputs ``inputs``.
 
     Parameters
@@ -409,6 +410,9 @@ def build_robust_abstraction(system: NonlinearStochasticSystem, grid: Grid, inpu
     step_loss : float
         Target interpolation loss per step, in (0, 0.1]: the mean lattice spacing is
         ``s_i = sigma_i sqrt(8 step_loss / (n kappa))``.  Smaller is tighter and slower.
+    progress : bool, optional
+        A progress bar on stderr (the enclosures per input chunk, then the queries per chunk);
+        default: when stderr is a terminal.
 
     Raises
     ------
@@ -431,14 +435,15 @@ def build_robust_abstraction(system: NonlinearStochasticSystem, grid: Grid, inpu
         raise InvalidValueError(f"step_loss must lie in (0, 0.1], got {step_loss!r}")
     sigma = _axis_deviations(system)
     spacing = sigma * math.sqrt(8.0 * loss / (n * CURVATURE))
-    lower, upper = _reach_boxes(system, grid, inputs)
-    lattice = tuple(_lattice_axis(lower[..., i], upper[..., i], grid, i, sigma[i], spacing[i]) for i in range(n))
-    per_sigma = math.sqrt(n * CURVATURE / (8.0 * loss))
-    check_memory(int(np.prod([p.size for p in lattice], dtype=float)) * 8 * 8,
-                 what=f"the mean lattice of {tuple(p.size for p in lattice)} points ({per_sigma:.0f} per noise "
-                      f"standard deviation and axis at step_loss {loss:g}; a larger step_loss makes it coarser)")
-    masses = tuple(_axis_masses(lattice[i], grid, i, sigma[i]) for i in range(n))
-    queries = _queries(lower, upper, lattice)
+    chunk = max(1, _MEMORY_QUERIES // max(grid.n_cells, 1))
+    work = -(-inputs.n_inputs // chunk) + 2 * -(-(grid.n_cells * inputs.n_inputs) // _QUERY_CHUNK)
+    bar = progress_bar(work, enabled=wants_progress(progress), desc="robust abstraction", unit="chunk")
+    try:
+        lower, upper = _reach_boxes(system, grid, inputs, chunk, bar)
+        lattice, masses, queries = _lattice_and_queries(lower, upper, grid, sigma, spacing, loss, bar)
+    finally:
+        if bar is not None:
+            bar.close()
     used = np.array([float(np.max(np.diff(p), initial=0.0)) for p in lattice])
     interpolation = float(np.sum(used**2 * CURVATURE / (8.0 * sigma**2))) * (1.0 + 1e-12)
     out = RobustAbstraction(system=system, grid=grid, inputs=inputs, reach_lower=readonly_array(lower),
@@ -447,6 +452,18 @@ def build_robust_abstraction(system: NonlinearStochasticSystem, grid: Grid, inpu
     object.__setattr__(out, "_masses", masses)
     object.__setattr__(out, "_query", queries)
     return out
+
+
+def _lattice_and_queries(lower, upper, grid: Grid, sigma, spacing, loss: float, bar):
+    """The mean lattice (after its memory check), the masses per axis and the queries."""
+    n = grid.dim
+    lattice = tuple(_lattice_axis(lower[..., i], upper[..., i], grid, i, sigma[i], spacing[i]) for i in range(n))
+    per_sigma = math.sqrt(n * CURVATURE / (8.0 * loss))
+    check_memory(int(np.prod([p.size for p in lattice], dtype=float)) * 8 * 8,
+                 what=f"the mean lattice of {tuple(p.size for p in lattice)} points ({per_sigma:.0f} per noise "
+                      f"standard deviation and axis at step_loss {loss:g}; a larger step_loss makes it coarser)")
+    masses = tuple(_axis_masses(lattice[i], grid, i, sigma[i]) for i in range(n))
+    return lattice, masses, _queries(lower, upper, lattice, bar)
 
 
 def _axis_deviations(system: NonlinearStochasticSystem) -> np.ndarray:
@@ -463,8 +480,8 @@ def _axis_deviations(system: NonlinearStochasticSystem) -> np.ndarray:
     return sigma
 
 
-def _reach_boxes(system, grid: Grid, inputs: InputGrid) -> tuple[np.ndarray, np.ndarray]:
-    """``R(c, u)`` for every cell and input, ``(N, M, n)``, in chunks of inputs."""
+def _reach_boxes(system, grid: Grid, inputs: InputGrid, chunk: int, bar=None) -> tuple[np.ndarray, np.ndarray]:
+    """``R(c, u)`` for every cell and input, ``(N, M, n)``, in chunks of ``chunk`` inputs."""
     N, M, n = grid.n_cells, inputs.n_inputs, grid.dim
     cell_lo, cell_hi = grid.cell_bounds(np.arange(N, dtype=np.int64))
     # the points the grid locates in a cell (floor((x - lower) / h)) may miss its float edges by a
@@ -474,13 +491,14 @@ def _reach_boxes(system, grid: Grid, inputs: InputGrid) -> tuple[np.ndarray, np.
     cell_lo = np.maximum(cell_lo - 2.0 * pad, lower)
     cell_hi = cell_hi + 2.0 * pad
     lower, upper = np.empty((N, M, n)), np.empty((N, M, n))
-    chunk = max(1, _MEMORY_QUERIES // max(N, 1))
     for start in range(0, M, chunk):
         us = inputs.points[start:start + chunk]
         lo, hi = system.enclose(np.broadcast_to(cell_lo[:, None, :], (N, us.shape[0], n)),
                                 np.broadcast_to(cell_hi[:, None, :], (N, us.shape[0], n)),
                                 np.broadcast_to(us[None, :, :], (N, us.shape[0], us.shape[1])))
         lower[:, start:start + chunk], upper[:, start:start + chunk] = lo, hi
+        if bar is not None:
+            bar.update(1)
     return lower, upper
 
 
@@ -558,7 +576,7 @@ def _index_boxes(lo: np.ndarray, hi: np.ndarray, lattice) -> tuple[np.ndarray, n
     return a, b, valid
 
 
-def _queries(lower: np.ndarray, upper: np.ndarray, lattice: tuple[np.ndarray, ...]) -> _Queries:
+def _queries(lower: np.ndarray, upper: np.ndarray, lattice: tuple[np.ndarray, ...], bar=None) -> _Queries:
     """The covering lattice index boxes, split into the interpolated queries (at most 3 points per
     axis) and the covering reading every query has; two passes over chunks of queries (the first
     finds the sparse table's levels)."""
@@ -572,6 +590,8 @@ def _queries(lower: np.ndarray, upper: np.ndarray, lattice: tuple[np.ndarray, ..
         width = b - a + 1
         counts = np.maximum(counts, _levels(width).max(axis=0, initial=0) + 1)
         widest = np.maximum(widest, width.max(axis=0, initial=1))
+        if bar is not None:
+            bar.update(1)
     table = _Table.choose(lattice, [int(v) for v in counts])
     valid = np.empty(total, dtype=bool)
     is_small = np.empty(total, dtype=bool)
@@ -588,6 +608,8 @@ def _queries(lower: np.ndarray, upper: np.ndarray, lattice: tuple[np.ndarray, ..
         corners[:, c] = table.corners(a, b)
         free_a[c], free_b[c] = a[:, :n - table.k], b[:, :n - table.k]
         parts.append(_interpolated(a[small], width[small], lo[c][small], hi[c][small], lattice, level0))
+        if bar is not None:
+            bar.update(1)
     slot = np.zeros(total, dtype=np.int32)  # a query count below 2^31 (the lattice's memory check)
     slot[is_small] = np.arange(int(is_small.sum()), dtype=np.int32)
     small_part = _Interpolated(base=np.concatenate([q.base for q in parts]), width=np.concatenate([q.width for q in parts]),

@@ -2,12 +2,12 @@
 
 from __future__ import annotations
 
-import sys
 from collections import deque
 from dataclasses import dataclass, fields
 
 import numpy as np
 
+from .._progress import progress_bar
 from ._operator import Values
 from ._policy import Decisions
 from ._termination import FixedHorizon, Termination, Tolerance
@@ -44,14 +44,6 @@ class FixedPointRun:
 
 #: Changes the progress bar's estimate of the sweeps to go reads (``Tolerance.predicted_sweeps``).
 _RATE_WINDOW = 8
-
-
-def _progress_bar(total: int, enabled: bool, desc: str):
-    if not enabled:
-        return None
-    from tqdm import tqdm
-
-    return tqdm(total=total, desc=desc, file=sys.stderr, leave=False, unit="sweep")
 
 
 def _show(bar, termination: Termination, sweeps: int, change: float, recent: deque) -> None:
@@ -121,7 +113,7 @@ def iterate(operator, termination: Termination, *, record: bool, progress: bool 
     values = operator.initial() if start is None else start
     horizon = isinstance(termination, FixedHorizon)
     lagged = deque([None if values.waypoint is None else values.waypoint.copy()], maxlen=operator.lag)
-    bar = _progress_bar(termination.max_sweeps, progress, label)
+    bar = progress_bar(termination.max_sweeps, enabled=progress, desc=label, unit="sweep")
     recent: deque = deque(maxlen=_RATE_WINDOW)
     sweeps, change, converged = 0, 0.0 if live.size == 0 else np.inf, live.size == 0
     by_step: list = [None] * (termination.steps if horizon else 0)

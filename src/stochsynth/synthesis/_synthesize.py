@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import sys
 import time
 from typing import TYPE_CHECKING
 
@@ -19,6 +18,7 @@ from .._options import (
     Evaluation,
     Switching,
 )
+from .._progress import wants_progress
 from .._threads import blas_threads
 from ..abstraction._memory import check_memory, estimate_synthesis_bytes
 from ..errors import InvalidValueError
@@ -157,7 +157,7 @@ def synthesize(
     if evaluation not in EVALUATIONS:
         raise InvalidValueError(f"evaluation must be one of {EVALUATIONS}, got {evaluation!r}")
     tol = Tolerance(float(tolerance), int(max_iterations))
-    bar = bool(sys.stderr.isatty()) if progress is None else bool(progress)
+    bar = wants_progress(progress)
     gamma = _check_discount(default_discount(problem) if discount is None else discount)
     with blas_threads():
         return _solve(problem, switching, surrogate, tol, evaluate_policy, bar, gamma, evaluation=evaluation)

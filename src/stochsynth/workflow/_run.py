@@ -102,7 +102,8 @@ def _build_abstraction(case: Case, inputs_box: Box | None = None,
 
         assert g.step_loss is not None  # set by the case-file reader for a nonlinear system
         return build_robust_abstraction(case.system, Grid(g.region, g.cells),
-                                        InputGrid.from_box(case.system.inputs, g.inputs), step_loss=g.step_loss)
+                                        InputGrid.from_box(case.system.inputs, g.inputs), step_loss=g.step_loss,
+                                        progress=case.synthesis.progress)
     box = case.system.inputs if inputs_box is None else inputs_box
     return build_abstraction(_linear(case), Grid(g.region, g.cells if cells is None else cells),
                              InputGrid.from_box(box, g.inputs), kernel=g.kernel, sublattice=g.sublattice)
