@@ -364,7 +364,7 @@ def build_abstraction(
     )
 
 
-def _check_build_arguments(system, grid, inputs, kernel, sublattice, truncation, dynamics, convolution):
+def _check_build_arguments(system, grid, inputs, kernel, sublattice, truncation, dynamics, convolution):  # noqa: C901, PLR0912
     if not isinstance(grid, Grid):
         raise InvalidValueError(f"grid must be a stochsynth.abstraction.Grid, got {type(grid).__name__}")
     if not isinstance(inputs, InputGrid):

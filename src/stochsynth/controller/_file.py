@@ -440,7 +440,7 @@ class _Reader:
         return full
 
 
-def read_controller_file(path) -> tuple[ControllerFile, dict[str, np.ndarray]]:
+def read_controller_file(path) -> tuple[ControllerFile, dict[str, np.ndarray]]:  # noqa: C901
     """The header and the arrays of a controller file, checked (format, version, checksum).
 
     Parameters

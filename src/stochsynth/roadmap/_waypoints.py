@@ -159,7 +159,7 @@ def roadmap_graph(points, letters, source, target) -> nx.DiGraph:
     return graph
 
 
-def build_roadmap(
+def build_roadmap(  # noqa: PLR0913
     system: LinearStochasticSystem,
     regions: RegionSet,
     dfa=None,
@@ -327,7 +327,7 @@ def build_roadmap(
                    sampler, n_seeds, lattice, outside, box, starts, t_start)
 
 
-def _finish(b, system, regions, K, Dw, eps_w, radii, tube, slack, steps, delta_w, rounds, reason, sampler,
+def _finish(b, system, regions, K, Dw, eps_w, radii, tube, slack, steps, delta_w, rounds, reason, sampler,  # noqa: PLR0913
             n_seeds, lattice, outside, box, starts, t_start) -> WaypointRoadmap:
     src, tgt, ins, sts, lets = b.edge_arrays()
     order = np.lexsort((tgt, src))

@@ -21,7 +21,7 @@ from ._verify import certified_radius, contraction_holds
 __all__ = ["check_similarity"]
 
 
-def check_similarity(system, sim: SimilarityResult) -> tuple[str, ...]:
+def check_similarity(system, sim: SimilarityResult) -> tuple[str, ...]:  # noqa: C901
     """Why ``sim`` is not a certificate for ``system`` (empty when every number checks).
 
     Parameters

@@ -42,7 +42,7 @@ def _lqr_gain(A, B, Q, R) -> np.ndarray | None:
     return K if np.all(np.isfinite(K)) else None
 
 
-def interface_gain(system, deviation, eps, *, method: GainMethod = DEFAULT_GAIN_METHOD, D=None,
+def interface_gain(system, deviation, eps, *, method: GainMethod = DEFAULT_GAIN_METHOD, D=None,  # noqa: C901, PLR0912, PLR0915
                    input_share: float = 0.5, optimize_D: bool = False,
                    lqr_weights: Sequence[float] = DEFAULT_LQR_WEIGHTS,
                    solver: str | Sequence[str] | None = None,

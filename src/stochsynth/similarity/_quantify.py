@@ -21,7 +21,7 @@ from ._weighting import DEFAULT_LAM_GRID, design
 __all__ = ["quantify"]
 
 
-def quantify(system, deviation, eps, *, D=None, K=None, input_share: float | None = None,
+def quantify(system, deviation, eps, *, D=None, K=None, input_share: float | None = None,  # noqa: C901, PLR0912
              optimize_D: bool = False, solver: str | Sequence[str] | None = None,
              infeasible_switch: InfeasibleSwitch = DEFAULT_INFEASIBLE_SWITCH,
              margin: float = DEFAULT_MARGIN) -> SimilarityResult:

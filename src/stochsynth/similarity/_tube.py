@@ -519,7 +519,7 @@ def _input_margin(K, Dw, radii_in) -> np.ndarray:
     return support * float(np.max(radii_in))
 
 
-def waypoint_gain(system, *, delta_w: float, steps: int, tube: Tube = DEFAULT_TUBE, Dw=None,
+def waypoint_gain(system, *, delta_w: float, steps: int, tube: Tube = DEFAULT_TUBE, Dw=None,  # noqa: C901, PLR0915
                   input_reserve: float = 0.3, weights=None) -> np.ndarray:
     """A tracking gain ``K`` minimising the waypoint radius under the input bounds.
 

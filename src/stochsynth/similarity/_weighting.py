@@ -233,7 +233,7 @@ def _lams(design_: Design, alpha2: dict) -> dict:
     return {p: (float(lam[p]) if np.isfinite(lam[p]) else 0.5 * alpha2[p]) for p in alpha2}
 
 
-def design(system, deviation, precisions, *, K=None, budget=None, D0=None,
+def design(system, deviation, precisions, *, K=None, budget=None, D0=None,  # noqa: C901
            lam_grid: Sequence[float] = DEFAULT_LAM_GRID, rounds: int = 3, solvers,
            margin: float = DEFAULT_MARGIN) -> Design | None:
     """Optimise D (and K when ``budget`` is given) and certify the best point met.

@@ -83,7 +83,7 @@ def _stack(steps: list[Decisions]) -> Decisions:
                                for f in fields(Decisions) if getattr(first, f.name) is not None})
 
 
-def iterate(operator, termination: Termination, *, record: bool, progress: bool = False,
+def iterate(operator, termination: Termination, *, record: bool, progress: bool = False,  # noqa: C901, PLR0912
             discount: float = 1.0, start: Values | None = None, label: str = "value iteration") -> FixedPointRun:
     """Iterate ``operator`` from ``V_0`` until ``termination`` says stop.
 

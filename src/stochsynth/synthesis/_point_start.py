@@ -458,11 +458,19 @@ def point_start(result: SynthesisResult, x0, *, dfa: DFA, horizon: int | None,
 
     if sub.accepting_mask[q] or sub.trap_mask[q]:
         return outcome(1.0 if sub.accepting_mask[q] else 0.0, None, -1, 0.0)
-    layers = problem.grid
+    bound, k, u, total = _best_first_input(result, x, q)
+    return outcome(bound, u, k, total)
+
+
+def _best_first_input(result: SynthesisResult, x: np.ndarray, q: int) -> tuple[float, int, np.ndarray, float]:
+    """The bound of the best abstract input inside U from ``x`` (DFA state ``q`` after its label),
+    its index, the input and its ``P(x1 in the grid)``."""
+    problem = result.problem
+    system, layers = problem.system, problem.grid
     assert layers is not None and result.values.grid is not None  # checked in _check_result
     grid = layers.grid
     states = np.array([q], dtype=np.int64)
-    succ = GridBackup(layers, sub, problem.regions).successors_at(0, states)[0]
+    succ = GridBackup(layers, result.dfa, problem.regions).successors_at(0, states)[0]
     W = worst_case_successor_values(np.asarray(result.values.grid[0]), succ, states)[0]
     W = W.reshape(tuple(int(c) for c in grid.cells))
     points = np.asarray(layers.abstraction.inputs.points, dtype=float)
@@ -470,17 +478,17 @@ def point_start(result: SynthesisResult, x0, *, dfa: DFA, horizon: int | None,
     if allowed.size == 0:
         raise InvalidValueError("a point start needs an abstract input inside U; every input point lies outside")
     abstraction = layers.abstraction
-    assert isinstance(abstraction, GridAbstraction)  # a linear system's (checked above)
+    assert isinstance(abstraction, GridAbstraction)  # a linear system's (checked by point_start)
     noise = _noise(system, abstraction.truncation)
-    if noise.is_diagonal:
-        def first_step(u):
+
+    def first_step(u):
+        if noise.is_diagonal:
             return _independent_first_step(system, grid, x, u, W, noise.sigma)
-    else:
-        def first_step(u):
-            return _correlated_first_step(system, grid, x, u, W, noise)
+        return _correlated_first_step(system, grid, x, u, W, noise)
+
     best, best_k, total = -1.0, -1, 0.0
     for k in allowed:
         value, mass = first_step(points[k])
         if value > best:
             best, best_k, total = value, int(k), mass
-    return outcome(best, points[best_k].copy(), best_k, total)
+    return best, best_k, points[best_k].copy(), total

@@ -179,7 +179,7 @@ class GridLayers:
     certification: Certification
     cell_margin: np.ndarray | None
 
-    def __init__(self, abstraction: GridAbstraction | RobustAbstraction,
+    def __init__(self, abstraction: GridAbstraction | RobustAbstraction,  # noqa: C901, PLR0912, PLR0915
                  similarity: SimilarityResult | ReachRelation | None = None, *,
                  eps=None, delta=None, D=None, K=None, masks=None):
         from ..abstraction import RobustAbstraction
@@ -475,7 +475,7 @@ class SynthesisProblem:
     waypoint_operator: WaypointOperator
     certification: Certification
 
-    def __init__(self, system: LinearStochasticSystem | NonlinearStochasticSystem, dfa: DFA, regions: RegionSet, *,
+    def __init__(self, system: LinearStochasticSystem | NonlinearStochasticSystem, dfa: DFA, regions: RegionSet, *,  # noqa: C901, PLR0912
                  grid: GridLayers | None = None,
                  roadmap: WaypointRoadmap | None = None,
                  horizon: int | None = None, waypoint_operator: WaypointOperator = DEFAULT_WAYPOINT_OPERATOR):

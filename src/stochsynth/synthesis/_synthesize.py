@@ -184,7 +184,7 @@ def _check_discount(discount) -> float:
     return gamma
 
 
-def _solve(problem: SynthesisProblem, switching: str, surrogate: GridAbstraction | None, tol: Tolerance,
+def _solve(problem: SynthesisProblem, switching: str, surrogate: GridAbstraction | None, tol: Tolerance,  # noqa: PLR0915
            evaluate_policy: bool, progress: bool, discount: float = 1.0, *,
            evaluation: Evaluation = DEFAULT_EVALUATION) -> SynthesisResult:
     t_start = time.perf_counter()

@@ -680,7 +680,7 @@ def _grid_relation(table: Mapping, where: _Where) -> Relation:
 _LMI_ONLY = ("eps", "delta", "deviation", "optimize_D", "switching", "surrogate_cells")
 
 
-def _parse_grid(table: Mapping, where: _Where, system) -> GridConfig:
+def _parse_grid(table: Mapping, where: _Where, system) -> GridConfig:  # noqa: C901, PLR0912
     if isinstance(system, NonlinearStochasticSystem):
         return _parse_nonlinear_grid(table, where, system)
     if "step_loss" in table:
@@ -783,7 +783,7 @@ def _grid_delta(sec: Mapping, where: _Where, *, n_layers: int) -> np.ndarray | N
 _SAMPLER_INTS = ("n_entry", "seed_pool", "coverage_points", "max_waypoints", "patience")
 
 
-def _parse_waypoints(
+def _parse_waypoints(  # noqa: C901
     table: Mapping, where: _Where, system: LinearStochasticSystem, *, has_grid: bool
 ) -> WaypointConfig:
     sec = _read_section(table, _WAYPOINTS, where)

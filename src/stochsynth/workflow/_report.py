@@ -321,7 +321,7 @@ def _fmt_stats(s: ValueStats) -> str:
     return f"max {s.max:.4g}, mean {s.mean:.4g}, min nonzero {_fmt(s.min_nonzero, absent='none')}"
 
 
-def _summary_rows(r: RunReport) -> list[tuple[str, str]]:
+def _summary_rows(r: RunReport) -> list[tuple[str, str]]:  # noqa: C901, PLR0912
     x0 = "x0 not given" if r.x0 is None else f"at x0 = {list(r.x0)}"
     guarantee = str(Certification(r.not_certified_because))
     rows = [
