@@ -4,19 +4,8 @@ Used by the ``stochsynth`` command (:mod:`stochsynth.cli`) and the benchmarks; t
 packages never import it.
 """
 
-from ._case import (
-    DEFAULT_CASE,
-    Case,
-    GridConfig,
-    ShippedCase,
-    SimulateConfig,
-    SynthesisConfig,
-    WaypointConfig,
-    load_case,
-    parse_case,
-    shipped_case_path,
-    shipped_cases,
-)
+from ._case import DEFAULT_CASE, load_case, parse_case, shipped_case_path, shipped_cases
+from ._config import Case, GridConfig, ShippedCase, SimulateConfig, SynthesisConfig, WaypointConfig
 from ._report import RunReport, SimulationSummary, Timings, format_summary, report_to_json, save_values, write_json
 from ._run import export_case, run_case, simulate_controller
 

@@ -1,6 +1,7 @@
 """Case files: TOML descriptions of a system, its regions, a specification and the layers.
 
-A case file is read into a frozen :class:`Case`.  Every mistake raises
+A case file is read into a frozen :class:`~stochsynth.workflow._config.Case` (the configuration
+objects: ``_config``; the schema and its generic validator: ``_schema``).  Every mistake raises
 :class:`~stochsynth.errors.CaseFileError` whose message starts with the file, then the section
 and key, then what was expected (``cases/mine.toml: [system] B: B must have shape (2, *), got
 shape (3, 2)``).  Sections, keys and defaults: ``docs/case_files.md``.
@@ -10,17 +11,15 @@ from __future__ import annotations
 
 import tomllib
 from collections.abc import Mapping
-from dataclasses import dataclass
 from importlib import resources
 from pathlib import Path
-from typing import Any, cast, overload
+from typing import Any, cast
 
 import numpy as np
 
 from .._options import (
     DEFAULT_EVALUATION,
     DEFAULT_KERNEL,
-    DEFAULT_MAX_ITERATIONS,
     DEFAULT_MAX_ROUNDS,
     DEFAULT_RELATION,
     DEFAULT_SAMPLER,
@@ -28,7 +27,6 @@ from .._options import (
     DEFAULT_STEP_LOSS,
     DEFAULT_SUBLATTICE,
     DEFAULT_SWITCHING,
-    DEFAULT_TOLERANCE,
     DEFAULT_TUBE,
     DEFAULT_WAYPOINT_OPERATOR,
     EVALUATIONS,
@@ -48,18 +46,34 @@ from .._options import (
     Tube,
     WaypointOperator,
 )
-from .._validation import as_matrix, readonly_array
+from .._validation import readonly_array
 from ..errors import CaseFileError, SpecificationError, StochsynthError, one_line
 from ..model import Box, LinearStochasticSystem, NonlinearStochasticSystem, RegionSet
 from ..spec import parse_scltl
+from ._config import Case, GridConfig, ShippedCase, SimulateConfig, SynthesisConfig, WaypointConfig
+from ._schema import (
+    _BOX,
+    _GRID,
+    _NONLINEAR_GRID,
+    _SIMULATE,
+    _SPEC,
+    _SYNTHESIS,
+    _SYSTEM,
+    _TOP,
+    _WAYPOINTS,
+    _check_kind,
+    _choice,
+    _describe,
+    _int_vector,
+    _matrix,
+    _positive_int,
+    _read_box,
+    _read_section,
+    _required_int,
+    _Where,
+)
 
 __all__ = [
-    "Case",
-    "GridConfig",
-    "WaypointConfig",
-    "SynthesisConfig",
-    "SimulateConfig",
-    "ShippedCase",
     "DEFAULT_CASE",
     "load_case",
     "parse_case",
@@ -71,515 +85,6 @@ __all__ = [
 DEFAULT_CASE = "car_park"
 
 
-# --------------------------------------------------------------------------------------------
-# Schema: section -> key -> (expected type, required).  The order is the order of the docs.
-# --------------------------------------------------------------------------------------------
-
-_TOP = {
-    "name": ("string", True),
-    "description": ("string", False),
-    "x0": ("vector", False),
-    "system": ("table", True),
-    "regions": ("table", True),
-    "spec": ("table", True),
-    "grid": ("table", False),
-    "waypoints": ("table", False),
-    "synthesis": ("table", False),
-    "simulate": ("table", False),
-}
-_SYSTEM = {
-    "A": ("matrix", True),
-    "B": ("matrix", True),
-    "f": ("string_list", False),  # a nonlinear system instead of A, B (_parse_nonlinear_system)
-    "parameters": ("number_table", False),
-    "Bw": ("matrix", False),
-    "noise_cov": ("matrix", False),
-    "C": ("matrix", False),
-    "offset": ("vector", False),
-    "states": ("box", True),
-    "inputs": ("box", True),
-}
-_SPEC = {"formula": ("string", True), "horizon": ("integer", False)}
-_GRID = {
-    "cells": ("int_vector", True),
-    "inputs": ("int_vector", True),
-    "region": ("box", False),
-    "kernel": ("string", False),
-    "eps": ("vector", True),  # not with relation = "reach" (_parse_grid)
-    "relation": ("string", False),
-    "delta": ("matrix", False),
-    "deviation": ("vector", False),
-    "K": ("matrix_or_auto", False),
-    "optimize_D": ("boolean", False),
-    "switching": ("string", False),
-    "surrogate_cells": ("int_vector", False),
-    "sublattice": ("integer", False),
-    "start": ("string", False),
-    "step_loss": ("number", False),  # nonlinear systems only
-}
-#: The [grid] keys of a nonlinear system (its robust abstraction is its own relation).
-_NONLINEAR_GRID = ("cells", "inputs", "region", "step_loss")
-_WAYPOINTS = {
-    "samples": ("integer", True),
-    "steps": ("integer", True),
-    "delta": ("number", True),
-    "K": ("matrix_or_auto", False),
-    "Dw": ("matrix_or_stationary", False),
-    "seed": ("integer", False),
-    "operator": ("string", False),
-    "eps_w": ("number", False),
-    "tube": ("string", False),
-    "sampler": ("string", False),
-    "max_rounds": ("integer", False),
-    "start_states": ("string", False),
-    "n_entry": ("integer", False),
-    "seed_pool": ("integer", False),
-    "coverage_points": ("integer", False),
-    "max_waypoints": ("integer", False),
-    "goal_bias": ("number", False),
-    "patience": ("integer", False),
-    "input_reserve": ("number", False),
-}
-_SYNTHESIS = {
-    "tolerance": ("number", False),
-    "max_iterations": ("integer", False),
-    "progress": ("boolean", False),
-    "threads": ("integer", False),
-    "discount": ("number", False),
-    "evaluation": ("string", False),
-}
-_SIMULATE = {"runs": ("integer", False), "horizon": ("integer", False), "seed": ("integer", False)}
-_BOX = {"lower": ("vector", True), "upper": ("vector", True)}
-
-_TYPE_NAMES = {
-    "string": "a string",
-    "integer": "an integer",
-    "number": "a number",
-    "boolean": "a boolean (true or false)",
-    "vector": "an array of numbers",
-    "int_vector": "an array of integers",
-    "matrix": "a matrix (an array of rows, each an array of numbers)",
-    "matrix_or_auto": 'a matrix (an array of rows) or "auto"',
-    "matrix_or_stationary": 'a matrix (an array of rows) or "stationary"',
-    "table": "a table",
-    "string_list": "an array of strings (one expression per state)",
-    "number_table": "a table of numbers { name = value, ... }",
-    "box": "a table { lower = [...], upper = [...] }",
-}
-
-
-# --------------------------------------------------------------------------------------------
-# Configuration objects
-# --------------------------------------------------------------------------------------------
-
-
-@dataclass(frozen=True, eq=False)
-class GridConfig:
-    """Discretization-based layers (``[grid]``).
-
-    Attributes
-    ----------
-    cells : tuple of int
-        Grid cells per state axis.
-    inputs : tuple of int
-        Input grid points per input axis.
-    region : Box
-        The gridded box (the whole state space unless ``[grid] region`` is given).
-    kernel : {"tensor", "exact"}
-    relation : {"auto", "lmi", "reach"}
-        ``"lmi"``: (eps, delta) relations of Lemma A.1 (the paper; the default when ``eps`` is
-        named); ``"reach"``: delta = 0 with per-step error bounds, or an invariant error set for
-        unbounded specifications (:func:`stochsynth.reach_relation`); ``"auto"`` (the default):
-        the tightest the tool can prove, today the reach relation with a chosen gain.
-    eps : ndarray, shape (NR,)
-        One output precision per homogeneous layer (``[0.0]``, unused, with ``"reach"``).
-    delta : ndarray, shape (NR, NR) or None
-        Override of the computed probability deviations; ``None``: compute them.
-    deviation : ndarray, shape (n,) or None
-        Override of the kernel's per-axis deviation bound; ``None``: the kernel's own.  Certified
-        only when at least the kernel's own.
-    K : ndarray, shape (m, n), "auto" or None
-        Interface gain of ``u = uhat + K (x - xhat)``; ``"auto"`` computes one (the default of
-        the delta = 0 relations); ``None``: ``u = uhat``.
-    optimize_D : bool
-        Optimise the weighting matrix D of the relations (default: ``D = C^T C`` or the identity).
-    switching : {"optimal", "surrogate"}
-    surrogate_cells : tuple of int or None
-        Cells of the surrogate grid (required for ``switching = "surrogate"``).
-    sublattice : int
-        Sub-lattice refinement of the tensor kernel (1 = the paper's kernel).
-    start : {"cell", "point"}
-        The bound at x0: its grid cell's, or an exact first step from x0 and a grid sub-problem
-        from x1 on (delta = 0 relations only; the grid need not contain x0).
-    step_loss : float or None
-        A nonlinear system's robust abstraction: the interpolation loss per step
-        (:func:`stochsynth.build_robust_abstraction`); ``None`` for a linear system.
-    """
-
-    cells: tuple[int, ...]
-    inputs: tuple[int, ...]
-    region: Box
-    kernel: Kernel
-    relation: Relation
-    eps: np.ndarray
-    delta: np.ndarray | None
-    deviation: np.ndarray | None
-    K: np.ndarray | str | None
-    optimize_D: bool
-    switching: Switching
-    surrogate_cells: tuple[int, ...] | None
-    sublattice: int
-    start: StartMode = "cell"
-    step_loss: float | None = None
-
-    @property
-    def n_layers(self) -> int:
-        """Number of homogeneous grid layers ``NR``."""
-        return int(self.eps.shape[0])
-
-    @property
-    def n_cells(self) -> int:
-        """Total number of grid cells."""
-        return int(np.prod(self.cells))
-
-
-@dataclass(frozen=True, eq=False)
-class WaypointConfig:
-    """The discretization-free waypoint layer (``[waypoints]``).
-
-    Attributes
-    ----------
-    samples : int
-        Candidate waypoints drawn per round.
-    steps : int
-        Steps ``n_s`` of a nominal path between waypoints.
-    delta : float
-        ``Delta_w``: per-step probability that a tube is left.
-    K : ndarray, shape (m, n), or "auto"
-        Tracking gain of ``u = v + K (x - z)``; ``"auto"``: ``waypoint_gain``.
-    Dw : ndarray, shape (n, n), "stationary" or None
-        Ellipsoid shape (identity by default).
-    seed : int
-        Seed of the sampler.
-    operator : {"multiplicative", "subtractive"}
-        Bellman operator of the waypoint layer: ``p V`` or the paper's ``L(V - (1 - p))``.
-    eps_w : float or None
-        Override of the computed waypoint radius (certified only when at least the tube's own).
-    tube : {"appendix_b", "covariance"}
-        Tube construction (App. B's triangle bound, or the exact covariance with a worst-case start).
-    sampler : {"uniform", "goal"}
-        Alg. 1's uniform sampling, or the goal-directed roadmap (default with a ``[grid]``).
-    max_rounds : int
-        Bound on the sampling rounds.
-    start_states : {"x0", "lattice"}
-        ``"goal"``: grow until ``x0`` (the case's) or a lattice of X is covered.
-    options : tuple of (str, int or float)
-        Options of the goal-directed sampler given in the case file (``n_entry``, ``seed_pool``,
-        ``coverage_points``, ``max_waypoints``, ``patience``: int; ``goal_bias``,
-        ``input_reserve``: float), passed to ``stochsynth.roadmap.build_roadmap``.
-    """
-
-    samples: int
-    steps: int
-    delta: float
-    K: np.ndarray | str
-    seed: int
-    operator: WaypointOperator
-    eps_w: float | None
-    max_rounds: int
-    Dw: np.ndarray | str | None
-    tube: Tube
-    sampler: Sampler
-    start_states: str
-    options: tuple[tuple[str, int | float], ...]
-
-    def roadmap_options(self) -> dict:
-        """Keyword options of ``build_roadmap`` given in the case file."""
-        return dict(self.options)
-
-
-@dataclass(frozen=True)
-class SynthesisConfig:
-    """Value-iteration options (``[synthesis]``).
-
-    Attributes
-    ----------
-    tolerance : float
-    max_iterations : int
-    progress : bool or None
-        Progress bars; ``None``: when stderr is a terminal.
-    threads : int or None
-        BLAS threads of the hot loops; ``None``: the library's choice.
-    discount : float or None
-        Discount of the sweeps that choose an unbounded problem's policy; ``None``: the
-        library's choice (:func:`stochsynth.synthesis.default_discount`).
-    evaluation : {"accelerated", "sweeps"}
-        How an unbounded problem's stored policy is evaluated (:func:`stochsynth.synthesize`).
-    """
-
-    tolerance: float = DEFAULT_TOLERANCE
-    max_iterations: int = DEFAULT_MAX_ITERATIONS
-    progress: bool | None = None
-    threads: int | None = None
-    discount: float | None = None
-    evaluation: Evaluation = DEFAULT_EVALUATION
-
-
-@dataclass(frozen=True)
-class SimulateConfig:
-    """Closed-loop Monte-Carlo from ``x0`` (``[simulate]``).
-
-    Attributes
-    ----------
-    runs : int
-        Number of runs.
-    horizon : int
-        Steps per run (the case's ``[spec] horizon`` takes precedence when given).
-    seed : int
-        Seed of the simulation's random generator.
-    """
-
-    runs: int = 1000
-    horizon: int = 200
-    seed: int = 0
-
-
-@dataclass(frozen=True, eq=False)
-class Case:
-    """A validated case file.
-
-    Attributes
-    ----------
-    name : str
-    path : pathlib.Path or None
-        The file read, ``None`` for :func:`parse_case` on an in-memory dict.
-    x0 : ndarray, shape (n,) or None
-        Initial state for the probability at ``x0`` and the simulation.
-    system : LinearStochasticSystem or NonlinearStochasticSystem
-    regions : RegionSet
-        In the order of the ``[regions]`` table (this order defines the letter bits).
-    formula : str
-        scLTL specification over the region names.
-    horizon : int or None
-        Bounded horizon of the probability; ``None``: unbounded (value iteration to convergence).
-    grid : GridConfig or None
-    waypoints : WaypointConfig or None
-    synthesis : SynthesisConfig
-    simulate : SimulateConfig or None
-    description : str
-    """
-
-    name: str
-    path: Path | None
-    x0: np.ndarray | None
-    system: LinearStochasticSystem | NonlinearStochasticSystem
-    regions: RegionSet
-    formula: str
-    horizon: int | None
-    grid: GridConfig | None
-    waypoints: WaypointConfig | None
-    synthesis: SynthesisConfig
-    simulate: SimulateConfig | None
-    description: str = ""
-
-    def __repr__(self):
-        layers = []
-        if self.grid is not None:
-            layers.append(f"grid {list(self.grid.cells)} eps={self.grid.eps.tolist()}")
-        if self.waypoints is not None:
-            layers.append(f"waypoints {self.waypoints.samples}")
-        return f"Case({self.name!r}, formula={self.formula!r}, layers={layers})"
-
-
-@dataclass(frozen=True)
-class ShippedCase:
-    """A case file shipped with stochsynth (see :func:`shipped_cases`).
-
-    Attributes
-    ----------
-    name : str
-        File stem, usable with :func:`load_case`.
-    description : str
-        The case's ``description``.
-    path : pathlib.Path
-    """
-
-    name: str
-    description: str
-    path: Path
-
-
-# --------------------------------------------------------------------------------------------
-# Error context and typed readers
-# --------------------------------------------------------------------------------------------
-
-
-@dataclass(frozen=True)
-class _Where:
-    """Where a value comes from: the file and the section (``""`` at top level)."""
-
-    source: str
-    section: str = ""
-
-    def sub(self, section: str) -> _Where:
-        return _Where(self.source, section if not self.section else f"{self.section}.{section}")
-
-    def label(self, key: str | None = None) -> str:
-        text = self.source
-        if self.section:
-            text += f": [{self.section}]"
-        if key is not None:
-            text += f" {key}" if self.section else f": {key}"
-        return text
-
-    def error(self, key: str | None, message: str) -> CaseFileError:
-        return CaseFileError(f"{self.label(key)}: {message}")
-
-
-def _describe(value) -> str:
-    if isinstance(value, bool):
-        return f"boolean {str(value).lower()}"
-    if isinstance(value, str):
-        return f"string {value!r}"
-    if isinstance(value, dict):
-        return "a table"
-    if isinstance(value, list):
-        return f"array {value!r}"
-    return f"{type(value).__name__} {value!r}"
-
-
-def _type_error(where: _Where, key: str, kind: str, value) -> CaseFileError:
-    return where.error(key, f"expected {_TYPE_NAMES[kind]}, got {_describe(value)}")
-
-
-def _is_number(value) -> bool:
-    return isinstance(value, (int, float)) and not isinstance(value, bool)
-
-
-def _is_integer(value) -> bool:
-    return isinstance(value, int) and not isinstance(value, bool)
-
-
-def _check_keys(table: Mapping, schema: Mapping, where: _Where) -> None:
-    """Reject unknown keys (listing the valid ones) and report missing required keys."""
-    unknown = [k for k in table if k not in schema]
-    if unknown:
-        valid = ", ".join(schema)
-        what = "key" if len(unknown) == 1 else "keys"
-        raise where.error(
-            None, f"unknown {what} {', '.join(repr(k) for k in unknown)}; valid keys are: {valid}"
-        )
-    missing = [k for k, (_, required) in schema.items() if required and k not in table]
-    if missing:
-        raise where.error(None, f"missing required key(s) {', '.join(repr(k) for k in missing)}")
-
-
-def _check_kind(value, kind: str, where: _Where, key: str) -> None:
-    """Check the TOML type of ``value`` against the schema kind (not the shape)."""
-    ok = {
-        "string": lambda v: isinstance(v, str),
-        "integer": _is_integer,
-        "number": _is_number,
-        "boolean": lambda v: isinstance(v, bool),
-        "table": lambda v: isinstance(v, dict),
-        "string_list": lambda v: isinstance(v, list) and all(isinstance(x, str) for x in v),
-        "number_table": lambda v: isinstance(v, dict) and all(_is_number(x) for x in v.values()),
-        "box": lambda v: isinstance(v, dict),
-        "vector": lambda v: isinstance(v, list) and all(_is_number(x) for x in v),
-        "int_vector": lambda v: isinstance(v, list) and all(_is_integer(x) for x in v),
-        "matrix": _is_matrix_literal,
-        "matrix_or_auto": lambda v: v == "auto" or _is_matrix_literal(v),
-        "matrix_or_stationary": lambda v: v == "stationary" or _is_matrix_literal(v),
-    }[kind]
-    if not ok(value):
-        raise _type_error(where, key, kind, value)
-    if kind.startswith("matrix") and not isinstance(value, str):
-        lengths = [len(row) for row in value]
-        if len(set(lengths)) > 1:
-            raise where.error(key, f"rows of {key} have different lengths {lengths}")
-
-
-def _is_matrix_literal(value) -> bool:
-    return (
-        isinstance(value, list)
-        and len(value) > 0
-        and all(isinstance(row, list) and all(_is_number(x) for x in row) for row in value)
-    )
-
-
-def _read_section(table: Mapping, schema: Mapping, where: _Where) -> dict:
-    """Check keys and the type of every present value; return a plain dict."""
-    _check_keys(table, schema, where)
-    for key, value in table.items():
-        _check_kind(value, schema[key][0], where, key)
-    return dict(table)
-
-
-def _read_box(value: Mapping, where: _Where, key: str, *, dim: int) -> Box:
-    sub = where.sub(key)
-    _read_section(value, _BOX, sub)
-    try:
-        box = Box(value["lower"], value["upper"], name=key)
-    except StochsynthError as exc:
-        raise where.error(key, str(exc)) from exc
-    if box.dim != dim:
-        raise where.error(key, f"expected dimension {dim}, got dimension {box.dim}")
-    return box
-
-
-@overload
-def _positive_int(table: Mapping, key: str, where: _Where, default: int, *, minimum: int = 1) -> int: ...
-
-
-@overload
-def _positive_int(table: Mapping, key: str, where: _Where, default: None = None, *,
-                  minimum: int = 1) -> int | None: ...
-
-
-def _positive_int(table: Mapping, key: str, where: _Where, default: int | None = None, *,
-                  minimum: int = 1) -> int | None:
-    """The integer ``table[key]`` (``default`` when absent), checked ``>= minimum``."""
-    value = table.get(key, default)
-    if value is not None and value < minimum:
-        raise where.error(key, f"expected an integer >= {minimum}, got {value}")
-    return value
-
-
-def _required_int(table: Mapping, key: str, where: _Where, *, minimum: int = 1) -> int:
-    """The integer of a required key (present: the schema checked it), checked ``>= minimum``."""
-    value = table[key]
-    if value < minimum:
-        raise where.error(key, f"expected an integer >= {minimum}, got {value}")
-    return value
-
-
-def _int_vector(table: Mapping, key: str, where: _Where, *, length: int, what: str) -> tuple:
-    value = table[key]
-    if len(value) != length:
-        raise where.error(key, f"expected {length} entries (one per {what}), got {len(value)}")
-    if any(v < 1 for v in value):
-        raise where.error(key, f"expected integers >= 1, got {value}")
-    return tuple(int(v) for v in value)
-
-
-def _choice(table: Mapping, key: str, where: _Where, choices: tuple, default: str) -> str:
-    value = table.get(key, default)
-    if value not in choices:
-        options = " or ".join(repr(c) for c in choices)
-        raise where.error(key, f"expected {options}, got {value!r}")
-    return value
-
-
-# --------------------------------------------------------------------------------------------
-# Sections
-# --------------------------------------------------------------------------------------------
-
-
-def _matrix(where: _Where, key: str, value, shape) -> np.ndarray:
-    try:
-        return as_matrix(key, value, shape)
-    except StochsynthError as exc:
-        raise where.error(key, str(exc)) from exc
 
 
 def _parse_system(table: Mapping, where: _Where) -> LinearStochasticSystem | NonlinearStochasticSystem:

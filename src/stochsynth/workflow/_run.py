@@ -22,7 +22,7 @@ from .._threads import blas_threads
 from ..abstraction import RobustAbstraction
 from ..errors import CaseFileError, InfeasiblePrecisionError, InputMarginError, InvalidValueError, SolverError
 from ..model import LinearStochasticSystem, NonlinearStochasticSystem
-from ._case import Case, GridConfig, SimulateConfig, WaypointConfig
+from ._config import Case, GridConfig, SimulateConfig, WaypointConfig
 from ._report import (
     RunReport,
     SimulationSummary,
