@@ -38,7 +38,7 @@ _WORKER = textwrap.dedent("""
     sim = report.simulation
     print(json.dumps(dict(bound=report.probability_x0, certified=report.certified, relation=report.relation_used,
                           rate=sim.rate, ci_low=sim.ci_low, ci_high=sim.ci_high, horizon=sim.horizon,
-                          in_grid=sim.in_grid, runs=sim.runs,
+                          in_relation=sim.in_relation, runs=sim.runs,
                           grid=data["grid"], time_s=time.perf_counter() - t0,
                           peak_mb=resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0)))
 """)
@@ -60,11 +60,12 @@ def write_markdown(rows: dict, path: Path) -> None:
              "Each shipped field case with its `[grid]` cut to `cells` and `inputs` (the defaults choose the "
              "kernel, the relation and its gain; no sub-lattice, region or point start); one run each in a "
              "fresh process; closed loop: 1000 runs of the same controller from x0, 99% Clopper-Pearson.  "
-             "The bound counts a step out of the grid as failure, so it bounds the runs that succeed without "
-             "leaving the grid first (the next column); a run may leave the grid, come back and still satisfy "
-             "the formula, which the plain closed loop counts.  Gap: how far below that in-grid rate the bound "
-             "is, relative to it (in brackets: below the plain rate).", "",
-             "| case | grid kept | relation | certified at x0 | closed loop | without leaving the grid | gap "
+             "The bound counts the loss of its relation (the abstract state leaving the grid, for a delta = 0 "
+             "relation) as failure, so it bounds the runs that succeed with no relation loss before their decision "
+             "(the next column); a run may lose it, e.g. leave the grid and come back, and still satisfy the "
+             "formula, which the plain closed loop counts.  Gap: how far below that rate the bound is, relative "
+             "to it (in brackets: below the plain rate).", "",
+             "| case | grid kept | relation | certified at x0 | closed loop | with no relation loss | gap "
              "| time (s) | peak RSS (MB) |",
              "|---|---|---|---|---|---|---|---|---|"]
     for name, r in rows.items():
@@ -72,7 +73,7 @@ def write_markdown(rows: dict, path: Path) -> None:
             lines.append(f"| `{name}` | | | error: {r['error']} | | | | | |")
             continue
         grid = ", ".join(f"{k} {'x'.join(str(c) for c in v)}" for k, v in r["grid"].items())
-        k, lo, hi = r["in_grid"]
+        k, lo, hi = r["in_relation"]
         inside = k / r["runs"]
         gap = (inside - r["bound"]) / inside if inside > 0 else float("nan")
         plain = (r["rate"] - r["bound"]) / r["rate"] if r["rate"] > 0 else float("nan")

@@ -360,12 +360,37 @@ def test_inputs_outside_U_and_custom_dynamics_are_not_certified():
             assert not p.certification.certified and why in " ".join(p.certification.reasons)
 
 
-# -- the event of a grid bound: success without leaving the grid first --------------------------
+# -- the event of a bound: success with no relation loss before the decision ----------------------
 
-def test_runs_that_leave_the_grid_are_counted_and_the_bound_holds_for_the_in_grid_event():
-    """F goal with the goal [1.6, 3] mostly outside the grid [-2, 2]: runs may succeed out of the grid,
-    which the grid bound counts as failure.  The simulation flags, independently recomputed from
-    the trajectories, every run with a state out of [-2, 2] at or before its decision."""
+def test_the_bound_holds_for_the_runs_that_keep_the_relation_until_their_decision():
+    """x0 = 0.999 at the grid's upper face with G<=1 safe (safe holds all of X): a run whose
+    abstract successor leaves the grid is failure for the bound even where x stays near it
+    (helper-9 review: the bound 0.910 lay above the whole interval of the runs whose *state*
+    stayed in the grid, 0.890 [0.884, 0.896]); the runs that kept the relation bound it."""
+    system = LinearStochasticSystem(A=[[0.9]], B=[[1.0]], Bw=[[0.3]], C=[[1.0]], states=([-1.0], [1.0]),
+                                    inputs=([-0.3], [0.3]))
+    regions = RegionSet({"safe": {"lower": [-5.0], "upper": [5.0]}})
+    ab = build_abstraction(system, Grid(system.states, (20,)), InputGrid.from_box(system.inputs, [7]), kernel="exact")
+    rel = reach_relation(system, ab.deviation, 0.5 * np.asarray(ab.grid.h), steps=1)
+    result = synthesize(SynthesisProblem(system, scltl_to_dfa("G<=1 safe", atoms=regions.atoms), regions,
+                                         grid=GridLayers(ab, rel), horizon=1))
+    out = simulate(system, RefinedController(result), np.array([0.999]), runs=20000, horizon=1,
+                   rng=np.random.default_rng(1), keep_trajectories=True)
+    bound = result.probability([0.999])
+    kept = out.satisfied_in_relation
+    assert np.all(kept <= out.satisfied) and np.array_equal(kept[out.violations == 0], out.satisfied[out.violations == 0])
+    assert np.count_nonzero(out.satisfied & ~kept) > 1000  # the events differ: runs lost the relation and succeeded
+    in_state_grid = out.satisfied & (np.abs(out.trajectories[:, 1, 0]) <= 1.0)
+    lo, hi = out.interval_in_relation()
+    assert 0.85 < bound <= hi
+    assert np.count_nonzero(kept & ~in_state_grid) > 0  # neither event contains the other
+    assert "no relation loss before the decision" in out.summary()
+
+
+def test_runs_that_leave_the_grid_and_come_back_satisfy_but_do_not_keep_the_relation():
+    """F goal with the goal [1.6, 3] mostly outside the grid [-2, 2] and a deadbeat gain: every run
+    whose state is out of [-2, 2] at or before its decision lost the relation (its abstract state
+    left the grid), recomputed from the trajectories; the bound holds for the runs that kept it."""
     system = LinearStochasticSystem(A=[[0.9]], B=[[1.0]], Bw=[[0.5]], C=[[1.0]], states=([-2.0], [2.0]),
                                     inputs=([-0.5], [0.5]))
     regions = RegionSet({"goal": {"lower": [1.6], "upper": [3.0]}})
@@ -376,17 +401,15 @@ def test_runs_that_leave_the_grid_are_counted_and_the_bound_holds_for_the_in_gri
                                          grid=GridLayers(ab, rel)))
     out = simulate(system, RefinedController(result), np.array([-1.0]), runs=4000, horizon=300,
                    rng=np.random.default_rng(4), keep_trajectories=True)
-    assert out.left_grid is not None and out.trajectories is not None and out.undecided < 0.01 * out.runs
     T = out.trajectories[:, :, 0]
     decided = np.where(out.accept_step >= 0, out.accept_step, out.steps_run)
     outside = np.nan_to_num(np.abs(T) > 2.0, nan=0.0).astype(bool)
     outside &= np.arange(T.shape[1])[None, :] <= decided[:, None]
     outside[:, 0] = False  # x0 is not a step
-    np.testing.assert_array_equal(out.left_grid, outside.any(axis=1))
-    inside = out.satisfied_in_grid
-    assert inside is not None and np.all(inside <= out.satisfied)
-    assert np.count_nonzero(out.satisfied & out.left_grid) > 100  # the events differ on this case
-    lo, hi = out.interval_in_grid()
+    left = outside.any(axis=1)
+    kept = out.satisfied_in_relation
+    assert not np.any(kept & left)
+    assert np.count_nonzero(out.satisfied & left) > 100  # the events differ on this case
+    lo, hi = out.interval_in_relation()
     bound = result.probability([-1.0])
     assert 0.3 < bound <= hi and hi < out.interval()[0]  # the bound is about the smaller event
-    assert "without leaving the grid first" in out.summary()

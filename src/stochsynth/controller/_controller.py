@@ -73,13 +73,6 @@ class RefinedController(OnlineStepping):
         :meth:`start` are certified (reported by :func:`stochsynth.simulate`)."""
         return self.result.certification
 
-    @property
-    def grid_domain(self):
-        """The grid whose bound counts a step out of it as failure (grid-only results; ``None``
-        with waypoints, which act outside the grid).  :func:`stochsynth.simulate` reports the
-        runs that satisfied the specification without leaving it first."""
-        return self.result.grid if self.waypoint_mode is None else None
-
     def _bound(self, x: np.ndarray) -> float:
         return self.result.probability(x, dfa_state=self.dfa_state)
 

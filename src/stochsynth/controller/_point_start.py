@@ -105,11 +105,6 @@ class PointStartController(OnlineStepping):
         """Whether the bound of :meth:`start` is certified (the sub-problem's certification)."""
         return self.point.certification
 
-    @property
-    def grid_domain(self):
-        """The sub-problem's grid: ``x1, x2, ...`` outside it count as failure in the bound."""
-        return self.inner.grid_domain
-
     def _bound(self, x: np.ndarray) -> float:
         return self.point.probability(x)
 

@@ -202,11 +202,6 @@ class SimulationResult:
         Controller statistics (per-switch transition and violation counts, coupling rate, ...).
     certification : Certification or None
         The controller's certification of ``bound`` (``None``: the controller reports none).
-    left_grid : ndarray of bool, shape (runs,), or None
-        The run stepped out of the controller's grid before its specification was decided
-        (``None`` for a controller without one, e.g. with waypoints).  A grid bound counts such a
-        step as failure, so it bounds the rate of :attr:`satisfied_in_grid`, not only of
-        :attr:`satisfied` (a run may leave, come back and still satisfy the formula).
     """
 
     satisfied: np.ndarray
@@ -221,24 +216,29 @@ class SimulationResult:
     elapsed: float
     diagnostics: dict = field(default_factory=dict)
     certification: Certification | None = None
-    left_grid: np.ndarray | None = None
 
     @property
-    def satisfied_in_grid(self) -> np.ndarray | None:
-        """Runs that satisfied the specification without stepping out of the grid first (the
-        event a grid bound is about); ``None`` without :attr:`left_grid`."""
-        return None if self.left_grid is None else self.satisfied & ~self.left_grid
+    def satisfied_in_relation(self) -> np.ndarray:
+        """Runs that satisfied the specification with no relation loss at or before their decision.
 
-    def interval_in_grid(self, *, level: float = 0.99, method: IntervalMethod = DEFAULT_INTERVAL):
-        """Confidence interval of the rate of :attr:`satisfied_in_grid` (``None`` without a grid).
+        The event a certified bound is about: its dynamic programme counts the loss of the
+        relation (for a delta = 0 relation, the abstract state leaving the grid; for Lemma A.1's,
+        also a failed coupling) as failure, while :attr:`satisfied` also counts runs that lost it
+        and still satisfied the formula, e.g. by leaving the grid and coming back.
+        """
+        decided = np.where(self.accept_step >= 0, self.accept_step, np.iinfo(np.int64).max)
+        kept = (self.first_violation < 0) | (self.first_violation > decided)
+        return self.satisfied & kept
+
+    def interval_in_relation(self, *, level: float = 0.99, method: IntervalMethod = DEFAULT_INTERVAL):
+        """Confidence interval of the rate of :attr:`satisfied_in_relation`.
 
         Parameters
         ----------
         level : float
         method : {"clopper-pearson", "wilson"}
         """
-        inside = self.satisfied_in_grid
-        return None if inside is None else _interval(int(np.count_nonzero(inside)), self.runs, level, method)
+        return _interval(int(np.count_nonzero(self.satisfied_in_relation)), self.runs, level, method)
 
     @property
     def bound_certified(self) -> bool:
@@ -319,13 +319,11 @@ class SimulationResult:
             f"  runs with relation violations {int(np.count_nonzero(self.violations > 0))} "
             f"({self.violation_rate:.4f})",
         ]
-        inside = self.satisfied_in_grid
-        if inside is not None:
-            assert self.left_grid is not None
-            k = int(np.count_nonzero(inside))
+        k = int(np.count_nonzero(self.satisfied_in_relation))
+        if k != self.successes:
             g_lo, g_hi = _interval(k, self.runs, level, DEFAULT_INTERVAL)
-            lines.append(f"  satisfied without leaving the grid first {k} ({k / self.runs:.4f}) [{g_lo:.4f}, {g_hi:.4f}]; "
-                         f"left it before its decision {int(np.count_nonzero(self.left_grid))}")
+            lines.append(f"  satisfied with no relation loss before the decision (the event of the bound) {k} "
+                         f"({k / self.runs:.4f}) [{g_lo:.4f}, {g_hi:.4f}]")
         if self.bound is not None:
             verdict = "consistent" if self.bound <= hi else "VIOLATED"
             if self.bound_certified:
@@ -432,8 +430,6 @@ def _simulate(system, controller, x0, runs, horizon, rng, keep_trajectories, sto
         trajectories = np.full((runs, horizon + 1, n), np.nan)
         trajectories[:, 0] = x
 
-    grid = getattr(controller, "grid_domain", None)  # where a grid bound holds (leaving it is failure)
-    left = None if grid is None else np.zeros(runs, dtype=bool)
     steps_run = 0
     for t in range(horizon):
         if stop_when_decided:
@@ -446,9 +442,6 @@ def _simulate(system, controller, x0, runs, horizon, rng, keep_trajectories, sto
         u = controller.control(state, active, t, xa)
         w = rng.standard_normal((active.size, system.nw))
         x_next = system.step(xa, u, w)
-        if left is not None and grid is not None:
-            undecided = (accept_step[active] < 0) & ~trapped[active]
-            left[active] |= undecided & (grid.project(x_next) == grid.sink)
         controller.observe(state, active, t, xa, u, x_next, rng=rng)
         x[active] = x_next
         if trajectories is not None:
@@ -478,5 +471,4 @@ def _simulate(system, controller, x0, runs, horizon, rng, keep_trajectories, sto
         elapsed=time.perf_counter() - t_start,
         diagnostics=diagnostics,
         certification=getattr(controller, "certification", None),
-        left_grid=left,
     )

@@ -69,9 +69,10 @@ class SimulationSummary:
     confidence : float
     horizon : int
         Steps simulated per run.
-    in_grid : tuple of (int, float, float) or None
-        Successes without leaving the grid first, with their interval (the event a grid bound
-        counts: a step out of the grid is failure there); ``None`` with waypoints.
+    in_relation : tuple of (int, float, float) or None
+        Successes with no relation loss before the decision, with their interval: the event the
+        bound is about (a relation loss, e.g. the abstract state leaving the grid, is failure
+        there); ``None`` when not computed.
     """
 
     runs: int
@@ -81,11 +82,11 @@ class SimulationSummary:
     ci_high: float
     confidence: float
     horizon: int
-    in_grid: tuple[int, float, float] | None = None
+    in_relation: tuple[int, float, float] | None = None
 
     @classmethod
     def from_counts(cls, successes: int, runs: int, *, horizon: int, confidence: float = 0.99,
-                    in_grid: int | None = None) -> SimulationSummary:
+                    in_relation: int | None = None) -> SimulationSummary:
         """Rate with the exact (Clopper-Pearson) interval at level ``confidence``.
 
         Parameters
@@ -93,15 +94,15 @@ class SimulationSummary:
         successes, runs : int
         horizon : int
         confidence : float
-        in_grid : int, optional
-            Successes without leaving the grid first.
+        in_relation : int, optional
+            Successes with no relation loss before the decision.
         """
         low, high = clopper_pearson_interval(successes, runs, level=confidence)
-        grid = None
-        if in_grid is not None:
-            grid = (int(in_grid),) + tuple(float(v) for v in clopper_pearson_interval(in_grid, runs, level=confidence))
-        return cls(int(runs), int(successes), successes / runs, low, high, float(confidence), int(horizon),
-                   grid)  # type: ignore[arg-type]
+        kept = None
+        if in_relation is not None:
+            k_low, k_high = clopper_pearson_interval(in_relation, runs, level=confidence)
+            kept = (int(in_relation), float(k_low), float(k_high))
+        return cls(int(runs), int(successes), successes / runs, low, high, float(confidence), int(horizon), kept)
 
 
 @dataclass(frozen=True)
@@ -310,10 +311,10 @@ def _fmt_simulation(r: RunReport) -> str:
         return "not requested"
     text = (f"{s.rate:.4f} over {s.runs} runs within {s.horizon} steps, {100 * s.confidence:g}% "
             f"Clopper-Pearson [{s.ci_low:.4f}, {s.ci_high:.4f}]")
-    if s.in_grid is not None and s.in_grid[0] != s.successes:
-        k, lo, hi = s.in_grid
-        text += (f"; without leaving the grid first (the event of the bound: a step out of it is failure) "
-                 f"{k / s.runs:.4f} [{lo:.4f}, {hi:.4f}]")
+    if s.in_relation is not None and s.in_relation[0] != s.successes:
+        k, lo, hi = s.in_relation
+        text += (f"; with no relation loss before the decision (the event of the bound, which counts a loss, "
+                 f"e.g. leaving the grid, as failure) {k / s.runs:.4f} [{lo:.4f}, {hi:.4f}]")
     return text
 
 
@@ -482,7 +483,8 @@ def report_to_json(report: RunReport) -> dict:
         "simulation": None if sim is None else {
             "runs": sim.runs, "successes": sim.successes, "rate": sim.rate, "ci_low": sim.ci_low,
             "ci_high": sim.ci_high, "confidence": sim.confidence, "horizon": sim.horizon,
-            "in_grid": None if sim.in_grid is None else dict(zip(("successes", "ci_low", "ci_high"), sim.in_grid)),
+            "in_relation": None if sim.in_relation is None else dict(zip(("successes", "ci_low", "ci_high"),
+                                                                         sim.in_relation)),
         },
         "plots": list(r.plots),
     }

@@ -265,9 +265,8 @@ def _stage_simulation(case: Case, sim: SimulateConfig, state: _State) -> None:
     out = simulate(case.system, controller, case.x0, runs=sim.runs, horizon=horizon,
                    rng=np.random.default_rng(sim.seed), keep_trajectories=True)
     state.simulation = out
-    inside = out.satisfied_in_grid
     state.summary = SimulationSummary.from_counts(out.successes, out.runs, horizon=horizon,
-                                                  in_grid=None if inside is None else int(np.count_nonzero(inside)))
+                                                  in_relation=int(np.count_nonzero(out.satisfied_in_relation)))
 
 
 def _stage_plots(case: Case, state: _State, out: Path) -> None:
