@@ -336,6 +336,26 @@ def test_correlated_pair_beside_a_noiseless_axis():
     assert ps.certified and ref - 1e-9 <= ps.bound <= ref + 1e-13  # x1_3 = 0.045 inside
 
 
+def test_a_noiseless_axis_on_a_rounded_edge_is_paid_for():
+    """x1_3 = a x3 is located in row 7 ([0.4, 0.6), not surely safe), but lies below the computed
+    edge -1 + 7 h of that row: the noiseless axis's slab must take the whole mass (helper-9 review:
+    without it the bound was 0.87; the exact bound is 0)."""
+    a, x3 = 0.7395035642518034, 0.5409034105260901
+    A = 0.9 * np.eye(3)
+    A[2, 2] = a
+    system = LinearStochasticSystem(A=A, B=np.eye(3), Bw=[[0.2, 0, 0], [0.1, 0.2, 0], [0, 0, 0]],
+                                    C=np.eye(3), states=([-1] * 3, [1] * 3), inputs=([0.0] * 3, [0.0] * 3))
+    regions = RegionSet({"safe": {"lower": [-0.6] * 3, "upper": [0.6] * 3}})
+    ab = build_abstraction(system, Grid(system.states, (10, 10, 10)), InputGrid.from_box(system.inputs, [1] * 3),
+                           kernel="exact")
+    assert ab.grid.lattice_index(np.array([[0.0, 0.0, a * x3]]))[0, 2] == 7 and a * x3 < -1.0 + 7 * 0.2  # the premise
+    dfa = scltl_to_dfa("G<=1 safe", atoms=regions.atoms)
+    x0 = [0.1, 0.0, x3]
+    ps = point_start(synthesize(point_start_problem(ab, dfa, regions, x0, horizon=1)), x0, dfa=dfa, horizon=1,
+                     regions=regions)
+    assert ps.certified and ps.bound == 0.0
+
+
 def test_case_file_point_start_with_correlated_noise_runs_unbounded():
     """An unbounded reach-avoid with correlated noise from x0 outside the grid, as a user writes it."""
     from stochsynth.workflow import parse_case, run_case
