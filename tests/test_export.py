@@ -9,7 +9,7 @@ import pytest
 from stochsynth.abstraction import Grid, InputGrid, build_abstraction
 from stochsynth.cli.main import EXIT_USER_ERROR, main
 from stochsynth.errors import ExportSizeError, InvalidValueError, MemoryBudgetError
-from stochsynth.export import _export, export_prism
+from stochsynth.export import _files, _rounding, export_prism
 from stochsynth.export._export_format import LineBuilder, decimal_field, decimal_parts
 from stochsynth.export._prism import parse_size
 from stochsynth.spec import scltl_to_dfa
@@ -184,7 +184,7 @@ def test_refused_export_writes_nothing(tmp_path, car_park):
 def test_export_refused_for_memory_before_allocating(tmp_path, car_park, monkeypatch):
     sys, regions, dfa, g, U = car_park
     ab = build_abstraction(sys, g, U, kernel="exact")
-    monkeypatch.setattr(_export, "available_memory_bytes", lambda: 10_000)
+    monkeypatch.setattr(_files, "available_memory_bytes", lambda: 10_000)
     with pytest.raises(MemoryBudgetError, match=r"export_prism on 72 cells .* needs an estimated [0-9.,]+ MB"):
         export_prism(ab, dfa, regions, tmp_path / "m")
     assert not (tmp_path / "m").exists()
@@ -229,7 +229,7 @@ def test_disk_space_is_checked(tmp_path, car_park, monkeypatch):
     class Usage:
         free = 1000
 
-    monkeypatch.setattr(_export.shutil, "disk_usage", lambda path: Usage)
+    monkeypatch.setattr(_files.shutil, "disk_usage", lambda path: Usage)
     with pytest.raises(ExportSizeError, match=r"only 0.0 MB are free on the disk"):
         export_prism(ab, dfa, regions, tmp_path / "d")
     assert not (tmp_path / "d").exists()
@@ -241,10 +241,10 @@ def test_row_sums_bound_helpers():
     for n in (1, 10, 1000):
         x = rng.uniform(0, 1.0 / n, (50, n))
         total = x.sum(axis=1)
-        up = _export.sum_up(total, np.full(50, n))
-        down = _export.sum_down(total, np.full(50, n))
+        up = _rounding.sum_up(total, np.full(50, n))
+        down = _rounding.sum_down(total, np.full(50, n))
         for a, b, row in zip(down, up, x):
             exact = sum(Fraction(float(v)) for v in row)
             assert Fraction(float(a)) <= exact <= Fraction(float(b))
-            assert Fraction(float(_export.one_minus_down(np.array([b]))[0])) <= 1 - exact
-            assert Fraction(float(_export.one_minus_up(np.array([a]))[0])) >= 1 - exact
+            assert Fraction(float(_rounding.one_minus_down(np.array([b]))[0])) <= 1 - exact
+            assert Fraction(float(_rounding.one_minus_up(np.array([a]))[0])) >= 1 - exact

@@ -21,31 +21,12 @@ from ..abstraction._noise import NORMAL_CDF_MARGIN, normal_interval_mass, tail_d
 from ..abstraction.kernels import KroneckerKernel
 from ..abstraction.kernels._kronecker import row_kron_index
 from ..errors import InvalidValueError
-from ._export import (
-    DEFAULT_THRESHOLD,
-    AtomicFiles,
-    ChunkRows,
-    Product,
-    assemble_rows,
-    check_chunk_cells,
-    check_size,
-    check_threshold,
-    chunk_bytes,
-    chunks,
-    count_transitions,
-    label_bytes,
-    one_minus_down,
-    one_minus_up,
-    parse_size,
-    plan_chunk,
-    product_lines,
-    state_bytes,
-    sum_down,
-    sum_up,
-    write_lab,
-    write_sta,
-)
+from ._export import DEFAULT_THRESHOLD, count_transitions, parse_size
 from ._export_format import BLOCK, DECIMAL_WIDTH, LineBuilder, decimal_field, decimal_width
+from ._files import AtomicFiles, check_size, chunk_bytes, chunks, label_bytes, plan_chunk, state_bytes, write_lab, write_sta
+from ._product import Product, check_chunk_cells, check_threshold
+from ._rounding import one_minus_down, one_minus_up, sum_down, sum_up
+from ._rows import ChunkRows, assemble_rows, product_lines
 
 __all__ = ["IMDP_FLAVOURS", "ImdpExport", "TransitionIntervals", "transition_intervals", "export_imdp"]
 

@@ -37,8 +37,9 @@ and what the intervals bound: ``docs/theory/export.md``.
 
 from __future__ import annotations
 
-from ._export import DEFAULT_THRESHOLD, FLAVOURS, PrismExport, cell_letters, export_prism, parse_size
+from ._export import DEFAULT_THRESHOLD, FLAVOURS, PrismExport, export_prism, parse_size
 from ._imdp import IMDP_FLAVOURS, ImdpExport, TransitionIntervals, export_imdp, transition_intervals
+from ._product import cell_letters
 
 __all__ = [
     "export_prism",
