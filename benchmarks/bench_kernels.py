@@ -75,7 +75,7 @@ _CDF = r"""
 import json, sys, time
 import numpy as np
 from scipy import stats
-from stochsynth.abstraction._noise import bivariate_normal_cdf
+from stochsynth.abstraction._bivariate import bivariate_normal_cdf
 out = {}
 rng = np.random.default_rng(0)
 for rho in (0.5, 0.95):

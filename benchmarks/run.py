@@ -275,7 +275,7 @@ def _scaling_estimate_mb(dim: int, n: int) -> float:
     """Memory estimate (MB) of one scaling point, from the sizes alone (nothing allocated)."""
     from stochsynth.abstraction import Grid
     from stochsynth.abstraction._memory import MB, estimate_abstraction_bytes, estimate_synthesis_bytes
-    from stochsynth.abstraction._noise import tail_halfwidth
+    from stochsynth.abstraction._normal import tail_halfwidth
 
     system, _ = _scaling_system(dim)
     grid = Grid(system.states, (n,) * dim)

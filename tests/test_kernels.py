@@ -215,7 +215,7 @@ def test_rows_beyond_the_storage_budget_are_recomputed(monkeypatch, cov):
 @pytest.mark.parametrize("kernel", ["tensor", "exact"])
 def test_correlated_rows_lose_at_most_the_documented_truncation(kernel):
     """A row of d axes and p correlated pairs keeps at least 1 - (d + p) truncation - margins."""
-    from stochsynth.abstraction._noise import BIVARIATE_MARGIN
+    from stochsynth.abstraction._bivariate import BIVARIATE_MARGIN
 
     cov = np.array([[0.36, 0.25], [0.25, 0.49]])
     sys = _system(0.9 * np.eye(2), 0.5 * np.eye(2), noise_cov=cov, lo=-20.0, hi=20.0)

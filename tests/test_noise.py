@@ -1,4 +1,5 @@
-"""Sound noise cell masses (stochsynth.abstraction._noise; docs/theory/correlated_noise.md).
+"""Sound noise cell masses (stochsynth.abstraction._normal, _bivariate, _conditioning, _noise;
+docs/theory/correlated_noise.md).
 
 References are independent: scipy's Genz bivariate CDF (``multivariate_normal.cdf``), 1-D and
 2-D quadrature (``scipy.integrate``), Monte Carlo with Clopper-Pearson confidence limits.
@@ -12,20 +13,22 @@ import numpy as np
 import pytest
 from scipy import integrate, special, stats
 
-from stochsynth.abstraction._noise import (
-    _TERM_ERROR,
+from stochsynth.abstraction._bivariate import (
     BIVARIATE_CDF_ERROR,
     BIVARIATE_MARGIN,
-    CONDITIONING_TOLERANCE,
-    NoiseModel,
-    _chord_terms,
-    _conditional_position,
-    _sum_down,
     bivariate_normal_cdf,
     bivariate_rectangle_masses,
     correlation_error,
-    ellipse_radius,
 )
+from stochsynth.abstraction._conditioning import (
+    _TERM_ERROR,
+    CONDITIONING_TOLERANCE,
+    _chord_terms,
+    _conditional_position,
+    _sum_down,
+)
+from stochsynth.abstraction._noise import NoiseModel
+from stochsynth.abstraction._normal import ellipse_radius
 from stochsynth.errors import InvalidValueError
 
 RHOS = [-0.99, -0.95, -0.925, -0.9, -0.6, -0.2, 0.0, 0.1, 0.3, 0.5, 0.75, 0.9, 0.924, 0.93, 0.97, 0.99]

@@ -8,6 +8,8 @@ Theory: ``docs/theory/kernels.md``, ``correlated_noise.md``, ``nonlinear.md``.
 
 from ._abstraction import GridAbstraction, build_abstraction
 from ._grid import Grid, InputGrid
+from ._noise import NoiseModel
+from ._normal import normal_interval_mass
 from ._robust import RobustAbstraction, build_robust_abstraction
 from .kernels import TransitionKernel
 
@@ -15,8 +17,10 @@ __all__ = [
     "Grid",
     "GridAbstraction",
     "InputGrid",
+    "NoiseModel",
     "RobustAbstraction",
     "TransitionKernel",
     "build_abstraction",
     "build_robust_abstraction",
+    "normal_interval_mass",
 ]

@@ -17,7 +17,7 @@ from scipy import sparse
 from .._numerics import UNIT_ROUNDOFF
 from .._options import FLAVOURS, Flavour
 from ..abstraction._abstraction import GridAbstraction, check_cells, check_index
-from ..abstraction._noise import NORMAL_CDF_MARGIN, normal_interval_mass, tail_difference
+from ..abstraction._normal import NORMAL_CDF_MARGIN, normal_interval_mass, tail_difference
 from ..abstraction.kernels import KroneckerKernel
 from ..abstraction.kernels._kronecker import row_kron_index
 from ..errors import InvalidValueError

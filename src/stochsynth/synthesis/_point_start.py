@@ -22,8 +22,7 @@ import numpy as np
 
 from .._numerics import UNIT_ROUNDOFF
 from .._validation import as_int, as_vector
-from ..abstraction import GridAbstraction
-from ..abstraction._noise import NoiseModel, normal_interval_mass
+from ..abstraction import GridAbstraction, NoiseModel, normal_interval_mass
 from ..errors import InvalidValueError
 from ..model import LinearStochasticSystem
 from ._grid_backup import GridBackup, worst_case_successor_values

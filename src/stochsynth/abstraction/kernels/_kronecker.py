@@ -12,7 +12,8 @@ from scipy import sparse
 
 from .._grid import Grid, InputGrid
 from .._memory import estimate_abstraction_bytes
-from .._noise import NoiseModel, normal_interval_mass
+from .._noise import NoiseModel
+from .._normal import normal_interval_mass
 from ._base import ExactKernel, check_matrix_budget
 from ._means import SuccessorMeans
 

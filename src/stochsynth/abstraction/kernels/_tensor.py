@@ -17,7 +17,8 @@ from ..._options import DEFAULT_CONVOLUTION, DEFAULT_SUBLATTICE, Convolution
 from ...errors import AbstractionSizeError, InvalidValueError
 from .._grid import Grid, InputGrid
 from .._memory import estimate_abstraction_bytes
-from .._noise import NoiseModel, normal_interval_mass
+from .._noise import NoiseModel
+from .._normal import normal_interval_mass
 from ._base import (
     FixedInputOperator,
     TransitionKernel,

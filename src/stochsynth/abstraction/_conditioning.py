@@ -1,0 +1,184 @@
+"""Blocks of three or more correlated axes: the conditioning lower bound of their rectangle
+masses (docs/theory/correlated_noise.md section 6)."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+from scipy import special
+
+from .._numerics import UNIT_ROUNDOFF
+from ._bivariate import bivariate_rectangle_masses
+from ._normal import normal_interval_mass, tail_difference
+
+__all__ = ["CONDITIONING_TOLERANCE", "MAX_NODES"]
+
+#: Predicted relative mass lost per conditioning level of a block of 3+ correlated axes.
+CONDITIONING_TOLERANCE = 1e-4
+#: Most extra nodes per row on a conditioning axis.
+MAX_NODES = 4096
+_TINY = 2.0**-1074  # the smallest subnormal
+# Relative error of one conditioning term P^(I) exp(chord), allowed: |log B| <= 745 for a positive
+# double; with log and exp within 4 ulp (8 u) the chord (two logs, a difference, a product, a sum,
+# the end chosen by the computed slope's sign) is off by at most 31 u 745, exp by 8 u, the product
+# with P^(I) by u (docs/theory/correlated_noise.md, section 6).
+_TERM_ERROR = (64.0 * 745.0 + 10.0) * UNIT_ROUNDOFF
+_COND_ENCLOSURE = 1e-9  # slack of the conditional-mean position (see _conditional_position)
+_ROW_CHUNK_ENTRIES = 1 << 22  # floats per chunk of the conditioning bound's temporaries
+_PHI13 = (6.0 * math.pi) ** 1.5 / math.sqrt(2.0 * math.pi)  # (int phi^(1/3))^3
+_NODE_RANGE = 8.0  # equidistributed nodes within +-8 sigma
+
+
+# --------------------------------------------------------------------------------------------
+# blocks of three or more correlated axes: conditioning bound
+# --------------------------------------------------------------------------------------------
+def _conditional_position(za: np.ndarray, zb: np.ndarray):
+    """Position ``t = (E[z | za <= z < zb] - za) / (zb - za)`` of the conditional mean, enclosed.
+
+    Returns ``(t_lo, t_hi)`` with ``t_lo <= t <= t_hi`` (standard normal ``z``): a three-term
+    series for narrow intervals, else the ratio of density and CDF differences taken in the
+    tail.  The enclosure covers the series remainder and the rounding of the ratio.
+    """
+    d = zb - za
+    m = 0.5 * (za + zb)
+    x = d * (1.0 + np.abs(m))
+    narrow = x <= 0.05
+    with np.errstate(divide="ignore", invalid="ignore"):
+        series = 0.5 - m * d / 12.0 + d**3 * (m**3 + 2.0 * m) / 720.0
+        mass = tail_difference(za, zb)[0]
+        num = np.exp(-0.5 * za * za) - np.exp(-0.5 * zb * zb)
+        ratio = (num / (math.sqrt(2.0 * math.pi) * mass) - za) / d
+        slack = np.where(narrow, x**5, 64.0 * UNIT_ROUNDOFF * (1.0 + np.abs(m)) ** 2 / (d * d))
+    t = np.where(narrow, series, ratio)
+    bad = ~np.isfinite(t) | ~np.isfinite(slack) | (mass <= 0.0) & ~narrow
+    t = np.where(bad, 0.5, t)
+    slack = np.where(bad, 0.5, slack) + _COND_ENCLOSURE
+    return np.clip(t - slack, 0.0, 1.0), np.clip(t + slack, 0.0, 1.0)
+
+
+def _conditioning_plan(cov: np.ndarray, cells: tuple) -> list:
+    """Axes to condition on, and the extra nodes per row, down to a 2-axis block.
+
+    Returns a list of ``(axis, nodes)`` (axis in the current, shrinking block).  Besides the
+    cell edges a row gets ``K`` nodes equidistributed for the density ``phi^(1/3)`` (the
+    minimiser of ``sum_I P(I) |I|^2``); the chord-and-Jensen loss of the level is predicted as
+    ``(2 / 12) kappa_j C / K^2`` relative mass with ``kappa_j = S_jj (S^-1)_jj - 1`` and
+    ``C = (int phi^(1/3))^3 = (6 pi)^(3/2) / (2 pi)^(1/2)``; ``K`` is the smallest count meeting
+    :data:`CONDITIONING_TOLERANCE` and the axis minimises the work of the level.
+    """
+    plan = []
+    S = np.array(cov, dtype=float)
+    counts = list(cells)
+    while S.shape[0] > 2:
+        kappa = np.maximum(np.diag(S) * np.diag(np.linalg.inv(S)) - 1.0, 0.0)
+        extra = np.ceil(np.sqrt(kappa * 2.0 * _PHI13 / (12.0 * CONDITIONING_TOLERANCE)))
+        extra = np.clip(extra, 1, MAX_NODES).astype(np.int64)
+        others = np.array([np.prod([c + 1 for i, c in enumerate(counts) if i != j], dtype=float)
+                           for j in range(S.shape[0])])
+        work = (np.asarray(counts) + 1 + extra) * others
+        j = int(np.argmin(work))
+        plan.append((j, int(extra[j])))
+        rest = [i for i in range(S.shape[0]) if i != j]
+        S = S[np.ix_(rest, rest)] - np.outer(S[rest, j], S[j, rest]) / S[j, j]
+        counts = [counts[i] for i in rest]
+    return plan
+
+
+def _conditioning_nodes(edges: np.ndarray, sigma: float, extra: int) -> tuple[np.ndarray, np.ndarray]:
+    """Sorted nodes per row: the cell edges plus ``extra`` points equidistributed for ``phi^(1/3)``.
+
+    Returns the nodes ``(R, E + extra)`` and the cell of each interval between consecutive
+    nodes ``(R, E + extra - 1)``.  Points outside the window are clipped onto its ends (zero-width
+    intervals, of mass 0).
+    """
+    R, E = edges.shape
+    root3 = math.sqrt(3.0)
+    u = np.linspace(special.ndtr(-_NODE_RANGE / root3), special.ndtr(_NODE_RANGE / root3), extra + 2)[1:-1]
+    pts = np.clip(sigma * root3 * special.ndtri(u)[None, :], edges[:, :1], edges[:, -1:])
+    nodes = np.concatenate([edges, pts], axis=1)
+    is_edge = np.concatenate([np.ones((R, E), dtype=np.int64), np.zeros((R, extra), dtype=np.int64)], axis=1)
+    order = np.argsort(nodes, axis=1, kind="stable")  # edges before equal points
+    nodes = np.take_along_axis(nodes, order, axis=1)
+    cell = np.cumsum(np.take_along_axis(is_edge, order, axis=1), axis=1)[:, :-1] - 1
+    return nodes, np.clip(cell, 0, E - 2)
+
+
+def _chord_terms(B: np.ndarray, P: np.ndarray, t_lo: np.ndarray, t_hi: np.ndarray) -> np.ndarray:
+    """``P(I) min_{t in {t_lo, t_hi}} B(a)^(1 - t) B(b)^t`` per sub-interval ``I = [a, b]``.
+
+    ``B`` is ``(R, nodes, ...)`` at the nodes, ``P``, ``t_lo`` and ``t_hi`` are ``(R, nodes - 1)``;
+    a zero ``B`` gives 0.  Each computed term exceeds its exact value (for these inputs) by at most
+    the relative :data:`_TERM_ERROR` plus ``8 * 2^-1074``.
+    """
+    extra_dims = (1,) * (B.ndim - 2)
+    t_lo, t_hi = t_lo.reshape(t_lo.shape + extra_dims), t_hi.reshape(t_hi.shape + extra_dims)
+    with np.errstate(divide="ignore"):
+        logB = np.log(B)
+    with np.errstate(invalid="ignore"):
+        L0 = logB[:, :-1]
+        slope = logB[:, 1:] - L0  # the chord is linear in t: its minimum is at an end
+        chord = np.where(slope > 0.0, t_lo, t_hi) * slope
+        chord += L0
+        part = np.exp(chord, out=chord)
+    part = np.fmax(part, 0.0, out=part)  # NaN (a zero node mass) -> 0
+    part *= P.reshape(P.shape + extra_dims)
+    return part
+
+
+def _sum_down(terms: np.ndarray, starts: np.ndarray, term_error: float) -> np.ndarray:
+    """Sums of the runs ``terms[starts[i]:starts[i + 1]]`` (axis 0), never above the exact sums.
+
+    Each non-negative computed term may exceed its exact value by the relative ``term_error``
+    plus ``8 * 2^-1074`` (ulps of a subnormal result).  A run of ``n`` terms, summed in any
+    order, adds at most ``(n - 1) u / (1 - (n - 1) u)`` relative; the sum is multiplied by
+    ``1 - 2 (term_error + (n + 4) u)`` (which also covers that product's and this factor's
+    rounding), lowered by ``(8 n + 1) 2^-1074`` and clipped at 0
+    (``docs/theory/correlated_noise.md``, section 6).
+    Every run must be non-empty (``np.add.reduceat`` returns one term for an empty one).
+    """
+    summed = np.add.reduceat(terms, starts, axis=0)
+    n = np.diff(starts, append=terms.shape[0]).astype(float)
+    shape = (-1,) + (1,) * (terms.ndim - 1)
+    summed *= (1.0 - 2.0 * (term_error + (n + 4.0) * UNIT_ROUNDOFF)).reshape(shape)
+    summed -= ((8.0 * n + 1.0) * _TINY).reshape(shape)
+    return np.fmax(summed, 0.0, out=summed)
+
+
+def _conditioned_masses(cov: np.ndarray, edges: list, plan: list, radius: float) -> np.ndarray:
+    """Lower bounds on the rectangle masses of ``N(0, cov)`` (3+ axes) by conditioning.
+
+    ``P(w in Q) = int_{Q_j} p_j(v) B(v) dv`` with ``B(v)`` the mass of the other sides under the
+    conditional law ``N(c v, S_c)``.  ``log B`` is concave, so on each sub-interval ``I`` of a
+    cell ``B >= B(a)^(1-t) B(b)^t`` (chord of ``log B``) and, by Jensen,
+    ``int_I p_j B >= P(I) B(a)^(1 - tbar) B(b)^tbar`` with ``tbar`` the position of the
+    conditional mean (taken at the worse end of its enclosure).  ``B`` at the nodes is a lower
+    bound itself (recursively, down to the exact bivariate masses).
+    """
+    n = cov.shape[0]
+    if n == 2:
+        return bivariate_rectangle_masses(cov, edges[0], edges[1], radius=radius)
+    j, extra = plan[0]
+    rest = [i for i in range(n) if i != j]
+    Sjj = float(cov[j, j])
+    sig = math.sqrt(Sjj)
+    c = cov[rest, j] / Sjj
+    Sc = cov[np.ix_(rest, rest)] - np.outer(cov[rest, j], cov[j, rest]) / Sjj
+    ej = np.asarray(edges[j], dtype=float)
+    R, E = ej.shape
+    nodes, cell = _conditioning_nodes(ej, sig, extra)
+    n_nodes = nodes.shape[1]
+    inner_edges = [(np.asarray(edges[i], dtype=float)[:, None, :] - ci * nodes[:, :, None]).reshape(R * n_nodes, -1)
+                   for i, ci in zip(rest, c)]
+    inner = _conditioned_masses(Sc, inner_edges, plan[1:], radius)
+    inner = inner.reshape((R, n_nodes) + inner.shape[1:])
+    lo, hi = nodes[:, :-1], nodes[:, 1:]
+    P = normal_interval_mass(lo, hi, sig)
+    t_lo, t_hi = _conditional_position(lo / sig, hi / sig)
+    part = _chord_terms(inner, P, t_lo, t_hi)
+    # sum the sub-intervals of each cell: the cell index is monotone along a row
+    w = E - 1
+    key = (np.arange(R)[:, None] * w + cell).ravel()
+    starts = np.searchsorted(key, np.arange(R * w))
+    summed = _sum_down(part.reshape((R * (n_nodes - 1),) + inner.shape[2:]), starts, _TERM_ERROR)
+    return np.moveaxis(summed.reshape((R, w) + inner.shape[2:]), 1, 1 + j)
