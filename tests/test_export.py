@@ -9,7 +9,7 @@ import pytest
 from stochsynth.abstraction import Grid, InputGrid, build_abstraction
 from stochsynth.cli.main import EXIT_USER_ERROR, main
 from stochsynth.errors import ExportSizeError, InvalidValueError, MemoryBudgetError
-from stochsynth.export import _files, _rounding, export_prism
+from stochsynth.export import _export, _files, _rounding, export_prism
 from stochsynth.export._export_format import LineBuilder, decimal_field, decimal_parts
 from stochsynth.export._prism import parse_size
 from stochsynth.spec import scltl_to_dfa
@@ -248,3 +248,28 @@ def test_row_sums_bound_helpers():
             assert Fraction(float(a)) <= exact <= Fraction(float(b))
             assert Fraction(float(_rounding.one_minus_down(np.array([b]))[0])) <= 1 - exact
             assert Fraction(float(_rounding.one_minus_up(np.array([a]))[0])) >= 1 - exact
+
+
+def test_the_export_bar_counts_every_cell_twice_and_the_files_are_the_same(tmp_path, car_park, monkeypatch):
+    """Counted once, written once: the bar's total (2 N, fixed before the work) is met exactly, with
+    several chunks, and the files equal those of an export without a bar."""
+    sys, regions, dfa, g, U = car_park
+    ab = build_abstraction(sys, g, U, kernel="exact")
+    plain = export_prism(ab, dfa, regions, tmp_path / "plain", chunk_cells=7, progress=False)
+
+    class Bar:
+        def __init__(self, total):
+            self.total, self.n, self.closed = total, 0, False
+
+        def update(self, k):
+            self.n += k
+
+        def close(self):
+            self.closed = True
+
+    bars = []
+    monkeypatch.setattr(_export, "progress_bar", lambda total, enabled, **_: bars.append(Bar(total)) or bars[-1])
+    shown = export_prism(ab, dfa, regions, tmp_path / "shown", chunk_cells=7, progress=True)
+    assert len(bars) == 1 and bars[0].total == bars[0].n == 2 * ab.n_cells and bars[0].closed
+    for name in ("tra", "lab", "sta"):
+        assert getattr(shown, name).read_bytes() == getattr(plain, name).read_bytes()

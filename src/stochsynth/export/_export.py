@@ -15,6 +15,7 @@ from pathlib import Path
 import numpy as np
 
 from .._options import Flavour
+from .._progress import progress_bar, wants_progress
 from ..abstraction import GridAbstraction
 from ..errors import InvalidValueError
 from ._export_format import BLOCK, DECIMAL_WIDTH, LineBuilder, decimal_field, decimal_width
@@ -140,7 +141,7 @@ def _write_tra_chunk(fh, product: Product, rows: ChunkRows) -> int:
 
 
 def count_transitions(row_entries: Callable[[int, np.ndarray], int], n_cells: int, n_inputs: int, nq: int,
-                      chunk: int) -> int:
+                      chunk: int, bar=None) -> int:
     """Transitions of the product, sink included, counted chunk by chunk (nothing formatted).
 
     Backs the size check made before anything is written.
@@ -153,11 +154,15 @@ def count_transitions(row_entries: Callable[[int, np.ndarray], int], n_cells: in
         Grid cells, inputs and DFA states.
     chunk : int
         Cells per chunk.
+    bar : progress bar, optional
+        Advanced by the cells of every chunk counted.
     """
     total = 0
     for cells in chunks(n_cells, chunk):
         for u in range(n_inputs):
             total += row_entries(u, cells)
+        if bar is not None:
+            bar.update(int(cells.size))
     return total * nq + 1  # every DFA state of a row, and the sink's self-loop
 
 
@@ -177,6 +182,7 @@ def export_prism(
     threshold: float = DEFAULT_THRESHOLD,
     max_size=None,
     chunk_cells: int | None = None,
+    progress: bool | None = None,
 ) -> PrismExport:
     """Write the product of ``abstraction`` and ``dfa`` as explicit files (see the module notes).
 
@@ -203,6 +209,9 @@ def export_prism(
         Largest total size of the files (bytes, or a size like ``"2GB"``; see :func:`parse_size`).
     chunk_cells : int, optional
         Cells per chunk (default: as many as fit :data:`CHUNK_BYTES`).
+    progress : bool, optional
+        A progress bar on stderr over the cells, counted once and written once; default: when
+        stderr is a terminal.
 
     Returns
     -------
@@ -221,18 +230,31 @@ def export_prism(
     limit = parse_size(max_size)
     chunk_cells = check_chunk_cells(chunk_cells)
     product = Product.build(abstraction, dfa, regions, initial)
-    nq, M, sink = product.n_dfa_states, product.n_inputs, product.sink
+    nq, M = product.n_dfa_states, product.n_inputs
     row_entries = row_entry_bound(abstraction)
     persistent = product.successor.nbytes + 2 * abstraction.n_cells * 8 * nq
     what = f"export_prism on {abstraction.n_cells} cells x {M} inputs x {nq} DFA states"
     chunk = plan_chunk(abstraction.n_cells, lambda k: chunk_bytes(k, M, nq, row_entries), what=what,
                        chunk_cells=chunk_cells, persistent=persistent)
 
+    bar = progress_bar(2 * abstraction.n_cells, enabled=wants_progress(progress), desc="export", unit="cell")
+    try:
+        return _write_point_mdp(abstraction, product, out_dir=Path(directory), flavour=flavour, threshold=threshold,
+                                limit=limit, chunk=chunk, what=what, bar=bar)
+    finally:
+        if bar is not None:
+            bar.close()
+
+
+def _write_point_mdp(abstraction, product: Product, *, out_dir: Path, flavour: str, threshold: float, limit,
+                     chunk: int, what: str, bar) -> PrismExport:
+    """Count, check the size, then write: the body of :func:`export_prism`."""
+    nq, M, sink = product.n_dfa_states, product.n_inputs, product.sink
     n_transitions = count_transitions(lambda u, cells: _point_entries(abstraction, u, cells, threshold),
-                                      abstraction.n_cells, M, nq, chunk)
+                                      abstraction.n_cells, M, nq, chunk, bar)
     line = 2 * LineBuilder.int_width(sink) + LineBuilder.int_width(M - 1) + 4 + decimal_width(threshold)
     estimate = 64 + n_transitions * line + label_bytes(product) + state_bytes(abstraction.grid, nq)
-    out = Path(directory)
+    out = out_dir
     check_size(estimate, out, limit, what=what)
 
     names = ("model.tra", "model.lab", "model.sta")
@@ -243,6 +265,8 @@ def export_prism(
         written = 0
         for cells in chunks(abstraction.n_cells, chunk):
             written += _write_tra_chunk(fh, product, point_rows(abstraction, cells, threshold))
+            if bar is not None:
+                bar.update(int(cells.size))
         fh.write(f"{sink} 0 {sink} 1\n".encode())
         written += 1
         if written != n_transitions:  # the two passes read the same deterministic rows
