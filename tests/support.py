@@ -106,3 +106,31 @@ def crossing_roadmap():
         rng=np.random.default_rng(0), extra_waypoints=[[5.0], [25.0]],
     )
     return regions, roadmap
+
+
+# -- progress bars --------------------------------------------------------------------------------
+
+class RecordingBar:
+    """Stands in for a progress bar: the total it was made with, the units it was advanced by, and
+    whether it was closed."""
+
+    def __init__(self, total):
+        self.total, self.n, self.closed = total, 0, False
+
+    def update(self, k):
+        self.n += k
+
+    def close(self):
+        self.closed = True
+
+
+def record_progress_bars(monkeypatch, module) -> list:
+    r"""Replace ``module.progress_bar`` by one making :class:`RecordingBar`\ s; the list of the bars made."""
+    bars: list = []
+
+    def make(total, enabled, **_):
+        bars.append(RecordingBar(total))
+        return bars[-1]
+
+    monkeypatch.setattr(module, "progress_bar", make)
+    return bars

@@ -13,7 +13,7 @@ from stochsynth.export import _export, _files, _rounding, export_prism
 from stochsynth.export._export_format import LineBuilder, decimal_field, decimal_parts
 from stochsynth.export._prism import parse_size
 from stochsynth.spec import scltl_to_dfa
-from support import car_park_regions, car_park_system, car_park_toml
+from support import car_park_regions, car_park_system, car_park_toml, record_progress_bars
 
 getcontext().prec = 800
 
@@ -257,18 +257,7 @@ def test_the_export_bar_counts_every_cell_twice_and_the_files_are_the_same(tmp_p
     ab = build_abstraction(sys, g, U, kernel="exact")
     plain = export_prism(ab, dfa, regions, tmp_path / "plain", chunk_cells=7, progress=False)
 
-    class Bar:
-        def __init__(self, total):
-            self.total, self.n, self.closed = total, 0, False
-
-        def update(self, k):
-            self.n += k
-
-        def close(self):
-            self.closed = True
-
-    bars = []
-    monkeypatch.setattr(_export, "progress_bar", lambda total, enabled, **_: bars.append(Bar(total)) or bars[-1])
+    bars = record_progress_bars(monkeypatch, _export)
     shown = export_prism(ab, dfa, regions, tmp_path / "shown", chunk_cells=7, progress=True)
     assert len(bars) == 1 and bars[0].total == bars[0].n == 2 * ab.n_cells and bars[0].closed
     for name in ("tra", "lab", "sta"):

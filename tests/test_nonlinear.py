@@ -568,24 +568,14 @@ def test_the_build_shows_a_progress_bar_that_ends_at_its_predicted_work(monkeypa
     """Every chunk of enclosures and queries is one unit: the bar's total, fixed before the work, is met
     exactly; smaller chunks make several of each (and the same abstraction)."""
     import stochsynth.abstraction._robust as robust
+    from support import record_progress_bars
 
-    class Bar:
-        def __init__(self, total):
-            self.total, self.n, self.closed = total, 0, False
-
-        def update(self, k):
-            self.n += k
-
-        def close(self):
-            self.closed = True
-
-    bars = []
     s = vdp_system()
     grid, U = Grid(X, 30), InputGrid.from_box(s.inputs, 5)
     whole = build_robust_abstraction(s, grid, U, progress=False)
     monkeypatch.setattr(robust, "_MEMORY_QUERIES", 2 * grid.n_cells)  # two inputs per chunk: 3 chunks
     monkeypatch.setattr(robust, "_QUERY_CHUNK", 1000)  # 4500 queries: 5 chunks, two passes
-    monkeypatch.setattr(robust, "progress_bar", lambda total, enabled, **_: bars.append(Bar(total)) or bars[-1])
+    bars = record_progress_bars(monkeypatch, robust)
     ab = build_robust_abstraction(s, grid, U, progress=True)
     assert len(bars) == 1 and bars[0].total == bars[0].n == 13 and bars[0].closed  # 3 + 2 * 5
     np.testing.assert_array_equal(ab.reach_lower, whole.reach_lower)

@@ -436,7 +436,7 @@ def build_robust_abstraction(system: NonlinearStochasticSystem, grid: Grid, inpu
     sigma = _axis_deviations(system)
     spacing = sigma * math.sqrt(8.0 * loss / (n * CURVATURE))
     chunk = max(1, _MEMORY_QUERIES // max(grid.n_cells, 1))
-    work = -(-inputs.n_inputs // chunk) + 2 * -(-(grid.n_cells * inputs.n_inputs) // _QUERY_CHUNK)
+    work = len(range(0, inputs.n_inputs, chunk)) + 2 * len(_query_chunks(grid.n_cells * inputs.n_inputs))
     bar = progress_bar(work, enabled=wants_progress(progress), desc="robust abstraction", unit="chunk")
     try:
         lower, upper = _reach_boxes(system, grid, inputs, chunk, bar)
@@ -576,6 +576,11 @@ def _index_boxes(lo: np.ndarray, hi: np.ndarray, lattice) -> tuple[np.ndarray, n
     return a, b, valid
 
 
+def _query_chunks(total: int) -> list[slice]:
+    """The chunks of :data:`_QUERY_CHUNK` queries that :func:`_queries` takes (each pass)."""
+    return [slice(start, min(start + _QUERY_CHUNK, total)) for start in range(0, total, _QUERY_CHUNK)]
+
+
 def _queries(lower: np.ndarray, upper: np.ndarray, lattice: tuple[np.ndarray, ...], bar=None) -> _Queries:
     """The covering lattice index boxes, split into the interpolated queries (at most 3 points per
     axis) and the covering reading every query has; two passes over chunks of queries (the first
@@ -583,7 +588,7 @@ def _queries(lower: np.ndarray, upper: np.ndarray, lattice: tuple[np.ndarray, ..
     n = lower.shape[-1]
     lo, hi = lower.reshape(-1, n), upper.reshape(-1, n)
     total = lo.shape[0]
-    chunks = [slice(start, min(start + _QUERY_CHUNK, total)) for start in range(0, total, _QUERY_CHUNK)]
+    chunks = _query_chunks(total)
     counts, widest = np.ones(n, dtype=np.int64), np.ones(n, dtype=np.int64)
     for c in chunks:  # pass 1: the sparse table's levels per axis
         a, b, _ = _index_boxes(lo[c], hi[c], lattice)
