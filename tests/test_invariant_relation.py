@@ -28,6 +28,7 @@ from stochsynth import (
 )
 from stochsynth.abstraction import Grid, InputGrid, build_abstraction
 from stochsynth.similarity import reach_gain
+from stochsynth.similarity._reach_gain import place_real_poles
 from stochsynth.workflow import parse_case, run_case
 
 SYS2 = LinearStochasticSystem(A=[[0.9, 0.2], [-0.1, 0.7]], B=[[0.1], [1.0]], Bw=0.2 * np.eye(2),
@@ -160,6 +161,36 @@ def test_gain_choice_takes_deadbeat_where_B_allows_and_records_every_candidate()
     assert none.label_margins[0] == pytest.approx(0.353, rel=1e-3)  # 0.0353 / (1 - 0.9)
     np.testing.assert_allclose(choice.input_share_left, 1 - 1.8 * 0.0353, rtol=1e-9)
     assert "deadbeat" in choice.explain()
+
+
+@pytest.mark.parametrize(("n", "m"), [(2, 1), (3, 1), (4, 1), (2, 2), (3, 2), (4, 2)])
+def test_pole_placement_places_the_poles(n, m):
+    rng = np.random.default_rng(10 * n + m)
+    A, B = rng.normal(size=(n, n)), rng.normal(size=(n, m))
+    poles = 0.7 * (1.0 - 0.1 * np.arange(n))
+    K = place_real_poles(A, B, poles)
+    assert K is not None and K.shape == (m, n)
+    np.testing.assert_allclose(np.sort(np.linalg.eigvals(A + B @ K).real), np.sort(poles), atol=1e-8)
+    assert np.max(np.abs(np.linalg.eigvals(A + B @ K).imag)) < 1e-8
+
+
+def test_single_input_pole_placement_is_scipys_gain():
+    """With one input the gain that places n poles is unique: scipy's must be the same."""
+    from scipy.signal import place_poles
+
+    rng = np.random.default_rng(3)
+    A, B = rng.normal(size=(3, 3)), rng.normal(size=(3, 1))
+    poles = np.array([0.5, 0.45, 0.4])
+    np.testing.assert_allclose(place_real_poles(A, B, poles), -place_poles(A, B, poles).gain_matrix, rtol=1e-7)
+
+
+def test_pole_placement_at_an_eigenvalue_of_A_and_without_controllability():
+    A, B = 0.9 * np.eye(2), 0.5 * np.eye(2)
+    K = place_real_poles(A, B, [0.9, 0.81])  # 0.9 is A's own eigenvalue
+    assert K is not None
+    np.testing.assert_allclose(np.sort(np.linalg.eigvals(A + B @ K).real), [0.81, 0.9], atol=1e-9)
+    # x2 is not controllable (its eigenvalue 2 stays): no gain places {0.5, 0.4}
+    assert place_real_poles(np.diag([0.5, 2.0]), np.array([[1.0], [0.0]]), [0.5, 0.4]) is None
 
 
 # -- the unbounded bound against an independent robust dynamic programme -----------------------------

@@ -3,13 +3,12 @@
 An edge ``x_w -> x_w'`` is a nominal path ``z_{k+1} = A z_k + B v_k + c`` of ``n_s`` steps whose
 inputs lie in ``U`` shrunk by ``K E_{rho_k}(0)`` and whose tubes ``E_{rho_k}(z_k)`` lie in ``X``
 with one letter; pairs are tried by a bounding-box test, the least-norm path, a block-diagonal
-LP (HiGHS) and a QP (cvxpy + Clarabel).  Derivation: ``docs/theory/waypoints.md``, section 5.
+LP (HiGHS) and a QP (SLSQP).  Derivation: ``docs/theory/waypoints.md``, section 5.
 """
 
 from __future__ import annotations
 
 from dataclasses import dataclass, field
-from typing import TYPE_CHECKING
 
 import numpy as np
 
@@ -22,9 +21,6 @@ from ._wp_geometry import (
     region_geometries,
     shrunk_input_box,
 )
-
-if TYPE_CHECKING:
-    import cvxpy
 
 #: Relative residual of ``Gamma v = rhs`` below which a pair counts as reachable (a filter only;
 #: accepted paths are polished and must end within the roadmap's endpoint slack).
@@ -60,8 +56,6 @@ class EdgeProblem:
     m: int
     qp_fallback: bool
     counters: dict[str, int] = field(default_factory=lambda: {"pairs": 0, "least_norm": 0, "lp": 0, "qp": 0})
-    # the parametrised QP, built on first use: problem, inputs v, endpoint target, free tube centres
-    _qp: tuple[cvxpy.Problem, cvxpy.Variable, cvxpy.Parameter, list[cvxpy.Parameter]] | None = None
 
     @property
     def gamma(self) -> np.ndarray:
@@ -225,32 +219,26 @@ def _solve_lp_batch(prob: EdgeProblem, x0: np.ndarray, rhs: np.ndarray) -> np.nd
 
 
 def _solve_qp(prob: EdgeProblem, x0: np.ndarray, rhs: np.ndarray) -> np.ndarray | None:
-    """Bounded minimum-energy path (one parametrised cvxpy problem, reused for every pair)."""
-    import cvxpy as cp
+    """Bounded minimum-energy path: ``min ||v||^2`` with ``Gamma v = rhs``, ``v`` in its box and the
+    tube centres in theirs (SLSQP from the clipped least-norm path; a candidate only, checked
+    exactly by :func:`_check_candidates`).  ``None`` when the solver does not succeed."""
+    from scipy.optimize import minimize
 
-    if prob._qp is None:
-        nv = prob.v_lower.shape[0]
-        v = cp.Variable(nv)
-        target = cp.Parameter(rhs.shape[0])
-        frees = [cp.Parameter(x0.shape[0]) for _ in range(1, prob.steps)]
-        v_lo, v_hi, x_lo, x_hi = prob.lp_bounds
-        cons = [prob.gamma @ v == target, v >= v_lo, v <= v_hi]
-        for k, free in zip(range(1, prob.steps), frees):
-            zk = prob.G[k] @ v + free
-            cons += [zk >= x_lo[k - 1], zk <= x_hi[k - 1]]
-        prob._qp = (cp.Problem(cp.Minimize(cp.sum_squares(v)), cons), v, target, frees)
-    problem, v, target, frees = prob._qp
-    target.value = rhs
-    for k, free in zip(range(1, prob.steps), frees):
-        free.value = prob.A_pows[k] @ x0 + prob.drift[k]
+    v_lo, v_hi, x_lo, x_hi = prob.lp_bounds
+    constraints = [{"type": "eq", "fun": lambda v: prob.gamma @ v - rhs, "jac": lambda v: prob.gamma}]
+    if prob.steps > 1:
+        rows = np.vstack([prob.G[k] for k in range(1, prob.steps)])
+        free = np.concatenate([prob.A_pows[k] @ x0 + prob.drift[k] for k in range(1, prob.steps)])
+        lower, upper = np.ravel(x_lo) - free, np.ravel(x_hi) - free
+        has_lo, has_hi = np.isfinite(lower), np.isfinite(upper)
+        jac = np.vstack([rows[has_lo], -rows[has_hi]])
+        constraints.append({"type": "ineq", "jac": lambda v: jac,
+                            "fun": lambda v: np.concatenate([(rows @ v - lower)[has_lo], (upper - rows @ v)[has_hi]])})
+    start = np.clip(rhs @ prob.gamma_pinv.T, v_lo, v_hi)
     prob.counters["qp"] += 1
-    try:
-        problem.solve(solver="CLARABEL")
-    except cp.SolverError as exc:
-        raise SolverError(f"edge QP (Clarabel) failed: {exc}") from exc
-    if problem.status not in ("optimal", "optimal_inaccurate") or v.value is None:
-        return None
-    return np.clip(np.asarray(v.value, float), *prob.lp_bounds[:2])
+    res = minimize(lambda v: v @ v, start, jac=lambda v: 2.0 * v, bounds=list(zip(v_lo, v_hi, strict=True)),
+                   constraints=constraints, method="SLSQP", options={"ftol": 1e-14, "maxiter": 500})
+    return np.clip(res.x, v_lo, v_hi) if res.success else None
 
 
 def _check_candidates(prob, x0, x1, rhs, target_letters, v):

@@ -13,7 +13,7 @@ from collections.abc import Sequence
 from dataclasses import dataclass
 
 import numpy as np
-from scipy.linalg import solve_discrete_are
+from scipy.linalg import null_space, solve_discrete_are
 
 from ..errors import InputMarginError, InvalidValueError
 from ..model import LinearStochasticSystem
@@ -109,16 +109,53 @@ def _lqr(A, B, r: float) -> np.ndarray | None:
 
 
 def _poles(A, B, radius: float) -> np.ndarray | None:
-    from scipy.signal import place_poles
-
     n = A.shape[0]
-    poles = radius * (1.0 - 0.1 * np.arange(n))
-    try:
-        out = place_poles(A, B, poles)
-    except (ValueError, np.linalg.LinAlgError):
+    return place_real_poles(A, B, radius * (1.0 - 0.1 * np.arange(n)))
+
+
+def place_real_poles(A, B, poles) -> np.ndarray | None:
+    """A gain ``K`` with ``eig(A + B K) = poles`` (distinct real poles), or ``None``.
+
+    Parametric eigenstructure assignment: for each pole a vector ``(v_i, h_i)`` of the null space
+    of ``[lambda_i I - A, -B]``; then ``v_i`` is an eigenvector of ``A + B K`` for
+    ``K = H V^-1``, since ``K v_i = h_i``.  Of a few choices of the null vectors the one with the
+    best-conditioned ``V`` is kept, and the eigenvalues of ``A + B K`` are checked.  A candidate
+    only: the reach relation checks the gain it is given.
+
+    Parameters
+    ----------
+    A : ndarray, shape (n, n)
+    B : ndarray, shape (n, m)
+    poles : array_like, shape (n,)
+        Distinct real poles.
+    """
+    A, B = np.asarray(A, dtype=float), np.asarray(B, dtype=float)
+    poles = np.asarray(poles, dtype=float)
+    n, m = B.shape
+    if poles.shape != (n,) or np.unique(poles).size != n:
         return None
-    K = -np.asarray(out.gain_matrix, dtype=float)  # pyright: ignore[reportAttributeAccessIssue]  # a scipy Bunch
-    return K if np.all(np.isfinite(K)) else None
+    spaces = [null_space(np.hstack([lam * np.eye(n) - A, -B])) for lam in poles]  # (n + m, >= m) each
+    best, best_cond = None, np.inf
+    for choice in range(m + 1):  # the null space's own basis vectors in turn, then their sum
+        pairs = np.column_stack([_null_vector(N, i, choice) for i, N in enumerate(spaces)])
+        V, H = pairs[:n], pairs[n:]
+        cond = np.linalg.cond(V)
+        if np.isfinite(cond) and cond < best_cond:
+            best, best_cond = H @ np.linalg.inv(V), cond
+    if best is None or not np.all(np.isfinite(best)):
+        return None
+    placed = np.sort(np.linalg.eigvals(A + B @ best).real)
+    tol = 1e-6 * max(1.0, float(np.max(np.abs(poles))))
+    return best if np.allclose(placed, np.sort(poles), rtol=0.0, atol=tol) else None
+
+
+def _null_vector(N: np.ndarray, pole: int, choice: int) -> np.ndarray:
+    """A null vector for the ``pole``-th pole: basis vector ``(pole + choice) mod k`` for
+    ``choice < k`` (so the poles take different directions), else the sum of the basis."""
+    k = N.shape[1]
+    if k == 0:
+        return np.zeros(N.shape[0])
+    return N[:, (pole + choice) % k] if choice < k else N.sum(axis=1)
 
 
 def _candidate_gains(A, B, lqr_weights, pole_radii) -> list[tuple[str, np.ndarray | None]]:

@@ -20,6 +20,7 @@ from .._options import DEFAULT_TUBE, TUBES, Tube
 from .._validation import as_int, as_matrix, as_positive_definite
 from ..errors import InvalidValueError
 from ._checks import check_system
+from ._chi2 import chi2_isf, chi2_sf, ncx2_sf
 from ._verify import UNIT_ROUNDOFF, certified_operator_norm, product_error
 
 __all__ = [
@@ -165,34 +166,32 @@ def _exit_bound(r, a: float, s: np.ndarray, n: int, *, tail: float = _QUADRATURE
 
     * triangle: ``P(||nu|| > r - a) <= P(s_max chi2_n > (r - a)^2)``;
     * split ``nu = sqrt(s_min) g + nu_b`` (independent, ``||nu_b||^2 <= (s_max - s_min) chi2_{n-1}``
-      pointwise), the exact isotropic worst case ``ncx2.sf(r^2/s_min, n, (a + t)^2/s_min)``
+      pointwise), the exact isotropic worst case ``ncx2_sf(r^2/s_min, n, (a + t)^2/s_min)``
       given ``||nu_b|| = t`` (Anderson's theorem), integrated over ``t`` by an upper Riemann sum
       up to the ``tail`` quantile of the dominating law (the mass beyond counts as exits).
 
     Monotone non-increasing in ``r``; each radius gets the value it gets alone (the quadrature
     nodes depend on ``tail`` only, not on ``r``).
     """
-    from scipy.stats import chi2, ncx2  # imported here: scipy.stats costs ~0.5 s of start-up
-
     r = np.atleast_1d(np.asarray(r, dtype=float))
     s = np.maximum(np.asarray(s, dtype=float), 0.0)
     s_lo, s_hi = float(s.min()), float(s.max())
     gap = np.maximum(r - a, 0.0)
-    tri = np.where(r > a, chi2.sf(gap**2 / s_hi, n), 1.0)
+    tri = np.where(r > a, chi2_sf(gap**2 / s_hi, n), 1.0)
     if s_lo <= 1e-9 * s_hi:
         return tri
     scaled_r = r**2 / s_lo
     c2 = s_hi - s_lo
     if n == 1 or c2 <= 1e-13 * s_hi:
-        mix = ncx2.sf(scaled_r, n, a**2 / s_lo)
+        mix = ncx2_sf(scaled_r, n, a**2 / s_lo)
         # c2 > 0 below 1e-13 s_hi: the anisotropy moves the probability by O(1e-13), far below
         # the margin the callers keep (_PROBABILITY_MARGIN).
     else:
-        q_max = float(chi2.isf(max(float(tail), 1e-300), n - 1))
+        q_max = float(chi2_isf(max(float(tail), 1e-300), n - 1))
         t = np.sqrt(c2 * q_max) * np.linspace(0.0, 1.0, _QUADRATURE_BINS + 1)
-        sf = chi2.sf(t**2 / c2, n - 1)
+        sf = chi2_sf(t**2 / c2, n - 1)
         mass = sf[:-1] - sf[1:]  # P(t_i < ||nu_b|| <= t_{i+1}) of the dominating law
-        h = ncx2.sf(scaled_r[:, None], n, (a + t[None, 1:]) ** 2 / s_lo)  # h at the bin's upper end
+        h = ncx2_sf(scaled_r[:, None], n, (a + t[None, 1:]) ** 2 / s_lo)  # h at the bin's upper end
         mix = h @ mass + sf[-1]
     return np.minimum(np.minimum(tri, mix), 1.0)
 
@@ -202,12 +201,10 @@ def _tube_radius(a: float, s: np.ndarray, n: int, budget: float, *, rtol: float 
 
     Bracketing on vectorised grids of ``_BRACKET_POINTS`` radii.  Returns ``(r, bound)``.
     """
-    from scipy.stats import chi2  # imported here: scipy.stats costs ~0.5 s of start-up
-
     target = budget * (1.0 - _PROBABILITY_MARGIN)
     tail = _TAIL_SHARE * budget
     s_hi = float(np.max(s))
-    hi = (a + math.sqrt(s_hi * float(chi2.isf(target, n)))) * (1.0 + 1e-12)  # the triangle bound
+    hi = (a + math.sqrt(s_hi * float(chi2_isf(target, n)))) * (1.0 + 1e-12)  # the triangle bound
     while float(_exit_bound(hi, a, s, n, tail=tail)[0]) > target:  # guard against rounding in chi2.isf
         hi *= 1.0 + 1e-9
     lo = a  # below ``a`` the worst mean already lies outside the ball
