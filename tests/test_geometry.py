@@ -5,7 +5,7 @@ import pytest
 
 from stochsynth.errors import InvalidValueError, ShapeError
 from stochsynth.model import Box
-from stochsynth.model._geometry import Ellipsoid, axis_reach, half_cell_norm, norm_ratio, weighted_norm
+from stochsynth.model.geometry import Ellipsoid, axis_reach, half_cell_norm, norm_ratio, weighted_norm
 
 
 def _spd(rng, n):

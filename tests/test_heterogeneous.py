@@ -220,7 +220,7 @@ def test_switch_sets_equal_the_all_pairs_definition():
     from types import SimpleNamespace
 
     from stochsynth.model import Box
-    from stochsynth.model._geometry import norm_ratio
+    from stochsynth.model.geometry import norm_ratio
 
     rng = np.random.default_rng(5)
     grid = Grid(Box([-2.0, -1.0], [3.0, 2.0]), (37, 23))

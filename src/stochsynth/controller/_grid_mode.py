@@ -14,7 +14,7 @@ from typing import TYPE_CHECKING
 import numpy as np
 
 from ..errors import InvalidValueError
-from ..model._geometry import weighted_norm_sq
+from ..model.geometry import weighted_norm_sq
 from ._coupling import noise_recovery_matrix, recover_noise, sample_coupled_noise
 from ._state import GridMemory, GridStats, LoopState
 

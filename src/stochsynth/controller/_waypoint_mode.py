@@ -13,7 +13,7 @@ from typing import TYPE_CHECKING
 import numpy as np
 
 from ..errors import InvalidValueError
-from ..model._geometry import weighted_norm_sq
+from ..model.geometry import weighted_norm_sq
 from ._state import LoopState, WaypointMemory, WaypointStats
 
 if TYPE_CHECKING:

@@ -1,11 +1,12 @@
-"""stochsynth.model: linear and nonlinear stochastic systems, boxes, output regions and ellipsoids; models
+"""stochsynth.model: linear and nonlinear stochastic systems, boxes, output regions and ellipsoids (the shared
+geometric tests in :mod:`stochsynth.model.geometry`); models
 from python-control / scipy and the exact discretisation of a continuous model with noise."""
 
 from ._discretise import discretise, from_state_space
-from ._geometry import Ellipsoid
 from ._nonlinear import NonlinearStochasticSystem
 from ._regions import BoxMargin, BoxRegion, PolytopeRegion, RegionSet
 from ._system import Box, LinearStochasticSystem
+from .geometry import Ellipsoid
 
 __all__ = ["Box", "BoxMargin", "BoxRegion", "Ellipsoid", "LinearStochasticSystem", "NonlinearStochasticSystem",
            "PolytopeRegion", "RegionSet",

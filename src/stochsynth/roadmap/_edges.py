@@ -13,7 +13,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from ..errors import SolverError
-from ..model._geometry import axis_reach
+from ..model.geometry import axis_reach
 from ._wp_geometry import (
     GEOMETRY_TOLERANCE,
     RegionGeometry,

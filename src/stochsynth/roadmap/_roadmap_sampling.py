@@ -17,7 +17,7 @@ from scipy.sparse import csr_matrix
 from scipy.sparse.csgraph import connected_components
 
 from ..model import Box, BoxRegion
-from ..model._geometry import axis_reach
+from ..model.geometry import axis_reach
 from ._edges import find_edges, pairs_between, reach_box
 from ._wp_geometry import ellipsoid_in_box, letters_from_geometries
 

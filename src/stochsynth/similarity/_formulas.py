@@ -9,7 +9,7 @@ import numpy as np
 from scipy.special import erf, erfinv
 
 from ..errors import InvalidValueError
-from ..model._geometry import box_corner_offsets
+from ..model.geometry import box_corner_offsets
 
 __all__ = [
     "delta_from_r",

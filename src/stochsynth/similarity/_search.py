@@ -9,7 +9,7 @@ from collections.abc import Callable
 import numpy as np
 
 from ..errors import InfeasiblePrecisionError, InvalidValueError, SolverError
-from ..model._geometry import weighted_norm
+from ..model.geometry import weighted_norm
 from ._checks import abar_of, check_D, check_deviation, check_K, check_system, default_D
 from ._formulas import deviation_vertices
 from ._solver import DEFAULT_MARGIN, PairSolver, solver_order

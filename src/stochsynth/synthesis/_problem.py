@@ -18,7 +18,7 @@ from .._options import DEFAULT_WAYPOINT_OPERATOR, WAYPOINT_OPERATORS, WaypointOp
 from .._validation import as_int, as_matrix, as_positive_definite, readonly_array
 from ..errors import InvalidValueError, ShapeError
 from ..model import LinearStochasticSystem
-from ..model._geometry import RADIUS_SLACK
+from ..model.geometry import RADIUS_SLACK
 from ..spec import check_same_atoms
 
 if TYPE_CHECKING:

@@ -9,7 +9,7 @@ from typing import TYPE_CHECKING
 import numpy as np
 
 from ..errors import InvalidValueError, ShapeError
-from ..model._geometry import RADIUS_SLACK, Ellipsoid, axis_reach, weighted_norm_sq
+from ..model.geometry import RADIUS_SLACK, Ellipsoid, axis_reach, weighted_norm_sq
 from ._operator import Values
 from ._policy import StationaryPolicy, TimeVaryingPolicy
 from ._problem import Certification, SynthesisProblem

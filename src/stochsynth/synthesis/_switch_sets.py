@@ -18,7 +18,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from ..model._geometry import RADIUS_SLACK, Ellipsoid, axis_reach, half_cell_norm, norm_ratio
+from ..model.geometry import RADIUS_SLACK, Ellipsoid, axis_reach, half_cell_norm, norm_ratio
 from ._waypoint_backup import Groups
 
 __all__ = ["SwitchSets"]
