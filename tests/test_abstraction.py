@@ -414,8 +414,8 @@ def test_banded_blur_equals_correlate_reference_on_read_rows(k):
     ab = build_abstraction(sys, g, InputGrid.from_box(sys.inputs, 3), kernel="tensor", sublattice=k)
     impl = ab.transition_kernel
     W = np.random.default_rng(0).uniform(size=(2, g.n_cells))
-    fast, reference = impl.blur(W), impl._blur_correlate(W)
-    rows = impl._read
+    fast, reference = impl.blur(W), impl._blur.correlated(W)
+    rows = impl._blur.read
     index = (Ellipsis,) + np.ix_(*rows)
     np.testing.assert_allclose(fast[index], reference[index], atol=1e-14)
     assert all(r.size < s for r, s in zip(rows, impl.G))  # only part of the padded lattice is read

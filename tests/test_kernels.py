@@ -266,3 +266,28 @@ def test_linear_gather_index_of_diagonal_dynamics_equals_the_per_axis_means():
     cells = np.arange(ab.grid.n_cells)
     for u in range(ab.inputs.n_inputs):
         np.testing.assert_array_equal(kernel.gather_index(u), kernel._computed_gather_index(u, cells))
+
+
+@pytest.mark.parametrize("k", [1, 2])
+def test_the_blur_is_chosen_once_by_the_noise_and_both_blurs_agree(k):
+    """A diagonal covariance gets the separable (banded) blur, a correlated one the FFT blur; forced
+    onto diagonal noise the FFT blur gives the separable blur's values on every row a gather reads."""
+    from stochsynth.abstraction.kernels._blur import FFTBlur, SeparableBlur
+
+    A, B = np.diag([0.9, 0.8]), np.diag([0.5, 0.7])
+    diagonal = _system(A, B, noise_cov=np.diag([0.2, 0.3]))
+    correlated = _system(A, B, noise_cov=np.array([[0.2, 0.1], [0.1, 0.3]]))
+    g = Grid(diagonal.states, (17, 14))
+    U = InputGrid.from_box(diagonal.inputs, (3, 4))
+    separable = build_abstraction(diagonal, g, U, sublattice=k).transition_kernel
+    fft = build_abstraction(diagonal, g, U, sublattice=k, convolution="fft").transition_kernel
+    assert type(separable._blur) is SeparableBlur and separable.convolution == "separable"
+    assert type(fft._blur) is FFTBlur and fft.convolution == "fft"
+    assert type(build_abstraction(correlated, g, U, sublattice=k).transition_kernel._blur) is FFTBlur
+    W = np.random.default_rng(6).uniform(size=(2, g.n_cells))
+    index = (Ellipsis,) + np.ix_(*separable._blur.read)
+    np.testing.assert_allclose(fft.blur(W)[index], separable.blur(W)[index], rtol=0.0, atol=1e-12)
+    for r in np.ndindex(k, k):
+        np.testing.assert_allclose(fft.kernel_for(r), separable.kernel_for(r), rtol=0.0, atol=1e-15)
+    for a, b in [(fft.expectation(W), separable.expectation(W)), (fft.max_expectation(W), separable.max_expectation(W))]:
+        np.testing.assert_allclose(a, b, rtol=0.0, atol=1e-12)
