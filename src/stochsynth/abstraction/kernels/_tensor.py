@@ -262,7 +262,7 @@ class TensorKernel(TransitionKernel):
         stages = 0
         for i in reversed(range(d)):
             out = batch * int(np.prod(rows[:i] + cells[i:], dtype=np.int64))
-            alive = Z + (T if T is not Z else 0) + 2 * out
+            alive = Z + (T if i < d - 1 else 0) + 2 * out  # the first stage reads Z itself
             if argmax:
                 alive += out + (out + 7) // 8 + kept  # this stage's argmax (intp), the mask, earlier ones
                 kept += out
