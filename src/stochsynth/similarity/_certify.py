@@ -10,6 +10,8 @@ the largest relation.  (``C^T C <= D`` is checked by :class:`~stochsynth.synthes
 
 from __future__ import annotations
 
+from dataclasses import dataclass
+
 import numpy as np
 
 from ._checks import abar_of
@@ -21,7 +23,7 @@ from ._verify import certified_radius, contraction_holds
 __all__ = ["check_similarity"]
 
 
-def check_similarity(system, sim: SimilarityResult) -> tuple[str, ...]:  # noqa: C901
+def check_similarity(system, sim: SimilarityResult) -> tuple[str, ...]:
     """Why ``sim`` is not a certificate for ``system`` (empty when every number checks).
 
     Parameters
@@ -34,36 +36,67 @@ def check_similarity(system, sim: SimilarityResult) -> tuple[str, ...]:  # noqa:
     -------
     tuple of str
     """
-    reasons: list[str] = []
-    eps = np.asarray(sim.precisions, dtype=float)
-    nr = eps.size
     D = np.asarray(sim.D, dtype=float)  # C^T C <= D is checked by GridLayers
-    Abar, abar_error = abar_of(system, None if sim.K is None else np.asarray(sim.K, dtype=float))
-    vertices = deviation_vertices(np.asarray(sim.deviation, dtype=float))
-    F = np.asarray(sim.F, dtype=float).reshape(nr, nr, system.nw, system.n)
-    for i in range(nr):
-        for j in range(nr):
-            r, delta = float(sim.r[i, j]), float(sim.delta_matrix[i, j])
-            if not np.isfinite(r):  # a switch marked infeasible: delta must be 1
-                if delta < 1.0:
-                    reasons.append(f"switch {i} -> {j} has no certified radius but delta {delta:g} < 1")
-                continue
-            alpha = eps[j] / eps[i]
-            if not contraction_holds(Abar, system.Bw, D, F[i, j], float(sim.lam[i, j]), alpha, eps[i], vertices,
-                                     abar_error=abar_error):
-                reasons.append(f"switch {i} -> {j}: the stored F and lambda do not satisfy the contraction LMI")
-                continue
-            needed = certified_radius(D, F[i, j], eps[i])
-            if needed is None or r < needed:
-                reasons.append(f"switch {i} -> {j}: the stored radius {r:g} is below the certified {needed}")
-            elif delta < delta_from_r(r):
-                reasons.append(f"switch {i} -> {j}: the stored delta {delta:g} is below {delta_from_r(r):g} "
-                               "of its radius")
-    try:
-        _, box = abstract_inputs(system.inputs, sim.K, D, float(np.max(eps)), None)  # U less K's reach
-    except ValueError as exc:
-        reasons.append(f"the stored gain leaves no abstract inputs: {exc}")
-    else:
-        if not (np.all(sim.abstract_inputs.lower >= box.lower) and np.all(sim.abstract_inputs.upper <= box.upper)):
-            reasons.append("the stored abstract input box is larger than the one the gain leaves")
+    stored = _StoredSwitches.of(system, sim, D)
+    nr = stored.eps.size
+    reasons = [why for i in range(nr) for j in range(nr) if (why := _switch_reason(stored, i, j)) is not None]
+    if (why := _input_box_reason(system, sim, stored)) is not None:
+        reasons.append(why)
     return tuple(reasons)
+
+
+@dataclass(frozen=True)
+class _StoredSwitches:
+    """The stored switches of a relation and what each one is checked against."""
+
+    eps: np.ndarray
+    D: np.ndarray
+    Abar: np.ndarray
+    abar_error: float
+    Bw: np.ndarray
+    vertices: np.ndarray
+    F: np.ndarray
+    r: np.ndarray
+    lam: np.ndarray
+    delta: np.ndarray
+
+    @classmethod
+    def of(cls, system, sim: SimilarityResult, D: np.ndarray) -> _StoredSwitches:
+        """The switches of ``sim`` with the closed loop of its gain and the vertices of its deviation box."""
+        eps = np.asarray(sim.precisions, dtype=float)
+        nr = eps.size
+        Abar, abar_error = abar_of(system, None if sim.K is None else np.asarray(sim.K, dtype=float))
+        vertices = deviation_vertices(np.asarray(sim.deviation, dtype=float))
+        F = np.asarray(sim.F, dtype=float).reshape(nr, nr, system.nw, system.n)
+        return cls(eps, D, Abar, abar_error, system.Bw, vertices, F, sim.r, sim.lam, sim.delta_matrix)
+
+
+def _switch_reason(stored: _StoredSwitches, i: int, j: int) -> str | None:
+    """Why the stored switch ``i -> j`` is not certified (None when it is)."""
+    r, delta = float(stored.r[i, j]), float(stored.delta[i, j])
+    eps = stored.eps
+    if not np.isfinite(r):  # a switch marked infeasible: delta must be 1
+        return None if delta >= 1.0 else f"switch {i} -> {j} has no certified radius but delta {delta:g} < 1"
+    alpha = eps[j] / eps[i]
+    F = stored.F[i, j]
+    if not contraction_holds(stored.Abar, stored.Bw, stored.D, F, float(stored.lam[i, j]), alpha, eps[i],
+                             stored.vertices, abar_error=stored.abar_error):
+        return f"switch {i} -> {j}: the stored F and lambda do not satisfy the contraction LMI"
+    needed = certified_radius(stored.D, F, eps[i])
+    if needed is None or r < needed:
+        return f"switch {i} -> {j}: the stored radius {r:g} is below the certified {needed}"
+    if delta < delta_from_r(r):
+        return f"switch {i} -> {j}: the stored delta {delta:g} is below {delta_from_r(r):g} of its radius"
+    return None
+
+
+def _input_box_reason(system, sim: SimilarityResult, stored: _StoredSwitches) -> str | None:
+    """Why the stored abstract input box is not inside ``U`` less the gain's reach on the largest
+    relation (None when it is)."""
+    try:
+        _, box = abstract_inputs(system.inputs, sim.K, stored.D, float(np.max(stored.eps)), None)
+    except ValueError as exc:
+        return f"the stored gain leaves no abstract inputs: {exc}"
+    if not (np.all(sim.abstract_inputs.lower >= box.lower) and np.all(sim.abstract_inputs.upper <= box.upper)):
+        return "the stored abstract input box is larger than the one the gain leaves"
+    return None

@@ -6,12 +6,14 @@ from __future__ import annotations
 
 import dataclasses
 from collections.abc import Sequence
+from dataclasses import dataclass
 
 import numpy as np
 from scipy.linalg import solve_discrete_are
 
 from .._options import DEFAULT_GAIN_METHOD, DEFAULT_INFEASIBLE_SWITCH, GAIN_METHODS, GainMethod, InfeasibleSwitch
 from ..errors import InfeasiblePrecisionError, InvalidValueError, SolverError
+from ..model import LinearStochasticSystem
 from ._checks import check_D, check_deviation, check_eps, check_K, check_system, default_D
 from ._interface import feedback_input_bound
 from ._quantify import quantify, reusable, similarity_result
@@ -42,7 +44,7 @@ def _lqr_gain(A, B, Q, R) -> np.ndarray | None:
     return K if np.all(np.isfinite(K)) else None
 
 
-def interface_gain(system, deviation, eps, *, method: GainMethod = DEFAULT_GAIN_METHOD, D=None,  # noqa: C901, PLR0912, PLR0915
+def interface_gain(system, deviation, eps, *, method: GainMethod = DEFAULT_GAIN_METHOD, D=None,
                    input_share: float = 0.5, optimize_D: bool = False,
                    lqr_weights: Sequence[float] = DEFAULT_LQR_WEIGHTS,
                    solver: str | Sequence[str] | None = None,
@@ -104,6 +106,29 @@ def interface_gain(system, deviation, eps, *, method: GainMethod = DEFAULT_GAIN_
     system = check_system(system)
     deviation = check_deviation(system, deviation)
     precisions, scalar = check_eps(eps)
+    share, weights = _check_gain_options(method, input_share, lqr_weights)
+    solvers = solver_order(solver)
+    D_fixed = check_D(system, D) if D is not None else default_D(system)
+    limit = share * 0.5 * np.asarray(system.inputs.width)  # the feedback's reach per input axis
+    search = _GainSearch(
+        system=system, deviation=deviation, precisions=precisions, scalar=scalar, D_fixed=D_fixed,
+        free_D=optimize_D or D_fixed is None, fixed_source="given" if D is not None else "C^T C", limit=limit,
+        budget=limit * (1.0 - BUDGET_SLACK),  # what the solver gets (room for the rounded-up reach)
+        solvers=solvers, margin=margin, infeasible_switch=infeasible_switch,
+    )
+    found = _lmi_candidates(search) if method == "lmi" else _lqr_candidates(search, weights)
+    found += _zero_gain_candidate(search)
+    if not found:
+        _raise_no_gain(system, deviation, precisions, D_fixed, search.budget, solvers, margin, share)
+    res, source = min(found, key=lambda item: _weighted_delta(item[0]))
+    if source:
+        res = dataclasses.replace(res, D_source=source)
+    return np.array(res.K, dtype=float), res
+
+
+def _check_gain_options(method, input_share, lqr_weights) -> tuple[float, list[float]]:
+    """The input share and the LQR weights as floats; InvalidValueError for a bad method, a share
+    outside (0, 1) or (for ``method="lqr"``) weights that are not all > 0."""
     if method not in GAIN_METHODS:
         raise InvalidValueError(f"method must be 'lmi' or 'lqr', got {method!r}")
     share = float(input_share)
@@ -112,63 +137,102 @@ def interface_gain(system, deviation, eps, *, method: GainMethod = DEFAULT_GAIN_
     weights = [float(w) for w in lqr_weights]
     if method == "lqr" and (not weights or min(weights) <= 0):
         raise InvalidValueError(f"lqr_weights must be numbers > 0, got {lqr_weights!r}")
-    solvers = solver_order(solver)
-    D_fixed = check_D(system, D) if D is not None else default_D(system)
-    free_D = optimize_D or D_fixed is None
-    fixed_source = "given" if D is not None else "C^T C"
-    limit = share * 0.5 * np.asarray(system.inputs.width)  # the feedback's reach per input axis
-    budget = limit * (1.0 - BUDGET_SLACK)  # what the solver gets (room for the rounded-up reach)
-    eps_max = float(np.max(precisions))
-    zero = np.zeros((system.m, system.n))
+    return share, weights
 
-    def evaluate(K, D_use, table=None):
+
+#: A certified candidate of :func:`interface_gain` and the ``D_source`` it is reported with
+#: (empty: the one :func:`quantify` gave).
+_Found = tuple[SimilarityResult, str]
+
+
+@dataclass(frozen=True)
+class _GainSearch:
+    """The checked arguments of one :func:`interface_gain` call: what every candidate gain is
+    certified with, and the feedback's limit per input axis (``budget``: the solver's)."""
+
+    system: LinearStochasticSystem
+    deviation: np.ndarray
+    precisions: np.ndarray
+    scalar: bool
+    D_fixed: np.ndarray | None
+    free_D: bool
+    fixed_source: str
+    limit: np.ndarray
+    budget: np.ndarray
+    solvers: tuple[str, ...]
+    margin: float
+    infeasible_switch: InfeasibleSwitch
+
+    @property
+    def eps_max(self) -> float:
+        """The largest precision: the relation on which the feedback's reach is measured."""
+        return float(np.max(self.precisions))
+
+    @property
+    def quantify_D(self) -> np.ndarray | None:
+        """The D a candidate gain of the LQR search or K = 0 is quantified with (None: optimised)."""
+        return None if self.free_D else self.D_fixed
+
+    @property
+    def quantify_source(self) -> str:
+        """The ``D_source`` reported for such a candidate (empty: the one quantify gave)."""
+        return "" if self.free_D else self.fixed_source
+
+    def evaluate(self, K, D_use, table=None) -> SimilarityResult | None:
         """Certified result for (K, D_use), or None when infeasible, unsolved or over budget;
         ``table``: the one :func:`design` certified for (K, D_use), used when quantify would
         give the same."""
         try:
-            if table is not None and (table := reusable(table, infeasible_switch)) is not None:
-                res = similarity_result(system, deviation, precisions, scalar, check_K(system, K),
-                                        check_D(system, D_use), table, "given")
+            if table is not None and (table := reusable(table, self.infeasible_switch)) is not None:
+                res = similarity_result(self.system, self.deviation, self.precisions, self.scalar,
+                                        check_K(self.system, K), check_D(self.system, D_use), table, "given")
             else:
-                res = quantify(system, deviation, float(precisions[0]) if scalar else precisions,
-                               D=D_use, K=K,
-                               optimize_D=free_D and D_use is None, solver=solvers, margin=margin,
-                               infeasible_switch=infeasible_switch)
+                res = quantify(self.system, self.deviation,
+                               float(self.precisions[0]) if self.scalar else self.precisions,
+                               D=D_use, K=K, optimize_D=self.free_D and D_use is None, solver=self.solvers,
+                               margin=self.margin, infeasible_switch=self.infeasible_switch)
         except (InfeasiblePrecisionError, SolverError, InvalidValueError):
             return None
-        if np.any(feedback_input_bound(K, res.D, eps_max) > limit):
+        if np.any(feedback_input_bound(K, res.D, self.eps_max) > self.limit):
             return None
         return res
 
-    found: list[tuple[SimilarityResult, str]] = []
-    if method == "lmi":
-        if free_D:
-            best = design(system, deviation, precisions, budget=budget, D0=D_fixed,
-                          solvers=solvers, margin=margin)
-            if best is not None and best.K is not None:
-                res = evaluate(best.K, best.D, best.table)
-                if res is not None:
-                    found.append((res, "optimised"))
-        else:
-            K = gain_for_fixed_D(system, D_fixed, deviation, precisions, budget, solvers, margin)
-            if K is not None and (res := evaluate(K, D_fixed)) is not None:
-                found.append((res, fixed_source))
-    else:
-        Q = D_fixed if D_fixed is not None else np.eye(system.n)
-        for rho in weights:
-            K = _lqr_gain(np.asarray(system.A), np.asarray(system.B), Q, rho * np.eye(system.m))
-            if K is None or (not free_D and np.any(feedback_input_bound(K, Q, eps_max) > budget)):
-                continue
-            if (res := evaluate(K, None if free_D else D_fixed)) is not None:
-                found.append((res, "" if free_D else fixed_source))
-    if (res := evaluate(zero, None if free_D else D_fixed)) is not None:
-        found.append((res, "" if free_D else fixed_source))
-    if not found:
-        _raise_no_gain(system, deviation, precisions, D_fixed, budget, solvers, margin, share)
-    res, source = min(found, key=lambda item: _weighted_delta(item[0]))
-    if source:
-        res = dataclasses.replace(res, D_source=source)
-    return np.array(res.K, dtype=float), res
+
+def _lmi_candidates(search: _GainSearch) -> list[_Found]:
+    """The gain of the SDP (``method="lmi"``): with D optimised jointly (:func:`design` with the
+    budget, from the fixed D), or the exact optimum for the fixed D."""
+    if search.free_D:
+        best = design(search.system, search.deviation, search.precisions, budget=search.budget, D0=search.D_fixed,
+                      solvers=search.solvers, margin=search.margin)
+        if best is None or best.K is None or (res := search.evaluate(best.K, best.D, best.table)) is None:
+            return []
+        return [(res, "optimised")]
+    K = gain_for_fixed_D(search.system, search.D_fixed, search.deviation, search.precisions, search.budget,
+                         search.solvers, search.margin)
+    if K is None or (res := search.evaluate(K, search.D_fixed)) is None:
+        return []
+    return [(res, search.fixed_source)]
+
+
+def _lqr_candidates(search: _GainSearch, weights: Sequence[float]) -> list[_Found]:
+    """The LQR gains for ``Q = D`` (I when D is optimised) and ``R = rho I``, ``rho`` in
+    ``weights`` (``method="lqr"``); with a fixed D only those within the budget are quantified."""
+    system = search.system
+    Q = search.D_fixed if search.D_fixed is not None else np.eye(system.n)
+    found: list[_Found] = []
+    for rho in weights:
+        K = _lqr_gain(np.asarray(system.A), np.asarray(system.B), Q, rho * np.eye(system.m))
+        if K is None or (not search.free_D and np.any(feedback_input_bound(K, Q, search.eps_max) > search.budget)):
+            continue
+        if (res := search.evaluate(K, search.quantify_D)) is not None:
+            found.append((res, search.quantify_source))
+    return found
+
+
+def _zero_gain_candidate(search: _GainSearch) -> list[_Found]:
+    """K = 0 (no feedback), so that the result is never worse than no feedback."""
+    res = search.evaluate(np.zeros((search.system.m, search.system.n)), search.quantify_D)
+    return [] if res is None else [(res, search.quantify_source)]
 
 
 def _raise_no_gain(system, deviation, precisions, D, budget, solvers, margin, share):

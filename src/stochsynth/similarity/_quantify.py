@@ -5,11 +5,13 @@ from __future__ import annotations
 
 import math
 from collections.abc import Sequence
+from dataclasses import dataclass
 
 import numpy as np
 
 from .._options import DEFAULT_INFEASIBLE_SWITCH, INFEASIBLE_SWITCHES, InfeasibleSwitch
 from ..errors import InfeasiblePrecisionError, InvalidValueError, SolverError
+from ..model import LinearStochasticSystem
 from ._checks import abar_of, check_D, check_deviation, check_eps, check_K, check_system, default_D
 from ._interface import abstract_inputs
 from ._result import SimilarityResult
@@ -21,7 +23,7 @@ from ._weighting import DEFAULT_LAM_GRID, design
 __all__ = ["quantify"]
 
 
-def quantify(system, deviation, eps, *, D=None, K=None, input_share: float | None = None,  # noqa: C901, PLR0912
+def quantify(system, deviation, eps, *, D=None, K=None, input_share: float | None = None,
              optimize_D: bool = False, solver: str | Sequence[str] | None = None,
              infeasible_switch: InfeasibleSwitch = DEFAULT_INFEASIBLE_SWITCH,
              margin: float = DEFAULT_MARGIN) -> SimilarityResult:
@@ -79,46 +81,103 @@ def quantify(system, deviation, eps, *, D=None, K=None, input_share: float | Non
     deviation = check_deviation(system, deviation)
     precisions, scalar = check_eps(eps)
     K = check_K(system, K)
+    _check_options(infeasible_switch, input_share)
+    request = _Request.of(system, deviation, precisions, scalar, K, solver_order(solver), margin, infeasible_switch)
+    candidates, notes = _weighting_candidates(request, D, optimize_D)
+    table, D_final, source = _best_candidate(request, candidates)
+    return similarity_result(system, deviation, precisions, scalar, K, D_final, table, source,
+                             notes=notes, input_share=input_share)
+
+
+#: A weighting D tried by :func:`quantify`: the matrix, its source and a table already
+#: certified for it (None when it is still to be solved).
+_Candidate = tuple[np.ndarray, str, Table | None]
+
+
+@dataclass(frozen=True)
+class _Request:
+    """The checked arguments of one :func:`quantify` call and the closed loop ``A + B K``."""
+
+    system: LinearStochasticSystem
+    deviation: np.ndarray
+    precisions: np.ndarray
+    scalar: bool
+    K: np.ndarray | None
+    solvers: tuple[str, ...]
+    margin: float
+    infeasible_switch: InfeasibleSwitch
+    Abar: np.ndarray
+    abar_error: float
+
+    @classmethod
+    def of(cls, system, deviation, precisions, scalar, K, solvers, margin, infeasible_switch) -> _Request:
+        """The request with ``A + B K`` and its round-off bound (:func:`abar_of`)."""
+        Abar, abar_error = abar_of(system, K)
+        return cls(system, deviation, precisions, scalar, K, solvers, margin, infeasible_switch, Abar, abar_error)
+
+
+def _check_options(infeasible_switch, input_share) -> None:
+    """Raise InvalidValueError for an unknown ``infeasible_switch`` or a share outside [0, 1]."""
     if infeasible_switch not in INFEASIBLE_SWITCHES:
         raise InvalidValueError(
             f"infeasible_switch must be 'raise' or 'one', got {infeasible_switch!r}"
         )
     if input_share is not None and not 0.0 <= float(input_share) <= 1.0:
         raise InvalidValueError(f"input_share must lie in [0, 1], got {input_share!r}")
-    solvers = solver_order(solver)
-    Abar, abar_error = abar_of(system, K)
 
-    candidates: list[tuple[np.ndarray, str, Table | None]] = []
+
+def _weighting_candidates(request: _Request, D, optimize_D: bool) -> tuple[list[_Candidate], list[str]]:
+    """The weightings to try, in order: the given D or ``C^T C`` (when positive definite), then
+    the optimised one when asked for or when there is no other; and the notes for the result."""
+    candidates: list[_Candidate] = []
     if D is not None:
-        candidates.append((check_D(system, D), "given", None))
-    elif (D_default := default_D(system)) is not None:
+        candidates.append((check_D(request.system, D), "given", None))
+    elif (D_default := default_D(request.system)) is not None:
         candidates.append((D_default, "C^T C", None))
-    notes: list[str] = []
     if optimize_D or not candidates:
-        D0 = candidates[0][0] if candidates else None
-        found = design(system, deviation, precisions, K=K, D0=D0, solvers=solvers, margin=margin)
-        start = None if found is None else found.start
-        if D0 is not None and start is not None and np.array_equal(start.D, D0):
-            candidates[0] = (D0, candidates[0][1], reusable(start.table, infeasible_switch))
-        if found is not None and (D0 is None or not np.array_equal(found.D, D0)):
-            candidates.append((check_D(system, found.D), "optimised",
-                               reusable(found.table, infeasible_switch)))
-        elif found is None and not candidates:
-            _raise_no_weighting(system, deviation, precisions, K, solvers, margin, scalar)
-        elif found is None:
-            notes.append("optimising D found no certified weighting; the default D is used")
+        return _with_optimised_weighting(request, candidates)
+    return candidates, []
 
+
+def _with_optimised_weighting(request: _Request, candidates: list[_Candidate]) -> tuple[list[_Candidate], list[str]]:
+    """``candidates`` (at most the starting D) with the optimised D added after it.
+
+    :func:`design` starts from the first candidate and certifies it: that table is kept for it
+    (:func:`reusable`).  Raises through :func:`_raise_no_weighting` when nothing is left to try.
+    """
+    system, switch = request.system, request.infeasible_switch
+    notes: list[str] = []
+    D0 = candidates[0][0] if candidates else None
+    found = design(system, request.deviation, request.precisions, K=request.K, D0=D0, solvers=request.solvers,
+                   margin=request.margin)
+    start = None if found is None else found.start
+    if D0 is not None and start is not None and np.array_equal(start.D, D0):
+        candidates[0] = (D0, candidates[0][1], reusable(start.table, switch))
+    if found is not None and (D0 is None or not np.array_equal(found.D, D0)):
+        candidates.append((check_D(system, found.D), "optimised", reusable(found.table, switch)))
+    elif found is None and not candidates:
+        _raise_no_weighting(system, request.deviation, request.precisions, request.K, request.solvers,
+                            request.margin, request.scalar)
+    elif found is None:
+        notes.append("optimising D found no certified weighting; the default D is used")
+    return candidates, notes
+
+
+def _best_candidate(request: _Request, candidates: list[_Candidate]) -> tuple[Table, np.ndarray, str]:
+    """The table, D and source of the candidate with the smallest weighted delta.
+
+    A given or default D that fails is skipped when another candidate follows; any other failure
+    ends the search with the table already found, or raises when there is none.
+    """
     best = None
     for D_c, source, table in candidates:
         if table is None:
-            pair = PairSolver(Abar, system.Bw, D_c, deviation, solvers, margin,
-                              abar_error=abar_error)
+            pair = PairSolver(request.Abar, request.system.Bw, D_c, request.deviation, request.solvers, request.margin,
+                              abar_error=request.abar_error)
             skip = source != "optimised" and len(candidates) > 1
             try:
                 # the diagnosis (a bisection of SDP solves) only for an error the user sees
-                table = solve_pairs(pair, precisions, deviation, D_c, scalar=scalar,
-                                    infeasible_switch=infeasible_switch, nw=system.nw, n=system.n,
-                                    diagnose=not skip and best is None)
+                table = _solve_table(request, pair, D_c, diagnose=not skip and best is None)
             except (InfeasiblePrecisionError, SolverError):
                 if skip:
                     continue
@@ -128,9 +187,14 @@ def quantify(system, deviation, eps, *, D=None, K=None, input_share: float | Non
         if best is None or table.weighted_delta() < best[0].weighted_delta():
             best = (table, D_c, source)
     assert best is not None  # every candidate gave a table, or the last one raised
-    table, D_final, source = best
-    return similarity_result(system, deviation, precisions, scalar, K, D_final, table, source,
-                             notes=notes, input_share=input_share)
+    return best
+
+
+def _solve_table(request: _Request, pair: PairSolver, D: np.ndarray, *, diagnose: bool) -> Table:
+    """Every switch solved and certified for the weighting ``D`` (:func:`solve_pairs`)."""
+    return solve_pairs(pair, request.precisions, request.deviation, D, scalar=request.scalar,
+                       infeasible_switch=request.infeasible_switch, nw=request.system.nw, n=request.system.n,
+                       diagnose=diagnose)
 
 
 def reusable(table: Table, infeasible_switch: str) -> Table | None:

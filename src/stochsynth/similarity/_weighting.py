@@ -16,6 +16,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from ..errors import InfeasiblePrecisionError, SolverError
+from ..model import LinearStochasticSystem
 from ._checks import abar_of, check_deviation, check_eps, check_K, check_system
 from ._formulas import half_vertices
 from ._interface import feedback_input_bound
@@ -233,7 +234,7 @@ def _lams(design_: Design, alpha2: dict) -> dict:
     return {p: (float(lam[p]) if np.isfinite(lam[p]) else 0.5 * alpha2[p]) for p in alpha2}
 
 
-def design(system, deviation, precisions, *, K=None, budget=None, D0=None,  # noqa: C901
+def design(system, deviation, precisions, *, K=None, budget=None, D0=None,
            lam_grid: Sequence[float] = DEFAULT_LAM_GRID, rounds: int = 3, solvers,
            margin: float = DEFAULT_MARGIN) -> Design | None:
     """Optimise D (and K when ``budget`` is given) and certify the best point met.
@@ -244,40 +245,14 @@ def design(system, deviation, precisions, *, K=None, budget=None, D0=None,  # no
     objective ``sum_ij w_ij r_ij^2`` no longer decreases by 0.1 %.  The result's ``start`` is
     the certified design of ``dominate_output(D0)`` (None when it did not certify).
     """
+    data = _DesignData(system, deviation, precisions, K, budget, solvers, margin)
     half = half_vertices(deviation)
     Abar = abar_of(system, K)[0] if budget is None else np.asarray(system.A)
-
-    def certified(D, K_hint):
-        K_c = K
-        if budget is not None:
-            K_c = gain_for_fixed_D(system, D, deviation, precisions, budget, solvers, margin)
-            K_c = K_hint if K_c is None else K_c
-            if K_c is None:
-                return None
-        return certify(system, deviation, precisions, D, K_c, solvers, margin)
-
-    best: Design | None = None
-    start: Design | None = None
-    if D0 is not None:
-        D0 = dominate_output(D0, system.C)
-        best = start = certified(D0, None)
-        coords = Coordinates.whitening(D0)
-    else:
-        coords = _initial_coordinates(deviation, precisions)
+    start, coords = _starting_point(data, D0)
+    best = start
     for round_ in range(max(1, rounds)):
         prob = WeightingProblem(system, Abar, precisions, half, coords, margin, budget=budget)
-        if round_ == 0:
-            out = prob.fraction_search(lam_grid, solvers)
-        else:
-            assert best is not None  # round 0 returned when it certified nothing
-            out = prob.solve(_lams(best, prob.alpha2), solvers)
-        cand = None
-        if out is not None:
-            P, K_new, _ = out
-            cand = certified(dominate_output(np.linalg.inv(P), system.C), K_new)
-        improved = cand is not None and (best is None or cand.value < best.value * (1 - 1e-3))
-        if cand is not None and (best is None or cand.value < best.value):
-            best = cand
+        best, improved = _keep_better(best, _round_candidate(data, prob, round_, best, lam_grid))
         if best is None:
             return None
         if round_ > 0 and not improved:
@@ -286,6 +261,66 @@ def design(system, deviation, precisions, *, K=None, budget=None, D0=None,  # no
     if best is not None and start is not None:
         best = dataclasses.replace(best, start=start)
     return best
+
+
+@dataclass(frozen=True)
+class _DesignData:
+    """The fixed data of one :func:`design` call."""
+
+    system: LinearStochasticSystem
+    deviation: np.ndarray
+    precisions: np.ndarray
+    K: np.ndarray | None
+    budget: np.ndarray | None
+    solvers: Sequence[str]
+    margin: float
+
+    def certified(self, D, K_hint) -> Design | None:
+        """The certified design of ``D``: with the fixed K, or with a budget the exact fixed-D gain
+        (``K_hint`` when that SDP is unsolved); None when nothing certifies."""
+        K_c = self.K
+        if self.budget is not None:
+            K_c = gain_for_fixed_D(self.system, D, self.deviation, self.precisions, self.budget, self.solvers,
+                                   self.margin)
+            K_c = K_hint if K_c is None else K_c
+            if K_c is None:
+                return None
+        return certify(self.system, self.deviation, self.precisions, D, K_c, self.solvers, self.margin)
+
+
+def _starting_point(data: _DesignData, D0) -> tuple[Design | None, Coordinates]:
+    """The certified design of ``dominate_output(D0)`` and the coordinates of the first round
+    (whitened by that D; without ``D0``: None and the deviation box scaled to a cube)."""
+    if D0 is None:
+        return None, _initial_coordinates(data.deviation, data.precisions)
+    D0 = dominate_output(D0, data.system.C)
+    return data.certified(D0, None), Coordinates.whitening(D0)
+
+
+def _round_candidate(data: _DesignData, prob: WeightingProblem, round_: int, best: Design | None,
+                     lam_grid: Sequence[float]) -> Design | None:
+    """The certified design of one round's SDP solution: the fraction search in round 0, the
+    lambdas of the best certified table after it; None when unsolved or not certified."""
+    if round_ == 0:
+        out = prob.fraction_search(lam_grid, data.solvers)
+    else:
+        assert best is not None  # round 0 returned when it certified nothing
+        out = prob.solve(_lams(best, prob.alpha2), data.solvers)
+    if out is None:
+        return None
+    P, K_new, _ = out
+    return data.certified(dominate_output(np.linalg.inv(P), data.system.C), K_new)
+
+
+def _keep_better(best: Design | None, cand: Design | None) -> tuple[Design | None, bool]:
+    """The better of the best design so far and a round's candidate, and whether the candidate
+    lowered the objective by more than 0.1 %."""
+    if cand is None:
+        return best, False
+    improved = best is None or cand.value < best.value * (1 - 1e-3)
+    if best is None or cand.value < best.value:
+        best = cand
+    return best, improved
 
 
 def optimize_weighting(system, deviation, eps, *, K=None, D0=None,
