@@ -243,6 +243,15 @@ def test_auto_gain_reports_when_nothing_fits():
         waypoint_gain(system, delta_w=1e-4, steps=3, tube="covariance")
 
 
+@pytest.mark.parametrize("delta_w", [0.0, 1.5, -1e-3])
+def test_auto_gain_names_a_bad_delta_w(delta_w):
+    """A bad delta_w is named as such, not reported as "no LQR gain whose tube fits"."""
+    system = LinearStochasticSystem(0.9 * np.eye(2), 0.5 * np.eye(2), 0.2 * np.eye(2),
+                                    states=([-5, -5], [5, 5]), inputs=([-1, -1], [1, 1]))
+    with pytest.raises(InvalidValueError, match=r"^delta_w must lie in \(0, 1\), got"):
+        waypoint_gain(system, delta_w=delta_w, steps=3, tube="covariance")
+
+
 def test_stationary_shape_whitens_the_stationary_error():
     system = skew_system()
     K = skew_gain(system)

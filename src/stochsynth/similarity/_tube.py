@@ -404,9 +404,7 @@ def waypoint_bound(system, K, delta_w: float, *, Dw=None, tube: Tube = DEFAULT_T
     if tube not in TUBES:
         raise InvalidValueError(f"tube must be one of {TUBES}, got {tube!r}")
     K = as_matrix("K", K, (system.m, system.n))
-    delta_w = float(delta_w)
-    if not 0 < delta_w < 1:
-        raise InvalidValueError(f"delta_w must lie in (0, 1), got {delta_w}")
+    delta_w = _check_delta_w(delta_w)
     steps = _check_steps(steps, tube)
     Dw = _check_Dw(system.n, Dw)
     roots = _sqrt_and_inverse_sqrt(Dw)
@@ -554,6 +552,7 @@ def waypoint_gain(system, *, delta_w: float, steps: int, tube: Tube = DEFAULT_TU
     """
     check_system(system)
     _check_tracking_options(tube, input_reserve)
+    _check_delta_w(delta_w)
     n_s = _check_steps(steps, tube)
     Dw = _check_Dw(system.n, Dw)
     roots = _sqrt_and_inverse_sqrt(Dw)  # the same for every trial gain
@@ -572,6 +571,14 @@ def waypoint_gain(system, *, delta_w: float, steps: int, tube: Tube = DEFAULT_TU
     K = np.array(best[1], dtype=float)
     K.setflags(write=False)
     return K
+
+
+def _check_delta_w(delta_w) -> float:
+    """``delta_w`` as a float in (0, 1), else InvalidValueError."""
+    value = float(delta_w)
+    if not 0 < value < 1:
+        raise InvalidValueError(f"delta_w must lie in (0, 1), got {delta_w}")
+    return value
 
 
 def _check_tracking_options(tube, input_reserve) -> None:
