@@ -16,6 +16,7 @@ from scipy import sparse
 
 from .._numerics import UNIT_ROUNDOFF
 from .._options import FLAVOURS, Flavour
+from .._progress import progress_bar, wants_progress
 from ..abstraction._abstraction import GridAbstraction, check_cells, check_index
 from ..abstraction._normal import NORMAL_CDF_MARGIN, normal_interval_mass, tail_difference
 from ..abstraction.kernels import KroneckerKernel
@@ -347,6 +348,7 @@ def export_imdp(
     threshold: float = DEFAULT_THRESHOLD,
     max_size=None,
     chunk_cells: int | None = None,
+    progress: bool | None = None,
 ) -> ImdpExport:
     """Write the product interval MDP of ``abstraction`` and ``dfa`` (see ``docs/theory/export.md``).
 
@@ -376,6 +378,9 @@ def export_imdp(
         Largest total size of the files (see :func:`~stochsynth.export._prism.parse_size`).
     chunk_cells : int, optional
         Cells per chunk.
+    progress : bool, optional
+        A progress bar on stderr over the cells, counted once and written once; default: when
+        stderr is a terminal.
 
     Returns
     -------
@@ -397,7 +402,7 @@ def export_imdp(
     limit = parse_size(max_size)
     chunk_cells = check_chunk_cells(chunk_cells)
     product = Product.build(abstraction, dfa, regions, initial)
-    nq, M, sink = product.n_dfa_states, product.n_inputs, product.sink
+    nq, M = product.n_dfa_states, product.n_inputs
     row_entries = tables.row_entries(threshold)
     persistent = _AxisTables.nbytes(abstraction) + product.successor.nbytes
     what = f"export_imdp on {abstraction.n_cells} cells x {M} inputs x {nq} DFA states"
@@ -405,8 +410,21 @@ def export_imdp(
                        lambda k: chunk_bytes(k, M, nq, row_entries, entry_bytes=2 * 260, line_bytes=2 * 340),
                        what=what, chunk_cells=chunk_cells, persistent=persistent)
 
+    bar = progress_bar(2 * abstraction.n_cells, enabled=wants_progress(progress), desc="export", unit="cell")
+    try:
+        return _write_interval_mdp(tables, abstraction, product, out_dir=Path(directory), flavour=flavour,
+                                   threshold=threshold, limit=limit, chunk=chunk, what=what, bar=bar)
+    finally:
+        if bar is not None:
+            bar.close()
+
+
+def _write_interval_mdp(tables: _AxisTables, abstraction: GridAbstraction, product: Product, *, out_dir: Path,
+                        flavour: str, threshold: float, limit, chunk: int, what: str, bar) -> ImdpExport:
+    """Count, check the size, then write: the body of :func:`export_imdp`."""
+    nq, M, sink = product.n_dfa_states, product.n_inputs, product.sink
     n_transitions = count_transitions(lambda u, cells: _interval_entries(tables, u, cells, threshold),
-                                      abstraction.n_cells, M, nq, chunk)
+                                      abstraction.n_cells, M, nq, chunk, bar)
     digits = LineBuilder.int_width
     prob = decimal_width(threshold)
     line = digits(sink) + 2 * prob + 12 + (0 if flavour == "storm" else digits(sink) + digits(M) + 2)
@@ -415,7 +433,7 @@ def export_imdp(
     estimate = 512 + n_transitions * line + headers
     if flavour == "prism":
         estimate += label_bytes(product) + state_bytes(abstraction.grid, nq)
-    out = Path(directory)
+    out = out_dir
     check_size(estimate, out, limit, what=what)
 
     names = ("model.drn",) if flavour == "storm" else ("model.tra", "model.lab", "model.sta", "model.pctl")
@@ -432,6 +450,8 @@ def export_imdp(
         for cells in chunks(abstraction.n_cells, chunk):
             written += _write_interval_chunk(fh, product, _interval_rows(tables, abstraction, cells, threshold),
                                              flavour)
+            if bar is not None:
+                bar.update(int(cells.size))
         if flavour == "storm":
             fh.write(f"state {sink}\n\taction 0\n\t\t{sink} : [1, 1]\n".encode())
         else:
