@@ -58,14 +58,15 @@ if config == "before":
     sys.modules[spec.name] = module
     spec.loader.exec_module(module)
     build = module.build_roadmap
-    kwargs = dict(eps_w=waypoint_precision(case.system, wp.K, wp.delta), max_rounds=wp.max_rounds)
-else:
-    from stochsynth.roadmap._waypoints import build_roadmap as build
-    kwargs = dict(max_rounds=wp.max_rounds)
+    kwargs = dict(eps_w=waypoint_precision(case.system, wp.K, wp.delta), max_rounds=wp.max_rounds,
+                  samples=wp.samples)
+else:  # this tree's options: the sampler as an object
+    from stochsynth.roadmap import GoalSampler, UniformSampler, build_roadmap as build
+    kwargs = dict(sampler=UniformSampler(wp.samples, max_rounds=wp.max_rounds))
     if config == "goal":
-        kwargs = dict(sampler="goal", entry_box=case.grid.region, tube="covariance", max_rounds=40)
+        kwargs = dict(sampler=GoalSampler(wp.samples, entry_box=case.grid.region, max_rounds=40), tube="covariance")
 def run():
-    return build(case.system, case.regions, dfa, K=wp.K, samples=wp.samples, steps=wp.steps, delta_w=wp.delta,
+    return build(case.system, case.regions, dfa, K=wp.K, steps=wp.steps, delta_w=wp.delta,
                  rng=np.random.default_rng(wp.seed), **kwargs)
 
 base = rss()

@@ -10,6 +10,7 @@ import pytest
 
 from stochsynth.abstraction import Grid
 from stochsynth.controller import RefinedController
+from stochsynth.roadmap import UniformSampler
 from stochsynth.roadmap._waypoints import build_roadmap
 from stochsynth.simulation import simulate
 from stochsynth.spec import scltl_to_dfa
@@ -109,9 +110,10 @@ def het_layers(abstraction, sim):
 def test_heterogeneous_without_useful_waypoints_equals_grid_only(hetero_roadmap_case, het73):
     case, dfa, abstraction, roadmap, sim = hetero_roadmap_case
     grid_only, _ = het73
-    far = build_roadmap(case.system, case.regions, dfa, eps_w=roadmap.eps_w, K=roadmap.K, samples=1, steps=3,
-                        delta_w=1e-4, rng=np.random.default_rng(0), extra_waypoints=[[-16.0, -16.0]],
-                        max_rounds=1, require_strongly_connected=False)
+    far = build_roadmap(case.system, case.regions, dfa, eps_w=roadmap.eps_w, K=roadmap.K, steps=3, delta_w=1e-4,
+                        rng=np.random.default_rng(0),
+                        sampler=UniformSampler(samples=1, extra_waypoints=[[-16.0, -16.0]], max_rounds=1,
+                                               require_strongly_connected=False))
     het = solve_similar(abstraction, dfa, case.regions, sim, roadmap=far)
     np.testing.assert_allclose(het.fixed_point_values.grid, grid_only.fixed_point_values.grid, atol=1e-9)
 

@@ -28,10 +28,9 @@ def hetero_reach():
     rel = reach_gain(system, kernel_deviation(grid, "tensor"), 0.5 * np.asarray(grid.h), steps=None, regions=regions)
     ab = build_abstraction(system, grid, InputGrid.from_box(rel.abstract_inputs, (7, 7)), kernel="tensor")
     wp = case.waypoints  # the shipped layer: goal-directed roadmap, covariance tubes
-    roadmap = build_roadmap(system, regions, dfa, eps_w=None, K=wp.K, samples=wp.samples, steps=wp.steps,
-                            delta_w=wp.delta, rng=np.random.default_rng(wp.seed), max_rounds=wp.max_rounds,
-                            require_strongly_connected=True, tube=wp.tube, sampler="goal", entry_box=grid.box,
-                            **wp.roadmap_options())
+    roadmap = build_roadmap(system, regions, dfa, eps_w=None, K=wp.K, steps=wp.steps, delta_w=wp.delta,
+                            rng=np.random.default_rng(wp.seed), tube=wp.tube, input_reserve=wp.input_reserve,
+                            sampler=wp.roadmap_sampler(entry_box=grid.box))
     layers = GridLayers(ab, rel)
     problem = SynthesisProblem(system, dfa, regions, grid=layers, roadmap=roadmap)
     return case, layers, roadmap, problem

@@ -69,7 +69,7 @@ OPTIONS = _string_options()
 
 def test_the_scan_finds_the_options_it_is_about():
     names = {p.name for _, p in OPTIONS}
-    assert {"kernel", "convolution", "tube", "sampler", "flavour", "infeasible_switch", "method"} <= names
+    assert {"kernel", "convolution", "tube", "flavour", "infeasible_switch", "method", "evaluation"} <= names
 
 
 @pytest.mark.parametrize("label, parameter", OPTIONS, ids=[f"{label}({p.name})" for label, p in OPTIONS])

@@ -9,6 +9,7 @@ import pytest
 from stochsynth.errors import InvalidValueError, ShapeError
 from stochsynth.model._regions import BoxRegion, RegionSet
 from stochsynth.model._system import Box, LinearStochasticSystem
+from stochsynth.roadmap import GoalSampler, UniformSampler
 from stochsynth.roadmap._waypoints import build_roadmap
 from stochsynth.similarity._tube import waypoint_bound, waypoint_gain
 from stochsynth.spec import scltl_to_dfa
@@ -46,9 +47,9 @@ def points_in_ellipsoid(rng, center, eps, Dw, count):
 def goal_roadmap():
     system, regions = delivery_system(), delivery_regions()
     dfa = scltl_to_dfa(PHI_PD, atoms=regions.atoms)
-    roadmap = build_roadmap(system, regions, dfa, K=-1.4 * np.eye(2), samples=48, steps=3, delta_w=1e-4,
-                            rng=np.random.default_rng(0), tube="covariance", sampler="goal",
-                            entry_box=ENTRY, max_rounds=40)
+    roadmap = build_roadmap(system, regions, dfa, K=-1.4 * np.eye(2), steps=3, delta_w=1e-4,
+                            rng=np.random.default_rng(0), tube="covariance",
+                            sampler=GoalSampler(samples=48, entry_box=ENTRY, max_rounds=40))
     return system, regions, dfa, roadmap
 
 
@@ -127,9 +128,9 @@ def test_waypoint_values_from_far_start_states_with_a_reachable_goal_region():
                                     states=([-20, -20], [5, 5]), inputs=([-5, -5], [5, 5]))
     regions = RegionSet([BoxRegion("p5", [-9, -5], [-3, 3])])
     dfa = scltl_to_dfa("F p5", atoms=regions.atoms)
-    roadmap = build_roadmap(system, regions, dfa, K=-1.4 * np.eye(2), samples=48, steps=3, delta_w=1e-4,
-                            rng=np.random.default_rng(1), tube="covariance", sampler="goal",
-                            start_states=STARTS, max_rounds=30)
+    roadmap = build_roadmap(system, regions, dfa, K=-1.4 * np.eye(2), steps=3, delta_w=1e-4,
+                            rng=np.random.default_rng(1), tube="covariance",
+                            sampler=GoalSampler(samples=48, start_states=STARTS, max_rounds=30))
     assert roadmap.stats.start_states_covered == (True,) * len(STARTS)
     assert roadmap.goal.any() and np.all(roadmap.letters[roadmap.goal] == 1)
     result = synthesize(SynthesisProblem(system, dfa, regions, roadmap=roadmap), progress=False)
@@ -146,8 +147,8 @@ def test_waypoints_only_delivery_has_no_goal_waypoints():
     """phi_PD's regions are too small to hold an ellipsoid: no goal waypoint, nothing grown."""
     system, regions = delivery_system(), delivery_regions()
     dfa = scltl_to_dfa(PHI_PD, atoms=regions.atoms)
-    roadmap = build_roadmap(system, regions, dfa, K=-1.4 * np.eye(2), samples=48, steps=3, delta_w=1e-4,
-                            rng=np.random.default_rng(0), tube="covariance", sampler="goal")
+    roadmap = build_roadmap(system, regions, dfa, K=-1.4 * np.eye(2), steps=3, delta_w=1e-4,
+                            rng=np.random.default_rng(0), tube="covariance", sampler=GoalSampler(samples=48))
     assert roadmap.stats.stop_reason == "no_seeds"
     assert roadmap.n_waypoints == 0 and roadmap.coverage == 0.0
 
@@ -158,23 +159,24 @@ def test_start_states_become_waypoints():
     system, regions = delivery_system(), delivery_regions()
     dfa = scltl_to_dfa(PHI_PD, atoms=regions.atoms)
     starts = np.array([[-10.0, -1.0], [-10.5, 1.0]])  # well-posed centres left of the box
-    kwargs = dict(K=-1.4 * np.eye(2), samples=32, steps=3, delta_w=1e-4, rng=np.random.default_rng(2),
-                  tube="covariance", sampler="goal", entry_box=ENTRY, start_states=starts, max_rounds=30)
-    roadmap = build_roadmap(system, regions, dfa, **kwargs)
+    kwargs = dict(K=-1.4 * np.eye(2), steps=3, delta_w=1e-4, rng=np.random.default_rng(2), tube="covariance")
+    sampler = dict(samples=32, entry_box=ENTRY, start_states=starts, max_rounds=30)
+    roadmap = build_roadmap(system, regions, dfa, sampler=GoalSampler(**sampler), **kwargs)
     assert roadmap.stats.stop_reason == "covered" and roadmap.stats.rounds == 1
     for s in starts:
         hits = np.flatnonzero(np.all(np.isclose(roadmap.points, s), axis=1))
         assert hits.size == 1 and roadmap.goal_connected[hits[0]]
     kwargs["rng"] = np.random.default_rng(2)
-    other = build_roadmap(system, regions, dfa, include_start_states=False, **kwargs)
+    other = build_roadmap(system, regions, dfa, sampler=GoalSampler(include_start_states=False, **sampler), **kwargs)
     assert other.stats.start_states_covered == (True, True)
     assert not np.any(np.all(np.isclose(other.points[:, None], starts[None]), axis=-1))
 
 
 def test_auto_gain_and_stationary_shape_in_the_roadmap():
     system, regions = delivery_system(), delivery_regions()
-    roadmap = build_roadmap(system, regions, K="auto", Dw="stationary", samples=20, steps=3, delta_w=1e-4,
-                            rng=np.random.default_rng(0), tube="covariance", max_rounds=1)
+    roadmap = build_roadmap(system, regions, K="auto", Dw="stationary", steps=3, delta_w=1e-4,
+                            rng=np.random.default_rng(0), tube="covariance",
+                            sampler=UniformSampler(samples=20, max_rounds=1))
     K = waypoint_gain(system, delta_w=1e-4, steps=3, tube="covariance")
     np.testing.assert_allclose(roadmap.K, K)
     np.testing.assert_allclose(roadmap.Dw, np.eye(2), atol=1e-9)  # isotropic case
@@ -185,22 +187,39 @@ def test_auto_gain_and_stationary_shape_in_the_roadmap():
 @pytest.mark.parametrize(
     "kwargs, error, message",
     [
-        (dict(sampler="rrt"), InvalidValueError, "sampler must be one of"),
+        (dict(sampler="goal"), InvalidValueError, "sampler must be a UniformSampler or a GoalSampler"),
         (dict(tube="exact"), InvalidValueError, "tube must be one of"),
-        (dict(entry_box=([0.0], [1.0])), ShapeError, "entry_box must have dimension 2"),
-        (dict(start_states=[[0.0, 1.0, 2.0]]), ShapeError, "start_states must have shape"),
+        (dict(sampler=GoalSampler(4, entry_box=([0.0], [1.0]))), ShapeError, "entry_box must have dimension 2"),
+        (dict(sampler=GoalSampler(4, start_states=[[0.0, 1.0, 2.0]])), ShapeError, "start_states must have shape"),
         (dict(K="lqr"), InvalidValueError, "K must be an"),
         (dict(Dw="lyapunov"), InvalidValueError, "Dw must be an"),
-        (dict(goal_bias=1.5), InvalidValueError, "goal_bias must lie in"),
-        (dict(n_entry=0), InvalidValueError, "n_entry must be an integer"),
     ],
 )
 def test_bad_roadmap_options(kwargs, error, message):
     system, regions = delivery_system(), delivery_regions()
-    base = dict(K=-1.4 * np.eye(2), samples=4, steps=3, delta_w=1e-4, rng=np.random.default_rng(0))
+    base = dict(K=-1.4 * np.eye(2), sampler=UniformSampler(4), steps=3, delta_w=1e-4, rng=np.random.default_rng(0))
     base.update(kwargs)
     with pytest.raises(error, match=message):
         build_roadmap(system, regions, **base)
+
+
+@pytest.mark.parametrize(
+    "kwargs, message",
+    [
+        (dict(goal_bias=1.5), "goal_bias must lie in"),
+        (dict(n_entry=0), "n_entry must be an integer >= 1"),
+        (dict(patience=0.5), "patience must be an integer"),
+        (dict(samples=-1), "samples must be an integer >= 0"),
+        (dict(max_rounds=0), "max_rounds must be an integer >= 1"),
+        (dict(coverage_points=0), "coverage_points must be an integer >= 1"),
+    ],
+)
+def test_bad_sampler_options_are_refused_when_the_sampler_is_made(kwargs, message):
+    with pytest.raises(InvalidValueError, match=message):
+        GoalSampler(**{"samples": 4, **kwargs})
+    if "goal_bias" not in kwargs and "n_entry" not in kwargs and "patience" not in kwargs:
+        with pytest.raises(InvalidValueError, match=message):
+            UniformSampler(**{"samples": 4, **kwargs})
 
 
 # ---------------------------------------------------------------------------------------------
@@ -211,8 +230,8 @@ def test_bad_roadmap_options(kwargs, error, message):
 def test_nominal_paths_use_the_affine_term():
     c = np.array([0.4, -0.3])
     system, regions = delivery_system(offset=c), delivery_regions()
-    roadmap = build_roadmap(system, regions, K=-1.4 * np.eye(2), samples=40, steps=3, delta_w=1e-4,
-                            rng=np.random.default_rng(5), max_rounds=1, tube="covariance")
+    roadmap = build_roadmap(system, regions, K=-1.4 * np.eye(2), steps=3, delta_w=1e-4, rng=np.random.default_rng(5),
+                            tube="covariance", sampler=UniformSampler(samples=40, max_rounds=1))
     e = roadmap.edges
     assert len(e) > 20
     np.testing.assert_allclose(e.states[:, 1:], e.states[:, :-1] @ system.A.T + e.inputs @ system.B.T + c, atol=1e-9)
@@ -231,8 +250,8 @@ def test_tracking_with_the_affine_term_stays_in_the_tubes():
     c = np.array([0.4, -0.3])
     delta = 0.02
     system, regions = delivery_system(offset=c), delivery_regions()
-    roadmap = build_roadmap(system, regions, K=-1.4 * np.eye(2), samples=30, steps=3, delta_w=delta,
-                            rng=np.random.default_rng(6), max_rounds=1, tube="covariance")
+    roadmap = build_roadmap(system, regions, K=-1.4 * np.eye(2), steps=3, delta_w=delta, rng=np.random.default_rng(6),
+                            tube="covariance", sampler=UniformSampler(samples=30, max_rounds=1))
     rng = np.random.default_rng(7)
     e, radii, runs = roadmap.edges, roadmap.tube_radii, 50_000
     allowed = 1 - (1 - delta) ** 3

@@ -7,6 +7,7 @@ import pytest
 
 from stochsynth.errors import InvalidValueError, SpecificationError
 from stochsynth.model._regions import BoxRegion, RegionSet
+from stochsynth.roadmap import UniformSampler
 from stochsynth.roadmap._waypoints import build_roadmap
 from stochsynth.spec import scltl_to_dfa
 from stochsynth.synthesis import SynthesisProblem, synthesize
@@ -42,10 +43,9 @@ def chain():
     system = integrator_1d()
     regions = RegionSet([BoxRegion("p", [20.0], [30.0])])
     dfa = scltl_to_dfa("F p", atoms=regions.atoms)
-    roadmap = build_roadmap(
-        system, regions, dfa, eps_w=1.0, K=[[-0.5]], samples=0, steps=1, delta_w=0.1,
-        rng=np.random.default_rng(0), extra_waypoints=[[5.0], [13.0], [21.5]],
-    )
+    roadmap = build_roadmap(system, regions, dfa, eps_w=1.0, K=[[-0.5]], steps=1, delta_w=0.1,
+                            rng=np.random.default_rng(0),
+                            sampler=UniformSampler(samples=0, extra_waypoints=[[5.0], [13.0], [21.5]]))
     return system, regions, roadmap, dfa
 
 
@@ -109,10 +109,8 @@ def test_delivery_waypoints_only_bound_is_zero(delivery_system, delivery_roadmap
 def test_multiplicative_dominates_subtractive():
     system, regions = free_integrator_2d()
     dfa = scltl_to_dfa("F p", atoms=regions.atoms)
-    roadmap = build_roadmap(
-        system, regions, dfa, eps_w=0.3, K=-0.5 * np.eye(2), samples=30, steps=2, delta_w=0.05,
-        rng=np.random.default_rng(4), max_rounds=1,
-    )
+    roadmap = build_roadmap(system, regions, dfa, eps_w=0.3, K=-0.5 * np.eye(2), steps=2, delta_w=0.05,
+                            rng=np.random.default_rng(4), sampler=UniformSampler(samples=30, max_rounds=1))
     mult = solve(system, regions, dfa, roadmap).values.waypoint
     sub = solve(system, regions, dfa, roadmap, operator="subtractive").values.waypoint
     live = dfa.live_indices
@@ -129,10 +127,9 @@ def test_closed_loop_monte_carlo_respects_the_bound():
     # Appendix B with Dw = I: eps_w = ||Bw|| sqrt(r_w) / (1 - ||A + B K||)
     eps_w = 0.1 * np.sqrt(chi2.isf(delta_w, 2)) / (1 - 0.5) * (1 + 1e-9)
     dfa = scltl_to_dfa("F p", atoms=regions.atoms)
-    roadmap = build_roadmap(
-        system, regions, dfa, eps_w=eps_w, K=K, samples=40, steps=2, delta_w=delta_w,
-        rng=np.random.default_rng(8), max_rounds=1, extra_waypoints=[[9.0, 9.0]],
-    )
+    roadmap = build_roadmap(system, regions, dfa, eps_w=eps_w, K=K, steps=2, delta_w=delta_w,
+                            rng=np.random.default_rng(8),
+                            sampler=UniformSampler(samples=40, max_rounds=1, extra_waypoints=[[9.0, 9.0]]))
     res = solve(system, regions, dfa, roadmap)
     assert res.certified
     V = res.values.waypoint

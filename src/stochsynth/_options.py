@@ -23,6 +23,7 @@ __all__ = [
     "DEFAULT_KERNEL",
     "DEFAULT_RELATION",
     "DEFAULT_MAX_ITERATIONS",
+    "DEFAULT_INPUT_RESERVE",
     "DEFAULT_MAX_ROUNDS",
     "DEFAULT_SAMPLER",
     "DEFAULT_STEP_LOSS",
@@ -104,6 +105,8 @@ DEFAULT_WAYPOINT_OPERATOR: WaypointOperator = "multiplicative"
 DEFAULT_TUBE: Tube = "appendix_b"
 DEFAULT_SAMPLER: Sampler = "uniform"
 DEFAULT_MAX_ROUNDS: int = 10
+#: Share of each input's half range a waypoint gain chosen by the tool leaves to the nominal inputs.
+DEFAULT_INPUT_RESERVE: float = 0.3
 DEFAULT_TOLERANCE: float = 1e-6
 #: Discount of the value iteration that *chooses* the stationary policy of an unbounded problem
 #: whose grid layer pays no delta (a reach relation): nothing else in its operator prefers an

@@ -6,10 +6,14 @@ the letters they may read, and the checks of a given roadmap.  Theory: ``docs/th
 
 from ._roadmap import RoadmapStats, WaypointEdges, WaypointRoadmap
 from ._roadmap_check import check_roadmap
+from ._samplers import GoalSampler, RoadmapSampler, UniformSampler
 from ._waypoints import build_roadmap, roadmap_graph
 
 __all__ = [
+    "GoalSampler",
+    "RoadmapSampler",
     "RoadmapStats",
+    "UniformSampler",
     "WaypointEdges",
     "WaypointRoadmap",
     "build_roadmap",

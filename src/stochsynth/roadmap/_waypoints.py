@@ -9,22 +9,23 @@ start in ``E(x_w)`` the tubes ``1..k`` hold with probability at least ``(1 - del
 is fixed by its letters.  Derivations: ``docs/theory/waypoints.md``.
 
 Private modules: ``_wp_geometry`` (well-posedness), ``_edges`` (the LP/QP edge search),
-``_roadmap`` (data types), ``_roadmap_sampling`` (Alg. 1 and the goal-directed tree).
+``_roadmap`` (data types), ``_roadmap_sampling`` (Alg. 1 and the goal-directed tree),
+``_samplers`` (their options, :class:`UniformSampler` and :class:`GoalSampler`).
 """
 
 from __future__ import annotations
 
 import time
+from dataclasses import dataclass
 
 import networkx as nx
 import numpy as np
 
-from .._options import DEFAULT_MAX_ROUNDS, DEFAULT_SAMPLER, DEFAULT_TUBE, SAMPLERS, Sampler, Tube
-from .._validation import as_int, as_matrix, require_finite
+from .._options import DEFAULT_INPUT_RESERVE, DEFAULT_TUBE, SAMPLERS, Sampler, Tube
+from .._validation import as_matrix
 from .._validation import readonly_array as _readonly
-from ..errors import InvalidValueError, ShapeError, SpecificationError
-from ..model import RegionSet
-from ..model._system import LinearStochasticSystem, _as_box
+from ..errors import InvalidValueError, SpecificationError
+from ..model import Box, LinearStochasticSystem, RegionSet
 from ..similarity._checks import check_system
 from ..similarity._tube import (
     TUBES,
@@ -41,11 +42,10 @@ from ._roadmap_sampling import (
     coverage_lattice,
     covered_by,
     goal_connected,
-    grow_goal,
-    grow_uniform,
     needed_atoms,
     strongly_connected,
 )
+from ._samplers import GoalSampler, RoadmapSampler, UniformSampler, points_option, positive_int
 from ._wp_geometry import (
     GEOMETRY_TOLERANCE,
     check_shape_matrix,
@@ -56,6 +56,8 @@ from ._wp_geometry import (
 )
 
 __all__ = [
+    "GoalSampler",
+    "UniformSampler",
     "roadmap_graph",
     "ENDPOINT_TOLERANCE",
     "GEOMETRY_TOLERANCE",
@@ -69,17 +71,11 @@ __all__ = [
     "shrunk_input_box",
 ]
 
-def _positive_int(name, value, minimum=1) -> int:
-    return as_int(name, value, minimum=minimum, expected=f"an integer >= {minimum}")
-
-
-def _check_options(system, samples, steps, delta_w, max_rounds):
+def _check_options(system, steps, delta_w):
     check_system(system)
     if not (0.0 <= delta_w < 1.0):
         raise InvalidValueError(f"delta_w must lie in [0, 1), got {delta_w!r}")
-    _positive_int("steps", steps)
-    _positive_int("samples", samples, 0)
-    _positive_int("max_rounds", max_rounds)
+    positive_int("steps", steps)
 
 
 def _resolve_gain_and_shape(system, K, Dw, delta_w, steps, tube, input_reserve):
@@ -96,8 +92,8 @@ def _resolve_gain_and_shape(system, K, Dw, delta_w, steps, tube, input_reserve):
     return K, check_shape_matrix(Dw, system.n)
 
 
-def _resolve_tube(system, K, Dw, eps_w, delta_w, steps, tube):
-    """``(eps_w, radii (steps+1,), tube, endpoint slack)``."""
+def _resolve_tube(system, K, Dw, eps_w, delta_w, steps, tube) -> _TubeSpec:
+    """The radius, the radii of steps ``0..steps``, the construction and the endpoint slack."""
     if tube not in TUBES:
         raise InvalidValueError(f"tube must be one of {TUBES}, got {tube!r}")
     if isinstance(eps_w, WaypointPrecision):
@@ -105,17 +101,17 @@ def _resolve_tube(system, K, Dw, eps_w, delta_w, steps, tube):
             raise InvalidValueError(
                 f"eps_w was computed for delta_w = {eps_w.delta_w}, but delta_w = {delta_w} was given"
             )
-        return float(eps_w.eps_w), eps_w.radii(steps), eps_w.tube, float(eps_w.endpoint_slack)
+        return _TubeSpec(float(eps_w.eps_w), eps_w.radii(steps), eps_w.tube, float(eps_w.endpoint_slack))
     if eps_w is None:
         prec = waypoint_bound(system, K, delta_w, Dw=Dw, tube=tube, steps=steps)
-        return prec.eps_w, prec.radii(steps), tube, prec.endpoint_slack
+        return _TubeSpec(prec.eps_w, prec.radii(steps), tube, prec.endpoint_slack)
     eps = float(eps_w)
     if not np.isfinite(eps) or eps <= 0:
         raise InvalidValueError(f"eps_w must be finite and > 0, got {eps_w!r}")
     if tube == "covariance":
         prec = waypoint_bound(system, K, delta_w, Dw=Dw, tube=tube, steps=steps, eps_w=eps)
-        return prec.eps_w, prec.radii(steps), tube, prec.endpoint_slack
-    return eps, np.full(steps + 1, eps), tube, _given_radius_slack(system, K, Dw, eps, delta_w)
+        return _TubeSpec(prec.eps_w, prec.radii(steps), tube, prec.endpoint_slack)
+    return _TubeSpec(eps, np.full(steps + 1, eps), tube, _given_radius_slack(system, K, Dw, eps, delta_w))
 
 
 def _given_radius_slack(system, K, Dw, eps, delta_w) -> float:
@@ -129,18 +125,6 @@ def _given_radius_slack(system, K, Dw, eps, delta_w) -> float:
         except InvalidValueError:
             slack = 0.0
     return max(slack, 1e-12 * eps)
-
-
-def _points_option(name, value, n) -> np.ndarray | None:
-    if value is None:
-        return None
-    pts = np.array(value, dtype=float)
-    if pts.ndim == 1 and pts.shape[0] == n:
-        pts = pts[None]
-    if pts.ndim != 2 or pts.shape[1] != n:
-        raise ShapeError(f"{name} must have shape (k, {n}), got shape {pts.shape}")
-    require_finite(name, pts)
-    return pts
 
 
 def roadmap_graph(points, letters, source, target) -> nx.DiGraph:
@@ -159,36 +143,22 @@ def roadmap_graph(points, letters, source, target) -> nx.DiGraph:
     return graph
 
 
-def build_roadmap(  # noqa: PLR0913
+def build_roadmap(
     system: LinearStochasticSystem,
     regions: RegionSet,
     dfa=None,
     *,
-    eps_w=None,
     K,
-    samples: int,
     steps: int,
     delta_w: float,
     rng: np.random.Generator,
+    sampler: RoadmapSampler,
+    eps_w=None,
     Dw=None,
-    max_rounds: int = DEFAULT_MAX_ROUNDS,
-    require_strongly_connected: bool = True,
-    extra_waypoints=None,
-    qp_fallback: bool = True,
     tube: Tube = DEFAULT_TUBE,
-    sampler: Sampler = DEFAULT_SAMPLER,
-    entry_box=None,
-    start_states=None,
-    include_start_states: bool = True,
-    n_entry: int = 12,
-    seed_pool: int = 4000,
-    coverage_points: int = 2500,
-    max_waypoints: int = 400,
-    goal_bias: float = 0.8,
-    patience: int = 3,
-    input_reserve: float = 0.3,
+    input_reserve: float = DEFAULT_INPUT_RESERVE,
 ) -> WaypointRoadmap:
-    """Build a waypoint roadmap: Alg. 1 (``sampler="uniform"``) or goal-directed (``"goal"``).
+    """Build a waypoint roadmap: Alg. 1 (:class:`UniformSampler`) or goal-directed (:class:`GoalSampler`).
 
     Parameters
     ----------
@@ -196,8 +166,19 @@ def build_roadmap(  # noqa: PLR0913
     regions : RegionSet
         Output regions (letters are bit masks over ``regions.atoms``).
     dfa : DFA, optional
-        Checked for the atom order; with ``sampler="goal"`` and no ``entry_box`` it says which
-        regions are goals (those whose letter moves a live DFA state).
+        Checked for the atom order; with a :class:`GoalSampler` without ``entry_box`` it says
+        which regions are goals (those whose letter moves a live DFA state).
+    K : array_like, shape (m, n), or "auto"
+        Tracking gain; ``"auto"``: ``waypoint_gain`` (LQR gain minimising eps_w under the input
+        bounds, keeping ``input_reserve`` of each input range for the nominal inputs).
+    steps : int
+        ``n_s``, steps per edge.
+    delta_w : float
+        Per-step exit budget of the tubes.
+    rng : numpy.random.Generator
+    sampler : UniformSampler or GoalSampler
+        How the roadmap grows, with its options (candidates per round, rounds, coverage lattice,
+        hand-placed waypoints, ...).
     eps_w : float or WaypointPrecision, optional
         Waypoint radius.  ``None`` (default): computed by
         ``stochsynth.similarity.waypoint_bound`` with ``tube``.  A number with
@@ -206,51 +187,11 @@ def build_roadmap(  # noqa: PLR0913
         brings its own tube radii.  Edges end within ``endpoint_slack`` (Dw-norm) of their
         target, the margin the tube leaves (a given App. B radius below App. B's value is
         trusted as given, with a 1e-12 relative endpoint tolerance).
-    K : array_like, shape (m, n), or "auto"
-        Tracking gain; ``"auto"``: ``waypoint_gain`` (LQR gain minimising eps_w under the input
-        bounds, keeping ``input_reserve`` of each input range for the nominal inputs).
-    samples : int
-        Candidate points per round (uniform in ``X`` for ``"uniform"``; steered towards uncovered
-        space for ``"goal"``).
-    steps : int
-        ``n_s``, steps per edge.
-    delta_w : float
-        Per-step exit budget of the tubes.
-    rng : numpy.random.Generator
     Dw : array_like, shape (n, n), None or "stationary"
         Ellipsoid shape; identity by default; ``"stationary"``: inverse stationary covariance of
         the tracking error (``waypoint_shape``).
-    max_rounds : int
-        Bound on sampling rounds.
-    require_strongly_connected : bool
-        ``"uniform"`` only: resample until strongly connected (``False``: one round).
-    extra_waypoints : array_like, shape (k, n), optional
-        Waypoints placed by hand (added first; each must be well-posed).
-    qp_fallback : bool
-        Try the bounded minimum-energy QP when the LP path is not one-letter.
     tube : {"appendix_b", "covariance"}
         Tube construction when ``eps_w`` is not a ``WaypointPrecision``.
-    sampler : {"uniform", "goal"}
-    entry_box : Box or (lower, upper), optional
-        ``"goal"``: the gridded box; goal waypoints are those whose ellipsoid lies inside it
-        (the waypoint -> grid switch of Def. 6.1 needs that).  Without it the goals are
-        ellipsoids inside a region the DFA needs.  Also defines the coverage statistics.
-    start_states : array_like, shape (k, n), optional
-        ``"goal"``: grow until these (instead of a lattice of ``X``) are covered.
-    include_start_states : bool
-        ``"goal"``: offer the uncovered start states themselves as waypoints.
-    n_entry : int
-        ``"goal"``: goal waypoints placed first, spread over their feasible set.
-    seed_pool : int
-        ``"goal"``: points drawn in the feasible centre box to choose the goal waypoints from.
-    coverage_points : int
-        Points of the coverage lattice of ``X`` (about; a per-axis lattice).
-    max_waypoints : int
-        ``"goal"``: stop growing at this many waypoints.
-    goal_bias : float in [0, 1]
-        ``"goal"``: share of candidates steered towards uncovered targets (the rest uniform).
-    patience : int
-        ``"goal"``: stop after this many rounds without an accepted waypoint.
     input_reserve : float in (0, 1)
         With ``K="auto"``: share of each input's half range kept for the nominal inputs.
 
@@ -269,66 +210,80 @@ def build_roadmap(  # noqa: PLR0913
         ``dfa.atoms`` differs from ``regions.atoms``.
     """
     t_start = time.perf_counter()
-    _check_options(system, samples, steps, delta_w, max_rounds)
-    steps, samples, max_rounds = int(steps), int(samples), int(max_rounds)
-    delta_w = float(delta_w)
-    if sampler not in SAMPLERS:
-        raise InvalidValueError(f"sampler must be one of {SAMPLERS}, got {sampler!r}")
+    _check_options(system, steps, delta_w)
+    steps, delta_w = int(steps), float(delta_w)
+    if not isinstance(sampler, RoadmapSampler):
+        raise InvalidValueError("sampler must be a UniformSampler or a GoalSampler (stochsynth.roadmap), "
+                                f"got {type(sampler).__name__}")
     if not isinstance(rng, np.random.Generator):
         raise InvalidValueError(f"rng must be a numpy.random.Generator, got {type(rng).__name__}")
     if dfa is not None and tuple(dfa.atoms) != tuple(regions.atoms):
         raise SpecificationError(
             f"the DFA's atoms {tuple(dfa.atoms)} differ from the regions' atoms {tuple(regions.atoms)}"
         )
-    if not (0.0 <= float(goal_bias) <= 1.0):
-        raise InvalidValueError(f"goal_bias must lie in [0, 1], got {goal_bias!r}")
-    n_entry = _positive_int("n_entry", n_entry)
-    seed_pool = _positive_int("seed_pool", seed_pool)
-    coverage_points = _positive_int("coverage_points", coverage_points)
-    max_waypoints = _positive_int("max_waypoints", max_waypoints)
-    patience = _positive_int("patience", patience)
-    box = None if entry_box is None else _as_box("entry_box", entry_box, system.n)
-    starts = _points_option("start_states", start_states, system.n)
+    box = sampler.gridded_box(system.n)
+    starts = sampler.start_points(system.n)
 
     K, Dw = _resolve_gain_and_shape(system, K, Dw, delta_w, steps, tube, input_reserve)
-    eps_w, radii, tube, slack = _resolve_tube(system, K, Dw, eps_w, delta_w, steps, tube)
+    tube_spec = _resolve_tube(system, K, Dw, eps_w, delta_w, steps, tube)
     geoms = region_geometries(regions, system.C, Dw)
-    prob = edge_problem(system, regions, Dw, K, radii, steps, qp_fallback, slack, geoms=geoms)
-    needed = needed_atoms(dfa, len(regions.atoms))
-    b = RoadmapBuilder(system, regions, prob, geoms, eps_w, Dw, entry_box=box, needed=needed)
+    prob = edge_problem(system, regions, Dw, K, tube_spec.radii, steps, sampler.qp_fallback, tube_spec.slack,
+                        geoms=geoms)
+    b = RoadmapBuilder(system, regions, prob, geoms, tube_spec.eps_w, Dw, entry_box=box,
+                       needed=needed_atoms(dfa, len(regions.atoms)))
+    _add_extra_waypoints(b, points_option("extra_waypoints", sampler.extra_waypoints, system.n))
 
-    extra = _points_option("extra_waypoints", extra_waypoints, system.n)
-    if extra is not None:
-        letters, ok = b.well_posed(extra)
-        if not np.all(ok):
-            i = int(np.flatnonzero(~ok)[0])
-            raise InvalidValueError(
-                f"extra waypoint {i} at {extra[i].tolist()} is not well-posed: its ellipsoid leaves the "
-                "state space or does not carry one letter"
-            )
-        b.add_points(extra, letters)  # connected by the sampler's first round
-
-    lattice = coverage_lattice(system.states, coverage_points)
+    lattice = coverage_lattice(system.states, sampler.coverage_points)
     outside = np.ones(lattice.shape[0], bool) if box is None else ~box.contains(lattice)
-    n_seeds = 0
-    if sampler == "uniform":
-        rounds, reason = grow_uniform(b, rng, samples=samples, max_rounds=max_rounds,
-                                      require_strongly_connected=require_strongly_connected)
-    else:
-        targets = starts if starts is not None else lattice[outside]
-        rounds, n_seeds, reason = grow_goal(
-            b, rng, samples=samples, max_rounds=max_rounds, n_entry=n_entry, seed_pool=seed_pool,
-            targets=targets, start_states=starts if include_start_states else None,
-            max_waypoints=max_waypoints, goal_bias=float(goal_bias), patience=patience,
-        )
+    rounds, n_seeds, reason = sampler.grow(b, rng, lattice=lattice, outside=outside, n=system.n)
     if prob is None and reason not in ("no_seeds",):
         reason = "no_inputs"
-    return _finish(b, system, regions, K, Dw, eps_w, radii, tube, slack, steps, delta_w, rounds, reason,
-                   sampler, n_seeds, lattice, outside, box, starts, t_start)
+    growth = _Growth(sampler.name, int(rounds), int(n_seeds), reason, lattice, outside, box, starts, t_start)
+    return _finish(b, system, regions, K, Dw, tube_spec, steps, delta_w, growth)
 
 
-def _finish(b, system, regions, K, Dw, eps_w, radii, tube, slack, steps, delta_w, rounds, reason, sampler,  # noqa: PLR0913
-            n_seeds, lattice, outside, box, starts, t_start) -> WaypointRoadmap:
+def _add_extra_waypoints(b: RoadmapBuilder, extra: np.ndarray | None) -> None:
+    """Add the hand-placed waypoints (connected by the sampler's first round); each must be well-posed."""
+    if extra is None:
+        return
+    letters, ok = b.well_posed(extra)
+    if not np.all(ok):
+        i = int(np.flatnonzero(~ok)[0])
+        raise InvalidValueError(
+            f"extra waypoint {i} at {extra[i].tolist()} is not well-posed: its ellipsoid leaves the "
+            "state space or does not carry one letter"
+        )
+    b.add_points(extra, letters)
+
+
+@dataclass(frozen=True)
+class _TubeSpec:
+    """The roadmap's tube: the waypoint radius, the radii of steps ``0..n_s``, the construction and
+    the endpoint slack."""
+
+    eps_w: float
+    radii: np.ndarray
+    tube: Tube
+    slack: float
+
+
+@dataclass(frozen=True, eq=False)
+class _Growth:
+    """How the roadmap grew, for its statistics."""
+
+    sampler: Sampler
+    rounds: int
+    n_seeds: int
+    reason: str
+    lattice: np.ndarray
+    outside: np.ndarray
+    box: Box | None
+    starts: np.ndarray | None
+    t_start: float
+
+
+def _finish(b, system, regions, K, Dw, tube: _TubeSpec, steps: int, delta_w: float,
+            growth: _Growth) -> WaypointRoadmap:
     src, tgt, ins, sts, lets = b.edge_arrays()
     order = np.lexsort((tgt, src))
     m = system.m
@@ -341,24 +296,9 @@ def _finish(b, system, regions, K, Dw, eps_w, radii, tube, slack, steps, delta_w
     connected, n_components = strongly_connected(W, edges.source, edges.target)
     goal = b.goal_mask() if W else np.zeros(0, bool)
     gc = goal_connected(W, edges.source, edges.target, goal)
-    has_goal_set = box is not None or bool(np.any(b.needed))
-    covered = covered_by(lattice, points[gc], Dw, eps_w)
-    coverage = float(np.mean(covered)) if has_goal_set else float("nan")
-    coverage_out = float(np.mean(covered[outside])) if (box is not None and outside.any()) else float("nan")
-    starts_cov = None if starts is None else tuple(bool(c) for c in covered_by(starts, points[gc], Dw, eps_w))
-    counters = b.prob.counters if b.prob is not None else {"pairs": 0, "least_norm": 0, "lp": 0, "qp": 0}
-    stats = RoadmapStats(
-        sampler=sampler, stop_reason=reason, rounds=int(rounds), n_candidates=int(b.n_candidates),
-        n_seeds=int(n_seeds), n_waypoints=int(W), n_edges=len(edges), n_goal=int(goal.sum()),
-        n_goal_connected=int(gc.sum()), pairs_tested=int(counters["pairs"]),
-        least_norm_paths=int(counters["least_norm"]), lp_solves=int(counters["lp"]),
-        qp_solves=int(counters["qp"]), coverage=coverage, coverage_outside_entry_box=coverage_out,
-        lattice_points=int(lattice.shape[0]), start_states_covered=starts_cov,
-        build_seconds=time.perf_counter() - t_start,
-    )
     return WaypointRoadmap(
         points=_readonly(points),
-        eps_w=float(eps_w),
+        eps_w=float(tube.eps_w),
         Dw=_readonly(Dw),
         K=_readonly(K),
         steps=steps,
@@ -369,12 +309,34 @@ def _finish(b, system, regions, K, Dw, eps_w, radii, tube, slack, steps, delta_w
         graph=roadmap_graph(points, letters, edges.source, edges.target),
         strongly_connected=bool(connected),
         n_components=int(n_components),
-        tube=tube,
-        tube_radii=np.asarray(radii, float),
-        endpoint_slack=float(slack),
+        tube=tube.tube,
+        tube_radii=np.asarray(tube.radii, float),
+        endpoint_slack=float(tube.slack),
         goal=goal,
         goal_connected=gc,
-        stats=stats,
+        stats=_stats(b, growth, points[gc], Dw, tube.eps_w, len(edges), int(goal.sum()), int(gc.sum())),
         system=system,
         regions=regions,
+    )
+
+
+def _stats(b, growth: _Growth, goal_connected_points, Dw, eps_w: float, n_edges: int, n_goal: int,
+           n_goal_connected: int) -> RoadmapStats:
+    """The roadmap's statistics: its growth, its size, the coverage of the lattice and of the starts."""
+    has_goal_set = growth.box is not None or bool(np.any(b.needed))
+    covered = covered_by(growth.lattice, goal_connected_points, Dw, eps_w)
+    outside = growth.outside
+    coverage = float(np.mean(covered)) if has_goal_set else float("nan")
+    coverage_out = float(np.mean(covered[outside])) if (growth.box is not None and outside.any()) else float("nan")
+    starts_cov = (None if growth.starts is None else
+                  tuple(bool(c) for c in covered_by(growth.starts, goal_connected_points, Dw, eps_w)))
+    counters = b.prob.counters if b.prob is not None else {"pairs": 0, "least_norm": 0, "lp": 0, "qp": 0}
+    return RoadmapStats(
+        sampler=growth.sampler, stop_reason=growth.reason, rounds=growth.rounds, n_candidates=int(b.n_candidates),
+        n_seeds=growth.n_seeds, n_waypoints=int(b.points.shape[0]), n_edges=n_edges, n_goal=n_goal,
+        n_goal_connected=n_goal_connected, pairs_tested=int(counters["pairs"]),
+        least_norm_paths=int(counters["least_norm"]), lp_solves=int(counters["lp"]),
+        qp_solves=int(counters["qp"]), coverage=coverage, coverage_outside_entry_box=coverage_out,
+        lattice_points=int(growth.lattice.shape[0]), start_states_covered=starts_cov,
+        build_seconds=time.perf_counter() - growth.t_start,
     )

@@ -16,7 +16,7 @@ from dataclasses import dataclass
 import numpy as np
 from scipy import special
 
-from .._options import DEFAULT_TUBE, TUBES, Tube
+from .._options import DEFAULT_INPUT_RESERVE, DEFAULT_TUBE, TUBES, Tube
 from .._validation import as_int, as_matrix, as_positive_definite
 from ..errors import InvalidValueError
 from ..model import LinearStochasticSystem
@@ -516,7 +516,7 @@ def _input_margin(K, Dw, radii_in) -> np.ndarray:
 
 
 def waypoint_gain(system, *, delta_w: float, steps: int, tube: Tube = DEFAULT_TUBE, Dw=None,
-                  input_reserve: float = 0.3, weights=None) -> np.ndarray:
+                  input_reserve: float = DEFAULT_INPUT_RESERVE, weights=None) -> np.ndarray:
     """A tracking gain ``K`` minimising the waypoint radius under the input bounds.
 
     Searches the LQR gains ``K(rho) = -(rho I + B^T P B)^{-1} B^T P A`` (``P`` the stabilising

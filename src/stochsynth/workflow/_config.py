@@ -4,11 +4,13 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
 from .._options import (
     DEFAULT_EVALUATION,
+    DEFAULT_INPUT_RESERVE,
     DEFAULT_MAX_ITERATIONS,
     DEFAULT_TOLERANCE,
     Evaluation,
@@ -21,6 +23,7 @@ from .._options import (
     WaypointOperator,
 )
 from ..model import Box, LinearStochasticSystem, NonlinearStochasticSystem, RegionSet
+from ..roadmap import GoalSampler, RoadmapSampler, UniformSampler
 
 __all__ = ["Case", "GridConfig", "ShippedCase", "SimulateConfig", "SynthesisConfig", "WaypointConfig"]
 
@@ -132,7 +135,7 @@ class WaypointConfig:
     options : tuple of (str, int or float)
         Options of the goal-directed sampler given in the case file (``n_entry``, ``seed_pool``,
         ``coverage_points``, ``max_waypoints``, ``patience``: int; ``goal_bias``,
-        ``input_reserve``: float), passed to ``stochsynth.roadmap.build_roadmap``.
+        ``input_reserve``: float): the sampler's (:meth:`roadmap_sampler`) and :attr:`input_reserve`.
     """
 
     samples: int
@@ -149,9 +152,29 @@ class WaypointConfig:
     start_states: str
     options: tuple[tuple[str, int | float], ...]
 
-    def roadmap_options(self) -> dict:
-        """Keyword options of ``build_roadmap`` given in the case file."""
-        return dict(self.options)
+    @property
+    def input_reserve(self) -> float:
+        """With ``K = "auto"``: the share of each input's half range kept for the nominal inputs."""
+        return float(dict(self.options).get("input_reserve", DEFAULT_INPUT_RESERVE))
+
+    def roadmap_sampler(self, *, entry_box=None, start_states=None) -> RoadmapSampler:
+        """The sampler of the case's roadmap, with the options the case file gives.
+
+        Parameters
+        ----------
+        entry_box : Box, optional
+            With ``sampler = "goal"``: the gridded box the goal waypoints must lie in.
+        start_states : array_like, shape (k, n), optional
+            With ``sampler = "goal"``: the states to cover (default: a lattice of X).
+        """
+        options: dict[str, Any] = {k: v for k, v in self.options if k != "input_reserve"}
+        if self.sampler == "goal":
+            return GoalSampler(samples=self.samples, max_rounds=self.max_rounds, entry_box=entry_box,
+                               start_states=start_states, **options)
+        # the goal sampler's own options do not apply to Alg. 1
+        kept = {k: v for k, v in options.items() if k == "coverage_points"}
+        return UniformSampler(samples=self.samples, max_rounds=self.max_rounds,
+                              require_strongly_connected=self.max_rounds > 1, **kept)
 
 
 @dataclass(frozen=True)

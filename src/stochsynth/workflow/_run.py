@@ -209,16 +209,14 @@ def _stage_waypoints(case: Case, wp: WaypointConfig, state: _State) -> None:
     from ..roadmap import build_roadmap
     from ..similarity import waypoint_bound
 
-    extra = wp.roadmap_options()
-    if wp.sampler == "goal":
-        if case.grid is not None:
-            extra["entry_box"] = case.grid.region
-        if wp.start_states == "x0" and case.x0 is not None:
-            extra["start_states"] = np.asarray(case.x0)[None, :]
+    sampler = wp.roadmap_sampler(
+        entry_box=None if case.grid is None else case.grid.region,
+        start_states=np.asarray(case.x0)[None, :] if wp.start_states == "x0" and case.x0 is not None else None,
+    )
     state.roadmap = build_roadmap(
-        _linear(case), case.regions, state.built_dfa(), eps_w=wp.eps_w, K=wp.K, Dw=wp.Dw, samples=wp.samples,
-        steps=wp.steps, delta_w=wp.delta, rng=np.random.default_rng(wp.seed), max_rounds=wp.max_rounds,
-        require_strongly_connected=wp.max_rounds > 1, tube=wp.tube, sampler=wp.sampler, **extra,
+        _linear(case), case.regions, state.built_dfa(), eps_w=wp.eps_w, K=wp.K, Dw=wp.Dw, steps=wp.steps,
+        delta_w=wp.delta, rng=np.random.default_rng(wp.seed), sampler=sampler, tube=wp.tube,
+        input_reserve=wp.input_reserve,
     )
     rm = state.roadmap
     # When the tube cannot be computed, the synthesis problem's certification says why.
