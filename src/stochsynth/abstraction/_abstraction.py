@@ -364,7 +364,17 @@ def build_abstraction(
     )
 
 
-def _check_build_arguments(system, grid, inputs, kernel, sublattice, truncation, dynamics, convolution):  # noqa: C901, PLR0912
+def _check_build_arguments(system, grid, inputs, kernel, sublattice, truncation, dynamics, convolution):
+    """The checks of :func:`build_abstraction`'s arguments, in this order (the first mistake is the one named)."""
+    _check_argument_types(system, grid, inputs)
+    _check_dimensions(system, grid, inputs)
+    _check_kernel_options(kernel, sublattice, truncation)
+    _check_dynamics(kernel, dynamics)
+    _check_convolution(kernel, convolution)
+
+
+def _check_argument_types(system, grid, inputs) -> None:
+    """``grid`` is a Grid, ``inputs`` an InputGrid and ``system`` has what a linear system has."""
     if not isinstance(grid, Grid):
         raise InvalidValueError(f"grid must be a stochsynth.abstraction.Grid, got {type(grid).__name__}")
     if not isinstance(inputs, InputGrid):
@@ -372,6 +382,10 @@ def _check_build_arguments(system, grid, inputs, kernel, sublattice, truncation,
     for attr in ("A", "B", "Bw", "states"):
         if not hasattr(system, attr):
             raise InvalidValueError(f"system must be a LinearStochasticSystem (missing {attr!r})")
+
+
+def _check_dimensions(system, grid: Grid, inputs: InputGrid) -> None:
+    """The grid and the inputs have the system's dimensions, and the grid lies inside its state space."""
     n, m = system.A.shape[0], system.B.shape[1]
     if grid.dim != n:
         raise ShapeError(f"grid has dimension {grid.dim} but the system state has dimension {n}")
@@ -379,6 +393,10 @@ def _check_build_arguments(system, grid, inputs, kernel, sublattice, truncation,
         raise ShapeError(f"inputs have dimension {inputs.dim} but the system input has dimension {m}")
     if not grid.box.sub_box_of(system.states):
         raise InvalidValueError(f"grid box {grid.box!r} is not inside the state space {system.states!r}")
+
+
+def _check_kernel_options(kernel, sublattice, truncation) -> None:
+    """A known kernel, a sublattice (the tensor kernel's only) and a truncation in (0, 0.5)."""
     if kernel not in KERNELS:
         raise InvalidValueError(f"kernel must be one of {KERNELS}, got {kernel!r}")
     as_int("sublattice", sublattice, minimum=1)
@@ -386,11 +404,20 @@ def _check_build_arguments(system, grid, inputs, kernel, sublattice, truncation,
         raise InvalidValueError(f"sublattice applies to kernel='tensor' only, got sublattice={sublattice} with kernel='exact'")
     if not isinstance(truncation, (int, float, np.floating)) or not 0.0 < float(truncation) < 0.5:
         raise InvalidValueError(f"truncation must be a float in (0, 0.5), got {truncation!r}")
-    if dynamics is not None:
-        if kernel != "tensor":
-            raise InvalidValueError("dynamics=f is only supported with kernel='tensor'")
-        if not callable(dynamics):
-            raise InvalidValueError(f"dynamics must be callable f(x, u), got {type(dynamics).__name__}")
+
+
+def _check_dynamics(kernel, dynamics) -> None:
+    """A map ``f(x, u)`` replacing ``A x + B u + c``: callable, with the tensor kernel only."""
+    if dynamics is None:
+        return
+    if kernel != "tensor":
+        raise InvalidValueError("dynamics=f is only supported with kernel='tensor'")
+    if not callable(dynamics):
+        raise InvalidValueError(f"dynamics must be callable f(x, u), got {type(dynamics).__name__}")
+
+
+def _check_convolution(kernel, convolution) -> None:
+    """A known convolution; other than ``"auto"`` with the tensor kernel only."""
     if convolution not in CONVOLUTIONS:
         raise InvalidValueError(f"convolution must be 'auto', 'separable' or 'fft', got {convolution!r}")
     if convolution != "auto" and kernel != "tensor":

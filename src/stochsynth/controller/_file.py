@@ -440,7 +440,7 @@ class _Reader:
         return full
 
 
-def read_controller_file(path) -> tuple[ControllerFile, dict[str, np.ndarray]]:  # noqa: C901
+def read_controller_file(path) -> tuple[ControllerFile, dict[str, np.ndarray]]:
     """The header and the arrays of a controller file, checked (format, version, checksum).
 
     Parameters
@@ -455,6 +455,16 @@ def read_controller_file(path) -> tuple[ControllerFile, dict[str, np.ndarray]]: 
     path = Path(path)
     if not path.is_file():
         raise ControllerFileError(f"{path}: no such controller file")
+    arrays = _read_members(path)
+    header = _decode_header(path, arrays.pop(_HEADER))
+    _check_format(path, header)
+    _check_checksum(path, header, arrays)
+    _check_header(path, header)
+    return ControllerFile(path, header), arrays
+
+
+def _read_members(path: Path) -> dict[str, np.ndarray]:
+    """Every member of the archive at ``path``, the header included (refused: not an archive, no header, no arrays)."""
     try:
         with np.load(path, allow_pickle=False) as archive:
             if _HEADER not in archive.files:
@@ -466,10 +476,19 @@ def read_controller_file(path) -> tuple[ControllerFile, dict[str, np.ndarray]]: 
         raise ControllerFileError(f"{path}: not a stochsynth controller file, or a damaged one ({exc})") from None
     if not all(isinstance(a, np.ndarray) for a in arrays.values()):
         raise ControllerFileError(f"{path}: damaged controller file: a member is not an array")
+    return arrays
+
+
+def _decode_header(path: Path, raw: np.ndarray):
+    """The JSON document of the ``header`` member (any JSON value: :func:`_check_format` checks it is a dict)."""
     try:
-        header = json.loads(arrays.pop(_HEADER).tobytes().decode("utf-8"))
+        return json.loads(raw.tobytes().decode("utf-8"))
     except (UnicodeDecodeError, json.JSONDecodeError, AttributeError) as exc:
         raise ControllerFileError(f"{path}: damaged controller file: its header is not JSON ({exc})") from None
+
+
+def _check_format(path: Path, header) -> None:
+    """The header names this format, in a version this stochsynth reads."""
     if not isinstance(header, dict) or header.get("format") != CONTROLLER_FORMAT:
         what = header.get("format") if isinstance(header, dict) else type(header).__name__
         raise ControllerFileError(f"{path}: not a stochsynth controller file (format {what!r})")
@@ -480,6 +499,10 @@ def read_controller_file(path) -> tuple[ControllerFile, dict[str, np.ndarray]]: 
         by = header.get("written_by", {}).get("version", "?")
         raise ControllerFileError(f"{path}: written in controller-file format {version} (stochsynth {by}); this "
                                   f"stochsynth reads format {CONTROLLER_FORMAT_VERSION} and older: upgrade it")
+
+
+def _check_checksum(path: Path, header: dict, arrays: dict[str, np.ndarray]) -> None:
+    """The stored checksum is the one of the header and the arrays (it stays in ``header``, as its last key)."""
     stored = header.pop("checksum", None)
     try:
         computed = _checksum(header, arrays)
@@ -488,8 +511,6 @@ def read_controller_file(path) -> tuple[ControllerFile, dict[str, np.ndarray]]: 
     if stored != computed:
         raise ControllerFileError(f"{path}: checksum mismatch: the file was damaged or edited after it was written")
     header["checksum"] = stored
-    _check_header(path, header)
-    return ControllerFile(path, header), arrays
 
 
 #: Keys of the header and their JSON types (checked before anything is read from them).

@@ -185,7 +185,7 @@ def _grid_relation(table: Mapping, where: _Where) -> Relation:
 _LMI_ONLY = ("eps", "delta", "deviation", "optimize_D", "switching", "surrogate_cells")
 
 
-def _parse_grid(table: Mapping, where: _Where, system) -> GridConfig:  # noqa: C901, PLR0912
+def _parse_grid(table: Mapping, where: _Where, system) -> GridConfig:
     if isinstance(system, NonlinearStochasticSystem):
         return _parse_nonlinear_grid(table, where, system)
     if "step_loss" in table:
@@ -197,37 +197,12 @@ def _parse_grid(table: Mapping, where: _Where, system) -> GridConfig:  # noqa: C
     cells = _int_vector(sec, "cells", where, length=n, what="state axis")
     inputs = _int_vector(sec, "inputs", where, length=m, what="input axis")
     region = _grid_region(sec, where, system)
-    if relation != "lmi":
-        for key in _LMI_ONLY:
-            if key in sec:
-                raise where.error(key, f"not used with relation = {relation!r} (delta = 0; its label margins are "
-                                       "computed from the kernel's deviation); name eps only with relation = 'lmi'")
-    start = cast(StartMode, _choice(sec, "start", where, START_MODES, DEFAULT_START))
-    if start == "point" and relation == "lmi":
-        raise where.error("start", "'point' needs a delta = 0 relation ('auto' or 'reach': the sub-problem from "
-                                   "x1 starts its error box at the half cell)")
-    eps = readonly_array(sec.get("eps", [0.0]))
-    if eps.size == 0 or np.any(eps < 0):
-        raise where.error("eps", f"expected one precision >= 0 per layer, got {sec['eps']}")
-    delta = _grid_delta(sec, where, n_layers=eps.size)
-    if delta is None and np.any(eps == 0) and relation == "lmi":
-        raise where.error(
-            "eps", "a precision of 0 needs an explicit [grid] delta (no guarantee is computed)"
-        )
-    deviation = None
-    if "deviation" in sec:
-        deviation = readonly_array(sec["deviation"])
-        if deviation.size != n or np.any(deviation < 0):
-            raise where.error("deviation", f"expected {n} entries >= 0, got {sec['deviation']}")
-    K = None if relation == "lmi" else "auto"  # a delta = 0 relation chooses its gain unless given one
-    if "K" in sec:
-        K = "auto" if sec["K"] == "auto" else _matrix(where, "K", sec["K"], (m, n))
-    switching = _choice(sec, "switching", where, SWITCHINGS, DEFAULT_SWITCHING)
-    surrogate = None
-    if "surrogate_cells" in sec:
-        surrogate = _int_vector(sec, "surrogate_cells", where, length=n, what="state axis")
-    if switching == "surrogate" and surrogate is None:
-        raise where.error("surrogate_cells", "required when switching = 'surrogate'")
+    _refuse_lmi_only_keys(sec, where, relation)
+    start = _grid_start(sec, where, relation)
+    eps, delta = _grid_precisions(sec, where, relation)
+    deviation = _grid_deviation(sec, where, n=n)
+    K = _grid_gain(sec, where, relation, shape=(m, n))
+    switching, surrogate = _grid_switching(sec, where, n=n)
     return GridConfig(
         cells=cells,
         inputs=inputs,
@@ -239,11 +214,71 @@ def _parse_grid(table: Mapping, where: _Where, system) -> GridConfig:  # noqa: C
         deviation=deviation,
         K=K,
         optimize_D=bool(sec.get("optimize_D", False)),
-        switching=cast(Switching, switching),
+        switching=switching,
         surrogate_cells=surrogate,
         sublattice=_positive_int(sec, "sublattice", where, DEFAULT_SUBLATTICE),
         start=start,
     )
+
+
+def _refuse_lmi_only_keys(sec: Mapping, where: _Where, relation: Relation) -> None:
+    """A delta = 0 relation (``"auto"``, ``"reach"``) refuses the keys of the (eps, delta) ones (``_LMI_ONLY``)."""
+    if relation == "lmi":
+        return
+    for key in _LMI_ONLY:
+        if key in sec:
+            raise where.error(key, f"not used with relation = {relation!r} (delta = 0; its label margins are "
+                                   "computed from the kernel's deviation); name eps only with relation = 'lmi'")
+
+
+def _grid_start(sec: Mapping, where: _Where, relation: Relation) -> StartMode:
+    """``[grid] start``: ``"point"`` needs a delta = 0 relation."""
+    start = cast(StartMode, _choice(sec, "start", where, START_MODES, DEFAULT_START))
+    if start == "point" and relation == "lmi":
+        raise where.error("start", "'point' needs a delta = 0 relation ('auto' or 'reach': the sub-problem from "
+                                   "x1 starts its error box at the half cell)")
+    return start
+
+
+def _grid_precisions(sec: Mapping, where: _Where, relation: Relation) -> tuple[np.ndarray, np.ndarray | None]:
+    """``[grid] eps`` and ``delta``: one precision >= 0 per layer; with ``"lmi"``, a precision of 0 needs a delta."""
+    eps = readonly_array(sec.get("eps", [0.0]))
+    if eps.size == 0 or np.any(eps < 0):
+        raise where.error("eps", f"expected one precision >= 0 per layer, got {sec['eps']}")
+    delta = _grid_delta(sec, where, n_layers=eps.size)
+    if delta is None and np.any(eps == 0) and relation == "lmi":
+        raise where.error(
+            "eps", "a precision of 0 needs an explicit [grid] delta (no guarantee is computed)"
+        )
+    return eps, delta
+
+
+def _grid_deviation(sec: Mapping, where: _Where, *, n: int) -> np.ndarray | None:
+    """``[grid] deviation``: the kernel's per-axis deviation bound given by the case (``None``: the kernel's own)."""
+    if "deviation" not in sec:
+        return None
+    deviation = readonly_array(sec["deviation"])
+    if deviation.size != n or np.any(deviation < 0):
+        raise where.error("deviation", f"expected {n} entries >= 0, got {sec['deviation']}")
+    return deviation
+
+
+def _grid_gain(sec: Mapping, where: _Where, relation: Relation, *, shape: tuple[int, int]) -> np.ndarray | str | None:
+    """``[grid] K``: a matrix or ``"auto"``; without it a delta = 0 relation chooses its gain, ``"lmi"`` has none."""
+    if "K" not in sec:
+        return None if relation == "lmi" else "auto"
+    return "auto" if sec["K"] == "auto" else _matrix(where, "K", sec["K"], shape)
+
+
+def _grid_switching(sec: Mapping, where: _Where, *, n: int) -> tuple[Switching, tuple | None]:
+    """``[grid] switching`` and ``surrogate_cells`` (required by ``switching = "surrogate"``)."""
+    switching = _choice(sec, "switching", where, SWITCHINGS, DEFAULT_SWITCHING)
+    surrogate = None
+    if "surrogate_cells" in sec:
+        surrogate = _int_vector(sec, "surrogate_cells", where, length=n, what="state axis")
+    if switching == "surrogate" and surrogate is None:
+        raise where.error("surrogate_cells", "required when switching = 'surrogate'")
+    return cast(Switching, switching), surrogate
 
 
 def _parse_nonlinear_grid(table: Mapping, where: _Where, system: NonlinearStochasticSystem) -> GridConfig:
@@ -288,35 +323,15 @@ def _grid_delta(sec: Mapping, where: _Where, *, n_layers: int) -> np.ndarray | N
 _SAMPLER_INTS = ("n_entry", "seed_pool", "coverage_points", "max_waypoints", "patience")
 
 
-def _parse_waypoints(  # noqa: C901
+def _parse_waypoints(
     table: Mapping, where: _Where, system: LinearStochasticSystem, *, has_grid: bool
 ) -> WaypointConfig:
     sec = _read_section(table, _WAYPOINTS, where)
-    delta = float(sec["delta"])
-    if not 0 < delta < 1:
-        raise where.error("delta", f"expected Delta_w in (0, 1), got {delta}")
-    if "K" not in sec:
-        K = readonly_array(np.zeros((system.m, system.n)))
-    elif sec["K"] == "auto":
-        K = "auto"
-    else:
-        K = _matrix(where, "K", sec["K"], (system.m, system.n))
-    Dw = sec.get("Dw")
-    if Dw is not None and Dw != "stationary":
-        Dw = _matrix(where, "Dw", Dw, (system.n, system.n))
-    eps_w = sec.get("eps_w")
-    if eps_w is not None and eps_w <= 0:
-        raise where.error("eps_w", f"expected a number > 0, got {eps_w}")
-    options: dict[str, int | float] = {}
-    for key in _SAMPLER_INTS:
-        if key in sec:
-            options[key] = _required_int(sec, key, where)
-    for key in ("goal_bias", "input_reserve"):
-        if key in sec:
-            value = float(sec[key])
-            if not 0.0 <= value <= 1.0 or (key == "input_reserve" and not 0.0 < value < 1.0):
-                raise where.error(key, f"expected a number in {'(0, 1)' if key == 'input_reserve' else '[0, 1]'}, got {value}")
-            options[key] = value
+    delta = _waypoint_delta(sec, where)
+    K = _waypoint_gain(sec, where, system)
+    Dw = _waypoint_weighting(sec, where, system)
+    eps_w = _waypoint_eps_w(sec, where)
+    options = _sampler_options(sec, where)
     return WaypointConfig(
         samples=_required_int(sec, "samples", where),
         steps=_required_int(sec, "steps", where),
@@ -324,14 +339,67 @@ def _parse_waypoints(  # noqa: C901
         K=K,
         seed=_positive_int(sec, "seed", where, 0, minimum=0),
         operator=cast(WaypointOperator, _choice(sec, "operator", where, WAYPOINT_OPERATORS, DEFAULT_WAYPOINT_OPERATOR)),
-        eps_w=None if eps_w is None else float(eps_w),
+        eps_w=eps_w,
         max_rounds=_positive_int(sec, "max_rounds", where, DEFAULT_MAX_ROUNDS),
         Dw=Dw,
         tube=cast(Tube, _choice(sec, "tube", where, TUBES, DEFAULT_TUBE)),
         sampler=cast(Sampler, _choice(sec, "sampler", where, SAMPLERS, "goal" if has_grid else DEFAULT_SAMPLER)),
         start_states=_choice(sec, "start_states", where, ("lattice", "x0"), "lattice"),
-        options=tuple(sorted(options.items())),
+        options=options,
     )
+
+
+def _waypoint_delta(sec: Mapping, where: _Where) -> float:
+    """``[waypoints] delta``: Delta_w in (0, 1)."""
+    delta = float(sec["delta"])
+    if not 0 < delta < 1:
+        raise where.error("delta", f"expected Delta_w in (0, 1), got {delta}")
+    return delta
+
+
+def _waypoint_gain(sec: Mapping, where: _Where, system: LinearStochasticSystem) -> np.ndarray | str:
+    """``[waypoints] K``: a matrix or ``"auto"`` (default: the zero gain)."""
+    if "K" not in sec:
+        return readonly_array(np.zeros((system.m, system.n)))
+    if sec["K"] == "auto":
+        return "auto"
+    return _matrix(where, "K", sec["K"], (system.m, system.n))
+
+
+def _waypoint_weighting(sec: Mapping, where: _Where, system: LinearStochasticSystem) -> np.ndarray | str | None:
+    """``[waypoints] Dw``: the ellipsoid shape, a matrix, ``"stationary"`` or ``None`` (the identity)."""
+    Dw = sec.get("Dw")
+    if Dw is not None and Dw != "stationary":
+        Dw = _matrix(where, "Dw", Dw, (system.n, system.n))
+    return Dw
+
+
+def _waypoint_eps_w(sec: Mapping, where: _Where) -> float | None:
+    """``[waypoints] eps_w``: the waypoint radius > 0 the case gives (``None``: the computed one)."""
+    eps_w = sec.get("eps_w")
+    if eps_w is not None and eps_w <= 0:
+        raise where.error("eps_w", f"expected a number > 0, got {eps_w}")
+    return None if eps_w is None else float(eps_w)
+
+
+def _sampler_options(sec: Mapping, where: _Where) -> tuple[tuple[str, int | float], ...]:
+    """The roadmap sampler's options the case names, sorted by key: its counts, then its shares."""
+    options: dict[str, int | float] = {}
+    for key in _SAMPLER_INTS:
+        if key in sec:
+            options[key] = _required_int(sec, key, where)
+    for key in ("goal_bias", "input_reserve"):
+        if key in sec:
+            options[key] = _sampler_share(sec, key, where)
+    return tuple(sorted(options.items()))
+
+
+def _sampler_share(sec: Mapping, key: str, where: _Where) -> float:
+    """``goal_bias`` in [0, 1] or ``input_reserve`` in (0, 1)."""
+    value = float(sec[key])
+    if not 0.0 <= value <= 1.0 or (key == "input_reserve" and not 0.0 < value < 1.0):
+        raise where.error(key, f"expected a number in {'(0, 1)' if key == 'input_reserve' else '[0, 1]'}, got {value}")
+    return value
 
 
 def _parse_synthesis(table: Mapping, where: _Where) -> SynthesisConfig:

@@ -322,10 +322,16 @@ def _fmt_stats(s: ValueStats) -> str:
     return f"max {s.max:.4g}, mean {s.mean:.4g}, min nonzero {_fmt(s.min_nonzero, absent='none')}"
 
 
-def _summary_rows(r: RunReport) -> list[tuple[str, str]]:  # noqa: C901, PLR0912
-    x0 = "x0 not given" if r.x0 is None else f"at x0 = {list(r.x0)}"
+def _summary_rows(r: RunReport) -> list[tuple[str, str]]:
+    """The ``(label, value)`` rows of :func:`format_summary`, block by block."""
+    return [*_case_rows(r), *_relation_rows(r), *_gain_rows(r), *_waypoint_rows(r), *_bound_rows(r),
+            *_cell_rows(r), *_cost_rows(r), *_output_rows(r)]
+
+
+def _case_rows(r: RunReport) -> list[tuple[str, str]]:
+    """The case, its formula and horizon, the layers, the guarantee, the start and the DFA's size."""
     guarantee = str(Certification(r.not_certified_because))
-    rows = [
+    return [
         ("case", f"{r.case} ({r.case_path or 'in memory'})"),
         ("formula", r.formula),
         ("horizon", "unbounded" if r.horizon is None else f"{r.horizon} steps"),
@@ -336,26 +342,40 @@ def _summary_rows(r: RunReport) -> list[tuple[str, str]]:  # noqa: C901, PLR0912
                                              f" (a sweep computes at most {r.dfa_states_per_step[0]} of the "
                                              f"{r.dfa_states_per_step[1]} live ones: those that can occur at its step)")),
     ]
+
+
+def _relation_rows(r: RunReport) -> list[tuple[str, str]]:
+    """The grid layers' relation: which one, its label margins (or precisions), delta and deviation."""
+    rows = []
     if r.relation is not None:
         used = {"reach": "delta = 0 (reach relation)", "lmi": "(eps, delta) of Lemma A.1",
                 "robust": "robust abstraction of a nonlinear f (the state is in its cell; every step takes the "
                           "worst mean of the cell's enclosure of f; delta = 0)"}.get(r.relation_used or "", "")
         rows.append(("relation", f"{r.relation}: {used}" if r.relation == "auto" else used))
-    if r.relation_used == "robust" and r.invariant_label_margins is not None:
-        rows.append(("label margins", f"{[round(v, 6) for v in r.invariant_label_margins]} at every step "
-                                      "(the cell's half width in the outputs)"))
-    elif r.invariant_label_margins is not None:
-        rows.append(("label margins", f"{[round(v, 6) for v in r.invariant_label_margins]} at every step "
-                                      "(invariant error set)"))
-    elif r.label_margins is not None:
-        steps = len(r.label_margins) - 1
-        rows.append(("label margins", f"step 0: {_fmt(list(r.label_margins[0]))}, step {steps}: "
-                                      f"{_fmt(list(r.label_margins[-1]))} (reach relation)"))
-    else:
-        rows.append(("eps", _fmt(None if r.eps is None else list(r.eps))))
-    rows.append(("delta", _fmt_delta(r)))
+    rows += [_margin_row(r), ("delta", _fmt_delta(r))]
     if r.deviation is not None:
         rows.append(("deviation", f"{[round(float(v), 8) for v in r.deviation]} ({r.deviation_source})"))
+    return rows
+
+
+def _margin_row(r: RunReport) -> tuple[str, str]:
+    """The label margins (invariant, of a robust abstraction or per step), else the precisions eps."""
+    if r.relation_used == "robust" and r.invariant_label_margins is not None:
+        return ("label margins", f"{[round(v, 6) for v in r.invariant_label_margins]} at every step "
+                                 "(the cell's half width in the outputs)")
+    if r.invariant_label_margins is not None:
+        return ("label margins", f"{[round(v, 6) for v in r.invariant_label_margins]} at every step "
+                                 "(invariant error set)")
+    if r.label_margins is not None:
+        steps = len(r.label_margins) - 1
+        return ("label margins", f"step 0: {_fmt(list(r.label_margins[0]))}, step {steps}: "
+                                 f"{_fmt(list(r.label_margins[-1]))} (reach relation)")
+    return ("eps", _fmt(None if r.eps is None else list(r.eps)))
+
+
+def _gain_rows(r: RunReport) -> list[tuple[str, str]]:
+    """The grid interface gain, how it was chosen and the share of U it leaves to the abstract inputs."""
+    rows = []
     if r.K is not None:
         rows.append(("interface K", _fmt_matrix(r.K)))
     if r.gain_choice is not None:
@@ -363,12 +383,24 @@ def _summary_rows(r: RunReport) -> list[tuple[str, str]]:  # noqa: C901, PLR0912
     if r.input_share_left is not None:
         rows.append(("input reserve", f"abstract inputs keep {_fmt([round(v, 4) for v in r.input_share_left])} "
                                       "of U's width per axis"))
-    if r.eps_w is not None:
-        rows += [("eps_w", _fmt_eps_w(r)), ("waypoints", _fmt(r.waypoints)), ("edges", _fmt(r.edges))]
-        if r.coverage is not None:
-            rows.append(("coverage", f"{100 * r.coverage:.1f}% of X in a goal-connected ellipsoid"))
+    return rows
+
+
+def _waypoint_rows(r: RunReport) -> list[tuple[str, str]]:
+    """The waypoint layer: eps_w, the roadmap's size and its coverage (none without the layer)."""
+    if r.eps_w is None:
+        return []
+    rows = [("eps_w", _fmt_eps_w(r)), ("waypoints", _fmt(r.waypoints)), ("edges", _fmt(r.edges))]
+    if r.coverage is not None:
+        rows.append(("coverage", f"{100 * r.coverage:.1f}% of X in a goal-connected ellipsoid"))
+    return rows
+
+
+def _bound_rows(r: RunReport) -> list[tuple[str, str]]:
+    """The sweeps, convergence, the bound at x0 and, for an evaluated unbounded policy, when it holds."""
+    x0 = "x0 not given" if r.x0 is None else f"at x0 = {list(r.x0)}"
     label = "lower bound" if r.certified else "bound (NOT certified)"
-    rows += [
+    rows = [
         ("sweeps", _fmt(r.iterations) + ("" if not r.evaluation_sweeps else
                                           f" (the stored policy evaluated in {r.evaluation_sweeps})")),
         ("converged", _fmt(r.converged)),
@@ -381,6 +413,12 @@ def _summary_rows(r: RunReport) -> list[tuple[str, str]]:  # noqa: C901, PLR0912
     elif r.horizon is None and r.evaluation_sweeps:
         rows.append(("bound holds within", f"{r.evaluation_sweeps} steps (the evaluation's sweeps: a closed loop "
                                            "simulated at least this long compares like with like)"))
+    return rows
+
+
+def _cell_rows(r: RunReport) -> list[tuple[str, str]]:
+    """The bound over cells, or a point start's sub-problem values over cells (labelled as its own)."""
+    rows = []
     if r.value_stats is not None:
         rows.append(("bound over cells (from each cell)", _fmt_stats(r.value_stats)))
     sp = r.sub_problem
@@ -388,11 +426,19 @@ def _summary_rows(r: RunReport) -> list[tuple[str, str]]:  # noqa: C901, PLR0912
         steps = "unbounded" if sp.horizon is None else f"{sp.horizon} steps"
         rows.append(("sub-problem over cells", f"{_fmt_stats(sp.value_stats)}: from x1 with the DFA in "
                      f"{sp.dfa_initial_state!r}, {steps} (not bounds of the formula from a cell)"))
-    for phase in PHASES:
-        value = getattr(r.timings_s, phase)
-        if value is not None:
-            rows.append((f"time {phase}", f"{value:.3f} s"))
-    rows += [("peak memory", f"{r.peak_memory_mb:.1f} MB"), ("simulation", _fmt_simulation(r))]
+    return rows
+
+
+def _cost_rows(r: RunReport) -> list[tuple[str, str]]:
+    """Seconds per phase that ran, and the peak memory."""
+    rows = [(f"time {phase}", f"{value:.3f} s") for phase in PHASES
+            if (value := getattr(r.timings_s, phase)) is not None]
+    return [*rows, ("peak memory", f"{r.peak_memory_mb:.1f} MB")]
+
+
+def _output_rows(r: RunReport) -> list[tuple[str, str]]:
+    """The closed-loop simulation and the figures written."""
+    rows = [("simulation", _fmt_simulation(r))]
     if r.plots:
         rows.append(("figures", ", ".join(r.plots)))
     return rows
