@@ -3,7 +3,8 @@
 from __future__ import annotations
 
 from collections import deque
-from dataclasses import dataclass, fields
+from dataclasses import dataclass, field, fields
+from typing import Any
 
 import numpy as np
 
@@ -83,7 +84,93 @@ def _stack(steps: list[Decisions]) -> Decisions:
                                for f in fields(Decisions) if getattr(first, f.name) is not None})
 
 
-def iterate(operator, termination: Termination, *, record: bool, progress: bool = False,  # noqa: C901, PLR0912
+@dataclass
+class _Loop:
+    """The state of one run of :func:`iterate`: the iterate, the sweeps made, the last change, the bar."""
+
+    operator: Any
+    termination: Termination
+    discount: float
+    values: Values
+    bar: Any
+    sweeps: int = 0
+    recent: deque = field(default_factory=lambda: deque(maxlen=_RATE_WINDOW))
+    live: np.ndarray = field(init=False)
+    change: float = field(init=False)
+
+    def __post_init__(self):
+        self.live = self.operator.live
+        self.change = 0.0 if self.live.size == 0 else np.inf
+
+    def sweep(self, waypoint_lag, steps_to_go: int | None, *, record: bool) -> Decisions | None:
+        """One sweep of the operator (discounted): the new iterate, its change, the bar; its decisions if recorded."""
+        g_new, w_new, dec = self.operator.sweep(self.values, waypoint_lag, steps_to_go, record=record)
+        if self.discount != 1.0 and g_new is not None:
+            g_new *= self.discount
+        self.change = _change(self.values, g_new, w_new, self.live)
+        self.values = _apply(self.values, g_new, w_new, self.live)
+        self.sweeps += 1
+        if self.bar is not None:
+            _show(self.bar, self.termination, self.sweeps, self.change, self.recent)
+        return dec
+
+    def close_bar(self) -> None:
+        """Close the progress bar, if any."""
+        if self.bar is not None:
+            self.bar.close()
+
+    def result(self, decisions: Decisions | None, by_step: Decisions | None, *, converged: bool) -> FixedPointRun:
+        """The run as :func:`iterate` returns it (a change never computed reads 0)."""
+        change = float(self.change) if np.isfinite(self.change) else 0.0
+        return FixedPointRun(self.values, decisions, by_step, self.sweeps, bool(converged), change)
+
+
+def _fixed_horizon(loop: _Loop, termination: FixedHorizon, record: bool) -> FixedPointRun:
+    """``termination.steps`` sweeps on one step clock; with ``record``, the decisions of every step."""
+    by_step: list = [None] * termination.steps
+    waypoint = loop.values.waypoint
+    # an edge of n_s = lag steps reads the waypoint values of n_s steps fewer to go (V_0 while there are none)
+    lagged = deque([None if waypoint is None else waypoint.copy()], maxlen=loop.operator.lag)
+    while loop.live.size and loop.sweeps < termination.max_sweeps:
+        dec = loop.sweep(lagged[0], loop.sweeps + 1, record=record)
+        if loop.values.waypoint is not None:
+            lagged.append(loop.values.waypoint.copy())
+        if record:  # sweep k computes the values with k steps to go: time steps - k
+            by_step[termination.steps - loop.sweeps] = dec
+    loop.close_bar()
+    if record and not loop.live.size:
+        by_step = [loop.operator.default_decisions()] * termination.steps
+    return loop.result(None, _stack(by_step) if record and by_step else None, converged=True)
+
+
+def _sweeps_until_reached(loop: _Loop, termination: Tolerance, record: bool) -> tuple[Decisions | None, bool]:
+    """Sweep until ``termination`` is reached, then with ``record`` once more to record the greedy decisions.
+
+    Returns the recorded decisions (or ``None``) and whether the loop ended so, not out of sweeps.
+    """
+    recording = False
+    while loop.live.size and loop.sweeps < termination.max_sweeps:
+        dec = loop.sweep(loop.values.waypoint, None, record=recording)
+        if recording:  # the recording sweep after the criterion was met
+            return dec, True
+        if termination.reached(loop.change, loop.sweeps):
+            if not record:
+                return None, True
+            recording = True
+    return None, False
+
+
+def _until_tolerance(loop: _Loop, termination: Tolerance, record: bool) -> FixedPointRun:
+    """Optimal sweeps until ``termination`` is reached; with ``record``, the final greedy decisions."""
+    decisions, reached = _sweeps_until_reached(loop, termination, record)
+    loop.close_bar()
+    if record and decisions is None:
+        # Out of sweeps: the greedy decisions of the last values, which are kept unchanged.
+        decisions = loop.operator.greedy(loop.values)
+    return loop.result(decisions, None, converged=reached or not loop.live.size)
+
+
+def iterate(operator, termination: Termination, *, record: bool, progress: bool = False,
             discount: float = 1.0, start: Values | None = None, label: str = "value iteration") -> FixedPointRun:
     """Iterate ``operator`` from ``V_0`` until ``termination`` says stop.
 
@@ -109,49 +196,9 @@ def iterate(operator, termination: Termination, *, record: bool, progress: bool 
     -------
     FixedPointRun
     """
-    live = operator.live
     values = operator.initial() if start is None else start
-    horizon = isinstance(termination, FixedHorizon)
-    lagged = deque([None if values.waypoint is None else values.waypoint.copy()], maxlen=operator.lag)
     bar = progress_bar(termination.max_sweeps, enabled=progress, desc=label, unit="sweep")
-    recent: deque = deque(maxlen=_RATE_WINDOW)
-    sweeps, change, converged = 0, 0.0 if live.size == 0 else np.inf, live.size == 0
-    by_step: list = [None] * (termination.steps if horizon else 0)
-    decisions = None
-    want = horizon and record
-    while live.size and sweeps < termination.max_sweeps:
-        steps_to_go = sweeps + 1 if horizon else None
-        w_lag = lagged[0] if horizon else values.waypoint
-        g_new, w_new, dec = operator.sweep(values, w_lag, steps_to_go, record=want)
-        if discount != 1.0 and g_new is not None:
-            g_new *= discount
-        change = _change(values, g_new, w_new, live)
-        values = _apply(values, g_new, w_new, live)
-        sweeps += 1
-        if horizon and values.waypoint is not None:
-            lagged.append(values.waypoint.copy())
-        if bar is not None:
-            _show(bar, termination, sweeps, change, recent)
-        if horizon:
-            if record:
-                by_step[termination.steps - sweeps] = dec
-            continue
-        if want:  # the recording sweep after the criterion was met
-            decisions, converged = dec, True
-            break
-        if termination.reached(change, sweeps):
-            if not record:
-                converged = True
-                break
-            want = True
-    if bar is not None:
-        bar.close()
-    if horizon:
-        converged = True
-        if record and not live.size:
-            by_step = [operator.default_decisions()] * termination.steps
-    elif record and decisions is None:
-        # Out of sweeps: the greedy decisions of the last values, which are kept unchanged.
-        decisions = operator.greedy(values)
-    stacked = _stack(by_step) if horizon and record and by_step else None
-    return FixedPointRun(values, decisions, stacked, sweeps, bool(converged), float(change) if np.isfinite(change) else 0.0)
+    loop = _Loop(operator, termination, discount, values, bar)
+    if isinstance(termination, FixedHorizon):
+        return _fixed_horizon(loop, termination, record)
+    return _until_tolerance(loop, termination, record)

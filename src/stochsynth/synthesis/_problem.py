@@ -10,7 +10,7 @@ from __future__ import annotations
 
 import functools
 from dataclasses import dataclass
-from typing import TYPE_CHECKING
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
@@ -128,6 +128,103 @@ def output_gain(C: np.ndarray, D: np.ndarray) -> float:
     return float(np.linalg.eigvalsh(0.5 * (M + M.T)).max()) if M.size else 0.0
 
 
+@dataclass(frozen=True)
+class _Given:
+    """The ``eps``, ``delta``, ``D`` and ``K`` given to :class:`GridLayers` (``None``: not given)."""
+
+    eps: Any = None
+    delta: Any = None
+    D: Any = None
+    K: Any = None
+
+    @property
+    def any(self) -> bool:
+        """Whether any of them was given."""
+        return self.eps is not None or self.delta is not None or self.D is not None or self.K is not None
+
+
+@dataclass(frozen=True)
+class _LayerSource:
+    """What grid layers take from their relation: eps, delta, D (unchecked) and K (unchecked), the
+    relation kept, and a robust abstraction's cell margins."""
+
+    eps: np.ndarray
+    delta: np.ndarray
+    D: Any
+    K: Any
+    similarity: SimilarityResult | None = None
+    reach: ReachRelation | None = None
+    reach_given: ReachRelation | None = None
+    cell_margin: np.ndarray | None = None
+
+
+def _layer_source(abstraction, similarity, given: _Given, reasons: list[str]) -> _LayerSource:
+    """The layers' relation: a robust abstraction's own, a reach relation, a similarity result, or eps and delta given."""
+    from ..abstraction import RobustAbstraction
+    from ..similarity import ReachRelation
+
+    if isinstance(abstraction, RobustAbstraction):
+        return _robust_source(abstraction, similarity, given, reasons)
+    if isinstance(similarity, ReachRelation):
+        if given.any:
+            raise InvalidValueError("with a ReachRelation give no eps, delta, D or K: they are the relation's")
+        used, eps, delta, D, K = GridLayers._from_reach(abstraction, similarity, reasons)
+        return _LayerSource(eps, delta, D, K, reach=used, reach_given=similarity)
+    if similarity is not None:
+        eps, delta, D, K = GridLayers._from_similarity(abstraction, similarity, given.eps, given.delta, given.D,
+                                                       given.K, reasons)
+        return _LayerSource(eps, delta, D, K, similarity=similarity)
+    return _given_source(abstraction, given, reasons)
+
+
+def _robust_source(abstraction, similarity, given: _Given, reasons: list[str]) -> _LayerSource:
+    """A robust abstraction is its own relation (the state is in its cell): one layer, delta = 0."""
+    if similarity is not None or given.any:
+        raise InvalidValueError("a robust abstraction (nonlinear system) is its own relation: the state is in "
+                                "its cell; give no similarity, eps, delta, D or K")
+    system = abstraction.system
+    cell_margin = readonly_array(abstraction.label_margin + coordinate_rounding(abstraction.grid)
+                                 @ np.abs(np.asarray(system.C, float)).T)
+    if not getattr(system, "certified_enclosure", True):
+        reasons.append("the enclosure of f on the cells was given by the user (not verified by the tool)")
+    return _LayerSource(np.array([float(np.max(cell_margin))]), np.zeros((1, 1)), np.eye(system.n), None,
+                        cell_margin=cell_margin)
+
+
+def _given_source(abstraction, given: _Given, reasons: list[str]) -> _LayerSource:
+    """``eps``, ``delta`` and ``D`` given without a relation: used, and reported as not verified."""
+    if given.eps is None or given.delta is None:
+        raise InvalidValueError(
+            "GridLayers needs a SimilarityResult (GridLayers(abstraction, similarity)) or "
+            "eps= and delta= (and D=)"
+        )
+    eps = _as_eps(given.eps)
+    delta = _as_delta(given.delta, eps.size)
+    D = given.D
+    if D is None:
+        if np.any(eps > 0):
+            raise InvalidValueError(
+                "D is required with eps > 0: pass the SimilarityResult "
+                "(GridLayers(abstraction, similarity)) or D=similarity.D"
+            )
+        D = np.eye(abstraction.system.n)
+    reasons.append("delta was given without a similarity quantification (not verified by Lemma A.1)")
+    return _LayerSource(eps, delta, D, given.K)
+
+
+def _checked_output_gain(system, D: np.ndarray, source: _LayerSource) -> float:
+    """``lambda_max(C D^-1 C^T)`` where eq:LMI_D must hold (else 0), checked to be at most 1."""
+    # eq:LMI_D matters only for layers with a relation (eps > 0): labels of eps = 0 are exact
+    gain = (output_gain(np.asarray(system.C, float), D)
+            if np.any(source.eps > 0) and source.reach is None and source.cell_margin is None else 0.0)
+    if gain > 1.0 + LMI_D_TOLERANCE:
+        raise InvalidValueError(
+            f"D violates C^T C <= D (eq:LMI_D): lambda_max(C D^-1 C^T) = {gain:.6g} > 1; "
+            "use the D of the similarity quantification"
+        )
+    return gain
+
+
 @dataclass(frozen=True, eq=False, init=False)
 class GridLayers:
     """Homogeneous grid layers on one abstraction (eq:Tmu-epsdel).
@@ -179,78 +276,31 @@ class GridLayers:
     certification: Certification
     cell_margin: np.ndarray | None
 
-    def __init__(self, abstraction: GridAbstraction | RobustAbstraction,  # noqa: C901, PLR0912, PLR0915
+    def __init__(self, abstraction: GridAbstraction | RobustAbstraction,
                  similarity: SimilarityResult | ReachRelation | None = None, *,
                  eps=None, delta=None, D=None, K=None, masks=None):
-        from ..abstraction import RobustAbstraction
-        from ..similarity import ReachRelation
-
         system = abstraction.system
-        n = system.n
         reasons: list[str] = []
-        reach = similarity if isinstance(similarity, ReachRelation) else None
-        given = reach
-        cell_margin = None
-        if isinstance(abstraction, RobustAbstraction):
-            if similarity is not None or eps is not None or delta is not None or D is not None or K is not None:
-                raise InvalidValueError("a robust abstraction (nonlinear system) is its own relation: the state is in "
-                                        "its cell; give no similarity, eps, delta, D or K")
-            cell_margin = readonly_array(abstraction.label_margin + coordinate_rounding(abstraction.grid)
-                                         @ np.abs(np.asarray(system.C, float)).T)
-            eps, delta, D = np.array([float(np.max(cell_margin))]), np.zeros((1, 1)), np.eye(n)
-            if not getattr(system, "certified_enclosure", True):
-                reasons.append("the enclosure of f on the cells was given by the user (not verified by the tool)")
-        elif reach is not None:
-            similarity = None
-            if eps is not None or delta is not None or D is not None or K is not None:
-                raise InvalidValueError("with a ReachRelation give no eps, delta, D or K: they are the relation's")
-            reach, eps, delta, D, K = self._from_reach(abstraction, reach, reasons)
-        elif similarity is not None:
-            eps, delta, D, K = self._from_similarity(abstraction, similarity, eps, delta, D, K, reasons)
-        else:
-            if eps is None or delta is None:
-                raise InvalidValueError(
-                    "GridLayers needs a SimilarityResult (GridLayers(abstraction, similarity)) or "
-                    "eps= and delta= (and D=)"
-                )
-            eps = _as_eps(eps)
-            delta = _as_delta(delta, eps.size)
-            if D is None:
-                if np.any(eps > 0):
-                    raise InvalidValueError(
-                        "D is required with eps > 0: pass the SimilarityResult "
-                        "(GridLayers(abstraction, similarity)) or D=similarity.D"
-                    )
-                D = np.eye(n)
-            reasons.append("delta was given without a similarity quantification (not verified by Lemma A.1)")
-        D = as_positive_definite("D", D, n)
-        # eq:LMI_D matters only for layers with a relation (eps > 0): labels of eps = 0 are exact
-        gain = (output_gain(np.asarray(system.C, float), D)
-                if np.any(eps > 0) and reach is None and cell_margin is None else 0.0)
-        if gain > 1.0 + LMI_D_TOLERANCE:
-            raise InvalidValueError(
-                f"D violates C^T C <= D (eq:LMI_D): lambda_max(C D^-1 C^T) = {gain:.6g} > 1; "
-                "use the D of the similarity quantification"
-            )
-        if np.any(eps == 0) and cell_margin is None:
-            zero = [int(i) for i in np.flatnonzero(eps == 0)]
+        source = _layer_source(abstraction, similarity, _Given(eps, delta, D, K), reasons)
+        D = as_positive_definite("D", source.D, system.n)
+        gain = _checked_output_gain(system, D, source)
+        if np.any(source.eps == 0) and source.cell_margin is None:
+            zero = [int(i) for i in np.flatnonzero(source.eps == 0)]
             reasons.append(f"layer(s) {zero} have eps = 0: no simulation relation, no guarantee")
-        if K is not None:
-            K = as_matrix("K", K, (system.m, n))
-        nr = eps.size
-        label_eps = eps * np.sqrt(max(gain, 1.0)) * (1.0 + RADIUS_SLACK)
+        K = None if source.K is None else as_matrix("K", source.K, (system.m, system.n))
+        label_eps = source.eps * np.sqrt(max(gain, 1.0)) * (1.0 + RADIUS_SLACK)
         object.__setattr__(self, "abstraction", abstraction)
-        object.__setattr__(self, "similarity", similarity)
-        object.__setattr__(self, "reach", reach)
-        object.__setattr__(self, "reach_given", given)
-        object.__setattr__(self, "eps", readonly_array(eps))
-        object.__setattr__(self, "delta", readonly_array(delta))
+        object.__setattr__(self, "similarity", source.similarity)
+        object.__setattr__(self, "reach", source.reach)
+        object.__setattr__(self, "reach_given", source.reach_given)
+        object.__setattr__(self, "eps", readonly_array(source.eps))
+        object.__setattr__(self, "delta", readonly_array(source.delta))
         object.__setattr__(self, "D", D)
         object.__setattr__(self, "K", K)
-        object.__setattr__(self, "masks", self._check_masks(masks, nr, abstraction.grid.n_cells))
+        object.__setattr__(self, "masks", self._check_masks(masks, source.eps.size, abstraction.grid.n_cells))
         object.__setattr__(self, "label_eps", readonly_array(label_eps))
         object.__setattr__(self, "certification", Certification(tuple(reasons)))
-        object.__setattr__(self, "cell_margin", cell_margin)
+        object.__setattr__(self, "cell_margin", source.cell_margin)
 
     @property
     def robust(self) -> bool:
@@ -440,6 +490,57 @@ def _roadmap_certification(system, roadmap) -> tuple[str, ...]:
     return ()
 
 
+def _check_system_kind(system, grid, roadmap) -> None:
+    """A linear system, or a nonlinear one on the grid layer of its robust abstraction alone."""
+    from ..model import NonlinearStochasticSystem
+
+    if isinstance(system, NonlinearStochasticSystem):
+        if grid is None or not getattr(grid, "robust", False) or roadmap is not None:
+            raise InvalidValueError("a nonlinear system is solved on the grid layer of its robust abstraction "
+                                    "only (GridLayers(build_robust_abstraction(system, grid, inputs))); "
+                                    "waypoints need a linear system")
+    elif not isinstance(system, LinearStochasticSystem):
+        raise InvalidValueError(f"system must be a LinearStochasticSystem or a NonlinearStochasticSystem, "
+                                f"got {type(system).__name__}")
+
+
+def _check_layer_kinds(grid, roadmap) -> None:
+    """Grid layers (a :class:`GridLayers`), a roadmap, or both."""
+    if grid is None and roadmap is None:
+        raise InvalidValueError("a synthesis problem needs grid layers (grid=...), a roadmap (roadmap=...) or both")
+    if grid is not None and not isinstance(grid, GridLayers):
+        raise InvalidValueError(
+            f"grid must be a GridLayers (GridLayers(abstraction, similarity)), got {type(grid).__name__}"
+        )
+
+
+def _grid_reasons(system, grid: GridLayers | None, horizon) -> tuple[str, ...]:
+    """Why the grid layers' bound is not certified, once they are checked against the system and horizon."""
+    if grid is None:
+        return ()
+    if not system.same_model(grid.abstraction.system):
+        raise InvalidValueError("the grid abstraction was built for a different system")
+    if grid.reach is not None:
+        _check_reach_problem(grid.reach, _check_horizon(horizon))
+    return grid.certification.reasons
+
+
+def _roadmap_reasons(system, regions, roadmap) -> tuple[str, ...]:
+    """Why the roadmap's bound is not certified, once it is checked against the system and regions."""
+    if roadmap is None:
+        return ()
+    built_for = getattr(roadmap, "system", None)
+    if built_for is not None and not system.same_model(built_for):
+        raise InvalidValueError("the roadmap was built for a different system than the problem's")
+    built_on = getattr(roadmap, "regions", None)
+    if built_on is not None and not regions.same_regions(built_on):
+        raise InvalidValueError("the roadmap was built for other regions than the problem's "
+                                "(its edges' letters would not be the problem's)")
+    if roadmap.points.shape[1] != system.n:
+        raise ShapeError(f"the roadmap's waypoints have dimension {roadmap.points.shape[1]}, the system {system.n}")
+    return _roadmap_certification(system, roadmap)
+
+
 @dataclass(frozen=True, eq=False, init=False)
 class SynthesisProblem:
     """A synthesis problem: system, specification, layers and horizon, checked at construction.
@@ -475,26 +576,12 @@ class SynthesisProblem:
     waypoint_operator: WaypointOperator
     certification: Certification
 
-    def __init__(self, system: LinearStochasticSystem | NonlinearStochasticSystem, dfa: DFA, regions: RegionSet, *,  # noqa: C901, PLR0912
+    def __init__(self, system: LinearStochasticSystem | NonlinearStochasticSystem, dfa: DFA, regions: RegionSet, *,
                  grid: GridLayers | None = None,
                  roadmap: WaypointRoadmap | None = None,
                  horizon: int | None = None, waypoint_operator: WaypointOperator = DEFAULT_WAYPOINT_OPERATOR):
-        from ..model import NonlinearStochasticSystem
-
-        if isinstance(system, NonlinearStochasticSystem):
-            if grid is None or not getattr(grid, "robust", False) or roadmap is not None:
-                raise InvalidValueError("a nonlinear system is solved on the grid layer of its robust abstraction "
-                                        "only (GridLayers(build_robust_abstraction(system, grid, inputs))); "
-                                        "waypoints need a linear system")
-        elif not isinstance(system, LinearStochasticSystem):
-            raise InvalidValueError(f"system must be a LinearStochasticSystem or a NonlinearStochasticSystem, "
-                                    f"got {type(system).__name__}")
-        if grid is None and roadmap is None:
-            raise InvalidValueError("a synthesis problem needs grid layers (grid=...), a roadmap (roadmap=...) or both")
-        if grid is not None and not isinstance(grid, GridLayers):
-            raise InvalidValueError(
-                f"grid must be a GridLayers (GridLayers(abstraction, similarity)), got {type(grid).__name__}"
-            )
+        _check_system_kind(system, grid, roadmap)
+        _check_layer_kinds(grid, roadmap)
         check_same_atoms(dfa, regions, what="regions")
         if roadmap is not None:
             check_same_atoms(dfa, roadmap, what="roadmap")
@@ -504,24 +591,7 @@ class SynthesisProblem:
             )
         if regions.n_letters and any(r.dim != system.p for r in regions):
             raise ShapeError(f"the regions must live in the output space of dimension {system.p}")
-        reasons: list[str] = []
-        if grid is not None:
-            if not system.same_model(grid.abstraction.system):
-                raise InvalidValueError("the grid abstraction was built for a different system")
-            reasons += grid.certification.reasons
-            if grid.reach is not None:
-                _check_reach_problem(grid.reach, _check_horizon(horizon))
-        if roadmap is not None:
-            built_for = getattr(roadmap, "system", None)
-            if built_for is not None and not system.same_model(built_for):
-                raise InvalidValueError("the roadmap was built for a different system than the problem's")
-            built_on = getattr(roadmap, "regions", None)
-            if built_on is not None and not regions.same_regions(built_on):
-                raise InvalidValueError("the roadmap was built for other regions than the problem's "
-                                        "(its edges' letters would not be the problem's)")
-            if roadmap.points.shape[1] != system.n:
-                raise ShapeError(f"the roadmap's waypoints have dimension {roadmap.points.shape[1]}, the system {system.n}")
-            reasons += _roadmap_certification(system, roadmap)
+        reasons = [*_grid_reasons(system, grid, horizon), *_roadmap_reasons(system, regions, roadmap)]
         object.__setattr__(self, "system", system)
         object.__setattr__(self, "dfa", dfa)
         object.__setattr__(self, "regions", regions)

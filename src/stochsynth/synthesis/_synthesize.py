@@ -3,6 +3,9 @@
 from __future__ import annotations
 
 import time
+from collections.abc import Iterator
+from contextlib import contextmanager
+from dataclasses import dataclass
 from typing import TYPE_CHECKING
 
 import numpy as np
@@ -23,10 +26,10 @@ from .._threads import blas_threads
 from ..abstraction._memory import check_memory, estimate_synthesis_bytes
 from ..errors import InvalidValueError
 from ._evaluate import _evaluate_policy, evaluate_stationary, evaluation_window_bytes
-from ._fixed_point import iterate
+from ._fixed_point import FixedPointRun, iterate
 from ._operator import ProductOperator, Values
 from ._policy import StationaryPolicy, TimeVaryingPolicy
-from ._problem import GridLayers, SynthesisProblem
+from ._problem import Certification, GridLayers, SynthesisProblem
 from ._result import SolverStats, SynthesisResult
 from ._termination import FixedHorizon, Tolerance
 
@@ -184,74 +187,135 @@ def _check_discount(discount) -> float:
     return gamma
 
 
-def _solve(problem: SynthesisProblem, switching: str, surrogate: GridAbstraction | None, tol: Tolerance,  # noqa: PLR0915
+@dataclass(frozen=True)
+class _Settings:
+    """How :func:`_solve` iterates and evaluates: the unbounded loop's stopping rule, the discount of
+    its sweeps (1 with a horizon), the bar, and whether and how a stationary policy is evaluated."""
+
+    tol: Tolerance
+    discount: float
+    progress: bool
+    evaluate_policy: bool
+    evaluation: Evaluation
+
+
+@dataclass(frozen=True)
+class _Iterated:
+    """The optimal sweeps of a problem: their operator, their run and its values frozen (the fixed point)."""
+
+    operator: ProductOperator
+    run: FixedPointRun
+    fixed_point: Values
+
+
+@dataclass(frozen=True)
+class _Certified:
+    """The values reported for a policy, their certification, and how they were evaluated (none: 0 sweeps)."""
+
+    values: Values
+    certification: Certification
+    sweeps: int = 0
+    converged: bool | None = None
+    gap: float | None = None
+    method: str | None = None
+
+
+@contextmanager
+def _timed(timings: dict[str, float], phase: str) -> Iterator[None]:
+    """Record the seconds of the ``with`` block as ``timings[phase]``."""
+    t0 = time.perf_counter()
+    yield
+    timings[phase] = time.perf_counter() - t0
+
+
+def _surrogate_switches(problem: SynthesisProblem, switching: str, surrogate: GridAbstraction | None,
+                        tol: Tolerance, timings: dict[str, float]) -> np.ndarray | None:
+    """The layer switches fixed by surrogate switching (Alg. 2), or ``None`` for optimal switching."""
+    if switching != "surrogate":
+        return None
+    if problem.grid is None or surrogate is None:
+        raise InvalidValueError("switching='surrogate' needs grid layers and a surrogate abstraction (surrogate=...)")
+    with _timed(timings, "surrogate"):
+        return _surrogate_layers(problem, problem.grid, surrogate, tol)
+
+
+def _switching_used(problem: SynthesisProblem, switching: str) -> str:
+    """The switching the result reports: ``"none"`` without grid layers, ``"single"`` with one layer."""
+    nr = 0 if problem.grid is None else problem.grid.n_layers
+    return "none" if nr == 0 else ("single" if nr == 1 else switching)
+
+
+def _time_varying_policy(iterated: _Iterated, horizon: int) -> TimeVaryingPolicy:
+    """The recorded decisions of every step; after the horizon, those with one step to go."""
+    run = iterated.run
+    if horizon == 0:
+        operator = iterated.operator
+        after = operator.greedy(operator.initial())
+    else:
+        assert run.by_step is not None  # iterate(record=True) stacks the decisions of every step
+        after = run.by_step._map(lambda a: a[-1])
+    return TimeVaryingPolicy(run.by_step if run.by_step is not None else after._map(lambda a: a[None][:0]),
+                             horizon, after)
+
+
+def _time_varying_evaluation(problem: SynthesisProblem, policy: TimeVaryingPolicy, fixed_point: Values,
+                             settings: _Settings, timings: dict[str, float]) -> _Certified:
+    """The fixed point, which the time-varying policy attains; on a robust abstraction its own evaluation."""
+    if not (settings.evaluate_policy and policy.horizon > 0 and problem.grid is not None and problem.grid.robust):
+        return _Certified(fixed_point, problem.certification)
+    # a robust abstraction's policy operator reads small reach boxes tighter than its sweeps
+    with _timed(timings, "policy_evaluation"):
+        evaluated, sweeps, converged = _evaluate_policy(problem, policy, settings.tol.tolerance,
+                                                        settings.tol.max_sweeps, "sweeps")
+        values = evaluated.frozen()
+    return _Certified(values, problem.certification, sweeps, converged, None, "sweeps")
+
+
+def _stationary_policy_and_evaluation(problem: SynthesisProblem, iterated: _Iterated, settings: _Settings,
+                                      timings: dict[str, float]) -> tuple[StationaryPolicy, _Certified]:
+    """The greedy decisions of the last sweep, and the values of their own evaluation (the certified
+    bound); not evaluated, the fixed point, which is then not certified."""
+    run, operator = iterated.run, iterated.operator
+    assert run.decisions is not None  # iterate(record=True) records the final greedy decisions
+    policy = StationaryPolicy(run.decisions)
+    if not settings.evaluate_policy:
+        return policy, _Certified(iterated.fixed_point, problem.certification.extended(
+            "the stored stationary policy was not evaluated (evaluate_policy=False): the values "
+            "are the fixed point, which the greedy policy need not attain"
+        ))
+    with _timed(timings, "policy_evaluation"):
+        evaluated = evaluate_stationary(operator.fixed(run.decisions), settings.tol, evaluation=settings.evaluation,
+                                        progress=settings.progress)
+    # a discounted fixed point is no optimum: the gap would mean nothing
+    gap = _gap(iterated.fixed_point, evaluated.values, operator.live) if settings.discount == 1.0 else None
+    return policy, _Certified(evaluated.values, problem.certification, evaluated.sweeps, evaluated.converged, gap,
+                              evaluated.method)
+
+
+def _solve(problem: SynthesisProblem, switching: str, surrogate: GridAbstraction | None, tol: Tolerance,
            evaluate_policy: bool, progress: bool, discount: float = 1.0, *,
            evaluation: Evaluation = DEFAULT_EVALUATION) -> SynthesisResult:
+    """:func:`synthesize` on checked arguments: switches, operator, sweeps, policy, its values, stats."""
     t_start = time.perf_counter()
     timings: dict[str, float] = {}
     _check_memory(problem)
-
-    fixed_layer = None
-    nr = 0 if problem.grid is None else problem.grid.n_layers
-    if switching == "surrogate":
-        if problem.grid is None or surrogate is None:
-            raise InvalidValueError("switching='surrogate' needs grid layers and a surrogate abstraction (surrogate=...)")
-        t0 = time.perf_counter()
-        fixed_layer = _surrogate_layers(problem, problem.grid, surrogate, tol)
-        timings["surrogate"] = time.perf_counter() - t0
-    used_switching = "none" if nr == 0 else ("single" if nr == 1 else switching)
-
-    t0 = time.perf_counter()
-    operator = ProductOperator(problem, fixed_layer=fixed_layer)
-    timings["labelling"] = time.perf_counter() - t0
+    fixed_layer = _surrogate_switches(problem, switching, surrogate, tol, timings)
+    with _timed(timings, "labelling"):
+        operator = ProductOperator(problem, fixed_layer=fixed_layer)
     termination = tol if problem.horizon is None else FixedHorizon(problem.horizon)
-
-    t0 = time.perf_counter()
-    run = iterate(operator, termination, record=True, progress=progress,
-                  discount=discount if problem.horizon is None else 1.0)
-    timings["sweeps"] = time.perf_counter() - t0
-    fixed_point = run.values.frozen()
-    certification = problem.certification
-    eval_sweeps, eval_converged, gap, eval_method = 0, None, None, None
+    settings = _Settings(tol, discount if problem.horizon is None else 1.0, progress, evaluate_policy, evaluation)
+    with _timed(timings, "sweeps"):
+        run = iterate(operator, termination, record=True, progress=progress, discount=settings.discount)
+    iterated = _Iterated(operator, run, run.values.frozen())
 
     policy: StationaryPolicy | TimeVaryingPolicy
     if problem.horizon is not None:
-        if problem.horizon == 0:
-            after = operator.greedy(operator.initial())
-        else:
-            assert run.by_step is not None  # iterate(record=True) stacks the decisions of every step
-            after = run.by_step._map(lambda a: a[-1])
-        policy = TimeVaryingPolicy(run.by_step if run.by_step is not None else after._map(lambda a: a[None][:0]),
-                                   problem.horizon, after)
-        values = fixed_point
-        if evaluate_policy and problem.horizon > 0 and problem.grid is not None and problem.grid.robust:
-            # a robust abstraction's policy operator reads small reach boxes tighter than its sweeps
-            t0 = time.perf_counter()
-            evaluated, eval_sweeps, eval_converged = _evaluate_policy(problem, policy, tol.tolerance, tol.max_sweeps,
-                                                                      "sweeps")
-            values, eval_method = evaluated.frozen(), "sweeps"
-            timings["policy_evaluation"] = time.perf_counter() - t0
+        policy = _time_varying_policy(iterated, problem.horizon)
+        certified = _time_varying_evaluation(problem, policy, iterated.fixed_point, settings, timings)
     else:
-        assert run.decisions is not None  # iterate(record=True) records the final greedy decisions
-        policy = StationaryPolicy(run.decisions)
-        if evaluate_policy:
-            t0 = time.perf_counter()
-            evaluated = evaluate_stationary(operator.fixed(run.decisions), tol, evaluation=evaluation,
-                                            progress=progress)
-            timings["policy_evaluation"] = time.perf_counter() - t0
-            values = evaluated.values
-            eval_sweeps, eval_converged, eval_method = evaluated.sweeps, evaluated.converged, evaluated.method
-            # a discounted fixed point is no optimum: the gap would mean nothing
-            gap = _gap(fixed_point, values, operator.live) if discount == 1.0 else None
-        else:
-            values = fixed_point
-            certification = certification.extended(
-                "the stored stationary policy was not evaluated (evaluate_policy=False): the values "
-                "are the fixed point, which the greedy policy need not attain"
-            )
+        policy, certified = _stationary_policy_and_evaluation(problem, iterated, settings, timings)
     timings["total"] = time.perf_counter() - t_start
-    stats = SolverStats(termination, run.sweeps, run.converged, run.final_change, eval_sweeps,
-                        eval_converged, gap, dict(timings), discount if problem.horizon is None else 1.0,
-                        eval_method)
-    return SynthesisResult(problem, policy, values, fixed_point, stats, certification, used_switching,
-                           operator.switches)
+    stats = SolverStats(termination, run.sweeps, run.converged, run.final_change, certified.sweeps,
+                        certified.converged, certified.gap, dict(timings), settings.discount, certified.method)
+    return SynthesisResult(problem, policy, certified.values, iterated.fixed_point, stats, certified.certification,
+                           _switching_used(problem, switching), operator.switches)
