@@ -220,6 +220,9 @@ def test_bad_files_are_refused_in_one_line(tmp_path, unbounded):
     future = _reseal(tmp_path / "future.ctrl", {**file.header, "format_version": 99}, arrays)
     with pytest.raises(ControllerFileError, match="format 99.*reads format 1"):
         load_controller(future)
+    odd = _reseal(tmp_path / "odd.ctrl", {**file.header, "format_version": 99, "written_by": "someone"}, arrays)
+    with pytest.raises(ControllerFileError, match=r"format 99 \(stochsynth \?\)"):  # not an AttributeError
+        load_controller(odd)
     foreign = tmp_path / "foreign.npz"
     np.savez(foreign, values=np.zeros(3))
     with pytest.raises(ControllerFileError, match="no header"):

@@ -496,7 +496,8 @@ def _check_format(path: Path, header) -> None:
     if not isinstance(version, int) or version < 1:
         raise ControllerFileError(f"{path}: damaged controller file: format_version {version!r}")
     if version > CONTROLLER_FORMAT_VERSION:
-        by = header.get("written_by", {}).get("version", "?")
+        written_by = header.get("written_by")
+        by = written_by.get("version", "?") if isinstance(written_by, dict) else "?"
         raise ControllerFileError(f"{path}: written in controller-file format {version} (stochsynth {by}); this "
                                   f"stochsynth reads format {CONTROLLER_FORMAT_VERSION} and older: upgrade it")
 
