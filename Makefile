@@ -35,7 +35,7 @@ check: lint
 # ruff always; pyright (basic) needs Node.js, which the set-up contract does not promise: it is
 # skipped with a message when no `node` is on the PATH.
 lint: $(VENV)/.installed-test
-	$(BIN)/ruff check src tests benchmarks
+	$(BIN)/ruff check src tests benchmarks tools
 	@if command -v node >/dev/null 2>&1; then $(BIN)/pyright; else echo "pyright skipped: no Node.js on this machine"; fi
 
 bench: $(VENV)/.installed
