@@ -187,7 +187,7 @@ def test_an_accelerated_evaluation_verifies_whatever_the_callers_blas_threads(tm
 
 def _reseal(path: Path, header: dict, arrays: dict) -> Path:
     """A controller file with these contents and a valid checksum (what a tamperer would write)."""
-    from stochsynth.controller._file import _checksum
+    from stochsynth.controller._file_format import _checksum
 
     header = {k: v for k, v in header.items() if k != "checksum"}
     header["checksum"] = _checksum(header, arrays)

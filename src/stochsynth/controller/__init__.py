@@ -3,7 +3,8 @@ controller files (save, load, run one measured state at a time)."""
 
 from ._controller import RefinedController
 from ._coupling import coupling_probability, noise_recovery_matrix, recover_noise, sample_coupled_noise
-from ._file import ControllerFile, load_controller, read_controller_file, restore_result, save_controller
+from ._file import ControllerFile, load_controller, read_controller_file, restore_result
+from ._file_write import save_controller
 from ._grid_mode import GridMode
 from ._online import OnlineStepping
 from ._point_start import PointStartController, PointStartState
