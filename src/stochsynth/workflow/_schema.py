@@ -16,7 +16,7 @@ from .._validation import as_matrix
 from ..errors import CaseFileError, StochsynthError
 from ..model import Box
 
-__all__: list[str] = []  # the schema and its validator serve _case only
+__all__: list[str] = []  # the schema and its validator serve the case-file parsers (_case*) only
 
 # --------------------------------------------------------------------------------------------
 # Schema: section -> key -> (expected type, required).  The order is the order of the docs.
