@@ -25,7 +25,7 @@ EXCEPTIONS = {
 }
 
 #: Imports of another package's private modules (``from ..abstraction._grid import Grid``): only fewer.
-PRIVATE_REACH_INS_AT_MOST = 13
+PRIVATE_REACH_INS_AT_MOST = 12
 
 
 def _package(parts: tuple[str, ...]) -> str:

@@ -15,7 +15,7 @@ from matplotlib.patches import Ellipse, Polygon, Rectangle  # noqa: E402
 
 from stochsynth.abstraction import Grid, InputGrid, build_abstraction  # noqa: E402
 from stochsynth.errors import InvalidValueError, ShapeError  # noqa: E402
-from stochsynth.model._regions import BoxRegion, PolytopeRegion, RegionSet  # noqa: E402
+from stochsynth.model import BoxRegion, PolytopeRegion, RegionSet  # noqa: E402
 from stochsynth.model._system import LinearStochasticSystem  # noqa: E402
 from stochsynth.report import (  # noqa: E402
     draw_regions,

@@ -8,7 +8,7 @@ import pytest
 from stochsynth.abstraction import Grid, InputGrid, build_abstraction
 from stochsynth.errors import InvalidValueError, SpecificationError
 from stochsynth.export import export_prism
-from stochsynth.model._regions import BoxRegion, RegionSet
+from stochsynth.model import BoxRegion, RegionSet
 from stochsynth.spec import scltl_to_dfa
 from support import car_park_regions, car_park_system
 

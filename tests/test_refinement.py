@@ -349,7 +349,7 @@ def test_coupling_rate_in_closed_loop_matches_shift_norms():
 
 
 def test_waypoint_mode_tracks_edges_and_respects_bound():
-    from stochsynth.model._regions import BoxRegion
+    from stochsynth.model import BoxRegion
     from stochsynth.roadmap._waypoints import build_roadmap
 
     # 1-D integrator, waypoints 5 and 25, the 2-step edge passes z_1 = 15 inside p (as in

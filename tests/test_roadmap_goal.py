@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 
 from stochsynth.errors import InvalidValueError, ShapeError
-from stochsynth.model._regions import BoxRegion, RegionSet
+from stochsynth.model import BoxRegion, RegionSet
 from stochsynth.model._system import Box, LinearStochasticSystem
 from stochsynth.roadmap import GoalSampler, UniformSampler
 from stochsynth.roadmap._waypoints import build_roadmap

@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from stochsynth.errors import InvalidValueError, SpecificationError
-from stochsynth.model._regions import BoxRegion, RegionSet
+from stochsynth.model import BoxRegion, RegionSet
 from stochsynth.roadmap import UniformSampler
 from stochsynth.roadmap._waypoints import build_roadmap
 from stochsynth.spec import scltl_to_dfa

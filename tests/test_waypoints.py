@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 
 from stochsynth.errors import InvalidValueError
-from stochsynth.model._regions import BoxRegion, PolytopeRegion, RegionSet
+from stochsynth.model import BoxRegion, PolytopeRegion, RegionSet
 from stochsynth.model._system import Box
 from stochsynth.roadmap import UniformSampler
 from stochsynth.roadmap._waypoints import (

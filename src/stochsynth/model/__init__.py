@@ -4,10 +4,11 @@ from python-control / scipy and the exact discretisation of a continuous model w
 
 from ._discretise import discretise, from_state_space
 from ._nonlinear import NonlinearStochasticSystem
-from ._regions import BoxMargin, BoxRegion, PolytopeRegion, RegionSet
+from ._region_set import MAX_ATOMS, RegionSet
+from ._regions import BoxMargin, BoxRegion, PolytopeRegion
 from ._system import Box, LinearStochasticSystem
 from .geometry import Ellipsoid
 
-__all__ = ["Box", "BoxMargin", "BoxRegion", "Ellipsoid", "LinearStochasticSystem", "NonlinearStochasticSystem",
+__all__ = ["MAX_ATOMS", "Box", "BoxMargin", "BoxRegion", "Ellipsoid", "LinearStochasticSystem", "NonlinearStochasticSystem",
            "PolytopeRegion", "RegionSet",
            "discretise", "from_state_space"]

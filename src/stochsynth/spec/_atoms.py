@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 from ..errors import SpecificationError
-from ..model._regions import MAX_ATOMS
+from ..model import MAX_ATOMS
 
 __all__ = ["MAX_ATOMS", "atom_names", "check_atom_names", "check_same_atoms"]
 

@@ -8,11 +8,13 @@
   (:func:`point_start_problem`); returns a :class:`PointStart`.
 """
 
+from ._certification import Certification
 from ._evaluate import evaluate_policy
+from ._layers import GridLayers
 from ._operator import Values
 from ._point_start import PointStart, first_label_state, point_start, point_start_problem
 from ._policy import Decisions, StationaryPolicy, TimeVaryingPolicy
-from ._problem import Certification, GridLayers, SynthesisProblem
+from ._problem import SynthesisProblem
 from ._result import SolverStats, Start, SynthesisResult, ValueStats
 from ._synthesize import default_discount, synthesize
 from ._termination import FixedHorizon, Tolerance

@@ -25,8 +25,10 @@ from .._validation import as_int, as_vector
 from ..abstraction import GridAbstraction, NoiseModel, normal_interval_mass
 from ..errors import InvalidValueError
 from ..model import LinearStochasticSystem
+from ._certification import Certification
 from ._grid_backup import GridBackup, worst_case_successor_values
-from ._problem import Certification, GridLayers, SynthesisProblem, coordinate_rounding
+from ._layers import GridLayers, coordinate_rounding
+from ._problem import SynthesisProblem
 from ._result import SynthesisResult
 
 if TYPE_CHECKING:

@@ -10,9 +10,10 @@ import numpy as np
 
 from ..errors import InvalidValueError, ShapeError
 from ..model.geometry import RADIUS_SLACK, Ellipsoid, axis_reach, weighted_norm_sq
+from ._certification import Certification
 from ._operator import Values
 from ._policy import StationaryPolicy, TimeVaryingPolicy
-from ._problem import Certification, SynthesisProblem
+from ._problem import SynthesisProblem
 from ._termination import FixedHorizon, Tolerance
 
 if TYPE_CHECKING:

@@ -25,11 +25,13 @@ from .._progress import wants_progress
 from .._threads import blas_threads
 from ..abstraction._memory import check_memory, estimate_synthesis_bytes
 from ..errors import InvalidValueError
+from ._certification import Certification
 from ._evaluate import _evaluate_policy, evaluate_stationary, evaluation_window_bytes
 from ._fixed_point import FixedPointRun, iterate
+from ._layers import GridLayers
 from ._operator import ProductOperator, Values
 from ._policy import StationaryPolicy, TimeVaryingPolicy
-from ._problem import Certification, GridLayers, SynthesisProblem
+from ._problem import SynthesisProblem
 from ._result import SolverStats, SynthesisResult
 from ._termination import FixedHorizon, Tolerance
 
