@@ -124,6 +124,10 @@ def test_toml_syntax_error_and_bad_formula_are_one_line(tmp_path, capsys):
     broken.write_text(text.replace("[spec]", "[spec"), encoding="utf-8")
     assert main(["run", str(broken)]) == EXIT_USER_ERROR
     assert_one_line_error(capsys.readouterr().err, "invalid TOML", "line")
+    latin1 = tmp_path / "latin1.toml"
+    latin1.write_bytes(text.replace("car-park", "caf\u00e9").encode("latin-1"))
+    assert main(["run", str(latin1)]) == EXIT_USER_ERROR
+    assert_one_line_error(capsys.readouterr().err, str(latin1), "not a UTF-8 text file")
     bad_formula = tmp_path / "formula.toml"
     bad_formula.write_text(text.replace('"!p2 U p1"', '"!p2 U (p1"'), encoding="utf-8")
     assert main(["run", str(bad_formula)]) == EXIT_USER_ERROR

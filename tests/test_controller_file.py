@@ -211,6 +211,8 @@ def test_bad_files_are_refused_in_one_line(tmp_path, unbounded):
     cases["corrupted"] = (raw, "checksum mismatch|damaged")
     cases["truncated"] = (good.read_bytes()[: len(raw) // 3], "damaged")
     cases["text"] = (b"x = 1\n", "not a stochsynth controller file")
+    cases["long text"] = (b"a text file, long enough for numpy to try it as a pickle\n" * 4,
+                          r"not a stochsynth controller file \(not an \.npz archive\)$")
     for name, (content, match) in cases.items():
         bad = tmp_path / f"{name}.ctrl"
         bad.write_bytes(bytes(content))

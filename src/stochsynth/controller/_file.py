@@ -103,8 +103,20 @@ def read_controller_file(path) -> tuple[ControllerFile, dict[str, np.ndarray]]:
     return ControllerFile(path, header), arrays
 
 
+def _is_zip_archive(path: Path) -> bool:
+    """Whether the file starts as a zip archive does (an .npz is one); unreadable files pass, for
+    the error of the reader itself."""
+    try:
+        with open(path, "rb") as fh:
+            return fh.read(4) == b"PK\x03\x04"
+    except OSError:
+        return True
+
+
 def _read_members(path: Path) -> dict[str, np.ndarray]:
     """Every member of the archive at ``path``, the header included (refused: not an archive, no header, no arrays)."""
+    if not _is_zip_archive(path):  # numpy would read it as a pickle and suggest allow_pickle
+        raise ControllerFileError(f"{path}: not a stochsynth controller file (not an .npz archive)")
     try:
         with np.load(path, allow_pickle=False) as archive:
             if _HEADER not in archive.files:

@@ -183,6 +183,8 @@ def load_case(path_or_name) -> Case:
         text = path.read_text(encoding="utf-8")
     except OSError as exc:
         raise CaseFileError(f"{path}: cannot read the case file: {exc.strerror or exc}") from exc
+    except UnicodeDecodeError as exc:
+        raise CaseFileError(f"{path}: not a UTF-8 text file (byte {exc.start}); a case file is TOML text") from None
     try:
         data = tomllib.loads(text)
     except tomllib.TOMLDecodeError as exc:
