@@ -45,7 +45,7 @@ _WORKER = textwrap.dedent("""
     report = run_case(case, quiet=True)
     elapsed = time.perf_counter() - t0
     print(json.dumps(dict(time_s=elapsed, peak_mb=resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0,
-                          import_mb=base, relation=report.relation_used, certified=report.certified,
+                          import_mb=base, relation=report.grid.relation_used, certified=report.certified,
                           bounds=[float(report.result.probability(x)) for x in starts])))
 """)
 

@@ -63,7 +63,7 @@ def measure(name: str, steps: int, repeats: int) -> list[str]:
     report = run_case(case, quiet=True)
     ctrl = report.result.controller()
     system = ctrl.system
-    states, decided_at = closed_loop(ctrl, system, np.asarray(report.x0, float), steps, seed=7)
+    states, decided_at = closed_loop(ctrl, system, np.asarray(report.bound.x0, float), steps, seed=7)
     rows = []
     for label, part in (("until decided", states[:max(decided_at, 2)]), ("whole loop", states)):
         fast, slow = [], []

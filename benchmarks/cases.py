@@ -30,7 +30,7 @@ __all__ = ["CASES", "PAPER", "run_benchmark"]
 
 def _phases(report) -> dict:
     """Stage seconds of the workflow plus the synthesis' own phases."""
-    phases = {k: v for k, v in vars(report.timings_s).items() if v is not None and k != "total"}
+    phases = {k: v for k, v in vars(report.cost.timings_s).items() if v is not None and k != "total"}
     result = report.result
     t = result.stats.timings
     for key, value in t.items():  # labelling, surrogate, sweeps, policy_evaluation
@@ -44,12 +44,13 @@ def _info(report) -> dict:
     stats = result.value_stats()
     info = dict(sweeps=int(result.stats.sweeps), converged=bool(result.stats.converged),
                 certified=bool(report.certified), bound_max=stats.max, bound_min_nonzero=stats.min_nonzero,
-                bound_x0=report.probability_x0, delta=None if report.delta is None else [list(r) for r in report.delta])
+                bound_x0=report.probability_x0, delta=None if report.grid is None else [list(r) for r in report.grid.delta])
     if result.problem.grid is not None:
         ab = result.problem.grid.abstraction
         info.update(cells=ab.n_cells, inputs=ab.n_inputs, layers=int(result.problem.grid.n_layers))
     if result.problem.roadmap is not None:
-        info.update(waypoints=int(report.waypoints), edges=int(report.edges), eps_w=report.eps_w)
+        wp = report.waypoints
+        info.update(waypoints=int(wp.n_waypoints), edges=int(wp.n_edges), eps_w=wp.eps_w)
     return info
 
 

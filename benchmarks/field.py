@@ -311,19 +311,20 @@ def _worker(case_name: str, overrides: dict, out: Path) -> None:
     elapsed = time.perf_counter() - start
     # a point start bounds the formula from x0 only: its cells carry the sub-problem's values
     # (from x1, DFA re-rooted), which are not bounds of the formula from a cell
-    point = report.sub_problem is not None
+    point = report.bound.sub_problem is not None
     result = report.result.sub_result if point else report.result
     bounds = cell_bounds(result)
-    x0_cell = (None if report.x0 is None or point else
-               int(np.ravel(result.grid.nearest_cell(np.asarray(report.x0)[None, :]))[0]))
+    x0 = report.bound.x0
+    x0_cell = (None if x0 is None or point else int(np.ravel(result.grid.nearest_cell(np.asarray(x0)[None, :]))[0]))
+    grid = report.grid
     sim = report.simulation
     row = dict(
         case=case_name, overrides=overrides, certified=report.certified,
         not_certified_because=list(report.not_certified_because),
-        probability_x0=report.probability_x0, x0=list(report.x0) if report.x0 else None,
-        eps=report.eps, delta=report.delta, deviation=report.deviation, K=report.K,
+        probability_x0=report.probability_x0, x0=list(x0) if x0 else None,
+        eps=grid.eps, delta=grid.delta, deviation=grid.deviation, K=grid.K,
         cells=list(case.grid.cells), inputs=list(case.grid.inputs),
-        kernel="robust" if report.relation_used == "robust" else case.grid.kernel,
+        kernel="robust" if grid.relation_used == "robust" else case.grid.kernel,
         sublattice=case.grid.sublattice, n_cells=int(case.grid.n_cells),
         share=slice_share(result) if case_name.startswith("integrator_chain") else None,
         volume_share=None if point else float(np.mean(bounds >= SHARE_THRESHOLD)),
@@ -401,6 +402,14 @@ def _f(x, digits=4) -> str:
 def _delta(row) -> str:
     d = row.get("delta")
     return "n/a" if d is None else ", ".join(_f(v[0] if isinstance(v, list) else v, 4) for v in d)
+
+
+def _grid_json(report: dict) -> dict:
+    """The grid part of a ``stochsynth run --json`` document: its ``grid`` object (schema version 2),
+    or the flat document itself (version 1, as in results written before it)."""
+    if report.get("schema_version", 1) >= 2:
+        return report.get("grid") or {}
+    return report
 
 
 def _sim(sim) -> str:
@@ -565,7 +574,7 @@ def write_markdown(path: Path, machine: dict, env_note: str, timings: dict, rows
              "", "## Parameters of the shipped cases", "",
               "| case | grid | kernel | inputs | eps | deviation | delta per step | K |", "|---|---|---|---|---|---|---|---|"]
     for name, timing in timings.items():
-        rep, row = timing["report"], rows.get(name, {})
+        rep, row = _grid_json(timing["report"]), rows.get(name, {})
         cells = "x".join(str(c) for c in row.get("cells", [])) or "?"
         kernel = row.get("kernel", "?") + (f", sub-lattice {row['sublattice']}" if row.get("sublattice", 1) > 1 else "")
         K = rep.get("K")

@@ -282,11 +282,11 @@ def render_best(best) -> list[str]:
     for b in best:
         t, p = b["tight"], b["paper"]
         s = t.simulation
-        gain = "given" if t.gain_choice is None else t.gain_choice.split(" (")[0]
+        gain = "given" if t.grid.gain_choice is None else t.grid.gain_choice.split(" (")[0]
         loop = "n.a." if s is None else f"{s.rate:.4f} [{s.ci_low:.4f}, {s.ci_high:.4f}] in {s.horizon} steps"
         ok = "n.a." if s is None else ("yes" if t.probability_x0 <= s.ci_high else "NO")
         lines.append(f"| {b['name']} | {t.probability_x0:.4f}{'' if t.certified else ' (not certified)'} | "
-                     f"{t.relation_used}, {gain} | {p.probability_x0:.4f} ({b['compared']}) | {loop} | {ok} | "
+                     f"{t.grid.relation_used}, {gain} | {p.probability_x0:.4f} ({b['compared']}) | {loop} | {ok} | "
                      f"{b['time']:.1f} |")
     return lines
 

@@ -36,7 +36,7 @@ _WORKER = textwrap.dedent("""
     t0 = time.perf_counter()
     report = run_case(parse_case(data, source=name + " (untuned)"), quiet=True)
     sim = report.simulation
-    print(json.dumps(dict(bound=report.probability_x0, certified=report.certified, relation=report.relation_used,
+    print(json.dumps(dict(bound=report.probability_x0, certified=report.certified, relation=report.grid.relation_used,
                           rate=sim.rate, ci_low=sim.ci_low, ci_high=sim.ci_high, horizon=sim.horizon,
                           in_relation=sim.in_relation, runs=sim.runs,
                           grid=data["grid"], time_s=time.perf_counter() - t0,

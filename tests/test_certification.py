@@ -39,7 +39,7 @@ def computed(tmp_path_factory):
 def test_computed_delta_is_certified_and_below_the_closed_loop(computed):
     r = computed
     assert r.certified and r.not_certified_because == ()
-    assert r.delta_source == "computed" and r.deviation_source == "computed"
+    assert r.grid.delta_source == "computed" and r.grid.deviation_source == "computed"
     assert r.probability_x0 <= upper_confidence(r.simulation.successes, r.simulation.runs)
 
 
@@ -98,7 +98,7 @@ def test_eps_w_override_below_appendix_b_is_not_certified(tmp_path):
                    if "eps_w" in text else text.replace("[waypoints]", "[waypoints]\neps_w = 2.0"), encoding="utf-8")
     r = run_case(load_case(low), quiet=True)
     assert not r.certified and any("App. B" in why for why in r.not_certified_because)
-    assert r.eps_w == 2.0 and r.eps_w_computed == pytest.approx(2.6825, abs=1e-4)
+    assert r.waypoints.eps_w == 2.0 and r.waypoints.eps_w_computed == pytest.approx(2.6825, abs=1e-4)
 
 
 # ---------------------------------------------------------------------------------------------

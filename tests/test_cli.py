@@ -26,21 +26,22 @@ SHIPPED = [
     "package_delivery_paper",
     "package_delivery_waypoints_only",
 ]
+#: The JSON document's layout (schema version 2): the first answers at the top, then one object per part.
 REQUIRED_JSON_KEYS = {
-    "case",
-    "horizon",
-    "certified",
-    "not_certified_because",
-    "eps",
-    "delta",
-    "eps_w",
-    "iterations",
-    "converged",
-    "probability_x0",
-    "value_stats",
-    "timings_s",
-    "peak_memory_mb",
-    "simulation",
+    "schema_version": None,
+    "certified": None,
+    "not_certified_because": None,
+    "probability_x0": None,
+    "case": {"name", "path", "formula", "horizon", "kind", "layers", "dfa_states", "dfa_states_per_step"},
+    "bound": {"x0", "start", "value_stats", "sub_problem"},
+    "grid": {"relation", "relation_used", "label_margins", "invariant_label_margins", "gain_choice",
+             "input_share_left", "eps", "delta", "delta_source", "delta_computed", "deviation", "deviation_source",
+             "K"},
+    "waypoints": None,  # null: the case has no waypoint layer
+    "solver": {"iterations", "evaluation_sweeps", "evaluation_method", "converged"},
+    "simulation": {"runs", "successes", "rate", "ci_low", "ci_high", "confidence", "horizon", "in_relation"},
+    "cost": {"timings_s", "peak_memory_mb"},
+    "plots": None,
 }
 
 
@@ -154,11 +155,14 @@ def test_run_writes_json_with_all_keys(small_case, tmp_path, capsys):
     assert main(["run", str(small_case), "--quiet", "--json", str(target)]) == 0
     assert capsys.readouterr().out == ""
     data = json.loads(target.read_text(encoding="utf-8"))
-    assert REQUIRED_JSON_KEYS <= set(data)
-    assert {"abstraction", "quantification", "synthesis", "total"} <= set(data["timings_s"])
-    assert data["case"] == "small-car-park" and data["eps"] == [0.6, 0.3]
-    assert data["horizon"] is None and data["certified"] is True and data["not_certified_because"] == []
-    assert data["converged"] is True and data["iterations"] > 0
+    assert set(data) == set(REQUIRED_JSON_KEYS) and data["schema_version"] == 2
+    assert {part: set(data[part]) for part, keys in REQUIRED_JSON_KEYS.items() if keys} == {
+        part: keys for part, keys in REQUIRED_JSON_KEYS.items() if keys}
+    assert data["waypoints"] is None
+    assert {"abstraction", "quantification", "synthesis", "total"} <= set(data["cost"]["timings_s"])
+    assert data["case"]["name"] == "small-car-park" and data["grid"]["eps"] == [0.6, 0.3]
+    assert data["case"]["horizon"] is None and data["certified"] is True and data["not_certified_because"] == []
+    assert data["solver"]["converged"] is True and data["solver"]["iterations"] > 0
     assert 0.05 < data["probability_x0"] < 1.0
     sim = data["simulation"]
     assert sim["runs"] == 400 and sim["horizon"] == 100
@@ -197,13 +201,14 @@ def test_run_heterogeneous_case_reports_each_layer():
     from stochsynth.workflow import format_summary, run_case
 
     report = run_case(load_case("package_delivery_heterogeneous_paper"), quiet=True)
-    assert report.kind == "heterogeneous" and report.certified
-    assert report.delta_source == "computed"
-    assert report.delta[0][0] == pytest.approx(0.0355, abs=5e-4)  # notes sec. 4; the paper has 0.1217
+    assert report.case.kind == "heterogeneous" and report.certified
+    grid, wp = report.grid, report.waypoints
+    assert grid is not None and wp is not None and grid.delta_source == "computed"
+    assert grid.delta[0][0] == pytest.approx(0.0355, abs=5e-4)  # notes sec. 4; the paper has 0.1217
     # covariance tube: smaller than App. B's 2.6825 for the same K and Delta_w (paper sec. 7.3)
-    assert report.eps_w == report.eps_w_computed < 2.6825 and report.eps_w_source == "computed"
-    assert report.waypoints > 0 and report.edges > 0 and report.coverage > 0.8
-    assert report.converged
+    assert wp.eps_w == wp.eps_w_computed < 2.6825 and wp.eps_w_source == "computed"
+    assert wp.n_waypoints > 0 and wp.n_edges > 0 and wp.coverage > 0.8
+    assert report.solver.converged
     assert report.probability_x0 > 0.5
     sim = report.simulation
     assert report.probability_x0 <= upper_confidence(sim.successes, sim.runs)
@@ -225,8 +230,8 @@ def test_default_case_is_the_car_park(tmp_path, capsys):
     target = tmp_path / "r.json"
     assert main(["run", "--quiet", "--json", str(target)]) == 0
     data = json.loads(target.read_text(encoding="utf-8"))
-    assert data["case"] == "car-park" and data["certified"]
-    assert data["relation"] == "auto" and data["relation_used"] == "reach"  # the tight certificate by default
+    assert data["case"]["name"] == "car-park" and data["certified"]
+    assert data["grid"]["relation"] == "auto" and data["grid"]["relation_used"] == "reach"  # the tight certificate by default
     assert data["probability_x0"] >= 0.80  # the paper's relation certifies 0.225 here (car_park_paper)
     sim = data["simulation"]
     assert data["probability_x0"] <= upper_confidence(sim["successes"], sim["runs"])

@@ -287,7 +287,7 @@ def test_auto_certifies_at_least_the_papers_relation_and_at_most_the_closed_loop
     rng = np.random.default_rng(100 + seed)
     base = _random_case(rng)
     report = run_case(parse_case(base, source="random"), quiet=True)
-    assert report.relation == "auto" and report.relation_used == "reach" and report.certified
+    assert report.grid.relation == "auto" and report.grid.relation_used == "reach" and report.certified
     sim = report.simulation
     hi = binomtest(sim.successes, sim.runs).proportion_ci(0.999, method="exact").high
     assert report.probability_x0 <= hi

@@ -75,6 +75,6 @@ def test_save_values_needs_the_result(tmp_path):
     })
     report = run_case(case, quiet=True)
     with np.load(save_values(report, tmp_path / "values.npz")) as data:
-        assert data["values"].shape == (1, report.dfa_states, 30)
+        assert data["values"].shape == (1, report.case.dfa_states, 30)
     with pytest.raises(InvalidValueError, match="SynthesisResult"):
         save_values(dataclasses.replace(report, result=None), tmp_path / "none.npz")

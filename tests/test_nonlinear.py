@@ -240,11 +240,11 @@ def _reduced(name, **grid):
 ])
 def test_each_shipped_nonlinear_case_is_certified_below_its_closed_loop(name, grid, at_least, tmp_path):
     report = ss.run_case(_reduced(name, **grid), out=tmp_path, quiet=True)
-    assert report.certified and report.relation_used == "robust"
+    assert report.certified and report.grid.relation_used == "robust"
     assert report.probability_x0 >= at_least
     assert report.probability_x0 <= report.simulation.ci_high
     data = json.loads((tmp_path / "report.json").read_text())
-    assert data["relation_used"] == "robust" and data["probability_x0"] == report.probability_x0
+    assert data["grid"]["relation_used"] == "robust" and data["probability_x0"] == report.probability_x0
     assert (tmp_path / "values.png").is_file() and (tmp_path / "trajectories.png").is_file()
 
 

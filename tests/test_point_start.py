@@ -372,7 +372,7 @@ def test_case_file_point_start_with_correlated_noise_runs_unbounded():
                      "region": {"lower": [-1.5, -1.0], "upper": [1.0, 1.0]}},
             "simulate": {"runs": 2000, "horizon": 200, "seed": 3}}
     report = run_case(parse_case(case, source="corr-point"), quiet=True)
-    assert report.certified and report.start is not None and "exact first step from x0" in report.start
+    assert report.certified and report.bound.start is not None and "exact first step from x0" in report.bound.start
     sim = report.simulation
     assert sim is not None and 0.5 < report.probability_x0 <= sim.ci_high
 
@@ -413,8 +413,7 @@ def _point_case(tmp_path, x0='x0 = [-3.0]', relation='relation = "reach"', simul
 
 
 def test_case_file_point_start_from_x0_outside_the_grid(tmp_path):
-    from stochsynth.workflow import run_case
-    from stochsynth.workflow._report import format_summary
+    from stochsynth.workflow import format_summary, run_case
 
     report = run_case(_point_case(tmp_path), quiet=True, out=tmp_path / "out")
     assert (tmp_path / "out" / "values.png").is_file() and "values.png" in report.plots
@@ -423,7 +422,7 @@ def test_case_file_point_start_from_x0_outside_the_grid(tmp_path):
     assert report.probability_x0 > 0.3  # x0 = -3 is outside the grid [-1.5, 1.5]
     sim = report.simulation
     assert sim is not None and report.probability_x0 <= sim.ci_high
-    assert report.start is not None and "exact first step from x0" in report.start
+    assert report.bound.start is not None and "exact first step from x0" in report.bound.start
     assert "point start" in format_summary(report)
 
 
@@ -477,9 +476,9 @@ def test_point_start_run_reports_one_result_whose_numbers_are_its_own(tmp_path):
     assert "bound over cells (from each cell)" not in summary
     assert "sub-problem over cells" in summary and "not bounds of the formula" in summary
     doc = report_to_json(report)
-    assert doc["value_stats"] is None and "x1" in doc["sub_problem"]["note"]
-    assert doc["sub_problem"]["horizon"] == 5
-    assert json.loads((tmp_path / "report.json").read_text())["value_stats"] is None
+    assert doc["bound"]["value_stats"] is None and "x1" in doc["bound"]["sub_problem"]["note"]
+    assert doc["bound"]["sub_problem"]["horizon"] == 5
+    assert json.loads((tmp_path / "report.json").read_text())["bound"]["value_stats"] is None
     with np.load(save_values(report, tmp_path / "v.npz")) as arrays:
         assert "values" not in arrays and "sub_problem_values" in arrays
         assert float(arrays["point_start_bound"]) == report.probability_x0

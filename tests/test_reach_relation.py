@@ -284,7 +284,7 @@ def test_case_file_runs_the_reach_relation(tmp_path):
     report = run_case(_case(tmp_path), quiet=True)
     _, V = _reference_values(3)
     assert report.certified and report.probability_x0 == pytest.approx(V[CELLS // 2], abs=1e-9)
-    assert "reach relation" in report.layers[0]
+    assert "reach relation" in report.case.layers[0]
 
 
 @pytest.mark.parametrize("extra, match", [
@@ -300,7 +300,7 @@ def test_case_file_reach_chooses_its_gain_and_runs_unbounded(tmp_path):
     case = _case(tmp_path, horizon="", extra='K = "auto"')
     assert case.grid.K == "auto" and case.horizon is None
     report = run_case(case, quiet=True)
-    assert report.invariant_label_margins is not None and report.gain_choice is not None
+    assert report.grid.invariant_label_margins is not None and report.grid.gain_choice is not None
     assert report.certified and 0.0 < report.probability_x0 <= 1.0
 
 
@@ -312,10 +312,10 @@ def test_case_file_relation_name_is_checked(tmp_path):
 
 
 def test_report_shows_the_label_margins_of_every_step(tmp_path):
-    from stochsynth.workflow._report import format_summary, write_json
+    from stochsynth.workflow import format_summary, write_json
 
     report = run_case(_case(tmp_path), quiet=True)
-    margins = np.asarray(report.label_margins)
+    margins = np.asarray(report.grid.label_margins)
     r = [H / 2 * A1**t + sum(H / 2 * A1**k for k in range(t)) for t in range(4)]  # closed form, exact kernel
     np.testing.assert_allclose(margins[:, 0], r, rtol=1e-12)
     assert np.all(margins[:, 0] >= r)
@@ -323,10 +323,10 @@ def test_report_shows_the_label_margins_of_every_step(tmp_path):
     import json
 
     data = json.loads((tmp_path / "r.json").read_text())
-    assert data["relation"] == "reach" and len(data["label_margins"]) == 4
+    assert data["grid"]["relation"] == "reach" and len(data["grid"]["label_margins"]) == 4
     assert "label margins" in format_summary(report) and "step 3:" in format_summary(report)
     # G<=3 safe: the DFA counts the steps, one live state can occur at each
-    assert data["dfa_states_per_step"] == [1, 4]  # q0 and the 3 steps to count
+    assert data["case"]["dfa_states_per_step"] == [1, 4]  # q0 and the 3 steps to count
     assert "a sweep computes at most 1 of the 4 live ones" in format_summary(report)
 
 

@@ -32,7 +32,7 @@ def test_a_heterogeneous_run_imports_neither_scipy_signal_nor_scipy_stats_nor_cv
             "data.pop('simulate', None)\n"
             "data['grid']['cells'] = [64, 45]\n"
             "r = run_case(parse_case(data, source='x'), quiet=True)\n"
-            "assert r.eps_w_tube == 'covariance' and r.edges > 0 and '(24 tried)' in r.gain_choice")
+            "assert r.waypoints.tube == 'covariance' and r.waypoints.n_edges > 0 and '(24 tried)' in r.grid.gain_choice")
     assert _modules_after(code)["imported"] == "[]"
 
 

@@ -23,8 +23,8 @@ def case_with(tmp_path, gain: str, name="k.toml"):
 @pytest.mark.parametrize("gain", ["[[-0.4, 0.0], [0.0, -0.4]]", '"auto"'])
 def test_interface_gain_from_the_case_file_is_certified_and_below_the_closed_loop(tmp_path, gain):
     report = run_case(case_with(tmp_path, gain), quiet=True)
-    assert report.certified and report.K is not None
-    K = np.asarray(report.K)
+    assert report.certified and report.grid.K is not None
+    K = np.asarray(report.grid.K)
     if gain != '"auto"':
         assert np.allclose(K, -0.4 * np.eye(2))
     layers = report.result.problem.grid
@@ -51,9 +51,9 @@ def waypoints_only_with(tmp_path, *lines: str, name="w.toml"):
                                                       ("covariance", "the covariance tube gives", "App. B")])
 def test_an_eps_w_override_is_shown_beside_the_radius_of_the_tube_used(tmp_path, tube, label, other):
     report = run_case(waypoints_only_with(tmp_path, f'tube = "{tube}"', "eps_w = 2.5"), quiet=True)
-    assert report.eps_w_tube == tube and report_to_json(report)["eps_w_tube"] == tube
+    assert report.waypoints.tube == tube and report_to_json(report)["waypoints"]["tube"] == tube
     row = next(line for line in format_summary(report).splitlines() if line.strip().startswith("eps_w"))
-    assert f"2.5 (case file); {label} {report.eps_w_computed:.6g}" in row and other not in row
+    assert f"2.5 (case file); {label} {report.waypoints.eps_w_computed:.6g}" in row and other not in row
 
 
 def test_a_waypoint_tube_that_cannot_be_computed_is_reported_once(tmp_path):
@@ -64,7 +64,7 @@ def test_a_waypoint_tube_that_cannot_be_computed_is_reported_once(tmp_path):
     report = run_case(load_case(case.path), quiet=True)
     why = "the waypoint tube could not be verified: "
     assert not report.certified and [r.startswith(why) for r in report.not_certified_because] == [True]
-    assert "||A + B K||_Dw = 1.15 >= 1" in report.not_certified_because[0] and report.eps_w_computed is None
+    assert "||A + B K||_Dw = 1.15 >= 1" in report.not_certified_because[0] and report.waypoints.eps_w_computed is None
     assert format_summary(report).count(why) == 1
 
 
@@ -98,7 +98,7 @@ def test_bounded_safety_for_n_steps_against_the_closed_loop(tmp_path):
     path = tmp_path / "g.toml"
     path.write_text(text, encoding="utf-8")
     report = run_case(load_case(path), quiet=True)
-    assert report.horizon == 6 and report.certified and report.probability_x0 > 0.3
+    assert report.case.horizon == 6 and report.certified and report.probability_x0 > 0.3
     sim = report.simulation
     assert sim.horizon == 6
     assert report.probability_x0 <= upper_confidence(sim.successes, sim.runs)
@@ -137,7 +137,7 @@ def test_optimised_weighting_from_the_case_file_lowers_delta_and_stays_certified
     opt.write_text(CHAIN.replace("OPTIMIZE", "optimize_D = true"), encoding="utf-8")
     a, b = run_case(load_case(plain), quiet=True), run_case(load_case(opt), quiet=True)
     assert a.certified and b.certified
-    assert b.delta[0][0] <= a.delta[0][0] + 1e-12
+    assert b.grid.delta[0][0] <= a.grid.delta[0][0] + 1e-12
     for r in (a, b):
         sim = r.simulation
         assert r.probability_x0 <= upper_confidence(sim.successes, sim.runs)

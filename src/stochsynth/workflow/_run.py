@@ -23,15 +23,10 @@ from ..abstraction import RobustAbstraction
 from ..errors import CaseFileError, InfeasiblePrecisionError, InputMarginError, InvalidValueError, SolverError
 from ..model import LinearStochasticSystem, NonlinearStochasticSystem
 from ._config import Case, GridConfig, SimulateConfig, WaypointConfig
-from ._report import (
-    RunReport,
-    SimulationSummary,
-    SubProblemReport,
-    Timings,
-    format_summary,
-    peak_memory_mb,
-    write_json,
-)
+from ._report import RunReport, SimulationSummary
+from ._report_build import build_report
+from ._report_files import write_json
+from ._summary import format_summary
 
 if TYPE_CHECKING:
     from ..abstraction import GridAbstraction
@@ -40,7 +35,7 @@ if TYPE_CHECKING:
     from ..similarity import ReachRelation, SimilarityResult
     from ..simulation import SimulationResult
     from ..spec import DFA
-    from ..synthesis import GridLayers, PointStart, SynthesisResult, ValueStats
+    from ..synthesis import GridLayers, PointStart, SynthesisResult
 
 __all__ = ["UNBOUNDED_SIMULATION_STEPS", "export_case", "run_case", "simulate_controller"]
 
@@ -285,144 +280,6 @@ def _slice_point(case: Case, state: _State):
     return np.clip(mean, case.grid.region.lower, case.grid.region.upper)
 
 
-def _layer_descriptions(case: Case, state: _State) -> tuple:
-    layers = []
-    if case.grid is not None:
-        cells = "x".join(str(c) for c in case.grid.cells)
-        ab = state.abstraction
-        if isinstance(ab, RobustAbstraction):
-            margins = ", ".join(f"{v:.4g}" for v in ab.label_margin)
-            layers.append(f"grid {cells} (robust abstraction of f: the state is in its cell, label margins "
-                          f"({margins}), {ab.step_loss:.3g} off every value per step)")
-        elif state.reach is not None:
-            rel = state.reach
-            last = ", ".join(f"{v:.4g}" for v in rel.label_margin(None))
-            when = "at every step (invariant error set)" if rel.unbounded else f"up to ({last}) at step {rel.steps}"
-            if rel.unbounded:
-                when = f"({last}) {when}"
-            layers.append(f"grid {cells} ({case.grid.kernel}), reach relation (delta = 0, label margins {when})")
-        else:
-            for eps in case.grid.eps:
-                layers.append(f"grid {cells} ({case.grid.kernel}), eps={float(eps):g}")
-    if state.roadmap is not None:
-        layers.append(f"waypoints ({state.roadmap.n_waypoints}, n_s={state.roadmap.steps})")
-    return tuple(layers)
-
-
-def _nested(a) -> tuple | None:
-    return None if a is None else tuple(tuple(float(x) for x in row) for row in np.atleast_2d(np.asarray(a, float)))
-
-
-def _build_report(case: Case, state: _State) -> RunReport:
-    result = state.synthesis_result()
-    final = state.run_result()
-    g, wp = case.grid, case.waypoints
-    layers = result.problem.grid
-    roadmap = state.roadmap
-    certification = result.certification.extended(*state.reasons)
-    relation = state.similarity_used if state.reach is None else state.reach
-    probability = None if case.x0 is None else float(final.probability(case.x0))
-    cell_stats = result.value_stats() if result.values.grid is not None else None
-    return RunReport(
-        case=case.name,
-        case_path=None if case.path is None else str(case.path),
-        formula=case.formula,
-        kind=result.problem.kind,
-        layers=_layer_descriptions(case, state),
-        certified=certification.certified,
-        not_certified_because=certification.reasons,
-        horizon=case.horizon,
-        dfa_states=state.built_dfa().n_states,
-        dfa_states_per_step=_states_per_step(result.problem),
-        start=None if state.point is None else _point_description(state.point),
-        relation=None if g is None else g.relation,
-        relation_used=None if layers is None else ("robust" if layers.robust else
-                                                   "reach" if layers.reach is not None else "lmi"),
-        label_margins=None if layers is None or layers.reach is None else _nested(layers.reach.output_bounds),
-        invariant_label_margins=_invariant_margins(layers),
-        gain_choice=None if state.reach is None or state.reach.gain_choice is None else state.reach.gain_choice.explain(),
-        input_share_left=_input_share_left(case, layers),
-        eps=None if layers is None else tuple(float(e) for e in layers.eps),
-        delta=None if layers is None else _nested(layers.delta),
-        delta_source=None if layers is None or g is None else ("case file" if g.delta is not None else "computed"),
-        delta_computed=None if state.similarity is None else _nested(state.similarity.delta_matrix),
-        deviation=None if relation is None else tuple(float(v) for v in relation.deviation),
-        deviation_source=None if relation is None or g is None else ("case file" if g.deviation is not None else "computed"),
-        K=None if layers is None or layers.K is None else _nested(layers.K),
-        eps_w=None if roadmap is None else float(roadmap.eps_w),
-        eps_w_source=None if roadmap is None or wp is None else ("case file" if wp.eps_w is not None else "computed"),
-        eps_w_computed=state.eps_w_computed,
-        eps_w_tube=None if roadmap is None else roadmap.tube,
-        waypoints=None if roadmap is None else int(roadmap.n_waypoints),
-        edges=None if roadmap is None else int(len(roadmap.edges)),
-        coverage=None if roadmap is None else getattr(roadmap, "coverage", None),
-        iterations=int(result.stats.sweeps),
-        # a point start's sub-problem runs from x1: its bound holds one step later
-        evaluation_sweeps=int(result.stats.evaluation_sweeps) + (0 if state.point is None or
-                                                                 not result.stats.evaluation_sweeps else 1),
-        evaluation_method=result.stats.evaluation_method,
-        converged=bool(result.stats.converged),
-        x0=None if case.x0 is None else tuple(float(v) for v in case.x0),
-        probability_x0=probability,
-        value_stats=cell_stats if state.point is None else None,
-        sub_problem=None if state.point is None else _sub_problem_description(state.point, cell_stats),
-        timings_s=Timings(**state.timings),
-        peak_memory_mb=peak_memory_mb(),
-        simulation=state.summary,
-        plots=tuple(state.plots),
-        result=final,
-        simulation_result=state.simulation,
-    )
-
-
-def _point_description(point: PointStart) -> str:
-    """One line on a point start: the first input and the mass that stays in the grid."""
-    if point.u is None:
-        return f"point start: x0's label decides (bound {point.bound:g})"
-    u = ", ".join(f"{v:.6g}" for v in np.atleast_1d(point.u))
-    return (f"point start: exact first step from x0 with u = ({u}), P(x1 in the grid) >= "
-            f"{point.first_masses_total:.6f}; then the grid of the sub-problem from x1 ({point.sub_steps})")
-
-
-def _invariant_margins(layers) -> tuple[float, ...] | None:
-    """The label margins of every step of an unbounded reach relation or a robust abstraction (``None`` otherwise)."""
-    if layers is not None and layers.robust:
-        return tuple(float(v) for v in layers.cell_margin)
-    if layers is None or layers.reach is None or layers.reach.invariant is None:
-        return None
-    return tuple(float(v) for v in layers.reach.invariant.output)
-
-
-def _input_share_left(case: Case, layers) -> tuple[float, ...] | None:
-    """Per input axis, the share of U's width the abstract inputs keep (``None`` without a gain)."""
-    if layers is None or layers.K is None:
-        return None
-    box = layers.reach.abstract_inputs if layers.reach is not None else None
-    if box is None and layers.similarity is not None:
-        box = layers.similarity.abstract_inputs
-    if box is None:
-        return None
-    U = case.system.inputs
-    width = np.asarray(U.upper, float) - np.asarray(U.lower, float)
-    kept = np.asarray(box.upper, float) - np.asarray(box.lower, float)
-    return tuple(float(v) for v in np.where(width > 0, kept / np.where(width > 0, width, 1.0), 1.0))
-
-
-def _sub_problem_description(point: PointStart, stats: ValueStats | None) -> SubProblemReport:
-    """What a point start's sub-problem is, with its per-cell values labelled as its own."""
-    return SubProblemReport(dfa_initial_state=str(point.dfa.states[point.q]),
-                            horizon=None if point.horizon is None else int(point.horizon - 1),
-                            value_stats=stats)
-
-
-def _states_per_step(problem) -> tuple[int, int] | None:
-    """(most live DFA states one sweep computes, live states), or None when a sweep computes all."""
-    by_step = problem.states_by_step
-    if by_step is None or not by_step.shape[0]:
-        return None
-    return problem.states_per_sweep, int(problem.dfa.live_indices.size)
-
-
 def run_case(case: Case, *, out=None, quiet: bool = False, threads: int | None = None) -> RunReport:
     """Run every stage on ``case`` and report what was computed.
 
@@ -468,7 +325,7 @@ def run_case(case: Case, *, out=None, quiet: bool = False, threads: int | None =
             with _timed(state, "plots", log):
                 _stage_plots(case, state, out)
     state.timings["total"] = time.perf_counter() - start
-    report = _build_report(case, state)
+    report = build_report(case, state)
     if out is not None:
         (out / "summary.txt").write_text(format_summary(report) + "\n", encoding="utf-8")
         write_json(report, out / "report.json")
