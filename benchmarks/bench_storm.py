@@ -156,7 +156,7 @@ def _extrapolate(observed, transitions: int) -> float:
 
 def _available_mb() -> float:
     sys.path.insert(0, str(ROOT / "src"))
-    from stochsynth.abstraction._memory import available_memory_bytes
+    from stochsynth._memory import available_memory_bytes
 
     return available_memory_bytes() / 2**20
 

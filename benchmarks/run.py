@@ -164,8 +164,8 @@ def _scaling_system(dim: int):
 def _work_scaling(task: dict) -> dict:
     import numpy as np
 
+    from stochsynth._memory import MB, estimate_abstraction_bytes, estimate_synthesis_bytes
     from stochsynth.abstraction import Grid, InputGrid, build_abstraction
-    from stochsynth.abstraction._memory import MB, estimate_abstraction_bytes, estimate_synthesis_bytes
     from stochsynth.spec import scltl_to_dfa
     from stochsynth.synthesis import GridLayers, SynthesisProblem, synthesize
 
@@ -273,8 +273,8 @@ def bench_baseline(sizes, env: dict, log) -> list:
 
 def _scaling_estimate_mb(dim: int, n: int) -> float:
     """Memory estimate (MB) of one scaling point, from the sizes alone (nothing allocated)."""
+    from stochsynth._memory import MB, estimate_abstraction_bytes, estimate_synthesis_bytes
     from stochsynth.abstraction import Grid
-    from stochsynth.abstraction._memory import MB, estimate_abstraction_bytes, estimate_synthesis_bytes
     from stochsynth.abstraction._normal import tail_halfwidth
 
     system, _ = _scaling_system(dim)
@@ -366,7 +366,7 @@ def drive(args) -> int:
     sys.path.insert(0, str(HERE.parent / "src"))
     from _stamp import machine_description
     from bench_report import write_markdown, write_plot
-    from stochsynth.abstraction._memory import MB, available_memory_bytes
+    from stochsynth._memory import MB, available_memory_bytes
 
     env = dict(os.environ)
     if args.blas_threads and args.blas_threads > 0:

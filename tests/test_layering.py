@@ -14,7 +14,8 @@ from pathlib import Path
 SRC = Path(__file__).resolve().parents[1] / "src" / "stochsynth"
 
 #: Left to right: a package may import only those to its left (the shared helpers first).
-ORDER = ["errors", "_numerics", "_validation", "_options", "_threads", "_provenance", "_progress", "model", "spec", "similarity",
+ORDER = ["errors", "_numerics", "_validation", "_options", "_threads", "_provenance", "_progress", "_memory",
+         "model", "spec", "similarity",
          "abstraction", "roadmap", "export",
          "synthesis", "controller", "simulation", "report", "workflow", "cli", "__init__"]
 
@@ -25,7 +26,7 @@ EXCEPTIONS = {
 }
 
 #: Imports of another package's private modules (``from ..abstraction._grid import Grid``): only fewer.
-PRIVATE_REACH_INS_AT_MOST = 12
+PRIVATE_REACH_INS_AT_MOST = 5
 
 
 def _package(parts: tuple[str, ...]) -> str:

@@ -10,15 +10,15 @@ import numpy as np
 import pytest
 
 from stochsynth import Box, LinearStochasticSystem, RegionSet
-from stochsynth.abstraction import Grid, InputGrid, build_abstraction
-from stochsynth.abstraction import _memory as memory
-from stochsynth.abstraction._memory import (
+from stochsynth import _memory as memory
+from stochsynth._memory import (
     MB,
     available_memory_bytes,
     check_memory,
     estimate_abstraction_bytes,
     estimate_synthesis_bytes,
 )
+from stochsynth.abstraction import Grid, InputGrid, build_abstraction
 from stochsynth.errors import MemoryBudgetError
 from stochsynth.spec import scltl_to_dfa
 from support import solve_grid
@@ -109,7 +109,7 @@ _MEASURE = textwrap.dedent("""
     import json, resource, sys
     from stochsynth.workflow import load_case
     from stochsynth.abstraction import Grid, InputGrid, build_abstraction
-    from stochsynth.abstraction._memory import estimate_abstraction_bytes, estimate_synthesis_bytes
+    from stochsynth._memory import estimate_abstraction_bytes, estimate_synthesis_bytes
     from stochsynth.spec import scltl_to_dfa
     from stochsynth.synthesis import GridLayers, SynthesisProblem, synthesize
 
@@ -149,7 +149,7 @@ _MEASURE_4D = textwrap.dedent("""
     import numpy as np
     from stochsynth import load_case
     from stochsynth.abstraction import Grid, InputGrid, build_abstraction
-    from stochsynth.abstraction._memory import estimate_abstraction_bytes, estimate_synthesis_bytes
+    from stochsynth._memory import estimate_abstraction_bytes, estimate_synthesis_bytes
     from stochsynth.similarity import reach_relation
     from stochsynth.spec import scltl_to_dfa
     from stochsynth.synthesis import GridLayers, SynthesisProblem, synthesize

@@ -12,7 +12,8 @@ from numpy.typing import DTypeLike
 
 from .errors import InvalidValueError, ShapeError
 
-__all__ = ["as_int", "as_matrix", "as_positive_definite", "as_vector", "readonly_array", "require_finite"]
+__all__ = ["as_int", "as_matrix", "as_positive_definite", "as_vector", "check_cells", "check_index", "check_index_range",
+           "readonly_array", "require_finite"]
 
 
 def require_finite(name: str, array) -> None:
@@ -123,6 +124,50 @@ def as_int(name: str, value, *, minimum: int | None = None, expected: str | None
         raise InvalidValueError(f"{name} must be {expected}, got {value!r}")
     if minimum is not None and int(value) < minimum:
         raise InvalidValueError(f"{name} must be {expected}, got {int(value)}")
+    return int(value)
+
+
+def check_index_range(name: str, values: np.ndarray, size: int) -> None:
+    """Every one of ``values`` (an int array) in ``0..size - 1``, else InvalidValueError naming ``name``.
+
+    Parameters
+    ----------
+    name : str
+    values : ndarray of int
+    size : int
+    """
+    if values.size and (values.min() < 0 or values.max() >= size):
+        raise InvalidValueError(f"{name} indices must lie in 0..{size - 1}")
+
+
+def check_cells(cells, n_cells: int) -> np.ndarray:
+    """``cells`` as a 1-D int64 array of flat cell indices in ``0..n_cells - 1``.
+
+    Parameters
+    ----------
+    cells : array_like of int
+    n_cells : int
+    """
+    c = np.asarray(cells)
+    if c.ndim != 1 or (c.size and c.dtype.kind not in "iu"):
+        raise ShapeError(f"cells must be a 1-D array of int cell indices, got {c.dtype} {c.shape}")
+    check_index_range("cell", c, n_cells)
+    return c.astype(np.int64)
+
+
+def check_index(name: str, value, size: int) -> int:
+    """``value`` as an int index in ``0..size - 1`` (``name`` in the message).
+
+    Parameters
+    ----------
+    name : str
+    value : int
+    size : int
+    """
+    if isinstance(value, bool) or not isinstance(value, (Integral, np.integer)):
+        raise InvalidValueError(f"{name} must be an int index, got {value!r}")
+    if not 0 <= int(value) < size:
+        raise InvalidValueError(f"{name} index {int(value)} is outside 0..{size - 1}")
     return int(value)
 
 

@@ -9,7 +9,7 @@ Theory: ``docs/theory/kernels.md``, ``correlated_noise.md``, ``nonlinear.md``.
 from ._abstraction import GridAbstraction, build_abstraction
 from ._grid import Grid, InputGrid
 from ._noise import NoiseModel
-from ._normal import normal_interval_mass
+from ._normal import normal_interval_mass, standard_normal_mass_upper
 from ._robust import RobustAbstraction, build_robust_abstraction
 from .kernels import TransitionKernel
 
@@ -23,4 +23,5 @@ __all__ = [
     "build_abstraction",
     "build_robust_abstraction",
     "normal_interval_mass",
+    "standard_normal_mass_upper",
 ]

@@ -10,18 +10,17 @@ from __future__ import annotations
 
 from collections.abc import Callable
 from dataclasses import dataclass, field
-from numbers import Integral
 
 import numpy as np
 from scipy import sparse
 
+from .._memory import check_memory
 from .._options import DEFAULT_CONVOLUTION, DEFAULT_KERNEL, DEFAULT_SUBLATTICE, KERNELS, Convolution, Kernel
 from .._threads import blas_threads
-from .._validation import as_int, readonly_array
+from .._validation import as_int, check_cells, check_index, check_index_range, readonly_array
 from ..errors import InvalidValueError, ShapeError
 from ..model import LinearStochasticSystem
 from ._grid import Grid, InputGrid
-from ._memory import check_memory
 from ._noise import NoiseModel
 from .kernels import CONVOLUTIONS, FixedInputOperator, SuccessorMeans, TransitionKernel, select_kernel
 from .kernels._base import check_values, snap_to_sublattice
@@ -113,7 +112,7 @@ class GridAbstraction:
     def blurred_shape(self) -> tuple[int, ...]:
         """Shape of one blurred value array (tensor kernel), the grid cells otherwise.
 
-        Used for memory estimates (:mod:`stochsynth.abstraction._memory`).
+        Used for memory estimates (:mod:`stochsynth._memory`).
         """
         return self.kernel_impl.blurred_shape
 
@@ -247,7 +246,7 @@ class GridAbstraction:
             raise ShapeError(
                 f"inputs must be integer indices of shape (..., {self.n_cells}), got {U.dtype} {U.shape}"
             )
-        _check_range("input", U, self.n_inputs)
+        check_index_range("input", U, self.n_inputs)
         return self.kernel_impl.fixed_input(U.astype(np.int64))
 
     def __repr__(self):
@@ -257,40 +256,6 @@ class GridAbstraction:
         )
 
 
-def _check_range(name: str, values: np.ndarray, size: int) -> None:
-    if values.size and (values.min() < 0 or values.max() >= size):
-        raise InvalidValueError(f"{name} indices must lie in 0..{size - 1}")
-
-
-def check_cells(cells, n_cells: int) -> np.ndarray:
-    """``cells`` as a 1-D int64 array of flat cell indices in ``0..n_cells - 1``.
-
-    Parameters
-    ----------
-    cells : array_like of int
-    n_cells : int
-    """
-    c = np.asarray(cells)
-    if c.ndim != 1 or (c.size and c.dtype.kind not in "iu"):
-        raise ShapeError(f"cells must be a 1-D array of int cell indices, got {c.dtype} {c.shape}")
-    _check_range("cell", c, n_cells)
-    return c.astype(np.int64)
-
-
-def check_index(name: str, value, size: int) -> int:
-    """``value`` as an int index in ``0..size - 1`` (``name`` in the message).
-
-    Parameters
-    ----------
-    name : str
-    value : int
-    size : int
-    """
-    if isinstance(value, bool) or not isinstance(value, (Integral, np.integer)):
-        raise InvalidValueError(f"{name} must be an int index, got {value!r}")
-    if not 0 <= int(value) < size:
-        raise InvalidValueError(f"{name} index {int(value)} is outside 0..{size - 1}")
-    return int(value)
 
 
 def build_abstraction(

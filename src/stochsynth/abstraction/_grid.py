@@ -41,16 +41,6 @@ def _check_counts(name: str, counts, dim: int) -> tuple[int, ...]:
     return tuple(as_int(f"{name}[{i}]", c, minimum=1) for i, c in enumerate(items))
 
 
-def _as_box(name: str, box) -> Box:
-    if isinstance(box, Box):
-        return box
-    try:
-        lower, upper = box
-    except (TypeError, ValueError):
-        raise ShapeError(f"{name} must be a Box or a pair (lower, upper), got {box!r}") from None
-    return Box(lower, upper, name=name)
-
-
 @dataclass(frozen=True, eq=False, init=False)
 class Grid:
     """Uniform grid of a box; abstract states are the cell centres (C order).
@@ -86,7 +76,7 @@ class Grid:
     axes: tuple[np.ndarray, ...] = field(repr=False)
 
     def __init__(self, box, cells):
-        box = _as_box("grid box", box)
+        box = Box.coerce(box, name="grid box")
         counts = _check_counts("grid cells", cells, box.dim)
         flat = np.flatnonzero(box.width <= 0)
         if flat.size:
@@ -340,7 +330,7 @@ class InputGrid:
         counts : int or sequence of int
             Values per input axis (an int is used for every axis).
         """
-        box = _as_box("input box", box)
+        box = Box.coerce(box, name="input box")
         counts = _check_counts("input counts", counts, box.dim)
         factors = tuple(
             box.lower[i] + (np.arange(c) + 0.5) * (box.width[i] / c) for i, c in enumerate(counts)

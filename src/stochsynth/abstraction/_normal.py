@@ -7,10 +7,12 @@ import math
 import numpy as np
 from scipy import special
 
-__all__ = ["NORMAL_CDF_MARGIN", "ellipse_radius", "normal_interval_mass", "tail_difference", "tail_halfwidth"]
+__all__ = ["NORMAL_CDF_MARGIN", "ellipse_radius", "normal_interval_mass", "standard_normal_mass_upper", "tail_difference",
+           "tail_halfwidth"]
 
 #: Relative error allowance of the normal CDF, subtracted (times the larger tail value) per cell.
 NORMAL_CDF_MARGIN = 1e-14
+_SMALLEST_NORMAL = 2.0**-1022
 
 
 # --------------------------------------------------------------------------------------------
@@ -60,6 +62,19 @@ def normal_interval_mass(a, b, sigma: float) -> np.ndarray:
         return ((a <= 0.0) & (0.0 < b)).astype(float)
     diff, larger = tail_difference(a / sigma, b / sigma)
     return np.maximum(diff - NORMAL_CDF_MARGIN * larger, 0.0)
+
+
+def standard_normal_mass_upper(za: np.ndarray, zb: np.ndarray) -> np.ndarray:
+    """``P(za <= w < zb)`` for ``w ~ N(0, 1)``, never less than the true value (clipped at 1): the
+    upper counterpart of :func:`normal_interval_mass` (an interval MDP's upper masses).
+
+    Parameters
+    ----------
+    za, zb : ndarray
+        Standardised interval ends, ``za <= zb``.
+    """
+    diff, larger = tail_difference(za, zb)
+    return np.minimum(np.maximum(diff, 0.0) + NORMAL_CDF_MARGIN * larger + _SMALLEST_NORMAL, 1.0)
 
 
 def tail_halfwidth(sigma: float, h: float, truncation: float) -> int:

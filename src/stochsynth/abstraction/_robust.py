@@ -16,6 +16,7 @@ from dataclasses import dataclass, field
 import numpy as np
 from scipy.special import ndtr
 
+from .._memory import check_memory
 from .._numerics import UNIT_ROUNDOFF
 from .._options import DEFAULT_STEP_LOSS
 from .._progress import progress_bar, wants_progress
@@ -23,7 +24,6 @@ from .._validation import readonly_array
 from ..errors import InvalidValueError, ShapeError
 from ..model import NonlinearStochasticSystem
 from ._grid import Grid, InputGrid
-from ._memory import check_memory
 from .kernels._base import FixedInputOperator, c_strides, check_values
 
 __all__ = ["CURVATURE", "RobustAbstraction", "build_robust_abstraction", "cell_edges"]

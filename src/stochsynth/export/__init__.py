@@ -4,7 +4,15 @@ Sizes are predicted before writing, numbers are rounded in the direction that ke
 sound, and files are written atomically.  Theory: ``docs/theory/export.md``.
 """
 
-from ._prism import ImdpExport, PrismExport, TransitionIntervals, export_imdp, export_prism, transition_intervals
+from ._prism import (
+    ImdpExport,
+    PrismExport,
+    TransitionIntervals,
+    export_imdp,
+    export_prism,
+    parse_size,
+    transition_intervals,
+)
 
 __all__ = [
     "ImdpExport",
@@ -12,5 +20,6 @@ __all__ = [
     "TransitionIntervals",
     "export_imdp",
     "export_prism",
+    "parse_size",
     "transition_intervals",
 ]

@@ -10,8 +10,8 @@ from pathlib import Path
 
 import numpy as np
 
+from .._memory import MB, available_memory_bytes, check_memory
 from ..abstraction import GridAbstraction
-from ..abstraction._memory import MB, available_memory_bytes, check_memory
 from ..errors import ExportSizeError
 from ._export_format import DECIMAL_WIDTH, LineBuilder
 from ._product import Product

@@ -17,10 +17,9 @@ from scipy import sparse
 from .._numerics import UNIT_ROUNDOFF
 from .._options import FLAVOURS, Flavour
 from .._progress import progress_bar, wants_progress
-from ..abstraction._abstraction import GridAbstraction, check_cells, check_index
-from ..abstraction._normal import NORMAL_CDF_MARGIN, normal_interval_mass, tail_difference
-from ..abstraction.kernels import KroneckerKernel
-from ..abstraction.kernels._kronecker import row_kron_index
+from .._validation import check_cells, check_index
+from ..abstraction import GridAbstraction, normal_interval_mass, standard_normal_mass_upper
+from ..abstraction.kernels import KroneckerKernel, row_kron_index
 from ..errors import InvalidValueError
 from ._export import DEFAULT_THRESHOLD, count_transitions, parse_size
 from ._export_format import BLOCK, DECIMAL_WIDTH, LineBuilder, decimal_field, decimal_width
@@ -86,12 +85,6 @@ class ImdpExport:
 # --------------------------------------------------------------------------------------------
 # one axis
 # --------------------------------------------------------------------------------------------
-def _mass_upper(za: np.ndarray, zb: np.ndarray) -> np.ndarray:
-    """``P(za <= w < zb)`` for ``w ~ N(0, 1)``, never less than the true value (clipped at 1)."""
-    diff, larger = tail_difference(za, zb)
-    return np.minimum(np.maximum(diff, 0.0) + NORMAL_CDF_MARGIN * larger + _TINY, 1.0)
-
-
 def _standardised(e: np.ndarray, m: np.ndarray, sigma: float, outward: float) -> np.ndarray:
     """``(e - m) / sigma`` moved by its rounding bound (``outward`` = +1 up, -1 down)."""
     z = (e - m) / sigma
@@ -126,7 +119,7 @@ def axis_bounds(edges: np.ndarray, m_lo: np.ndarray, m_hi: np.ndarray, sigma: fl
 
     lo = np.minimum(lower_at(a), lower_at(b))  # unimodal in m: the minimum is at an end
     star = np.clip(0.5 * (e0 + e1), a, b)  # the maximum: the mean nearest the midpoint
-    hi = _mass_upper(_standardised(e0, star, sigma, -1.0), _standardised(e1, star, sigma, +1.0))
+    hi = standard_normal_mass_upper(_standardised(e0, star, sigma, -1.0), _standardised(e1, star, sigma, +1.0))
     return lo, hi
 
 

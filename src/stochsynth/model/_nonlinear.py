@@ -17,7 +17,7 @@ from .._validation import as_matrix, readonly_array, require_finite
 from ..errors import InvalidValueError, ShapeError
 from ._expressions import Expr, NoTaylorForm, parse_expression
 from ._intervals import Interval, _up
-from ._system import AdditiveGaussianNoise, Box, LinearStochasticSystem, _as_box, _noise_matrix_from_covariance
+from ._system import AdditiveGaussianNoise, Box, LinearStochasticSystem, _noise_matrix_from_covariance
 
 __all__ = ["NonlinearStochasticSystem"]
 
@@ -98,8 +98,8 @@ class NonlinearStochasticSystem(AdditiveGaussianNoise):
         object.__setattr__(self, "f", fn)
         object.__setattr__(self, "Bw", Bw)
         object.__setattr__(self, "C", C)
-        object.__setattr__(self, "states", _as_box("states", states, n))
-        object.__setattr__(self, "inputs", _as_box("inputs", inputs, m))
+        object.__setattr__(self, "states", Box.coerce(states, name="states", dim=n))
+        object.__setattr__(self, "inputs", Box.coerce(inputs, name="inputs", dim=m))
         object.__setattr__(self, "expressions", expressions)
         object.__setattr__(self, "parameters", params)
         object.__setattr__(self, "enclosure", enclosure)

@@ -115,26 +115,41 @@ class Box:
     def __repr__(self):
         return f"Box(lower={self.lower.tolist()}, upper={self.upper.tolist()})"
 
+    @classmethod
+    def coerce(cls, value, *, name: str = "box", dim: int | None = None) -> Box:
+        """A Box from a Box, a dict with ``lower``/``upper`` or a pair ``(lower, upper)``.
 
-def _as_box(name: str, value, dim: int) -> Box:
-    if isinstance(value, Box):
-        box = Box(value.lower, value.upper, name=name)
-    elif isinstance(value, dict):
-        try:
-            box = Box(value["lower"], value["upper"], name=name)
-        except KeyError as exc:
-            raise ShapeError(f"{name} must have keys 'lower' and 'upper'") from exc
-    else:
-        try:
-            lower, upper = value
-        except (TypeError, ValueError) as exc:
-            raise ShapeError(
-                f"{name} must be a Box, a dict with lower/upper or a pair (lower, upper)"
-            ) from exc
-        box = Box(lower, upper, name=name)
-    if box.dim != dim:
-        raise ShapeError(f"{name} must have dimension {dim}, got dimension {box.dim}")
-    return box
+        Parameters
+        ----------
+        value : Box, dict or (lower, upper)
+        name : str
+            The name the errors give the value.
+        dim : int, optional
+            The dimension it must have.
+
+        Raises
+        ------
+        ShapeError
+            Another kind of value, or another dimension.
+        """
+        if isinstance(value, Box):
+            box = cls(value.lower, value.upper, name=name)
+        elif isinstance(value, dict):
+            try:
+                box = cls(value["lower"], value["upper"], name=name)
+            except KeyError as exc:
+                raise ShapeError(f"{name} must have keys 'lower' and 'upper'") from exc
+        else:
+            try:
+                lower, upper = value
+            except (TypeError, ValueError) as exc:
+                raise ShapeError(
+                    f"{name} must be a Box, a dict with lower/upper or a pair (lower, upper), got {value!r}"
+                ) from exc
+            box = cls(lower, upper, name=name)
+        if dim is not None and box.dim != dim:
+            raise ShapeError(f"{name} must have dimension {dim}, got dimension {box.dim}")
+        return box
 
 
 def _noise_matrix_from_covariance(cov: np.ndarray) -> np.ndarray:
@@ -261,8 +276,8 @@ class LinearStochasticSystem(AdditiveGaussianNoise):
         object.__setattr__(self, "B", B)
         object.__setattr__(self, "Bw", Bw)
         object.__setattr__(self, "C", C)
-        object.__setattr__(self, "states", _as_box("states", states, n))
-        object.__setattr__(self, "inputs", _as_box("inputs", inputs, B.shape[1]))
+        object.__setattr__(self, "states", Box.coerce(states, name="states", dim=n))
+        object.__setattr__(self, "inputs", Box.coerce(inputs, name="inputs", dim=B.shape[1]))
         c = np.zeros(n) if offset is None else as_vector("offset", offset, n)
         object.__setattr__(self, "offset", readonly_array(c))
 

@@ -16,7 +16,6 @@ from .._options import DEFAULT_MAX_ROUNDS, Sampler
 from .._validation import as_int, require_finite
 from ..errors import InvalidValueError, ShapeError
 from ..model import Box
-from ..model._system import _as_box
 from ._roadmap_sampling import RoadmapBuilder, grow_goal, grow_uniform
 
 __all__ = ["GoalSampler", "RoadmapSampler", "UniformSampler"]
@@ -211,7 +210,7 @@ class GoalSampler(RoadmapSampler):
         n : int
             State dimension.
         """
-        return None if self.entry_box is None else _as_box("entry_box", self.entry_box, n)
+        return None if self.entry_box is None else Box.coerce(self.entry_box, name="entry_box", dim=n)
 
     def start_points(self, n: int) -> np.ndarray | None:
         """``start_states`` as points ``(k, n)``.

@@ -10,6 +10,7 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
+from .._memory import check_memory, estimate_synthesis_bytes
 from .._options import (
     DEFAULT_EVALUATION,
     DEFAULT_MAX_ITERATIONS,
@@ -23,7 +24,6 @@ from .._options import (
 )
 from .._progress import wants_progress
 from .._threads import blas_threads
-from ..abstraction._memory import check_memory, estimate_synthesis_bytes
 from ..errors import InvalidValueError
 from ._certification import Certification
 from ._evaluate import _evaluate_policy, evaluate_stationary, evaluation_window_bytes

@@ -389,7 +389,7 @@ def export_case(case: Case, *, prism=None, storm=None, max_size=None) -> Path:
     ExportSizeError
         When the files would exceed ``max_size`` or the free disk space.
     """
-    from ..export._prism import export_prism, parse_size
+    from ..export import export_prism, parse_size
     from ..spec import scltl_to_dfa
 
     if (prism is None) == (storm is None):

@@ -8,7 +8,7 @@ and :class:`SparseKernel` (exact, general A or correlated noise).
 from ..._options import KERNELS
 from ._base import MATRIX_BUDGET, FixedInputOperator, TransitionKernel, kernel_deviation, snap_to_sublattice
 from ._blur import ND_KERNEL_BUDGET
-from ._kronecker import KRONECKER_CACHE_BUDGET, KroneckerKernel
+from ._kronecker import KRONECKER_CACHE_BUDGET, KroneckerKernel, row_kron_index
 from ._means import SuccessorMeans
 from ._select import select_kernel
 from ._sparse import EXACT_BIVARIATE_BUDGET, EXACT_SPARSE_BUDGET, EXACT_STREAM_BUDGET, SparseKernel
@@ -33,4 +33,5 @@ __all__ = [
     "GATHER_CACHE_BUDGET",
     "ND_KERNEL_BUDGET",
     "KRONECKER_CACHE_BUDGET",
+    "row_kron_index",
 ]

@@ -10,8 +10,8 @@ from __future__ import annotations
 import numpy as np
 from scipy import sparse
 
+from ..._memory import estimate_abstraction_bytes
 from .._grid import Grid, InputGrid
-from .._memory import estimate_abstraction_bytes
 from .._noise import NoiseModel
 from .._normal import normal_interval_mass
 from ._base import ExactKernel, check_matrix_budget

@@ -11,9 +11,9 @@ from __future__ import annotations
 import numpy as np
 from scipy import sparse
 
+from ..._memory import estimate_abstraction_bytes
 from ...errors import AbstractionSizeError
 from .._grid import Grid, InputGrid
-from .._memory import estimate_abstraction_bytes
 from .._noise import NoiseModel
 from ._base import ExactKernel, check_matrix_budget, window_matrix
 from ._means import SuccessorMeans

@@ -10,10 +10,10 @@ from __future__ import annotations
 import numpy as np
 from scipy import sparse
 
+from ..._memory import estimate_abstraction_bytes
 from ..._options import CONVOLUTIONS as _CONVOLUTIONS
 from ..._options import DEFAULT_CONVOLUTION, DEFAULT_SUBLATTICE, Convolution
 from .._grid import Grid, InputGrid
-from .._memory import estimate_abstraction_bytes
 from .._noise import NoiseModel
 from ._base import (
     FixedInputOperator,

@@ -18,8 +18,8 @@ from pathlib import Path
 
 import numpy as np
 
-from .._options import KERNELS
-from ..errors import InvalidValueError, MemoryBudgetError
+from ._options import KERNELS
+from .errors import InvalidValueError, MemoryBudgetError
 
 __all__ = [
     "available_memory_bytes",
