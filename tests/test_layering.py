@@ -81,3 +81,22 @@ def test_the_order_is_the_one_the_architecture_document_states():
     text = (SRC.parents[1] / "docs" / "architecture.md").read_text(encoding="utf-8")
     packages = [p for p in ORDER if not p.startswith("_") and p != "errors"]
     assert " -> ".join(packages) in text
+
+
+def test_the_architecture_document_lists_every_public_name_of_every_package():
+    """docs/architecture.md's table names each package's ``__all__`` in its public-names column."""
+    import importlib
+    import re
+
+    text = (SRC.parents[1] / "docs" / "architecture.md").read_text(encoding="utf-8")
+    rows = {}
+    for line in text.splitlines():
+        found = re.match(r"\| `(stochsynth\.\w+)` \|", line)
+        if found:
+            rows[found.group(1)] = set(re.findall(r"`([A-Za-z_][\w.]*)`", line.split(" | ")[2]))
+    packages = [p for p in ORDER if not p.startswith("_") and p not in ("errors", "__init__")]
+    assert sorted(rows) == sorted(f"stochsynth.{p}" for p in packages)
+    missing = {name: sorted(set(getattr(importlib.import_module(name), "__all__", ())) - listed)
+               for name, listed in rows.items()}
+    assert not any(missing.values()), f"public names the architecture table does not list: {missing}"
+
