@@ -13,6 +13,7 @@ import numpy as np
 import pytest
 from scipy import integrate, special, stats
 
+from stochsynth._numerics import UNIT_ROUNDOFF
 from stochsynth.abstraction._bivariate import (
     BIVARIATE_CDF_ERROR,
     BIVARIATE_MARGIN,
@@ -26,6 +27,8 @@ from stochsynth.abstraction._conditioning import (
     _chord_terms,
     _conditional_position,
     _sum_down,
+    conditioning_rounding_loss,
+    gaussian_tv_bound,
 )
 from stochsynth.abstraction._noise import NoiseModel
 from stochsynth.abstraction._normal import ellipse_radius
@@ -301,3 +304,83 @@ def test_noise_model_blocks_and_refusals():
         NoiseModel(singular, 1e-9)
     # the work estimate counts one CDF value per corner of each correlated pair
     assert noise.cdf_evaluations(10, (5, 6, 7, 8)) == 10 * 6 * 7
+
+
+# -- the rounding of the covariance and of the conditioning (docs/theory/correlated_noise.md §6) --
+
+
+def _exact_schur(cov, j, rest):
+    """The Schur complement and the regression coefficients of ``cov`` (as given) on axis ``j``, exactly."""
+    f = [[Fraction(float(x)) for x in row] for row in cov]
+    Sc = [[f[r][s] - f[r][j] * f[j][s] / f[j][j] for s in rest] for r in rest]
+    return Sc, [f[r][j] / f[j][j] for r in rest]
+
+
+def test_the_conditioning_loss_covers_the_rounding_of_the_schur_complement():
+    """Nearly collinear noise columns: the computed conditional law's masses exceed the exact one's
+    by up to 1e-4, and the level's loss brings every one below (the reference: the exact Schur
+    complement of the same covariance, rounded once, and the exact shifted edges)."""
+    rng = np.random.default_rng(1)
+    largest_excess = 0.0
+    for _ in range(120):
+        eta = 10.0 ** rng.uniform(-6, -3)
+        base = rng.normal(size=3)
+        Bw = np.array([base * rng.uniform(0.5, 2.0)] + [base * rng.uniform(0.5, 2.0) + eta * rng.normal(size=3)
+                                                        for _ in range(2)])
+        cov = Bw @ Bw.T
+        j, rest = 0, [1, 2]
+        Sc = cov[np.ix_(rest, rest)] - np.outer(cov[rest, j], cov[j, rest]) / cov[j, j]
+        c = cov[rest, j] / cov[j, j]
+        Sc_exact, c_exact = _exact_schur(cov, j, rest)
+        Se = np.array([[float(x) for x in row] for row in Sc_exact])
+        if np.linalg.eigvalsh(Sc)[0] <= 0.0 or np.linalg.eigvalsh(Se)[0] <= 0.0:
+            continue
+        v = float(np.sqrt(cov[0, 0]) * rng.uniform(-2.0, 2.0))
+        edges = [float(c_exact[k]) * v + np.sqrt(Se[k, k]) * np.linspace(-4.0, 4.0, 9) for k in range(2)]
+        computed = bivariate_rectangle_masses(Sc, *[(edges[k] - c[k] * v)[None, :] for k in range(2)])[0]
+        exact_edges = [np.array([float(Fraction(float(e)) - c_exact[k] * Fraction(v)) for e in edges[k]])[None, :]
+                       for k in range(2)]
+        reference = bivariate_rectangle_masses(Se, *exact_edges)[0]  # at most the exact masses ...
+        slack = gaussian_tv_bound(Se, 2.0 * UNIT_ROUNDOFF * np.abs(Se)) + 1e-14  # ... up to Se's own rounding
+        loss = conditioning_rounding_loss(cov, j, Sc, c, [np.zeros((1, 2)), edges[0][None, :], edges[1][None, :]],
+                                          np.array([[v]]))
+        largest_excess = max(largest_excess, float(np.max(computed - reference)))
+        assert np.all(computed - loss <= reference + slack)
+    assert largest_excess > 1e-6  # the rounding matters on these cases
+
+
+def test_the_total_variation_bound_covers_rectangle_masses_and_the_one_dimensional_case():
+    rng = np.random.default_rng(2)
+    for _ in range(40):
+        L = rng.normal(size=(2, 2))
+        cov = L @ L.T + 0.05 * np.eye(2)
+        error = 10.0 ** rng.uniform(-6, -3) * np.abs(cov)
+        D = error * rng.uniform(-1.0, 1.0, size=(2, 2))
+        D = (D + D.T) / 2.0
+        edges = [np.sqrt(cov[k, k]) * np.linspace(-3.0, 3.0, 7)[None, :] for k in range(2)]
+        diff = np.abs(bivariate_rectangle_masses(cov, *edges) - bivariate_rectangle_masses(cov + D, *edges))
+        assert np.all(diff <= gaussian_tv_bound(cov, error) + 3e-14)
+    for eps in (1e-8, 1e-4, 1e-2):  # N(0, 1) against N(0, 1 + eps): the densities cross at +-x
+        x = math.sqrt((1.0 + eps) * math.log(1.0 + eps) / eps)
+        tv = 2.0 * (stats.norm.cdf(x) - stats.norm.cdf(x / math.sqrt(1.0 + eps)))
+        assert tv <= gaussian_tv_bound(np.eye(1), np.array([[eps]]))
+
+
+def test_the_noise_matrix_bound_covers_the_rounding_of_bw_bw_t_and_lowers_correlated_blocks():
+    rng = np.random.default_rng(3)
+    for k in (3, 5, 40):
+        Bw = rng.normal(size=(3, k)) * 10.0 ** rng.uniform(-3, 3, size=(3, k))
+        model = NoiseModel.from_noise_matrix(Bw, 1e-9)
+        exact = [[sum(Fraction(float(Bw[r, i])) * Fraction(float(Bw[s, i])) for i in range(k)) for s in range(3)]
+                 for r in range(3)]
+        gap = np.array([[abs(Fraction(float(model.cov[r, s])) - exact[r][s]) for s in range(3)] for r in range(3)],
+                       dtype=float)
+        assert np.all(gap <= model.cov_error)
+    Bw = np.array([[1.0, 0.0], [0.8, 0.6]])  # a correlated pair: its masses lowered by the bound's total variation
+    edges = [np.linspace(-3.0, 3.0, 7)[None, :]] * 2
+    plain = NoiseModel(Bw @ Bw.T, 1e-9).block_masses((0, 1), edges)
+    lowered = NoiseModel.from_noise_matrix(Bw, 1e-9).block_masses((0, 1), edges)
+    tv = gaussian_tv_bound(Bw @ Bw.T, NoiseModel.from_noise_matrix(Bw, 1e-9).cov_error)
+    assert 0.0 < tv < 1e-14
+    np.testing.assert_array_less(lowered, plain + 1e-300)
+    np.testing.assert_allclose(lowered, np.fmax(plain - tv, 0.0), atol=1e-15)

@@ -306,7 +306,7 @@ def build_abstraction(
     """
     _check_build_arguments(system, grid, inputs, kernel, sublattice, truncation, dynamics, convolution)
     Bw = np.asarray(system.Bw, dtype=float)
-    noise = NoiseModel(Bw @ Bw.T, float(truncation))
+    noise = NoiseModel.from_noise_matrix(Bw, float(truncation))
     diagonal_A, diagonal = diagonal_structure(system.A, system.B, dynamics)
     cls = select_kernel(kernel, diagonal_A=diagonal_A, diagonal_noise=noise.is_diagonal)
     options = {"sublattice": int(sublattice), "convolution": convolution} if kernel == "tensor" else {}

@@ -12,7 +12,7 @@ from .._numerics import UNIT_ROUNDOFF
 from ._bivariate import bivariate_rectangle_masses
 from ._normal import normal_interval_mass, tail_difference
 
-__all__ = ["CONDITIONING_TOLERANCE", "MAX_NODES"]
+__all__ = ["CONDITIONING_TOLERANCE", "MAX_NODES", "conditioning_rounding_loss", "gaussian_tv_bound"]
 
 #: Predicted relative mass lost per conditioning level of a block of 3+ correlated axes.
 CONDITIONING_TOLERANCE = 1e-4
@@ -145,6 +145,76 @@ def _sum_down(terms: np.ndarray, starts: np.ndarray, term_error: float) -> np.nd
     return np.fmax(summed, 0.0, out=summed)
 
 
+def gaussian_tv_bound(cov: np.ndarray, error: np.ndarray) -> float:
+    """An upper bound on the total variation between ``N(0, cov)`` and ``N(0, cov + D)`` for every
+    ``|D| <= error`` (entrywise): ``1.5 min(1, ||D||_F / lambda)`` (Devroye, Mehrabian and Reddad,
+    2018, Thm. 1.1, with ``||S^-1/2 D S^-1/2||_F <= ||D||_F / lambda_min(S)``), ``lambda`` a lower
+    bound of the smallest eigenvalue of either (that of ``cov`` less ``||D||_F`` and the
+    eigensolver's ``8 m u ||cov||_F``); 1.5 when no positive ``lambda`` is certain.
+
+    Parameters
+    ----------
+    cov : ndarray (m, m)
+        Symmetric.
+    error : ndarray (m, m)
+        Entrywise bound on the difference of the two covariances.
+    """
+    m = cov.shape[0]
+    drift = float(np.sqrt(np.sum(np.square(error)))) * (1.0 + 8.0 * UNIT_ROUNDOFF)
+    if drift == 0.0:
+        return 0.0
+    size = float(np.sqrt(np.sum(np.square(cov))))
+    lam = float(np.linalg.eigvalsh(cov)[0]) - drift - 8.0 * m * UNIT_ROUNDOFF * size
+    if not lam > 0.0:
+        return 1.5
+    return min(1.5, 1.5 * drift / lam * (1.0 + 8.0 * UNIT_ROUNDOFF))
+
+
+def conditioning_rounding_loss(cov: np.ndarray, j: int, Sc: np.ndarray, c: np.ndarray, edges: list,
+                               nodes: np.ndarray) -> float:
+    """How far a rectangle mass of the computed conditional law may lie above the exact one.
+
+    The level conditions ``N(0, cov)`` on axis ``j``: exactly, ``w_rest | w_j = v ~ N(c v, S_c)``
+    with ``c = cov[rest, j] / cov[j, j]`` and ``S_c`` the Schur complement.  The computed ``Sc``
+    differs from ``S_c`` by at most ``4 u (|cov_rr| + |cov_rj| |cov_jr| / cov_jj)`` entrywise (a
+    product, a quotient and a difference), which moves a rectangle's mass by at most the total
+    variation :func:`gaussian_tv_bound`; the computed edges ``e_i - c_i v`` lie within
+    ``eps_i = u (|e_i| + 3.01 |c_i| |v|)`` of the exact ones (``c_i``, the product and the
+    difference each rounded once), and moving a face by ``eps_i`` moves the mass by at most
+    ``eps_i`` times the marginal density bound ``1 / sqrt(2 pi S_c,ii)``.  Returns the sum over
+    the two faces of every axis and the total variation, rounded up (``inf``: no positive
+    ``S_c,ii`` is certain).  docs/theory/correlated_noise.md, section 6.
+
+    Parameters
+    ----------
+    cov : ndarray (n, n)
+        The level's covariance, taken as exact.
+    j : int
+        The axis conditioned on.
+    Sc, c : ndarray
+        The computed Schur complement ``(n - 1, n - 1)`` and regression coefficients ``(n - 1,)``.
+    edges : list of ndarray
+        The level's cell edges, one array per axis (``edges[j]`` not used).
+    nodes : ndarray
+        The conditioning nodes ``v``.
+    """
+    n = cov.shape[0]
+    rest = [i for i in range(n) if i != j]
+    a = np.abs(cov[rest, j])
+    error = 4.0 * UNIT_ROUNDOFF * (np.abs(cov[np.ix_(rest, rest)]) + np.outer(a, a) / float(cov[j, j]))
+    tv = gaussian_tv_bound(Sc, error)
+    v_max = float(np.max(np.abs(nodes), initial=0.0))
+    faces = 0.0
+    for k, i in enumerate(rest):
+        e_max = float(np.max(np.abs(np.asarray(edges[i], dtype=float)), initial=0.0))
+        eps = UNIT_ROUNDOFF * (e_max + 3.01 * abs(float(c[k])) * v_max) + _TINY
+        variance = float(Sc[k, k]) - float(error[k, k])
+        if not variance > 0.0:
+            return math.inf
+        faces += 2.0 * eps / math.sqrt(2.0 * math.pi * variance)
+    return (tv + faces) * (1.0 + 8.0 * UNIT_ROUNDOFF) + 4.0 * UNIT_ROUNDOFF
+
+
 def _conditioned_masses(cov: np.ndarray, edges: list, plan: list, radius: float) -> np.ndarray:
     """Lower bounds on the rectangle masses of ``N(0, cov)`` (3+ axes) by conditioning.
 
@@ -171,6 +241,9 @@ def _conditioned_masses(cov: np.ndarray, edges: list, plan: list, radius: float)
     inner_edges = [(np.asarray(edges[i], dtype=float)[:, None, :] - ci * nodes[:, :, None]).reshape(R * n_nodes, -1)
                    for i, ci in zip(rest, c)]
     inner = _conditioned_masses(Sc, inner_edges, plan[1:], radius)
+    # masses of the computed conditional law -> lower bounds for the exact one (the rounding of
+    # Sc, c and the shifted edges)
+    inner = np.fmax(inner - conditioning_rounding_loss(cov, j, Sc, c, edges, nodes), 0.0)
     inner = inner.reshape((R, n_nodes) + inner.shape[1:])
     lo, hi = nodes[:, :-1], nodes[:, 1:]
     P = normal_interval_mass(lo, hi, sig)

@@ -12,10 +12,11 @@ import numpy as np
 from scipy import sparse
 from scipy.sparse.csgraph import connected_components
 
+from .._numerics import UNIT_ROUNDOFF
 from .._validation import readonly_array
 from ..errors import InvalidValueError
 from ._bivariate import bivariate_rectangle_masses
-from ._conditioning import _ROW_CHUNK_ENTRIES, _conditioned_masses, _conditioning_plan
+from ._conditioning import _ROW_CHUNK_ENTRIES, _conditioned_masses, _conditioning_plan, gaussian_tv_bound
 from ._normal import ellipse_radius, normal_interval_mass, tail_halfwidth
 
 __all__ = ["NoiseModel", "noise_blocks"]
@@ -46,6 +47,10 @@ class NoiseModel:
     truncation : float
         Per-axis tail mass allowed outside a window; correlated pairs also drop the rectangles
         outside the ellipse of mass ``truncation`` (:func:`ellipse_radius`).
+    cov_error : array_like (d, d), optional
+        An entrywise bound on how far ``cov`` (computed) lies from the exact covariance; the
+        masses of a correlated block are then lowered by the total variation this allows
+        (:meth:`from_noise_matrix` gives it for ``Bw Bw^T``).  Default: ``cov`` is exact.
 
     Attributes
     ----------
@@ -59,9 +64,10 @@ class NoiseModel:
         Mahalanobis radius of the ellipse for correlated pairs.
     """
 
-    def __init__(self, cov, truncation: float):
+    def __init__(self, cov, truncation: float, *, cov_error=None):
         cov = np.asarray(cov, dtype=float)
         self.cov = readonly_array(cov)
+        self.cov_error = None if cov_error is None else readonly_array(np.abs(np.asarray(cov_error, dtype=float)))
         self.sigma = readonly_array(np.sqrt(np.clip(np.diag(cov), 0.0, None)))
         self.blocks = tuple(noise_blocks(cov))
         self.truncation = float(truncation)
@@ -74,6 +80,21 @@ class NoiseModel:
                         f"noise covariance block on axes {blk} is singular; a correlated block must be "
                         "positive definite"
                     )
+
+    @classmethod
+    def from_noise_matrix(cls, Bw, truncation: float) -> NoiseModel:
+        """The noise ``Bw w``, ``w ~ N(0, I)``: ``cov = Bw Bw^T`` as computed, with its rounding bound
+        ``gamma_k |Bw| |Bw|^T`` (``k`` columns, ``gamma_k = k u / (1 - k u)``, any order of the sums).
+
+        Parameters
+        ----------
+        Bw : array_like (d, k)
+        truncation : float
+        """
+        Bw = np.asarray(Bw, dtype=float)
+        k = Bw.shape[1]
+        gamma = k * UNIT_ROUNDOFF / (1.0 - k * UNIT_ROUNDOFF)
+        return cls(Bw @ Bw.T, truncation, cov_error=gamma * (np.abs(Bw) @ np.abs(Bw).T) * (1.0 + 4.0 * UNIT_ROUNDOFF))
 
     @property
     def dim(self) -> int:
@@ -113,7 +134,8 @@ class NoiseModel:
             return normal_interval_mass(e[:, :-1], e[:, 1:], float(self.sigma[block[0]]))
         cov = self.cov[np.ix_(block, block)]
         if len(block) == 2:
-            return bivariate_rectangle_masses(cov, edges[0], edges[1], radius=self.radius)
+            return self._for_the_exact_covariance(block, bivariate_rectangle_masses(cov, edges[0], edges[1],
+                                                                                    radius=self.radius))
         edges = [np.asarray(e, dtype=float) for e in edges]
         cells = tuple(e.shape[1] - 1 for e in edges)
         plan = _conditioning_plan(cov, cells)
@@ -122,7 +144,17 @@ class NoiseModel:
         step = max(1, _ROW_CHUNK_ENTRIES // per_row)
         parts = [_conditioned_masses(cov, [e[r:r + step] for e in edges], plan, self.radius)
                  for r in range(0, R, step)]
-        return np.concatenate(parts, axis=0) if len(parts) > 1 else parts[0]
+        return self._for_the_exact_covariance(block, np.concatenate(parts, axis=0) if len(parts) > 1 else parts[0])
+
+    def _for_the_exact_covariance(self, block: tuple, masses: np.ndarray) -> np.ndarray:
+        """Masses of the computed covariance lowered by the total variation to the exact one."""
+        if self.cov_error is None:
+            return masses
+        idx = np.ix_(block, block)
+        tv = gaussian_tv_bound(np.asarray(self.cov[idx]), np.asarray(self.cov_error[idx]))
+        if tv == 0.0:
+            return masses
+        return np.fmax(masses - (tv * (1.0 + 8.0 * UNIT_ROUNDOFF) + 4.0 * UNIT_ROUNDOFF), 0.0)
 
     def window_masses(self, edges: list) -> np.ndarray:
         """Rectangle masses of the whole window: the product over the blocks.

@@ -296,7 +296,7 @@ def _check_result(result, dfa: DFA, regions, horizon: int | None, q: int) -> Non
 def _noise(system, truncation: float) -> NoiseModel:
     """The noise ``Bw w`` of the first step, split into independent blocks."""
     Bw = np.asarray(system.Bw, dtype=float)
-    return NoiseModel(Bw @ Bw.T, truncation)
+    return NoiseModel.from_noise_matrix(Bw, truncation)
 
 
 def _first_mean(system, x0: np.ndarray, u: np.ndarray) -> np.ndarray:
