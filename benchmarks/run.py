@@ -164,7 +164,7 @@ def _scaling_system(dim: int):
 def _work_scaling(task: dict) -> dict:
     import numpy as np
 
-    from stochsynth._memory import MB, estimate_abstraction_bytes, estimate_synthesis_bytes
+    from stochsynth._memory import MB, SynthesisSizes, estimate_abstraction_bytes, estimate_synthesis_bytes
     from stochsynth.abstraction import Grid, InputGrid, build_abstraction
     from stochsynth.spec import scltl_to_dfa
     from stochsynth.synthesis import GridLayers, SynthesisProblem, synthesize
@@ -179,8 +179,9 @@ def _work_scaling(task: dict) -> dict:
     build = time.perf_counter() - t0
     live = dfa.live_indices
     estimate = (estimate_abstraction_bytes(grid.n_cells, inputs.n_inputs, dim, kernel="tensor")
-                + estimate_synthesis_bytes(grid.n_cells, inputs.n_inputs, 1, len(dfa.states), kernel="tensor",
-                                           blurred_shape=ab.blurred_shape, n_live=live.size))
+                + estimate_synthesis_bytes(SynthesisSizes(grid.n_cells, inputs.n_inputs, 1, len(dfa.states),
+                                                          n_live=live.size),
+                                           kernel="tensor", blurred_shape=ab.blurred_shape))
     times = []
     for _ in range(int(task["sweeps"])):  # one fixed-horizon sweep per call (it records the policy)
         problem = SynthesisProblem(system, dfa, regions, grid=GridLayers(ab, eps=0.0, delta=0.0), horizon=1)
@@ -273,7 +274,7 @@ def bench_baseline(sizes, env: dict, log) -> list:
 
 def _scaling_estimate_mb(dim: int, n: int) -> float:
     """Memory estimate (MB) of one scaling point, from the sizes alone (nothing allocated)."""
-    from stochsynth._memory import MB, estimate_abstraction_bytes, estimate_synthesis_bytes
+    from stochsynth._memory import MB, SynthesisSizes, estimate_abstraction_bytes, estimate_synthesis_bytes
     from stochsynth.abstraction import Grid
     from stochsynth.abstraction._normal import tail_halfwidth
 
@@ -283,7 +284,7 @@ def _scaling_estimate_mb(dim: int, n: int) -> float:
     G = [c + 2 * tail_halfwidth(sigma, float(h), 1e-12) + 1 for c, h in zip(grid.cells, grid.h)]
     N, M = grid.n_cells, 3**dim
     total = estimate_abstraction_bytes(N, M, dim, kernel="tensor") + estimate_synthesis_bytes(
-        N, M, 1, 2, kernel="tensor", blurred_shape=G, n_live=1)
+        SynthesisSizes(N, M, 1, 2, n_live=1), kernel="tensor", blurred_shape=G)
     return total / MB
 
 

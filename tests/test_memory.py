@@ -13,6 +13,7 @@ from stochsynth import Box, LinearStochasticSystem, RegionSet
 from stochsynth import _memory as memory
 from stochsynth._memory import (
     MB,
+    SynthesisSizes,
     available_memory_bytes,
     check_memory,
     estimate_abstraction_bytes,
@@ -56,7 +57,8 @@ def test_absurd_grid_raises_before_allocating():
     estimate = estimate_abstraction_bytes(grid.n_cells, 9, 2, kernel="tensor")
     assert f"{estimate / MB:,.1f} MB" in message
     # the synthesis estimate of the same grid is absurd too
-    syn = estimate_synthesis_bytes(grid.n_cells, 9, 1, 2, kernel="tensor", blurred_shape=(10**6 + 80,) * 2)
+    syn = estimate_synthesis_bytes(SynthesisSizes(grid.n_cells, 9, 1, 2), kernel="tensor",
+                                   blurred_shape=(10**6 + 80,) * 2)
     with pytest.raises(MemoryBudgetError, match="synthesize"):
         check_memory(syn, what="synthesize on 1e12 cells")
 
@@ -78,13 +80,14 @@ def test_synthesize_checks_the_budget_first(monkeypatch):
 
 
 def test_estimates_grow_with_the_problem():
-    small = estimate_synthesis_bytes(10**4, 9, 1, 2, kernel="tensor", blurred_shape=(150, 150))
-    big = estimate_synthesis_bytes(10**5, 9, 1, 2, kernel="tensor", blurred_shape=(400, 400))
+    small = estimate_synthesis_bytes(SynthesisSizes(10**4, 9, 1, 2), kernel="tensor", blurred_shape=(150, 150))
+    big = estimate_synthesis_bytes(SynthesisSizes(10**5, 9, 1, 2), kernel="tensor", blurred_shape=(400, 400))
     assert 5 * small < big
-    assert estimate_synthesis_bytes(10**4, 9, 2, 2, kernel="tensor", blurred_shape=(150, 150)) > small
-    assert estimate_synthesis_bytes(10**4, 9, 1, 2, kernel="tensor", blurred_shape=(150, 150), horizon=50) > small
+    assert estimate_synthesis_bytes(SynthesisSizes(10**4, 9, 2, 2), kernel="tensor", blurred_shape=(150, 150)) > small
+    assert estimate_synthesis_bytes(SynthesisSizes(10**4, 9, 1, 2), kernel="tensor", blurred_shape=(150, 150),
+                                    horizon=50) > small
     with pytest.raises(ValueError, match="kernel must be"):
-        estimate_synthesis_bytes(10, 1, 1, 1, kernel="fast", blurred_shape=(4,))
+        estimate_synthesis_bytes(SynthesisSizes(10, 1, 1, 1), kernel="fast", blurred_shape=(4,))
 
 
 #: Read in the measuring interpreter: VmRSS (now) and VmHWM (this process's own peak; ru_maxrss
@@ -109,7 +112,7 @@ _MEASURE = textwrap.dedent("""
     import json, resource, sys
     from stochsynth.workflow import load_case
     from stochsynth.abstraction import Grid, InputGrid, build_abstraction
-    from stochsynth._memory import estimate_abstraction_bytes, estimate_synthesis_bytes
+    from stochsynth._memory import SynthesisSizes, estimate_abstraction_bytes, estimate_synthesis_bytes
     from stochsynth.spec import scltl_to_dfa
     from stochsynth.synthesis import GridLayers, SynthesisProblem, synthesize
 
@@ -123,8 +126,8 @@ _MEASURE = textwrap.dedent("""
     synthesize(SynthesisProblem(case.system, dfa, case.regions, grid=layers), max_iterations=4, progress=False)
     peak = status("VmHWM:")
     est = estimate_abstraction_bytes(grid.n_cells, inputs.n_inputs, 2, kernel="tensor") + estimate_synthesis_bytes(
-        grid.n_cells, inputs.n_inputs, 1, len(dfa.states), kernel="tensor", blurred_shape=ab.blurred_shape,
-        n_live=len(dfa.live_indices))
+        SynthesisSizes(grid.n_cells, inputs.n_inputs, 1, len(dfa.states), n_live=len(dfa.live_indices)),
+        kernel="tensor", blurred_shape=ab.blurred_shape)
     print(json.dumps({"base": base, "peak": peak, "estimate": est}))
 """)
 
@@ -149,7 +152,7 @@ _MEASURE_4D = textwrap.dedent("""
     import numpy as np
     from stochsynth import load_case
     from stochsynth.abstraction import Grid, InputGrid, build_abstraction
-    from stochsynth._memory import estimate_abstraction_bytes, estimate_synthesis_bytes
+    from stochsynth._memory import SynthesisSizes, estimate_abstraction_bytes, estimate_synthesis_bytes
     from stochsynth.similarity import reach_relation
     from stochsynth.spec import scltl_to_dfa
     from stochsynth.synthesis import GridLayers, SynthesisProblem, synthesize
@@ -170,8 +173,8 @@ _MEASURE_4D = textwrap.dedent("""
     cache = TensorKernel.stores_gather_cache(grid.n_cells, inputs.n_inputs, False)  # BAS: coupled A
     est = (estimate_abstraction_bytes(grid.n_cells, inputs.n_inputs, 4, kernel="tensor", gather_cache=cache)
            + estimate_problem_bytes(problem))
-    generic = estimate_synthesis_bytes(grid.n_cells, inputs.n_inputs, 1, dfa.n_states, kernel="tensor",
-                                       blurred_shape=ab.blurred_shape, horizon=case.horizon, n_live=live)
+    generic = estimate_synthesis_bytes(SynthesisSizes(grid.n_cells, inputs.n_inputs, 1, dfa.n_states, n_live=live),
+                                       kernel="tensor", blurred_shape=ab.blurred_shape, horizon=case.horizon)
     print(json.dumps({"base": base, "peak": peak, "estimate": est, "generic": generic}))
 """)
 

@@ -14,6 +14,7 @@ max); they deliberately leave out the interpreter and the imported libraries (ab
 from __future__ import annotations
 
 import os
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
@@ -25,6 +26,7 @@ __all__ = [
     "available_memory_bytes",
     "estimate_abstraction_bytes",
     "estimate_synthesis_bytes",
+    "SynthesisSizes",
     "check_memory",
     "MB",
 ]
@@ -138,15 +140,39 @@ def estimate_abstraction_bytes(n_cells, n_inputs, dim, *, kernel: str, window: i
     return int(total)
 
 
-def estimate_synthesis_bytes(n_cells, n_inputs, n_layers, n_dfa_states, *, kernel: str, blurred_shape,
-                             horizon=None, argmax: bool = True, n_live=None, expectation_bytes=None,
-                             batch=None, evaluation_bytes: int = 0) -> int:
-    """Bytes the robust value iteration (:func:`~stochsynth.synthesis.synthesize`) allocates.
+@dataclass(frozen=True)
+class SynthesisSizes:
+    """The sizes of one synthesis, as :func:`estimate_synthesis_bytes` counts them.
+
+    Checked by the estimate (non-negative integers), not here.
 
     Parameters
     ----------
     n_cells, n_inputs, n_layers, n_dfa_states : int
         Grid cells N, abstract inputs M, layers NR, DFA states |Q|.
+    n_live : int, optional
+        DFA states that are neither accepting nor traps (default: all, an upper bound).
+    batch : int, optional
+        DFA states a sweep computes (``SynthesisProblem.states_by_step``; default: the live
+        ones); the others are filled in afterwards.
+    """
+
+    n_cells: int
+    n_inputs: int
+    n_layers: int
+    n_dfa_states: int
+    n_live: int | None = None
+    batch: int | None = None
+
+
+def estimate_synthesis_bytes(sizes: SynthesisSizes, *, kernel: str, blurred_shape, horizon=None, argmax: bool = True,
+                             expectation_bytes=None, evaluation_bytes: int = 0) -> int:
+    """Bytes the robust value iteration (:func:`~stochsynth.synthesis.synthesize`) allocates.
+
+    Parameters
+    ----------
+    sizes : SynthesisSizes
+        Cells, inputs, layers, DFA states (live ones, computed ones).
     kernel : {"tensor", "exact"}
     blurred_shape : sequence of int
         Shape of one blurred value array (tensor kernel; the grid cells for the exact kernel).
@@ -154,15 +180,10 @@ def estimate_synthesis_bytes(n_cells, n_inputs, n_layers, n_dfa_states, *, kerne
         Finite horizon: the time-varying policy is stored for every step.
     argmax : bool
         Whether policy sweeps (argmax per stage of the separable max) are part of the run.
-    n_live : int, optional
-        DFA states that are neither accepting nor traps (default: all, an upper bound).
     expectation_bytes : int, optional
         The kernel's own peak of one batched ``max_expectation`` over the states a sweep
         computes (``TensorKernel.max_expectation_bytes``), replacing the generic count of
         blurred arrays.
-    batch : int, optional
-        DFA states a sweep computes (``SynthesisProblem.states_by_step``; default: the live
-        ones); the others are filled in afterwards.
     evaluation_bytes : int
         Arrays of the stored policy's evaluation beside the values (the accelerated window).
 
@@ -172,12 +193,12 @@ def estimate_synthesis_bytes(n_cells, n_inputs, n_layers, n_dfa_states, *, kerne
         Persistent arrays (values, policies, successor tables) plus the largest set of
         temporaries alive during one sweep (including the evaluation of the stored policy).
     """
-    N = _check_count("n_cells", n_cells)
-    M = _check_count("n_inputs", n_inputs)
-    R = _check_count("n_layers", n_layers)
-    S = _check_count("n_dfa_states", n_dfa_states)
-    live = S if n_live is None else min(S, _check_count("n_live", n_live))
-    rows = live if batch is None else min(live, _check_count("batch", batch))
+    N = _check_count("n_cells", sizes.n_cells)
+    M = _check_count("n_inputs", sizes.n_inputs)
+    R = _check_count("n_layers", sizes.n_layers)
+    S = _check_count("n_dfa_states", sizes.n_dfa_states)
+    live = S if sizes.n_live is None else min(S, _check_count("n_live", sizes.n_live))
+    rows = live if sizes.batch is None else min(live, _check_count("batch", sizes.batch))
     _check_kernel(kernel)
     shape = tuple(_check_count("blurred_shape entry", v) for v in np.atleast_1d(blurred_shape))
     B = int(np.prod(shape, dtype=object)) if kernel == "tensor" else N

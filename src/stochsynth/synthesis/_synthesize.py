@@ -10,7 +10,7 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
-from .._memory import check_memory, estimate_synthesis_bytes
+from .._memory import SynthesisSizes, check_memory, estimate_synthesis_bytes
 from .._options import (
     DEFAULT_EVALUATION,
     DEFAULT_MAX_ITERATIONS,
@@ -56,11 +56,11 @@ def estimate_problem_bytes(problem: SynthesisProblem) -> int:
     window = 0 if problem.horizon is not None else evaluation_window_bytes(problem.grid.n_layers * int(live.size)
                                                                              * ab.grid.n_cells)
     robust = problem.grid.robust  # its own peak of one sweep, beside the exact kernel's arrays
+    sizes = SynthesisSizes(ab.grid.n_cells, ab.inputs.n_inputs, problem.grid.n_layers, problem.dfa.n_states,
+                           n_live=int(live.size), batch=max(batch, 1))
     total = estimate_synthesis_bytes(
-        ab.grid.n_cells, ab.inputs.n_inputs, problem.grid.n_layers, problem.dfa.n_states,
-        kernel="exact" if robust else ab.kernel, blurred_shape=ab.blurred_shape, horizon=problem.horizon,
-        n_live=int(live.size), expectation_bytes=None if robust else ab.max_expectation_bytes(max(batch, 1)),
-        batch=max(batch, 1), evaluation_bytes=window,
+        sizes, kernel="exact" if robust else ab.kernel, blurred_shape=ab.blurred_shape, horizon=problem.horizon,
+        expectation_bytes=None if robust else ab.max_expectation_bytes(max(batch, 1)), evaluation_bytes=window,
     )
     return total + (int(ab.max_expectation_bytes(max(batch, 1)) or 0) if robust else 0)
 
