@@ -22,6 +22,7 @@ from ._export_format import BLOCK, DECIMAL_WIDTH, LineBuilder, decimal_field, de
 from ._files import (
     CHUNK_BYTES,
     AtomicFiles,
+    WritePlan,
     check_size,
     chunk_bytes,
     chunks,
@@ -239,23 +240,23 @@ def export_prism(
 
     bar = progress_bar(2 * abstraction.n_cells, enabled=wants_progress(progress), desc="export", unit="cell")
     try:
-        return _write_point_mdp(abstraction, product, out_dir=Path(directory), flavour=flavour, threshold=threshold,
-                                limit=limit, chunk=chunk, what=what, bar=bar)
+        plan = WritePlan(Path(directory), flavour, threshold, limit, chunk, what, bar)
+        return _write_point_mdp(abstraction, product, plan)
     finally:
         if bar is not None:
             bar.close()
 
 
-def _write_point_mdp(abstraction, product: Product, *, out_dir: Path, flavour: str, threshold: float, limit,
-                     chunk: int, what: str, bar) -> PrismExport:
+def _write_point_mdp(abstraction, product: Product, plan: WritePlan) -> PrismExport:
     """Count, check the size, then write: the body of :func:`export_prism`."""
     nq, M, sink = product.n_dfa_states, product.n_inputs, product.sink
+    flavour, threshold, chunk, bar = plan.flavour, plan.threshold, plan.chunk, plan.bar
     n_transitions = count_transitions(lambda u, cells: _point_entries(abstraction, u, cells, threshold),
                                       abstraction.n_cells, M, nq, chunk, bar)
     line = 2 * LineBuilder.int_width(sink) + LineBuilder.int_width(M - 1) + 4 + decimal_width(threshold)
     estimate = 64 + n_transitions * line + label_bytes(product) + state_bytes(abstraction.grid, nq)
-    out = out_dir
-    check_size(estimate, out, limit, what=what)
+    out = plan.out_dir
+    check_size(estimate, out, plan.limit, what=plan.what)
 
     names = ("model.tra", "model.lab", "model.sta")
     with AtomicFiles(out, names) as files:

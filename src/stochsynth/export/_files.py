@@ -6,7 +6,9 @@ import math
 import os
 import shutil
 from collections.abc import Callable, Iterator
+from dataclasses import dataclass
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
@@ -16,7 +18,7 @@ from ..errors import ExportSizeError
 from ._export_format import DECIMAL_WIDTH, LineBuilder
 from ._product import Product
 
-__all__ = ["CHUNK_BYTES", "AtomicFiles", "check_size", "chunk_bytes", "chunks", "label_bytes", "plan_chunk",
+__all__ = ["CHUNK_BYTES", "AtomicFiles", "WritePlan", "check_size", "chunk_bytes", "chunks", "label_bytes", "plan_chunk",
            "row_entry_bound", "state_bytes", "write_lab", "write_sta"]
 
 #: Target working memory of one chunk of rows (the chunk shrinks to a quarter of the free memory).
@@ -133,6 +135,37 @@ def chunks(n: int, size: int) -> Iterator[np.ndarray]:
     """
     for s in range(0, n, size):
         yield np.arange(s, min(n, s + size), dtype=np.int64)
+
+
+@dataclass(frozen=True)
+class WritePlan:
+    """How an export writes its files, settled (checked, chunk planned) before anything is written.
+
+    Attributes
+    ----------
+    out_dir : Path
+        Directory of the files (created if missing).
+    flavour : str
+        ``"prism"`` or ``"storm"``.
+    threshold : float
+        Probabilities (upper bounds) ``<= threshold`` are not written (their mass goes to the sink).
+    limit : int or None
+        Largest total size of the files in bytes (``None``: no limit).
+    chunk : int
+        Cells per chunk.
+    what : str
+        The export, for the messages.
+    bar : progress bar or None
+        Advanced by the cells of every chunk counted and written.
+    """
+
+    out_dir: Path
+    flavour: str
+    threshold: float
+    limit: int | None
+    chunk: int
+    what: str
+    bar: Any
 
 
 class AtomicFiles:

@@ -23,7 +23,18 @@ from ..abstraction.kernels import KroneckerKernel, row_kron_index
 from ..errors import InvalidValueError
 from ._export import DEFAULT_THRESHOLD, count_transitions, parse_size
 from ._export_format import BLOCK, DECIMAL_WIDTH, LineBuilder, decimal_field, decimal_width
-from ._files import AtomicFiles, check_size, chunk_bytes, chunks, label_bytes, plan_chunk, state_bytes, write_lab, write_sta
+from ._files import (
+    AtomicFiles,
+    WritePlan,
+    check_size,
+    chunk_bytes,
+    chunks,
+    label_bytes,
+    plan_chunk,
+    state_bytes,
+    write_lab,
+    write_sta,
+)
 from ._product import Product, check_chunk_cells, check_threshold
 from ._rounding import one_minus_down, one_minus_up, sum_down, sum_up
 from ._rows import ChunkRows, assemble_rows, product_lines
@@ -405,17 +416,18 @@ def export_imdp(
 
     bar = progress_bar(2 * abstraction.n_cells, enabled=wants_progress(progress), desc="export", unit="cell")
     try:
-        return _write_interval_mdp(tables, abstraction, product, out_dir=Path(directory), flavour=flavour,
-                                   threshold=threshold, limit=limit, chunk=chunk, what=what, bar=bar)
+        plan = WritePlan(Path(directory), flavour, threshold, limit, chunk, what, bar)
+        return _write_interval_mdp(tables, abstraction, product, plan)
     finally:
         if bar is not None:
             bar.close()
 
 
-def _write_interval_mdp(tables: _AxisTables, abstraction: GridAbstraction, product: Product, *, out_dir: Path,
-                        flavour: str, threshold: float, limit, chunk: int, what: str, bar) -> ImdpExport:
+def _write_interval_mdp(tables: _AxisTables, abstraction: GridAbstraction, product: Product,
+                        plan: WritePlan) -> ImdpExport:
     """Count, check the size, then write: the body of :func:`export_imdp`."""
     nq, M, sink = product.n_dfa_states, product.n_inputs, product.sink
+    flavour, threshold, chunk, bar = plan.flavour, plan.threshold, plan.chunk, plan.bar
     n_transitions = count_transitions(lambda u, cells: _interval_entries(tables, u, cells, threshold),
                                       abstraction.n_cells, M, nq, chunk, bar)
     digits = LineBuilder.int_width
@@ -426,8 +438,8 @@ def _write_interval_mdp(tables: _AxisTables, abstraction: GridAbstraction, produ
     estimate = 512 + n_transitions * line + headers
     if flavour == "prism":
         estimate += label_bytes(product) + state_bytes(abstraction.grid, nq)
-    out = out_dir
-    check_size(estimate, out, limit, what=what)
+    out = plan.out_dir
+    check_size(estimate, out, plan.limit, what=plan.what)
 
     names = ("model.drn",) if flavour == "storm" else ("model.tra", "model.lab", "model.sta", "model.pctl")
     with AtomicFiles(out, names) as files:
