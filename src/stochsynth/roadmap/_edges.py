@@ -62,13 +62,38 @@ class EdgeProblem:
         return self.G[self.steps]
 
 
-def edge_problem(system, regions, Dw, K, radii, steps, qp_fallback, end_tolerance, *,
-                 geoms=None) -> EdgeProblem | None:
+@dataclass(frozen=True, eq=False)
+class EdgeTubes:
+    """The tubes of the roadmap's edges: their shape, the tracking gain, the radii and the endpoint slack.
+
+    Attributes
+    ----------
+    Dw : ndarray, shape (n, n)
+        Shape of the ellipsoids.
+    K : ndarray, shape (m, n)
+        Tracking gain.
+    radii : array_like, shape (steps + 1,)
+        Tube radii ``rho_0 .. rho_steps``.
+    steps : int
+        ``n_s``, steps per edge.
+    end_tolerance : float
+        Dw-norm distance an edge may miss its target by.
+    """
+
+    Dw: np.ndarray
+    K: np.ndarray
+    radii: np.ndarray
+    steps: int
+    end_tolerance: float
+
+
+def edge_problem(system, regions, tubes: EdgeTubes, qp_fallback, *, geoms=None) -> EdgeProblem | None:
     """The edge problem, or ``None`` when some shrunk input box is empty (no edge exists).
 
-    ``geoms``: the ``region_geometries(regions, system.C, Dw)`` when the caller has them."""
+    ``geoms``: the ``region_geometries(regions, system.C, tubes.Dw)`` when the caller has them."""
     n, m = system.n, system.m
-    radii = np.asarray(radii, dtype=float)
+    Dw, K, steps = tubes.Dw, tubes.K, tubes.steps
+    radii = np.asarray(tubes.radii, dtype=float)
     shrunk = [shrunk_input_box(system.inputs, K, float(radii[k]), Dw) for k in range(steps)]
     boxes = [b for b in shrunk if b is not None]
     if len(boxes) < len(shrunk):
@@ -98,7 +123,7 @@ def edge_problem(system, regions, Dw, K, radii, steps, qp_fallback, end_toleranc
         x_upper=x_upper,
         lp_bounds=lp_bounds,
         Dw_root=np.linalg.cholesky(Dw),
-        end_tolerance=float(end_tolerance),
+        end_tolerance=float(tubes.end_tolerance),
         radii=radii,
         geoms=region_geometries(regions, system.C, Dw) if geoms is None else geoms,
         C=np.asarray(system.C, float),

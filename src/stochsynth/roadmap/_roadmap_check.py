@@ -11,7 +11,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from ._edges import _linear_constraints_hold, _tube_letters, edge_problem, nominal_states
+from ._edges import EdgeTubes, _linear_constraints_hold, _tube_letters, edge_problem, nominal_states
 from ._roadmap import WaypointRoadmap
 from ._wp_geometry import ellipsoid_letters
 
@@ -43,8 +43,8 @@ def check_roadmap(roadmap: WaypointRoadmap, system, regions) -> tuple[str, ...]:
     edges = roadmap.edges
     if not len(edges):
         return tuple(reasons)
-    prob = edge_problem(system, regions, roadmap.Dw, roadmap.K, roadmap.tube_radii, int(roadmap.steps), False,
-                        float(roadmap.endpoint_slack))
+    tubes = EdgeTubes(roadmap.Dw, roadmap.K, roadmap.tube_radii, int(roadmap.steps), float(roadmap.endpoint_slack))
+    prob = edge_problem(system, regions, tubes, False)
     if prob is None:
         return (*reasons, "the roadmap's tubes leave no input, yet it has edges")
     v = np.asarray(edges.inputs, dtype=float).reshape(len(edges), -1)

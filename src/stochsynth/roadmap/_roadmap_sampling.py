@@ -12,6 +12,8 @@
 
 from __future__ import annotations
 
+from typing import TYPE_CHECKING
+
 import numpy as np
 from scipy.sparse import csr_matrix
 from scipy.sparse.csgraph import connected_components
@@ -20,6 +22,9 @@ from ..model import Box, BoxRegion
 from ..model.geometry import axis_reach
 from ._edges import find_edges, pairs_between, reach_box
 from ._wp_geometry import ellipsoid_in_box, letters_from_geometries
+
+if TYPE_CHECKING:
+    from ._samplers import GoalSampler
 
 #: Lattice-by-waypoint blocks of the coverage test (elements).
 _COVER_BLOCK = 2_000_000
@@ -282,13 +287,18 @@ def _proposals(b: RoadmapBuilder, rng, targets, anchors, count, goal_bias, step_
     return np.clip(np.vstack(out), lo, np.maximum(lo, hi))  # centres whose ellipsoid can fit in X
 
 
-def grow_goal(b: RoadmapBuilder, rng, *, samples, max_rounds, n_entry, seed_pool, targets,
-              start_states, max_waypoints, goal_bias, patience):
-    """Goal seeds, then the backward tree; returns ``(rounds, n_seeds, stop_reason)``."""
-    pool = _seed_pool(b, rng, seed_pool)
+def grow_goal(b: RoadmapBuilder, rng, sampler: GoalSampler, *, targets, start_states):
+    """Goal seeds, then the backward tree; returns ``(rounds, n_seeds, stop_reason)``.
+
+    ``sampler`` gives the options (candidates per round, rounds, goal seeds, seed pool, waypoints,
+    goal bias, patience); ``targets`` are the points to cover, ``start_states`` the starts offered
+    as waypoints (``None``: none)."""
+    samples, max_rounds, max_waypoints = sampler.samples, sampler.max_rounds, sampler.max_waypoints
+    goal_bias, patience = float(sampler.goal_bias), sampler.patience
+    pool = _seed_pool(b, rng, sampler.seed_pool)
     if pool.shape[0] == 0 and not b.goal_mask().any():
         return 0, 0, "no_seeds"
-    seeds = pool[farthest_points(pool, n_entry, b.Dw, rng)]
+    seeds = pool[farthest_points(pool, sampler.n_entry, b.Dw, rng)]
     letters, _ = b.well_posed(seeds)
     new = b.add_points(seeds, letters)
     b.connect(np.arange(b.points.shape[0]), np.zeros(0, np.int64))  # extra waypoints and seeds

@@ -232,7 +232,4 @@ class GoalSampler(RoadmapSampler):
         """
         starts = self.start_points(n)
         targets = starts if starts is not None else lattice[outside]
-        return grow_goal(builder, rng, samples=self.samples, max_rounds=self.max_rounds, n_entry=self.n_entry,
-                         seed_pool=self.seed_pool, targets=targets,
-                         start_states=starts if self.include_start_states else None,
-                         max_waypoints=self.max_waypoints, goal_bias=float(self.goal_bias), patience=self.patience)
+        return grow_goal(builder, rng, self, targets=targets, start_states=starts if self.include_start_states else None)

@@ -35,7 +35,7 @@ from ..similarity._tube import (
     waypoint_gain,
     waypoint_shape,
 )
-from ._edges import ENDPOINT_TOLERANCE, edge_problem
+from ._edges import ENDPOINT_TOLERANCE, EdgeTubes, edge_problem
 from ._roadmap import RoadmapStats, WaypointEdges, WaypointRoadmap
 from ._roadmap_sampling import (
     RoadmapBuilder,
@@ -227,8 +227,8 @@ def build_roadmap(
     K, Dw = _resolve_gain_and_shape(system, K, Dw, delta_w, steps, tube, input_reserve)
     tube_spec = _resolve_tube(system, K, Dw, eps_w, delta_w, steps, tube)
     geoms = region_geometries(regions, system.C, Dw)
-    prob = edge_problem(system, regions, Dw, K, tube_spec.radii, steps, sampler.qp_fallback, tube_spec.slack,
-                        geoms=geoms)
+    prob = edge_problem(system, regions, EdgeTubes(Dw, K, tube_spec.radii, steps, tube_spec.slack),
+                        sampler.qp_fallback, geoms=geoms)
     b = RoadmapBuilder(system, regions, prob, geoms, tube_spec.eps_w, Dw, entry_box=box,
                        needed=needed_atoms(dfa, len(regions.atoms)))
     _add_extra_waypoints(b, points_option("extra_waypoints", sampler.extra_waypoints, system.n))
@@ -239,7 +239,7 @@ def build_roadmap(
     if prob is None and reason not in ("no_seeds",):
         reason = "no_inputs"
     growth = _Growth(sampler.name, int(rounds), int(n_seeds), reason, lattice, outside, box, starts, t_start)
-    return _finish(b, system, regions, K, Dw, tube_spec, steps, delta_w, growth)
+    return _finish(b, K, tube_spec, steps, delta_w, growth)
 
 
 def _add_extra_waypoints(b: RoadmapBuilder, extra: np.ndarray | None) -> None:
@@ -282,8 +282,9 @@ class _Growth:
     t_start: float
 
 
-def _finish(b, system, regions, K, Dw, tube: _TubeSpec, steps: int, delta_w: float,
-            growth: _Growth) -> WaypointRoadmap:
+def _finish(b: RoadmapBuilder, K, tube: _TubeSpec, steps: int, delta_w: float, growth: _Growth) -> WaypointRoadmap:
+    """The roadmap of the grown builder ``b`` (its system, regions and shape ``Dw``), its edges sorted."""
+    system, regions, Dw = b.system, b.regions, b.Dw
     src, tgt, ins, sts, lets = b.edge_arrays()
     order = np.lexsort((tgt, src))
     m = system.m
