@@ -323,7 +323,7 @@ def test_no_weighting_diagnosis_designs_each_precision_once(monkeypatch):
     calls = []
     design = quantify_module.design
     monkeypatch.setattr(quantify_module, "design",
-                        lambda s, dev, eps, **k: calls.append(tuple(np.atleast_1d(eps))) or design(s, dev, eps, **k))
+                        lambda data, **k: calls.append(tuple(np.atleast_1d(data.precisions))) or design(data, **k))
     sys_ = system(math.sqrt(0.5) * I2, C=[[1.0, 0.0]])
     with pytest.raises(InfeasiblePrecisionError, match=r"layer precision eps = 0.02 is infeasible for every weighting D"):
         quantify(sys_, DEV_283, [0.3, 0.02])

@@ -15,7 +15,7 @@ from stochsynth import InfeasiblePrecisionError, LinearStochasticSystem, SolverE
 from stochsynth.similarity import _solver as solver_module
 from stochsynth.similarity import delta_from_r, quantify, r_from_delta
 from stochsynth.similarity._checks import default_D
-from stochsynth.similarity._verify import certified_radius, contraction_holds
+from stochsynth.similarity._verify import ContractionData, certified_radius, contraction_holds
 
 BAS = LinearStochasticSystem(
     [[.6682, 0, .02632, 0], [0, .6830, 0, .02096], [1.0005, 0, -.000499, 0],
@@ -110,7 +110,7 @@ def test_contraction_on_the_boundary_is_rejected():
     """
     a, f = 0.9, -0.3
     m2 = (a + f) ** 2
-    args = dict(Abar=[[a]], Bw=[[1.0]], D=[[1.0]], F=[[f]], eps_i=1.0, vertices=[[0.0]])
+    args = dict(data=ContractionData(Abar=[[a]], Bw=[[1.0]], D=[[1.0]], vertices=[[0.0]]), F=[[f]], eps_i=1.0)
     assert not contraction_holds(lam=m2, alpha=math.sqrt(m2), **args)
     assert contraction_holds(lam=1.01 * m2, alpha=math.sqrt(1.02 * m2), **args)
     assert not contraction_holds(lam=-1e-3, alpha=1.0, **args)

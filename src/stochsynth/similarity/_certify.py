@@ -18,7 +18,7 @@ from ._checks import abar_of
 from ._formulas import delta_from_r, deviation_vertices
 from ._interface import abstract_inputs
 from ._result import SimilarityResult
-from ._verify import certified_radius, contraction_holds
+from ._verify import ContractionData, certified_radius, contraction_holds
 
 __all__ = ["check_similarity"]
 
@@ -51,10 +51,7 @@ class _StoredSwitches:
 
     eps: np.ndarray
     D: np.ndarray
-    Abar: np.ndarray
-    abar_error: float
-    Bw: np.ndarray
-    vertices: np.ndarray
+    contraction: ContractionData
     F: np.ndarray
     r: np.ndarray
     lam: np.ndarray
@@ -68,7 +65,8 @@ class _StoredSwitches:
         Abar, abar_error = abar_of(system, None if sim.K is None else np.asarray(sim.K, dtype=float))
         vertices = deviation_vertices(np.asarray(sim.deviation, dtype=float))
         F = np.asarray(sim.F, dtype=float).reshape(nr, nr, system.nw, system.n)
-        return cls(eps, D, Abar, abar_error, system.Bw, vertices, F, sim.r, sim.lam, sim.delta_matrix)
+        contraction = ContractionData(Abar, system.Bw, D, vertices, abar_error=abar_error)
+        return cls(eps, D, contraction, F, sim.r, sim.lam, sim.delta_matrix)
 
 
 def _switch_reason(stored: _StoredSwitches, i: int, j: int) -> str | None:
@@ -79,8 +77,7 @@ def _switch_reason(stored: _StoredSwitches, i: int, j: int) -> str | None:
         return None if delta >= 1.0 else f"switch {i} -> {j} has no certified radius but delta {delta:g} < 1"
     alpha = eps[j] / eps[i]
     F = stored.F[i, j]
-    if not contraction_holds(stored.Abar, stored.Bw, stored.D, F, float(stored.lam[i, j]), alpha, eps[i],
-                             stored.vertices, abar_error=stored.abar_error):
+    if not contraction_holds(stored.contraction, F, float(stored.lam[i, j]), alpha, eps[i]):
         return f"switch {i} -> {j}: the stored F and lambda do not satisfy the contraction LMI"
     needed = certified_radius(stored.D, F, eps[i])
     if needed is None or r < needed:

@@ -21,7 +21,7 @@ from ._result import SimilarityResult
 from ._search import bisect_smallest, largest_deviation_norm
 from ._solver import DEFAULT_MARGIN, solver_order
 from ._table import pair_weights
-from ._weighting import BUDGET_SLACK, certify, design, gain_for_fixed_D
+from ._weighting import BUDGET_SLACK, DesignData, certify, design, gain_for_fixed_D
 
 __all__ = ["DEFAULT_LQR_WEIGHTS", "interface_gain"]
 
@@ -184,8 +184,7 @@ class _GainSearch:
         give the same."""
         try:
             if table is not None and (table := reusable(table, self.infeasible_switch)) is not None:
-                res = similarity_result(self.system, self.deviation, self.precisions, self.scalar,
-                                        check_K(self.system, K), check_D(self.system, D_use), table, "given")
+                res = similarity_result(self, check_K(self.system, K), check_D(self.system, D_use), table, "given")
             else:
                 res = quantify(self.system, self.deviation,
                                float(self.precisions[0]) if self.scalar else self.precisions,
@@ -202,8 +201,9 @@ def _lmi_candidates(search: _GainSearch) -> list[_Found]:
     """The gain of the SDP (``method="lmi"``): with D optimised jointly (:func:`design` with the
     budget, from the fixed D), or the exact optimum for the fixed D."""
     if search.free_D:
-        best = design(search.system, search.deviation, search.precisions, budget=search.budget, D0=search.D_fixed,
-                      solvers=search.solvers, margin=search.margin)
+        data = DesignData(search.system, search.deviation, search.precisions, search.solvers, budget=search.budget,
+                          margin=search.margin)
+        best = design(data, D0=search.D_fixed)
         if best is None or best.K is None or (res := search.evaluate(best.K, best.D, best.table)) is None:
             return []
         return [(res, "optimised")]

@@ -6,6 +6,7 @@ from __future__ import annotations
 import math
 from collections.abc import Sequence
 from dataclasses import dataclass
+from typing import Protocol
 
 import numpy as np
 
@@ -18,7 +19,7 @@ from ._result import SimilarityResult
 from ._search import bisect_smallest, largest_deviation_norm
 from ._solver import DEFAULT_MARGIN, PairSolver, solver_order
 from ._table import Table, solve_pairs
-from ._weighting import DEFAULT_LAM_GRID, design
+from ._weighting import DEFAULT_LAM_GRID, DesignData, design
 
 __all__ = ["quantify"]
 
@@ -85,8 +86,7 @@ def quantify(system, deviation, eps, *, D=None, K=None, input_share: float | Non
     request = _Request.of(system, deviation, precisions, scalar, K, solver_order(solver), margin, infeasible_switch)
     candidates, notes = _weighting_candidates(request, D, optimize_D)
     table, D_final, source = _best_candidate(request, candidates)
-    return similarity_result(system, deviation, precisions, scalar, K, D_final, table, source,
-                             notes=notes, input_share=input_share)
+    return similarity_result(request, K, D_final, table, source, notes=notes, input_share=input_share)
 
 
 #: A weighting D tried by :func:`quantify`: the matrix, its source and a table already
@@ -148,8 +148,8 @@ def _with_optimised_weighting(request: _Request, candidates: list[_Candidate]) -
     system, switch = request.system, request.infeasible_switch
     notes: list[str] = []
     D0 = candidates[0][0] if candidates else None
-    found = design(system, request.deviation, request.precisions, K=request.K, D0=D0, solvers=request.solvers,
-                   margin=request.margin)
+    found = design(DesignData(system, request.deviation, request.precisions, request.solvers, K=request.K,
+                              margin=request.margin), D0=D0)
     start = None if found is None else found.start
     if D0 is not None and start is not None and np.array_equal(start.D, D0):
         candidates[0] = (D0, candidates[0][1], reusable(start.table, switch))
@@ -177,7 +177,7 @@ def _best_candidate(request: _Request, candidates: list[_Candidate]) -> tuple[Ta
             skip = source != "optimised" and len(candidates) > 1
             try:
                 # the diagnosis (a bisection of SDP solves) only for an error the user sees
-                table = _solve_table(request, pair, D_c, diagnose=not skip and best is None)
+                table = _solve_table(request, pair, diagnose=not skip and best is None)
             except (InfeasiblePrecisionError, SolverError):
                 if skip:
                     continue
@@ -190,11 +190,10 @@ def _best_candidate(request: _Request, candidates: list[_Candidate]) -> tuple[Ta
     return best
 
 
-def _solve_table(request: _Request, pair: PairSolver, D: np.ndarray, *, diagnose: bool) -> Table:
-    """Every switch solved and certified for the weighting ``D`` (:func:`solve_pairs`)."""
-    return solve_pairs(pair, request.precisions, request.deviation, D, scalar=request.scalar,
-                       infeasible_switch=request.infeasible_switch, nw=request.system.nw, n=request.system.n,
-                       diagnose=diagnose)
+def _solve_table(request: _Request, pair: PairSolver, *, diagnose: bool) -> Table:
+    """Every switch solved and certified for the weighting of ``pair`` (:func:`solve_pairs`)."""
+    return solve_pairs(pair, request.precisions, scalar=request.scalar, infeasible_switch=request.infeasible_switch,
+                       nw=request.system.nw, n=request.system.n, diagnose=diagnose)
 
 
 def reusable(table: Table, infeasible_switch: str) -> Table | None:
@@ -206,22 +205,49 @@ def reusable(table: Table, infeasible_switch: str) -> Table | None:
     return None
 
 
-def similarity_result(system, deviation, precisions, scalar, K, D, table: Table, source: str, *,
-                      notes: Sequence[str] = (), input_share: float | None = None) -> SimilarityResult:
-    """The :class:`SimilarityResult` of a certified table for ``(D, K)``.
+class Checked(Protocol):
+    """The checked arguments of a :func:`quantify` or :func:`~stochsynth.similarity.interface_gain`
+    call that a :class:`SimilarityResult` records.
+
+    Attributes
+    ----------
+    system : LinearStochasticSystem
+    deviation : numpy.ndarray, shape (n,)
+    precisions : numpy.ndarray, shape (NR,)
+    scalar : bool
+        One precision given as a number.
+    """
+
+    @property
+    def system(self) -> LinearStochasticSystem: ...
+
+    @property
+    def deviation(self) -> np.ndarray: ...
+
+    @property
+    def precisions(self) -> np.ndarray: ...
+
+    @property
+    def scalar(self) -> bool: ...
+
+
+def similarity_result(checked: Checked, K, D, table: Table, source: str, *, notes: Sequence[str] = (),
+                      input_share: float | None = None) -> SimilarityResult:
+    """The :class:`SimilarityResult` of a certified table for ``(D, K)`` and the checked arguments.
 
     Raises
     ------
     InvalidValueError
         The feedback does not fit in the input box or the share (:func:`abstract_inputs`).
     """
+    system, deviation, precisions = checked.system, checked.deviation, checked.precisions
     share, box = abstract_inputs(system.inputs, K, D, float(np.max(precisions)), input_share)
     alpha = precisions[None, :] / precisions[:, None]
     return SimilarityResult(
         precisions=precisions, delta_matrix=table.delta, alpha=alpha, D=D, F=table.F,
         r=table.r, lam=table.lam, status=tuple(tuple(s) for s in table.status),
         solver=tuple(tuple(s) for s in table.solver), deviation=deviation, K=K,
-        input_share=share, abstract_inputs=box, D_source=source, scalar=scalar,
+        input_share=share, abstract_inputs=box, D_source=source, scalar=checked.scalar,
         notes=tuple(list(notes) + table.notes), system=system,
     )
 
@@ -236,8 +262,8 @@ def _raise_no_weighting(system, deviation, precisions, K, solvers, margin, scala
 
     def feasible(e: float) -> bool:  # each precision designed once (the checks below repeat them)
         if e not in answers:
-            answers[e] = design(system, deviation, np.array([e]), K=K, solvers=solvers,
-                                margin=margin, rounds=1, lam_grid=DEFAULT_LAM_GRID) is not None
+            answers[e] = design(DesignData(system, deviation, np.array([e]), solvers, K=K, margin=margin),
+                                rounds=1, lam_grid=DEFAULT_LAM_GRID) is not None
         return answers[e]
 
     eps_min = float(np.min(precisions))

@@ -16,7 +16,7 @@ import numpy as np
 
 from ..errors import InvalidValueError, SolverError
 from ._formulas import delta_from_r, deviation_vertices, half_vertices
-from ._verify import certified_radius, contraction_holds
+from ._verify import ContractionData, certified_radius, contraction_holds
 
 __all__ = [
     "DEFAULT_MARGIN",
@@ -296,12 +296,13 @@ class PairSolver:
 
     def __init__(self, Abar, Bw, D, deviation, solvers, margin: float, *,
                  abar_error: float = 0.0):
-        self.Abar, self.Bw, self.D = Abar, Bw, D
+        self.Abar, self.Bw, self.D, self.deviation = Abar, Bw, D, deviation
         self.abar_error = float(abar_error)
         self.coords = Coordinates.whitening(D)
         self.Az = self.coords.state(Abar)
         self.Bwz = self.coords.left(Bw)
         self.vertices = deviation_vertices(deviation)
+        self.contraction = ContractionData(Abar, Bw, D, self.vertices, abar_error=self.abar_error)
         self.half_z = self.coords.points(half_vertices(deviation))
         self.solvers = tuple(solvers)
         self.tau0 = float(margin)
@@ -310,8 +311,7 @@ class PairSolver:
 
     def verified(self, lam: float, F: np.ndarray, alpha: float, eps_i: float) -> bool:
         """The independent check of the contraction LMI at every vertex (original coordinates)."""
-        return contraction_holds(self.Abar, self.Bw, self.D, F, lam, alpha, eps_i, self.vertices,
-                                 abar_error=self.abar_error)
+        return contraction_holds(self.contraction, F, lam, alpha, eps_i)
 
     def _attempt(self, prob: FixedDProblem, alpha: float, eps_i: float, taus):
         """Each solver and margin in turn.

@@ -43,9 +43,9 @@ class Table:
         return float(np.sum(pair_weights(self.delta.shape[0]) * self.delta))
 
 
-def solve_pairs(pair: PairSolver, precisions, deviation, D, *, scalar, infeasible_switch,
-                nw, n, diagnose: bool = True) -> Table:
-    """Certify every switch (stays first); an infeasible stay always raises.
+def solve_pairs(pair: PairSolver, precisions, *, scalar, infeasible_switch, nw, n, diagnose: bool = True) -> Table:
+    """Certify every switch (stays first) with the weighting and deviation of ``pair``; an
+    infeasible stay always raises.
 
     With ``diagnose=False`` the error skips the bisection for the smallest feasible precision
     (its ``smallest_feasible`` is NaN): used inside the optimisation over D.
@@ -72,7 +72,7 @@ def solve_pairs(pair: PairSolver, precisions, deviation, D, *, scalar, infeasibl
                     raise InfeasiblePrecisionError(
                         f"switch {precisions[i]:g} -> {precisions[j]:g} infeasible for this D",
                         eps=float(precisions[j]), smallest_feasible=math.nan)
-                raise_infeasible(pair, D, deviation, float(precisions[i]), float(precisions[j]),
+                raise_infeasible(pair, pair.D, pair.deviation, float(precisions[i]), float(precisions[j]),
                                  scalar)
             table.status[i][j] = "infeasible (delta = 1: switch never useful)"
             continue

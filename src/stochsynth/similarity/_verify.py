@@ -7,6 +7,7 @@ rounded up until the input bound verifies.  Derivation: ``docs/theory/similarity
 
 from __future__ import annotations
 
+from dataclasses import dataclass
 from fractions import Fraction
 
 import numpy as np
@@ -15,6 +16,7 @@ from scipy.linalg import solve_triangular
 from .._numerics import UNIT_ROUNDOFF
 
 __all__ = [
+    "ContractionData",
     "certified_operator_norm",
     "certified_psd",
     "certified_radius",
@@ -145,8 +147,30 @@ def certified_operator_norm(M, D_out=None, D_in=None, *, m_error: float = 0.0) -
     raise ArithmeticError("could not certify an operator-norm bound")  # pragma: no cover
 
 
-def contraction_holds(Abar, Bw, D, F, lam, alpha, eps_i, vertices, *,
-                      abar_error: float = 0.0) -> bool:
+@dataclass(frozen=True, eq=False)
+class ContractionData:
+    """What the contraction LMI of every switch is checked with (:func:`contraction_holds`).
+
+    Attributes
+    ----------
+    Abar : array_like, shape (n, n)
+        ``A + B K`` as computed.
+    Bw : array_like, shape (n, nw)
+    D : array_like, shape (n, n)
+    vertices : array_like, shape (k, n)
+        Every vertex ``beta_l`` of the deviation box.
+    abar_error : float
+        Bound on ``||Abar - (A + B K)||_F`` (round-off of forming the closed loop).
+    """
+
+    Abar: np.ndarray
+    Bw: np.ndarray
+    D: np.ndarray
+    vertices: np.ndarray
+    abar_error: float = 0.0
+
+
+def contraction_holds(data: ContractionData, F, lam, alpha, eps_i) -> bool:
     """Whether the contraction LMI of eq:LMI_delta certainly holds at every vertex.
 
     Checked in the eps-normalised form (congruent to the paper's by ``diag(I, eps_i, I)``):
@@ -156,22 +180,17 @@ def contraction_holds(Abar, Bw, D, F, lam, alpha, eps_i, vertices, *,
 
     Parameters
     ----------
-    Abar : array_like, shape (n, n)
-        ``A + B K`` as computed.
-    Bw : array_like, shape (n, nw)
-    D : array_like, shape (n, n)
+    data : ContractionData
+        The closed loop, the noise input, the weighting D and the vertices of the deviation box.
     F : array_like, shape (nw, n)
     lam, alpha, eps_i : float
-    vertices : array_like, shape (k, n)
-        Every vertex ``beta_l`` of the deviation box.
-    abar_error : float
-        Bound on ``||Abar - (A + B K)||_F`` (round-off of forming the closed loop).
 
     Returns
     -------
     bool
     """
-    Abar, Bw, D, F = (np.asarray(a, dtype=float) for a in (Abar, Bw, D, F))
+    Abar, Bw, D, F = (np.asarray(a, dtype=float) for a in (data.Abar, data.Bw, data.D, F))
+    vertices, abar_error = data.vertices, data.abar_error
     if not (np.isfinite(lam) and lam >= 0 and np.all(np.isfinite(F))):
         return False
     u = UNIT_ROUNDOFF

@@ -222,8 +222,8 @@ def certify(system, deviation, precisions, D, K, solvers, margin) -> Design | No
     Abar, abar_error = abar_of(system, K)
     pair = PairSolver(Abar, system.Bw, D, deviation, solvers, margin, abar_error=abar_error)
     try:
-        table = solve_pairs(pair, precisions, deviation, D, scalar=False, infeasible_switch="one",
-                            nw=system.nw, n=system.n, diagnose=False)
+        table = solve_pairs(pair, precisions, scalar=False, infeasible_switch="one", nw=system.nw, n=system.n,
+                            diagnose=False)
     except (InfeasiblePrecisionError, SolverError):
         return None
     return Design(D, K, table, table.weighted_r2())
@@ -234,10 +234,9 @@ def _lams(design_: Design, alpha2: dict) -> dict:
     return {p: (float(lam[p]) if np.isfinite(lam[p]) else 0.5 * alpha2[p]) for p in alpha2}
 
 
-def design(system, deviation, precisions, *, K=None, budget=None, D0=None,
-           lam_grid: Sequence[float] = DEFAULT_LAM_GRID, rounds: int = 3, solvers,
-           margin: float = DEFAULT_MARGIN) -> Design | None:
-    """Optimise D (and K when ``budget`` is given) and certify the best point met.
+def design(data: DesignData, *, D0=None, lam_grid: Sequence[float] = DEFAULT_LAM_GRID,
+           rounds: int = 3) -> Design | None:
+    """Optimise D (and K when ``data.budget`` is given) and certify the best point met.
 
     Round 1 searches the common lambda fraction; later rounds take the lambdas of the best
     certified table, in coordinates whitened by its D (so that ``P_z`` is near I).  With a
@@ -245,8 +244,8 @@ def design(system, deviation, precisions, *, K=None, budget=None, D0=None,
     objective ``sum_ij w_ij r_ij^2`` no longer decreases by 0.1 %.  The result's ``start`` is
     the certified design of ``dominate_output(D0)`` (None when it did not certify).
     """
-    data = _DesignData(system, deviation, precisions, K, budget, solvers, margin)
-    half = half_vertices(deviation)
+    system, precisions, K, budget, margin = data.system, data.precisions, data.K, data.budget, data.margin
+    half = half_vertices(data.deviation)
     Abar = abar_of(system, K)[0] if budget is None else np.asarray(system.A)
     start, coords = _starting_point(data, D0)
     best = start
@@ -264,16 +263,31 @@ def design(system, deviation, precisions, *, K=None, budget=None, D0=None,
 
 
 @dataclass(frozen=True)
-class _DesignData:
-    """The fixed data of one :func:`design` call."""
+class DesignData:
+    """The fixed data of one :func:`design` call.
+
+    Attributes
+    ----------
+    system : LinearStochasticSystem
+    deviation : numpy.ndarray, shape (n,)
+    precisions : numpy.ndarray, shape (NR,)
+    solvers : sequence of str
+        cvxpy solver names, tried in turn.
+    K : numpy.ndarray, shape (m, n), optional
+        A fixed interface gain.
+    budget : numpy.ndarray, shape (m,), optional
+        The gain's reach per input axis: makes K a variable.
+    margin : float
+        Margin of the LMIs in the solver.
+    """
 
     system: LinearStochasticSystem
     deviation: np.ndarray
     precisions: np.ndarray
-    K: np.ndarray | None
-    budget: np.ndarray | None
     solvers: Sequence[str]
-    margin: float
+    K: np.ndarray | None = None
+    budget: np.ndarray | None = None
+    margin: float = DEFAULT_MARGIN
 
     def certified(self, D, K_hint) -> Design | None:
         """The certified design of ``D``: with the fixed K, or with a budget the exact fixed-D gain
@@ -288,7 +302,7 @@ class _DesignData:
         return certify(self.system, self.deviation, self.precisions, D, K_c, self.solvers, self.margin)
 
 
-def _starting_point(data: _DesignData, D0) -> tuple[Design | None, Coordinates]:
+def _starting_point(data: DesignData, D0) -> tuple[Design | None, Coordinates]:
     """The certified design of ``dominate_output(D0)`` and the coordinates of the first round
     (whitened by that D; without ``D0``: None and the deviation box scaled to a cube)."""
     if D0 is None:
@@ -297,7 +311,7 @@ def _starting_point(data: _DesignData, D0) -> tuple[Design | None, Coordinates]:
     return data.certified(D0, None), Coordinates.whitening(D0)
 
 
-def _round_candidate(data: _DesignData, prob: WeightingProblem, round_: int, best: Design | None,
+def _round_candidate(data: DesignData, prob: WeightingProblem, round_: int, best: Design | None,
                      lam_grid: Sequence[float]) -> Design | None:
     """The certified design of one round's SDP solution: the fraction search in round 0, the
     lambdas of the best certified table after it; None when unsolved or not certified."""
@@ -369,9 +383,8 @@ def optimize_weighting(system, deviation, eps, *, K=None, D0=None,
     precisions, _ = check_eps(eps)
     K = check_K(system, K)
     solvers = solver_order(solver)
-    best = design(system, deviation, precisions, K=K, D0=None if D0 is None else
-                  np.asarray(D0, dtype=float), lam_grid=lam_grid, rounds=rounds, solvers=solvers,
-                  margin=margin)
+    best = design(DesignData(system, deviation, precisions, solvers, K=K, margin=margin),
+                  D0=None if D0 is None else np.asarray(D0, dtype=float), lam_grid=lam_grid, rounds=rounds)
     if best is None:
         raise SolverError(
             "optimising D failed: no weighting D certified every precision "
