@@ -316,10 +316,12 @@ def _exact_schur(cov, j, rest):
     return Sc, [f[r][j] / f[j][j] for r in rest]
 
 
-def test_the_conditioning_loss_covers_the_rounding_of_the_schur_complement():
+@pytest.mark.parametrize("scale", [1.0, 2.0**-250])
+def test_the_conditioning_loss_covers_the_rounding_of_the_schur_complement(scale):
     """Nearly collinear noise columns: the computed conditional law's masses exceed the exact one's
     by up to 1e-4, and the level's loss brings every one below (the reference: the exact Schur
-    complement of the same covariance, rounded once, and the exact shifted edges)."""
+    complement of the same covariance, rounded once, and the exact shifted edges); also at a scale
+    where the squares of the bound's entries underflow (helper-19's counterexample)."""
     rng = np.random.default_rng(1)
     largest_excess = 0.0
     for _ in range(120):
@@ -327,10 +329,10 @@ def test_the_conditioning_loss_covers_the_rounding_of_the_schur_complement():
         base = rng.normal(size=3)
         Bw = np.array([base * rng.uniform(0.5, 2.0)] + [base * rng.uniform(0.5, 2.0) + eta * rng.normal(size=3)
                                                         for _ in range(2)])
-        cov = Bw @ Bw.T
+        cov = (Bw @ Bw.T) * scale
         j, rest = 0, [1, 2]
-        Sc = cov[np.ix_(rest, rest)] - np.outer(cov[rest, j], cov[j, rest]) / cov[j, j]
         c = cov[rest, j] / cov[j, j]
+        Sc = cov[np.ix_(rest, rest)] - np.outer(c, cov[j, rest])  # as _conditioned_masses computes it
         Sc_exact, c_exact = _exact_schur(cov, j, rest)
         Se = np.array([[float(x) for x in row] for row in Sc_exact])
         if np.linalg.eigvalsh(Sc)[0] <= 0.0 or np.linalg.eigvalsh(Se)[0] <= 0.0:
@@ -384,3 +386,22 @@ def test_the_noise_matrix_bound_covers_the_rounding_of_bw_bw_t_and_lowers_correl
     assert 0.0 < tv < 1e-14
     np.testing.assert_array_less(lowered, plain + 1e-300)
     np.testing.assert_allclose(lowered, np.fmax(plain - tv, 0.0), atol=1e-15)
+
+
+@pytest.mark.parametrize("scale", [2.0**-300, 2.0**260])
+@pytest.mark.parametrize("axes", [2, 3])
+def test_masses_do_not_change_when_the_noise_and_the_edges_scale_by_a_power_of_two(scale, axes):
+    """Tiny or huge noise (a state measured in other units): the same masses, no underflow in the
+    rounding bounds and no overflow in the conditioning (helper-19: 0.085 on an empty cell at
+    2^-300, a crash at 2^+255)."""
+    eta = 1e-5
+    Bw = np.array([[1.0, 0.0, 0.0], [1.0, eta, 0.0], [1.0, 0.6 * eta, 0.8 * eta]])[:axes, :axes]
+    Bw = Bw if axes == 3 else np.array([[1.0, 0.0], [0.8, 0.6]])
+    sd = np.sqrt(np.diag(Bw @ Bw.T))
+    edges = [sd[k] * np.linspace(-3.0, 3.0, 7)[None, :] for k in range(axes)]
+    block = tuple(range(axes))
+    plain = NoiseModel.from_noise_matrix(Bw, 1e-9).block_masses(block, edges)
+    scaled = NoiseModel.from_noise_matrix(Bw * scale, 1e-9).block_masses(block, [e * scale for e in edges])
+    assert np.all(np.isfinite(scaled))
+    np.testing.assert_allclose(scaled, plain, rtol=0.0, atol=1e-15)
+

@@ -133,7 +133,7 @@ def bivariate_rectangle_masses(cov2, edges0, edges1, *, radius: float | None = N
     """
     cov2 = np.asarray(cov2, dtype=float)
     s0, s1 = math.sqrt(cov2[0, 0]), math.sqrt(cov2[1, 1])
-    rho = float(cov2[0, 1]) / (s0 * s1)
+    rho = (float(cov2[0, 1]) / s0) / s1  # not c01 / (s0 s1): that product may underflow
     h = np.asarray(edges0, dtype=float) / s0
     k = np.asarray(edges1, dtype=float) / s1
     batch = h.shape[:-1]

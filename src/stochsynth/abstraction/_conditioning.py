@@ -160,9 +160,16 @@ def gaussian_tv_bound(cov: np.ndarray, error: np.ndarray) -> float:
         Entrywise bound on the difference of the two covariances.
     """
     m = cov.shape[0]
-    drift = float(np.sqrt(np.sum(np.square(error)))) * (1.0 + 8.0 * UNIT_ROUNDOFF)
-    if drift == 0.0:
+    if not np.any(error):
         return 0.0
+    # the bound is the same for cov and error scaled together: scale by a power of two to unit
+    # size, so that the squares neither underflow nor overflow
+    top = float(np.max(np.abs(cov)))
+    scale = 2.0 ** -math.frexp(top)[1] if top > 0.0 and math.isfinite(top) else 1.0
+    cov, error = cov * scale, error * scale
+    drift = float(np.sqrt(np.sum(np.square(error)))) * (1.0 + 8.0 * UNIT_ROUNDOFF)
+    if not drift > 0.0:  # error below the subnormals after the scaling: it cannot be represented
+        drift = m * _TINY
     size = float(np.sqrt(np.sum(np.square(cov))))
     lam = float(np.linalg.eigvalsh(cov)[0]) - drift - 8.0 * m * UNIT_ROUNDOFF * size
     if not lam > 0.0:
@@ -176,8 +183,8 @@ def conditioning_rounding_loss(cov: np.ndarray, j: int, Sc: np.ndarray, c: np.nd
 
     The level conditions ``N(0, cov)`` on axis ``j``: exactly, ``w_rest | w_j = v ~ N(c v, S_c)``
     with ``c = cov[rest, j] / cov[j, j]`` and ``S_c`` the Schur complement.  The computed ``Sc``
-    differs from ``S_c`` by at most ``4 u (|cov_rr| + |cov_rj| |cov_jr| / cov_jj)`` entrywise (a
-    product, a quotient and a difference), which moves a rectangle's mass by at most the total
+    (``cov_rr - c cov_jr``) differs from ``S_c`` by at most ``4 u (|cov_rr| + |c| |cov_jr|) + 3 *
+    2^-1074`` entrywise (the quotient ``c``, a product and a difference), which moves a rectangle's mass by at most the total
     variation :func:`gaussian_tv_bound`; the computed edges ``e_i - c_i v`` lie within
     ``eps_i = u (|e_i| + 3.01 |c_i| |v|)`` of the exact ones (``c_i``, the product and the
     difference each rounded once), and moving a face by ``eps_i`` moves the mass by at most
@@ -201,7 +208,9 @@ def conditioning_rounding_loss(cov: np.ndarray, j: int, Sc: np.ndarray, c: np.nd
     n = cov.shape[0]
     rest = [i for i in range(n) if i != j]
     a = np.abs(cov[rest, j])
-    error = 4.0 * UNIT_ROUNDOFF * (np.abs(cov[np.ix_(rest, rest)]) + np.outer(a, a) / float(cov[j, j]))
+    # c (one quotient), its product with S_jr and the difference: u each, relative, and an ulp of a
+    # subnormal each where a result underflows
+    error = 4.0 * UNIT_ROUNDOFF * (np.abs(cov[np.ix_(rest, rest)]) + np.outer(a / float(cov[j, j]), a)) + 3.0 * _TINY
     tv = gaussian_tv_bound(Sc, error)
     v_max = float(np.max(np.abs(nodes), initial=0.0))
     faces = 0.0
@@ -233,7 +242,7 @@ def _conditioned_masses(cov: np.ndarray, edges: list, plan: list, radius: float)
     Sjj = float(cov[j, j])
     sig = math.sqrt(Sjj)
     c = cov[rest, j] / Sjj
-    Sc = cov[np.ix_(rest, rest)] - np.outer(cov[rest, j], cov[j, rest]) / Sjj
+    Sc = cov[np.ix_(rest, rest)] - np.outer(c, cov[j, rest])  # c first: no product of two small entries
     ej = np.asarray(edges[j], dtype=float)
     R, E = ej.shape
     nodes, cell = _conditioning_nodes(ej, sig, extra)

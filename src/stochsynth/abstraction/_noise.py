@@ -8,6 +8,8 @@ Derivations and error bounds: ``docs/theory/correlated_noise.md``.
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 from scipy import sparse
 from scipy.sparse.csgraph import connected_components
@@ -25,6 +27,15 @@ __all__ = ["NoiseModel", "noise_blocks"]
 # --------------------------------------------------------------------------------------------
 # covariance blocks and the noise model
 # --------------------------------------------------------------------------------------------
+_SMALLEST_SUBNORMAL = 2.0**-1074
+
+
+def _unit_scale(cov: np.ndarray) -> float:
+    """A power of two ``s`` with ``s^2 max(diag(cov))`` in ``[1/4, 1)``."""
+    top = float(np.max(np.diag(cov)))
+    return 2.0 ** -math.frexp(math.sqrt(top))[1] if top > 0.0 and math.isfinite(top) else 1.0
+
+
 def noise_blocks(cov) -> list[tuple[int, ...]]:
     """Independent blocks (sorted axis tuples) of a covariance: components of its non-zero graph.
 
@@ -94,7 +105,10 @@ class NoiseModel:
         Bw = np.asarray(Bw, dtype=float)
         k = Bw.shape[1]
         gamma = k * UNIT_ROUNDOFF / (1.0 - k * UNIT_ROUNDOFF)
-        return cls(Bw @ Bw.T, truncation, cov_error=gamma * (np.abs(Bw) @ np.abs(Bw).T) * (1.0 + 4.0 * UNIT_ROUNDOFF))
+        # relative rounding of the k products and sums, and an absolute 2^-1074 per product that
+        # underflows (cov_error's own products are rounded up by the factor)
+        error = gamma * (np.abs(Bw) @ np.abs(Bw).T) * (1.0 + 4.0 * UNIT_ROUNDOFF) + k * _SMALLEST_SUBNORMAL
+        return cls(Bw @ Bw.T, truncation, cov_error=error)
 
     @property
     def dim(self) -> int:
@@ -132,11 +146,14 @@ class NoiseModel:
         if len(block) == 1:
             e = np.asarray(edges[0], dtype=float)
             return normal_interval_mass(e[:, :-1], e[:, 1:], float(self.sigma[block[0]]))
-        cov = self.cov[np.ix_(block, block)]
+        # correlated: scaled by a power of two to unit size (exact: masses do not change when the
+        # covariance and the edges scale together), so that no product underflows or overflows
+        scale = _unit_scale(self.cov[np.ix_(block, block)])
+        cov = self.cov[np.ix_(block, block)] * (scale * scale)
+        edges = [np.asarray(e, dtype=float) * scale for e in edges]
         if len(block) == 2:
             return self._for_the_exact_covariance(block, bivariate_rectangle_masses(cov, edges[0], edges[1],
                                                                                     radius=self.radius))
-        edges = [np.asarray(e, dtype=float) for e in edges]
         cells = tuple(e.shape[1] - 1 for e in edges)
         plan = _conditioning_plan(cov, cells)
         R = edges[0].shape[0]
