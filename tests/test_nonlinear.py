@@ -92,9 +92,9 @@ def test_the_bound_is_below_the_exact_expectation_from_every_state_of_its_cell(v
 
 def test_a_three_dimensional_abstraction_without_tables_on_every_axis_is_sound(monkeypatch):
     """Three axes, the sparse table on the last one only (the other axes read point by point)."""
-    import stochsynth.abstraction._robust as robust
+    import stochsynth.abstraction._robust_lattice as lattice
 
-    monkeypatch.setattr(robust, "TABLE_BUDGET", 1)
+    monkeypatch.setattr(lattice, "TABLE_BUDGET", 1)
     s = NonlinearStochasticSystem(["0.9*x1 + 0.1*sin(x2)", "x2 + 0.1*x3*x1", "0.8*x3 + u1"], 0.5 * np.eye(3),
                                   states=([-2.0] * 3, [2.0] * 3), inputs=([-1.0], [1.0]))
     grid = Grid(s.states, 9)
@@ -111,7 +111,7 @@ def test_a_three_dimensional_abstraction_without_tables_on_every_axis_is_sound(m
     exact = exact_expectation(W, grid, ab.sigma, means).reshape(100, 30)
     assert (exact - bound[cells, inputs][:, None]).min() >= 0.0
     # the same bounds with a table on every axis
-    monkeypatch.setattr(robust, "TABLE_BUDGET", 2**40)
+    monkeypatch.setattr(lattice, "TABLE_BUDGET", 2**40)
     again = build_robust_abstraction(s, grid, InputGrid.from_box(s.inputs, 3), step_loss=1e-2)
     assert len(again._query.levels) == 3
     np.testing.assert_array_equal(again.expectation(W), bound)
@@ -501,12 +501,12 @@ def test_a_bounded_robust_problem_evaluates_its_policy_with_the_tight_operator()
 
 
 def test_the_queries_built_in_chunks_read_the_same_bounds(monkeypatch):
-    import stochsynth.abstraction._robust as robust
+    import stochsynth.abstraction._robust_lattice as lattice
 
     s = vdp_system()
     grid, U = Grid(X, 40), InputGrid.from_box(s.inputs, 5)
     whole = build_robust_abstraction(s, grid, U, step_loss=1e-2)
-    monkeypatch.setattr(robust, "_QUERY_CHUNK", 37)
+    monkeypatch.setattr(lattice, "_QUERY_CHUNK", 37)
     chunked = build_robust_abstraction(s, grid, U, step_loss=1e-2)
     W = np.random.default_rng(8).uniform(0, 1, (1, grid.n_cells))
     inputs = np.random.default_rng(9).integers(5, size=(1, grid.n_cells))
@@ -568,13 +568,14 @@ def test_the_build_shows_a_progress_bar_that_ends_at_its_predicted_work(monkeypa
     """Every chunk of enclosures and queries is one unit: the bar's total, fixed before the work, is met
     exactly; smaller chunks make several of each (and the same abstraction)."""
     import stochsynth.abstraction._robust as robust
+    import stochsynth.abstraction._robust_lattice as lattice
     from support import record_progress_bars
 
     s = vdp_system()
     grid, U = Grid(X, 30), InputGrid.from_box(s.inputs, 5)
     whole = build_robust_abstraction(s, grid, U, progress=False)
     monkeypatch.setattr(robust, "_MEMORY_QUERIES", 2 * grid.n_cells)  # two inputs per chunk: 3 chunks
-    monkeypatch.setattr(robust, "_QUERY_CHUNK", 1000)  # 4500 queries: 5 chunks, two passes
+    monkeypatch.setattr(lattice, "_QUERY_CHUNK", 1000)  # 4500 queries: 5 chunks, two passes
     bars = record_progress_bars(monkeypatch, robust)
     ab = build_robust_abstraction(s, grid, U, progress=True)
     assert len(bars) == 1 and bars[0].total == bars[0].n == 13 and bars[0].closed  # 3 + 2 * 5

@@ -11,7 +11,7 @@ from stochsynth.model._regions import BoxRegion, RegionSet
 from stochsynth.model._system import Box, LinearStochasticSystem
 from stochsynth.roadmap import GoalSampler, UniformSampler
 from stochsynth.roadmap._waypoints import build_roadmap
-from stochsynth.similarity._tube import waypoint_bound, waypoint_gain
+from stochsynth.similarity import waypoint_bound, waypoint_gain
 from stochsynth.spec import scltl_to_dfa
 from stochsynth.synthesis import SynthesisProblem, synthesize
 from support import PHI_PD

@@ -12,14 +12,9 @@ from scipy.stats import chi2, ncx2
 
 from stochsynth.errors import InvalidValueError
 from stochsynth.model._system import LinearStochasticSystem
-from stochsynth.similarity._tube import (
-    _exit_bound,
-    appendix_b_slack,
-    waypoint_bound,
-    waypoint_gain,
-    waypoint_precision,
-    waypoint_shape,
-)
+from stochsynth.similarity import waypoint_bound, waypoint_gain, waypoint_precision, waypoint_shape
+from stochsynth.similarity._covariance_tube import _exit_bound
+from stochsynth.similarity._tube import appendix_b_slack
 
 
 def paper_system():

@@ -6,6 +6,10 @@ mean ``f(x, u)`` lies in the enclosure ``R(c, u)`` of ``f`` on the cell, and the
 0) a lower bound of ``min_{m in R} g(m)`` is the minimum of ``g`` over the points of a mean
 lattice covering ``R``, less the interpolation loss ``sum_i s_i^2 kappa / (8 sigma_i^2)`` and
 the rounding of the computation: the abstraction never averages over ``m``, it takes the worst.
+
+Here the data type, its operator and its builder (the enclosures, the step loss); the mean
+lattice, its sparse tables and the queries' index boxes: ``_robust_lattice``; the worst-case
+readings of a query: ``_robust_queries``.
 """
 
 from __future__ import annotations
@@ -14,7 +18,6 @@ import math
 from dataclasses import dataclass, field
 
 import numpy as np
-from scipy.special import ndtr
 
 from .._numerics import UNIT_ROUNDOFF
 from .._options import DEFAULT_STEP_LOSS
@@ -24,17 +27,15 @@ from ..errors import InvalidValueError, ShapeError
 from ..model import NonlinearStochasticSystem
 from ._grid import Grid, InputGrid
 from ._memory import check_memory
-from .kernels._base import FixedInputOperator, c_strides, check_values
+from ._robust_lattice import _axis_masses, _lattice_axis, _queries, _query_chunks, lattice_table
+from ._robust_queries import _covering_minimum, _interpolated_minimum, _Queries
+from .kernels._base import FixedInputOperator, check_values
 
-__all__ = ["CURVATURE", "RobustAbstraction", "build_robust_abstraction", "cell_edges"]
+__all__ = ["CURVATURE", "RobustAbstraction", "build_robust_abstraction"]
 
 #: ``sup |d^2/dm^2 E[W(m + sigma z)]| <= CURVATURE / sigma^2`` for values in [0, 1]:
 #: ``int (phi'')^+ = 2 phi(sigma) / sigma`` of the density of N(0, sigma^2).
 CURVATURE = 2.0 * math.exp(-0.5) / math.sqrt(2.0 * math.pi) * (1.0 + 1e-12)
-
-#: Lattice means farther than this many standard deviations outside the grid are not kept:
-#: a reach box that reaches them gets the value 0 (a lower bound, as every value is >= 0).
-LATTICE_REACH = 6.0
 
 _MEMORY_QUERIES = 200_000  # enclosures computed at once (cells x inputs)
 
@@ -191,30 +192,8 @@ class RobustAbstraction:
         return _FixedInput(self, U.astype(np.int64))
 
     def _table(self, w: np.ndarray) -> np.ndarray:
-        """The sparse table of ``g`` on the lattice: ``(L_a, ..., K_0, ..., K_{n-1})``.
-
-        Entry ``[l_a, ..., k]`` is the minimum of ``g`` over ``2^l_i`` points from ``k_i`` along
-        every table axis ``i`` (the last ones; the others hold the lattice as it is).
-        """
-        g = w.reshape(self.grid.cells)
-        for axis, P in enumerate(self._masses):
-            g = np.moveaxis(np.tensordot(P, g, axes=(1, axis)), 0, axis)
-        q = self._query
-        table = g
-        first_axis = g.ndim - len(q.levels)
-        for j, count in enumerate(q.levels):
-            axis = j + first_axis + j  # j level axes precede the lattice axes in the table
-            levels = [table]
-            for level in range(1, count):
-                prev, k = levels[-1], 1 << (level - 1)
-                nxt = prev.copy()
-                head = [slice(None)] * prev.ndim
-                tail = list(head)
-                head[axis], tail[axis] = slice(None, -k), slice(k, None)
-                np.minimum(nxt[tuple(head)], prev[tuple(tail)], out=nxt[tuple(head)])
-                levels.append(nxt)
-            table = np.stack(levels, axis=j)
-        return table
+        """The sparse table of ``g`` on the lattice (:func:`lattice_table`)."""
+        return lattice_table(w.reshape(self.grid.cells), self._masses, self._query.levels)
 
     def _bounds(self, table: np.ndarray, q: _Queries, rows: np.ndarray | None = None, *,
                 tight: bool = False) -> np.ndarray:
@@ -263,124 +242,6 @@ class _FixedInput(FixedInputOperator):
             rows = cells * ab.n_inputs + inputs[index]
             out[index] = ab._bounds(tables[k], ab._query, rows, tight=True)
         return out
-
-
-@dataclass(frozen=True, eq=False)
-class _Covering:
-    """Queries read as the minimum over their covering lattice box, by sparse tables.
-
-    The last ``len(levels)`` lattice axes have sparse tables (``levels[j]`` levels each); a
-    query reads ``2^len(levels)`` corners of them (``corners``: flat offsets of the levels and
-    positions) and, on every other axis ``i``, the ``max_width[i]`` points from ``a_i`` (clipped
-    at ``b_i``) at the table's ``strides[i]``.
-    """
-
-    a: np.ndarray
-    b: np.ndarray
-    levels: tuple[int, ...]
-    corners: np.ndarray
-    max_width: tuple[int, ...]
-    strides: tuple[int, ...]
-
-
-@dataclass(frozen=True, eq=False)
-class _Interpolated:
-    """Queries whose covering box has at most 3 lattice points per axis: the exact minimum of
-    the multilinear interpolant over ``R`` (docs/theory/nonlinear.md section 3).
-
-    ``base``: flat index of the box's lowest lattice point (in the table's level-0 block);
-    ``width`` (1..3) per axis; ``t_lo`` / ``t_hi``: where ``lo`` and ``hi`` lie in their lattice
-    cells, as fractions rounded outward (``t_lo`` down, ``t_hi`` up; float32); ``code``: the
-    width pattern, ``sum_i (width_i - 1) 3^i``; ``strides``: of the lattice axes in the table.
-    """
-
-    base: np.ndarray
-    width: np.ndarray
-    t_lo: np.ndarray
-    t_hi: np.ndarray
-    code: np.ndarray
-    strides: tuple[int, ...]
-
-
-@dataclass(frozen=True, eq=False)
-class _Queries:
-    """Per (cell, input), in C order: valid (the covering box inside the lattice), the covering
-    reading of every query (``large``), and for the small ones (``is_small``) the interpolated
-    reading at position ``slot`` of ``small``."""
-
-    valid: np.ndarray
-    is_small: np.ndarray
-    slot: np.ndarray
-    small: _Interpolated
-    large: _Covering
-
-    @property
-    def levels(self) -> tuple[int, ...]:
-        return self.large.levels
-
-    @property
-    def size(self) -> int:
-        return int(self.valid.size)
-
-
-def _covering_minimum(flat: np.ndarray, q: _Covering, rows: np.ndarray | None) -> np.ndarray:
-    """The minimum of the lattice values over each query's covering box (``rows``; None: all)."""
-    if rows is None:
-        a, b, corners = q.a, q.b, q.corners
-    else:
-        a, b, corners = q.a[rows], q.b[rows], q.corners[:, rows]
-    count = corners.shape[1]
-    best = np.full(count, np.inf)
-    for offset in np.ndindex(*q.max_width):
-        if not q.max_width:  # tables on every axis: the corners are the whole index
-            for corner in corners:
-                np.minimum(best, flat[corner], out=best)
-            continue
-        base = np.zeros(count, dtype=np.int64)
-        for axis in range(len(q.max_width)):
-            base += np.minimum(a[:, axis] + offset[axis], b[:, axis]).astype(np.int64) * q.strides[axis]
-        for corner in corners:
-            np.minimum(best, flat[base + corner], out=best)
-    return best
-
-
-def _interpolated_minimum(flat: np.ndarray, q: _Interpolated, rows: np.ndarray) -> np.ndarray:
-    """``min`` of the multilinear interpolant over ``R``: at the points whose coordinates are
-    ``lo_i``, the lattice point strictly inside (width 3) and ``hi_i`` (the vertices of ``R`` cut
-    by the lattice cells), one width pattern at a time."""
-    out = np.empty(rows.shape[0])
-    n = q.width.shape[1]
-    codes = q.code[rows]
-    for code in np.unique(codes):
-        sel = np.flatnonzero(codes == code)
-        r = rows[sel]
-        widths = [int(code) // 3**i % 3 + 1 for i in range(n)]
-        index = q.base[r].astype(np.int64)
-        index = index.reshape((-1,) + (1,) * n)
-        for i, w in enumerate(widths):
-            shape = [1] * (n + 1)
-            shape[1 + i] = w
-            index = index + (np.arange(w, dtype=np.int64) * q.strides[i]).reshape(shape)
-        values = flat[index]  # (G, w_0, ..., w_{n-1})
-        for i, w in enumerate(widths):
-            axis = 1 + i
-            if w == 1:
-                continue
-            shape = [-1] + [1] * (values.ndim - 1)
-            t_lo = q.t_lo[r, i].astype(float).reshape(shape)
-            t_hi = q.t_hi[r, i].astype(float).reshape(shape)
-            v0, v1 = np.take(values, 0, axis=axis), np.take(values, 1, axis=axis)
-            t_lo, t_hi = np.squeeze(t_lo, axis=axis), np.squeeze(t_hi, axis=axis)
-            at_lo = v0 + t_lo * (v1 - v0)
-            if w == 2:
-                at_hi = v0 + t_hi * (v1 - v0)
-                values = np.stack([at_lo, at_hi], axis=axis)
-            else:
-                v2 = np.take(values, 2, axis=axis)
-                at_hi = v1 + t_hi * (v2 - v1)
-                values = np.stack([at_lo, v1, at_hi], axis=axis)
-        out[sel] = values.reshape(sel.size, -1).min(axis=1)
-    return out
 
 
 def _check_unit_values(W, n_cells: int) -> np.ndarray:
@@ -502,34 +363,6 @@ def _reach_boxes(system, grid: Grid, inputs: InputGrid, chunk: int, bar=None) ->
     return lower, upper
 
 
-def _lattice_axis(lo: np.ndarray, hi: np.ndarray, grid: Grid, axis: int, sigma: float, spacing: float) -> np.ndarray:
-    """Lattice points covering the reach boxes on ``axis``, clipped to the grid +- 6 sigma."""
-    first = max(float(lo.min()), float(grid.lower[axis]) - LATTICE_REACH * sigma)
-    last = min(float(hi.max()), float(grid.upper[axis]) + LATTICE_REACH * sigma)
-    if last <= first:
-        return readonly_array(np.array([first]))
-    count = int(math.ceil((last - first) / spacing)) + 1
-    return readonly_array(first + spacing * np.arange(count))
-
-
-def cell_edges(grid: Grid, axis: int) -> np.ndarray:
-    """The float edges of the cells of ``axis`` that the masses integrate over (``n + 1``; the last
-    is the grid's upper face): the exact cells of the robust abstraction."""
-    edges = grid.lower[axis] + grid.h[axis] * np.arange(grid.cells[axis] + 1)
-    edges[-1] = grid.upper[axis]
-    return edges
-
-
-def _axis_masses(points: np.ndarray, grid: Grid, axis: int, sigma: float) -> np.ndarray:
-    """``P[k, j]``: the N(points[k], sigma^2) mass of cell ``j`` of ``axis`` (no truncation)."""
-    edges = cell_edges(grid, axis)
-    z = (edges[None, :] - points[:, None]) / sigma
-    za, zb = z[:, :-1], z[:, 1:]
-    upper_tail = za > 0.0  # both edges above the mean: the tails avoid cancellation
-    mass = np.where(upper_tail, ndtr(-za) - ndtr(-zb), ndtr(zb) - ndtr(za))
-    return np.maximum(mass, 0.0)
-
-
 def _rounding(grid: Grid, sigma: np.ndarray) -> float:
     """A bound on the rounding of one computed lattice value (docs/theory/nonlinear.md section 3).
 
@@ -546,145 +379,3 @@ def _rounding(grid: Grid, sigma: np.ndarray) -> float:
         total += 16.0 * u * n_i + 2.0 * (n_i + 2) * u + sliver + 8.0 * u  # 8 u: sigma's sqrt and division
     interpolation = 16.0 * u * len(grid.cells)  # v0 + t (v1 - v0) per axis, nested
     return 2.0 * total + 8.0 * u + interpolation
-
-
-def _index_dtype(size: int):
-    """int32 for flat indices of an array of ``size`` elements below 2^31, else int64 (half the memory)."""
-    return np.int32 if size < 2**31 else np.int64
-
-
-#: Bytes one sparse table of the mean lattice may take; more axes get tables while it fits.
-TABLE_BUDGET = 64 * 2**20
-
-
-#: Queries whose index boxes are worked out at once (bounds the temporaries of the build).
-_QUERY_CHUNK = 500_000
-
-
-def _index_boxes(lo: np.ndarray, hi: np.ndarray, lattice) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """``(a, b, valid)`` of some queries: ``a`` the last lattice point ``<= lo``, ``b`` the first
-    ``>= hi``; an invalid query (its box leaves the lattice) gets ``a = b = 0``."""
-    a = np.empty(lo.shape, dtype=np.int64)
-    b = np.empty(lo.shape, dtype=np.int64)
-    valid = np.ones(lo.shape[0], dtype=bool)
-    for i, p in enumerate(lattice):
-        a[:, i] = np.searchsorted(p, lo[:, i], side="right") - 1
-        b[:, i] = np.searchsorted(p, hi[:, i], side="left")
-        valid &= (a[:, i] >= 0) & (b[:, i] < p.size)
-    a[~valid] = 0
-    b[~valid] = 0
-    return a, b, valid
-
-
-def _query_chunks(total: int) -> list[slice]:
-    """The chunks of :data:`_QUERY_CHUNK` queries that :func:`_queries` takes (each pass)."""
-    return [slice(start, min(start + _QUERY_CHUNK, total)) for start in range(0, total, _QUERY_CHUNK)]
-
-
-def _queries(lower: np.ndarray, upper: np.ndarray, lattice: tuple[np.ndarray, ...], bar=None) -> _Queries:
-    """The covering lattice index boxes, split into the interpolated queries (at most 3 points per
-    axis) and the covering reading every query has; two passes over chunks of queries (the first
-    finds the sparse table's levels)."""
-    n = lower.shape[-1]
-    lo, hi = lower.reshape(-1, n), upper.reshape(-1, n)
-    total = lo.shape[0]
-    chunks = _query_chunks(total)
-    counts, widest = np.ones(n, dtype=np.int64), np.ones(n, dtype=np.int64)
-    for c in chunks:  # pass 1: the sparse table's levels per axis
-        a, b, _ = _index_boxes(lo[c], hi[c], lattice)
-        width = b - a + 1
-        counts = np.maximum(counts, _levels(width).max(axis=0, initial=0) + 1)
-        widest = np.maximum(widest, width.max(axis=0, initial=1))
-        if bar is not None:
-            bar.update(1)
-    table = _Table.choose(lattice, [int(v) for v in counts])
-    valid = np.empty(total, dtype=bool)
-    is_small = np.empty(total, dtype=bool)
-    corners = np.empty((1 << table.k, total), dtype=_index_dtype(table.size))
-    free_a = np.empty((total, n - table.k), dtype=np.int32)
-    free_b = np.empty((total, n - table.k), dtype=np.int32)
-    level0 = tuple(int(v) for v in c_strides(tuple(p.size for p in lattice)))
-    parts = []
-    for c in chunks:  # pass 2: the reads of every query, the interpolation data of the small ones
-        a, b, valid[c] = _index_boxes(lo[c], hi[c], lattice)
-        width = b - a + 1
-        small = np.all(width <= 3, axis=1)
-        is_small[c] = small
-        corners[:, c] = table.corners(a, b)
-        free_a[c], free_b[c] = a[:, :n - table.k], b[:, :n - table.k]
-        parts.append(_interpolated(a[small], width[small], lo[c][small], hi[c][small], lattice, level0))
-        if bar is not None:
-            bar.update(1)
-    slot = np.zeros(total, dtype=np.int32)  # a query count below 2^31 (the lattice's memory check)
-    slot[is_small] = np.arange(int(is_small.sum()), dtype=np.int32)
-    small_part = _Interpolated(base=np.concatenate([q.base for q in parts]), width=np.concatenate([q.width for q in parts]),
-                               t_lo=np.concatenate([q.t_lo for q in parts]), t_hi=np.concatenate([q.t_hi for q in parts]),
-                               code=np.concatenate([q.code for q in parts]), strides=level0)
-    free = tuple(int(v) for v in widest[:n - table.k])
-    large = _Covering(a=free_a, b=free_b, levels=table.levels, corners=corners, max_width=free,
-                      strides=tuple(int(table.strides[table.k + i]) for i in range(n - table.k)))
-    return _Queries(valid=valid, is_small=is_small, slot=slot, small=small_part, large=large)
-
-
-def _levels(width: np.ndarray) -> np.ndarray:
-    """``floor(log2(width))`` per entry: the sparse-table level that covers a box of that width."""
-    return np.floor(np.log2(np.maximum(width, 1))).astype(np.int64)
-
-
-@dataclass(frozen=True)
-class _Table:
-    """The sparse table's layout: tables on the last ``k`` lattice axes (``levels`` each)."""
-
-    k: int
-    levels: tuple[int, ...]
-    strides: np.ndarray
-    size: int
-
-    @classmethod
-    def choose(cls, lattice, counts: list[int]) -> _Table:
-        """Tables on the last axis always, on more while one table fits :data:`TABLE_BUDGET`."""
-        n = len(lattice)
-        points = int(np.prod([p.size for p in lattice], dtype=np.int64))
-        k = 1
-        while k < n and points * int(np.prod(counts[n - k - 1:])) * 8 <= TABLE_BUDGET:
-            k += 1
-        levels = tuple(counts[n - k:])
-        shape = levels + tuple(p.size for p in lattice)
-        return cls(k, levels, c_strides(shape), int(np.prod(shape, dtype=np.int64)))
-
-    def corners(self, a: np.ndarray, b: np.ndarray) -> np.ndarray:
-        """The ``2^k`` flat reads of each box ``a..b`` on the table axes (levels and positions)."""
-        n, k = a.shape[1], self.k
-        level = _levels(b - a + 1)
-        out = np.zeros((1 << k, a.shape[0]), dtype=np.int64)
-        for corner in range(1 << k):
-            for j in range(k):
-                i = n - k + j
-                pos = a[:, i] if not corner >> j & 1 else b[:, i] - (1 << level[:, i]) + 1
-                out[corner] += level[:, i] * self.strides[j] + pos * self.strides[k + i]
-        return out
-
-
-def _interpolated(a, width, lo, hi, lattice, strides) -> _Interpolated:
-    n = a.shape[1]
-    t_lo = np.zeros(a.shape, dtype=np.float32)
-    t_hi = np.ones(a.shape, dtype=np.float32)
-    for i, p in enumerate(lattice):
-        wide = width[:, i] >= 2
-        if not wide.any():
-            continue
-        ai = a[wide, i]
-        cell_lo = p[ai], p[ai + 1]
-        top = ai + width[wide, i] - 1  # b: the cell of hi is [b - 1, b]
-        cell_hi = p[top - 1], p[top]
-        with np.errstate(invalid="ignore", divide="ignore"):
-            f_lo = (lo[wide, i] - cell_lo[0]) / (cell_lo[1] - cell_lo[0])
-            f_hi = (hi[wide, i] - cell_hi[0]) / (cell_hi[1] - cell_hi[0])
-        # outward: lo's point moves down, hi's up (float64 error < 4 u, far below a float32 step)
-        t_lo[wide, i] = np.clip(np.nextafter(np.float32(f_lo), np.float32(-1.0)), 0.0, 1.0)
-        t_hi[wide, i] = np.clip(np.nextafter(np.float32(f_hi), np.float32(2.0)), 0.0, 1.0)
-    base = (a * np.asarray(strides, dtype=np.int64)).sum(axis=1) if n else np.zeros(0, np.int64)
-    code = ((width - 1) * (3 ** np.arange(n, dtype=np.int64))).sum(axis=1)
-    return _Interpolated(base=base.astype(_index_dtype(int(np.prod([p.size for p in lattice])))),
-                         width=width.astype(np.int8), t_lo=t_lo, t_hi=t_hi, code=code,
-                         strides=strides)

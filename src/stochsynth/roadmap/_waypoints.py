@@ -21,20 +21,14 @@ from dataclasses import dataclass
 import networkx as nx
 import numpy as np
 
-from .._options import DEFAULT_INPUT_RESERVE, DEFAULT_TUBE, SAMPLERS, Sampler, Tube
+from .._options import DEFAULT_INPUT_RESERVE, DEFAULT_TUBE, SAMPLERS, TUBES, Sampler, Tube
 from .._validation import as_matrix
 from .._validation import readonly_array as _readonly
 from ..errors import InvalidValueError, SpecificationError
 from ..model import Box, LinearStochasticSystem, RegionSet
+from ..similarity import WaypointPrecision, waypoint_bound, waypoint_gain, waypoint_shape
 from ..similarity._checks import check_system
-from ..similarity._tube import (
-    TUBES,
-    WaypointPrecision,
-    appendix_b_slack,
-    waypoint_bound,
-    waypoint_gain,
-    waypoint_shape,
-)
+from ..similarity._tube import appendix_b_slack
 from ._edges import ENDPOINT_TOLERANCE, edge_problem
 from ._roadmap import RoadmapStats, WaypointEdges, WaypointRoadmap
 from ._roadmap_sampling import (

@@ -23,7 +23,8 @@ from ._reach import InvariantBounds, ReachRelation, reach_relation
 from ._reach_gain import GainCandidate, GainChoice, reach_gain
 from ._result import SimilarityResult
 from ._search import precision_for_delta, smallest_feasible_precision
-from ._tube import WaypointPrecision, waypoint_bound, waypoint_gain, waypoint_precision, waypoint_shape
+from ._tube import WaypointPrecision, waypoint_bound, waypoint_precision
+from ._tube_gain import waypoint_gain, waypoint_shape
 from ._weighting import optimize_weighting
 
 __all__ = [

@@ -9,7 +9,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from ..abstraction._robust import cell_edges
+from ..abstraction._robust_lattice import cell_edges
 from ..abstraction.kernels._base import c_strides
 from ..model import BoxMargin, BoxRegion
 from ..spec import possible_letters, possible_letters_of_boxes, possible_letters_on_lattice, successor_sets
