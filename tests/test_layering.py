@@ -26,7 +26,7 @@ EXCEPTIONS = {
 }
 
 #: Imports of another package's private modules (``from ..abstraction._grid import Grid``): only fewer.
-PRIVATE_REACH_INS_AT_MOST = 5
+PRIVATE_REACH_INS_AT_MOST = 0
 
 
 def _package(parts: tuple[str, ...]) -> str:

@@ -125,6 +125,18 @@ class Grid:
         return self.box.upper
 
     # ---------------------------------------------------------------- geometry
+    def cell_edges(self, axis: int) -> np.ndarray:
+        """The float edges of the cells of ``axis`` (``n + 1``; the last is the grid's upper face):
+        the exact cells that masses integrate over.
+
+        Parameters
+        ----------
+        axis : int
+        """
+        edges = self.lower[axis] + self.h[axis] * np.arange(self.cells[axis] + 1)
+        edges[-1] = self.upper[axis]
+        return edges
+
     def centers(self) -> np.ndarray:
         """Cell centres, shape ``(N, d)``, in C order of the multi-index."""
         mesh = np.meshgrid(*self.axes, indexing="ij")

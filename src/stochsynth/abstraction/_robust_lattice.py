@@ -13,12 +13,12 @@ from dataclasses import dataclass
 import numpy as np
 from scipy.special import ndtr
 
+from .._numerics import c_strides
 from .._validation import readonly_array
 from ._grid import Grid
 from ._robust_queries import _Covering, _Interpolated, _Queries
-from .kernels._base import c_strides
 
-__all__ = ["LATTICE_REACH", "TABLE_BUDGET", "cell_edges", "lattice_table"]
+__all__ = ["LATTICE_REACH", "TABLE_BUDGET", "lattice_table"]
 
 #: Lattice means farther than this many standard deviations outside the grid are not kept:
 #: a reach box that reaches them gets the value 0 (a lower bound, as every value is >= 0).
@@ -35,17 +35,9 @@ def _lattice_axis(lo: np.ndarray, hi: np.ndarray, grid: Grid, axis: int, sigma: 
     return readonly_array(first + spacing * np.arange(count))
 
 
-def cell_edges(grid: Grid, axis: int) -> np.ndarray:
-    """The float edges of the cells of ``axis`` that the masses integrate over (``n + 1``; the last
-    is the grid's upper face): the exact cells of the robust abstraction."""
-    edges = grid.lower[axis] + grid.h[axis] * np.arange(grid.cells[axis] + 1)
-    edges[-1] = grid.upper[axis]
-    return edges
-
-
 def _axis_masses(points: np.ndarray, grid: Grid, axis: int, sigma: float) -> np.ndarray:
     """``P[k, j]``: the N(points[k], sigma^2) mass of cell ``j`` of ``axis`` (no truncation)."""
-    edges = cell_edges(grid, axis)
+    edges = grid.cell_edges(axis)
     z = (edges[None, :] - points[:, None]) / sigma
     za, zb = z[:, :-1], z[:, 1:]
     upper_tail = za > 0.0  # both edges above the mean: the tails avoid cancellation

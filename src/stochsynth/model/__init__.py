@@ -6,9 +6,10 @@ from ._discretise import discretise, from_state_space
 from ._nonlinear import NonlinearStochasticSystem
 from ._region_set import MAX_ATOMS, RegionSet
 from ._regions import BoxMargin, BoxRegion, PolytopeRegion
-from ._system import Box, LinearStochasticSystem
+from ._system import Box, LinearStochasticSystem, check_linear_system
 from .geometry import Ellipsoid
 
 __all__ = ["MAX_ATOMS", "Box", "BoxMargin", "BoxRegion", "Ellipsoid", "LinearStochasticSystem", "NonlinearStochasticSystem",
            "PolytopeRegion", "RegionSet",
+           "check_linear_system",
            "discretise", "from_state_space"]

@@ -326,3 +326,15 @@ class LinearStochasticSystem(AdditiveGaussianNoise):
             f"LinearStochasticSystem(n={self.n}, m={self.m}, nw={self.nw}, p={self.p}, "
             f"states={self.states!r}, inputs={self.inputs!r})"
         )
+
+
+def check_linear_system(system) -> LinearStochasticSystem:
+    """``system`` itself when it is a :class:`LinearStochasticSystem`, else InvalidValueError naming its type.
+
+    Parameters
+    ----------
+    system : object
+    """
+    if not isinstance(system, LinearStochasticSystem):
+        raise InvalidValueError(f"system must be a LinearStochasticSystem, got {type(system).__name__}")
+    return system

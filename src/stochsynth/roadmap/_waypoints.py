@@ -26,9 +26,8 @@ from .._validation import as_matrix
 from .._validation import readonly_array as _readonly
 from ..errors import InvalidValueError, SpecificationError
 from ..model import Box, LinearStochasticSystem, RegionSet
-from ..similarity import WaypointPrecision, waypoint_bound, waypoint_gain, waypoint_shape
-from ..similarity._checks import check_system
-from ..similarity._tube import appendix_b_slack
+from ..model import check_linear_system as check_system
+from ..similarity import WaypointPrecision, appendix_b_slack, waypoint_bound, waypoint_gain, waypoint_shape
 from ._edges import ENDPOINT_TOLERANCE, EdgeTubes, edge_problem
 from ._roadmap import RoadmapStats, WaypointEdges, WaypointRoadmap
 from ._roadmap_sampling import (

@@ -23,11 +23,12 @@ from ._reach import InvariantBounds, ReachRelation, reach_relation
 from ._reach_gain import GainCandidate, GainChoice, reach_gain
 from ._result import SimilarityResult
 from ._search import precision_for_delta, smallest_feasible_precision
-from ._tube import WaypointPrecision, waypoint_bound, waypoint_precision
+from ._tube import WaypointPrecision, appendix_b_slack, waypoint_bound, waypoint_precision
 from ._tube_gain import waypoint_gain, waypoint_shape
 from ._weighting import optimize_weighting
 
 __all__ = [
+    "appendix_b_slack",
     "GainCandidate",
     "GainChoice",
     "InvariantBounds",

@@ -6,7 +6,7 @@ import numpy as np
 
 from .._validation import as_matrix, as_positive_definite, as_vector
 from ..errors import InvalidValueError, ShapeError
-from ..model import LinearStochasticSystem
+from ..model import check_linear_system as check_system
 from ._verify import UNIT_ROUNDOFF, dominate_output, exact_gram, output_gap, product_error
 
 __all__ = [
@@ -18,14 +18,6 @@ __all__ = [
     "check_system",
     "default_D",
 ]
-
-
-def check_system(system) -> LinearStochasticSystem:
-    if not isinstance(system, LinearStochasticSystem):
-        raise InvalidValueError(
-            f"system must be a LinearStochasticSystem, got {type(system).__name__}"
-        )
-    return system
 
 
 def check_deviation(system, deviation) -> np.ndarray:

@@ -9,8 +9,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from ..abstraction._robust_lattice import cell_edges
-from ..abstraction.kernels._base import c_strides
+from .._numerics import c_strides
 from ..model import BoxMargin, BoxRegion
 from ..spec import possible_letters, possible_letters_of_boxes, possible_letters_on_lattice, successor_sets
 
@@ -96,7 +95,7 @@ def _exact_cell_boxes(grid, axes: np.ndarray) -> tuple[list[np.ndarray], list[np
     leaves the grid is the sink, of value 0), so the letters of a cell's points are those of its
     exact box, tested on the floats without a margin (docs/theory/nonlinear.md section 1).
     """
-    edges = [cell_edges(grid, int(a)) for a in axes]
+    edges = [grid.cell_edges(int(a)) for a in axes]
     return [e[:-1] for e in edges], [e[1:] for e in edges]
 
 

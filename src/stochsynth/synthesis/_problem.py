@@ -58,7 +58,7 @@ def _roadmap_certification(system, roadmap) -> tuple[str, ...]:
     intermediate tube radius at least the one computed for that ``eps_w`` (covariance tube),
     and the edges' endpoint slack at most what that tube leaves.
     """
-    from ..similarity._tube import appendix_b_slack, waypoint_bound
+    from ..similarity import appendix_b_slack, waypoint_bound
 
     if roadmap.system is None or roadmap.regions is None:
         return ("the roadmap does not record the system and regions it was built for: its edges "

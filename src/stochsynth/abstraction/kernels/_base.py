@@ -12,6 +12,7 @@ from typing import ClassVar, Generic, TypeVar
 import numpy as np
 from scipy import sparse
 
+from ..._numerics import c_strides
 from ..._options import DEFAULT_SUBLATTICE, KERNELS
 from ..._validation import as_int, require_finite
 from ...errors import AbstractionSizeError, InvalidValueError, ShapeError
@@ -76,16 +77,6 @@ def snap_to_sublattice(grid: Grid, sublattice: int, mean: np.ndarray) -> np.ndar
     step = np.asarray(grid.h, dtype=float) / int(sublattice)
     lower = np.asarray(grid.lower, dtype=float)
     return lower + (np.floor((mean - lower) / step) + 0.5) * step
-
-
-def c_strides(shape) -> np.ndarray:
-    """Element strides of a C-order array of ``shape`` (flat index ``sum_i idx_i stride_i``).
-
-    Parameters
-    ----------
-    shape : sequence of int
-    """
-    return np.cumprod((1,) + tuple(shape)[::-1], dtype=np.int64)[::-1][1:]
 
 
 def check_values(W, n_cells: int) -> np.ndarray:
