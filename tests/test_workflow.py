@@ -153,16 +153,16 @@ def test_zero_precision_runs_with_any_output_map_and_is_not_certified(tmp_path):
 
 def test_a_case_with_K_builds_its_abstraction_once(tmp_path, monkeypatch):
     """The deviation comes from the kernel family, so the one abstraction uses the quantified inputs."""
-    import stochsynth.abstraction as layers
+    from stochsynth.workflow import _run
 
     built = []
-    real = layers.build_abstraction
+    real = _run.build_abstraction
 
     def counting(*args, **kwargs):
         built.append(args[2])
         return real(*args, **kwargs)
 
-    monkeypatch.setattr(layers, "build_abstraction", counting)
+    monkeypatch.setattr(_run, "build_abstraction", counting)  # the name the run's stages call
     path = tmp_path / "chain.toml"
     path.write_text(CHAIN.replace("OPTIMIZE", ""), encoding="utf-8")
     report = run_case(load_case(path), quiet=True)

@@ -8,6 +8,7 @@ from typing import TYPE_CHECKING
 import numpy as np
 
 from ..errors import InvalidValueError, ShapeError
+from ..synthesis import PointStart
 from ._controller import RefinedController
 from ._grid_mode import RELATION_TOLERANCE
 from ._online import OnlineStepping
@@ -88,7 +89,6 @@ class PointStartController(OnlineStepping):
     """
 
     def __init__(self, start: PointStart, *, relation_tolerance: float = RELATION_TOLERANCE):
-        from ..synthesis import PointStart
 
         if not isinstance(start, PointStart):
             raise InvalidValueError(f"start must be a PointStart (stochsynth.synthesis.point_start), "

@@ -8,6 +8,7 @@ from matplotlib.colors import BoundaryNorm, ListedColormap, Normalize
 from matplotlib.figure import Figure
 from matplotlib.patches import Patch
 
+from ..synthesis import PointStart
 from ._figure import (
     _LAYER_COLOURS,
     PROBABILITY_CMAP,
@@ -123,7 +124,6 @@ def plot_values(result, *, layer: int | None = None, dfa_state=None, axes=None, 
 
 def _unwrap_point_start(result):
     """``(grid result, title prefix)``: a point start's figures show its sub-problem, and say so."""
-    from ..synthesis import PointStart
 
     if not isinstance(result, PointStart):
         return result, ""

@@ -13,8 +13,11 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 
 from .._validation import as_matrix, as_positive_definite, readonly_array
+from ..abstraction import RobustAbstraction
 from ..errors import InvalidValueError, ShapeError
+from ..model import BoxMargin
 from ..model.geometry import RADIUS_SLACK
+from ..similarity import ReachRelation, reach_relation
 from ._certification import Certification
 
 if TYPE_CHECKING:
@@ -116,8 +119,6 @@ class _LayerSource:
 
 def _layer_source(abstraction, similarity, given: _Given, reasons: list[str]) -> _LayerSource:
     """The layers' relation: a robust abstraction's own, a reach relation, a similarity result, or eps and delta given."""
-    from ..abstraction import RobustAbstraction
-    from ..similarity import ReachRelation
 
     if isinstance(abstraction, RobustAbstraction):
         return _robust_source(abstraction, similarity, given, reasons)
@@ -304,7 +305,6 @@ class GridLayers:
     @staticmethod
     def _from_reach(abstraction, reach, reasons):
         """Check a reach relation against the abstraction and recompute its bounds (padded)."""
-        from ..similarity import reach_relation
 
         if not reach.system.same_model(abstraction.system):
             raise InvalidValueError("the reach relation was computed for a different system than the abstraction's")
@@ -354,7 +354,6 @@ class GridLayers:
             Step of the successor; with a reach relation ``None`` means every step (an unbounded
             relation's invariant margins; else its last step's, used past a horizon).
         """
-        from ..model import BoxMargin
 
         if self.cell_margin is not None:
             return BoxMargin(self.cell_margin)

@@ -25,6 +25,7 @@ from .._validation import as_int, as_vector
 from ..abstraction import GridAbstraction, NoiseModel, normal_interval_mass
 from ..errors import InvalidValueError
 from ..model import LinearStochasticSystem
+from ..similarity import reach_relation
 from ._certification import Certification
 from ._grid_backup import GridBackup, worst_case_successor_values
 from ._layers import GridLayers, coordinate_rounding
@@ -256,7 +257,6 @@ def point_start_problem(abstraction: GridAbstraction, dfa: DFA, regions: RegionS
     ShapeError
         An ``x0`` of the wrong shape.
     """
-    from ..similarity import reach_relation
 
     horizon = _check_steps(horizon)
     system = abstraction.system

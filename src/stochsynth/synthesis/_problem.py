@@ -18,7 +18,8 @@ import numpy as np
 from .._options import DEFAULT_WAYPOINT_OPERATOR, WAYPOINT_OPERATORS, WaypointOperator
 from .._validation import as_int, readonly_array
 from ..errors import InvalidValueError, ShapeError
-from ..model import LinearStochasticSystem
+from ..model import LinearStochasticSystem, NonlinearStochasticSystem
+from ..similarity import appendix_b_slack, waypoint_bound
 from ..spec import check_same_atoms
 from ._certification import Certification
 from ._layers import GridLayers
@@ -58,7 +59,6 @@ def _roadmap_certification(system, roadmap) -> tuple[str, ...]:
     intermediate tube radius at least the one computed for that ``eps_w`` (covariance tube),
     and the edges' endpoint slack at most what that tube leaves.
     """
-    from ..similarity import appendix_b_slack, waypoint_bound
 
     if roadmap.system is None or roadmap.regions is None:
         return ("the roadmap does not record the system and regions it was built for: its edges "
@@ -94,7 +94,6 @@ def _roadmap_certification(system, roadmap) -> tuple[str, ...]:
 
 def _check_system_kind(system, grid, roadmap) -> None:
     """A linear system, or a nonlinear one on the grid layer of its robust abstraction alone."""
-    from ..model import NonlinearStochasticSystem
 
     if isinstance(system, NonlinearStochasticSystem):
         if grid is None or not getattr(grid, "robust", False) or roadmap is not None:

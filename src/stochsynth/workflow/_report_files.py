@@ -9,7 +9,7 @@ from pathlib import Path
 import numpy as np
 
 from ..errors import InvalidValueError
-from ..synthesis import ValueStats
+from ..synthesis import PointStart, ValueStats
 from ._report import RunReport, SimulationSummary, SubProblemReport
 
 __all__ = ["SCHEMA_VERSION", "report_to_json", "save_values", "write_json"]
@@ -100,7 +100,6 @@ def save_values(report: RunReport, path) -> Path:
     report : RunReport
     path : path-like
     """
-    from ..synthesis import PointStart
 
     result = report.result
     if result is None:

@@ -19,9 +19,17 @@ import numpy as np
 
 from .._options import DEFAULT_WAYPOINT_OPERATOR, Switching
 from .._threads import blas_threads
-from ..abstraction import RobustAbstraction
+from ..abstraction import Grid, InputGrid, RobustAbstraction, build_abstraction, build_robust_abstraction
+from ..abstraction.kernels import kernel_deviation
+from ..controller import load_controller
 from ..errors import CaseFileError, InfeasiblePrecisionError, InputMarginError, InvalidValueError, SolverError
+from ..export import export_prism, parse_size
 from ..model import LinearStochasticSystem, NonlinearStochasticSystem
+from ..roadmap import build_roadmap
+from ..similarity import interface_gain, quantify, reach_gain, reach_relation, waypoint_bound
+from ..simulation import simulate
+from ..spec import scltl_to_dfa
+from ..synthesis import GridLayers, SynthesisProblem, first_label_state, point_start, synthesize
 from ._config import Case, GridConfig, SimulateConfig, WaypointConfig
 from ._report import RunReport, SimulationSummary
 from ._report_build import build_report
@@ -35,7 +43,7 @@ if TYPE_CHECKING:
     from ..similarity import ReachRelation, SimilarityResult
     from ..simulation import SimulationResult
     from ..spec import DFA
-    from ..synthesis import GridLayers, PointStart, SynthesisResult
+    from ..synthesis import PointStart, SynthesisResult
 
 __all__ = ["UNBOUNDED_SIMULATION_STEPS", "export_case", "run_case", "simulate_controller"]
 
@@ -87,13 +95,11 @@ def _timed(state: _State, phase: str, log: Callable[[str], None]) -> Iterator[No
 
 def _build_abstraction(case: Case, inputs_box: Box | None = None,
                        cells: tuple[int, ...] | None = None) -> GridAbstraction | RobustAbstraction:
-    from ..abstraction import Grid, InputGrid, build_abstraction
 
     g = case.grid
     if g is None:
         raise CaseFileError(f"{case.path or case.name}: a grid abstraction needs a [grid] section")
     if isinstance(case.system, NonlinearStochasticSystem):
-        from ..abstraction import build_robust_abstraction
 
         assert g.step_loss is not None  # set by the case-file reader for a nonlinear system
         return build_robust_abstraction(case.system, Grid(g.region, g.cells),
@@ -116,7 +122,6 @@ def _linear(case: Case) -> LinearStochasticSystem:
 
 
 def _quantify(case: Case, grid: GridConfig, deviation, K) -> SimilarityResult:
-    from ..similarity import interface_gain, quantify
 
     try:
         if isinstance(K, str):  # "auto": the gain that minimises delta for these precisions
@@ -129,9 +134,6 @@ def _quantify(case: Case, grid: GridConfig, deviation, K) -> SimilarityResult:
 def _stage_reach(case: Case, g: GridConfig, state: _State) -> None:
     """The delta = 0 relation on the kernel's deviation and the grid's half cell, its gain chosen
     unless the case gives one: per-step error bounds for a horizon, an invariant set without."""
-    from ..abstraction import Grid
-    from ..abstraction.kernels import kernel_deviation
-    from ..similarity import reach_gain, reach_relation
 
     grid = Grid(g.region, g.cells)
     deviation, initial = kernel_deviation(grid, g.kernel, g.sublattice), 0.5 * np.asarray(grid.h, float)
@@ -148,8 +150,6 @@ def _stage_reach(case: Case, g: GridConfig, state: _State) -> None:
 
 def _stage_quantification(case: Case, g: GridConfig, state: _State) -> None:
     """The similarity, computed even with overrides (to verify them); needs no abstraction."""
-    from ..abstraction import Grid
-    from ..abstraction.kernels import kernel_deviation
 
     if _nonlinear(case):  # the robust abstraction is its own relation
         return
@@ -185,7 +185,6 @@ def _abstract_inputs(case: Case, g: GridConfig, state: _State) -> Box | None:
 
 
 def _grid_layers(case: Case, g: GridConfig, state: _State) -> GridLayers:
-    from ..synthesis import GridLayers
 
     if state.reach is not None:
         return GridLayers(state.built_abstraction(), state.reach)
@@ -201,8 +200,6 @@ def _grid_layers(case: Case, g: GridConfig, state: _State) -> GridLayers:
 
 
 def _stage_waypoints(case: Case, wp: WaypointConfig, state: _State) -> None:
-    from ..roadmap import build_roadmap
-    from ..similarity import waypoint_bound
 
     sampler = wp.roadmap_sampler(
         entry_box=None if case.grid is None else case.grid.region,
@@ -221,7 +218,6 @@ def _stage_waypoints(case: Case, wp: WaypointConfig, state: _State) -> None:
 
 
 def _stage_synthesis(case: Case, state: _State) -> None:
-    from ..synthesis import SynthesisProblem, first_label_state, point_start, synthesize
 
     grid = None if case.grid is None else _grid_layers(case, case.grid, state)
     operator = DEFAULT_WAYPOINT_OPERATOR if case.waypoints is None else case.waypoints.operator
@@ -251,7 +247,6 @@ def _stage_synthesis(case: Case, state: _State) -> None:
 
 
 def _stage_simulation(case: Case, sim: SimulateConfig, state: _State) -> None:
-    from ..simulation import simulate
 
     horizon = sim.horizon if case.horizon is None else case.horizon
     controller = state.run_result().controller()
@@ -303,7 +298,6 @@ def run_case(case: Case, *, out=None, quiet: bool = False, threads: int | None =
     start = time.perf_counter()
     with blas_threads(threads if threads is not None else case.synthesis.threads):
         with _timed(state, "dfa", log):
-            from ..spec import scltl_to_dfa
 
             state.dfa = scltl_to_dfa(case.formula, atoms=case.regions.atoms)
         if case.grid is not None:  # quantified first: with K the abstraction needs its input box
@@ -356,8 +350,6 @@ def simulate_controller(path, x0, *, runs: int = 1000, horizon: int | None = Non
     -------
     SimulationResult
     """
-    from ..controller import load_controller
-    from ..simulation import simulate
 
     controller = load_controller(path)
     assert controller.file is not None  # set by load_controller
@@ -389,8 +381,6 @@ def export_case(case: Case, *, prism=None, storm=None, max_size=None) -> Path:
     ExportSizeError
         When the files would exceed ``max_size`` or the free disk space.
     """
-    from ..export import export_prism, parse_size
-    from ..spec import scltl_to_dfa
 
     if (prism is None) == (storm is None):
         raise CaseFileError("give exactly one of prism= and storm=")
