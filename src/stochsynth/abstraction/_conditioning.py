@@ -8,7 +8,7 @@ import math
 import numpy as np
 from scipy import special
 
-from .._numerics import UNIT_ROUNDOFF
+from .._numerics import UNIT_ROUNDOFF, unit_scale
 from ._bivariate import bivariate_rectangle_masses
 from ._normal import normal_interval_mass, tail_difference
 
@@ -164,8 +164,7 @@ def gaussian_tv_bound(cov: np.ndarray, error: np.ndarray) -> float:
         return 0.0
     # the bound is the same for cov and error scaled together: scale by a power of two to unit
     # size, so that the squares neither underflow nor overflow
-    top = float(np.max(np.abs(cov)))
-    scale = 2.0 ** -math.frexp(top)[1] if top > 0.0 and math.isfinite(top) else 1.0
+    scale = unit_scale(float(np.max(np.abs(cov))))
     cov, error = cov * scale, error * scale
     drift = float(np.sqrt(np.sum(np.square(error)))) * (1.0 + 8.0 * UNIT_ROUNDOFF)
     if not drift > 0.0:  # error below the subnormals after the scaling: it cannot be represented

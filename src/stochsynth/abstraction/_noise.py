@@ -14,7 +14,7 @@ import numpy as np
 from scipy import sparse
 from scipy.sparse.csgraph import connected_components
 
-from .._numerics import UNIT_ROUNDOFF
+from .._numerics import UNIT_ROUNDOFF, unit_scale
 from .._validation import readonly_array
 from ..errors import InvalidValueError
 from ._bivariate import bivariate_rectangle_masses
@@ -28,12 +28,6 @@ __all__ = ["NoiseModel", "noise_blocks"]
 # covariance blocks and the noise model
 # --------------------------------------------------------------------------------------------
 _SMALLEST_SUBNORMAL = 2.0**-1074
-
-
-def _unit_scale(cov: np.ndarray) -> float:
-    """A power of two ``s`` with ``s^2 max(diag(cov))`` in ``[1/4, 1)``."""
-    top = float(np.max(np.diag(cov)))
-    return 2.0 ** -math.frexp(math.sqrt(top))[1] if top > 0.0 and math.isfinite(top) else 1.0
 
 
 def noise_blocks(cov) -> list[tuple[int, ...]]:
@@ -91,6 +85,11 @@ class NoiseModel:
                         f"noise covariance block on axes {blk} is singular; a correlated block must be "
                         "positive definite"
                     )
+        # per correlated block: the power of two that brings it to unit size (its largest variance
+        # in [1/4, 1)), and the total variation to the exact covariance (0 when cov is exact)
+        self._scale = {blk: unit_scale(math.sqrt(float(np.max(np.diag(cov[np.ix_(blk, blk)])))))
+                       for blk in self.blocks if len(blk) >= 2}
+        self._exactness_loss = {blk: self._total_variation_loss(blk) for blk in self._scale}
 
     @classmethod
     def from_noise_matrix(cls, Bw, truncation: float) -> NoiseModel:
@@ -148,7 +147,7 @@ class NoiseModel:
             return normal_interval_mass(e[:, :-1], e[:, 1:], float(self.sigma[block[0]]))
         # correlated: scaled by a power of two to unit size (exact: masses do not change when the
         # covariance and the edges scale together), so that no product underflows or overflows
-        scale = _unit_scale(self.cov[np.ix_(block, block)])
+        scale = self._scale[block]
         cov = self.cov[np.ix_(block, block)] * (scale * scale)
         edges = [np.asarray(e, dtype=float) * scale for e in edges]
         if len(block) == 2:
@@ -163,15 +162,18 @@ class NoiseModel:
                  for r in range(0, R, step)]
         return self._for_the_exact_covariance(block, np.concatenate(parts, axis=0) if len(parts) > 1 else parts[0])
 
-    def _for_the_exact_covariance(self, block: tuple, masses: np.ndarray) -> np.ndarray:
-        """Masses of the computed covariance lowered by the total variation to the exact one."""
+    def _total_variation_loss(self, block: tuple) -> float:
+        """What a mass of ``block`` under the computed covariance may exceed the exact one by (0: exact)."""
         if self.cov_error is None:
-            return masses
+            return 0.0
         idx = np.ix_(block, block)
         tv = gaussian_tv_bound(np.asarray(self.cov[idx]), np.asarray(self.cov_error[idx]))
-        if tv == 0.0:
-            return masses
-        return np.fmax(masses - (tv * (1.0 + 8.0 * UNIT_ROUNDOFF) + 4.0 * UNIT_ROUNDOFF), 0.0)
+        return 0.0 if tv == 0.0 else tv * (1.0 + 8.0 * UNIT_ROUNDOFF) + 4.0 * UNIT_ROUNDOFF
+
+    def _for_the_exact_covariance(self, block: tuple, masses: np.ndarray) -> np.ndarray:
+        """Masses of the computed covariance lowered by the total variation to the exact one."""
+        loss = self._exactness_loss[block]
+        return masses if loss == 0.0 else np.fmax(masses - loss, 0.0)
 
     def window_masses(self, edges: list) -> np.ndarray:
         """Rectangle masses of the whole window: the product over the blocks.
