@@ -18,7 +18,10 @@ from ..errors import InvalidValueError, ShapeError
 from ..model import Box
 from ._roadmap_sampling import RoadmapBuilder, grow_goal, grow_uniform
 
-__all__ = ["GoalSampler", "RoadmapSampler", "UniformSampler"]
+__all__ = ["COVERAGE_POINTS", "GoalSampler", "RoadmapSampler", "UniformSampler"]
+
+#: Points (about) of the lattice of X that a roadmap's coverage statistics count.
+COVERAGE_POINTS = 2500
 
 
 def positive_int(name: str, value, minimum: int = 1) -> int:
@@ -123,7 +126,7 @@ class UniformSampler(RoadmapSampler):
     samples: int
     max_rounds: int = DEFAULT_MAX_ROUNDS
     require_strongly_connected: bool = True
-    coverage_points: int = 2500
+    coverage_points: int = COVERAGE_POINTS
     extra_waypoints: Any = None
     qp_fallback: bool = True
 
@@ -187,7 +190,7 @@ class GoalSampler(RoadmapSampler):
     include_start_states: bool = True
     n_entry: int = 12
     seed_pool: int = 4000
-    coverage_points: int = 2500
+    coverage_points: int = COVERAGE_POINTS
     max_waypoints: int = 400
     goal_bias: float = 0.8
     patience: int = 3

@@ -15,12 +15,12 @@ import math
 from dataclasses import dataclass
 
 import numpy as np
-from scipy import special
 
 from .._options import DEFAULT_TUBE, TUBES, Tube
 from .._validation import as_int, as_matrix, as_positive_definite
 from ..errors import InvalidValueError
 from ._checks import check_system
+from ._chi2 import chi2_isf
 from ._covariance_tube import _RADIUS_ROUNDING, _covariance_tube
 from ._verify import UNIT_ROUNDOFF, certified_operator_norm, product_error
 
@@ -180,7 +180,7 @@ def _appendix_b_bounds(system, K, Dw, delta_w) -> tuple[float, float]:
             f"is all that can be certified; choose K so that A + B K is a contraction in the Dw-norm"
         )
     gain_ub = certified_operator_norm(system.Bw, Dw)
-    root_ub = math.sqrt(float(special.chdtri(system.nw, delta_w)) * (1.0 + _QUANTILE_ROUNDING))
+    root_ub = math.sqrt(chi2_isf(delta_w, system.nw) * (1.0 + _QUANTILE_ROUNDING))
     return norm_ub, gain_ub * root_ub * (1.0 + 4.0 * UNIT_ROUNDOFF)
 
 
@@ -268,7 +268,7 @@ def waypoint_bound(system, K, delta_w: float, *, Dw=None, tube: Tube = DEFAULT_T
     closed_loop = system.A + system.B @ K
     norm = float(np.linalg.norm(roots[0] @ closed_loop @ roots[1], 2))  # induced_norm(closed_loop, Dw)
     gain = float(np.linalg.norm(roots[0] @ system.Bw, 2))  # ||Dw^{1/2} Bw||_2
-    quantile = float(special.chdtri(system.nw, delta_w))  # exactly chi2.isf(delta_w, nw)
+    quantile = chi2_isf(delta_w, system.nw)
     if tube == "covariance":
         if eps_w is not None and not (np.isfinite(eps_w) and eps_w > 0):
             raise InvalidValueError(f"eps_w must be finite and > 0, got {eps_w!r}")
