@@ -9,7 +9,7 @@ import pytest
 from stochsynth.abstraction import Grid, InputGrid, build_abstraction
 from stochsynth.cli.main import EXIT_USER_ERROR, main
 from stochsynth.errors import ExportSizeError, InvalidValueError, MemoryBudgetError
-from stochsynth.export import _export, _files, _rounding, export_prism
+from stochsynth.export import _files, _rounding, export_prism
 from stochsynth.export._export_format import LineBuilder, decimal_field, decimal_parts
 from stochsynth.export._prism import parse_size
 from stochsynth.spec import scltl_to_dfa
@@ -257,7 +257,7 @@ def test_the_export_bar_counts_every_cell_twice_and_the_files_are_the_same(tmp_p
     ab = build_abstraction(sys, g, U, kernel="exact")
     plain = export_prism(ab, dfa, regions, tmp_path / "plain", chunk_cells=7, progress=False)
 
-    bars = record_progress_bars(monkeypatch, _export)
+    bars = record_progress_bars(monkeypatch, _files)  # the export bar of both writers
     shown = export_prism(ab, dfa, regions, tmp_path / "shown", chunk_cells=7, progress=True)
     assert len(bars) == 1 and bars[0].total == bars[0].n == 2 * ab.n_cells and bars[0].closed
     for name in ("tra", "lab", "sta"):

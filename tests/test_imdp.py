@@ -6,7 +6,7 @@ from scipy import stats
 
 from stochsynth.abstraction import Grid, InputGrid, build_abstraction
 from stochsynth.errors import InvalidValueError, ShapeError
-from stochsynth.export import _imdp, export_imdp, export_prism, transition_intervals
+from stochsynth.export import _files, export_imdp, export_prism, transition_intervals
 from stochsynth.model import BoxRegion, LinearStochasticSystem, RegionSet
 from stochsynth.spec import scltl_to_dfa
 from support import car_park_regions, car_park_system, record_progress_bars
@@ -234,7 +234,7 @@ def test_the_interval_export_bar_counts_every_cell_twice_and_the_files_are_the_s
     met exactly over several chunks, and the files those of an export without a bar."""
     ab, regions, dfa = car_park_exact
     plain = export_imdp(ab, dfa, regions, tmp_path / "plain", flavour=flavour, chunk_cells=17, progress=False)
-    bars = record_progress_bars(monkeypatch, _imdp)
+    bars = record_progress_bars(monkeypatch, _files)  # the export bar of both writers
     shown = export_imdp(ab, dfa, regions, tmp_path / "shown", flavour=flavour, chunk_cells=17, progress=True)
     assert len(bars) == 1 and bars[0].total == bars[0].n == 2 * ab.n_cells and bars[0].closed
     for a, b in zip(plain.files, shown.files, strict=True):

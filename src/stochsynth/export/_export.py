@@ -15,7 +15,6 @@ from pathlib import Path
 import numpy as np
 
 from .._options import Flavour
-from .._progress import progress_bar, wants_progress
 from ..abstraction import GridAbstraction
 from ..errors import InvalidValueError
 from ._export_format import BLOCK, DECIMAL_WIDTH, LineBuilder, decimal_field, decimal_width
@@ -23,6 +22,7 @@ from ._files import (
     CHUNK_BYTES,
     AtomicFiles,
     WritePlan,
+    cell_progress,
     check_size,
     chunk_bytes,
     chunks,
@@ -238,13 +238,9 @@ def export_prism(
     chunk = plan_chunk(abstraction.n_cells, lambda k: chunk_bytes(k, M, nq, row_entries), what=what,
                        chunk_cells=chunk_cells, persistent=persistent)
 
-    bar = progress_bar(2 * abstraction.n_cells, enabled=wants_progress(progress), desc="export", unit="cell")
-    try:
+    with cell_progress(abstraction.n_cells, progress) as bar:
         plan = WritePlan(Path(directory), flavour, threshold, limit, chunk, what, bar)
         return _write_point_mdp(abstraction, product, plan)
-    finally:
-        if bar is not None:
-            bar.close()
 
 
 def _write_point_mdp(abstraction, product: Product, plan: WritePlan) -> PrismExport:

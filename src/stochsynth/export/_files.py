@@ -6,6 +6,7 @@ import math
 import os
 import shutil
 from collections.abc import Callable, Iterator
+from contextlib import contextmanager
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -13,6 +14,7 @@ from typing import Any
 import numpy as np
 
 from .._memory import MB, available_memory_bytes, check_memory
+from .._progress import progress_bar, wants_progress
 from ..abstraction import GridAbstraction
 from ..errors import ExportSizeError
 from ._export_format import DECIMAL_WIDTH, LineBuilder
@@ -166,6 +168,25 @@ class WritePlan:
     chunk: int
     what: str
     bar: Any
+
+
+@contextmanager
+def cell_progress(n_cells: int, progress: bool | None) -> Iterator:
+    """The bar of an export over its cells, counted once and written once (total ``2 n_cells``,
+    known before the work), closed however the export ends; ``None`` when not shown.
+
+    Parameters
+    ----------
+    n_cells : int
+    progress : bool or None
+        As :func:`stochsynth._progress.wants_progress` reads it.
+    """
+    bar = progress_bar(2 * n_cells, enabled=wants_progress(progress), desc="export", unit="cell")
+    try:
+        yield bar
+    finally:
+        if bar is not None:
+            bar.close()
 
 
 class AtomicFiles:

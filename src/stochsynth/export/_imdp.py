@@ -16,7 +16,6 @@ from scipy import sparse
 
 from .._numerics import UNIT_ROUNDOFF
 from .._options import FLAVOURS, Flavour
-from .._progress import progress_bar, wants_progress
 from .._validation import check_cells, check_index
 from ..abstraction import GridAbstraction, normal_interval_mass, standard_normal_mass_upper
 from ..abstraction.kernels import KroneckerKernel, row_kron_index
@@ -26,6 +25,7 @@ from ._export_format import BLOCK, DECIMAL_WIDTH, LineBuilder, decimal_field, de
 from ._files import (
     AtomicFiles,
     WritePlan,
+    cell_progress,
     check_size,
     chunk_bytes,
     chunks,
@@ -414,13 +414,9 @@ def export_imdp(
                        lambda k: chunk_bytes(k, M, nq, row_entries, entry_bytes=2 * 260, line_bytes=2 * 340),
                        what=what, chunk_cells=chunk_cells, persistent=persistent)
 
-    bar = progress_bar(2 * abstraction.n_cells, enabled=wants_progress(progress), desc="export", unit="cell")
-    try:
+    with cell_progress(abstraction.n_cells, progress) as bar:
         plan = WritePlan(Path(directory), flavour, threshold, limit, chunk, what, bar)
         return _write_interval_mdp(tables, abstraction, product, plan)
-    finally:
-        if bar is not None:
-            bar.close()
 
 
 def _write_interval_mdp(tables: _AxisTables, abstraction: GridAbstraction, product: Product,
