@@ -7,7 +7,8 @@ Usage::
 
 Per shipped unbounded case: ``run_case`` once (its synthesis time and the time of its optimal
 sweeps are read from the result), then the stored stationary policy is evaluated by both methods
-on the same operator, interleaved, ``--repeats`` times each; medians, sweeps, the share of the
+on the same operator (the accelerated one given the solve's last iterate, as
+``synthesize`` does), interleaved, ``--repeats`` times each; medians, sweeps, the share of the
 synthesis time the evaluation would take (optimal sweeps + evaluation), and the largest
 differences of the values (accelerated minus from 0).  Peak RSS of the process at the end.
 """
@@ -44,7 +45,9 @@ def measure(name: str, repeats: int) -> str:
     for _ in range(repeats):
         for method in times:
             t0 = time.perf_counter()
-            outs[method] = evaluate_stationary(operator, termination, evaluation=method)
+            given = {} if method == "sweeps" else {"solved": result.fixed_point_values,
+                                                    "solve_discount": result.stats.discount}
+            outs[method] = evaluate_stationary(operator, termination, evaluation=method, **given)
             times[method].append(time.perf_counter() - t0)
     med = {m: statistics.median(t) for m, t in times.items()}
     fast, slow = outs["accelerated"], outs["sweeps"]

@@ -24,17 +24,17 @@ from stochsynth import (
 )
 from stochsynth.abstraction import Grid, InputGrid, build_abstraction
 from stochsynth.synthesis._anderson import anderson_fixed_point
-from stochsynth.synthesis._evaluate import (
-    ROUNDING_SLACK,
-    _components,
-    _Flat,
-    evaluate_stationary,
-    is_sub_solution,
-    lowered_sub_solution,
-    warm_start_discount,
-)
+from stochsynth.synthesis._evaluate import _components, evaluate_stationary
 from stochsynth.synthesis._operator import ProductOperator
 from stochsynth.synthesis._termination import Tolerance
+from stochsynth.synthesis._warm_start import (
+    ROUNDING_SLACK,
+    _Flat,
+    is_sub_solution,
+    lowered_sub_solution,
+    solve_warm_start,
+    warm_start_discount,
+)
 from stochsynth.workflow import parse_case, run_case
 
 A1, B1, K1, SIGMA, H, U, LOW, CELLS = 0.9, 1.0, -0.6, 0.25, 0.08, 0.3, -2.0, 50
@@ -157,14 +157,75 @@ def test_the_shift_does_not_depend_on_the_last_bits_of_the_operator(result):
 
 
 def test_a_warm_start_that_fails_its_check_starts_from_zero(result, monkeypatch):
-    import stochsynth.synthesis._evaluate as evaluate
+    import stochsynth.synthesis._warm_start as warm_start
 
     operator = ProductOperator(result.problem).fixed(result.policy.decisions)
-    monkeypatch.setattr(evaluate, "is_sub_solution", lambda F, W, slack: False)
+    monkeypatch.setattr(warm_start, "is_sub_solution", lambda F, W, slack: False)
     out = evaluate_stationary(operator, Tolerance(1e-6, 5000))
     assert out.warm_starts[0].values is None
     reference = evaluate_stationary(operator, Tolerance(1e-6, 5000), evaluation="sweeps")
     np.testing.assert_array_equal(out.values.grid, reference.values.grid)
+
+
+# -- the solve's last iterate as a start ---------------------------------------------------------------
+
+def test_a_discounted_solve_ends_at_a_certified_start_below_the_policys_exact_values(result):
+    """The solve (discount 0.9999, a reach relation) ends below ``gamma T_pi`` of itself: lowered by a
+    few 1e-9 it passes the check, lies below the exact values of the policy's chain, and the sweeps
+    from it need fewer sweeps than from 0 for values as close to the exact ones."""
+    q, exact = _exact_policy_values(result)
+    assert result.stats.discount < 1.0
+    operator = ProductOperator(result.problem).fixed(result.policy.decisions)
+    start, sweeps = solve_warm_start(operator, result.fixed_point_values, result.stats.discount)
+    assert start is not None and sweeps == 1
+    W = np.asarray(start.grid[0, q])
+    assert np.all(W <= exact + 1e-12)
+    solved = np.asarray(result.fixed_point_values.grid[0, q])
+    assert np.max(solved - W) < 1e-8  # the shift (ANDERSON_RESIDUAL + 2 s) / (1 - gamma)
+    tol = Tolerance(1e-6, 5000)
+    warm = evaluate_stationary(operator, tol, solved=result.fixed_point_values, solve_discount=result.stats.discount)
+    cold = evaluate_stationary(operator, tol)
+    assert warm.from_solve and not cold.from_solve
+    ours = np.asarray(warm.values.grid[0, q])
+    assert np.all(ours <= exact + 1e-12) and np.max(exact - ours) < 1e-5
+    assert warm.sweeps < cold.sweeps
+
+
+def test_an_optimistic_solve_iterate_is_refused_and_the_evaluation_stays_below_the_exact_values(result):
+    q, exact = _exact_policy_values(result)
+    operator = ProductOperator(result.problem).fixed(result.policy.decisions)
+    gamma = result.stats.discount
+    template = result.fixed_point_values
+    for bad in (np.minimum(exact + 1e-4, 1.0), np.ones(CELLS), np.minimum(exact * (1 + 1e-3), 1.0)):
+        grid = np.array(template.grid)
+        grid[0, q] = bad
+        optimistic = type(template)(grid, None)
+        start, _ = solve_warm_start(operator, optimistic, gamma)
+        assert start is None or np.all(np.asarray(start.grid[0, q]) <= exact + 1e-12)
+        out = evaluate_stationary(operator, Tolerance(1e-6, 5000), solved=optimistic, solve_discount=gamma)
+        assert np.all(np.asarray(out.values.grid[0, q]) <= exact + 1e-12)
+    assert solve_warm_start(operator, template, 1.0) == (None, 0)  # undiscounted: no claim to check
+
+
+@pytest.mark.parametrize("seed_kind", ["solve", "noise", "ones"])
+def test_an_undiscounted_solve_seeds_the_accelerated_iteration_and_is_trusted_for_nothing(result, seed_kind):
+    """With discount 1 the solve's iterate only seeds Anderson's iteration; whatever it holds, the
+    values stay below the policy's exact values, and a good seed needs fewer sweeps than none."""
+    q, exact = _exact_policy_values(result)
+    operator = ProductOperator(result.problem).fixed(result.policy.decisions)
+    grid = np.array(result.fixed_point_values.grid)
+    if seed_kind == "noise":
+        grid[0, q] = np.random.default_rng(3).uniform(0, 1, CELLS)
+    elif seed_kind == "ones":
+        grid[0, q] = 1.0
+    seed = type(result.fixed_point_values)(grid, None)
+    tol = Tolerance(1e-6, 5000)
+    out = evaluate_stationary(operator, tol, solved=seed, solve_discount=1.0)
+    assert not out.from_solve and len(out.warm_starts) == 1
+    ours = np.asarray(out.values.grid[0, q])
+    assert np.all(ours <= exact + 1e-12) and np.max(exact - ours) < 1e-5
+    if seed_kind == "solve":
+        assert out.sweeps < evaluate_stationary(operator, tol).sweeps
 
 
 # -- one DFA component at a time ------------------------------------------------------------------------

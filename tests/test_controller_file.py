@@ -185,6 +185,39 @@ def test_an_accelerated_evaluation_verifies_whatever_the_callers_blas_threads(tm
         assert report.passed and report.max_difference <= 1e-12, str(report)
 
 
+def test_a_seeded_evaluation_is_stored_and_files_without_the_flag_read_as_unseeded(tmp_path, unbounded):
+    """The synthesis's evaluation began from its solve's iterate: the file says so and verify does the
+    same, bit for bit; an older file without the key reads as unseeded and verify evaluates it from
+    0; a flag that is no boolean is a damaged file."""
+    assert unbounded.stats.evaluation_seeded
+    path = unbounded.save(tmp_path / "seeded.ctrl")
+    assert load_controller(path).result.stats.evaluation_seeded
+    file, arrays = read_controller_file(path)
+    header = json.loads(json.dumps(file.header))
+    stats = next(v["stats"] for v in _dicts(header) if "stats" in v)
+    del stats["evaluation_seeded"]
+    older = _reseal(tmp_path / "older.ctrl", header, arrays)
+    assert not load_controller(older).result.stats.evaluation_seeded
+    seeded, unseeded = verify_controller(path), verify_controller(older)
+    assert seeded.passed and seeded.max_difference == 0.0, str(seeded)  # the same sweeps, bit for bit
+    assert unseeded.sweeps > seeded.sweeps  # from 0, as an older synthesis evaluated
+    stats["evaluation_seeded"] = "yes"
+    with pytest.raises(ControllerFileError, match="evaluation_seeded") as info:
+        load_controller(_reseal(tmp_path / "odd.ctrl", header, arrays))
+    assert "\n" not in str(info.value)
+
+
+def _dicts(tree):
+    """Every dict in a JSON tree."""
+    if isinstance(tree, dict):
+        yield tree
+        for v in tree.values():
+            yield from _dicts(v)
+    elif isinstance(tree, list):
+        for v in tree:
+            yield from _dicts(v)
+
+
 def _reseal(path: Path, header: dict, arrays: dict) -> Path:
     """A controller file with these contents and a valid checksum (what a tamperer would write)."""
     from stochsynth.controller._file_format import _checksum

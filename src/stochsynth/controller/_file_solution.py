@@ -84,7 +84,7 @@ def _stats(stats: SolverStats) -> dict:
             "final_change": float(stats.final_change), "evaluation_sweeps": int(stats.evaluation_sweeps),
             "evaluation_converged": stats.evaluation_converged, "policy_gap": stats.policy_gap,
             "timings": {k: float(v) for k, v in stats.timings.items()}, "discount": float(stats.discount),
-            "evaluation_method": stats.evaluation_method}
+            "evaluation_method": stats.evaluation_method, "evaluation_seeded": bool(stats.evaluation_seeded)}
 
 
 # -- restoring --------------------------------------------------------------------------------------
@@ -142,4 +142,12 @@ def _restore_stats(spec: dict) -> SolverStats:
                    Tolerance(term["tolerance"], term["max_sweeps"]))
     return SolverStats(termination, spec["sweeps"], spec["converged"], spec["final_change"], spec["evaluation_sweeps"],
                        spec["evaluation_converged"], spec["policy_gap"], dict(spec["timings"]), spec["discount"],
-                       method)
+                       method, _seeded(spec))
+
+
+def _seeded(spec: dict) -> bool:
+    """``evaluation_seeded`` (absent from files written before it existed: False)."""
+    seeded = spec.get("evaluation_seeded", False)
+    if not isinstance(seeded, bool):
+        raise ValueError(f"the stored evaluation_seeded {seeded!r} is not true or false")
+    return seeded

@@ -3,8 +3,9 @@
 The abstraction is rebuilt from the stored system, grid, inputs and kernel, the relation from
 its stored parameters (a reach relation recomputed; an (eps, delta) relation's multipliers,
 gains and radii checked against Lemma A.1's LMIs), a roadmap's edges recomputed from their
-inputs and checked, and the stored policy is evaluated on it from 0
-(:func:`stochsynth.synthesis.evaluate_policy`); its values must agree with the stored certified
+inputs and checked, and the stored policy is evaluated on it as its synthesis did: from 0, or
+from the stored solve iterate checked again (:attr:`SolverStats.evaluation_seeded`;
+:func:`stochsynth.synthesis.evaluate_policy`); its values must agree with the stored certified
 values to a stated tolerance, and a point start's first input with the one recomputed.
 """
 
@@ -142,8 +143,10 @@ def verify_controller(path, *, tolerance: float = VERIFY_TOLERANCE) -> VerifyRep
     tol = term.tolerance if isinstance(term, Tolerance) else 0.0
     sweeps_max = term.max_sweeps if isinstance(term, Tolerance) else 0
     method = cast(Evaluation, result.stats.evaluation_method or "sweeps")  # checked when the file was read
+    seeded = result.stats.evaluation_seeded  # the solve's stored last iterate, checked again, not trusted
     values, sweeps, _ = evaluate_policy(problem, result.policy, tolerance=tol, max_sweeps=sweeps_max,
-                                        evaluation=method)
+                                        evaluation=method, solved=result.fixed_point_values if seeded else None,
+                                        solve_discount=result.stats.discount)
     diff = _difference(values, result.values)
     if not diff <= tolerance:  # NaN included
         reasons.append(f"the stored policy's values differ from the stored certified values by up to {diff:.3g}")

@@ -3,7 +3,7 @@
 Type-II Anderson mixing with a window of the last ``memory`` differences; the small
 least-squares problem is solved on a Gram matrix kept up to date one column at a time, so an
 iteration costs one ``F`` and ``O(memory n)``.  Nothing here is a bound: the caller certifies
-what it returns (``_evaluate.certified_warm_start``).
+what it returns (``_warm_start.certified_warm_start``).
 """
 
 from __future__ import annotations

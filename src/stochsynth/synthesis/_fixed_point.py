@@ -188,7 +188,7 @@ def iterate(operator, termination: Termination, *, record: bool, progress: bool 
         whose undiscounted evaluation is the bound.
     start : Values, optional
         ``V_0`` instead of ``operator.initial()`` (not copied): a certified lower bound below
-        its own image, so that every iterate stays one (``_evaluate.certified_warm_start``).
+        its own image, so that every iterate stays one (``_warm_start.certified_warm_start``).
     label : str
         The progress bar's name.
 

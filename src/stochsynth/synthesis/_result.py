@@ -86,6 +86,10 @@ class SolverStats:
     evaluation_method : {"accelerated", "sweeps"} or None
         How the stored stationary policy was evaluated: sweeps from a certified warm start, or
         from 0 (``None``: not evaluated).
+    evaluation_seeded : bool
+        The accelerated evaluation was given the solve's last iterate (:attr:`SynthesisResult.fixed_point_values`):
+        its sweeps began there where it passed its check, or it seeded the accelerated iteration
+        (docs/theory/synthesis.md section 7).  Re-evaluations give it again, to agree bit for bit.
     """
 
     termination: FixedHorizon | Tolerance
@@ -98,6 +102,7 @@ class SolverStats:
     timings: Mapping[str, float] = field(default_factory=dict)
     discount: float = 1.0
     evaluation_method: str | None = None
+    evaluation_seeded: bool = False
 
 
 @dataclass(frozen=True)

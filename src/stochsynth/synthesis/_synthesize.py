@@ -26,7 +26,7 @@ from .._progress import wants_progress
 from .._threads import blas_threads
 from ..errors import InvalidValueError
 from ._certification import Certification
-from ._evaluate import _evaluate_policy, evaluate_stationary, evaluation_window_bytes
+from ._evaluate import _evaluate_policy, evaluate_stationary
 from ._fixed_point import FixedPointRun, iterate
 from ._layers import GridLayers
 from ._operator import ProductOperator, Values
@@ -34,6 +34,7 @@ from ._policy import StationaryPolicy, TimeVaryingPolicy
 from ._problem import SynthesisProblem
 from ._result import SolverStats, SynthesisResult
 from ._termination import FixedHorizon, Tolerance
+from ._warm_start import evaluation_window_bytes
 
 if TYPE_CHECKING:
     from ..abstraction import GridAbstraction
@@ -220,6 +221,7 @@ class _Certified:
     converged: bool | None = None
     gap: float | None = None
     method: str | None = None
+    seeded: bool = False
 
 
 @contextmanager
@@ -287,11 +289,11 @@ def _stationary_policy_and_evaluation(problem: SynthesisProblem, iterated: _Iter
         ))
     with _timed(timings, "policy_evaluation"):
         evaluated = evaluate_stationary(operator.fixed(run.decisions), settings.tol, evaluation=settings.evaluation,
-                                        progress=settings.progress)
+                                        progress=settings.progress, solved=run.values, solve_discount=settings.discount)
     # a discounted fixed point is no optimum: the gap would mean nothing
     gap = _gap(iterated.fixed_point, evaluated.values, operator.live) if settings.discount == 1.0 else None
     return policy, _Certified(evaluated.values, problem.certification, evaluated.sweeps, evaluated.converged, gap,
-                              evaluated.method)
+                              evaluated.method, evaluated.method == "accelerated")
 
 
 def _solve(problem: SynthesisProblem, switching: str, surrogate: GridAbstraction | None, tol: Tolerance,
@@ -318,6 +320,7 @@ def _solve(problem: SynthesisProblem, switching: str, surrogate: GridAbstraction
         policy, certified = _stationary_policy_and_evaluation(problem, iterated, settings, timings)
     timings["total"] = time.perf_counter() - t_start
     stats = SolverStats(termination, run.sweeps, run.converged, run.final_change, certified.sweeps,
-                        certified.converged, certified.gap, dict(timings), settings.discount, certified.method)
+                        certified.converged, certified.gap, dict(timings), settings.discount, certified.method,
+                        certified.seeded)
     return SynthesisResult(problem, policy, certified.values, iterated.fixed_point, stats, certified.certification,
                            _switching_used(problem, switching), operator.switches)
