@@ -59,15 +59,16 @@ if config == "before":
     spec.loader.exec_module(module)
     build = module.build_roadmap
     kwargs = dict(eps_w=waypoint_precision(case.system, wp.K, wp.delta), max_rounds=wp.max_rounds,
-                  samples=wp.samples)
-else:  # this tree's options: the sampler as an object
-    from stochsynth.roadmap import GoalSampler, UniformSampler, build_roadmap as build
-    kwargs = dict(sampler=UniformSampler(wp.samples, max_rounds=wp.max_rounds))
+                  samples=wp.samples, K=wp.K, steps=wp.steps, delta_w=wp.delta)
+else:  # this tree's options: the sampler and the tube as objects
+    from stochsynth.roadmap import GoalSampler, UniformSampler, WaypointTube, build_roadmap as build
+    tube = WaypointTube(K=wp.K, steps=wp.steps, delta_w=wp.delta)
+    kwargs = dict(sampler=UniformSampler(wp.samples, max_rounds=wp.max_rounds), tube=tube)
     if config == "goal":
-        kwargs = dict(sampler=GoalSampler(wp.samples, entry_box=case.grid.region, max_rounds=40), tube="covariance")
+        kwargs = dict(sampler=GoalSampler(wp.samples, entry_box=case.grid.region, max_rounds=40),
+                      tube=WaypointTube(K=wp.K, steps=wp.steps, delta_w=wp.delta, tube="covariance"))
 def run():
-    return build(case.system, case.regions, dfa, K=wp.K, steps=wp.steps, delta_w=wp.delta,
-                 rng=np.random.default_rng(wp.seed), **kwargs)
+    return build(case.system, case.regions, dfa, rng=np.random.default_rng(wp.seed), **kwargs)
 
 base = rss()
 t0 = time.perf_counter()

@@ -12,7 +12,7 @@ import time  # noqa: E402
 import numpy as np  # noqa: E402
 
 from stochsynth.abstraction import Grid, InputGrid, build_abstraction  # noqa: E402
-from stochsynth.roadmap import UniformSampler
+from stochsynth.roadmap import UniformSampler, WaypointTube
 from stochsynth.roadmap._waypoints import build_roadmap  # noqa: E402
 from stochsynth.similarity import quantify, waypoint_precision  # noqa: E402
 from stochsynth.spec import scltl_to_dfa  # noqa: E402
@@ -52,7 +52,8 @@ def hetero_roadmap_case(hetero_case):
     abstraction = build_abstraction(system, grid, InputGrid.from_box(system.inputs, case.grid.inputs), kernel="tensor")
     wp = case.waypoints
     eps_w = waypoint_precision(system, wp.K, wp.delta)
-    roadmap = build_roadmap(system, regions, dfa, eps_w=eps_w, K=wp.K, steps=wp.steps, delta_w=wp.delta,
+    roadmap = build_roadmap(system, regions, dfa,
+                            tube=WaypointTube(K=wp.K, steps=wp.steps, delta_w=wp.delta, eps_w=eps_w),
                             rng=np.random.default_rng(0),
                             sampler=UniformSampler(samples=wp.samples, extra_waypoints=CHAIN, require_strongly_connected=False))
     sim = quantify(system, abstraction.deviation, float(case.grid.eps[0]))
@@ -74,7 +75,7 @@ def delivery_regions(hetero_case):
 def delivery_roadmap(delivery_system, delivery_regions):
     dfa = scltl_to_dfa(PHI_PD, atoms=delivery_regions.atoms)
     start = time.perf_counter()
-    roadmap = build_roadmap(delivery_system, delivery_regions, dfa, eps_w=2.6825, K=-1.4 * np.eye(2), steps=3,
-                            delta_w=1e-4, rng=np.random.default_rng(7),
-                            sampler=UniformSampler(samples=48, max_rounds=3))
+    roadmap = build_roadmap(delivery_system, delivery_regions, dfa,
+                            tube=WaypointTube(K=-1.4 * np.eye(2), steps=3, delta_w=1e-4, eps_w=2.6825),
+                            rng=np.random.default_rng(7), sampler=UniformSampler(samples=48, max_rounds=3))
     return roadmap, dfa, time.perf_counter() - start

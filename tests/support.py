@@ -4,7 +4,7 @@ import numpy as np
 from scipy.stats import binomtest
 
 from stochsynth.model import BoxRegion, LinearStochasticSystem, RegionSet
-from stochsynth.roadmap import UniformSampler
+from stochsynth.roadmap import UniformSampler, WaypointTube
 from stochsynth.roadmap._waypoints import build_roadmap
 from stochsynth.synthesis import GridLayers, SynthesisProblem, synthesize
 
@@ -102,7 +102,8 @@ def crossing_roadmap():
     """Waypoints 5 and 25; the 2-step path between them passes z_1 = 15 inside p = [13.5, 16.5]."""
     system = integrator_1d(upper=40.0, u_bound=12.0)
     regions = RegionSet([BoxRegion("p", [13.5], [16.5]), BoxRegion("g", [23.5], [40.0])])
-    roadmap = build_roadmap(system, regions, eps_w=1.0, K=[[-0.5]], steps=2, delta_w=0.1, rng=np.random.default_rng(0),
+    roadmap = build_roadmap(system, regions, tube=WaypointTube(K=[[-0.5]], steps=2, delta_w=0.1, eps_w=1.0),
+                            rng=np.random.default_rng(0),
                             sampler=UniformSampler(samples=0, extra_waypoints=[[5.0], [25.0]]))
     return regions, roadmap
 

@@ -12,7 +12,7 @@ from stochsynth.abstraction import Grid, InputGrid, build_abstraction
 from stochsynth.controller import RefinedController
 from stochsynth.errors import InvalidValueError
 from stochsynth.model import LinearStochasticSystem, RegionSet
-from stochsynth.roadmap import UniformSampler
+from stochsynth.roadmap import UniformSampler, WaypointTube
 from stochsynth.similarity import quantify
 from stochsynth.simulation import simulate
 from stochsynth.spec import scltl_to_dfa
@@ -162,8 +162,8 @@ def _line_problem(B=0.5, goal=(10.0, 15.0)):
     system = LinearStochasticSystem([[0.9]], [[B]], [[0.2]], states=([0.0], [20.0]), inputs=([-12.0], [12.0]))
     regions = RegionSet([BoxRegion("p", [goal[0]], [goal[1]])])
     dfa = scltl_to_dfa("F p", atoms=regions.atoms)
-    roadmap = build_roadmap(system, regions, dfa, K=[[-1.4]], steps=1, delta_w=0.01, rng=np.random.default_rng(0),
-                            sampler=UniformSampler(samples=0, extra_waypoints=[[3.0], [12.5]]))
+    roadmap = build_roadmap(system, regions, dfa, tube=WaypointTube(K=[[-1.4]], steps=1, delta_w=0.01),
+                            rng=np.random.default_rng(0), sampler=UniformSampler(samples=0, extra_waypoints=[[3.0], [12.5]]))
     return system, regions, dfa, roadmap
 
 
@@ -214,7 +214,7 @@ def test_a_given_radius_below_appendix_b_keeps_its_trusted_slack_uncertified():
     system = LinearStochasticSystem([[0.9]], [[0.5]], [[0.2]], states=([0.0], [20.0]), inputs=([-12.0], [12.0]))
     regions = RegionSet([BoxRegion("p", [10.0], [15.0])])
     dfa = scltl_to_dfa("F p", atoms=regions.atoms)
-    roadmap = build_roadmap(system, regions, dfa, eps_w=0.5, K=[[-1.4]], steps=1, delta_w=0.01,
+    roadmap = build_roadmap(system, regions, dfa, tube=WaypointTube(K=[[-1.4]], steps=1, delta_w=0.01, eps_w=0.5),
                             rng=np.random.default_rng(0),
                             sampler=UniformSampler(samples=0, extra_waypoints=[[3.0], [12.5]]))
     assert 0 < roadmap.endpoint_slack <= 1e-12 * 0.5

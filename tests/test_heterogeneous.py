@@ -10,7 +10,7 @@ import pytest
 
 from stochsynth.abstraction import Grid
 from stochsynth.controller import RefinedController
-from stochsynth.roadmap import UniformSampler
+from stochsynth.roadmap import UniformSampler, WaypointTube
 from stochsynth.roadmap._waypoints import build_roadmap
 from stochsynth.simulation import simulate
 from stochsynth.spec import scltl_to_dfa
@@ -110,7 +110,8 @@ def het_layers(abstraction, sim):
 def test_heterogeneous_without_useful_waypoints_equals_grid_only(hetero_roadmap_case, het73):
     case, dfa, abstraction, roadmap, sim = hetero_roadmap_case
     grid_only, _ = het73
-    far = build_roadmap(case.system, case.regions, dfa, eps_w=roadmap.eps_w, K=roadmap.K, steps=3, delta_w=1e-4,
+    far = build_roadmap(case.system, case.regions, dfa,
+                        tube=WaypointTube(K=roadmap.K, steps=3, delta_w=1e-4, eps_w=roadmap.eps_w),
                         rng=np.random.default_rng(0),
                         sampler=UniformSampler(samples=1, extra_waypoints=[[-16.0, -16.0]], max_rounds=1,
                                                require_strongly_connected=False))

@@ -8,7 +8,7 @@ import pytest
 
 from stochsynth import Box
 from stochsynth.abstraction import Grid, InputGrid, build_abstraction
-from stochsynth.roadmap import GoalSampler
+from stochsynth.roadmap import GoalSampler, WaypointTube
 from stochsynth.roadmap._waypoints import build_roadmap
 from stochsynth.similarity import quantify
 from stochsynth.spec import scltl_to_dfa
@@ -32,9 +32,9 @@ def heterogeneous(goal_case, box):
     abstraction = build_abstraction(system, Grid(box, cells), InputGrid.from_box(system.inputs, (14, 14)),
                                     kernel="tensor")
     sim = quantify(system, abstraction.deviation, 0.18)
-    roadmap = build_roadmap(system, regions, dfa, K=-1.4 * np.eye(2), steps=3, delta_w=1e-4,
-                            rng=np.random.default_rng(0), tube="covariance",
-                            sampler=GoalSampler(samples=48, entry_box=box, max_rounds=40))
+    tube = WaypointTube(K=-1.4 * np.eye(2), steps=3, delta_w=1e-4, tube="covariance")
+    roadmap = build_roadmap(system, regions, dfa, tube=tube,
+                            rng=np.random.default_rng(0), sampler=GoalSampler(samples=48, entry_box=box, max_rounds=40))
     het = solve_similar(abstraction, dfa, regions, sim, roadmap=roadmap)
     assert het.certified
     return roadmap, het

@@ -13,7 +13,7 @@ from scipy.stats import binomtest
 from stochsynth import GridLayers, SynthesisProblem, scltl_to_dfa, simulate, synthesize
 from stochsynth.abstraction import Grid, InputGrid, build_abstraction
 from stochsynth.abstraction.kernels import kernel_deviation
-from stochsynth.roadmap import build_roadmap
+from stochsynth.roadmap import WaypointTube, build_roadmap
 from stochsynth.similarity import reach_gain
 from stochsynth.synthesis._switch_sets import SwitchSets
 from stochsynth.workflow import load_case
@@ -28,9 +28,9 @@ def hetero_reach():
     rel = reach_gain(system, kernel_deviation(grid, "tensor"), 0.5 * np.asarray(grid.h), steps=None, regions=regions)
     ab = build_abstraction(system, grid, InputGrid.from_box(rel.abstract_inputs, (7, 7)), kernel="tensor")
     wp = case.waypoints  # the shipped layer: goal-directed roadmap, covariance tubes
-    roadmap = build_roadmap(system, regions, dfa, eps_w=None, K=wp.K, steps=wp.steps, delta_w=wp.delta,
-                            rng=np.random.default_rng(wp.seed), tube=wp.tube, input_reserve=wp.input_reserve,
-                            sampler=wp.roadmap_sampler(entry_box=grid.box))
+    tube = WaypointTube(K=wp.K, steps=wp.steps, delta_w=wp.delta, tube=wp.tube, input_reserve=wp.input_reserve)
+    roadmap = build_roadmap(system, regions, dfa, tube=tube,
+                            rng=np.random.default_rng(wp.seed), sampler=wp.roadmap_sampler(entry_box=grid.box))
     layers = GridLayers(ab, rel)
     problem = SynthesisProblem(system, dfa, regions, grid=layers, roadmap=roadmap)
     return case, layers, roadmap, problem

@@ -11,7 +11,7 @@ from stochsynth.abstraction import Grid, InputGrid, build_abstraction
 from stochsynth.controller import GridMode, RefinedController, WaypointMode
 from stochsynth.errors import InvalidValueError
 from stochsynth.model import BoxRegion, LinearStochasticSystem, RegionSet
-from stochsynth.roadmap import UniformSampler
+from stochsynth.roadmap import UniformSampler, WaypointTube
 from stochsynth.roadmap._waypoints import build_roadmap
 from stochsynth.spec import scltl_to_dfa
 from stochsynth.synthesis import SynthesisProblem, synthesize
@@ -33,7 +33,7 @@ def goal():
 def waypoint_result(goal):
     regions, dfa = goal
     system = integrator()
-    roadmap = build_roadmap(system, regions, dfa, eps_w=1.0, K=[[-0.5]], steps=1, delta_w=0.1,
+    roadmap = build_roadmap(system, regions, dfa, tube=WaypointTube(K=[[-0.5]], steps=1, delta_w=0.1, eps_w=1.0),
                             rng=np.random.default_rng(0),
                             sampler=UniformSampler(samples=0, extra_waypoints=[[5.0], [13.0], [21.5]]))
     return synthesize(SynthesisProblem(system, dfa, regions, roadmap=roadmap), progress=False)

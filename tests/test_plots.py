@@ -25,7 +25,7 @@ from stochsynth.report import (  # noqa: E402
     plot_waypoints,
     save_all,
 )
-from stochsynth.roadmap import UniformSampler
+from stochsynth.roadmap import UniformSampler, WaypointTube
 from stochsynth.roadmap._waypoints import build_roadmap  # noqa: E402
 from stochsynth.spec import scltl_to_dfa  # noqa: E402
 from stochsynth.synthesis import GridLayers, SynthesisProblem, synthesize  # noqa: E402
@@ -80,8 +80,8 @@ def result(regions, dfa, abstraction):
 def roadmap_and_values(regions, dfa):
     """A strongly connected roadmap with tilted ellipsoids (non-diagonal Dw)."""
     system = pd_system()
-    roadmap = build_roadmap(system, regions, dfa, eps_w=0.3, K=-1.4 * np.eye(2), steps=3, delta_w=1e-3,
-                            rng=np.random.default_rng(1), Dw=np.array([[1.0, 0.3], [0.3, 0.6]]),
+    tube = WaypointTube(K=-1.4 * np.eye(2), steps=3, delta_w=1e-3, eps_w=0.3, Dw=np.array([[1.0, 0.3], [0.3, 0.6]]))
+    roadmap = build_roadmap(system, regions, dfa, tube=tube, rng=np.random.default_rng(1),
                             sampler=UniformSampler(samples=40, max_rounds=1, extra_waypoints=[[-3.5, -3.5], [4.0, -1.25]]))
     assert len(roadmap.edges) > 0
     res = synthesize(SynthesisProblem(system, dfa, regions, roadmap=roadmap), progress=False)

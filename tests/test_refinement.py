@@ -16,7 +16,7 @@ from stochsynth.abstraction import Grid, InputGrid, build_abstraction
 from stochsynth.controller import RefinedController, coupling_probability
 from stochsynth.errors import InvalidValueError, NoiseRecoveryError, ShapeError
 from stochsynth.model import LinearStochasticSystem, RegionSet
-from stochsynth.roadmap import UniformSampler
+from stochsynth.roadmap import UniformSampler, WaypointTube
 from stochsynth.similarity import quantify
 from stochsynth.simulation import simulate
 from stochsynth.spec import scltl_to_dfa
@@ -356,7 +356,8 @@ def test_waypoint_mode_tracks_edges_and_respects_bound():
     # tests/test_waypoints.py); eps_w = 1 is above the eps_w of delta_w = 0.1 (0.33), so sound.
     system = LinearStochasticSystem([[1.0]], [[1.0]], [[0.1]], states=([0.0], [40.0]), inputs=([-12.0], [12.0]))
     regions = RegionSet([BoxRegion("p", [13.5], [16.5]), BoxRegion("g", [23.5], [40.0])])
-    roadmap = build_roadmap(system, regions, eps_w=1.0, K=[[-0.5]], steps=2, delta_w=0.1, rng=np.random.default_rng(0),
+    roadmap = build_roadmap(system, regions, tube=WaypointTube(K=[[-0.5]], steps=2, delta_w=0.1, eps_w=1.0),
+                            rng=np.random.default_rng(0),
                             sampler=UniformSampler(samples=0, extra_waypoints=[[5.0], [25.0]]))
     dfa = scltl_to_dfa("!p U g | F (p & X g)", atoms=regions.atoms)
     result = synthesize(SynthesisProblem(system, dfa, regions, roadmap=roadmap), progress=False)

@@ -9,14 +9,15 @@ import pytest
 from stochsynth.errors import InvalidValueError, ShapeError
 from stochsynth.model import BoxRegion, RegionSet
 from stochsynth.model._system import Box, LinearStochasticSystem
-from stochsynth.roadmap import GoalSampler, UniformSampler
-from stochsynth.roadmap._waypoints import build_roadmap
+from stochsynth.roadmap import GoalSampler, UniformSampler, WaypointTube, build_roadmap
 from stochsynth.similarity import waypoint_bound, waypoint_gain
 from stochsynth.spec import scltl_to_dfa
 from stochsynth.synthesis import SynthesisProblem, synthesize
 from support import PHI_PD
 
 ENTRY = Box([-9.0, -5.0], [5.0, 3.0])  # the gridded box of sec. 7.3
+#: The covariance tube of the delivery case (K = -1.4 I, n_s = 3, Delta_w = 1e-4, eps_w computed).
+COVARIANCE = WaypointTube(K=-1.4 * np.eye(2), steps=3, delta_w=1e-4, tube="covariance")
 STARTS = np.array([[-15.0, -15.0], [-19.0, 4.0], [3.0, -19.0], [-12.0, -5.0], [0.0, -12.0], [-10.0, 3.0]])
 
 
@@ -47,8 +48,7 @@ def points_in_ellipsoid(rng, center, eps, Dw, count):
 def goal_roadmap():
     system, regions = delivery_system(), delivery_regions()
     dfa = scltl_to_dfa(PHI_PD, atoms=regions.atoms)
-    roadmap = build_roadmap(system, regions, dfa, K=-1.4 * np.eye(2), steps=3, delta_w=1e-4,
-                            rng=np.random.default_rng(0), tube="covariance",
+    roadmap = build_roadmap(system, regions, dfa, tube=COVARIANCE, rng=np.random.default_rng(0),
                             sampler=GoalSampler(samples=48, entry_box=ENTRY, max_rounds=40))
     return system, regions, dfa, roadmap
 
@@ -128,8 +128,7 @@ def test_waypoint_values_from_far_start_states_with_a_reachable_goal_region():
                                     states=([-20, -20], [5, 5]), inputs=([-5, -5], [5, 5]))
     regions = RegionSet([BoxRegion("p5", [-9, -5], [-3, 3])])
     dfa = scltl_to_dfa("F p5", atoms=regions.atoms)
-    roadmap = build_roadmap(system, regions, dfa, K=-1.4 * np.eye(2), steps=3, delta_w=1e-4,
-                            rng=np.random.default_rng(1), tube="covariance",
+    roadmap = build_roadmap(system, regions, dfa, tube=COVARIANCE, rng=np.random.default_rng(1),
                             sampler=GoalSampler(samples=48, start_states=STARTS, max_rounds=30))
     assert roadmap.stats.start_states_covered == (True,) * len(STARTS)
     assert roadmap.goal.any() and np.all(roadmap.letters[roadmap.goal] == 1)
@@ -147,8 +146,8 @@ def test_waypoints_only_delivery_has_no_goal_waypoints():
     """phi_PD's regions are too small to hold an ellipsoid: no goal waypoint, nothing grown."""
     system, regions = delivery_system(), delivery_regions()
     dfa = scltl_to_dfa(PHI_PD, atoms=regions.atoms)
-    roadmap = build_roadmap(system, regions, dfa, K=-1.4 * np.eye(2), steps=3, delta_w=1e-4,
-                            rng=np.random.default_rng(0), tube="covariance", sampler=GoalSampler(samples=48))
+    roadmap = build_roadmap(system, regions, dfa, tube=COVARIANCE, rng=np.random.default_rng(0),
+                            sampler=GoalSampler(samples=48))
     assert roadmap.stats.stop_reason == "no_seeds"
     assert roadmap.n_waypoints == 0 and roadmap.coverage == 0.0
 
@@ -159,7 +158,7 @@ def test_start_states_become_waypoints():
     system, regions = delivery_system(), delivery_regions()
     dfa = scltl_to_dfa(PHI_PD, atoms=regions.atoms)
     starts = np.array([[-10.0, -1.0], [-10.5, 1.0]])  # well-posed centres left of the box
-    kwargs = dict(K=-1.4 * np.eye(2), steps=3, delta_w=1e-4, rng=np.random.default_rng(2), tube="covariance")
+    kwargs = dict(tube=COVARIANCE, rng=np.random.default_rng(2))
     sampler = dict(samples=32, entry_box=ENTRY, start_states=starts, max_rounds=30)
     roadmap = build_roadmap(system, regions, dfa, sampler=GoalSampler(**sampler), **kwargs)
     assert roadmap.stats.stop_reason == "covered" and roadmap.stats.rounds == 1
@@ -174,8 +173,8 @@ def test_start_states_become_waypoints():
 
 def test_auto_gain_and_stationary_shape_in_the_roadmap():
     system, regions = delivery_system(), delivery_regions()
-    roadmap = build_roadmap(system, regions, K="auto", Dw="stationary", steps=3, delta_w=1e-4,
-                            rng=np.random.default_rng(0), tube="covariance",
+    tube = WaypointTube(K="auto", steps=3, delta_w=1e-4, Dw="stationary", tube="covariance")
+    roadmap = build_roadmap(system, regions, tube=tube, rng=np.random.default_rng(0),
                             sampler=UniformSampler(samples=20, max_rounds=1))
     K = waypoint_gain(system, delta_w=1e-4, steps=3, tube="covariance")
     np.testing.assert_allclose(roadmap.K, K)
@@ -188,16 +187,18 @@ def test_auto_gain_and_stationary_shape_in_the_roadmap():
     "kwargs, error, message",
     [
         (dict(sampler="goal"), InvalidValueError, "sampler must be a UniformSampler or a GoalSampler"),
-        (dict(tube="exact"), InvalidValueError, "tube must be one of"),
+        (dict(tube="covariance"), InvalidValueError, "tube must be a WaypointTube"),
         (dict(sampler=GoalSampler(4, entry_box=([0.0], [1.0]))), ShapeError, "entry_box must have dimension 2"),
         (dict(sampler=GoalSampler(4, start_states=[[0.0, 1.0, 2.0]])), ShapeError, "start_states must have shape"),
-        (dict(K="lqr"), InvalidValueError, "K must be an"),
-        (dict(Dw="lyapunov"), InvalidValueError, "Dw must be an"),
+        (dict(tube=WaypointTube(K=np.eye(3), steps=3, delta_w=1e-4)), ShapeError, r"K must have shape \(2, 2\)"),
+        (dict(tube=WaypointTube(K=-1.4 * np.eye(2), steps=3, delta_w=1e-4, Dw=np.eye(3))), ShapeError,
+         r"Dw must have shape \(2, 2\)"),
     ],
 )
 def test_bad_roadmap_options(kwargs, error, message):
+    """The tube's own options are checked when it is made (tests/test_roadmap_tube.py)."""
     system, regions = delivery_system(), delivery_regions()
-    base = dict(K=-1.4 * np.eye(2), sampler=UniformSampler(4), steps=3, delta_w=1e-4, rng=np.random.default_rng(0))
+    base = dict(tube=COVARIANCE, sampler=UniformSampler(4), rng=np.random.default_rng(0))
     base.update(kwargs)
     with pytest.raises(error, match=message):
         build_roadmap(system, regions, **base)
@@ -230,8 +231,8 @@ def test_bad_sampler_options_are_refused_when_the_sampler_is_made(kwargs, messag
 def test_nominal_paths_use_the_affine_term():
     c = np.array([0.4, -0.3])
     system, regions = delivery_system(offset=c), delivery_regions()
-    roadmap = build_roadmap(system, regions, K=-1.4 * np.eye(2), steps=3, delta_w=1e-4, rng=np.random.default_rng(5),
-                            tube="covariance", sampler=UniformSampler(samples=40, max_rounds=1))
+    roadmap = build_roadmap(system, regions, tube=COVARIANCE, rng=np.random.default_rng(5),
+                            sampler=UniformSampler(samples=40, max_rounds=1))
     e = roadmap.edges
     assert len(e) > 20
     np.testing.assert_allclose(e.states[:, 1:], e.states[:, :-1] @ system.A.T + e.inputs @ system.B.T + c, atol=1e-9)
@@ -250,8 +251,9 @@ def test_tracking_with_the_affine_term_stays_in_the_tubes():
     c = np.array([0.4, -0.3])
     delta = 0.02
     system, regions = delivery_system(offset=c), delivery_regions()
-    roadmap = build_roadmap(system, regions, K=-1.4 * np.eye(2), steps=3, delta_w=delta, rng=np.random.default_rng(6),
-                            tube="covariance", sampler=UniformSampler(samples=30, max_rounds=1))
+    tube = WaypointTube(K=-1.4 * np.eye(2), steps=3, delta_w=delta, tube="covariance")
+    roadmap = build_roadmap(system, regions, tube=tube, rng=np.random.default_rng(6),
+                            sampler=UniformSampler(samples=30, max_rounds=1))
     rng = np.random.default_rng(7)
     e, radii, runs = roadmap.edges, roadmap.tube_radii, 50_000
     allowed = 1 - (1 - delta) ** 3

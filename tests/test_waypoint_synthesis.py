@@ -7,7 +7,7 @@ import pytest
 
 from stochsynth.errors import InvalidValueError, SpecificationError
 from stochsynth.model import BoxRegion, RegionSet
-from stochsynth.roadmap import UniformSampler
+from stochsynth.roadmap import UniformSampler, WaypointTube
 from stochsynth.roadmap._waypoints import build_roadmap
 from stochsynth.spec import scltl_to_dfa
 from stochsynth.synthesis import SynthesisProblem, synthesize
@@ -43,7 +43,7 @@ def chain():
     system = integrator_1d()
     regions = RegionSet([BoxRegion("p", [20.0], [30.0])])
     dfa = scltl_to_dfa("F p", atoms=regions.atoms)
-    roadmap = build_roadmap(system, regions, dfa, eps_w=1.0, K=[[-0.5]], steps=1, delta_w=0.1,
+    roadmap = build_roadmap(system, regions, dfa, tube=WaypointTube(K=[[-0.5]], steps=1, delta_w=0.1, eps_w=1.0),
                             rng=np.random.default_rng(0),
                             sampler=UniformSampler(samples=0, extra_waypoints=[[5.0], [13.0], [21.5]]))
     return system, regions, roadmap, dfa
@@ -109,7 +109,8 @@ def test_delivery_waypoints_only_bound_is_zero(delivery_system, delivery_roadmap
 def test_multiplicative_dominates_subtractive():
     system, regions = free_integrator_2d()
     dfa = scltl_to_dfa("F p", atoms=regions.atoms)
-    roadmap = build_roadmap(system, regions, dfa, eps_w=0.3, K=-0.5 * np.eye(2), steps=2, delta_w=0.05,
+    roadmap = build_roadmap(system, regions, dfa,
+                            tube=WaypointTube(K=-0.5 * np.eye(2), steps=2, delta_w=0.05, eps_w=0.3),
                             rng=np.random.default_rng(4), sampler=UniformSampler(samples=30, max_rounds=1))
     mult = solve(system, regions, dfa, roadmap).values.waypoint
     sub = solve(system, regions, dfa, roadmap, operator="subtractive").values.waypoint
@@ -127,7 +128,7 @@ def test_closed_loop_monte_carlo_respects_the_bound():
     # Appendix B with Dw = I: eps_w = ||Bw|| sqrt(r_w) / (1 - ||A + B K||)
     eps_w = 0.1 * np.sqrt(chi2.isf(delta_w, 2)) / (1 - 0.5) * (1 + 1e-9)
     dfa = scltl_to_dfa("F p", atoms=regions.atoms)
-    roadmap = build_roadmap(system, regions, dfa, eps_w=eps_w, K=K, steps=2, delta_w=delta_w,
+    roadmap = build_roadmap(system, regions, dfa, tube=WaypointTube(K=K, steps=2, delta_w=delta_w, eps_w=eps_w),
                             rng=np.random.default_rng(8),
                             sampler=UniformSampler(samples=40, max_rounds=1, extra_waypoints=[[9.0, 9.0]]))
     res = solve(system, regions, dfa, roadmap)

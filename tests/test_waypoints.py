@@ -9,7 +9,7 @@ import pytest
 from stochsynth.errors import InvalidValueError
 from stochsynth.model import BoxRegion, PolytopeRegion, RegionSet
 from stochsynth.model._system import Box
-from stochsynth.roadmap import UniformSampler
+from stochsynth.roadmap import UniformSampler, WaypointTube
 from stochsynth.roadmap._waypoints import (
     build_roadmap,
     ellipsoid_in_box,
@@ -46,8 +46,8 @@ def test_ellipsoid_crossing_a_region_boundary_is_rejected():
     assert ok.tolist() == [False, True, True]
     assert letters[1:].tolist() == [1, 0]
     with pytest.raises(InvalidValueError, match=r"extra waypoint 0 at \[19.5\]"):
-        build_roadmap(system, regions, eps_w=1.0, K=[[-0.5]], steps=1, delta_w=0.1, rng=np.random.default_rng(0),
-                      sampler=UniformSampler(samples=0, extra_waypoints=[[19.5]]))
+        build_roadmap(system, regions, tube=WaypointTube(K=[[-0.5]], steps=1, delta_w=0.1, eps_w=1.0),
+                      rng=np.random.default_rng(0), sampler=UniformSampler(samples=0, extra_waypoints=[[19.5]]))
 
 
 def test_sampled_waypoints_carry_one_letter(delivery_roadmap, delivery_regions):
@@ -155,11 +155,11 @@ def test_edge_tubes_carry_their_letters(delivery_roadmap, delivery_regions, deli
 
 
 def test_qp_fallback_only_adds_edges(delivery_system, delivery_regions):
-    kwargs = dict(eps_w=2.6825, K=-1.4 * np.eye(2), steps=3, delta_w=1e-4)
-    with_qp = build_roadmap(delivery_system, delivery_regions, rng=np.random.default_rng(4),
-                            sampler=UniformSampler(400, max_rounds=1), **kwargs)
-    lp_only = build_roadmap(delivery_system, delivery_regions, rng=np.random.default_rng(4),
-                            sampler=UniformSampler(400, max_rounds=1, qp_fallback=False), **kwargs)
+    tube = WaypointTube(K=-1.4 * np.eye(2), steps=3, delta_w=1e-4, eps_w=2.6825)
+    with_qp = build_roadmap(delivery_system, delivery_regions, tube=tube, rng=np.random.default_rng(4),
+                            sampler=UniformSampler(400, max_rounds=1))
+    lp_only = build_roadmap(delivery_system, delivery_regions, tube=tube, rng=np.random.default_rng(4),
+                            sampler=UniformSampler(400, max_rounds=1, qp_fallback=False))
     pairs = lambda r: set(zip(r.edges.source.tolist(), r.edges.target.tolist()))  # noqa: E731
     assert pairs(lp_only) < pairs(with_qp)
     extra = [i for i, st in enumerate(zip(with_qp.edges.source, with_qp.edges.target))
@@ -194,12 +194,10 @@ def test_edge_through_a_region_carries_its_letter():
 
 def test_resampling_reaches_strong_connectivity_within_bound():
     system, regions = free_integrator_2d()
-    kwargs = dict(eps_w=0.3, K=-0.5 * np.eye(2), steps=1, delta_w=0.01)
-    one = build_roadmap(system, regions, rng=np.random.default_rng(2), sampler=UniformSampler(4, max_rounds=1),
-                        **kwargs)
+    tube = WaypointTube(K=-0.5 * np.eye(2), steps=1, delta_w=0.01, eps_w=0.3)
+    one = build_roadmap(system, regions, tube=tube, rng=np.random.default_rng(2), sampler=UniformSampler(4, max_rounds=1))
     assert one.rounds == 1 and not one.strongly_connected and one.n_components > 1
-    many = build_roadmap(system, regions, rng=np.random.default_rng(2), sampler=UniformSampler(4, max_rounds=30),
-                         **kwargs)
+    many = build_roadmap(system, regions, tube=tube, rng=np.random.default_rng(2), sampler=UniformSampler(4, max_rounds=30))
     assert 1 < many.rounds <= 30
     assert many.strongly_connected and many.n_components == 1
     assert nx.is_strongly_connected(many.graph)
@@ -213,7 +211,8 @@ def test_connectivity_is_reported_not_forced(delivery_system, delivery_regions, 
     # the paper: "due to the large set E, we cannot obtain a strongly connected graph"
     assert roadmap.rounds == 3 and not roadmap.strongly_connected
     assert roadmap.n_components == nx.number_strongly_connected_components(roadmap.graph) > 1
-    once = build_roadmap(delivery_system, delivery_regions, eps_w=2.6825, K=-1.4 * np.eye(2), steps=3, delta_w=1e-4,
+    once = build_roadmap(delivery_system, delivery_regions,
+                         tube=WaypointTube(K=-1.4 * np.eye(2), steps=3, delta_w=1e-4, eps_w=2.6825),
                          rng=np.random.default_rng(7),
                          sampler=UniformSampler(samples=48, max_rounds=3, require_strongly_connected=False))
     assert once.rounds == 1

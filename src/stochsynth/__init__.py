@@ -58,7 +58,7 @@ from .model import (
     discretise,
     from_state_space,
 )
-from .roadmap import WaypointRoadmap, build_roadmap
+from .roadmap import WaypointRoadmap, WaypointTube, build_roadmap
 from .similarity import (
     ReachRelation,
     SimilarityResult,
@@ -117,6 +117,7 @@ __all__ = [
     "SynthesisProblem",
     "SynthesisResult",
     "WaypointRoadmap",
+    "WaypointTube",
     "build_abstraction",
     "build_roadmap",
     "build_robust_abstraction",

@@ -10,7 +10,8 @@ is fixed by its letters.  Derivations: ``docs/theory/waypoints.md``.
 
 Private modules: ``_wp_geometry`` (well-posedness), ``_edges`` (the LP/QP edge search),
 ``_roadmap`` (data types), ``_roadmap_sampling`` (Alg. 1 and the goal-directed tree),
-``_samplers`` (their options, :class:`UniformSampler` and :class:`GoalSampler`).
+``_samplers`` (their options, :class:`UniformSampler` and :class:`GoalSampler`),
+``_waypoint_tube`` (the tube's options, :class:`WaypointTube`, and their resolution).
 """
 
 from __future__ import annotations
@@ -21,13 +22,11 @@ from dataclasses import dataclass
 import networkx as nx
 import numpy as np
 
-from .._options import DEFAULT_INPUT_RESERVE, DEFAULT_TUBE, SAMPLERS, TUBES, Sampler, Tube
-from .._validation import as_matrix
+from .._options import SAMPLERS, Sampler
 from .._validation import readonly_array as _readonly
 from ..errors import InvalidValueError, SpecificationError
 from ..model import Box, LinearStochasticSystem, RegionSet
 from ..model import check_linear_system as check_system
-from ..similarity import WaypointPrecision, appendix_b_slack, waypoint_bound, waypoint_gain, waypoint_shape
 from ._edges import ENDPOINT_TOLERANCE, EdgeTubes, edge_problem
 from ._roadmap import RoadmapStats, WaypointEdges, WaypointRoadmap
 from ._roadmap_sampling import (
@@ -38,10 +37,10 @@ from ._roadmap_sampling import (
     needed_atoms,
     strongly_connected,
 )
-from ._samplers import GoalSampler, RoadmapSampler, UniformSampler, points_option, positive_int
+from ._samplers import GoalSampler, RoadmapSampler, UniformSampler, points_option
+from ._waypoint_tube import ResolvedTube, WaypointTube, resolve_tube
 from ._wp_geometry import (
     GEOMETRY_TOLERANCE,
-    check_shape_matrix,
     ellipsoid_in_box,
     ellipsoid_letters,
     region_geometries,
@@ -51,6 +50,7 @@ from ._wp_geometry import (
 __all__ = [
     "GoalSampler",
     "UniformSampler",
+    "WaypointTube",
     "roadmap_graph",
     "ENDPOINT_TOLERANCE",
     "GEOMETRY_TOLERANCE",
@@ -63,62 +63,6 @@ __all__ = [
     "ellipsoid_letters",
     "shrunk_input_box",
 ]
-
-def _check_options(system, steps, delta_w):
-    check_system(system)
-    if not (0.0 <= delta_w < 1.0):
-        raise InvalidValueError(f"delta_w must lie in [0, 1), got {delta_w!r}")
-    positive_int("steps", steps)
-
-
-def _resolve_gain_and_shape(system, K, Dw, delta_w, steps, tube, input_reserve):
-    if isinstance(K, str):
-        if K != "auto":
-            raise InvalidValueError(f"K must be an (m, n) matrix or 'auto', got {K!r}")
-        K = waypoint_gain(system, delta_w=delta_w, steps=steps, tube=tube,
-                          Dw=None if isinstance(Dw, str) else Dw, input_reserve=input_reserve)
-    K = as_matrix("K", K, (system.m, system.n))
-    if isinstance(Dw, str):
-        if Dw != "stationary":
-            raise InvalidValueError(f"Dw must be an (n, n) matrix, None or 'stationary', got {Dw!r}")
-        Dw = waypoint_shape(system, K)
-    return K, check_shape_matrix(Dw, system.n)
-
-
-def _resolve_tube(system, K, Dw, eps_w, delta_w, steps, tube) -> _TubeSpec:
-    """The radius, the radii of steps ``0..steps``, the construction and the endpoint slack."""
-    if tube not in TUBES:
-        raise InvalidValueError(f"tube must be one of {TUBES}, got {tube!r}")
-    if isinstance(eps_w, WaypointPrecision):
-        if eps_w.delta_w != delta_w:
-            raise InvalidValueError(
-                f"eps_w was computed for delta_w = {eps_w.delta_w}, but delta_w = {delta_w} was given"
-            )
-        return _TubeSpec(float(eps_w.eps_w), eps_w.radii(steps), eps_w.tube, float(eps_w.endpoint_slack))
-    if eps_w is None:
-        prec = waypoint_bound(system, K, delta_w, Dw=Dw, tube=tube, steps=steps)
-        return _TubeSpec(prec.eps_w, prec.radii(steps), tube, prec.endpoint_slack)
-    eps = float(eps_w)
-    if not np.isfinite(eps) or eps <= 0:
-        raise InvalidValueError(f"eps_w must be finite and > 0, got {eps_w!r}")
-    if tube == "covariance":
-        prec = waypoint_bound(system, K, delta_w, Dw=Dw, tube=tube, steps=steps, eps_w=eps)
-        return _TubeSpec(prec.eps_w, prec.radii(steps), tube, prec.endpoint_slack)
-    return _TubeSpec(eps, np.full(steps + 1, eps), tube, _given_radius_slack(system, K, Dw, eps, delta_w))
-
-
-def _given_radius_slack(system, K, Dw, eps, delta_w) -> float:
-    """App. B's certified endpoint slack of a given radius (``appendix_b_slack``); a radius App. B
-    does not back is trusted as given, with a relative endpoint tolerance of 1e-12 (such a
-    roadmap is not certified: ``SynthesisProblem`` reports the radius)."""
-    slack = 0.0
-    if 0.0 < delta_w < 1.0:
-        try:
-            slack = appendix_b_slack(system, K, Dw, delta_w, eps)
-        except InvalidValueError:
-            slack = 0.0
-    return max(slack, 1e-12 * eps)
-
 
 def roadmap_graph(points, letters, source, target) -> nx.DiGraph:
     """The roadmap's directed graph: one node per waypoint (its point and letter), one edge per
@@ -141,15 +85,9 @@ def build_roadmap(
     regions: RegionSet,
     dfa=None,
     *,
-    K,
-    steps: int,
-    delta_w: float,
+    tube: WaypointTube,
     rng: np.random.Generator,
     sampler: RoadmapSampler,
-    eps_w=None,
-    Dw=None,
-    tube: Tube = DEFAULT_TUBE,
-    input_reserve: float = DEFAULT_INPUT_RESERVE,
 ) -> WaypointRoadmap:
     """Build a waypoint roadmap: Alg. 1 (:class:`UniformSampler`) or goal-directed (:class:`GoalSampler`).
 
@@ -161,32 +99,14 @@ def build_roadmap(
     dfa : DFA, optional
         Checked for the atom order; with a :class:`GoalSampler` without ``entry_box`` it says
         which regions are goals (those whose letter moves a live DFA state).
-    K : array_like, shape (m, n), or "auto"
-        Tracking gain; ``"auto"``: ``waypoint_gain`` (LQR gain minimising eps_w under the input
-        bounds, keeping ``input_reserve`` of each input range for the nominal inputs).
-    steps : int
-        ``n_s``, steps per edge.
-    delta_w : float
-        Per-step exit budget of the tubes.
+    tube : WaypointTube
+        The tubes of the edges: tracking gain ``K`` (or ``"auto"``), steps ``n_s`` per edge,
+        per-step exit budget ``delta_w``, waypoint radius ``eps_w`` (computed by default), shape
+        ``Dw`` and construction (App. B or the covariance tube).
     rng : numpy.random.Generator
     sampler : UniformSampler or GoalSampler
         How the roadmap grows, with its options (candidates per round, rounds, coverage lattice,
         hand-placed waypoints, ...).
-    eps_w : float or WaypointPrecision, optional
-        Waypoint radius.  ``None`` (default): computed by
-        ``stochsynth.similarity.waypoint_bound`` with ``tube``.  A number with
-        ``tube="appendix_b"`` is used for every tube as given (the paper's 2.6825); with
-        ``"covariance"`` the intermediate radii are computed for it.  A ``WaypointPrecision``
-        brings its own tube radii.  Edges end within ``endpoint_slack`` (Dw-norm) of their
-        target, the margin the tube leaves (a given App. B radius below App. B's value is
-        trusted as given, with a 1e-12 relative endpoint tolerance).
-    Dw : array_like, shape (n, n), None or "stationary"
-        Ellipsoid shape; identity by default; ``"stationary"``: inverse stationary covariance of
-        the tracking error (``waypoint_shape``).
-    tube : {"appendix_b", "covariance"}
-        Tube construction when ``eps_w`` is not a ``WaypointPrecision``.
-    input_reserve : float in (0, 1)
-        With ``K="auto"``: share of each input's half range kept for the nominal inputs.
 
     Returns
     -------
@@ -203,8 +123,9 @@ def build_roadmap(
         ``dfa.atoms`` differs from ``regions.atoms``.
     """
     t_start = time.perf_counter()
-    _check_options(system, steps, delta_w)
-    steps, delta_w = int(steps), float(delta_w)
+    check_system(system)
+    if not isinstance(tube, WaypointTube):
+        raise InvalidValueError(f"tube must be a WaypointTube (stochsynth.roadmap), got {type(tube).__name__}")
     if not isinstance(sampler, RoadmapSampler):
         raise InvalidValueError("sampler must be a UniformSampler or a GoalSampler (stochsynth.roadmap), "
                                 f"got {type(sampler).__name__}")
@@ -217,12 +138,12 @@ def build_roadmap(
     box = sampler.gridded_box(system.n)
     starts = sampler.start_points(system.n)
 
-    K, Dw = _resolve_gain_and_shape(system, K, Dw, delta_w, steps, tube, input_reserve)
-    tube_spec = _resolve_tube(system, K, Dw, eps_w, delta_w, steps, tube)
+    resolved = resolve_tube(system, tube)
+    Dw = resolved.Dw
     geoms = region_geometries(regions, system.C, Dw)
-    prob = edge_problem(system, regions, EdgeTubes(Dw, K, tube_spec.radii, steps, tube_spec.slack),
+    prob = edge_problem(system, regions, EdgeTubes(Dw, resolved.K, resolved.radii, tube.steps, resolved.slack),
                         sampler.qp_fallback, geoms=geoms)
-    b = RoadmapBuilder(system, regions, prob, geoms, tube_spec.eps_w, Dw, entry_box=box,
+    b = RoadmapBuilder(system, regions, prob, geoms, resolved.eps_w, Dw, entry_box=box,
                        needed=needed_atoms(dfa, len(regions.atoms)))
     _add_extra_waypoints(b, points_option("extra_waypoints", sampler.extra_waypoints, system.n))
 
@@ -232,7 +153,7 @@ def build_roadmap(
     if prob is None and reason not in ("no_seeds",):
         reason = "no_inputs"
     growth = _Growth(sampler.name, int(rounds), int(n_seeds), reason, lattice, outside, box, starts, t_start)
-    return _finish(b, K, tube_spec, steps, delta_w, growth)
+    return _finish(b, resolved, tube.steps, tube.delta_w, growth)
 
 
 def _add_extra_waypoints(b: RoadmapBuilder, extra: np.ndarray | None) -> None:
@@ -247,17 +168,6 @@ def _add_extra_waypoints(b: RoadmapBuilder, extra: np.ndarray | None) -> None:
             "state space or does not carry one letter"
         )
     b.add_points(extra, letters)
-
-
-@dataclass(frozen=True)
-class _TubeSpec:
-    """The roadmap's tube: the waypoint radius, the radii of steps ``0..n_s``, the construction and
-    the endpoint slack."""
-
-    eps_w: float
-    radii: np.ndarray
-    tube: Tube
-    slack: float
 
 
 @dataclass(frozen=True, eq=False)
@@ -275,7 +185,7 @@ class _Growth:
     t_start: float
 
 
-def _finish(b: RoadmapBuilder, K, tube: _TubeSpec, steps: int, delta_w: float, growth: _Growth) -> WaypointRoadmap:
+def _finish(b: RoadmapBuilder, tube: ResolvedTube, steps: int, delta_w: float, growth: _Growth) -> WaypointRoadmap:
     """The roadmap of the grown builder ``b`` (its system, regions and shape ``Dw``), its edges sorted."""
     system, regions, Dw = b.system, b.regions, b.Dw
     src, tgt, ins, sts, lets = b.edge_arrays()
@@ -294,7 +204,7 @@ def _finish(b: RoadmapBuilder, K, tube: _TubeSpec, steps: int, delta_w: float, g
         points=_readonly(points),
         eps_w=float(tube.eps_w),
         Dw=_readonly(Dw),
-        K=_readonly(K),
+        K=_readonly(tube.K),
         steps=steps,
         delta_w=float(delta_w),
         letters=_readonly(letters, np.int64),

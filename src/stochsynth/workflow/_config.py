@@ -23,7 +23,7 @@ from .._options import (
     WaypointOperator,
 )
 from ..model import Box, LinearStochasticSystem, NonlinearStochasticSystem, RegionSet
-from ..roadmap import GoalSampler, RoadmapSampler, UniformSampler
+from ..roadmap import GoalSampler, RoadmapSampler, UniformSampler, WaypointTube
 
 __all__ = ["Case", "GridConfig", "ShippedCase", "SimulateConfig", "SynthesisConfig", "WaypointConfig"]
 
@@ -135,7 +135,8 @@ class WaypointConfig:
     options : tuple of (str, int or float)
         Options of the goal-directed sampler given in the case file (``n_entry``, ``seed_pool``,
         ``coverage_points``, ``max_waypoints``, ``patience``: int; ``goal_bias``,
-        ``input_reserve``: float): the sampler's (:meth:`roadmap_sampler`) and :attr:`input_reserve`.
+        ``input_reserve``: float): the sampler's (:meth:`roadmap_sampler`) and :attr:`input_reserve`
+        (the tube's, :meth:`roadmap_tube`).
     """
 
     samples: int
@@ -156,6 +157,12 @@ class WaypointConfig:
     def input_reserve(self) -> float:
         """With ``K = "auto"``: the share of each input's half range kept for the nominal inputs."""
         return float(dict(self.options).get("input_reserve", DEFAULT_INPUT_RESERVE))
+
+    def roadmap_tube(self) -> WaypointTube:
+        """The tube of the case's roadmap: its gain, steps, ``Delta_w``, radius, shape, construction
+        and input reserve."""
+        return WaypointTube(K=self.K, steps=self.steps, delta_w=self.delta, eps_w=self.eps_w, Dw=self.Dw,
+                            tube=self.tube, input_reserve=self.input_reserve)
 
     def roadmap_sampler(self, *, entry_box=None, start_states=None) -> RoadmapSampler:
         """The sampler of the case's roadmap, with the options the case file gives.

@@ -205,11 +205,8 @@ def _stage_waypoints(case: Case, wp: WaypointConfig, state: _State) -> None:
         entry_box=None if case.grid is None else case.grid.region,
         start_states=np.asarray(case.x0)[None, :] if wp.start_states == "x0" and case.x0 is not None else None,
     )
-    state.roadmap = build_roadmap(
-        _linear(case), case.regions, state.built_dfa(), eps_w=wp.eps_w, K=wp.K, Dw=wp.Dw, steps=wp.steps,
-        delta_w=wp.delta, rng=np.random.default_rng(wp.seed), sampler=sampler, tube=wp.tube,
-        input_reserve=wp.input_reserve,
-    )
+    state.roadmap = build_roadmap(_linear(case), case.regions, state.built_dfa(), tube=wp.roadmap_tube(),
+                                  rng=np.random.default_rng(wp.seed), sampler=sampler)
     rm = state.roadmap
     # When the tube cannot be computed, the synthesis problem's certification says why.
     with suppress(InvalidValueError):
