@@ -6,8 +6,8 @@ import numpy as np
 import pytest
 
 from stochsynth import InfeasiblePrecisionError, InvalidValueError, LinearStochasticSystem, ShapeError, SolverError
-from stochsynth.similarity import _solver as solver_module
 from stochsynth.similarity import (
+    LmiSettings,
     delta_from_r,
     precision_for_delta,
     quantify,
@@ -16,6 +16,7 @@ from stochsynth.similarity import (
     waypoint_bound,
     waypoint_precision,
 )
+from stochsynth.similarity import _solver as solver_module
 from stochsynth.similarity._solver import SolveOutcome
 
 X = {"lower": [-5, -5], "upper": [5, 5]}
@@ -244,7 +245,7 @@ def test_infeasible_switch_can_be_given_delta_one():
     dev = np.array([0.01, 0.01])
     with pytest.raises(InfeasiblePrecisionError, match="reachable from 0.5"):
         quantify(sys_, dev, [0.5, 0.2])
-    res = quantify(sys_, dev, [0.5, 0.2], infeasible_switch="one")
+    res = quantify(sys_, dev, [0.5, 0.2], lmi=LmiSettings(infeasible_switch="one"))
     assert res.delta[0, 1] == 1.0 and math.isinf(res.r[0, 1])
     assert res.delta[1, 1] < 1 and res.F.shape == (2, 2, 1, 2)
 

@@ -14,6 +14,7 @@ from stochsynth import InfeasiblePrecisionError, InvalidValueError, LinearStocha
 from stochsynth.errors import InputMarginError
 from stochsynth.model._system import Box
 from stochsynth.similarity import (
+    GainSearch,
     interface_gain,
     interface_input_box,
     quantify,
@@ -69,7 +70,7 @@ def test_lmi_gain_respects_the_input_budget(chain_lmi):
 
 
 def test_lqr_gain_is_certified_and_not_worse_than_none():
-    K, res = interface_gain(CHAIN, DEV, EPS, method="lqr", input_share=0.5)
+    K, res = interface_gain(CHAIN, DEV, EPS, search=GainSearch(method="lqr"), input_share=0.5)
     assert res.delta < quantify(CHAIN, DEV, EPS).delta
     check_result(CHAIN, res, DEV)
     reach = EPS * math.sqrt((K @ np.linalg.inv(res.D) @ K.T).item())
@@ -98,7 +99,7 @@ def test_gain_with_optimised_D_dominates_the_output():
 
 def test_gain_errors():
     with pytest.raises(InvalidValueError, match="method"):
-        interface_gain(CHAIN, DEV, EPS, method="pole")
+        GainSearch(method="pole")
     with pytest.raises(InvalidValueError, match="input_share"):
         interface_gain(CHAIN, DEV, EPS, input_share=1.0)
     with pytest.raises(InfeasiblePrecisionError) as info:

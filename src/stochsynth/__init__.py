@@ -60,6 +60,7 @@ from .model import (
 )
 from .roadmap import WaypointRoadmap, build_roadmap
 from .similarity import (
+    LmiSettings,
     ReachRelation,
     SimilarityResult,
     precision_for_delta,
@@ -98,6 +99,7 @@ __all__ = [
     "InputGrid",
     "InvalidValueError",
     "LinearStochasticSystem",
+    "LmiSettings",
     "MemoryBudgetError",
     "NonlinearStochasticSystem",
     "NotCoSafeError",

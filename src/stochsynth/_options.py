@@ -4,6 +4,8 @@ from __future__ import annotations
 
 from typing import Literal, get_args
 
+import numpy as np
+
 __all__ = [
     "CONVOLUTIONS",
     "Convolution",
@@ -11,6 +13,8 @@ __all__ = [
     "DEFAULT_GAIN_METHOD",
     "DEFAULT_INFEASIBLE_SWITCH",
     "DEFAULT_INTERVAL",
+    "DEFAULT_LMI_MARGIN",
+    "DEFAULT_LQR_WEIGHTS",
     "FLAVOURS",
     "Flavour",
     "GAIN_METHODS",
@@ -95,6 +99,10 @@ DEFAULT_KERNEL: Kernel = "tensor"
 DEFAULT_CONVOLUTION: Convolution = "auto"
 DEFAULT_INFEASIBLE_SWITCH: InfeasibleSwitch = "raise"
 DEFAULT_GAIN_METHOD: GainMethod = "lmi"
+#: Input weights ``R = rho I`` of the LQR gains interface_gain tries (``method="lqr"``, state weight ``Q = D``).
+DEFAULT_LQR_WEIGHTS: tuple[float, ...] = tuple(float(x) for x in np.logspace(-2, 3, 11))
+#: Margin of the LMIs of Lemma A.1 in the solver (whitened, eps-normalised form).
+DEFAULT_LMI_MARGIN: float = 1e-7
 DEFAULT_INTERVAL: IntervalMethod = "clopper-pearson"
 DEFAULT_RELATION: Relation = "auto"
 DEFAULT_START: StartMode = "cell"

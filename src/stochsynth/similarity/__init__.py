@@ -4,7 +4,10 @@
 * :func:`precision_for_delta` -- the inverse question for a single layer.
 * :func:`smallest_feasible_precision` -- below it no delta < 1 exists.
 * :func:`optimize_weighting` -- the weighting matrix D (eq:LMI_D) by ``P = D^{-1}``.
-* :func:`interface_gain` -- a gain K of ``u = uh + K (x - xh)`` minimising delta.
+* :func:`interface_gain` -- a gain K of ``u = uh + K (x - xh)`` minimising delta (searched as a
+  :class:`GainSearch` says).
+* :class:`LmiSettings` -- how the LMIs are solved (solvers, margin, infeasible switches), one
+  object for every function above.
 * :func:`interface_input_box` -- the abstract input box that leaves room for ``K (x - xh)``.
 * :func:`reach_relation` -- delta = 0 with per-step bounds of the tracking error, or an invariant
   error set for unbounded specifications; :func:`reach_gain` -- its interface gain, chosen.
@@ -23,6 +26,7 @@ from ._reach import InvariantBounds, ReachRelation, reach_relation
 from ._reach_gain import GainCandidate, GainChoice, reach_gain
 from ._result import SimilarityResult
 from ._search import precision_for_delta, smallest_feasible_precision
+from ._settings import GainSearch, LmiSettings
 from ._tube import WaypointPrecision, appendix_b_slack, waypoint_bound, waypoint_precision
 from ._tube_gain import waypoint_gain, waypoint_shape
 from ._weighting import optimize_weighting
@@ -31,7 +35,9 @@ __all__ = [
     "appendix_b_slack",
     "GainCandidate",
     "GainChoice",
+    "GainSearch",
     "InvariantBounds",
+    "LmiSettings",
     "ReachRelation",
     "SimilarityResult",
     "WaypointPrecision",

@@ -11,7 +11,6 @@ from dataclasses import dataclass
 import numpy as np
 from scipy.linalg import solve_discrete_are
 
-from .._options import DEFAULT_GAIN_METHOD, DEFAULT_INFEASIBLE_SWITCH, GAIN_METHODS, GainMethod, InfeasibleSwitch
 from ..errors import InfeasiblePrecisionError, InvalidValueError, SolverError
 from ..model import LinearStochasticSystem
 from ._checks import check_D, check_deviation, check_eps, check_K, check_system, default_D
@@ -19,14 +18,12 @@ from ._interface import feedback_input_bound
 from ._quantify import quantify, reusable, similarity_result
 from ._result import SimilarityResult
 from ._search import bisect_smallest, largest_deviation_norm
-from ._solver import DEFAULT_MARGIN, solver_order
+from ._settings import DEFAULT_GAIN_SEARCH, DEFAULT_LMI, GainSearch, LmiSettings, check_gain_search, check_lmi
+from ._solver import solver_order
 from ._table import pair_weights
 from ._weighting import BUDGET_SLACK, DesignData, certify, design, gain_for_fixed_D
 
-__all__ = ["DEFAULT_LQR_WEIGHTS", "interface_gain"]
-
-#: Input weights ``R = rho I`` tried by ``method="lqr"`` (state weight ``Q = D``).
-DEFAULT_LQR_WEIGHTS = tuple(float(x) for x in np.logspace(-2, 3, 11))
+__all__ = ["interface_gain"]
 
 
 def _weighted_delta(res: SimilarityResult) -> float:
@@ -44,12 +41,9 @@ def _lqr_gain(A, B, Q, R) -> np.ndarray | None:
     return K if np.all(np.isfinite(K)) else None
 
 
-def interface_gain(system, deviation, eps, *, method: GainMethod = DEFAULT_GAIN_METHOD, D=None,
+def interface_gain(system, deviation, eps, *, search: GainSearch = DEFAULT_GAIN_SEARCH, D=None,
                    input_share: float = 0.5, optimize_D: bool = False,
-                   lqr_weights: Sequence[float] = DEFAULT_LQR_WEIGHTS,
-                   solver: str | Sequence[str] | None = None,
-                   infeasible_switch: InfeasibleSwitch = DEFAULT_INFEASIBLE_SWITCH,
-                   margin: float = DEFAULT_MARGIN) -> tuple[np.ndarray, SimilarityResult]:
+                   lmi: LmiSettings = DEFAULT_LMI) -> tuple[np.ndarray, SimilarityResult]:
     """A gain K of ``u = uh + K (x - xh)`` that (approximately) minimises delta for ``eps``.
 
     The feedback may use at most ``input_share`` of every input axis's half width on the
@@ -65,11 +59,11 @@ def interface_gain(system, deviation, eps, *, method: GainMethod = DEFAULT_GAIN_
         Per-axis bound of the abstraction's deviation set.
     eps : float or array_like, shape (NR,)
         Precision(s) of the layer(s).
-    method : {"lmi", "lqr"}
-        ``"lmi"``: K is a variable of the SDP (for fixed D the LMIs are linear in
-        ``(lambda, K, F)``; with D optimised, ``Y = K P`` with ``P = D^-1``), the exact optimum
-        for a fixed D.  ``"lqr"``: the best of the LQR gains for ``Q = D``, ``R = rho I``,
-        ``rho`` in ``lqr_weights``, within the budget.
+    search : GainSearch
+        How K is searched: ``GainSearch(method="lmi")`` (the default), K a variable of the SDP,
+        the exact optimum for a fixed D; ``GainSearch(method="lqr", lqr_weights=...)``, the best
+        of the LQR gains for ``Q = D``, ``R = rho I``, ``rho`` in ``lqr_weights``, within the
+        budget.
     D : array_like, shape (n, n), optional
         Weighting matrix; default ``C^T C`` when positive definite, else optimised.
     input_share : float in (0, 1)
@@ -77,14 +71,8 @@ def interface_gain(system, deviation, eps, *, method: GainMethod = DEFAULT_GAIN_
     optimize_D : bool
         Optimise D jointly with K (``method="lmi"``) or per K (``"lqr"``); a given D or
         ``C^T C`` is then the starting point and is kept when better.
-    lqr_weights : sequence of float > 0
-        The input weights tried by ``method="lqr"``.
-    solver : str or sequence of str, optional
-        cvxpy solver name(s) to try in turn.
-    infeasible_switch : {"raise", "one"}
-        As in :func:`quantify`.
-    margin : float
-        Margin of the LMIs in the solver.
+    lmi : LmiSettings
+        How the LMIs are solved (solvers, margin, infeasible switches), as in :func:`quantify`.
 
     Returns
     -------
@@ -96,7 +84,8 @@ def interface_gain(system, deviation, eps, *, method: GainMethod = DEFAULT_GAIN_
     Raises
     ------
     InvalidValueError
-        Bad method, share or weights.
+        A share outside (0, 1), ``search`` not a :class:`GainSearch`, ``lmi`` not an
+        :class:`LmiSettings` or one of its solvers not installed.
     InfeasiblePrecisionError
         When no gain within the budget makes a precision feasible; ``smallest_feasible`` is
         the smallest single-layer precision certified with the budget (fixed D).
@@ -106,38 +95,33 @@ def interface_gain(system, deviation, eps, *, method: GainMethod = DEFAULT_GAIN_
     system = check_system(system)
     deviation = check_deviation(system, deviation)
     precisions, scalar = check_eps(eps)
-    share, weights = _check_gain_options(method, input_share, lqr_weights)
-    solvers = solver_order(solver)
+    search, lmi = check_gain_search(search), check_lmi(lmi)
+    share = _check_share(input_share)
+    solvers = solver_order(lmi.solver)
     D_fixed = check_D(system, D) if D is not None else default_D(system)
     limit = share * 0.5 * np.asarray(system.inputs.width)  # the feedback's reach per input axis
-    search = _GainSearch(
+    request = _GainRequest(
         system=system, deviation=deviation, precisions=precisions, scalar=scalar, D_fixed=D_fixed,
         free_D=optimize_D or D_fixed is None, fixed_source="given" if D is not None else "C^T C", limit=limit,
         budget=limit * (1.0 - BUDGET_SLACK),  # what the solver gets (room for the rounded-up reach)
-        solvers=solvers, margin=margin, infeasible_switch=infeasible_switch,
+        solvers=solvers, lmi=dataclasses.replace(lmi, solver=solvers),
     )
-    found = _lmi_candidates(search) if method == "lmi" else _lqr_candidates(search, weights)
-    found += _zero_gain_candidate(search)
+    found = _lmi_candidates(request) if search.method == "lmi" else _lqr_candidates(request, search.lqr_weights)
+    found += _zero_gain_candidate(request)
     if not found:
-        _raise_no_gain(system, deviation, precisions, D_fixed, search.budget, solvers, margin, share)
+        _raise_no_gain(system, deviation, precisions, D_fixed, request.budget, solvers, lmi.margin, share)
     res, source = min(found, key=lambda item: _weighted_delta(item[0]))
     if source:
         res = dataclasses.replace(res, D_source=source)
     return np.array(res.K, dtype=float), res
 
 
-def _check_gain_options(method, input_share, lqr_weights) -> tuple[float, list[float]]:
-    """The input share and the LQR weights as floats; InvalidValueError for a bad method, a share
-    outside (0, 1) or (for ``method="lqr"``) weights that are not all > 0."""
-    if method not in GAIN_METHODS:
-        raise InvalidValueError(f"method must be 'lmi' or 'lqr', got {method!r}")
+def _check_share(input_share) -> float:
+    """The input share as a float; InvalidValueError for a share outside (0, 1)."""
     share = float(input_share)
     if not 0.0 < share < 1.0:
         raise InvalidValueError(f"input_share must lie in (0, 1), got {input_share!r}")
-    weights = [float(w) for w in lqr_weights]
-    if method == "lqr" and (not weights or min(weights) <= 0):
-        raise InvalidValueError(f"lqr_weights must be numbers > 0, got {lqr_weights!r}")
-    return share, weights
+    return share
 
 
 #: A certified candidate of :func:`interface_gain` and the ``D_source`` it is reported with
@@ -146,9 +130,10 @@ _Found = tuple[SimilarityResult, str]
 
 
 @dataclass(frozen=True)
-class _GainSearch:
+class _GainRequest:
     """The checked arguments of one :func:`interface_gain` call: what every candidate gain is
-    certified with, and the feedback's limit per input axis (``budget``: the solver's)."""
+    certified with (``lmi``: the call's settings, its solvers resolved to ``solvers``), and the
+    feedback's limit per input axis (``budget``: the solver's)."""
 
     system: LinearStochasticSystem
     deviation: np.ndarray
@@ -160,8 +145,7 @@ class _GainSearch:
     limit: np.ndarray
     budget: np.ndarray
     solvers: tuple[str, ...]
-    margin: float
-    infeasible_switch: InfeasibleSwitch
+    lmi: LmiSettings
 
     @property
     def eps_max(self) -> float:
@@ -183,13 +167,12 @@ class _GainSearch:
         ``table``: the one :func:`design` certified for (K, D_use), used when quantify would
         give the same."""
         try:
-            if table is not None and (table := reusable(table, self.infeasible_switch)) is not None:
+            if table is not None and (table := reusable(table, self.lmi.infeasible_switch)) is not None:
                 res = similarity_result(self, check_K(self.system, K), check_D(self.system, D_use), table, "given")
             else:
                 res = quantify(self.system, self.deviation,
                                float(self.precisions[0]) if self.scalar else self.precisions,
-                               D=D_use, K=K, optimize_D=self.free_D and D_use is None, solver=self.solvers,
-                               margin=self.margin, infeasible_switch=self.infeasible_switch)
+                               D=D_use, K=K, optimize_D=self.free_D and D_use is None, lmi=self.lmi)
         except (InfeasiblePrecisionError, SolverError, InvalidValueError):
             return None
         if np.any(feedback_input_bound(K, res.D, self.eps_max) > self.limit):
@@ -197,42 +180,42 @@ class _GainSearch:
         return res
 
 
-def _lmi_candidates(search: _GainSearch) -> list[_Found]:
+def _lmi_candidates(request: _GainRequest) -> list[_Found]:
     """The gain of the SDP (``method="lmi"``): with D optimised jointly (:func:`design` with the
     budget, from the fixed D), or the exact optimum for the fixed D."""
-    if search.free_D:
-        data = DesignData(search.system, search.deviation, search.precisions, search.solvers, budget=search.budget,
-                          margin=search.margin)
-        best = design(data, D0=search.D_fixed)
-        if best is None or best.K is None or (res := search.evaluate(best.K, best.D, best.table)) is None:
+    if request.free_D:
+        data = DesignData(request.system, request.deviation, request.precisions, request.solvers, budget=request.budget,
+                          margin=request.lmi.margin)
+        best = design(data, D0=request.D_fixed)
+        if best is None or best.K is None or (res := request.evaluate(best.K, best.D, best.table)) is None:
             return []
         return [(res, "optimised")]
-    K = gain_for_fixed_D(search.system, search.D_fixed, search.deviation, search.precisions, search.budget,
-                         search.solvers, search.margin)
-    if K is None or (res := search.evaluate(K, search.D_fixed)) is None:
+    K = gain_for_fixed_D(request.system, request.D_fixed, request.deviation, request.precisions, request.budget,
+                         request.solvers, request.lmi.margin)
+    if K is None or (res := request.evaluate(K, request.D_fixed)) is None:
         return []
-    return [(res, search.fixed_source)]
+    return [(res, request.fixed_source)]
 
 
-def _lqr_candidates(search: _GainSearch, weights: Sequence[float]) -> list[_Found]:
+def _lqr_candidates(request: _GainRequest, weights: Sequence[float]) -> list[_Found]:
     """The LQR gains for ``Q = D`` (I when D is optimised) and ``R = rho I``, ``rho`` in
     ``weights`` (``method="lqr"``); with a fixed D only those within the budget are quantified."""
-    system = search.system
-    Q = search.D_fixed if search.D_fixed is not None else np.eye(system.n)
+    system = request.system
+    Q = request.D_fixed if request.D_fixed is not None else np.eye(system.n)
     found: list[_Found] = []
     for rho in weights:
         K = _lqr_gain(np.asarray(system.A), np.asarray(system.B), Q, rho * np.eye(system.m))
-        if K is None or (not search.free_D and np.any(feedback_input_bound(K, Q, search.eps_max) > search.budget)):
+        if K is None or (not request.free_D and np.any(feedback_input_bound(K, Q, request.eps_max) > request.budget)):
             continue
-        if (res := search.evaluate(K, search.quantify_D)) is not None:
-            found.append((res, search.quantify_source))
+        if (res := request.evaluate(K, request.quantify_D)) is not None:
+            found.append((res, request.quantify_source))
     return found
 
 
-def _zero_gain_candidate(search: _GainSearch) -> list[_Found]:
+def _zero_gain_candidate(request: _GainRequest) -> list[_Found]:
     """K = 0 (no feedback), so that the result is never worse than no feedback."""
-    res = search.evaluate(np.zeros((search.system.m, search.system.n)), search.quantify_D)
-    return [] if res is None else [(res, search.quantify_source)]
+    res = request.evaluate(np.zeros((request.system.m, request.system.n)), request.quantify_D)
+    return [] if res is None else [(res, request.quantify_source)]
 
 
 def _raise_no_gain(system, deviation, precisions, D, budget, solvers, margin, share):

@@ -10,14 +10,15 @@ from typing import Protocol
 
 import numpy as np
 
-from .._options import DEFAULT_INFEASIBLE_SWITCH, INFEASIBLE_SWITCHES, InfeasibleSwitch
+from .._options import InfeasibleSwitch
 from ..errors import InfeasiblePrecisionError, InvalidValueError, SolverError
 from ..model import LinearStochasticSystem
 from ._checks import abar_of, check_D, check_deviation, check_eps, check_K, check_system, default_D
 from ._interface import abstract_inputs
 from ._result import SimilarityResult
 from ._search import bisect_smallest, largest_deviation_norm
-from ._solver import DEFAULT_MARGIN, PairSolver, solver_order
+from ._settings import DEFAULT_LMI, LmiSettings, check_lmi
+from ._solver import PairSolver, solver_order
 from ._table import Table, solve_pairs
 from ._weighting import DEFAULT_LAM_GRID, DesignData, design
 
@@ -25,9 +26,7 @@ __all__ = ["quantify"]
 
 
 def quantify(system, deviation, eps, *, D=None, K=None, input_share: float | None = None,
-             optimize_D: bool = False, solver: str | Sequence[str] | None = None,
-             infeasible_switch: InfeasibleSwitch = DEFAULT_INFEASIBLE_SWITCH,
-             margin: float = DEFAULT_MARGIN) -> SimilarityResult:
+             optimize_D: bool = False, lmi: LmiSettings = DEFAULT_LMI) -> SimilarityResult:
     """Certified deviation bounds (eps, delta) of a grid abstraction by Lemma A.1.
 
     Parameters
@@ -53,13 +52,11 @@ def quantify(system, deviation, eps, *, D=None, K=None, input_share: float | Non
         Optimise D (see :func:`optimize_weighting`); a given D is then the starting point.
         The optimised D is kept only when its weighted delta ``sum_ij w_ij delta_ij``
         (``w_ii = 1``, ``w_ij = 1e-2``) is smaller than that of the default/given D.
-    solver : str or sequence of str, optional
-        cvxpy solver name(s) to try in turn; default MOSEK (when installed), CLARABEL, SCS.
-    infeasible_switch : {"raise", "one"}
-        What to do with an infeasible switch i -> j (i != j): raise, or set its delta to 1
-        (sound: such a switch is never useful).  An infeasible precision (i = i) always raises.
-    margin : float
-        Margin of the contraction LMI in the solver (whitened, eps-normalised form).
+    lmi : LmiSettings
+        How the LMIs are solved: the solvers tried in turn (default MOSEK when installed,
+        CLARABEL, SCS), the margin of the contraction LMI, and whether an infeasible switch
+        i -> j (i != j) raises (the default) or gets delta 1 (sound: such a switch is never
+        useful).  An infeasible precision (i = i) always raises.
 
     Returns
     -------
@@ -72,7 +69,8 @@ def quantify(system, deviation, eps, *, D=None, K=None, input_share: float | Non
         deviation, eps, D or K of the wrong shape (the message names it).
     InvalidValueError
         D not symmetric positive definite, ``C^T C <= D`` violated, the feedback does not fit
-        in the input box or the share, negative deviation or non-positive eps.
+        in the input box or the share, negative deviation or non-positive eps, ``lmi`` not an
+        :class:`LmiSettings` or one of its solvers not installed.
     InfeasiblePrecisionError
         A precision no delta < 1 achieves; ``smallest_feasible`` holds the smallest feasible one.
     SolverError
@@ -82,8 +80,10 @@ def quantify(system, deviation, eps, *, D=None, K=None, input_share: float | Non
     deviation = check_deviation(system, deviation)
     precisions, scalar = check_eps(eps)
     K = check_K(system, K)
-    _check_options(infeasible_switch, input_share)
-    request = _Request.of(system, deviation, precisions, scalar, K, solver_order(solver), margin, infeasible_switch)
+    lmi = check_lmi(lmi)
+    _check_share(input_share)
+    request = _Request.of(system, deviation, precisions, scalar, K, solver_order(lmi.solver), lmi.margin,
+                          lmi.infeasible_switch)
     candidates, notes = _weighting_candidates(request, D, optimize_D)
     table, D_final, source = _best_candidate(request, candidates)
     return similarity_result(request, K, D_final, table, source, notes=notes, input_share=input_share)
@@ -116,12 +116,8 @@ class _Request:
         return cls(system, deviation, precisions, scalar, K, solvers, margin, infeasible_switch, Abar, abar_error)
 
 
-def _check_options(infeasible_switch, input_share) -> None:
-    """Raise InvalidValueError for an unknown ``infeasible_switch`` or a share outside [0, 1]."""
-    if infeasible_switch not in INFEASIBLE_SWITCHES:
-        raise InvalidValueError(
-            f"infeasible_switch must be 'raise' or 'one', got {infeasible_switch!r}"
-        )
+def _check_share(input_share) -> None:
+    """Raise InvalidValueError for a share outside [0, 1]."""
     if input_share is not None and not 0.0 <= float(input_share) <= 1.0:
         raise InvalidValueError(f"input_share must lie in [0, 1], got {input_share!r}")
 

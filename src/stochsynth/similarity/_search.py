@@ -12,7 +12,8 @@ from ..errors import InfeasiblePrecisionError, InvalidValueError, SolverError
 from ..model.geometry import weighted_norm
 from ._checks import abar_of, check_D, check_deviation, check_K, check_system, default_D
 from ._formulas import deviation_vertices
-from ._solver import DEFAULT_MARGIN, PairSolver, solver_order
+from ._settings import DEFAULT_LMI, LmiSettings, check_lmi
+from ._solver import PairSolver, solver_order
 
 __all__ = [
     "largest_deviation_norm",
@@ -94,22 +95,22 @@ def raise_infeasible(pair: PairSolver, D, deviation, eps_i: float, eps_j: float,
     raise InfeasiblePrecisionError(msg, eps=eps_j, smallest_feasible=smallest)
 
 
-def _single_layer_problem(system, deviation, *, D, K, solver, margin):
+def _single_layer_problem(system, deviation, *, D, K, lmi):
     """Checked inputs and the pair solver of a single layer (shared by the inverse questions)."""
     system = check_system(system)
     deviation = check_deviation(system, deviation)
     K = check_K(system, K)
+    lmi = check_lmi(lmi)
     D = check_D(system, D) if D is not None else default_D(system)
     if D is None:
         raise InvalidValueError("C^T C is singular: give D explicitly (e.g. quantify(...).D)")
     Abar, abar_error = abar_of(system, K)
-    pair = PairSolver(Abar, system.Bw, D, deviation, solver_order(solver), margin,
+    pair = PairSolver(Abar, system.Bw, D, deviation, solver_order(lmi.solver), lmi.margin,
                       abar_error=abar_error)
     return pair, D, deviation
 
 
-def smallest_feasible_precision(system, deviation, *, D=None, K=None, solver=None,
-                                margin: float = DEFAULT_MARGIN) -> float:
+def smallest_feasible_precision(system, deviation, *, D=None, K=None, lmi: LmiSettings = DEFAULT_LMI) -> float:
     """Smallest single-layer precision for which some delta < 1 exists (bisection, rtol 1e-5).
 
     Parameters
@@ -121,9 +122,9 @@ def smallest_feasible_precision(system, deviation, *, D=None, K=None, solver=Non
         Weighting matrix (default ``C^T C``, which must then be positive definite).
     K : array_like, shape (m, n), optional
         Interface gain of ``u = uh + K (x - xh)``.
-    solver : str or sequence of str, optional
-    margin : float
-        Margin of the contraction LMI in the solver.
+    lmi : LmiSettings
+        The solvers tried in turn and the margin of the contraction LMI (a single layer has no
+        switch: its ``infeasible_switch`` is not used).
 
     Returns
     -------
@@ -131,13 +132,12 @@ def smallest_feasible_precision(system, deviation, *, D=None, K=None, solver=Non
         A certified feasible precision within a relative ``1e-5`` of the smallest one
         (bracketed below by ``max_l ||beta_l||_D``); ``inf`` when none is feasible.
     """
-    pair, D, deviation = _single_layer_problem(system, deviation, D=D, K=K, solver=solver,
-                                               margin=margin)
+    pair, D, deviation = _single_layer_problem(system, deviation, D=D, K=K, lmi=lmi)
     return single_layer_smallest(pair, D, deviation, largest_deviation_norm(D, deviation))
 
 
-def precision_for_delta(system, deviation, delta: float, *, D=None, K=None, solver=None,
-                        rtol: float = 1e-4, margin: float = DEFAULT_MARGIN) -> float:
+def precision_for_delta(system, deviation, delta: float, *, D=None, K=None, rtol: float = 1e-4,
+                        lmi: LmiSettings = DEFAULT_LMI) -> float:
     """Smallest single-layer precision eps whose certified delta is ``<= delta`` (bisection).
 
     Parameters
@@ -150,11 +150,12 @@ def precision_for_delta(system, deviation, delta: float, *, D=None, K=None, solv
         Weighting matrix (default ``C^T C``).
     K : array_like, shape (m, n), optional
         Interface gain (its input reach is not checked here).
-    solver : str or sequence of str, optional
     rtol : float
         Relative width of the final bisection bracket: the returned eps is at most about
         ``(1 + rtol)`` times the smallest eps meeting the target.
-    margin : float
+    lmi : LmiSettings
+        The solvers tried in turn and the margin of the contraction LMI (its
+        ``infeasible_switch`` is not used).
 
     Returns
     -------
@@ -171,8 +172,7 @@ def precision_for_delta(system, deviation, delta: float, *, D=None, K=None, solv
     """
     if not 0 <= float(delta) < 1:
         raise InvalidValueError(f"delta must lie in [0, 1), got {delta}")
-    pair, D, deviation = _single_layer_problem(system, deviation, D=D, K=K, solver=solver,
-                                               margin=margin)
+    pair, D, deviation = _single_layer_problem(system, deviation, D=D, K=K, lmi=lmi)
     lower = largest_deviation_norm(D, deviation)
 
     def meets(e: float) -> bool:

@@ -19,7 +19,6 @@ from ._formulas import delta_from_r, deviation_vertices, half_vertices
 from ._verify import ContractionData, certified_radius, contraction_holds
 
 __all__ = [
-    "DEFAULT_MARGIN",
     "Coordinates",
     "FixedDProblem",
     "PairSolution",
@@ -29,8 +28,6 @@ __all__ = [
     "solver_order",
 ]
 
-#: Margin of the contraction LMI in the solver (whitened, eps-normalised form).
-DEFAULT_MARGIN = 1e-7
 #: Below this optimal ``r / eps_i`` the choice ``F = 0`` (delta exactly 0) is tried.
 ZERO_F_THRESHOLD = 1e-3
 FEASIBLE = frozenset({"optimal", "optimal_inaccurate"})

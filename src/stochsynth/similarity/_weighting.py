@@ -15,12 +15,14 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from .._options import DEFAULT_LMI_MARGIN
 from ..errors import InfeasiblePrecisionError, SolverError
 from ..model import LinearStochasticSystem
 from ._checks import abar_of, check_deviation, check_eps, check_K, check_system
 from ._formulas import half_vertices
 from ._interface import feedback_input_bound
-from ._solver import DEFAULT_MARGIN, Coordinates, FixedDProblem, PairSolver, run_solver, solver_order
+from ._settings import DEFAULT_LMI, LmiSettings, check_lmi
+from ._solver import Coordinates, FixedDProblem, PairSolver, run_solver, solver_order
 from ._table import Table, pair_weights, solve_pairs
 from ._verify import dominate_output
 
@@ -287,7 +289,7 @@ class DesignData:
     solvers: Sequence[str]
     K: np.ndarray | None = None
     budget: np.ndarray | None = None
-    margin: float = DEFAULT_MARGIN
+    margin: float = DEFAULT_LMI_MARGIN
 
     def certified(self, D, K_hint) -> Design | None:
         """The certified design of ``D``: with the fixed K, or with a budget the exact fixed-D gain
@@ -339,7 +341,7 @@ def _keep_better(best: Design | None, cand: Design | None) -> tuple[Design | Non
 
 def optimize_weighting(system, deviation, eps, *, K=None, D0=None,
                        lam_grid: Sequence[float] = DEFAULT_LAM_GRID, rounds: int = 3,
-                       solver=None, margin: float = DEFAULT_MARGIN) -> np.ndarray:
+                       lmi: LmiSettings = DEFAULT_LMI) -> np.ndarray:
     """Optimise the weighting matrix D (eq:LMI_D) for the switches between the precisions ``eps``.
 
     Variables ``P = D^{-1}`` and ``G_ij = F_ij P`` make the LMIs linear for fixed lambdas;
@@ -363,10 +365,10 @@ def optimize_weighting(system, deviation, eps, *, K=None, D0=None,
         Fractions of ``alpha^2`` tried for the multipliers in the first round.
     rounds : int
         Rounds of the alternation (at least one).
-    solver : str or sequence of str, optional
-        cvxpy solver name(s) to try in turn.
-    margin : float
-        Margin of the LMIs in the solver.
+    lmi : LmiSettings
+        The solvers tried in turn and the margin of the LMIs.  Its ``infeasible_switch`` is not
+        used: the search gives an infeasible switch delta 1 (it applies where :func:`quantify`
+        certifies the D).
 
     Returns
     -------
@@ -375,6 +377,8 @@ def optimize_weighting(system, deviation, eps, *, K=None, D0=None,
 
     Raises
     ------
+    InvalidValueError
+        ``lmi`` not an :class:`LmiSettings` or one of its solvers not installed.
     SolverError
         When no weighting certifies every precision (infeasible or unsolved for every lambda).
     """
@@ -382,8 +386,9 @@ def optimize_weighting(system, deviation, eps, *, K=None, D0=None,
     deviation = check_deviation(system, deviation)
     precisions, _ = check_eps(eps)
     K = check_K(system, K)
-    solvers = solver_order(solver)
-    best = design(DesignData(system, deviation, precisions, solvers, K=K, margin=margin),
+    lmi = check_lmi(lmi)
+    solvers = solver_order(lmi.solver)
+    best = design(DesignData(system, deviation, precisions, solvers, K=K, margin=lmi.margin),
                   D0=None if D0 is None else np.asarray(D0, dtype=float), lam_grid=lam_grid, rounds=rounds)
     if best is None:
         raise SolverError(
