@@ -69,13 +69,13 @@ def peak_mb():  # VmHWM is reset by exec (ru_maxrss keeps the forked parent's)
 """
 
 _SYNTH = _COMMON + r"""
-from stochsynth.synthesis import GridLayers, SynthesisProblem, synthesize
+from stochsynth.synthesis import GridLayers, SynthesisProblem, Tolerance, synthesize
 n, repeats, tolerance, out = json.loads(sys.argv[1])
 def run(tol):
     t = time.perf_counter()
     ab = build_abstraction(system, Grid(system.states, (n, n)), InputGrid.from_box(system.inputs, 3))
     problem = SynthesisProblem(system, dfa, regions, grid=GridLayers(ab, eps=0.0, delta=0.0))
-    r = synthesize(problem, tolerance=tol, max_iterations=100000, progress=False)
+    r = synthesize(problem, termination=Tolerance(tol, 100000), progress=False)
     return time.perf_counter() - t, r
 times, result = [], None
 for _ in range(repeats):

@@ -72,7 +72,7 @@ def homogeneous(name: str, quick: bool) -> dict:
     ab = build_abstraction(system, Grid(system.states, cells), inputs, kernel=case.grid.kernel)
     sim = quantify(system, ab.deviation, case.grid.eps)
     t_quant = time.perf_counter() - t0
-    opts = dict(tolerance=case.synthesis.tolerance, max_iterations=case.synthesis.max_iterations, progress=False)
+    opts = dict(termination=case.synthesis.termination, progress=False)
     problem = SynthesisProblem(system, dfa, regions, grid=GridLayers(ab, sim))
     surrogate_ab = build_abstraction(system, Grid(system.states, case.grid.surrogate_cells), inputs,
                                      kernel=case.grid.kernel)

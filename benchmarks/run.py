@@ -111,7 +111,7 @@ def _work_baseline(task: dict) -> dict:
     import baseline
     from stochsynth.abstraction import Grid, InputGrid, build_abstraction
     from stochsynth.spec import scltl_to_dfa
-    from stochsynth.synthesis import GridLayers, SynthesisProblem, synthesize
+    from stochsynth.synthesis import GridLayers, SynthesisProblem, Tolerance, synthesize
     from stochsynth.workflow import load_case
 
     case = load_case("car_park")
@@ -135,7 +135,7 @@ def _work_baseline(task: dict) -> dict:
         ab = build_abstraction(case.system, grid, inputs, kernel=kernel)
         build = time.perf_counter() - t0
         problem = SynthesisProblem(case.system, dfa, case.regions, grid=GridLayers(ab, eps=0.0, delta=0.0))
-        res = synthesize(problem, tolerance=tol, progress=False)
+        res = synthesize(problem, termination=Tolerance(tol), progress=False)
         t = res.stats.timings
         sweeps = res.stats.sweeps
         entry = dict(build_s=build, sweeps=int(sweeps), sweeps_s=t["sweeps"],

@@ -239,7 +239,7 @@ def test_predicted_sweeps_of_a_geometric_sequence():
 def test_progress_bars_of_the_solve_and_the_evaluation_end_near_their_sweeps(result, capsys):
     """The bars' final totals (their estimates) on a real problem: within a few sweeps of the sweeps run."""
     problem = result.problem
-    out = synthesize(problem, tolerance=1e-8, max_iterations=5000, progress=True, evaluation="sweeps")
+    out = synthesize(problem, termination=Tolerance(1e-8, 5000), progress=True, evaluation="sweeps")
     text = capsys.readouterr().err.replace("\r", "\n")
     for label, sweeps in (("value iteration", out.stats.sweeps), ("policy evaluation", out.stats.evaluation_sweeps)):
         last = [line for line in text.splitlines() if line.startswith(label) and "/" in line][-1]

@@ -14,7 +14,7 @@ from stochsynth.roadmap import UniformSampler
 from stochsynth.roadmap._waypoints import build_roadmap
 from stochsynth.simulation import simulate
 from stochsynth.spec import scltl_to_dfa
-from stochsynth.synthesis import SynthesisProblem, evaluate_policy, synthesize
+from stochsynth.synthesis import SynthesisProblem, Tolerance, evaluate_policy, synthesize
 from stochsynth.synthesis._switch_sets import SwitchSets
 from stochsynth.synthesis._waypoint_backup import Groups
 from support import assert_bound_below_interval, solve_similar
@@ -57,18 +57,19 @@ def test_stored_policy_is_evaluated_by_its_own_operator(hetero_roadmap_case, het
     assert s.mode == "waypoint" and het.probability(x0) == pytest.approx(het.values.waypoint[s.q, s.waypoint])
     # Out of sweeps the recorded policy is still evaluated (soundly); evaluation can be switched off.
     # From 0, three sweeps of the policy stay below three optimal sweeps.
-    short = solve_similar(abstraction, dfa, case.regions, sim, roadmap=roadmap, max_iterations=3, evaluation="sweeps")
+    three = Tolerance(max_sweeps=3)
+    short = solve_similar(abstraction, dfa, case.regions, sim, roadmap=roadmap, termination=three, evaluation="sweeps")
     assert not short.stats.converged and short.certified
     assert np.all(short.values.grid <= short.fixed_point_values.grid + 1e-12)
     # From the accelerated warm start the evaluation may pass three optimal sweeps, but not the
     # policy's own values: against a long evaluation from 0 (every iterate a lower bound of them).
-    fast = solve_similar(abstraction, dfa, case.regions, sim, roadmap=roadmap, max_iterations=3)
+    fast = solve_similar(abstraction, dfa, case.regions, sim, roadmap=roadmap, termination=three)
     assert fast.certified and fast.stats.evaluation_method == "accelerated"
-    long, _, converged = evaluate_policy(fast.problem, fast.policy, tolerance=1e-10, max_sweeps=20000,
+    long, _, converged = evaluate_policy(fast.problem, fast.policy, termination=Tolerance(1e-10, 20000),
                                          evaluation="sweeps")
     assert converged
     assert np.all(fast.values.grid <= long.grid + 1e-6) and np.all(fast.values.waypoint <= long.waypoint + 1e-6)
-    off = solve_similar(abstraction, dfa, case.regions, sim, roadmap=roadmap, max_iterations=3, evaluate_policy=False)
+    off = solve_similar(abstraction, dfa, case.regions, sim, roadmap=roadmap, termination=three, evaluate_policy=False)
     assert not off.certified and "not evaluated" in off.certification.reasons[0]
 
 

@@ -21,6 +21,7 @@ from stochsynth import (
     RefinedController,
     RegionSet,
     SynthesisProblem,
+    Tolerance,
     reach_relation,
     scltl_to_dfa,
     simulate,
@@ -237,7 +238,7 @@ def _problem():
 def test_unbounded_values_equal_an_independent_robust_dynamic_programme():
     centres, V, r = _reference()
     assert r == pytest.approx(H / 2 / 0.7)
-    res = synthesize(_problem(), tolerance=1e-12, max_iterations=20_000, discount=1.0)
+    res = synthesize(_problem(), termination=Tolerance(1e-12, 20_000), discount=1.0)
     q = res.initial_dfa_state([0.0])
     fixed = np.asarray(res.fixed_point_values.grid[0, q])
     np.testing.assert_allclose(fixed, V, atol=1e-9)
@@ -331,7 +332,7 @@ def test_unbounded_point_start_equals_the_hand_written_reference_and_the_closed_
     dfa = scltl_to_dfa(FORMULA, atoms=REGIONS.atoms)
     x0 = [-1.27]  # safe, off the cell centres
     sub = synthesize(point_start_problem(ab, dfa, REGIONS, x0, horizon=None, K=[[K1]]),
-                     tolerance=1e-12, max_iterations=20_000, discount=1.0)
+                     termination=Tolerance(1e-12, 20_000), discount=1.0)
     ps = point_start(sub, x0, dfa=dfa, horizon=None)
     # by hand: x1's own cell error is the half cell; V from the invariant margin after that
     edges = LOW + H * np.arange(CELLS + 1)

@@ -163,6 +163,7 @@ def test_full_covariance_3d_values_equal_storm(tmp_path, kernel):
 
     from stochsynth.export import export_prism
     from stochsynth.spec import scltl_to_dfa
+    from stochsynth.synthesis import Tolerance
     from support import solve_grid
 
     system = LinearStochasticSystem(0.8 * np.eye(3), 0.6 * np.eye(3), noise_cov=COV3, offset=[0.05, -0.05, 0.0],
@@ -176,7 +177,7 @@ def test_full_covariance_3d_values_equal_storm(tmp_path, kernel):
     model = stormpy.build_model_from_explicit(str(out.tra), str(out.lab))
     prop = stormpy.parse_properties('Pmax=? [F "accept"]')[0]
     storm = np.array(stormpy.model_checking(model, prop, environment=environments.sound()).get_value_vector())
-    result = solve_grid(abstraction, dfa, regions, eps=0.0, delta=0.0, tolerance=1e-12, max_iterations=20000)
+    result = solve_grid(abstraction, dfa, regions, eps=0.0, delta=0.0, termination=Tolerance(1e-12, 20000))
     ours = result.fixed_point_values.grid[0].T.ravel()
     np.testing.assert_allclose(storm[: out.sink], ours, atol=1e-6)
     assert 0.5 < ours.max() and np.median(ours) < 0.999  # a non-trivial comparison

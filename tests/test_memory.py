@@ -114,7 +114,7 @@ _MEASURE = textwrap.dedent("""
     from stochsynth.abstraction import Grid, InputGrid, build_abstraction
     from stochsynth._memory import SynthesisSizes, estimate_abstraction_bytes, estimate_synthesis_bytes
     from stochsynth.spec import scltl_to_dfa
-    from stochsynth.synthesis import GridLayers, SynthesisProblem, synthesize
+    from stochsynth.synthesis import GridLayers, SynthesisProblem, Tolerance, synthesize
 
     case = load_case("package_delivery_grid_only")
     dfa = scltl_to_dfa(case.formula, atoms=case.regions.atoms)
@@ -123,7 +123,7 @@ _MEASURE = textwrap.dedent("""
     base = status("VmRSS:")
     ab = build_abstraction(case.system, grid, inputs)
     layers = GridLayers(ab, eps=0.18, delta=0.0355, D=[[1.0, 0.0], [0.0, 1.0]])
-    synthesize(SynthesisProblem(case.system, dfa, case.regions, grid=layers), max_iterations=4, progress=False)
+    synthesize(SynthesisProblem(case.system, dfa, case.regions, grid=layers), termination=Tolerance(max_sweeps=4), progress=False)
     peak = status("VmHWM:")
     est = estimate_abstraction_bytes(grid.n_cells, inputs.n_inputs, 2, kernel="tensor") + estimate_synthesis_bytes(
         SynthesisSizes(grid.n_cells, inputs.n_inputs, 1, len(dfa.states), n_live=len(dfa.live_indices)),

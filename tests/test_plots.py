@@ -28,7 +28,7 @@ from stochsynth.report import (  # noqa: E402
 from stochsynth.roadmap import UniformSampler
 from stochsynth.roadmap._waypoints import build_roadmap  # noqa: E402
 from stochsynth.spec import scltl_to_dfa  # noqa: E402
-from stochsynth.synthesis import GridLayers, SynthesisProblem, synthesize  # noqa: E402
+from stochsynth.synthesis import GridLayers, SynthesisProblem, Tolerance, synthesize  # noqa: E402
 from support import PHI_PD, solve_grid  # noqa: E402
 
 PNG_SIGNATURE = b"\x89PNG\r\n\x1a\n"
@@ -73,7 +73,7 @@ def abstraction():
 def result(regions, dfa, abstraction):
     """Two homogeneous layers on a 40 x 40 grid with 3 x 3 inputs (delta given explicitly)."""
     return solve_grid(abstraction, dfa, regions, eps=[0.2, 0.05], delta=[[0.005, 0.05], [0.005, 0.05]],
-                      max_iterations=60)
+                      termination=Tolerance(max_sweeps=60))
 
 
 @pytest.fixture(scope="module")
@@ -179,7 +179,7 @@ def test_plot_values_1d_is_a_line_plot():
     regions = RegionSet([BoxRegion("goal", [7.0], [9.0])])
     dfa = scltl_to_dfa("F goal", atoms=regions.atoms)
     abstraction = build_abstraction(system, Grid(system.states, 50), InputGrid.from_box(system.inputs, 5))
-    res = solve_grid(abstraction, dfa, regions, eps=0.05, delta=0.01, max_iterations=40)
+    res = solve_grid(abstraction, dfa, regions, eps=0.05, delta=0.01, termination=Tolerance(max_sweeps=40))
     fig = plot_values(res)
     (ax,) = fig.axes
     assert ax.get_xlabel() == "x1" and ax.get_ylabel() == "satisfaction probability"
@@ -195,7 +195,7 @@ def test_plot_values_of_a_3d_grid_is_a_slice_through_x0():
     regions = RegionSet([BoxRegion("goal", [0.5, 0.5, 0.5], [1, 1, 1])])
     dfa = scltl_to_dfa("F goal", atoms=regions.atoms)
     abstraction = build_abstraction(system, Grid(system.states, (4, 5, 6)), InputGrid.from_box(system.inputs, 2))
-    res = solve_grid(abstraction, dfa, regions, eps=0.0, delta=0.0, max_iterations=5)
+    res = solve_grid(abstraction, dfa, regions, eps=0.0, delta=0.0, termination=Tolerance(max_sweeps=5))
     x0 = np.array([0.1, 0.75, 0.3])  # cell index 3 of the 5 along x2
     fig = plot_values(res, axes=(0, 2), through=x0)
     (ax,) = panels(fig)
@@ -381,7 +381,7 @@ def test_save_all_writes_png_files(tmp_path, abstraction, regions, dfa, roadmap_
     X, sat = runs
     layers = GridLayers(abstraction, eps=[0.2, 0.05], delta=[[0.005, 0.05], [0.005, 0.05]], D=np.eye(2))
     both = synthesize(SynthesisProblem(abstraction.system, dfa, regions, grid=layers, roadmap=roadmap),
-                      max_iterations=60, progress=False)
+                      termination=Tolerance(max_sweeps=60), progress=False)
     paths = save_all(tmp_path / "figs", result=both, trajectories=X, satisfied=sat, prefix="pd_")
     assert [p.name for p in paths] == ["pd_values.png", "pd_switching.png", "pd_waypoints.png",
                                        "pd_trajectories.png"]

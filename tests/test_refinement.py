@@ -20,7 +20,7 @@ from stochsynth.roadmap import UniformSampler
 from stochsynth.similarity import quantify
 from stochsynth.simulation import simulate
 from stochsynth.spec import scltl_to_dfa
-from stochsynth.synthesis import SynthesisProblem, synthesize
+from stochsynth.synthesis import SynthesisProblem, Tolerance, synthesize
 from support import LEVEL, car_park_regions, car_park_system, solve_grid, solve_similar
 from support import assert_bound_below_interval as _below
 
@@ -130,7 +130,7 @@ def test_abstract_successor_matches_transition_rows(case, kernel, sublattice, ce
                                     kernel=kernel, sublattice=sublattice)
     sim = quantify(system, abstraction.deviation, 1.0)
     dfa = scltl_to_dfa("!p2 U p1", atoms=car_park_regions().atoms)
-    result = solve_similar(abstraction, dfa, car_park_regions(), sim, max_iterations=2)
+    result = solve_similar(abstraction, dfa, car_park_regions(), sim, termination=Tolerance(max_sweeps=2))
     mode = RefinedController(result).grid_mode
     rng = np.random.default_rng(7)
     samples = 100_000
@@ -317,7 +317,7 @@ def test_rank_deficient_noise_is_refused():
                                      states=([-5, -5], [5, 5]), inputs=([-1, -1], [1, 1]))
     abstraction3 = build_abstraction(system3, Grid(system3.states, 20), InputGrid.from_box(system3.inputs, 3),
                                      kernel="tensor")
-    result3 = solve_grid(abstraction3, dfa, car_park_regions(), eps=1.0, delta=0.5, max_iterations=2)
+    result3 = solve_grid(abstraction3, dfa, car_park_regions(), eps=1.0, delta=0.5, termination=Tolerance(max_sweeps=2))
     with pytest.raises(NoiseRecoveryError, match="full column rank"):
         RefinedController(result3)
 

@@ -8,7 +8,7 @@ from stochsynth import Box, BoxRegion, InvalidValueError, LinearStochasticSystem
 from stochsynth.abstraction import Grid, InputGrid, build_abstraction
 from stochsynth.errors import SpecificationError
 from stochsynth.spec import scltl_to_dfa
-from stochsynth.synthesis import Decisions, GridLayers, synthesize
+from stochsynth.synthesis import Decisions, GridLayers, Tolerance, synthesize
 from support import PHI_PD, solve_grid
 
 
@@ -74,7 +74,7 @@ def test_1d_fixed_point_matches_dense_solver(line_case, kernel):
     system, regions, grid, inputs = line_case
     abstraction = build_abstraction(system, grid, inputs, kernel=kernel)
     dfa = scltl_to_dfa("!b U a", atoms=regions.atoms)
-    result = solve_grid(abstraction, dfa, regions, eps=0.0, delta=0.0, tolerance=1e-12, max_iterations=5000)
+    result = solve_grid(abstraction, dfa, regions, eps=0.0, delta=0.0, termination=Tolerance(1e-12, 5000))
     ref = dense_robust_values(abstraction, dfa, regions, 0.0, 0.0, sweeps=5000)
     assert result.stats.converged
     np.testing.assert_allclose(result.fixed_point_values.grid[0], ref, atol=1e-9)
@@ -213,7 +213,7 @@ def test_values_equal_storm_on_the_exported_product(tmp_path):
     prop = stormpy.parse_properties('Pmax=? [F "accept"]')[0]
     storm = np.array(stormpy.model_checking(model, prop, environment=environments.sound()).get_value_vector())
 
-    result = solve_grid(abstraction, dfa, regions, eps=0.0, delta=0.0, tolerance=1e-12, max_iterations=20000)
+    result = solve_grid(abstraction, dfa, regions, eps=0.0, delta=0.0, termination=Tolerance(1e-12, 20000))
     ours = result.fixed_point_values.grid[0].T.ravel()  # product state s = cell * n_states + q
     np.testing.assert_allclose(storm[: out.sink], ours, atol=1e-6)
     assert storm[out.sink] == 0.0

@@ -7,6 +7,7 @@ from hypothesis import strategies as st
 from stochsynth.abstraction import Grid, InputGrid, build_abstraction
 from stochsynth.model import LinearStochasticSystem, RegionSet
 from stochsynth.spec import scltl_to_dfa
+from stochsynth.synthesis import Tolerance
 from support import solve_grid
 
 FORMULAS = ("F a", "!b U a", "F (a & F b)", "!b U (a & X a)")
@@ -41,8 +42,8 @@ def test_bounds_never_increase_when_delta_grows(case, extra):
     abstraction, dfa, regions, eps, delta = case
     bigger = np.minimum(delta + extra, 1.0)
     for horizon in (None, 7):
-        small = solve_grid(abstraction, dfa, regions, eps=eps, delta=delta, horizon=horizon, tolerance=1e-10)
-        large = solve_grid(abstraction, dfa, regions, eps=eps, delta=bigger, horizon=horizon, tolerance=1e-10)
+        small = solve_grid(abstraction, dfa, regions, eps=eps, delta=delta, horizon=horizon, termination=Tolerance(1e-10))
+        large = solve_grid(abstraction, dfa, regions, eps=eps, delta=bigger, horizon=horizon, termination=Tolerance(1e-10))
         assert np.all(large.fixed_point_values.grid <= small.fixed_point_values.grid + 1e-9)
         if horizon is not None:  # exact N-step values, attained by the time-varying policy
             assert np.all(large.values.grid <= small.values.grid + 1e-12)
@@ -54,7 +55,7 @@ def test_longer_horizons_never_lower_the_bound_and_stay_below_the_unbounded_one(
     abstraction, dfa, regions, eps, delta = case
     short = solve_grid(abstraction, dfa, regions, eps=eps, delta=delta, horizon=n)
     longer = solve_grid(abstraction, dfa, regions, eps=eps, delta=delta, horizon=n + 1)
-    unbounded = solve_grid(abstraction, dfa, regions, eps=eps, delta=delta, tolerance=1e-12, max_iterations=5000)
+    unbounded = solve_grid(abstraction, dfa, regions, eps=eps, delta=delta, termination=Tolerance(1e-12, 5000))
     assert np.all(short.values.grid <= longer.values.grid + 1e-12)
     assert np.all(longer.values.grid <= unbounded.fixed_point_values.grid + 1e-9)
     # the certified (evaluated) stationary bound never exceeds the optimal fixed point

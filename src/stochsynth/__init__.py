@@ -75,6 +75,7 @@ from .synthesis import (
     GridLayers,
     SynthesisProblem,
     SynthesisResult,
+    Tolerance,
     synthesize,
 )
 from .workflow import Case, RunReport, load_case, run_case
@@ -116,6 +117,7 @@ __all__ = [
     "StochsynthError",
     "SynthesisProblem",
     "SynthesisResult",
+    "Tolerance",
     "WaypointRoadmap",
     "build_abstraction",
     "build_roadmap",

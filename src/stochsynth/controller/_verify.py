@@ -24,7 +24,6 @@ from ..synthesis import (
     PointStart,
     SynthesisProblem,
     SynthesisResult,
-    Tolerance,
     Values,
     evaluate_policy,
     point_start,
@@ -138,11 +137,8 @@ def verify_controller(path, *, tolerance: float = VERIFY_TOLERANCE) -> VerifyRep
         reasons += [f"the stored roadmap: {why}" for why in check_roadmap(old.roadmap, old.system, old.regions)]
     problem = SynthesisProblem(old.system, old.dfa, old.regions, grid=grid, roadmap=old.roadmap, horizon=old.horizon,
                                waypoint_operator=old.waypoint_operator)
-    term = result.stats.termination
-    tol = term.tolerance if isinstance(term, Tolerance) else 0.0
-    sweeps_max = term.max_sweeps if isinstance(term, Tolerance) else 0
     method = cast(Evaluation, result.stats.evaluation_method or "sweeps")  # checked when the file was read
-    values, sweeps, _ = evaluate_policy(problem, result.policy, tolerance=tol, max_sweeps=sweeps_max,
+    values, sweeps, _ = evaluate_policy(problem, result.policy, termination=result.stats.termination,
                                         evaluation=method)
     diff = _difference(values, result.values)
     if not diff <= tolerance:  # NaN included

@@ -16,7 +16,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from .._numerics import UNIT_ROUNDOFF
-from .._options import EVALUATIONS, Evaluation
+from .._options import DEFAULT_EVALUATION, EVALUATIONS, Evaluation
 from .._threads import blas_threads
 from ..errors import InvalidValueError
 from ._anderson import anderson_fixed_point
@@ -24,7 +24,7 @@ from ._fixed_point import iterate
 from ._operator import FixedPolicyOperator, ProductOperator, Values
 from ._policy import StationaryPolicy, TimeVaryingPolicy
 from ._problem import SynthesisProblem
-from ._termination import Tolerance
+from ._termination import Termination, Tolerance, check_tolerance
 
 __all__ = ["StationaryEvaluation", "WarmStart", "certified_warm_start", "evaluate_policy", "evaluate_stationary"]
 
@@ -312,7 +312,7 @@ def _problem_of(operator) -> SynthesisProblem | None:
 
 
 def evaluate_stationary(operator: FixedPolicyOperator, tolerance: Tolerance, *,
-                        evaluation: Evaluation = "accelerated", progress: bool = False) -> StationaryEvaluation:
+                        evaluation: Evaluation = DEFAULT_EVALUATION, progress: bool = False) -> StationaryEvaluation:
     """The certified values of a stationary policy: sweeps of ``T_pi`` until a change ``<= tolerance``.
 
     With ``"accelerated"``, per DFA component: :data:`PROBE_SWEEPS` sweeps from 0, a few more
@@ -388,8 +388,8 @@ def _larger(a: Values, b: Values) -> Values:
 
 
 def evaluate_policy(problem: SynthesisProblem, policy: StationaryPolicy | TimeVaryingPolicy, *,
-                    tolerance: float, max_sweeps: int,
-                    evaluation: Evaluation = "accelerated") -> tuple[Values, int, bool]:
+                    termination: Termination,
+                    evaluation: Evaluation = DEFAULT_EVALUATION) -> tuple[Values, int, bool]:
     """The values of ``policy`` on ``problem``: ``(values, sweeps, converged)``.
 
     Parameters
@@ -398,28 +398,29 @@ def evaluate_policy(problem: SynthesisProblem, policy: StationaryPolicy | TimeVa
     policy : StationaryPolicy or TimeVaryingPolicy
         A stationary policy for an unbounded problem, a time-varying one of the problem's
         horizon (grid layers only) for a bounded one.
-    tolerance, max_sweeps : float, int
-        The stopping rule of a stationary policy's evaluation (its synthesis's).
+    termination : Tolerance or FixedHorizon
+        Its synthesis's (:attr:`SolverStats.termination`): the :class:`Tolerance` that stops a
+        stationary policy's evaluation; with a horizon it is not read (the evaluation makes the
+        horizon's steps).
     evaluation : {"accelerated", "sweeps"}
         How a stationary policy is evaluated (its synthesis's :attr:`SolverStats.evaluation_method`).
 
     Raises
     ------
     InvalidValueError
-        A policy of the wrong type or horizon for the problem, or a time-varying policy with
-        waypoints (not supported).
+        A policy of the wrong type or horizon for the problem, a time-varying policy with
+        waypoints (not supported), or an unbounded problem without a :class:`Tolerance`.
     """
     with blas_threads():  # the threads of the synthesis, so that the sums round alike
-        return _evaluate_policy(problem, policy, tolerance, max_sweeps, evaluation)
+        return _evaluate_policy(problem, policy, termination, evaluation)
 
 
-def _evaluate_policy(problem, policy, tolerance, max_sweeps, evaluation) -> tuple[Values, int, bool]:
+def _evaluate_policy(problem, policy, termination, evaluation) -> tuple[Values, int, bool]:
     operator = ProductOperator(problem)
     if problem.horizon is None:
         if not isinstance(policy, StationaryPolicy):
             raise InvalidValueError("an unbounded problem is evaluated with a stationary policy")
-        out = evaluate_stationary(operator.fixed(policy.decisions), Tolerance(float(tolerance), int(max_sweeps)),
-                                  evaluation=evaluation)
+        out = evaluate_stationary(operator.fixed(policy.decisions), check_tolerance(termination), evaluation=evaluation)
         return out.values, out.sweeps, out.converged
     if not isinstance(policy, TimeVaryingPolicy) or policy.horizon != problem.horizon:
         raise InvalidValueError(f"a {problem.horizon}-step problem is evaluated with a time-varying policy of "

@@ -13,9 +13,7 @@ import numpy as np
 from .._memory import SynthesisSizes, check_memory, estimate_synthesis_bytes
 from .._options import (
     DEFAULT_EVALUATION,
-    DEFAULT_MAX_ITERATIONS,
     DEFAULT_SWITCHING,
-    DEFAULT_TOLERANCE,
     DELTA0_POLICY_DISCOUNT,
     EVALUATIONS,
     SWITCHINGS,
@@ -33,7 +31,7 @@ from ._operator import ProductOperator, Values
 from ._policy import StationaryPolicy, TimeVaryingPolicy
 from ._problem import SynthesisProblem
 from ._result import SolverStats, SynthesisResult
-from ._termination import FixedHorizon, Tolerance
+from ._termination import FixedHorizon, Tolerance, check_tolerance
 
 if TYPE_CHECKING:
     from ..abstraction import GridAbstraction
@@ -103,8 +101,7 @@ def synthesize(
     *,
     switching: Switching = DEFAULT_SWITCHING,
     surrogate: GridAbstraction | None = None,
-    tolerance: float = DEFAULT_TOLERANCE,
-    max_iterations: int = DEFAULT_MAX_ITERATIONS,
+    termination: Tolerance = Tolerance(),
     evaluate_policy: bool = True,
     progress: bool | None = None,
     discount: float | None = None,
@@ -114,10 +111,11 @@ def synthesize(
 
     With ``problem.horizon = N`` exactly ``N`` sweeps are made on one step clock and the
     time-varying policy attains the values.  Without a horizon the loop runs until the
-    sup-norm change of a sweep is ``<= tolerance`` (or ``max_iterations`` sweeps); the greedy
-    stationary policy is then evaluated by its own operator from 0, and that evaluation is the
-    certified bound (undiscounted reachability does not guarantee that a greedy policy attains
-    the fixed point: staying in a layer with ``delta_ii = 0`` is free, so it may circle).
+    sup-norm change of a sweep is ``<= termination.tolerance`` (or ``termination.max_sweeps``
+    sweeps); the greedy stationary policy is then evaluated by its own operator from 0, and that
+    evaluation is the certified bound (undiscounted reachability does not guarantee that a
+    greedy policy attains the fixed point: staying in a layer with ``delta_ii = 0`` is free, so
+    it may circle).
 
     Parameters
     ----------
@@ -127,10 +125,12 @@ def synthesize(
         to those of optimal switching on ``surrogate``, mapped by the nearest surrogate cell.
     surrogate : GridAbstraction, optional
         A coarse abstraction of the same system and box; required for ``"surrogate"``.
-    tolerance : float
-        Stopping tolerance of the unbounded iteration (and of the policy evaluation).
-    max_iterations : int
-        Largest number of sweeps of either loop.
+    termination : Tolerance
+        Stopping rule of the unbounded iteration and of the policy evaluation: their tolerance
+        and the largest number of sweeps of either loop (default ``Tolerance()``: 1e-6, 1000
+        sweeps).  With a horizon the loop makes exactly ``problem.horizon`` sweeps, and the
+        tolerance only stops the unbounded solve on ``surrogate``; a :class:`FixedHorizon` is
+        refused (the horizon is the problem's).
     evaluate_policy : bool
         Evaluate the stored stationary policy.  When False the fixed point is reported and the
         result says it is not certified.
@@ -146,7 +146,7 @@ def synthesize(
         Unbounded problems: the sweeps of the stored policy's evaluation start from a certified
         warm start (an Anderson-accelerated discounted fixed point lowered until it lies below
         its own image; docs/theory/synthesis.md section 7), or from 0.  Both stop when a sweep
-        changes no value by more than ``tolerance``; every iterate of either is a lower bound.
+        changes no value by more than the tolerance; every iterate of either is a lower bound.
 
     Returns
     -------
@@ -161,7 +161,7 @@ def synthesize(
         raise InvalidValueError(f"switching must be one of {SWITCHINGS}, got {switching!r}")
     if evaluation not in EVALUATIONS:
         raise InvalidValueError(f"evaluation must be one of {EVALUATIONS}, got {evaluation!r}")
-    tol = Tolerance(float(tolerance), int(max_iterations))
+    tol = check_tolerance(termination)
     bar = wants_progress(progress)
     gamma = _check_discount(default_discount(problem) if discount is None else discount)
     with blas_threads():
@@ -267,8 +267,7 @@ def _time_varying_evaluation(problem: SynthesisProblem, policy: TimeVaryingPolic
         return _Certified(fixed_point, problem.certification)
     # a robust abstraction's policy operator reads small reach boxes tighter than its sweeps
     with _timed(timings, "policy_evaluation"):
-        evaluated, sweeps, converged = _evaluate_policy(problem, policy, settings.tol.tolerance,
-                                                        settings.tol.max_sweeps, "sweeps")
+        evaluated, sweeps, converged = _evaluate_policy(problem, policy, settings.tol, "sweeps")
         values = evaluated.frozen()
     return _Certified(values, problem.certification, sweeps, converged, None, "sweeps")
 

@@ -8,7 +8,7 @@ from dataclasses import dataclass
 from .._options import DEFAULT_MAX_ITERATIONS, DEFAULT_TOLERANCE
 from ..errors import InvalidValueError
 
-__all__ = ["FixedHorizon", "Termination", "Tolerance"]
+__all__ = ["FixedHorizon", "Termination", "Tolerance", "check_tolerance"]
 
 
 @dataclass(frozen=True)
@@ -94,3 +94,19 @@ class Tolerance:
 
 
 Termination = FixedHorizon | Tolerance
+
+
+def check_tolerance(termination) -> Tolerance:
+    """``termination`` if it is a :class:`Tolerance`: the stopping rule of an unbounded loop.
+
+    A horizon is the problem's (``SynthesisProblem(horizon=...)``), so a :class:`FixedHorizon`
+    (or anything else) is refused.
+
+    Parameters
+    ----------
+    termination : Tolerance
+    """
+    if not isinstance(termination, Tolerance):
+        raise InvalidValueError(f"termination must be a Tolerance(tolerance, max_sweeps) (a horizon is the problem's: "
+                                f"SynthesisProblem(horizon=...)), got {termination!r}")
+    return termination

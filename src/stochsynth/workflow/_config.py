@@ -24,6 +24,7 @@ from .._options import (
 )
 from ..model import Box, LinearStochasticSystem, NonlinearStochasticSystem, RegionSet
 from ..roadmap import GoalSampler, RoadmapSampler, UniformSampler
+from ..synthesis import Tolerance
 
 __all__ = ["Case", "GridConfig", "ShippedCase", "SimulateConfig", "SynthesisConfig", "WaypointConfig"]
 
@@ -202,6 +203,11 @@ class SynthesisConfig:
     threads: int | None = None
     discount: float | None = None
     evaluation: Evaluation = DEFAULT_EVALUATION
+
+    @property
+    def termination(self) -> Tolerance:
+        """``Tolerance(tolerance, max_iterations)``: the stopping rule given to :func:`stochsynth.synthesize`."""
+        return Tolerance(float(self.tolerance), int(self.max_iterations))
 
 
 @dataclass(frozen=True)

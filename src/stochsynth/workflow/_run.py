@@ -238,9 +238,8 @@ def _stage_synthesis(case: Case, state: _State) -> None:
         surrogate = _build_abstraction(case, box, cells=case.grid.surrogate_cells)
     cfg = case.synthesis
     assert not isinstance(surrogate, RobustAbstraction)  # surrogate switching needs several (eps, delta) layers
-    state.result = synthesize(problem, switching=switching, surrogate=surrogate, tolerance=cfg.tolerance,
-                              max_iterations=cfg.max_iterations, progress=cfg.progress, discount=cfg.discount,
-                              evaluation=cfg.evaluation)
+    state.result = synthesize(problem, switching=switching, surrogate=surrogate, termination=cfg.termination,
+                              progress=cfg.progress, discount=cfg.discount, evaluation=cfg.evaluation)
     if point:
         state.point = point_start(state.result, case.x0, dfa=state.built_dfa(), horizon=case.horizon,
                                   regions=case.regions)
