@@ -76,6 +76,7 @@ from .synthesis import (
     GridLayers,
     SynthesisProblem,
     SynthesisResult,
+    Tolerance,
     synthesize,
 )
 from .workflow import Case, RunReport, load_case, run_case
@@ -118,6 +119,7 @@ __all__ = [
     "StochsynthError",
     "SynthesisProblem",
     "SynthesisResult",
+    "Tolerance",
     "WaypointRoadmap",
     "WaypointTube",
     "build_abstraction",

@@ -25,7 +25,6 @@ from ..synthesis import (
     PointStart,
     SynthesisProblem,
     SynthesisResult,
-    Tolerance,
     Values,
     evaluate_policy,
     point_start,
@@ -139,12 +138,9 @@ def verify_controller(path, *, tolerance: float = VERIFY_TOLERANCE) -> VerifyRep
         reasons += [f"the stored roadmap: {why}" for why in check_roadmap(old.roadmap, old.system, old.regions)]
     problem = SynthesisProblem(old.system, old.dfa, old.regions, grid=grid, roadmap=old.roadmap, horizon=old.horizon,
                                waypoint_operator=old.waypoint_operator)
-    term = result.stats.termination
-    tol = term.tolerance if isinstance(term, Tolerance) else 0.0
-    sweeps_max = term.max_sweeps if isinstance(term, Tolerance) else 0
     method = cast(Evaluation, result.stats.evaluation_method or "sweeps")  # checked when the file was read
     seeded = result.stats.evaluation_seeded  # the solve's stored last iterate, checked again, not trusted
-    values, sweeps, _ = evaluate_policy(problem, result.policy, tolerance=tol, max_sweeps=sweeps_max,
+    values, sweeps, _ = evaluate_policy(problem, result.policy, termination=result.stats.termination,
                                         evaluation=method, solved=result.fixed_point_values if seeded else None,
                                         solve_discount=result.stats.discount)
     diff = _difference(values, result.values)
