@@ -69,15 +69,16 @@ def test_synthesize_refuses_a_fixed_horizon_or_anything_but_a_tolerance(terminat
 
 
 def test_a_tolerance_gives_what_the_old_keywords_gave():
-    """``tolerance=1e-10, max_iterations=20000`` and ``max_iterations=3, evaluation="sweeps"``."""
-    tight = synthesize(_problem(), termination=Tolerance(1e-10, 20000), progress=False)
+    """``tolerance=1e-10, max_iterations=20000`` and ``max_iterations=3``, with ``evaluation="sweeps"``
+    (from 0: the accelerated evaluation's start changed after the recording)."""
+    tight = synthesize(_problem(), termination=Tolerance(1e-10, 20000), evaluation="sweeps", progress=False)
     assert tight.stats.termination == Tolerance(1e-10, 20000)
-    assert (tight.stats.sweeps, tight.stats.evaluation_sweeps) == (260, 235)
+    assert (tight.stats.sweeps, tight.stats.evaluation_sweeps) == (260, 317)
     assert tight.stats.converged and tight.stats.evaluation_converged and tight.certified
     assert tight.stats.final_change == pytest.approx(9.11755115851065e-11, rel=REL)
-    assert float(np.sum(tight.values.grid)) == pytest.approx(96.01754205417242, rel=REL)
+    assert float(np.sum(tight.values.grid)) == pytest.approx(96.01754205543298, rel=REL)
     assert float(np.sum(tight.fixed_point_values.grid)) == pytest.approx(95.94283352384704, rel=REL)
-    assert float(tight.values.grid[0, 0, 25]) == pytest.approx(0.9983195664447965, rel=REL)
+    assert float(tight.values.grid[0, 0, 25]) == pytest.approx(0.9983195664737785, rel=REL)
 
     short = synthesize(_problem(), termination=Tolerance(max_sweeps=3), evaluation="sweeps", progress=False)
     assert (short.stats.sweeps, short.stats.evaluation_sweeps) == (3, 3) and not short.stats.converged
@@ -115,7 +116,7 @@ def test_evaluate_policy_takes_its_synthesis_termination():
 
 
 def test_the_case_file_keeps_its_keys_and_gives_their_tolerance():
-    """``[synthesis] tolerance = 1e-5, max_iterations = 7``: the old workflow's numbers."""
+    """``[synthesis] tolerance = 1e-5, max_iterations = 7`` (``evaluation = "sweeps"``): the old workflow's numbers."""
     case = parse_case({
         "name": "w", "x0": [0.1],
         "system": {"A": [[A1]], "B": [[B1]], "Bw": [[SIGMA]], "states": {"lower": [LOW], "upper": [LOW + CELLS * H]},
@@ -123,7 +124,7 @@ def test_the_case_file_keeps_its_keys_and_gives_their_tolerance():
         "regions": {"goal": {"lower": [0.93], "upper": [1.61]}, "safe": {"lower": [-1.57], "upper": [1.61]}},
         "spec": {"formula": "safe U goal"},
         "grid": {"cells": [CELLS], "inputs": [5], "kernel": "exact"},
-        "synthesis": {"tolerance": 1e-5, "max_iterations": 7}}, source="w")
+        "synthesis": {"tolerance": 1e-5, "max_iterations": 7, "evaluation": "sweeps"}}, source="w")
     assert case.synthesis.termination == Tolerance(1e-5, 7)
     result = run_case(case, quiet=True).result
     assert result.stats.termination == Tolerance(1e-5, 7)
