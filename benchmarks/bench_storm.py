@@ -13,10 +13,11 @@ on n x n grids.  For each grid, in fresh interpreters:
   plain one of the product MDP) with its policy evaluation (the certified values
   ``values.grid[0]``), tolerance 1e-11 (and the time at the default 1e-6); median of
   ``--synth-repeats`` runs.
-* Storm: the product written by ``export_prism(..., flavour="storm", threshold=0.0)`` (every
-  kernel entry), ``stormpy.build_model_from_explicit`` (build time), then
-  ``model_checking(Pmax=? [F "accept"])`` with ``environments.sound()`` at relative precision
-  1e-10 (Storm's sound value iteration; median of ``--repeats`` checks on the built model).
+* Storm: the product written by ``export_prism(..., flavour="storm",
+  limits=ExportLimits(threshold=0.0))`` (every kernel entry), ``stormpy.build_model_from_explicit``
+  (build time), then ``model_checking(Pmax=? [F "accept"])`` with ``environments.sound()`` at
+  relative precision 1e-10 (Storm's sound value iteration; median of ``--repeats`` checks on the
+  built model).
 
 Values are compared on every product state: the run fails (exit status 1) when Storm's value is
 more than 1e-8 above ours (ours are lower bounds of the abstraction's optimum, Storm's within
@@ -93,11 +94,11 @@ print(json.dumps({"time_s": float(np.median(times)), "times": times,
 """
 
 _EXPORT = _COMMON + r"""
-from stochsynth.export import export_prism
+from stochsynth.export import ExportLimits, export_prism
 n, directory = json.loads(sys.argv[1])
 ab = build_abstraction(system, Grid(system.states, (n, n)), InputGrid.from_box(system.inputs, 3))
 t = time.perf_counter()
-res = export_prism(ab, dfa, regions, directory, flavour="storm", threshold=0.0)
+res = export_prism(ab, dfa, regions, directory, flavour="storm", limits=ExportLimits(threshold=0.0))
 print(json.dumps({"export_s": time.perf_counter() - t, "states": res.n_states, "choices": res.n_choices,
                   "transitions": res.n_transitions, "bytes": res.n_bytes, "sink": res.sink, "peak_mb": peak_mb()}))
 """

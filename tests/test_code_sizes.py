@@ -11,7 +11,7 @@ sys.path.insert(0, str(ROOT / "tools"))
 import code_sizes  # noqa: E402
 
 #: Above target today (modules over 500 lines, functions over 60, signatures over 8 parameters).
-AT_MOST = {"modules": 0, "functions": 0, "signatures": 7}
+AT_MOST = {"modules": 0, "functions": 0, "signatures": 5}
 
 
 def test_no_more_code_above_the_size_targets_than_today():

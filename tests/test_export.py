@@ -1,15 +1,17 @@
 """Streaming explicit export: directed decimal formatting, chunking, size and memory refusals."""
 
+import dataclasses
 from decimal import ROUND_CEILING, ROUND_FLOOR, Decimal, getcontext
 from fractions import Fraction
 
 import numpy as np
 import pytest
 
+from stochsynth._options import DEFAULT_EXPORT_THRESHOLD
 from stochsynth.abstraction import Grid, InputGrid, build_abstraction
 from stochsynth.cli.main import EXIT_USER_ERROR, main
 from stochsynth.errors import ExportSizeError, InvalidValueError, MemoryBudgetError
-from stochsynth.export import _files, _rounding, export_prism
+from stochsynth.export import ExportLimits, _files, _rounding, export_imdp, export_prism
 from stochsynth.export._export_format import LineBuilder, decimal_field, decimal_parts
 from stochsynth.export._prism import parse_size
 from stochsynth.spec import scltl_to_dfa
@@ -121,7 +123,8 @@ def test_streamed_rows_equal_the_kernel_rows(tmp_path, car_park, kernel):
     """Against an independent reading of the kernel: entries equal as floats, rows exactly <= 1."""
     sys, regions, dfa, g, U = car_park
     ab = build_abstraction(sys, g, U, kernel=kernel)
-    out = export_prism(ab, dfa, regions, tmp_path / "p", flavour="prism", threshold=1e-12, chunk_cells=7)
+    out = export_prism(ab, dfa, regions, tmp_path / "p", flavour="prism",
+                       limits=ExportLimits(threshold=1e-12, chunk_cells=7))
     header, rows = _parse_tra(out.tra)
     assert header == f"{out.n_states} {out.n_choices} {out.n_transitions}" and len(rows) == out.n_transitions
     keys = [(int(r[0]), int(r[1]), int(r[2])) for r in rows]
@@ -157,7 +160,7 @@ def test_chunking_does_not_change_a_byte(tmp_path, car_park):
     ab = build_abstraction(sys, g, U, kernel="tensor")
     ref = export_prism(ab, dfa, regions, tmp_path / "all", flavour="storm")
     for k in (1, 5, 13):
-        other = export_prism(ab, dfa, regions, tmp_path / f"c{k}", flavour="storm", chunk_cells=k)
+        other = export_prism(ab, dfa, regions, tmp_path / f"c{k}", flavour="storm", limits=ExportLimits(chunk_cells=k))
         for a, b in ((ref.tra, other.tra), (ref.lab, other.lab), (ref.sta, other.sta)):
             assert a.read_bytes() == b.read_bytes()
     assert ref.n_bytes == sum(p.stat().st_size for p in (ref.tra, ref.lab, ref.sta))
@@ -169,15 +172,15 @@ def test_refused_export_writes_nothing(tmp_path, car_park):
     ab = build_abstraction(sys, g, U, kernel="tensor")
     target = tmp_path / "new" / "dir"
     with pytest.raises(ExportSizeError, match=r"estimated .* MB .* above max_size = 0.0 MB \(10000 bytes\)"):
-        export_prism(ab, dfa, regions, target, max_size="10kB")
+        export_prism(ab, dfa, regions, target, limits=ExportLimits(max_size="10kB"))
     assert not (tmp_path / "new").exists()
     # an existing export is left as it was
     first = export_prism(ab, dfa, regions, tmp_path / "old")
     before = {p.name: p.read_bytes() for p in (tmp_path / "old").iterdir()}
     with pytest.raises(ExportSizeError):
-        export_prism(ab, dfa, regions, tmp_path / "old", threshold=0.0, max_size=first.n_bytes // 2)
+        export_prism(ab, dfa, regions, tmp_path / "old", limits=ExportLimits(threshold=0.0, max_size=first.n_bytes // 2))
     assert {p.name: p.read_bytes() for p in (tmp_path / "old").iterdir()} == before
-    fits = export_prism(ab, dfa, regions, tmp_path / "fits", max_size=first.estimated_bytes)
+    fits = export_prism(ab, dfa, regions, tmp_path / "fits", limits=ExportLimits(max_size=first.estimated_bytes))
     assert fits.n_bytes == first.n_bytes
 
 
@@ -191,15 +194,100 @@ def test_export_refused_for_memory_before_allocating(tmp_path, car_park, monkeyp
 
 
 def test_bad_arguments(tmp_path, car_park):
+    """The exporters' own arguments; their limits are checked when the ExportLimits is made (below)."""
     sys, regions, dfa, g, U = car_park
-    ab = build_abstraction(sys, g, U)
-    with pytest.raises(InvalidValueError, match=r"threshold must be a float in \[0, 1\), got -1"):
-        export_prism(ab, dfa, regions, tmp_path / "x", threshold=-1)
-    with pytest.raises(InvalidValueError, match=r"chunk_cells must be a positive int, got 0"):
-        export_prism(ab, dfa, regions, tmp_path / "x", chunk_cells=0)
-    with pytest.raises(InvalidValueError, match="max_size must be"):
-        export_prism(ab, dfa, regions, tmp_path / "x", max_size="big")
+    ab = build_abstraction(sys, g, U, kernel="exact")
+    for export in (export_prism, export_imdp):
+        with pytest.raises(InvalidValueError, match=r"^limits must be an ExportLimits, got dict$"):
+            export(ab, dfa, regions, tmp_path / "x", limits={"threshold": 0.0})
+        with pytest.raises(TypeError, match="threshold"):  # the old keywords are gone
+            export(ab, dfa, regions, tmp_path / "x", threshold=0.0)
     assert not (tmp_path / "x").exists()
+
+
+# --------------------------------------------------------------------------------------------
+# the limits of an export (ExportLimits)
+# --------------------------------------------------------------------------------------------
+@pytest.mark.parametrize("field, value, message", [
+    ("threshold", -1, r"threshold must be a float in \[0, 1\), got -1"),
+    ("threshold", 1.0, r"threshold must be a float in \[0, 1\), got 1.0"),
+    ("threshold", True, r"threshold must be a float in \[0, 1\), got True"),
+    ("threshold", "0.1", r"threshold must be a float in \[0, 1\), got '0.1'"),
+    ("max_size", "big", r"max_size must be a size like 2GB, 500MB or 1.5GiB \(units .*\) or a number of bytes, got 'big'"),
+    ("max_size", 0, r"max_size must be positive, got 0"),
+    ("max_size", True, r"max_size must be a size like 2GB or a number of bytes, got True"),
+    ("chunk_cells", 0, r"chunk_cells must be a positive int, got 0"),
+    ("chunk_cells", 2.5, r"chunk_cells must be a positive int, got 2.5"),
+])
+def test_export_limits_refuse_a_bad_value_in_one_line_naming_the_field(field, value, message):
+    with pytest.raises(InvalidValueError, match=f"^{message}$") as info:
+        ExportLimits(**{field: value})
+    assert str(info.value).startswith(field) and "\n" not in str(info.value)
+
+
+def test_export_limits_hold_the_checked_values():
+    limits = ExportLimits(threshold=np.float32(0.25), max_size="2GB", chunk_cells=np.int64(7))
+    assert (limits.threshold, limits.max_size, limits.chunk_cells, limits.max_bytes) == (0.25, 2 * 10**9, 7, 2 * 10**9)
+    assert type(limits.threshold) is float and type(limits.max_size) is int and type(limits.chunk_cells) is int
+    assert limits == ExportLimits(threshold=0.25, max_size=2 * 10**9, chunk_cells=7)
+    default = ExportLimits()
+    assert (default.threshold, default.max_size, default.chunk_cells) == (DEFAULT_EXPORT_THRESHOLD, None, None)
+    with pytest.raises(dataclasses.FrozenInstanceError):
+        limits.threshold = 0.0
+
+
+#: Exports of the car park fixture (9 x 8 cells, 2 x 2 inputs, 3 DFA states), recorded with the
+#: keywords ``threshold=``, ``max_size=`` and ``chunk_cells=`` before they became one ExportLimits:
+#: (exporter, kernel, other arguments, limits, (states, choices, transitions, bytes, estimated bytes)).
+RECORDED_EXPORTS = [
+    ("prism", "tensor", {"flavour": "prism"}, ExportLimits(), (217, 865, 43333, 1404544, 1479510)),
+    ("prism", "tensor", {"flavour": "storm"}, ExportLimits(threshold=0.0), (217, 865, 51133, 1661378, 1795843)),
+    ("prism", "exact", {"flavour": "prism"}, ExportLimits(threshold=1e-12, chunk_cells=7),
+     (217, 865, 38077, 1233832, 1300806)),
+    ("prism", "tensor", {"flavour": "storm", "initial": [0, 5]}, ExportLimits(threshold=1e-6, max_size="2MB"),
+     (217, 865, 24517, 786473, 838542)),
+    ("imdp", "exact", {"flavour": "storm"}, ExportLimits(chunk_cells=17), (217, 865, 48769, 2804317, 2989062)),
+    ("imdp", "exact", {"flavour": "prism", "initial": [0, 3]}, ExportLimits(threshold=1e-9, max_size=10**7),
+     (217, 865, 37549, 2161485, 2521195)),
+]
+
+
+@pytest.mark.parametrize("which, kernel, kwargs, limits, recorded", RECORDED_EXPORTS)
+def test_export_limits_give_the_exports_of_the_old_keywords(tmp_path, car_park, monkeypatch,
+                                                           which, kernel, kwargs, limits, recorded):
+    """The counts and sizes recorded with the keywords, and the chunks the bar is advanced by."""
+    sys, regions, dfa, g, U = car_park
+    ab = build_abstraction(sys, g, U, kernel=kernel)
+    steps: list[int] = []
+
+    class StepBar:
+        def update(self, k):
+            steps.append(k)
+
+        def close(self):
+            pass
+
+    monkeypatch.setattr(_files, "progress_bar", lambda total, enabled, **_: StepBar())
+    export = export_prism if which == "prism" else export_imdp
+    out = export(ab, dfa, regions, tmp_path / "e", limits=limits, progress=True, **kwargs)
+    assert (out.n_states, out.n_choices, out.n_transitions, out.n_bytes, out.estimated_bytes) == recorded
+    k = limits.chunk_cells or ab.n_cells  # the 72 cells fit one default chunk
+    chunks = [k] * (ab.n_cells // k) + ([ab.n_cells % k] if ab.n_cells % k else [])
+    assert steps == 2 * chunks  # counted, then written, a chunk at a time
+
+
+@pytest.mark.parametrize("which, estimate", [("prism", "1.4 MB (1493382 bytes)"), ("imdp", "2.9 MB (2989062 bytes)")])
+def test_export_limits_refuse_the_size_the_old_keyword_refused(tmp_path, car_park, which, estimate):
+    """The message recorded with ``max_size="10kB"``."""
+    sys, regions, dfa, g, U = car_park
+    ab = build_abstraction(sys, g, U, kernel="exact")
+    export = export_prism if which == "prism" else export_imdp
+    message = (f"export_{which} on 72 cells x 4 inputs x 3 DFA states would write an estimated {estimate}, above "
+               "max_size = 0.0 MB (10000 bytes); nothing was written (raise max_size, coarsen the grid or raise the "
+               "threshold)")
+    with pytest.raises(ExportSizeError) as info:
+        export(ab, dfa, regions, tmp_path / "e", limits=ExportLimits(max_size="10kB"))
+    assert str(info.value) == message and not (tmp_path / "e").exists()
 
 
 TINY_CASE = car_park_toml(
@@ -255,10 +343,10 @@ def test_the_export_bar_counts_every_cell_twice_and_the_files_are_the_same(tmp_p
     several chunks, and the files equal those of an export without a bar."""
     sys, regions, dfa, g, U = car_park
     ab = build_abstraction(sys, g, U, kernel="exact")
-    plain = export_prism(ab, dfa, regions, tmp_path / "plain", chunk_cells=7, progress=False)
+    plain = export_prism(ab, dfa, regions, tmp_path / "plain", limits=ExportLimits(chunk_cells=7), progress=False)
 
     bars = record_progress_bars(monkeypatch, _files)  # the export bar of both writers
-    shown = export_prism(ab, dfa, regions, tmp_path / "shown", chunk_cells=7, progress=True)
+    shown = export_prism(ab, dfa, regions, tmp_path / "shown", limits=ExportLimits(chunk_cells=7), progress=True)
     assert len(bars) == 1 and bars[0].total == bars[0].n == 2 * ab.n_cells and bars[0].closed
     for name in ("tra", "lab", "sta"):
         assert getattr(shown, name).read_bytes() == getattr(plain, name).read_bytes()

@@ -6,7 +6,7 @@ from scipy import stats
 
 from stochsynth.abstraction import Grid, InputGrid, build_abstraction
 from stochsynth.errors import InvalidValueError, ShapeError
-from stochsynth.export import _files, export_imdp, export_prism, transition_intervals
+from stochsynth.export import ExportLimits, _files, export_imdp, export_prism, transition_intervals
 from stochsynth.model import BoxRegion, LinearStochasticSystem, RegionSet
 from stochsynth.spec import scltl_to_dfa
 from support import car_park_regions, car_park_system, record_progress_bars
@@ -141,7 +141,7 @@ def _robust_reachability(n_states, entries, accept, iterations=5000):
 def test_storm_loads_the_interval_model(tmp_path, car_park_exact):
     stormpy = pytest.importorskip("stormpy")
     ab, regions, dfa = car_park_exact
-    out = export_imdp(ab, dfa, regions, tmp_path / "i", flavour="storm", chunk_cells=17)
+    out = export_imdp(ab, dfa, regions, tmp_path / "i", flavour="storm", limits=ExportLimits(chunk_cells=17))
     model = stormpy.build_model_from_drn[stormpy.Interval](str(out.files[0]))
     assert (model.nr_states, model.nr_choices, model.nr_transitions) == (out.n_states, out.n_choices, out.n_transitions)
     nq = len(dfa.states)
@@ -233,9 +233,11 @@ def test_the_interval_export_bar_counts_every_cell_twice_and_the_files_are_the_s
     """As export_prism's: counted once, written once, the bar's total (2 N, fixed before the work)
     met exactly over several chunks, and the files those of an export without a bar."""
     ab, regions, dfa = car_park_exact
-    plain = export_imdp(ab, dfa, regions, tmp_path / "plain", flavour=flavour, chunk_cells=17, progress=False)
+    plain = export_imdp(ab, dfa, regions, tmp_path / "plain", flavour=flavour, limits=ExportLimits(chunk_cells=17),
+                        progress=False)
     bars = record_progress_bars(monkeypatch, _files)  # the export bar of both writers
-    shown = export_imdp(ab, dfa, regions, tmp_path / "shown", flavour=flavour, chunk_cells=17, progress=True)
+    shown = export_imdp(ab, dfa, regions, tmp_path / "shown", flavour=flavour, limits=ExportLimits(chunk_cells=17),
+                        progress=True)
     assert len(bars) == 1 and bars[0].total == bars[0].n == 2 * ab.n_cells and bars[0].closed
     for a, b in zip(plain.files, shown.files, strict=True):
         assert a.read_bytes() == b.read_bytes()

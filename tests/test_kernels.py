@@ -161,7 +161,7 @@ def test_full_covariance_3d_values_equal_storm(tmp_path, kernel):
     stormpy = pytest.importorskip("stormpy")
     from stormpy import environments
 
-    from stochsynth.export import export_prism
+    from stochsynth.export import ExportLimits, export_prism
     from stochsynth.spec import scltl_to_dfa
     from support import solve_grid
 
@@ -172,7 +172,7 @@ def test_full_covariance_3d_values_equal_storm(tmp_path, kernel):
     dfa = scltl_to_dfa("!bad U goal", atoms=regions.atoms)
     grid = Grid(system.states, (5, 5, 5))
     abstraction = build_abstraction(system, grid, InputGrid.from_box(system.inputs, 2), kernel=kernel)
-    out = export_prism(abstraction, dfa, regions, tmp_path / "c3", flavour="storm", threshold=0.0)
+    out = export_prism(abstraction, dfa, regions, tmp_path / "c3", flavour="storm", limits=ExportLimits(threshold=0.0))
     model = stormpy.build_model_from_explicit(str(out.tra), str(out.lab))
     prop = stormpy.parse_properties('Pmax=? [F "accept"]')[0]
     storm = np.array(stormpy.model_checking(model, prop, environment=environments.sound()).get_value_vector())

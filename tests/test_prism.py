@@ -7,7 +7,7 @@ import pytest
 
 from stochsynth.abstraction import Grid, InputGrid, build_abstraction
 from stochsynth.errors import InvalidValueError, SpecificationError
-from stochsynth.export import export_prism
+from stochsynth.export import ExportLimits, export_prism
 from stochsynth.model import BoxRegion, RegionSet
 from stochsynth.spec import scltl_to_dfa
 from support import car_park_regions, car_park_system
@@ -62,7 +62,7 @@ def test_prism_counts_line_and_files(tmp_path, car_park, kernel):
 def test_storm_flavour_loads_and_rows_match(tmp_path, car_park):
     sys, regions, dfa, g, U = car_park
     ab = build_abstraction(sys, g, U, kernel="tensor")
-    out = export_prism(ab, dfa, regions, tmp_path / "s", flavour="storm", threshold=1e-12)
+    out = export_prism(ab, dfa, regions, tmp_path / "s", flavour="storm", limits=ExportLimits(threshold=1e-12))
     assert open(out.tra).readline().strip() == "mdp"
     model = stormpy.build_model_from_explicit(str(out.tra), str(out.lab))
     assert model.nr_states == out.n_states
@@ -101,7 +101,7 @@ def test_storm_reachability_matches_value_iteration(tmp_path, car_park):
     """Pmax F accept by Storm equals value iteration with the abstraction's expectation operator."""
     sys, regions, dfa, g, U = car_park
     ab = build_abstraction(sys, g, U, kernel="tensor")
-    out = export_prism(ab, dfa, regions, tmp_path / "vi", flavour="storm", threshold=0.0)
+    out = export_prism(ab, dfa, regions, tmp_path / "vi", flavour="storm", limits=ExportLimits(threshold=0.0))
     model = stormpy.build_model_from_explicit(str(out.tra), str(out.lab))
     prop = stormpy.parse_properties('Pmax=? [F "accept"]')[0]
     result = stormpy.model_checking(model, prop)  # Storm's default: value iteration, precision 1e-6
@@ -132,7 +132,7 @@ def test_storm_reachability_matches_value_iteration(tmp_path, car_park):
 def test_initial_subset_threshold_and_validation(tmp_path, car_park):
     sys, regions, dfa, g, U = car_park
     ab = build_abstraction(sys, g, U, kernel="exact")
-    out = export_prism(ab, dfa, regions, tmp_path / "i", flavour="storm", initial=[0, 5], threshold=1e-6)
+    out = export_prism(ab, dfa, regions, tmp_path / "i", flavour="storm", initial=[0, 5], limits=ExportLimits(threshold=1e-6))
     lab = open(out.lab).read().splitlines()
     init = sorted(int(ln.split()[0]) for ln in lab[3:] if "init" in ln.split())
     nq = len(dfa.states)

@@ -192,7 +192,7 @@ def test_values_equal_storm_on_the_exported_product(tmp_path):
     stormpy = pytest.importorskip("stormpy")
     from stormpy import environments
 
-    from stochsynth.export import export_prism
+    from stochsynth.export import ExportLimits, export_prism
 
     system = LinearStochasticSystem(
         0.9 * np.eye(2), 0.5 * np.eye(2), 0.5 * np.eye(2),
@@ -208,7 +208,7 @@ def test_values_equal_storm_on_the_exported_product(tmp_path):
     assert len(dfa.states) >= 3
     grid = Grid(system.states, (14, 14))
     abstraction = build_abstraction(system, grid, InputGrid.from_box(system.inputs, (3, 3)), kernel="tensor")
-    out = export_prism(abstraction, dfa, regions, tmp_path / "pd", flavour="storm", threshold=0.0)
+    out = export_prism(abstraction, dfa, regions, tmp_path / "pd", flavour="storm", limits=ExportLimits(threshold=0.0))
     model = stormpy.build_model_from_explicit(str(out.tra), str(out.lab))
     prop = stormpy.parse_properties('Pmax=? [F "accept"]')[0]
     storm = np.array(stormpy.model_checking(model, prop, environment=environments.sound()).get_value_vector())

@@ -28,7 +28,7 @@ def test_as_int_messages_name_the_bound():
 
 def test_the_integer_arguments_of_threads_and_exports_keep_their_messages():
     from stochsynth._threads import get_threads, set_threads
-    from stochsynth.export._product import check_chunk_cells
+    from stochsynth.export._limits import check_chunk_cells
 
     before = get_threads()
     for bad in (0, True, 1.5):

@@ -47,7 +47,7 @@ from .errors import (
     SpecificationError,
     StochsynthError,
 )
-from .export import export_prism
+from .export import ExportLimits, export_prism
 from .model import (
     Box,
     BoxRegion,
@@ -90,6 +90,7 @@ __all__ = [
     "CaseFileError",
     "ControllerFileError",
     "DFA",
+    "ExportLimits",
     "Grid",
     "GridLayers",
     "GridAbstraction",

@@ -20,6 +20,7 @@ __all__ = [
     "InfeasibleSwitch",
     "IntervalMethod",
     "DEFAULT_EVALUATION",
+    "DEFAULT_EXPORT_THRESHOLD",
     "DEFAULT_KERNEL",
     "DEFAULT_RELATION",
     "DEFAULT_MAX_ITERATIONS",
@@ -118,3 +119,5 @@ DEFAULT_EVALUATION: Evaluation = "accelerated"
 #: Interpolation loss per step of the robust abstraction of a nonlinear system: the mean
 #: lattice is made fine enough that one step takes at most this off every value.
 DEFAULT_STEP_LOSS: float = 1e-4
+#: Transition probabilities an export does not write (at or below this; their mass goes to the sink).
+DEFAULT_EXPORT_THRESHOLD: float = 1e-15

@@ -5,6 +5,7 @@ sound, and files are written atomically.  Theory: ``docs/theory/export.md``.
 """
 
 from ._prism import (
+    ExportLimits,
     ImdpExport,
     PrismExport,
     TransitionIntervals,
@@ -15,6 +16,7 @@ from ._prism import (
 )
 
 __all__ = [
+    "ExportLimits",
     "ImdpExport",
     "PrismExport",
     "TransitionIntervals",

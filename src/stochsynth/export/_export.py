@@ -7,7 +7,6 @@ estimated before anything is written.  Format and rounding: ``docs/theory/export
 
 from __future__ import annotations
 
-import re
 from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
@@ -33,23 +32,18 @@ from ._files import (
     write_lab,
     write_sta,
 )
-from ._product import Product, check_chunk_cells, check_threshold
+from ._limits import ExportLimits, check_limits
+from ._product import Product
 from ._rows import ChunkRows, point_input_rows, point_rows, product_lines
 
 __all__ = [
     "FLAVOURS",
-    "DEFAULT_THRESHOLD",
     "CHUNK_BYTES",
     "PrismExport",
     "export_prism",
-    "parse_size",
 ]
 
 FLAVOURS = ("prism", "storm")
-#: Transition probabilities at or below this are not written; their mass goes to the sink.
-DEFAULT_THRESHOLD = 1e-15
-_SIZE_UNITS = {"": 1, "B": 1, "K": 10**3, "KB": 10**3, "M": 10**6, "MB": 10**6, "G": 10**9, "GB": 10**9,
-               "T": 10**12, "TB": 10**12, "KIB": 2**10, "MIB": 2**20, "GIB": 2**30, "TIB": 2**40}
 
 
 @dataclass(frozen=True)
@@ -82,37 +76,6 @@ class PrismExport:
     n_dfa_states: int
     n_bytes: int = 0
     estimated_bytes: int = 0
-
-
-def parse_size(value) -> int | None:
-    """Bytes of a size given as an int or a string like ``"2GB"``, ``"500 MB"``, ``"1.5GiB"``.
-
-    ``K``/``KB``, ``M``/``MB``, ``G``/``GB``, ``T``/``TB`` are powers of 1000, ``KiB`` ...
-    ``TiB`` powers of 1024 (case-insensitive).  ``None`` stays ``None`` (no limit).
-
-    Parameters
-    ----------
-    value : int, str or None
-    """
-    if value is None:
-        return None
-    if isinstance(value, bool):
-        raise InvalidValueError(f"max_size must be a size like 2GB or a number of bytes, got {value!r}")
-    if isinstance(value, (int, np.integer)):
-        if value <= 0:
-            raise InvalidValueError(f"max_size must be positive, got {value!r}")
-        return int(value)
-    match = re.fullmatch(r"\s*([0-9]*\.?[0-9]+)\s*([A-Za-z]*)\s*", str(value))
-    unit = match.group(2).upper() if match else None
-    if match is None or unit not in _SIZE_UNITS:
-        raise InvalidValueError(
-            f"max_size must be a size like 2GB, 500MB or 1.5GiB (units B, KB, MB, GB, TB, KiB, MiB, "
-            f"GiB, TiB) or a number of bytes, got {value!r}"
-        )
-    size = int(float(match.group(1)) * _SIZE_UNITS[unit])
-    if size <= 0:
-        raise InvalidValueError(f"max_size must be positive, got {value!r}")
-    return size
 
 
 # --------------------------------------------------------------------------------------------
@@ -180,16 +143,14 @@ def export_prism(
     *,
     flavour: Flavour = "prism",
     initial=None,
-    threshold: float = DEFAULT_THRESHOLD,
-    max_size=None,
-    chunk_cells: int | None = None,
+    limits: ExportLimits | None = None,
     progress: bool | None = None,
 ) -> PrismExport:
     """Write the product of ``abstraction`` and ``dfa`` as explicit files (see the module notes).
 
     The files are streamed a chunk of cells at a time; their size is estimated (an upper
-    bound) and checked against ``max_size`` and the free disk space, and the memory of a chunk
-    against the available memory, before anything is written.  Files are written under
+    bound) and checked against ``limits.max_size`` and the free disk space, and the memory of a
+    chunk against the available memory, before anything is written.  Files are written under
     temporary names and renamed when complete.
 
     Parameters
@@ -204,12 +165,9 @@ def export_prism(
     flavour : {"prism", "storm"}
     initial : array_like of int, optional
         Flat indices of the initial cells (default: all cells).
-    threshold : float
-        Transition probabilities ``<= threshold`` are not written (their mass goes to the sink).
-    max_size : int or str, optional
-        Largest total size of the files (bytes, or a size like ``"2GB"``; see :func:`parse_size`).
-    chunk_cells : int, optional
-        Cells per chunk (default: as many as fit :data:`CHUNK_BYTES`).
+    limits : ExportLimits, optional
+        The threshold at or below which transitions are not written (their mass goes to the
+        sink), the largest size of the files and the cells per chunk (default: ``ExportLimits()``).
     progress : bool, optional
         A progress bar on stderr over the cells, counted once and written once; default: when
         stderr is a terminal.
@@ -221,25 +179,23 @@ def export_prism(
     Raises
     ------
     ExportSizeError
-        The estimated size exceeds ``max_size`` or the free disk space (nothing is written).
+        The estimated size exceeds ``limits.max_size`` or the free disk space (nothing is written).
     MemoryBudgetError
         One chunk would not fit the available memory (the message gives the bytes needed).
     """
     if flavour not in FLAVOURS:
         raise InvalidValueError(f"flavour must be one of {FLAVOURS}, got {flavour!r}")
-    threshold = check_threshold(threshold)
-    limit = parse_size(max_size)
-    chunk_cells = check_chunk_cells(chunk_cells)
+    limits = check_limits(limits)
     product = Product.build(abstraction, dfa, regions, initial)
     nq, M = product.n_dfa_states, product.n_inputs
     row_entries = row_entry_bound(abstraction)
     persistent = product.successor.nbytes + 2 * abstraction.n_cells * 8 * nq
     what = f"export_prism on {abstraction.n_cells} cells x {M} inputs x {nq} DFA states"
     chunk = plan_chunk(abstraction.n_cells, lambda k: chunk_bytes(k, M, nq, row_entries), what=what,
-                       chunk_cells=chunk_cells, persistent=persistent)
+                       chunk_cells=limits.chunk_cells, persistent=persistent)
 
     with cell_progress(abstraction.n_cells, progress) as bar:
-        plan = WritePlan(Path(directory), flavour, threshold, limit, chunk, what, bar)
+        plan = WritePlan(Path(directory), flavour, limits.threshold, limits.max_bytes, chunk, what, bar)
         return _write_point_mdp(abstraction, product, plan)
 
 

@@ -20,7 +20,7 @@ from .._validation import check_cells, check_index
 from ..abstraction import GridAbstraction, normal_interval_mass, standard_normal_mass_upper
 from ..abstraction.kernels import KroneckerKernel, row_kron_index
 from ..errors import InvalidValueError
-from ._export import DEFAULT_THRESHOLD, count_transitions, parse_size
+from ._export import count_transitions
 from ._export_format import BLOCK, DECIMAL_WIDTH, LineBuilder, decimal_field, decimal_width
 from ._files import (
     AtomicFiles,
@@ -35,7 +35,8 @@ from ._files import (
     write_lab,
     write_sta,
 )
-from ._product import Product, check_chunk_cells, check_threshold
+from ._limits import ExportLimits, check_limits, check_threshold
+from ._product import Product
 from ._rounding import one_minus_down, one_minus_up, sum_down, sum_up
 from ._rows import ChunkRows, assemble_rows, product_lines
 
@@ -349,9 +350,7 @@ def export_imdp(
     *,
     flavour: Flavour = "storm",
     initial=None,
-    threshold: float = DEFAULT_THRESHOLD,
-    max_size=None,
-    chunk_cells: int | None = None,
+    limits: ExportLimits | None = None,
     progress: bool | None = None,
 ) -> ImdpExport:
     """Write the product interval MDP of ``abstraction`` and ``dfa`` (see ``docs/theory/export.md``).
@@ -359,7 +358,7 @@ def export_imdp(
     States, choices, labels and the DFA product are those of :func:`export_prism`; each
     transition carries an interval ``[lo, hi]`` (lo rounded down, hi rounded up) that holds for
     every state of the source cell; the sink's interval also covers every successor whose upper
-    bound is ``<= threshold`` (not listed).
+    bound is ``<= limits.threshold`` (not listed).
 
     Parameters
     ----------
@@ -376,12 +375,9 @@ def export_imdp(
         ``init`` and ``reach``), ``model.sta``, ``model.pctl``.
     initial : array_like of int, optional
         Flat indices of the initial cells (default: all cells).
-    threshold : float
-        Successors with upper bound ``<= threshold`` are merged into the sink.
-    max_size : int or str, optional
-        Largest total size of the files (see :func:`~stochsynth.export._prism.parse_size`).
-    chunk_cells : int, optional
-        Cells per chunk.
+    limits : ExportLimits, optional
+        The threshold: successors with upper bound at or below it are merged into the sink; the
+        largest size of the files and the cells per chunk (default: ``ExportLimits()``).
     progress : bool, optional
         A progress bar on stderr over the cells, counted once and written once; default: when
         stderr is a terminal.
@@ -402,20 +398,18 @@ def export_imdp(
     if not isinstance(abstraction, GridAbstraction):
         raise InvalidValueError(f"abstraction must be a GridAbstraction, got {type(abstraction).__name__}")
     tables = _AxisTables(abstraction)
-    threshold = check_threshold(threshold)
-    limit = parse_size(max_size)
-    chunk_cells = check_chunk_cells(chunk_cells)
+    limits = check_limits(limits)
     product = Product.build(abstraction, dfa, regions, initial)
     nq, M = product.n_dfa_states, product.n_inputs
-    row_entries = tables.row_entries(threshold)
+    row_entries = tables.row_entries(limits.threshold)
     persistent = _AxisTables.nbytes(abstraction) + product.successor.nbytes
     what = f"export_imdp on {abstraction.n_cells} cells x {M} inputs x {nq} DFA states"
     chunk = plan_chunk(abstraction.n_cells,
                        lambda k: chunk_bytes(k, M, nq, row_entries, entry_bytes=2 * 260, line_bytes=2 * 340),
-                       what=what, chunk_cells=chunk_cells, persistent=persistent)
+                       what=what, chunk_cells=limits.chunk_cells, persistent=persistent)
 
     with cell_progress(abstraction.n_cells, progress) as bar:
-        plan = WritePlan(Path(directory), flavour, threshold, limit, chunk, what, bar)
+        plan = WritePlan(Path(directory), flavour, limits.threshold, limits.max_bytes, chunk, what, bar)
         return _write_interval_mdp(tables, abstraction, product, plan)
 
 

@@ -10,7 +10,7 @@ The product MDP
   probability ``P(cell' | cell, u)``; the DFA reads the label of the successor's centre
   (``q_{t+1} = tau(q_t, L(y_{t+1}))``).  The rest of the row goes to the sink: mass that
   leaves the grid, mass dropped by kernel truncation, and entries ``<= threshold``
-  (default :data:`DEFAULT_THRESHOLD`) dropped by the export.  Accepting product states keep
+  (:class:`ExportLimits`) dropped by the export.  Accepting product states keep
   their transitions (``Pmax=? [F "accept"]`` is unaffected).
 * Labels: ``init`` on the initial states (by default every ``(cell, tau(q0, L(centre(cell))))``,
   the convention ``qbar0 = tau(q0, L(y_0))``), ``accept`` on ``(cell, q)`` with ``q`` accepting.
@@ -37,15 +37,16 @@ and what the intervals bound: ``docs/theory/export.md``.
 
 from __future__ import annotations
 
-from ._export import DEFAULT_THRESHOLD, FLAVOURS, PrismExport, export_prism, parse_size
+from ._export import FLAVOURS, PrismExport, export_prism
 from ._imdp import IMDP_FLAVOURS, ImdpExport, TransitionIntervals, export_imdp, transition_intervals
+from ._limits import ExportLimits, parse_size
 from ._product import cell_letters
 
 __all__ = [
     "export_prism",
     "PrismExport",
     "FLAVOURS",
-    "DEFAULT_THRESHOLD",
+    "ExportLimits",
     "cell_letters",
     "parse_size",
     "export_imdp",

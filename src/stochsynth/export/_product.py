@@ -7,11 +7,10 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .._validation import as_int
 from ..abstraction import GridAbstraction
 from ..errors import InvalidValueError, ShapeError, SpecificationError
 
-__all__ = ["Product", "cell_letters", "check_chunk_cells", "check_threshold"]
+__all__ = ["Product", "cell_letters"]
 
 
 def cell_letters(abstraction: GridAbstraction, dfa, regions) -> np.ndarray:
@@ -50,21 +49,6 @@ def _initial_cells(initial, n_cells: int) -> np.ndarray:
         bad = int(cells[(cells < 0) | (cells >= n_cells)][0])
         raise InvalidValueError(f"initial cell {bad} is outside 0..{n_cells - 1}")
     return cells.astype(np.int64)
-
-
-def check_threshold(threshold) -> float:
-    if isinstance(threshold, bool) or not isinstance(threshold, (int, float, np.floating, np.integer)):
-        raise InvalidValueError(f"threshold must be a float in [0, 1), got {threshold!r}")
-    t = float(threshold)
-    if not (0.0 <= t < 1.0):
-        raise InvalidValueError(f"threshold must be a float in [0, 1), got {threshold!r}")
-    return t
-
-
-def check_chunk_cells(chunk_cells) -> int | None:
-    if chunk_cells is None:
-        return None
-    return as_int("chunk_cells", chunk_cells, minimum=1)
 
 
 @dataclass(frozen=True)

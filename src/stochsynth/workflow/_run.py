@@ -23,7 +23,7 @@ from ..abstraction import Grid, InputGrid, RobustAbstraction, build_abstraction,
 from ..abstraction.kernels import kernel_deviation
 from ..controller import load_controller
 from ..errors import CaseFileError, InfeasiblePrecisionError, InputMarginError, InvalidValueError, SolverError
-from ..export import export_prism, parse_size
+from ..export import ExportLimits, export_prism
 from ..model import LinearStochasticSystem, NonlinearStochasticSystem
 from ..roadmap import build_roadmap
 from ..similarity import interface_gain, quantify, reach_gain, reach_relation, waypoint_bound
@@ -390,7 +390,7 @@ def export_case(case: Case, *, prism=None, storm=None, max_size=None) -> Path:
         raise CaseFileError(f"{case.path or case.name}: export writes the MDP of a linear system's grid; a "
                             "nonlinear system's robust abstraction is a set of successor distributions per cell "
                             "(no single MDP), so it is not exported")
-    limit = parse_size(max_size)
+    limits = ExportLimits(max_size=max_size)
     with blas_threads(case.synthesis.threads):
         abstraction = _build_abstraction(case)
         dfa = scltl_to_dfa(case.formula, atoms=case.regions.atoms)
@@ -399,5 +399,5 @@ def export_case(case: Case, *, prism=None, storm=None, max_size=None) -> Path:
         directory = Path(target)
         assert not isinstance(abstraction, RobustAbstraction)  # refused above
         export_prism(abstraction, dfa, case.regions, directory, flavour="prism" if prism is not None else "storm",
-                     max_size=limit)
+                     limits=limits)
     return directory
