@@ -382,7 +382,7 @@ class PolytopeRegion:
 
     def bounding_box(self) -> tuple[np.ndarray, np.ndarray]:
         """Axis-aligned bounding box (by LP); infinite where unbounded."""
-        from scipy.optimize import linprog
+        from scipy.optimize import linprog  # lazy: scipy.optimize, ~55 ms of every start-up (docs/architecture.md)
 
         d = self.dim
         lo, hi = np.full(d, -np.inf), np.full(d, np.inf)

@@ -11,6 +11,7 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 
 import numpy as np
+import scipy.sparse as sp
 
 from ..errors import SolverError
 from ..model.geometry import axis_reach
@@ -206,7 +207,7 @@ def _lp_data(prob: EdgeProblem, x0: np.ndarray, rhs: np.ndarray):
 
 
 def _run_linprog(cost, A_ub, b_ub, A_eq, b_eq, lower, upper):
-    from scipy.optimize import linprog
+    from scipy.optimize import linprog  # lazy: scipy.optimize, ~55 ms of every start-up (docs/architecture.md)
 
     return linprog(
         cost, A_ub=A_ub, b_ub=b_ub, A_eq=A_eq, b_eq=b_eq,
@@ -218,8 +219,6 @@ def _solve_lp_batch(prob: EdgeProblem, x0: np.ndarray, rhs: np.ndarray) -> np.nd
     """The pairs' elastic LPs solved together as block-diagonal LPs of ``LP_CHUNK`` pairs (the
     objective separates, so the blocks of an optimum are optima of the pairs).  Returns
     ``v (P, nv)``, NaN rows where a slack stays positive (no path found)."""
-    import scipy.sparse as sp
-
     nv = prob.v_lower.shape[0]
     out = np.full((x0.shape[0], nv), np.nan)
     cost, A_ub, b_ub, A_eq, b_eq, lower, upper = _lp_data(prob, x0, rhs)
@@ -247,7 +246,7 @@ def _solve_qp(prob: EdgeProblem, x0: np.ndarray, rhs: np.ndarray) -> np.ndarray 
     """Bounded minimum-energy path: ``min ||v||^2`` with ``Gamma v = rhs``, ``v`` in its box and the
     tube centres in theirs (SLSQP from the clipped least-norm path; a candidate only, checked
     exactly by :func:`_check_candidates`).  ``None`` when the solver does not succeed."""
-    from scipy.optimize import minimize
+    from scipy.optimize import minimize  # lazy: scipy.optimize, ~55 ms of every start-up (docs/architecture.md)
 
     v_lo, v_hi, x_lo, x_hi = prob.lp_bounds
     constraints = [{"type": "eq", "fun": lambda v: prob.gamma @ v - rhs, "jac": lambda v: prob.gamma}]

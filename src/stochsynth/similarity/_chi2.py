@@ -6,6 +6,11 @@ from __future__ import annotations
 import numpy as np
 from scipy import special
 
+try:  # private: the ufunc scipy.stats.ncx2.sf calls
+    from scipy.special._ufuncs import _ncx2_sf  # pyright: ignore[reportAttributeAccessIssue]
+except ImportError:  # another scipy: ncx2_sf falls back on scipy.stats
+    _ncx2_sf = None
+
 __all__ = ["chi2_isf", "chi2_sf", "ncx2_sf"]
 
 
@@ -43,10 +48,8 @@ def ncx2_sf(x, df, nc):
         Broadcast together; ``nc >= 0``.
     df : int
     """
-    try:
-        from scipy.special._ufuncs import _ncx2_sf  # pyright: ignore[reportAttributeAccessIssue]  # private: what scipy.stats.ncx2.sf calls
-    except ImportError:  # another scipy: the public function (and its start-up)
-        from scipy.stats import ncx2
+    if _ncx2_sf is None:
+        from scipy.stats import ncx2  # lazy: scipy.stats, ~0.3 s of every start-up (docs/architecture.md)
 
         return ncx2.sf(x, df, nc)
     x, nc = np.broadcast_arrays(np.asarray(x, dtype=float), np.asarray(nc, dtype=float))

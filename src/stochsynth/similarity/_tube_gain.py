@@ -12,6 +12,7 @@ import math
 from dataclasses import dataclass
 
 import numpy as np
+from scipy.linalg import solve_discrete_are, solve_discrete_lyapunov
 
 from .._options import DEFAULT_INPUT_RESERVE, DEFAULT_TUBE, TUBES, Tube
 from .._validation import as_matrix
@@ -45,8 +46,6 @@ def waypoint_shape(system, K) -> np.ndarray:
         ``A + B K`` is not Schur stable, or the stationary covariance is singular (``Bw`` does
         not excite every state through the loop).
     """
-    from scipy.linalg import solve_discrete_lyapunov
-
     check_system(system)
     K = as_matrix("K", K, (system.m, system.n))
     Abar = system.A + system.B @ K
@@ -184,8 +183,6 @@ class _TrackingTrials:
 
     def _lqr_gain(self, rho) -> np.ndarray | None:
         """``K(rho) = -(rho I + B^T P B)^{-1} B^T P A`` (P the stabilising DARE solution), or None."""
-        from scipy.linalg import solve_discrete_are
-
         A, B, m = self.system.A, self.system.B, self.system.m
         try:
             P = solve_discrete_are(A, B, self.Dw, rho * np.eye(m))

@@ -12,6 +12,8 @@ from collections.abc import Iterable
 from dataclasses import dataclass, field
 
 import numpy as np
+from scipy.sparse import csr_matrix
+from scipy.sparse.csgraph import connected_components
 
 from ..errors import SpecificationError
 from ._atoms import MAX_ATOMS
@@ -228,9 +230,6 @@ class DFA:
         list of ndarray of int64
             Each component's state indices (sorted).
         """
-        from scipy.sparse import csr_matrix
-        from scipy.sparse.csgraph import connected_components
-
         live = self.live_indices
         if not live.size:
             return []

@@ -272,7 +272,7 @@ class SeparableBlur(Blur):
         ----------
         W : ndarray (..., N)
         """
-        from scipy import ndimage
+        from scipy import ndimage  # lazy: scipy.ndimage, ~20 ms of every start-up (docs/architecture.md)
 
         lat, b = self.lattice, W.ndim - 1
         X = self._padded(W)
@@ -417,7 +417,7 @@ class FFTBlur(Blur):
         ----------
         W : ndarray (..., N)
         """
-        from scipy import signal  # imported here: scipy.signal costs ~1 s of start-up
+        from scipy import signal  # lazy: scipy.signal, ~0.3 s of every start-up (docs/architecture.md)
         lat = self.lattice
         d, k = lat.grid.dim, lat.k
         X = self._padded(W)
