@@ -13,7 +13,9 @@ __all__ = [
     "DEFAULT_GAIN_METHOD",
     "DEFAULT_INFEASIBLE_SWITCH",
     "DEFAULT_INTERVAL",
+    "DEFAULT_LAM_GRID",
     "DEFAULT_LMI_MARGIN",
+    "DEFAULT_WEIGHTING_ROUNDS",
     "DEFAULT_LQR_WEIGHTS",
     "FLAVOURS",
     "Flavour",
@@ -104,6 +106,10 @@ DEFAULT_GAIN_METHOD: GainMethod = "lmi"
 DEFAULT_LQR_WEIGHTS: tuple[float, ...] = tuple(float(x) for x in np.logspace(-2, 3, 11))
 #: Margin of the LMIs of Lemma A.1 in the solver (whitened, eps-normalised form).
 DEFAULT_LMI_MARGIN: float = 1e-7
+#: Fractions ``t`` of ``alpha_ij^2`` the weighting search tries for the multipliers ``lambda_ij = t alpha_ij^2``.
+DEFAULT_LAM_GRID: tuple[float, ...] = (0.1, 0.3, 0.5, 0.7, 0.9)
+#: Rounds of the weighting search (D for fixed multipliers, multipliers for fixed D).
+DEFAULT_WEIGHTING_ROUNDS = 3
 DEFAULT_INTERVAL: IntervalMethod = "clopper-pearson"
 DEFAULT_RELATION: Relation = "auto"
 DEFAULT_START: StartMode = "cell"

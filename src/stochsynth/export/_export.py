@@ -13,7 +13,7 @@ from pathlib import Path
 
 import numpy as np
 
-from .._options import Flavour
+from .._options import FLAVOURS, Flavour
 from ..abstraction import GridAbstraction
 from ..errors import InvalidValueError
 from ._export_format import BLOCK, DECIMAL_WIDTH, LineBuilder, decimal_field, decimal_width
@@ -42,9 +42,6 @@ __all__ = [
     "PrismExport",
     "export_prism",
 ]
-
-FLAVOURS = ("prism", "storm")
-
 
 @dataclass(frozen=True)
 class PrismExport:

@@ -69,7 +69,7 @@ def interface_gain(system, deviation, eps, *, search: GainSearch = DEFAULT_GAIN_
     input_share : float in (0, 1)
         Largest fraction of each input half width the feedback may use.
     optimize_D : bool
-        Optimise D jointly with K (``method="lmi"``) or per K (``"lqr"``); a given D or
+        Optimise D jointly with K (``search.method = "lmi"``) or per K (``"lqr"``); a given D or
         ``C^T C`` is then the starting point and is kept when better.
     lmi : LmiSettings
         How the LMIs are solved (solvers, margin, infeasible switches), as in :func:`quantify`.

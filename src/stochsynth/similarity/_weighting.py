@@ -15,7 +15,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .._options import DEFAULT_LMI_MARGIN
+from .._options import DEFAULT_LAM_GRID, DEFAULT_LMI_MARGIN, DEFAULT_WEIGHTING_ROUNDS
 from ..errors import InfeasiblePrecisionError, SolverError
 from ..model import LinearStochasticSystem
 from ._checks import abar_of, check_deviation, check_eps, check_K, check_system
@@ -28,8 +28,6 @@ from ._verify import dominate_output
 
 __all__ = ["BUDGET_SLACK", "DEFAULT_LAM_GRID", "optimize_weighting"]
 
-#: Fractions ``t`` of ``alpha_ij^2`` tried for the multipliers ``lambda_ij = t alpha_ij^2``.
-DEFAULT_LAM_GRID = (0.1, 0.3, 0.5, 0.7, 0.9)
 #: Golden-section steps refining the best fraction of the grid.
 _GOLDEN_STEPS = 4
 #: Relative reduction of the input budget passed to the solver (room for the rounded-up reach).
@@ -237,7 +235,7 @@ def _lams(design_: Design, alpha2: dict) -> dict:
 
 
 def design(data: DesignData, *, D0=None, lam_grid: Sequence[float] = DEFAULT_LAM_GRID,
-           rounds: int = 3) -> Design | None:
+           rounds: int = DEFAULT_WEIGHTING_ROUNDS) -> Design | None:
     """Optimise D (and K when ``data.budget`` is given) and certify the best point met.
 
     Round 1 searches the common lambda fraction; later rounds take the lambdas of the best
@@ -340,7 +338,7 @@ def _keep_better(best: Design | None, cand: Design | None) -> tuple[Design | Non
 
 
 def optimize_weighting(system, deviation, eps, *, K=None, D0=None,
-                       lam_grid: Sequence[float] = DEFAULT_LAM_GRID, rounds: int = 3,
+                       lam_grid: Sequence[float] = DEFAULT_LAM_GRID, rounds: int = DEFAULT_WEIGHTING_ROUNDS,
                        lmi: LmiSettings = DEFAULT_LMI) -> np.ndarray:
     """Optimise the weighting matrix D (eq:LMI_D) for the switches between the precisions ``eps``.
 
