@@ -2,17 +2,19 @@
 
 Usage::
 
-    python benchmarks/bench_roadmap.py [--repeat N] [--base REV]
+    python benchmarks/bench_roadmap.py [--repeat N]
 
 Configurations, each in fresh subprocesses (median time of ``--repeat`` runs, peak memory of
 the run: ``ru_maxrss`` after the build minus the resident size after the imports; then the same
 build once more under ``tracemalloc`` for its allocation peak, not timed):
 
-* ``before``: the roadmap module of git revision ``--base`` (default: the commit this work
-  started from), Alg. 1 with the case's settings (48 samples per round, 10 rounds, App. B);
-* ``uniform``: this tree, the same settings;
-* ``goal``: this tree, ``sampler="goal"``, ``entry_box`` = the case's grid region,
-  ``tube="covariance"``, 40 rounds.
+* ``uniform``: Alg. 1 with the case's settings (48 samples per round, 10 rounds, App. B);
+* ``goal``: the goal-directed sampler, ``entry_box`` = the case's grid region, the covariance
+  tube, 40 rounds.
+
+(A ``before`` configuration loaded the roadmap module of an older revision into this tree; the
+packages have been reorganised since, so its numbers, measured at f94aa4e, are only those of
+docs/theory/waypoints.md section 7.)
 
 The time excludes the imports (cvxpy is imported before the clock starts).  Not part of the
 test suite.
@@ -26,20 +28,14 @@ import os
 import statistics
 import subprocess
 import sys
-import tempfile
-from pathlib import Path
-
-HERE = Path(__file__).resolve().parent
-ROOT = HERE.parent
-BASE_REV = "f94aa4e"
 
 _WORKER = r"""
-import importlib.util, json, resource, sys, time, tracemalloc
+import json, resource, sys, time, tracemalloc
 import numpy as np
-import cvxpy  # noqa: F401  (imported by the QP fallback of both versions; keep it out of the build)
+import cvxpy  # noqa: F401  (imported by the QP fallback; keep it out of the build)
 import stochsynth as ss
+from stochsynth.roadmap import GoalSampler, UniformSampler, WaypointTube, build_roadmap as build
 from stochsynth.spec import scltl_to_dfa
-from stochsynth.similarity import waypoint_precision
 
 def rss():
     with open("/proc/self/status") as fh:
@@ -48,25 +44,15 @@ def rss():
                 return int(line.split()[1]) * 1024
     return 0
 
-config, old_path = sys.argv[1], sys.argv[2]
+config = sys.argv[1]
 case = ss.load_case("package_delivery_heterogeneous")
 dfa = scltl_to_dfa(case.formula, atoms=case.regions.atoms)
 wp = case.waypoints
-if config == "before":
-    spec = importlib.util.spec_from_file_location("stochsynth.layers._bench_old_waypoints", old_path)
-    module = importlib.util.module_from_spec(spec)
-    sys.modules[spec.name] = module
-    spec.loader.exec_module(module)
-    build = module.build_roadmap
-    kwargs = dict(eps_w=waypoint_precision(case.system, wp.K, wp.delta), max_rounds=wp.max_rounds,
-                  samples=wp.samples, K=wp.K, steps=wp.steps, delta_w=wp.delta)
-else:  # this tree's options: the sampler and the tube as objects
-    from stochsynth.roadmap import GoalSampler, UniformSampler, WaypointTube, build_roadmap as build
-    tube = WaypointTube(K=wp.K, steps=wp.steps, delta_w=wp.delta)
-    kwargs = dict(sampler=UniformSampler(wp.samples, max_rounds=wp.max_rounds), tube=tube)
-    if config == "goal":
-        kwargs = dict(sampler=GoalSampler(wp.samples, entry_box=case.grid.region, max_rounds=40),
-                      tube=WaypointTube(K=wp.K, steps=wp.steps, delta_w=wp.delta, tube="covariance"))
+kwargs = dict(sampler=UniformSampler(wp.samples, max_rounds=wp.max_rounds),
+              tube=WaypointTube(K=wp.K, steps=wp.steps, delta_w=wp.delta))
+if config == "goal":
+    kwargs = dict(sampler=GoalSampler(wp.samples, entry_box=case.grid.region, max_rounds=40),
+                  tube=WaypointTube(K=wp.K, steps=wp.steps, delta_w=wp.delta, tube="covariance"))
 def run():
     return build(case.system, case.regions, dfa, rng=np.random.default_rng(wp.seed), **kwargs)
 
@@ -89,16 +75,8 @@ print(json.dumps(dict(seconds=seconds, rss_growth=max(0, peak - base), traced_pe
 """
 
 
-def _old_module(rev: str, directory: Path) -> Path:
-    text = subprocess.run(["git", "-C", str(ROOT), "show", f"{rev}:src/stochsynth/layers/waypoints.py"],
-                          check=True, capture_output=True, text=True).stdout
-    path = directory / "old_waypoints.py"
-    path.write_text(text)
-    return path
-
-
-def _run(config: str, old_path: Path) -> dict:
-    out = subprocess.run([sys.executable, "-c", _WORKER, config, str(old_path)], check=True,
+def _run(config: str) -> dict:
+    out = subprocess.run([sys.executable, "-c", _WORKER, config], check=True,
                          capture_output=True, text=True, env={**os.environ, "OPENBLAS_NUM_THREADS": "1"})
     return json.loads(out.stdout.strip().splitlines()[-1])
 
@@ -106,14 +84,8 @@ def _run(config: str, old_path: Path) -> dict:
 def main(argv=None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--repeat", type=int, default=3)
-    parser.add_argument("--base", default=BASE_REV, help="git revision of the 'before' roadmap module")
     args = parser.parse_args(argv)
-    with tempfile.TemporaryDirectory() as tmp:
-        old = _old_module(args.base, Path(tmp))
-        rows = []
-        for config in ("before", "uniform", "goal"):
-            runs = [_run(config, old) for _ in range(args.repeat)]
-            rows.append((config, runs))
+    rows = [(config, [_run(config) for _ in range(args.repeat)]) for config in ("uniform", "goal")]
     mb = 1024 * 1024
     print(f"roadmap of package_delivery_heterogeneous, {args.repeat} fresh processes each")
     print("| config | time (s, median) | peak RSS growth (MB, max) | tracemalloc peak (MB, max) "
