@@ -228,6 +228,38 @@ def test_an_undiscounted_solve_seeds_the_accelerated_iteration_and_is_trusted_fo
         assert out.sweeps < evaluate_stationary(operator, tol).sweeps
 
 
+def test_sweeps_to_tolerance_zero_stay_below_the_policys_values_in_extended_precision(result):
+    """Every sweep is lowered by the rounding slack: run to a change of 0, the values stay below the
+    fixed point of the kernel's own chain, solved here and refined with longdouble residuals (without
+    the slack they ended up to 2.5e-17 above it on this problem)."""
+    q = result.initial_dfa_state([0.0])
+    kernel = result.problem.grid.abstraction.kernel_impl
+    chosen = np.asarray(result.policy.decisions.grid_input[0, q], dtype=int)
+    P = np.zeros((CELLS, CELLS))
+    for u in np.unique(chosen):
+        rows = np.flatnonzero(chosen == u)
+        P[rows] = kernel.matrix(int(u), -1.0, cells=rows).toarray()
+    r = (H / 2) / (1 - abs(A1 + K1))
+    centres = LOW + H * (np.arange(CELLS) + 0.5)
+    goal = (centres - r >= 0.93) & (centres + r <= 1.61)
+    live = (centres - r >= -1.57) & (centres + r <= 1.61) & ~goal
+    Q = np.where(live[None, :], P, 0.0)  # every row: a cell's value reads its successors' labels
+    b = P[:, goal].astype(np.longdouble).sum(axis=1)
+    x = np.linalg.solve(np.eye(CELLS) - Q, b.astype(float)).astype(np.longdouble)
+    for _ in range(4):  # refinement: the residual in longdouble
+        residual = b + Q.astype(np.longdouble) @ x - x
+        x = x + np.linalg.solve(np.eye(CELLS) - Q, residual.astype(float)).astype(np.longdouble)
+    assert float(np.max(np.abs(b + Q.astype(np.longdouble) @ x - x))) < 1e-18
+    operator = ProductOperator(result.problem).fixed(result.policy.decisions)
+    for kw in ({"evaluation": "sweeps"},
+               {"solved": result.fixed_point_values, "solve_discount": result.stats.discount}):
+        out = evaluate_stationary(operator, Tolerance(0.0, 400000), **kw)
+        ours = np.asarray(out.values.grid[0, q]).astype(np.longdouble)
+        assert out.converged
+        assert np.all(ours <= x), float(np.max(ours - x))  # every cell: its successors decide
+        assert float(np.max(x - ours)) < 1e-9  # the slack costs little
+
+
 # -- one DFA component at a time ------------------------------------------------------------------------
 
 @pytest.mark.parametrize("formula", ["safe U goal", "F a & F b", "!o U (p & (!o U d))", "F (a & F (b & F c))",

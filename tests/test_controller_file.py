@@ -207,6 +207,28 @@ def test_a_seeded_evaluation_is_stored_and_files_without_the_flag_read_as_unseed
     assert "\n" not in str(info.value)
 
 
+def test_verify_refuses_stored_values_above_the_recomputed_ones_within_the_tolerance(tmp_path, unbounded, point):
+    """The tolerance is two-sided, the certificate is not: stored values raised by 1e-10 (inside
+    the 1e-9 tolerance) are above what the re-evaluation certifies and fail; lowered by 1e-10 they
+    are still certified and pass. The same for a point start's bound."""
+    path = unbounded.save(tmp_path / "u.ctrl")
+    file, arrays = read_controller_file(path)
+    data = arrays["values/grid/data"]
+    for shift, passes in ((1e-10, False), (-1e-10, True)):
+        moved = {**arrays, "values/grid/data": np.clip(np.where(data > 1e-3, data + shift, data), 0.0, 1.0)}
+        report = verify_controller(_reseal(tmp_path / f"u{shift}.ctrl", file.header, moved))
+        assert report.passed is passes, str(report)
+        assert report.max_difference <= 2e-10
+        assert passes or "exceed the recomputed" in " ".join(report.reasons)
+    path = point.save(tmp_path / "p.ctrl")
+    file, arrays = read_controller_file(path)
+    for shift, passes in ((1e-10, False), (-1e-10, True)):
+        header = json.loads(json.dumps(file.header))
+        header["point_start"]["bound"] += shift
+        report = verify_controller(_reseal(tmp_path / f"p{shift}.ctrl", header, arrays))
+        assert report.passed is passes, str(report)
+
+
 def _dicts(tree):
     """Every dict in a JSON tree."""
     if isinstance(tree, dict):

@@ -287,8 +287,10 @@ def test_the_blur_is_chosen_once_by_the_noise_and_both_blurs_agree(k):
     assert type(build_abstraction(correlated, g, U, sublattice=k).transition_kernel._blur) is FFTBlur
     W = np.random.default_rng(6).uniform(size=(2, g.n_cells))
     index = (Ellipsis,) + np.ix_(*separable._blur.read)
-    np.testing.assert_allclose(fft.blur(W)[index], separable.blur(W)[index], rtol=0.0, atol=1e-12)
+    # the FFT blur lies below by its error margin (about 3e-12 here), never above
+    below = separable.blur(W)[index] - fft.blur(W)[index]
+    assert np.all(below >= -1e-15) and np.max(below) < 1e-10
     for r in np.ndindex(k, k):
         np.testing.assert_allclose(fft.kernel_for(r), separable.kernel_for(r), rtol=0.0, atol=1e-15)
     for a, b in [(fft.expectation(W), separable.expectation(W)), (fft.max_expectation(W), separable.max_expectation(W))]:
-        np.testing.assert_allclose(a, b, rtol=0.0, atol=1e-12)
+        assert np.all(b - a >= -1e-15) and np.max(b - a) < 1e-10

@@ -21,8 +21,14 @@ from stochsynth.workflow import parse_case, run_case
 A1, B1, K1, SIGMA, H, U, LOW, CELLS = 0.9, 1.0, -0.6, 0.25, 0.08, 0.3, -2.0, 50
 SYS1 = ss.LinearStochasticSystem(A=[[A1]], B=[[B1]], Bw=[[SIGMA]], states=([LOW], [LOW + CELLS * H]), inputs=([-U], [U]))
 REGIONS = ss.RegionSet({"goal": {"lower": [0.93], "upper": [1.61]}, "safe": {"lower": [-1.57], "upper": [1.61]}})
-#: Recorded floats are compared to a few ulps (the sums of 150 values); sweep counts exactly.
-REL = 1e-13
+#: Recorded floats are met from below within this (the sums of 150 values): every sweep now lowers
+#: its values by the rounding slack (docs/theory/synthesis.md section 2), which the recording
+#: predates; sweep counts exactly.
+BELOW = 1e-9
+
+
+def _met_from_below(value: float, recorded: float) -> bool:
+    return recorded - BELOW <= value <= recorded * (1 + 1e-15)
 
 
 def _problem(horizon=None):
@@ -75,24 +81,24 @@ def test_a_tolerance_gives_what_the_old_keywords_gave():
     assert tight.stats.termination == Tolerance(1e-10, 20000)
     assert (tight.stats.sweeps, tight.stats.evaluation_sweeps) == (260, 317)
     assert tight.stats.converged and tight.stats.evaluation_converged and tight.certified
-    assert tight.stats.final_change == pytest.approx(9.11755115851065e-11, rel=REL)
-    assert float(np.sum(tight.values.grid)) == pytest.approx(96.01754205543298, rel=REL)
-    assert float(np.sum(tight.fixed_point_values.grid)) == pytest.approx(95.94283352384704, rel=REL)
-    assert float(tight.values.grid[0, 0, 25]) == pytest.approx(0.9983195664737785, rel=REL)
+    assert tight.stats.final_change == pytest.approx(9.11755115851065e-11, abs=BELOW)
+    assert _met_from_below(float(np.sum(tight.values.grid)), 96.01754205543298)
+    assert _met_from_below(float(np.sum(tight.fixed_point_values.grid)), 95.94283352384704)
+    assert _met_from_below(float(tight.values.grid[0, 0, 25]), 0.9983195664737785)
 
     short = synthesize(_problem(), termination=Tolerance(max_sweeps=3), evaluation="sweeps", progress=False)
     assert (short.stats.sweeps, short.stats.evaluation_sweeps) == (3, 3) and not short.stats.converged
-    assert short.stats.final_change == pytest.approx(0.18778818377685708, rel=REL)
-    assert float(np.sum(short.values.grid)) == pytest.approx(66.80389569114087, rel=REL)
-    assert float(np.sum(short.fixed_point_values.grid)) == pytest.approx(66.83461973481063, rel=REL)
+    assert short.stats.final_change == pytest.approx(0.18778818377685708, abs=BELOW)
+    assert _met_from_below(float(np.sum(short.values.grid)), 66.80389569114087)
+    assert _met_from_below(float(np.sum(short.fixed_point_values.grid)), 66.83461973481063)
 
 
 def test_a_bounded_problem_makes_its_horizon_whatever_the_tolerance():
     """``tolerance=1e-3, max_iterations=2`` on a 5-step problem: 5 sweeps, as with the defaults."""
     result = synthesize(_problem(horizon=5), termination=Tolerance(1e-3, 2), progress=False)
     assert result.stats.termination == FixedHorizon(5) and result.stats.sweeps == 5
-    assert float(np.sum(result.values.grid)) == pytest.approx(72.43971010975825, rel=REL)
-    assert float(result.values.grid[0, 0, 25]) == pytest.approx(0.4892781755706018, rel=REL)
+    assert _met_from_below(float(np.sum(result.values.grid)), 72.43971010975825)
+    assert _met_from_below(float(result.values.grid[0, 0, 25]), 0.4892781755706018)
     default = synthesize(_problem(horizon=5), progress=False)
     assert np.array_equal(default.values.grid, result.values.grid)
 
@@ -104,7 +110,7 @@ def test_evaluate_policy_takes_its_synthesis_termination():
     values, sweeps, converged = evaluate_policy(problem, result.policy, termination=Tolerance(1e-10, 20000),
                                                 evaluation="sweeps")
     assert (sweeps, converged) == (317, True)
-    assert float(np.sum(values.grid)) == pytest.approx(96.01754205543298, rel=REL)
+    assert _met_from_below(float(np.sum(values.grid)), 96.01754205543298)
     _one_line_error(lambda: evaluate_policy(problem, result.policy, termination=FixedHorizon(3)), "termination")
     bounded = _problem(horizon=5)
     policy = synthesize(bounded, progress=False).policy
@@ -112,7 +118,7 @@ def test_evaluate_policy_takes_its_synthesis_termination():
     for termination in (FixedHorizon(5), Tolerance(1e-3, 2)):
         values, sweeps, converged = evaluate_policy(bounded, policy, termination=termination)
         assert (sweeps, converged) == (5, True)
-        assert float(np.sum(values.grid)) == pytest.approx(72.43971010975825, rel=REL)
+        assert _met_from_below(float(np.sum(values.grid)), 72.43971010975825)
 
 
 def test_the_case_file_keeps_its_keys_and_gives_their_tolerance():
@@ -129,6 +135,6 @@ def test_the_case_file_keeps_its_keys_and_gives_their_tolerance():
     result = run_case(case, quiet=True).result
     assert result.stats.termination == Tolerance(1e-5, 7)
     assert (result.stats.sweeps, result.stats.evaluation_sweeps) == (7, 7)
-    assert result.stats.final_change == pytest.approx(0.12737574335492835, rel=REL)
-    assert float(np.sum(result.values.grid)) == pytest.approx(79.32296246141601, rel=REL)
-    assert float(np.sum(result.fixed_point_values.grid)) == pytest.approx(79.31371485089099, rel=REL)
+    assert result.stats.final_change == pytest.approx(0.12737574335492835, abs=BELOW)
+    assert _met_from_below(float(np.sum(result.values.grid)), 79.32296246141601)
+    assert _met_from_below(float(np.sum(result.fixed_point_values.grid)), 79.31371485089099)

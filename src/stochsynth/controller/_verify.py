@@ -26,6 +26,7 @@ from ..synthesis import (
     SynthesisProblem,
     SynthesisResult,
     Values,
+    certified_margin,
     evaluate_policy,
     point_start,
 )
@@ -45,8 +46,10 @@ class VerifyReport:
     ----------
     file : ControllerFile
     passed : bool
-        The recomputed values agree with the stored ones within :attr:`tolerance`, the stored
-        bound was certified, and so is the rebuilt problem.
+        The recomputed values agree with the stored ones within :attr:`tolerance` and none of
+        the stored ones lies above its recomputed value by more than
+        :func:`stochsynth.synthesis.certified_margin` (the recomputed values are what the
+        re-evaluation certifies), the stored bound was certified, and so is the rebuilt problem.
     max_difference : float
         Largest ``|recomputed - stored|`` over every value.
     tolerance : float
@@ -107,6 +110,15 @@ def _difference(a: Values, b: Values) -> float:
     return out
 
 
+def _excess(stored: Values, recomputed: Values) -> float:
+    """``max(stored - recomputed)`` over every value (0 when none is above)."""
+    out = 0.0
+    for x, y in ((stored.grid, recomputed.grid), (stored.waypoint, recomputed.waypoint)):
+        if x is not None and y is not None:
+            out = max(out, float(np.max(np.asarray(x) - np.asarray(y), initial=0.0)))
+    return out
+
+
 def verify_controller(path, *, tolerance: float = VERIFY_TOLERANCE) -> VerifyReport:
     """Re-evaluate a stored controller on a rebuilt abstraction and compare with what it stores.
 
@@ -146,6 +158,11 @@ def verify_controller(path, *, tolerance: float = VERIFY_TOLERANCE) -> VerifyRep
     diff = _difference(values, result.values)
     if not diff <= tolerance:  # NaN included
         reasons.append(f"the stored policy's values differ from the stored certified values by up to {diff:.3g}")
+    margin = certified_margin(problem)  # the recomputed values lie this far below the policy's, at least
+    excess = _excess(result.values, values)
+    if diff <= tolerance and not excess <= margin:
+        reasons.append(f"the stored certified values exceed the recomputed ones by up to {excess:.3g} (more than "
+                       f"{margin:.1g}): they are above what the re-evaluation certifies")
     if not file.certified:
         reasons.append("the file's bound was not certified: " + "; ".join(file.header["certification"]))
     reasons += [f"the rebuilt problem is not certified: {why}" for why in problem.certification.reasons]
@@ -156,8 +173,10 @@ def verify_controller(path, *, tolerance: float = VERIFY_TOLERANCE) -> VerifyRep
         stored_bound = float(point.bound)
         again = point_start(fresh, point.x0, dfa=point.dfa, horizon=point.horizon)
         recomputed = float(again.bound)
-        if not abs(recomputed - stored_bound) <= tolerance:
-            reasons.append(f"the point start's bound differs: stored {stored_bound:.10g}, recomputed {recomputed:.10g}")
+        if not abs(recomputed - stored_bound) <= tolerance or not stored_bound - recomputed <= margin:
+            reasons.append(f"the point start's bound differs: stored {stored_bound:.10g}, recomputed {recomputed:.10g}"
+                           + ("" if stored_bound <= recomputed else " (a stored bound above the recomputed one is not "
+                                                                    "certified by it)"))
         same_input = (point.u is None and again.u is None) or (
             point.u is not None and again.u is not None and np.array_equal(point.u, again.u))
         if point.q != again.q or point.u_index != again.u_index or not same_input:

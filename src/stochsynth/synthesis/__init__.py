@@ -10,6 +10,7 @@
 
 from ._certification import Certification
 from ._evaluate import evaluate_policy
+from ._grid_backup import certified_margin
 from ._layers import GridLayers
 from ._operator import Values
 from ._point_start import PointStart, first_label_state, point_start, point_start_problem
@@ -34,6 +35,7 @@ __all__ = [
     "Tolerance",
     "ValueStats",
     "Values",
+    "certified_margin",
     "default_discount",
     "evaluate_policy",
     "first_label_state",

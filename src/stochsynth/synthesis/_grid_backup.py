@@ -3,17 +3,51 @@
 ``V'(xhat, q, i) = max_j L(M_j(xhat, q) - delta_ij)`` with ``M_j = max_uhat E_uhat[W_j]`` and
 ``W_j(xhat+, q) = min_{q+ in Q+_eps_j(q, yhat+)} V(xhat+, q+, j)``, ``L`` the clip to [0, 1].
 Value arrays hold 1 on accepting DFA states and 0 on traps; the sink (outside the grid) is 0.
+Every computed value is lowered by :func:`value_rounding` before the clip, so that it lies below
+the exact step of the values it read (docs/theory/synthesis.md section 2).
 """
 
 from __future__ import annotations
 
 import numpy as np
 
-from .._numerics import c_strides
+from .._numerics import UNIT_ROUNDOFF, c_strides
 from ..model import BoxMargin, BoxRegion
 from ..spec import possible_letters, possible_letters_of_boxes, possible_letters_on_lattice, successor_sets
 
-__all__ = ["GridBackup", "FixedGridStep"]
+__all__ = ["ROUNDING_SLACK", "GridBackup", "FixedGridStep", "certified_margin", "value_rounding"]
+
+#: Least bound on the rounding of one computed value of a sweep (values in [0, 1]).
+ROUNDING_SLACK = 1e-13
+
+
+def value_rounding(terms: float) -> float:
+    """``max(ROUNDING_SLACK, 2 (terms + 8) u)``: at least twice the rounding of one computed value.
+
+    A value sums ``terms`` products of masses and values in [0, 1] (the kernel's
+    ``summed_terms``), then takes the worst successor, subtracts delta and clips: at most
+    ``(terms + 6) u`` of rounding (``u`` the unit round-off).
+
+    Parameters
+    ----------
+    terms : float
+    """
+    return max(ROUNDING_SLACK, 2.0 * (float(terms) + 8.0) * UNIT_ROUNDOFF)
+
+
+def certified_margin(problem) -> float:
+    """How far below the exact step of what it read every computed value lies, at least.
+
+    Each sweep lowers its values by the slack (:func:`value_rounding`, :data:`ROUNDING_SLACK` for
+    waypoints) of which rounding takes at most half: ``ROUNDING_SLACK / 2``; 0 for a robust
+    abstraction, whose operator subtracts its own rounding.  A stored value above a recomputed
+    one by more than this is not certified by the recomputation (``verify_controller``).
+
+    Parameters
+    ----------
+    problem : SynthesisProblem
+    """
+    return 0.0 if problem.grid is not None and problem.grid.robust else 0.5 * ROUNDING_SLACK
 
 
 def _input_dtype(n_inputs: int):
@@ -134,6 +168,8 @@ class GridBackup:
         self.n_cells = grid.n_cells
         self.input_dtype = _input_dtype(self.abstraction.inputs.n_inputs)
         self.layer_dtype = np.uint8 if self.n_layers < 256 else np.uint16
+        # a robust abstraction's operator subtracts its own rounding (docs/theory/nonlinear.md)
+        self.rounding = 0.0 if layers.robust else value_rounding(self.abstraction.kernel_impl.summed_terms)
 
     def initial(self) -> np.ndarray:
         """``V_0``: 1 on accepting states, 0 elsewhere, shape ``(NR, n_states, N)``."""
@@ -234,6 +270,7 @@ class GridBackup:
             for i in range(nr):
                 picked = np.take_along_axis(M, fixed[i][None], axis=0)[0]
                 out[i] = picked - self.delta[i][fixed[i]]
+            out -= self.rounding
             np.clip(out, 0.0, 1.0, out=out)
             return out, fixed
         choice = np.zeros(M.shape, dtype=np.int64)
@@ -245,6 +282,7 @@ class GridBackup:
                 np.copyto(best, cand, where=better)
                 choice[i][better] = j
             out[i] = best
+        out -= self.rounding
         np.clip(out, 0.0, 1.0, out=out)
         return out, choice
 
@@ -286,6 +324,7 @@ class FixedGridStep:
         for i in range(b.n_layers):
             for j, chosen in self.choices[i]:
                 np.copyto(part[i], self.operators[i].finish(prepared[j]) - b.delta[i, j], where=chosen)
+        part -= b.rounding
         np.clip(part, 0.0, 1.0, out=part)
         if b.masks is not None:
             part = np.where(b.masks[:, None, :], part, 0.0)

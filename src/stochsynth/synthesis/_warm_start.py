@@ -12,8 +12,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .._numerics import UNIT_ROUNDOFF
 from ._anderson import anderson_fixed_point
+from ._grid_backup import ROUNDING_SLACK, value_rounding
 from ._operator import FixedPolicyOperator, Values
 from ._problem import SynthesisProblem
 from ._termination import Tolerance
@@ -27,9 +27,6 @@ ANDERSON_MEMORY = 24
 ANDERSON_WINDOW_BYTES = 512 * 2**20
 #: Residual ``max |gamma T_pi(V) - V|`` at which the accelerated fixed point stops.
 ANDERSON_RESIDUAL = 1e-13
-#: Least absolute slack for the rounding of one computed value of ``T_pi`` in the certificate
-#: (:func:`rounding_slack` raises it for kernels with long rows).
-ROUNDING_SLACK = 1e-13
 
 def anderson_memory(n_values: int) -> int:
     """Differences the window keeps for ``n_values`` live values: ``ANDERSON_MEMORY`` or fewer
@@ -66,8 +63,7 @@ def rounding_slack(problem: SynthesisProblem | None) -> float:
     """
     if problem is None or problem.grid is None:
         return ROUNDING_SLACK
-    terms = float(problem.grid.abstraction.kernel_impl.summed_terms)
-    return max(ROUNDING_SLACK, 2.0 * (terms + 8.0) * UNIT_ROUNDOFF)
+    return value_rounding(problem.grid.abstraction.kernel_impl.summed_terms)
 
 
 def warm_start_discount(tolerance: float) -> float:
@@ -211,7 +207,7 @@ def lowered_sub_solution(F, x: np.ndarray, fx: np.ndarray, gamma: float, *,
     """
     excess = max(ANDERSON_RESIDUAL, float(np.max(x - fx, initial=0.0)))
     shift = (excess + 2.0 * slack) / (1.0 - gamma)
-    W = np.maximum(x - shift, 0.0)
+    W = np.clip(x - shift, 0.0, 1.0)
     return (W if is_sub_solution(F, W, slack=slack) else None), shift
 
 

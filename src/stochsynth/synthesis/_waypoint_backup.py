@@ -15,6 +15,8 @@ from typing import Literal, overload
 
 import numpy as np
 
+from ._grid_backup import ROUNDING_SLACK
+
 __all__ = ["Groups", "WaypointBackup"]
 
 
@@ -167,7 +169,8 @@ class WaypointBackup:
             if self.steps > steps_to_go:
                 continued = np.zeros_like(continued)
             accept = np.where(self.accept_at <= steps_to_go, accept, 0.0)
-        return np.where(self.running, continued, accept)
+        # lowered by the rounding of the products and powers: below the exact values (then >= 0)
+        return np.where(self.running, continued, accept) - ROUNDING_SLACK
 
     def _finish(self, V: np.ndarray) -> np.ndarray:
         V = np.maximum(V, 0.0)

@@ -424,17 +424,21 @@ class FFTBlur(Blur):
         b = X.ndim - d
         out = np.zeros(X.shape[:b] + lat.G)
         axes = tuple(range(b, b + d))
-        # The FFT convolution's error is bounded in the 2-norm, ||err||_2 <= c log2(n) u ||x||_2 ||k||_2
-        # (Higham, Accuracy and Stability, sec. 24.1), which bounds every entry; c = _FFT_SAFETY
-        # covers the three transforms and the product.
-        flat = W.reshape(-1, W.shape[-1]) if W.size else np.zeros((1, 1))
-        scale = float(np.sqrt(np.max(np.einsum("bi,bi->b", flat, flat))))
-        margin = _FFT_SAFETY * np.finfo(float).eps * math.log2(max(2, int(np.prod(lat.S)))) * scale
+        # The FFT convolution's error in the 2-norm, which bounds every entry (docs/theory/kernels.md
+        # section 3): ||err||_2 <= c log2(n) u (2 ||x||_2 ||k||_1 + ||x||_1 ||k||_2) (Higham, Accuracy
+        # and Stability, Thm. 24.2 for each transform; ||F x||_inf <= ||x||_1 for the products);
+        # c = _FFT_SAFETY covers the three transforms and the product.
+        flat = np.abs(W.reshape(-1, W.shape[-1])) if W.size else np.zeros((1, 1))
+        norm2 = float(np.sqrt(np.max(np.einsum("bi,bi->b", flat, flat))))
+        norm1 = float(np.max(np.sum(flat, axis=1)))
         nonneg = bool(np.all(W >= 0.0))
         for r in np.ndindex(*(k,) * d):
             K = self.nd_kernels[r]
+            size = int(np.prod([X.shape[b + i] + K.shape[i] - 1 for i in range(d)]))  # the transforms' length
+            margin = _FFT_SAFETY * np.finfo(float).eps * math.log2(max(2, size)) * (
+                2.0 * norm2 * float(np.sum(np.abs(K))) + norm1 * float(np.sqrt(np.sum(K * K))))
             flipped = K[(slice(None, None, -1),) * d].reshape((1,) * b + K.shape)
-            Y = signal.fftconvolve(X, flipped, mode="same", axes=axes) - margin * float(np.sqrt(np.sum(K * K)))
+            Y = signal.fftconvolve(X, flipped, mode="same", axes=axes) - margin
             if nonneg:
                 np.maximum(Y, 0.0, out=Y)
             for i in range(d):  # the sentinel slices are exactly zero
