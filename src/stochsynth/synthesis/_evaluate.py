@@ -105,12 +105,13 @@ def evaluate_stationary(operator: FixedPolicyOperator, tolerance: Tolerance, *,
                         solved: Values | None = None, solve_discount: float = 1.0) -> StationaryEvaluation:
     """The certified values of a stationary policy: sweeps of ``T_pi`` until a change ``<= tolerance``.
 
-    With ``"accelerated"``, per DFA component: :data:`PROBE_SWEEPS` sweeps from 0 (1 from
-    :func:`solve_warm_start` where it passes its check), a few more that measure their rate, and
-    when more than :data:`ACCELERATE_AFTER` are predicted to remain, the sweeps go on from the
-    larger of the last sweep and :func:`certified_warm_start` (both lie below their image and
-    below ``V_pi``, so their maximum does).  An undiscounted solve's iterate instead seeds
-    :func:`certified_warm_start` at once (grid layers only; docs/theory/synthesis.md section 7).
+    With ``"accelerated"``, per DFA component: :data:`PROBE_SWEEPS` sweeps from 0, a few more
+    that measure their rate, and when more than :data:`ACCELERATE_AFTER` are predicted to remain,
+    the sweeps go on from the larger of the last sweep and :func:`certified_warm_start` (both lie
+    below their image and below ``V_pi``, so their maximum does).  Given the solve's iterate
+    (grid layers), it seeds :func:`certified_warm_start` at once, and the sweeps begin at the
+    larger of that start and :func:`solve_warm_start` where it passes its check
+    (docs/theory/synthesis.md section 7).
 
     Parameters
     ----------
@@ -132,18 +133,17 @@ def evaluate_stationary(operator: FixedPolicyOperator, tolerance: Tolerance, *,
         run = iterate(operator, tolerance, record=False, progress=progress, label=_LABEL)
         return StationaryEvaluation(run.values.frozen(), run.sweeps, run.converged, evaluation, ())
     start, sweeps = (None, 0) if solved is None else solve_warm_start(operator, solved, solve_discount)
-    # the solve's iterate seeds the accelerated iteration where it is no certified start; not with
-    # waypoints, whose slower coupled iteration measured no gain from it
-    seed = solved if start is None and operator.base.waypoint is None else None
+    # the solve's iterate seeds the accelerated iteration (grid layers; with waypoints, whose
+    # coupled iteration measured no gain from it, the sweeps from 0 probe first)
+    seed = solved if operator.base.waypoint is None else None
     values = operator.initial() if start is None else start
     converged, warm_starts = True, []
     for rows in _components(operator):
         part = operator if rows is None else _ComponentOperator(operator, rows, values)
         if seed is not None:
-            run, warm = _seeded(part, tolerance, progress, seed)
+            run, warm = _seeded(part, tolerance, progress, seed, start=values if rows is None else None)
         else:
-            run, warm = _accelerated(part, tolerance, progress, start=values if rows is None else None,
-                                     probe_sweeps=PROBE_SWEEPS if start is None else 1)
+            run, warm = _accelerated(part, tolerance, progress)
         if warm is not None:
             warm_starts.append(warm)
             sweeps += warm.sweeps
@@ -151,13 +151,11 @@ def evaluate_stationary(operator: FixedPolicyOperator, tolerance: Tolerance, *,
     return StationaryEvaluation(values.frozen(), sweeps, converged, evaluation, tuple(warm_starts), start is not None)
 
 
-def _accelerated(part, tolerance: Tolerance, progress: bool = False, *, start: Values | None = None,
-                 probe_sweeps: int = PROBE_SWEEPS):
-    """Sweeps of one component from ``start`` (default: its initial values, a certified start
-    below its image), from a certified warm start when the rate says it pays."""
+def _accelerated(part, tolerance: Tolerance, progress: bool = False):
+    """Sweeps of one component from 0, from a certified warm start when the rate says it pays."""
     budget = tolerance.max_sweeps
-    probe = iterate(part, Tolerance(tolerance.tolerance, min(probe_sweeps, budget)), record=False,
-                    progress=progress, label=_LABEL, start=start)
+    probe = iterate(part, Tolerance(tolerance.tolerance, min(PROBE_SWEEPS, budget)), record=False,
+                    progress=progress, label=_LABEL)
     if probe.converged or probe.sweeps >= budget:
         return probe, None
     first_change = probe.final_change
@@ -181,12 +179,14 @@ def _accelerated(part, tolerance: Tolerance, progress: bool = False, *, start: V
     return _counted(run, done + run.sweeps), warm
 
 
-def _seeded(part, tolerance: Tolerance, progress: bool, seed: Values):
-    """Sweeps of one component from a certified warm start whose accelerated iteration begins at
-    ``seed`` (the solve's last iterate, near the policy's values): no probe; from 0 if its check fails."""
+def _seeded(part, tolerance: Tolerance, progress: bool, seed: Values, *, start: Values | None = None):
+    """Sweeps of one component from the larger of ``start`` (default: its initial values; a
+    certified start) and a certified warm start whose accelerated iteration begins at ``seed``
+    (the solve's last iterate, near the policy's values): no probe."""
     warm = certified_warm_start(part, tolerance, start=seed)
-    start = None if warm.values is None else _larger(part.initial(), warm.values)
-    run = iterate(part, tolerance, record=False, start=start, progress=progress, label=_LABEL)
+    base = part.initial() if start is None else start
+    run = iterate(part, tolerance, record=False, start=base if warm.values is None else _larger(base, warm.values),
+                  progress=progress, label=_LABEL)
     return run, warm
 
 
