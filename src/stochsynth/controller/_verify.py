@@ -102,21 +102,15 @@ def _rebuilt_layers(restored: GridLayers) -> tuple[GridLayers, tuple[str, ...]]:
     return GridLayers(ab, eps=restored.eps, delta=restored.delta, D=restored.D, K=restored.K, masks=restored.masks), ()
 
 
-def _difference(a: Values, b: Values) -> float:
-    out = 0.0
-    for x, y in ((a.grid, b.grid), (a.waypoint, b.waypoint)):
+def _differences(recomputed: Values, stored: Values) -> tuple[float, float]:
+    """``max |recomputed - stored|`` and ``max(stored - recomputed)`` over every value (0 when none)."""
+    largest = excess = 0.0
+    for x, y in ((recomputed.grid, stored.grid), (recomputed.waypoint, stored.waypoint)):
         if x is not None and y is not None:
-            out = max(out, float(np.max(np.abs(np.asarray(x) - np.asarray(y)), initial=0.0)))
-    return out
-
-
-def _excess(stored: Values, recomputed: Values) -> float:
-    """``max(stored - recomputed)`` over every value (0 when none is above)."""
-    out = 0.0
-    for x, y in ((stored.grid, recomputed.grid), (stored.waypoint, recomputed.waypoint)):
-        if x is not None and y is not None:
-            out = max(out, float(np.max(np.asarray(x) - np.asarray(y), initial=0.0)))
-    return out
+            d = np.asarray(y) - np.asarray(x)
+            largest = max(largest, float(np.max(np.abs(d), initial=0.0)))
+            excess = max(excess, float(np.max(d, initial=0.0)))
+    return largest, excess
 
 
 def verify_controller(path, *, tolerance: float = VERIFY_TOLERANCE) -> VerifyReport:
@@ -155,11 +149,10 @@ def verify_controller(path, *, tolerance: float = VERIFY_TOLERANCE) -> VerifyRep
     values, sweeps, _ = evaluate_policy(problem, result.policy, termination=result.stats.termination,
                                         evaluation=method, solved=result.fixed_point_values if seeded else None,
                                         solve_discount=result.stats.discount)
-    diff = _difference(values, result.values)
+    diff, excess = _differences(values, result.values)
     if not diff <= tolerance:  # NaN included
         reasons.append(f"the stored policy's values differ from the stored certified values by up to {diff:.3g}")
     margin = certified_margin(problem)  # the recomputed values lie this far below the policy's, at least
-    excess = _excess(result.values, values)
     if diff <= tolerance and not excess <= margin:
         reasons.append(f"the stored certified values exceed the recomputed ones by up to {excess:.3g} (more than "
                        f"{margin:.1g}): they are above what the re-evaluation certifies")
