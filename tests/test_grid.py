@@ -52,6 +52,22 @@ def test_project_outside_is_sink_and_faces():
     assert g.project(np.zeros((3, 4, 2))).shape == (3, 4)
 
 
+def test_diverged_states_lie_outside_without_a_warning():
+    """A closed loop that diverges (an unstable A) reaches inf and then nan; such a state, and one
+    beyond int64's range of cells, is outside the grid (the sink), with no cast warning."""
+    import warnings
+
+    g = Grid(([-9.0, -5.0], [5.0, 3.0]), (14, 8))
+    pts = np.array([[np.inf, 0.0], [0.0, -np.inf], [np.nan, 0.0], [1e300, 1e300], [-1e300, 0.0], [0.0, 0.0]])
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        idx = g.project(pts)
+        j = g.lattice_index(pts)
+    np.testing.assert_array_equal(idx[:5], g.sink)
+    assert idx[5] == g.project(np.zeros(2))
+    assert j[0, 0] > 10**18 and j[1, 1] < -10**18 and j[2, 0] == -1  # outside on the side it left
+
+
 def test_nearest_cell_and_locate_against_their_definitions():
     """nearest_cell: the cell of the per-axis index clipped to the grid; locate: project and the
     centre of the infinite lattice's cell (a cell's own centre inside), from the lattice formula."""

@@ -27,6 +27,9 @@ from ..model import Box
 
 __all__ = ["Grid", "InputGrid"]
 
+#: Lattice indices are clipped to +-this (far outside any grid, well inside int64).
+_FAR_INDEX = float(2**62)
+
 
 def _check_counts(name: str, counts, dim: int) -> tuple[int, ...]:
     """Validate per-axis cell counts: ``dim`` positive integers (a scalar is broadcast)."""
@@ -171,7 +174,8 @@ class Grid:
     def lattice_index(self, x) -> np.ndarray:
         """Per-axis index of the cell containing ``x`` on the infinite lattice extending the grid.
 
-        ``floor((x - lower) / h)``, unbounded (negative or ``>= cells`` outside the grid);
+        ``floor((x - lower) / h)``, unbounded (negative or ``>= cells`` outside the grid; beyond
+        ``2**62`` cells, or not finite, at ``+-2**62``, ``nan`` at -1: outside the grid too);
         points on the upper face of the box belong to the last cell.  Shape ``(..., d)``, int64.
 
         Parameters
@@ -179,7 +183,10 @@ class Grid:
         x : array_like, shape (..., d)
         """
         p = self._points(x)
-        j = np.floor((p - self.lower) / self.h).astype(np.int64)
+        q = np.floor((p - self.lower) / self.h)
+        if not np.all(np.isfinite(q)):  # a diverged state (inf, nan) lies outside, like one far away
+            q = np.nan_to_num(q, nan=-1.0, posinf=_FAR_INDEX, neginf=-_FAR_INDEX)
+        j = np.clip(q, -_FAR_INDEX, _FAR_INDEX).astype(np.int64)
         j -= (p == self.upper) & (j == self._counts)  # the upper face belongs to the last cell
         return j
 
