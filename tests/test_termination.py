@@ -55,10 +55,36 @@ def _one_line_error(call, field):
     ({"max_sweeps": 0}, "max_sweeps"),
     ({"max_sweeps": 2.0}, "max_sweeps"),
     ({"max_sweeps": True}, "max_sweeps"),
+    ({"max_sweeps": np.bool_(True)}, "max_sweeps"),
+    ({"max_sweeps": np.float64(100.0)}, "max_sweeps"),
+    ({"max_sweeps": "100"}, "max_sweeps"),
+    ({"tolerance": True}, "tolerance"),
+    ({"tolerance": np.bool_(False)}, "tolerance"),
+    ({"tolerance": "1e-6"}, "tolerance"),
+    ({"tolerance": None}, "tolerance"),
+    ({"tolerance": np.array([1e-6])}, "tolerance"),
 ])
 def test_tolerance_checks_its_fields_with_one_line_naming_the_field(kwargs, field):
     message = _one_line_error(lambda: Tolerance(**kwargs), field)
     assert repr(next(iter(kwargs.values()))) in message
+
+
+@pytest.mark.parametrize(("tolerance", "max_sweeps"), [
+    (np.float64(1e-6), np.int64(100)),
+    (np.float32(0.5), np.uint16(100)),
+    (np.int32(0), np.int8(100)),
+])
+def test_tolerance_takes_numpy_scalars_and_holds_python_numbers(tolerance, max_sweeps):
+    rule = Tolerance(tolerance, max_sweeps)
+    assert type(rule.tolerance) is float and type(rule.max_sweeps) is int
+    assert rule == Tolerance(float(tolerance), 100)
+
+
+def test_fixed_horizon_takes_a_numpy_integer_and_refuses_anything_else():
+    steps = FixedHorizon(np.int64(5)).steps
+    assert type(steps) is int and steps == 5
+    for bad in (-1, 2.0, True, np.bool_(True), "5"):
+        _one_line_error(lambda bad=bad: FixedHorizon(bad), "steps")
 
 
 def test_the_default_stopping_rule_is_the_options_one_and_reachable_from_the_top_level():

@@ -5,15 +5,15 @@ Messages name the argument and both shapes (``B must have shape (2, *), got shap
 
 from __future__ import annotations
 
-from numbers import Integral
+from numbers import Integral, Real
 
 import numpy as np
 from numpy.typing import DTypeLike
 
 from .errors import InvalidValueError, ShapeError
 
-__all__ = ["as_int", "as_matrix", "as_positive_definite", "as_vector", "check_cells", "check_index", "check_index_range",
-           "readonly_array", "require_finite"]
+__all__ = ["as_int", "as_matrix", "as_positive_definite", "as_real", "as_vector", "check_cells", "check_index",
+           "check_index_range", "readonly_array", "require_finite"]
 
 
 def require_finite(name: str, array) -> None:
@@ -125,6 +125,28 @@ def as_int(name: str, value, *, minimum: int | None = None, expected: str | None
     if minimum is not None and int(value) < minimum:
         raise InvalidValueError(f"{name} must be {expected}, got {int(value)}")
     return int(value)
+
+
+def as_real(name: str, value, *, expected: str = "a real number") -> float:
+    """``value`` as a Python float, checking it is a real number: an int, a float or a numpy
+    integer or floating scalar (not a bool, a string or an array).
+
+    Parameters
+    ----------
+    name : str
+        Named in the message.
+    value : object
+    expected : str
+        What the message says was expected.
+
+    Raises
+    ------
+    InvalidValueError
+        ``"{name} must be {expected}, got {value!r}"``.
+    """
+    if isinstance(value, (bool, np.bool_)) or not isinstance(value, (Real, np.integer, np.floating)):
+        raise InvalidValueError(f"{name} must be {expected}, got {value!r}")
+    return float(value)
 
 
 def check_index_range(name: str, values: np.ndarray, size: int) -> None:

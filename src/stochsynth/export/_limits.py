@@ -9,7 +9,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from .._options import DEFAULT_EXPORT_THRESHOLD
-from .._validation import as_int
+from .._validation import as_int, as_real
 from ..errors import InvalidValueError
 
 __all__ = ["ExportLimits", "check_chunk_cells", "check_limits", "check_threshold", "parse_size"]
@@ -56,9 +56,7 @@ def check_threshold(threshold) -> float:
     ----------
     threshold : float
     """
-    if isinstance(threshold, bool) or not isinstance(threshold, (int, float, np.floating, np.integer)):
-        raise InvalidValueError(f"threshold must be a float in [0, 1), got {threshold!r}")
-    t = float(threshold)
+    t = as_real("threshold", threshold, expected="a float in [0, 1)")
     if not (0.0 <= t < 1.0):
         raise InvalidValueError(f"threshold must be a float in [0, 1), got {threshold!r}")
     return t

@@ -6,6 +6,7 @@ import math
 from dataclasses import dataclass
 
 from .._options import DEFAULT_MAX_ITERATIONS, DEFAULT_TOLERANCE
+from .._validation import as_int, as_real
 from ..errors import InvalidValueError
 
 __all__ = ["FixedHorizon", "Termination", "Tolerance", "check_tolerance"]
@@ -18,14 +19,14 @@ class FixedHorizon:
     Parameters
     ----------
     steps : int
-        Number of time steps (``>= 0``); sweep ``k`` computes the values with ``k`` steps to go.
+        Number of time steps (``>= 0``; a numpy integer is held as an int); sweep ``k`` computes
+        the values with ``k`` steps to go.
     """
 
     steps: int
 
     def __post_init__(self):
-        if isinstance(self.steps, bool) or not isinstance(self.steps, int) or self.steps < 0:
-            raise InvalidValueError(f"steps must be an integer >= 0, got {self.steps!r}")
+        object.__setattr__(self, "steps", as_int("steps", self.steps, minimum=0, expected="an integer >= 0"))
 
     @property
     def max_sweeps(self) -> int:
@@ -40,19 +41,22 @@ class Tolerance:
     Parameters
     ----------
     tolerance : float
-        ``>= 0``.
+        ``>= 0``: an int, a float or a numpy real scalar, held as a float.
     max_sweeps : int
-        ``>= 1``.  Stopping early is sound: every iterate from 0 is a lower bound.
+        ``>= 1``: an int or a numpy integer, held as an int.  Stopping early is sound: every
+        iterate from 0 is a lower bound.
     """
 
     tolerance: float = DEFAULT_TOLERANCE
     max_sweeps: int = DEFAULT_MAX_ITERATIONS
 
     def __post_init__(self):
-        if not (float(self.tolerance) >= 0.0):
+        tolerance = as_real("tolerance", self.tolerance, expected="a number >= 0")
+        if not tolerance >= 0.0:  # NaN fails too
             raise InvalidValueError(f"tolerance must be a number >= 0, got {self.tolerance!r}")
-        if isinstance(self.max_sweeps, bool) or not isinstance(self.max_sweeps, int) or self.max_sweeps < 1:
-            raise InvalidValueError(f"max_sweeps must be an integer >= 1, got {self.max_sweeps!r}")
+        object.__setattr__(self, "tolerance", tolerance)
+        object.__setattr__(self, "max_sweeps", as_int("max_sweeps", self.max_sweeps, minimum=1,
+                                                      expected="an integer >= 1"))
 
     def reached(self, change: float, sweeps: int) -> bool:
         """Whether the last sweep changed no value by more than the tolerance.
