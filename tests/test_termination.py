@@ -119,6 +119,19 @@ def test_a_tolerance_gives_what_the_old_keywords_gave():
     assert _met_from_below(float(np.sum(short.fixed_point_values.grid)), 66.83461973481063)
 
 
+def test_the_summary_names_the_stopping_rule_in_the_words_of_its_object():
+    """``Tolerance(1e-6, 3)``: neither the sweeps nor the evaluation from 0 converge in 3 sweeps, and the
+    summary says so with the fields of ``termination=Tolerance(tolerance, max_sweeps)``."""
+    short = synthesize(_problem(), termination=Tolerance(1e-6, 3), evaluation="sweeps", progress=False)
+    assert not short.stats.converged and short.stats.evaluation_converged is False
+    text = short.summary()
+    assert "converged = False (tolerance 1.0e-06, max_sweeps 3, last change" in text
+    assert "stored policy evaluated in 3 sweeps (stopped at max_sweeps 3: a bound within that many steps)" in text
+    assert "max_iterations" not in text
+    bounded = synthesize(_problem(horizon=5), progress=False).summary()
+    assert "sweeps = 5, converged = True (horizon 5, last change" in bounded and "max_sweeps" not in bounded
+
+
 def test_a_bounded_problem_makes_its_horizon_whatever_the_tolerance():
     """``tolerance=1e-3, max_iterations=2`` on a 5-step problem: 5 sweeps, as with the defaults."""
     result = synthesize(_problem(horizon=5), termination=Tolerance(1e-3, 2), progress=False)

@@ -377,9 +377,8 @@ class SynthesisResult:
             lines.append(f"  delta = {np.array2string(p.grid.delta, precision=4)}")
         if p.roadmap is not None:
             lines.append(f"  waypoints {p.roadmap.n_waypoints}, edges {len(p.roadmap.edges)}, eps_w = {p.roadmap.eps_w:.4f}")
-        term = s.termination
-        crit = f"horizon {term.steps}" if isinstance(term, FixedHorizon) else f"tolerance {term.tolerance:.1e}"
-        lines.append(f"  sweeps = {s.sweeps}, converged = {s.converged} ({crit}, last change {s.final_change:.2e})")
+        lines.append(f"  sweeps = {s.sweeps}, converged = {s.converged} ({_criterion(s.termination)}, "
+                     f"last change {s.final_change:.2e})")
         if s.discount != 1.0:
             lines.append(f"  the stationary policy was chosen with discount {s.discount:g} (it prefers early success)"
                          + ("; the bound is its undiscounted evaluation" if s.evaluation_sweeps else ""))
@@ -387,7 +386,7 @@ class SynthesisResult:
             gap = "" if s.policy_gap is None else f"; largest gap to the fixed point {s.policy_gap:.2e}"
             accelerated = s.evaluation_method == "accelerated"
             within = "" if accelerated else ": a bound within that many steps"
-            stop = "" if s.evaluation_converged else f" (stopped at max_iterations{within})"
+            stop = "" if s.evaluation_converged else f" (stopped at max_sweeps {s.termination.max_sweeps}{within})"
             how = " from a certified accelerated warm start" if accelerated else ""
             lines.append(f"  stored policy evaluated in {s.evaluation_sweeps} sweeps{how}{stop}{gap}")
         st = self.value_stats()
@@ -400,3 +399,11 @@ class SynthesisResult:
 
     def __str__(self) -> str:
         return self.summary()
+
+
+def _criterion(termination: FixedHorizon | Tolerance) -> str:
+    """The stopping rule in the words of its object: ``horizon 5`` or ``tolerance 1.0e-06, max_sweeps 1000``."""
+    if isinstance(termination, FixedHorizon):
+        return f"horizon {termination.steps}"
+    return f"tolerance {termination.tolerance:.1e}, max_sweeps {termination.max_sweeps}"
+
