@@ -299,6 +299,26 @@ def test_bad_files_are_refused_in_one_line(tmp_path, unbounded):
     assert not list(tmp_path.glob("*.part"))  # nothing half-written by save
 
 
+@pytest.mark.parametrize(("member", "dtype", "expected"), [
+    ("values/grid/data", np.int64, "a floating-point dtype (float64)"),  # rounded: 0 and 1, inside [0, 1]
+    ("fixed_point/grid/data", np.uint8, "a floating-point dtype (float64)"),
+    ("values/grid/data", np.bool_, "a floating-point dtype (float64)"),
+    ("policy/grid_input/data", np.float64, "an integer dtype"),  # the same inputs, as floats
+])
+def test_arrays_of_another_dtype_are_refused_in_one_line_naming_the_member(tmp_path, unbounded, member, dtype,
+                                                                          expected):
+    """What a tamperer writing integer values (or float decisions) gets: the member and the dtype
+    expected, not numpy's cast error."""
+    file, arrays = read_controller_file(unbounded.save(tmp_path / "good.ctrl"))
+    assert member in arrays and arrays[member].dtype != dtype
+    bad = {**arrays, member: np.rint(arrays[member]).astype(dtype)}
+    path = _reseal(tmp_path / "bad.ctrl", file.header, bad)
+    with pytest.raises(ControllerFileError) as info:
+        load_controller(path)
+    message = str(info.value)
+    assert message == f"{path}: damaged controller file: member {member!r} has dtype {np.dtype(dtype)}, expected {expected}"
+
+
 def test_online_stepping_refuses_misuse(unbounded):
     c = unbounded.controller()
     with pytest.raises(InvalidValueError, match=r"reset\(x0\)"):

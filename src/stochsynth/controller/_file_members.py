@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 from pathlib import Path
+from typing import Literal
 
 import numpy as np
 
@@ -40,6 +41,11 @@ def _put_rows(w: _Writer, name: str, arr: np.ndarray, default: np.ndarray, q_axi
     w.put(f"{name}/shape", np.asarray(arr.shape, dtype=np.int64))
 
 
+#: The dtypes the data of rows may have (array kinds), and how a message names them: values are
+#: written as float64, decisions as integers.
+_DATA_KINDS = {"float": ("f", "a floating-point dtype (float64)"), "int": ("iu", "an integer dtype")}
+
+
 class _Reader:
     """The arrays of a file read back; a missing or malformed one is refused in one line."""
 
@@ -61,9 +67,22 @@ class _Reader:
             raise ControllerFileError(f"{self.path}: damaged controller file: {name!r} has a bad shape")
         return tuple(int(s) for s in raw)
 
-    def rows(self, name: str, default: np.ndarray, q_axis: int, timed: bool = False) -> np.ndarray:
-        shape = self.shape(name)
+    def data(self, name: str, kind: Literal["float", "int"]) -> np.ndarray:
+        """The member ``{name}/data``, refused in one line naming it unless its dtype is of ``kind``
+        (``"float"`` or ``"int"``)."""
         data = self.get(f"{name}/data")
+        kinds, expected = _DATA_KINDS[kind]
+        if data.dtype.kind not in kinds:
+            raise ControllerFileError(f"{self.path}: damaged controller file: member '{name}/data' has dtype "
+                                      f"{data.dtype}, expected {expected}")
+        return data
+
+    def rows(self, name: str, default: np.ndarray, q_axis: int, timed: bool = False, *,
+             kind: Literal["float", "int"]) -> np.ndarray:
+        """The array ``name`` with its left-out rows restored to ``default`` (:func:`_put_rows`);
+        its data must be of ``kind`` (:meth:`data`)."""
+        shape = self.shape(name)
+        data = self.data(name, kind)
         index = self.get(f"{name}/rows")
         count = shape[q_axis] * (shape[0] if timed else 1)
         row_shape = tuple(s for k, s in enumerate(shape) if k != q_axis and not (timed and k == 0))

@@ -96,10 +96,9 @@ def _restore_decisions(r: _Reader, prefix: str, names: list[str], timed: bool = 
         if name not in _DECISIONS:
             raise ControllerFileError(f"{r.path}: damaged controller file: unknown decision {name!r}")
         shape = r.shape(f"{prefix}/{name}")
-        dtype = r.get(f"{prefix}/{name}/data").dtype
-        probe = np.zeros(shape, dtype=dtype)
+        probe = np.zeros(shape, dtype=r.data(f"{prefix}/{name}", "int").dtype)
         q_axis = len(shape) - 2
-        out[name] = r.rows(f"{prefix}/{name}", _decision_default(name, probe), q_axis, timed)
+        out[name] = r.rows(f"{prefix}/{name}", _decision_default(name, probe), q_axis, timed, kind="int")
     return Decisions._adopt(**out)
 
 
@@ -108,8 +107,8 @@ def _restore_values(r: _Reader, prefix: str, names: list[str], accepting: np.nda
     for name in names:
         shape = r.shape(f"{prefix}/{name}")
         q_axis = 1 if name == "grid" else 0
-        values = r.rows(f"{prefix}/{name}", _value_default(np.zeros(shape), accepting, q_axis), q_axis)
-        if values.dtype.kind != "f" or not np.all((values >= 0.0) & (values <= 1.0)):  # NaN fails too
+        values = r.rows(f"{prefix}/{name}", _value_default(np.zeros(shape), accepting, q_axis), q_axis, kind="float")
+        if not np.all((values >= 0.0) & (values <= 1.0)):  # NaN fails too
             raise ControllerFileError(f"{r.path}: damaged controller file: {prefix}/{name} holds values outside "
                                       "[0, 1] or not finite")
         out[name] = values
@@ -128,7 +127,7 @@ def _check_decisions(path: Path, policy, problem: SynthesisProblem) -> None:
     for d in parts:
         for name, (lo, hi) in ranges.items():
             arr = getattr(d, name)
-            if arr is not None and arr.size and (arr.dtype.kind not in "iu" or arr.min() < lo or arr.max() >= hi):
+            if arr is not None and arr.size and (arr.min() < lo or arr.max() >= hi):  # integers: _Reader.rows
                 raise ControllerFileError(f"{path}: damaged controller file: the stored {name} decisions lie "
                                           f"outside {lo}..{hi - 1}")
 
