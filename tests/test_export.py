@@ -1,6 +1,7 @@
 """Streaming explicit export: directed decimal formatting, chunking, size and memory refusals."""
 
 import dataclasses
+import inspect
 from decimal import ROUND_CEILING, ROUND_FLOOR, Decimal, getcontext
 from fractions import Fraction
 
@@ -15,6 +16,7 @@ from stochsynth.export import ExportLimits, _files, _rounding, export_imdp, expo
 from stochsynth.export._export_format import LineBuilder, decimal_field, decimal_parts
 from stochsynth.export._prism import parse_size
 from stochsynth.spec import scltl_to_dfa
+from stochsynth.workflow import export_case, load_case
 from support import car_park_regions, car_park_system, car_park_toml, record_progress_bars
 
 getcontext().prec = 800
@@ -308,6 +310,35 @@ def test_cli_max_size(tmp_path, capsys):
     assert int(header[0]) == 8 * 8 * 3 + 1
     assert main(["export", str(case), "--prism", str(tmp_path / "z"), "--max-size", "lots"]) == EXIT_USER_ERROR
     assert "max_size must be" in capsys.readouterr().err
+
+
+def _written_probabilities(folder):
+    """The probabilities of ``model.tra`` (PRISM flavour) into states other than the sink (the last state)."""
+    lines = (folder / "model.tra").read_text().splitlines()
+    sink = int(lines[0].split()[0]) - 1
+    rows = [line.split() for line in lines[1:]]
+    return np.array([float(p) for _, _, target, p in rows if int(target) != sink])
+
+
+def test_export_case_takes_the_exporters_limits(tmp_path):
+    """``export_case(limits=...)``: the threshold reaches the file, ``max_size`` refuses, a bad object
+    is refused before anything else; the keyword ``max_size`` moved into ``ExportLimits``."""
+    case = tmp_path / "tiny.toml"
+    case.write_text(TINY_CASE, encoding="utf-8")
+    tiny = load_case(case)
+    export_case(tiny, prism=tmp_path / "default")
+    export_case(tiny, prism=tmp_path / "coarse", limits=ExportLimits(threshold=0.05))
+    default, coarse = _written_probabilities(tmp_path / "default"), _written_probabilities(tmp_path / "coarse")
+    assert default.min() <= 0.05 < coarse.min() and coarse.size < default.size
+    assert np.array_equal(np.sort(coarse), np.sort(default[default > 0.05]))
+    with pytest.raises(ExportSizeError, match=r"above max_size = 0\.0 MB \(1000 bytes\)"):
+        export_case(tiny, storm=tmp_path / "no", limits=ExportLimits(max_size="1KB"))
+    assert not (tmp_path / "no").exists()
+    no_grid = dataclasses.replace(tiny, grid=None)
+    with pytest.raises(InvalidValueError, match="^limits must be an ExportLimits, got str$"):
+        export_case(no_grid, prism=tmp_path / "bad", limits="2GB")
+    parameters = inspect.signature(export_case).parameters
+    assert parameters["limits"].kind is inspect.Parameter.KEYWORD_ONLY and "max_size" not in parameters
 
 
 def test_disk_space_is_checked(tmp_path, car_park, monkeypatch):

@@ -25,6 +25,7 @@ from collections.abc import Sequence
 
 from ..controller import verify_controller, write_policy_table
 from ..errors import InvalidValueError, StochsynthError, one_line
+from ..export import ExportLimits
 from ..workflow import (
     DEFAULT_CASE,
     export_case,
@@ -196,7 +197,7 @@ def _cmd_cases(args) -> int:
 
 def _cmd_export(args) -> int:
     case = load_case(args.case)
-    written = export_case(case, prism=args.prism, storm=args.storm, max_size=args.max_size)
+    written = export_case(case, prism=args.prism, storm=args.storm, limits=ExportLimits(max_size=args.max_size))
     print(f"wrote {written}")
     return 0
 

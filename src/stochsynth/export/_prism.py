@@ -39,7 +39,7 @@ from __future__ import annotations
 
 from ._export import FLAVOURS, PrismExport, export_prism
 from ._imdp import IMDP_FLAVOURS, ImdpExport, TransitionIntervals, export_imdp, transition_intervals
-from ._limits import ExportLimits, parse_size
+from ._limits import ExportLimits, check_limits, parse_size
 from ._product import cell_letters
 
 __all__ = [
@@ -47,6 +47,7 @@ __all__ = [
     "PrismExport",
     "FLAVOURS",
     "ExportLimits",
+    "check_limits",
     "cell_letters",
     "parse_size",
     "export_imdp",

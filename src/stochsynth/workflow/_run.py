@@ -23,7 +23,7 @@ from ..abstraction import Grid, InputGrid, RobustAbstraction, build_abstraction,
 from ..abstraction.kernels import kernel_deviation
 from ..controller import load_controller
 from ..errors import CaseFileError, InfeasiblePrecisionError, InputMarginError, InvalidValueError, SolverError
-from ..export import ExportLimits, export_prism
+from ..export import ExportLimits, check_limits, export_prism
 from ..model import LinearStochasticSystem, NonlinearStochasticSystem
 from ..roadmap import build_roadmap
 from ..similarity import interface_gain, quantify, reach_gain, reach_relation, waypoint_bound
@@ -356,7 +356,7 @@ def simulate_controller(path, x0, *, runs: int = 1000, horizon: int | None = Non
                     rng=np.random.default_rng(seed))
 
 
-def export_case(case: Case, *, prism=None, storm=None, max_size=None) -> Path:
+def export_case(case: Case, *, prism=None, storm=None, limits: ExportLimits | None = None) -> Path:
     """Write the product MDP of ``case``'s grid abstraction for PRISM (``prism``) or Storm (``storm``).
 
     The abstraction is built with the case's ``[synthesis] threads`` BLAS threads (as :func:`run_case`).
@@ -366,18 +366,21 @@ def export_case(case: Case, *, prism=None, storm=None, max_size=None) -> Path:
     case : Case
     prism, storm : path-like
         Exactly one: the output folder.
-    max_size : int or str, optional
-        Largest total size of the files (bytes, or a size like ``"2GB"``); a larger export is
-        refused before anything is written.
+    limits : ExportLimits, optional
+        The threshold at or below which transitions are not written, the largest total size of
+        the files (a larger export is refused before anything is written) and the cells per
+        chunk, as for :func:`stochsynth.export_prism` (default: ``ExportLimits()``); checked
+        before the abstraction is built.
 
     Raises
     ------
     CaseFileError
         When the case has no ``[grid]``.
     ExportSizeError
-        When the files would exceed ``max_size`` or the free disk space.
+        When the files would exceed ``limits.max_size`` or the free disk space.
     """
 
+    limits = check_limits(limits)
     if (prism is None) == (storm is None):
         raise CaseFileError("give exactly one of prism= and storm=")
     if case.grid is None:
@@ -386,7 +389,6 @@ def export_case(case: Case, *, prism=None, storm=None, max_size=None) -> Path:
         raise CaseFileError(f"{case.path or case.name}: export writes the MDP of a linear system's grid; a "
                             "nonlinear system's robust abstraction is a set of successor distributions per cell "
                             "(no single MDP), so it is not exported")
-    limits = ExportLimits(max_size=max_size)
     with blas_threads(case.synthesis.threads):
         abstraction = _build_abstraction(case)
         dfa = scltl_to_dfa(case.formula, atoms=case.regions.atoms)
