@@ -55,10 +55,36 @@ def _one_line_error(call, field):
     ({"max_sweeps": 0}, "max_sweeps"),
     ({"max_sweeps": 2.0}, "max_sweeps"),
     ({"max_sweeps": True}, "max_sweeps"),
+    ({"max_sweeps": np.bool_(True)}, "max_sweeps"),
+    ({"max_sweeps": np.float64(100.0)}, "max_sweeps"),
+    ({"max_sweeps": "100"}, "max_sweeps"),
+    ({"tolerance": True}, "tolerance"),
+    ({"tolerance": np.bool_(False)}, "tolerance"),
+    ({"tolerance": "1e-6"}, "tolerance"),
+    ({"tolerance": None}, "tolerance"),
+    ({"tolerance": np.array([1e-6])}, "tolerance"),
 ])
 def test_tolerance_checks_its_fields_with_one_line_naming_the_field(kwargs, field):
     message = _one_line_error(lambda: Tolerance(**kwargs), field)
     assert repr(next(iter(kwargs.values()))) in message
+
+
+@pytest.mark.parametrize(("tolerance", "max_sweeps"), [
+    (np.float64(1e-6), np.int64(100)),
+    (np.float32(0.5), np.uint16(100)),
+    (np.int32(0), np.int8(100)),
+])
+def test_tolerance_takes_numpy_scalars_and_holds_python_numbers(tolerance, max_sweeps):
+    rule = Tolerance(tolerance, max_sweeps)
+    assert type(rule.tolerance) is float and type(rule.max_sweeps) is int
+    assert rule == Tolerance(float(tolerance), 100)
+
+
+def test_fixed_horizon_takes_a_numpy_integer_and_refuses_anything_else():
+    steps = FixedHorizon(np.int64(5)).steps
+    assert type(steps) is int and steps == 5
+    for bad in (-1, 2.0, True, np.bool_(True), "5"):
+        _one_line_error(lambda bad=bad: FixedHorizon(bad), "steps")
 
 
 def test_the_default_stopping_rule_is_the_options_one_and_reachable_from_the_top_level():
@@ -91,6 +117,19 @@ def test_a_tolerance_gives_what_the_old_keywords_gave():
     assert short.stats.final_change == pytest.approx(0.18778818377685708, abs=BELOW)
     assert _met_from_below(float(np.sum(short.values.grid)), 66.80389569114087)
     assert _met_from_below(float(np.sum(short.fixed_point_values.grid)), 66.83461973481063)
+
+
+def test_the_summary_names_the_stopping_rule_in_the_words_of_its_object():
+    """``Tolerance(1e-6, 3)``: neither the sweeps nor the evaluation from 0 converge in 3 sweeps, and the
+    summary says so with the fields of ``termination=Tolerance(tolerance, max_sweeps)``."""
+    short = synthesize(_problem(), termination=Tolerance(1e-6, 3), evaluation="sweeps", progress=False)
+    assert not short.stats.converged and short.stats.evaluation_converged is False
+    text = short.summary()
+    assert "converged = False (tolerance 1.0e-06, max_sweeps 3, last change" in text
+    assert "stored policy evaluated in 3 sweeps (stopped at max_sweeps 3: a bound within that many steps)" in text
+    assert "max_iterations" not in text
+    bounded = synthesize(_problem(horizon=5), progress=False).summary()
+    assert "sweeps = 5, converged = True (horizon 5, last change" in bounded and "max_sweeps" not in bounded
 
 
 def test_a_bounded_problem_makes_its_horizon_whatever_the_tolerance():
