@@ -151,6 +151,9 @@ class TransitionKernel(abc.ABC):
     grid : Grid
     inputs : InputGrid
     noise : NoiseModel
+    bar : progress bar, optional
+        What a kernel that builds before first use advances by its :meth:`build_work` (its
+        :attr:`build_unit`); unused here.
 
     Attributes
     ----------
@@ -167,8 +170,10 @@ class TransitionKernel(abc.ABC):
     name: ClassVar[str]
     family: ClassVar[str]
     separable_max: bool = False
+    #: What one unit of :meth:`build_work` is (the progress bar's unit).
+    build_unit: ClassVar[str] = "step"
 
-    def __init__(self, means: SuccessorMeans, grid: Grid, inputs: InputGrid, noise: NoiseModel):
+    def __init__(self, means: SuccessorMeans, grid: Grid, inputs: InputGrid, noise: NoiseModel, *, bar=None):
         self.means, self.grid, self.inputs, self.noise = means, grid, inputs, noise
 
     # --- sizes -------------------------------------------------------------------------------
@@ -188,6 +193,21 @@ class TransitionKernel(abc.ABC):
             The builder's options of this kernel (e.g. ``sublattice``, ``convolution``,
             ``diagonal``); others are ignored.
         """
+
+    @classmethod
+    def build_work(cls, grid: Grid, inputs: InputGrid, noise: NoiseModel, **options) -> int:
+        """Units of work (:attr:`build_unit`) the constructor reports to its progress bar, known
+        before it runs; ``0``: nothing worth a bar is built before first use.
+
+        Parameters
+        ----------
+        grid : Grid
+        inputs : InputGrid
+        noise : NoiseModel
+        **options
+            As for :meth:`check_size`.
+        """
+        return 0
 
     @property
     @abc.abstractmethod

@@ -94,8 +94,9 @@ class Blur(abc.ABC):
         return cls(lattice, noise)
 
     @classmethod
-    def check_size(cls, grid: Grid, noise: NoiseModel, sublattice: int) -> None:
-        """Raise :class:`AbstractionSizeError` where the blur's own arrays would exceed a budget (here none).
+    def check_size(cls, grid: Grid, noise: NoiseModel, sublattice: int) -> int:
+        """Raise :class:`AbstractionSizeError` where the blur's own arrays would exceed a budget
+        (here none); the bytes of the kernels it keeps (here the per-axis ones, counted as 0).
 
         Parameters
         ----------
@@ -103,7 +104,7 @@ class Blur(abc.ABC):
         noise : NoiseModel
         sublattice : int
         """
-        return None
+        return 0
 
     def _axis_kernel(self, sigma: float, axis: int) -> np.ndarray:
         """``(k, 2L+1)``: mass of cell ``j + t`` around the sub-lattice point of offset r."""
@@ -364,8 +365,8 @@ class FFTBlur(Blur):
         self.nd_kernels = self._nd_kernels()
 
     @classmethod
-    def check_size(cls, grid: Grid, noise: NoiseModel, sublattice: int) -> None:
-        """Refuse n-D kernels beyond :data:`ND_KERNEL_BUDGET` entries (all offsets together).
+    def check_size(cls, grid: Grid, noise: NoiseModel, sublattice: int) -> int:
+        """Refuse n-D kernels beyond :data:`ND_KERNEL_BUDGET` entries (all offsets together); their bytes.
 
         Parameters
         ----------
@@ -380,6 +381,7 @@ class FFTBlur(Blur):
                 f"the n-D noise kernel would have {size} entries (budget {ND_KERNEL_BUDGET}); "
                 "increase truncation, coarsen the grid or lower the sub-lattice factor"
             )
+        return size * 8  # float64
 
     def _block_kernel(self, blk, offsets) -> np.ndarray:
         """Masses of one noise block around the sub-lattice point of the given offsets."""

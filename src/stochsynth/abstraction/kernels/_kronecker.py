@@ -34,11 +34,13 @@ class KroneckerKernel(ExactKernel):
     inputs : InputGrid
     noise : NoiseModel
         Diagonal.
+    bar : progress bar, optional
+        Unused: the per-axis matrices are computed when first used (:meth:`build_work` is 0).
     """
 
     name = "kronecker"
 
-    def __init__(self, means: SuccessorMeans, grid: Grid, inputs: InputGrid, noise: NoiseModel):
+    def __init__(self, means: SuccessorMeans, grid: Grid, inputs: InputGrid, noise: NoiseModel, *, bar=None):
         super().__init__(means, grid, inputs, noise)
         self.sigma = np.asarray(noise.sigma, dtype=float)
         shift = inputs.points @ np.asarray(means.B).T + means.c  # (M, n): B u + c

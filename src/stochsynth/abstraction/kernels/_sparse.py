@@ -2,11 +2,14 @@
 
 One sparse ``N x N`` matrix per input; row ``(cell, u)`` holds the Gaussian masses (sound lower
 bounds for correlated blocks, :mod:`stochsynth.abstraction._noise`) of a window of ``2 L_i + 1``
-cells per axis around the cell of the true mean.  Beyond a storage budget the rows are
-recomputed in chunks at every use instead.  Derivations: ``docs/theory/kernels.md``.
+cells per axis around the cell of the true mean, built in chunks of rows.  Beyond a storage
+budget the rows are recomputed in those chunks at every use instead.  Derivations:
+``docs/theory/kernels.md``.
 """
 
 from __future__ import annotations
+
+from typing import cast
 
 import numpy as np
 from scipy import sparse
@@ -29,6 +32,7 @@ EXACT_BIVARIATE_BUDGET = 100_000_000
 #: Entries of one chunk of recomputed rows.
 STREAM_CHUNK_ENTRIES = 4_000_000
 _FLOAT = 8
+_INDEX = 8
 
 
 class SparseKernel(ExactKernel):
@@ -40,17 +44,20 @@ class SparseKernel(ExactKernel):
     grid : Grid
     inputs : InputGrid
     noise : NoiseModel
+    bar : progress bar, optional
+        Advanced by the rows of every chunk of stored rows built (:meth:`build_work` in all).
     """
 
     name = "sparse"
+    build_unit = "row"
 
-    def __init__(self, means: SuccessorMeans, grid: Grid, inputs: InputGrid, noise: NoiseModel):
+    def __init__(self, means: SuccessorMeans, grid: Grid, inputs: InputGrid, noise: NoiseModel, *, bar=None):
         super().__init__(means, grid, inputs, noise)
         self.L = noise.halfwidths(grid.h)
         window = int(np.prod(self.window(grid, noise), dtype=np.int64))
         self.stored = self.stores_rows(grid.n_cells * inputs.n_inputs * window)
-        self._chunk = max(1, STREAM_CHUNK_ENTRIES // window)
-        self.matrices = [self._rows(u) for u in range(inputs.n_inputs)] if self.stored else None
+        self._chunk = self.chunk_rows(grid, noise)
+        self.matrices = [self._stored_rows(u, bar) for u in range(inputs.n_inputs)] if self.stored else None
 
     @staticmethod
     def window(grid: Grid, noise: NoiseModel) -> tuple[int, ...]:
@@ -62,6 +69,17 @@ class SparseKernel(ExactKernel):
         """Whether the rows (``N M window`` entries) are stored, within :data:`EXACT_SPARSE_BUDGET`
         (else recomputed at every sweep); the estimate of :meth:`check_size` and the build agree."""
         return entries <= EXACT_SPARSE_BUDGET
+
+    @classmethod
+    def chunk_rows(cls, grid: Grid, noise: NoiseModel) -> int:
+        """Rows computed at a time (about :data:`STREAM_CHUNK_ENTRIES` entries), stored or streamed."""
+        return max(1, STREAM_CHUNK_ENTRIES // int(np.prod(cls.window(grid, noise), dtype=np.int64)))
+
+    @classmethod
+    def build_work(cls, grid: Grid, inputs: InputGrid, noise: NoiseModel, **_) -> int:
+        """The rows ``N M`` built when they are stored, else 0 (recomputed at every sweep)."""
+        rows = grid.n_cells * inputs.n_inputs
+        return rows if cls.stores_rows(rows * int(np.prod(cls.window(grid, noise), dtype=np.int64))) else 0
 
     @classmethod
     def check_size(cls, grid: Grid, inputs: InputGrid, noise: NoiseModel, **_) -> int:
@@ -84,12 +102,12 @@ class SparseKernel(ExactKernel):
                 f"kernel='exact' with a correlated noise covariance needs {n_cdf} bivariate CDF "
                 f"evaluations (budget {EXACT_BIVARIATE_BUDGET}); use kernel='tensor' or a coarser grid"
             )
-        if cls.stores_rows(entries):  # one input's rows (and their pair corners) at once
-            rows, stored_window = N, window
-        else:  # chunks of rows, nothing stored
-            rows, stored_window = min(N, max(1, STREAM_CHUNK_ENTRIES // window)), 1
+        rows = min(N, cls.chunk_rows(grid, noise))  # one chunk of rows (and their pair corners) at once
+        stored = cls.stores_rows(entries)
         temporaries = rows * window * (4 * _FLOAT + 1) + noise.temporary_floats(rows, cells) * _FLOAT
-        return estimate_abstraction_bytes(N, M, d, kernel="exact", window=stored_window) + temporaries
+        if stored and rows < N:  # an input's chunks beside the matrix they are stacked into
+            temporaries += N * window * (_FLOAT + _INDEX)
+        return estimate_abstraction_bytes(N, M, d, kernel="exact", window=window if stored else 1) + temporaries
 
     @property
     def halfwidth(self) -> tuple[int, ...]:
@@ -102,6 +120,21 @@ class SparseKernel(ExactKernel):
         edges = [g.lower[a] + (j0[:, a, None] + np.arange(2 * self.L[a] + 2)[None, :]) * g.h[a] - mean[:, a, None]
                  for a in range(g.dim)]
         return j0, self.noise.window_masses(edges)
+
+    def _stored_rows(self, u: int, bar) -> sparse.csr_matrix:
+        """The rows of input ``u``, built :meth:`chunk_rows` at a time (the same matrix as in one go)."""
+        N = self.grid.n_cells
+        if self._chunk >= N:
+            P = self._rows(u)
+            if bar is not None:
+                bar.update(N)
+            return P
+        parts = []
+        for s in range(0, N, self._chunk):
+            parts.append(self._rows(u, np.arange(s, min(N, s + self._chunk))))
+            if bar is not None:
+                bar.update(parts[-1].shape[0])
+        return cast(sparse.csr_matrix, sparse.vstack(parts, format="csr"))
 
     def _rows(self, u: int, cells: np.ndarray | None = None) -> sparse.csr_matrix:
         mean = self.means.of_input(u, cells)

@@ -58,21 +58,25 @@ class TensorKernel(TransitionKernel):
         Snap to spacing ``h / sublattice`` (``sublattice**d`` blurs).
     convolution : {"auto", "separable", "fft"}
         Per-axis blur (needs a diagonal covariance) or n-D FFT blur.
+    bar : progress bar, optional
+        Advanced by every pass over the cells (one input, one axis) the build makes
+        (:meth:`build_work` in all).
     """
 
     name = "tensor"
     family = "tensor"
+    build_unit = "pass"
 
     def __init__(self, means: SuccessorMeans, grid: Grid, inputs: InputGrid, noise: NoiseModel, *,
-                 sublattice: int = DEFAULT_SUBLATTICE, convolution: Convolution = DEFAULT_CONVOLUTION):
+                 sublattice: int = DEFAULT_SUBLATTICE, convolution: Convolution = DEFAULT_CONVOLUTION, bar=None):
         super().__init__(means, grid, inputs, noise)
         lattice = Lattice(grid, int(sublattice), noise.halfwidths(grid.h))
         self.k, self.L, self.S, self.G = lattice.k, lattice.L, lattice.S, lattice.G
-        self._blur = blur_class(noise, convolution).build(lattice, noise, self._read_rows)
+        self._blur = blur_class(noise, convolution).build(lattice, noise, lambda axis: self._read_rows(axis, bar))
         self.separable_max = bool(means.diagonal and inputs.is_product and inputs.dim == grid.dim)
         # the separable max reads the compact blur (only the rows gathers read) where there is one
         self._compact = self._blur if self.separable_max and isinstance(self._blur, SeparableBlur) else None
-        self._gather = self._build_gather_cache()
+        self._gather = self._build_gather_cache(bar)
         self._compact_idx = None
 
     # --- sizes -------------------------------------------------------------------------------
@@ -80,11 +84,24 @@ class TensorKernel(TransitionKernel):
     def check_size(cls, grid: Grid, inputs: InputGrid, noise: NoiseModel, *, diagonal: bool,
                    sublattice: int = DEFAULT_SUBLATTICE, convolution: Convolution = DEFAULT_CONVOLUTION,
                    **_) -> int:
-        """Refuse an n-D kernel beyond ``ND_KERNEL_BUDGET`` (:meth:`~._blur.Blur.check_size`); bytes of the gather cache."""
+        """Refuse an n-D kernel beyond ``ND_KERNEL_BUDGET`` (:meth:`~._blur.Blur.check_size`); bytes of
+        the blur's kernels, the means and the gather cache."""
         N, M, d = grid.n_cells, inputs.n_inputs, grid.dim
-        blur_class(noise, convolution).check_size(grid, noise, sublattice)
-        return estimate_abstraction_bytes(N, M, d, kernel="tensor",
-                                          gather_cache=cls.stores_gather_cache(N, M, diagonal))
+        blur_bytes = blur_class(noise, convolution).check_size(grid, noise, sublattice)
+        return blur_bytes + estimate_abstraction_bytes(N, M, d, kernel="tensor",
+                                                       gather_cache=cls.stores_gather_cache(N, M, diagonal))
+
+    @classmethod
+    def build_work(cls, grid: Grid, inputs: InputGrid, noise: NoiseModel, *, diagonal: bool,
+                   convolution: Convolution = DEFAULT_CONVOLUTION, **_) -> int:
+        """Passes over the cells (one input, one axis) of a build whose means are not diagonal: the
+        rows the separable blur reads, then the gather-index cache where it is stored.  ``0`` for
+        diagonal means (read axis by axis, all inputs at once)."""
+        if diagonal:
+            return 0
+        passes = grid.dim * inputs.n_inputs
+        read = passes if blur_class(noise, convolution) is SeparableBlur else 0
+        return read + (passes if cls.stores_gather_cache(grid.n_cells, inputs.n_inputs, diagonal) else 0)
 
     @staticmethod
     def stores_gather_cache(n_cells: int, n_inputs: int, diagonal: bool) -> bool:
@@ -177,7 +194,8 @@ class TensorKernel(TransitionKernel):
             flat = flat + self._linear_axis_snap(i, u_index) * strides[i]
         return np.broadcast_to(flat, self.grid.cells).ravel()
 
-    def _build_gather_cache(self):
+    def _build_gather_cache(self, bar=None):
+        """The ``(M, N)`` gather indices, where they are stored; ``bar`` advances by the axes per input."""
         N, M = self.grid.n_cells, self.inputs.n_inputs
         if not self.stores_gather_cache(N, M, self.means.diagonal):
             return None
@@ -185,19 +203,24 @@ class TensorKernel(TransitionKernel):
         cache = np.empty((M, N), dtype=dtype)
         for u in range(M):
             cache[u] = self._computed_gather_index(u)
+            if bar is not None:
+                bar.update(self.grid.dim)
         return cache
 
-    def _read_rows(self, axis: int) -> np.ndarray:
-        """Sorted combined indices ``r S + e`` of axis ``axis`` that some gather reads."""
+    def _read_rows(self, axis: int, bar=None) -> np.ndarray:
+        """Sorted combined indices ``r S + e`` of axis ``axis`` that some gather reads; ``bar``
+        advances by one per input read (means that are not diagonal)."""
         read = np.zeros(self.G[axis], dtype=bool)  # snap_axis indexes 0 .. k S_i - 1
         if self.means.diagonal:
             read[self._axis_gather_all(axis).ravel()] = True
-        elif self.means.dynamics is None:
-            for u in range(self.inputs.n_inputs):
-                read[self._linear_axis_snap(axis, u).ravel()] = True
         else:
             for u in range(self.inputs.n_inputs):
-                read[self.snap_axis(axis, self.means.of_input(u)[:, axis])] = True
+                if self.means.dynamics is None:
+                    read[self._linear_axis_snap(axis, u).ravel()] = True
+                else:
+                    read[self.snap_axis(axis, self.means.of_input(u)[:, axis])] = True
+                if bar is not None:
+                    bar.update(1)
         rows = np.flatnonzero(read)
         S = self.S[axis]
         return rows[(rows % S) != S - 1]
