@@ -4,7 +4,7 @@ import numpy as np
 import pytest
 from scipy import stats
 
-from stochsynth.abstraction import Grid, InputGrid, build_abstraction
+from stochsynth.abstraction import Grid, InputGrid, TensorSettings, build_abstraction
 from stochsynth.errors import AbstractionSizeError, InvalidValueError, MemoryBudgetError, ShapeError
 from stochsynth.model._system import Box, LinearStochasticSystem
 
@@ -115,7 +115,7 @@ def test_tensor_rows_are_blur_of_snapped_mean(convolution):
     sys = _system(np.array([[0.9, 0.1], [0.05, 0.8]]), 0.5 * np.eye(2), np.diag([0.3, 0.2]))
     g = Grid(sys.states, (10, 9))
     U = InputGrid.from_box(sys.inputs, 3)
-    ab = build_abstraction(sys, g, U, kernel="tensor", convolution=convolution)
+    ab = build_abstraction(sys, g, U, kernel="tensor", tensor=TensorSettings(convolution=convolution))
     np.testing.assert_allclose(ab.deviation, g.h)
     for cell, u in [(0, 0), (44, 4), (89, 8), (12, 2)]:
         mean = sys.mean_next(g.centers()[cell], U.points[u])
@@ -142,7 +142,7 @@ def test_tensor_sublattice_rows_and_deviation():
     g = Grid(sys.states, (8, 8))
     U = InputGrid.from_box(sys.inputs, 3)
     k = 3
-    ab = build_abstraction(sys, g, U, kernel="tensor", sublattice=k)
+    ab = build_abstraction(sys, g, U, kernel="tensor", tensor=TensorSettings(sublattice=k))
     np.testing.assert_allclose(ab.deviation, g.h / 2 + g.h / (2 * k))
     for cell, u in [(0, 0), (27, 4), (63, 8)]:
         mean = sys.mean_next(g.centers()[cell], U.points[u])
@@ -183,8 +183,8 @@ def test_separable_and_fft_convolution_agree():
     rng = np.random.default_rng(1)
     W = rng.uniform(size=(2, g.n_cells))
     for k in (1, 2):
-        sep = build_abstraction(sys, g, U, convolution="separable", sublattice=k)
-        fft = build_abstraction(sys, g, U, convolution="fft", sublattice=k)
+        sep = build_abstraction(sys, g, U, tensor=TensorSettings(sublattice=k, convolution="separable"))
+        fft = build_abstraction(sys, g, U, tensor=TensorSettings(sublattice=k, convolution="fft"))
         np.testing.assert_allclose(fft.expectation(W), sep.expectation(W), atol=1e-12)
         assert np.all(fft.expectation(W) <= sep.expectation(W) + 1e-15)  # FFT margin is sound
         for cell, u in [(0, 0), (300, 4)]:
@@ -221,7 +221,7 @@ def test_expectation_equals_row_sums(case, kernel, k):
     sys = _system(A, B, Bw)
     g = Grid(sys.states, cells)
     U = InputGrid.from_box(sys.inputs, 2)
-    ab = build_abstraction(sys, g, U, kernel=kernel, sublattice=k)
+    ab = build_abstraction(sys, g, U, kernel=kernel, tensor=TensorSettings(sublattice=k))
     rng = np.random.default_rng(2)
     W = rng.normal(size=g.n_cells)
     E = ab.expectation(W)
@@ -246,7 +246,7 @@ def test_fixed_input_operator_picks_the_policy_column(case, kernel, k):
     sys = _system(A, B, Bw)
     g = Grid(sys.states, cells)
     U = InputGrid.from_box(sys.inputs, 2)
-    ab = build_abstraction(sys, g, U, kernel=kernel, sublattice=k)
+    ab = build_abstraction(sys, g, U, kernel=kernel, tensor=TensorSettings(sublattice=k))
     rng = np.random.default_rng(5)
     W = rng.uniform(size=(2, g.n_cells))
     policy = rng.integers(0, U.n_inputs, size=(2, g.n_cells))
@@ -297,8 +297,8 @@ def test_separable_max_equals_plain_max(dim, cells, counts, k):
                   np.diag([0.2, 0.3, 0.25][:dim]))
     g = Grid(sys.states, cells)
     U = InputGrid.from_box(sys.inputs, counts)
-    fast = build_abstraction(sys, g, U, sublattice=k)
-    plain = build_abstraction(sys, g, InputGrid(U.points), sublattice=k)
+    fast = build_abstraction(sys, g, U, tensor=TensorSettings(sublattice=k))
+    plain = build_abstraction(sys, g, InputGrid(U.points), tensor=TensorSettings(sublattice=k))
     assert fast.uses_separable_max and not plain.uses_separable_max
     rng = np.random.default_rng(4)
     W = rng.uniform(size=(2, g.n_cells))
@@ -316,8 +316,8 @@ def test_separable_max_on_the_fft_blur_equals_plain_max(cov):
     sys = _system(np.diag([0.9, 0.8]), np.diag([0.5, 0.7]), np.linalg.cholesky(cov))
     g = Grid(sys.states, (20, 18))
     U = InputGrid.from_box(sys.inputs, (3, 4))
-    fast = build_abstraction(sys, g, U, sublattice=2, convolution="fft")
-    plain = build_abstraction(sys, g, InputGrid(U.points), sublattice=2, convolution="fft")
+    fast = build_abstraction(sys, g, U, tensor=TensorSettings(sublattice=2, convolution="fft"))
+    plain = build_abstraction(sys, g, InputGrid(U.points), tensor=TensorSettings(sublattice=2, convolution="fft"))
     assert fast.uses_separable_max and not plain.uses_separable_max
     assert fast.transition_kernel.convolution == "fft"
     W = np.random.default_rng(5).uniform(size=(2, g.n_cells))
@@ -348,16 +348,16 @@ def test_build_validation_messages():
     with pytest.raises(InvalidValueError, match=r"kernel must be one of \('tensor', 'exact'\), got 'fast'"):
         build_abstraction(sys, g, U, kernel="fast")
     with pytest.raises(InvalidValueError, match="sublattice must be a positive int, got 0"):
-        build_abstraction(sys, g, U, sublattice=0)
+        build_abstraction(sys, g, U, tensor=TensorSettings(sublattice=0))
     with pytest.raises(InvalidValueError, match="sublattice applies to kernel='tensor' only"):
-        build_abstraction(sys, g, U, kernel="exact", sublattice=2)
+        build_abstraction(sys, g, U, kernel="exact", tensor=TensorSettings(sublattice=2))
     with pytest.raises(InvalidValueError, match=r"truncation must be a float in \(0, 0.5\), got 0.0"):
         build_abstraction(sys, g, U, truncation=0.0)
     with pytest.raises(InvalidValueError, match="dynamics=f is only supported with kernel='tensor'"):
         build_abstraction(sys, g, U, kernel="exact", dynamics=lambda x, u: x)
     with pytest.raises(InvalidValueError, match="convolution='separable' needs a diagonal"):
         build_abstraction(_system(0.9 * np.eye(2), np.eye(2), noise_cov=[[0.1, 0.02], [0.02, 0.1]]),
-                          g, U, convolution="separable")
+                          g, U, tensor=TensorSettings(convolution="separable"))
     with pytest.raises(ShapeError, match="grid has dimension 3 but the system state has dimension 2"):
         build_abstraction(sys, Grid(([-1] * 3, [1] * 3), 2), U)
     with pytest.raises(ShapeError, match="inputs have dimension 1 but the system input has dimension 2"):
@@ -411,7 +411,7 @@ def test_banded_blur_equals_correlate_reference_on_read_rows(k):
     """The banded-product blur agrees with a plain ndimage.correlate1d blur where it is read."""
     sys = _system(np.diag([0.9, 0.8]), 0.5 * np.eye(2), np.diag([0.3, 0.45]))
     g = Grid(sys.states, (23, 17))
-    ab = build_abstraction(sys, g, InputGrid.from_box(sys.inputs, 3), kernel="tensor", sublattice=k)
+    ab = build_abstraction(sys, g, InputGrid.from_box(sys.inputs, 3), kernel="tensor", tensor=TensorSettings(sublattice=k))
     impl = ab.transition_kernel
     W = np.random.default_rng(0).uniform(size=(2, g.n_cells))
     fast, reference = impl.blur(W), impl._blur.correlated(W)

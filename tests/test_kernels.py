@@ -6,7 +6,7 @@ import pytest
 from scipy import stats
 
 from stochsynth import Box, LinearStochasticSystem, RegionSet
-from stochsynth.abstraction import Grid, InputGrid, TransitionKernel, build_abstraction
+from stochsynth.abstraction import Grid, InputGrid, TensorSettings, TransitionKernel, build_abstraction
 from stochsynth.abstraction.kernels import KroneckerKernel, SparseKernel, TensorKernel, kernel_deviation, select_kernel
 from stochsynth.errors import AbstractionSizeError, InvalidValueError, ShapeError
 
@@ -44,7 +44,7 @@ def test_one_place_chooses_the_kernel():
 def test_the_deviation_needs_no_abstraction_and_is_each_kernels_own(kernel, k, A, cov, name):
     sys = _system(A, np.eye(2), noise_cov=cov)
     g = Grid(sys.states, (7, 5))
-    ab = build_abstraction(sys, g, InputGrid.from_box(sys.inputs, 2), kernel=kernel, sublattice=k)
+    ab = build_abstraction(sys, g, InputGrid.from_box(sys.inputs, 2), kernel=kernel, tensor=TensorSettings(sublattice=k))
     assert ab.transition_kernel.name == name
     np.testing.assert_array_equal(kernel_deviation(g, kernel, k), ab.transition_kernel.deviation)
     np.testing.assert_array_equal(kernel_deviation(g, kernel, k), ab.deviation)
@@ -58,7 +58,7 @@ def test_snap_mean_is_the_lattice_point_the_rows_spread(k):
     sys = _system(np.array([[0.9, 0.2], [-0.1, 0.8]]), 0.5 * np.eye(2), noise_cov=np.diag([0.05, 0.08]))
     g = Grid(sys.states, (9, 8))
     U = InputGrid.from_box(sys.inputs, 2)
-    ab = build_abstraction(sys, g, U, kernel="tensor", sublattice=k)
+    ab = build_abstraction(sys, g, U, kernel="tensor", tensor=TensorSettings(sublattice=k))
     mean = sys.mean_next(g.centers(), U.points[1])
     snapped = ab.snap_mean(mean)
     step = g.h / k
@@ -237,7 +237,7 @@ def test_linear_gather_index_on_sub_lattices_equals_the_cell_by_cell_means():
     system = LinearStochasticSystem(A=A, B=B, Bw=0.3 * np.eye(4), offset=[0.1, -0.2, 0.3, 0.05],
                                     states=([-1, -1, -2, -1], [1, 1, 2, 1]), inputs=([-1], [1]))
     ab = build_abstraction(system, Grid(system.states, (7, 6, 5, 4)), InputGrid.from_box(system.inputs, [3]),
-                           kernel="tensor", sublattice=2)
+                           kernel="tensor", tensor=TensorSettings(sublattice=2))
     kernel = ab.transition_kernel
     assert isinstance(kernel, TensorKernel) and not kernel.means.diagonal
     cells = np.arange(ab.grid.n_cells)
@@ -261,7 +261,7 @@ def test_linear_gather_index_of_diagonal_dynamics_equals_the_per_axis_means():
     system = LinearStochasticSystem(A=np.diag([0.9, 0.7]), B=np.diag([0.5, 0.3]), Bw=0.2 * np.eye(2),
                                     offset=[0.05, -0.1], states=([-1, -2], [1, 2]), inputs=([-1, -1], [1, 1]))
     ab = build_abstraction(system, Grid(system.states, (9, 7)), InputGrid.from_box(system.inputs, [3, 2]),
-                           kernel="tensor", sublattice=3)
+                           kernel="tensor", tensor=TensorSettings(sublattice=3))
     kernel = ab.transition_kernel
     assert kernel.means.diagonal
     cells = np.arange(ab.grid.n_cells)
@@ -280,11 +280,11 @@ def test_the_blur_is_chosen_once_by_the_noise_and_both_blurs_agree(k):
     correlated = _system(A, B, noise_cov=np.array([[0.2, 0.1], [0.1, 0.3]]))
     g = Grid(diagonal.states, (17, 14))
     U = InputGrid.from_box(diagonal.inputs, (3, 4))
-    separable = build_abstraction(diagonal, g, U, sublattice=k).transition_kernel
-    fft = build_abstraction(diagonal, g, U, sublattice=k, convolution="fft").transition_kernel
+    separable = build_abstraction(diagonal, g, U, tensor=TensorSettings(sublattice=k)).transition_kernel
+    fft = build_abstraction(diagonal, g, U, tensor=TensorSettings(sublattice=k, convolution="fft")).transition_kernel
     assert type(separable._blur) is SeparableBlur and separable.convolution == "separable"
     assert type(fft._blur) is FFTBlur and fft.convolution == "fft"
-    assert type(build_abstraction(correlated, g, U, sublattice=k).transition_kernel._blur) is FFTBlur
+    assert type(build_abstraction(correlated, g, U, tensor=TensorSettings(sublattice=k)).transition_kernel._blur) is FFTBlur
     W = np.random.default_rng(6).uniform(size=(2, g.n_cells))
     index = (Ellipsis,) + np.ix_(*separable._blur.read)
     # the FFT blur lies below by its error margin (about 3e-12 here), never above

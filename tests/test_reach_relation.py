@@ -26,7 +26,7 @@ from stochsynth import (
     simulate,
     synthesize,
 )
-from stochsynth.abstraction import Grid, InputGrid, build_abstraction
+from stochsynth.abstraction import Grid, InputGrid, TensorSettings, build_abstraction
 from stochsynth.errors import InputMarginError
 from stochsynth.model import BoxMargin, BoxRegion, PolytopeRegion
 from stochsynth.workflow import load_case, run_case
@@ -151,7 +151,7 @@ SAFE = RegionSet({"safe": {"lower": [-1.0], "upper": [1.0]}})
 
 def _exact_problem(steps, formula="G<=3 safe", kernel="exact", sublattice=1):
     ab = build_abstraction(SYS1, Grid(SYS1.states, (CELLS,)), InputGrid.from_box(SYS1.inputs, [5]), kernel=kernel,
-                           sublattice=sublattice)
+                           tensor=TensorSettings(sublattice=sublattice))
     rel = reach_relation(SYS1, ab.deviation, 0.5 * np.asarray(ab.grid.h), steps=steps)
     dfa = scltl_to_dfa(formula, atoms=SAFE.atoms)
     return ab, rel, SynthesisProblem(SYS1, dfa, SAFE, grid=GridLayers(ab, rel), horizon=steps)

@@ -12,7 +12,7 @@ from functools import cache
 import numpy as np
 import pytest
 
-from stochsynth.abstraction import Grid, InputGrid, build_abstraction
+from stochsynth.abstraction import Grid, InputGrid, TensorSettings, build_abstraction
 from stochsynth.controller import RefinedController, coupling_probability
 from stochsynth.errors import InvalidValueError, NoiseRecoveryError, ShapeError
 from stochsynth.model import LinearStochasticSystem, RegionSet
@@ -65,11 +65,11 @@ def pipeline(case: str, *, cells=100, kernel="exact", sublattice=1, horizon=None
         # the abstract inputs must leave room for the feedback: quantify first (deviation of
         # the grid does not depend on the inputs)
         probe = build_abstraction(system, Grid(system.states, cells), InputGrid.from_box(system.inputs, 3),
-                                  kernel=kernel, sublattice=sublattice)
+                                  kernel=kernel, tensor=TensorSettings(sublattice=sublattice))
         sim = quantify(system, probe.deviation, eps, K=Kmat)
         input_box = sim.abstract_inputs
     abstraction = build_abstraction(system, Grid(system.states, cells), InputGrid.from_box(input_box, 3),
-                                    kernel=kernel, sublattice=sublattice)
+                                    kernel=kernel, tensor=TensorSettings(sublattice=sublattice))
     if sim is None:
         sim = quantify(system, abstraction.deviation, eps)
     result = solve_similar(abstraction, dfa, regions, sim, horizon=horizon)
@@ -127,7 +127,7 @@ def assert_losses_rare(out, sim):
 def test_abstract_successor_matches_transition_rows(case, kernel, sublattice, cells):
     system = car_park_system() if case == "car" else correlated_system()
     abstraction = build_abstraction(system, Grid(system.states, cells), InputGrid.from_box(system.inputs, 3),
-                                    kernel=kernel, sublattice=sublattice)
+                                    kernel=kernel, tensor=TensorSettings(sublattice=sublattice))
     sim = quantify(system, abstraction.deviation, 1.0)
     dfa = scltl_to_dfa("!p2 U p1", atoms=car_park_regions().atoms)
     result = solve_similar(abstraction, dfa, car_park_regions(), sim, termination=Tolerance(max_sweeps=2))

@@ -28,6 +28,7 @@ from .abstraction import (
     GridAbstraction,
     InputGrid,
     RobustAbstraction,
+    TensorSettings,
     build_abstraction,
     build_robust_abstraction,
 )
@@ -120,6 +121,7 @@ __all__ = [
     "StochsynthError",
     "SynthesisProblem",
     "SynthesisResult",
+    "TensorSettings",
     "Tolerance",
     "WaypointRoadmap",
     "WaypointTube",

@@ -11,6 +11,7 @@ from ._grid import Grid, InputGrid
 from ._noise import NoiseModel
 from ._normal import normal_interval_mass, standard_normal_mass_upper
 from ._robust import RobustAbstraction, build_robust_abstraction
+from ._settings import TensorSettings
 from .kernels import TransitionKernel
 
 __all__ = [
@@ -19,6 +20,7 @@ __all__ = [
     "InputGrid",
     "NoiseModel",
     "RobustAbstraction",
+    "TensorSettings",
     "TransitionKernel",
     "build_abstraction",
     "build_robust_abstraction",

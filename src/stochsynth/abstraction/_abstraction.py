@@ -15,14 +15,15 @@ import numpy as np
 from scipy import sparse
 
 from .._memory import check_memory
-from .._options import DEFAULT_CONVOLUTION, DEFAULT_KERNEL, DEFAULT_SUBLATTICE, KERNELS, Convolution, Kernel
+from .._options import DEFAULT_KERNEL, KERNELS, Kernel
 from .._threads import blas_threads
-from .._validation import as_int, check_cells, check_index, check_index_range, readonly_array
+from .._validation import check_cells, check_index, check_index_range, readonly_array
 from ..errors import InvalidValueError, ShapeError
 from ..model import LinearStochasticSystem
 from ._grid import Grid, InputGrid
 from ._noise import NoiseModel
-from .kernels import CONVOLUTIONS, FixedInputOperator, SuccessorMeans, TransitionKernel, select_kernel
+from ._settings import DEFAULT_TENSOR, TensorSettings, check_tensor
+from .kernels import FixedInputOperator, SuccessorMeans, TransitionKernel, select_kernel
 from .kernels._base import check_values, snap_to_sublattice
 from .kernels._means import diagonal_structure
 
@@ -86,7 +87,8 @@ class GridAbstraction:
         deviation : array_like, shape (n,)
         halfwidth : sequence of int
         """
-        _check_build_arguments(system, grid, inputs, kernel, sublattice, truncation, None, "auto")
+        tensor = TensorSettings(sublattice=sublattice)
+        _check_build_arguments(system, grid, inputs, kernel, tensor, truncation, None)
         return cls(system=system, grid=grid, inputs=inputs, kernel=kernel, sublattice=int(sublattice),
                    truncation=float(truncation), deviation=readonly_array(deviation),
                    halfwidth=tuple(int(h) for h in halfwidth), transition_kernel=None)
@@ -264,10 +266,9 @@ def build_abstraction(
     inputs: InputGrid,
     *,
     kernel: Kernel = DEFAULT_KERNEL,
-    sublattice: int = DEFAULT_SUBLATTICE,
+    tensor: TensorSettings = DEFAULT_TENSOR,
     truncation: float = 1e-12,
     dynamics: Callable | None = None,
-    convolution: Convolution = DEFAULT_CONVOLUTION,
 ) -> GridAbstraction:
     """Build the grid abstraction of ``system`` (eq:model_MLAbsLTI).
 
@@ -283,16 +284,15 @@ def build_abstraction(
     kernel : {"tensor", "exact"}
         ``"exact"``: Gaussian cell masses around the true mean (deviation ``h/2``);
         ``"tensor"``: around the mean snapped to the lattice (deviation ``h/2 + h/(2k)``).
-    sublattice : int
-        Tensor kernel only: snap means to spacing ``h / sublattice`` (``sublattice**d`` blurs).
+    tensor : TensorSettings
+        Tensor kernel only: its sub-lattice ``k`` and its convolution (default
+        ``TensorSettings()``: ``k = 1``, the blur chosen by the covariance).  With
+        ``kernel="exact"`` only the default is accepted.
     truncation : float
         Per-axis noise tail mass dropped by the kernel window, in (0, 0.5).
     dynamics : callable, optional
         Tensor kernel only: deterministic map ``f(x (N, n), u (N, m)) -> (N, n)`` replacing
         ``A x + B u + c``.
-    convolution : {"auto", "separable", "fft"}
-        Tensor kernel only: per-axis blur (needs a diagonal covariance) or n-D FFT blur;
-        ``"auto"`` picks separable when possible.
 
     Returns
     -------
@@ -304,12 +304,12 @@ def build_abstraction(
         Naming the offending argument, or the size needed; all before anything large is
         allocated.
     """
-    _check_build_arguments(system, grid, inputs, kernel, sublattice, truncation, dynamics, convolution)
+    _check_build_arguments(system, grid, inputs, kernel, tensor, truncation, dynamics)
     Bw = np.asarray(system.Bw, dtype=float)
     noise = NoiseModel.from_noise_matrix(Bw, float(truncation))
     diagonal_A, diagonal = diagonal_structure(system.A, system.B, dynamics)
     cls = select_kernel(kernel, diagonal_A=diagonal_A, diagonal_noise=noise.is_diagonal)
-    options = {"sublattice": int(sublattice), "convolution": convolution} if kernel == "tensor" else {}
+    options = {"sublattice": tensor.sublattice, "convolution": tensor.convolution} if kernel == "tensor" else {}
     needed = cls.check_size(grid, inputs, noise, diagonal=diagonal, **options)
     check_memory(needed, what=f"build_abstraction(kernel={kernel!r}) on {grid.n_cells} cells x {inputs.n_inputs} inputs")
     with blas_threads():
@@ -320,7 +320,7 @@ def build_abstraction(
         grid=grid,
         inputs=inputs,
         kernel=kernel,
-        sublattice=int(sublattice),
+        sublattice=tensor.sublattice,
         truncation=float(truncation),
         deviation=readonly_array(impl.deviation),
         halfwidth=impl.halfwidth,
@@ -329,13 +329,12 @@ def build_abstraction(
     )
 
 
-def _check_build_arguments(system, grid, inputs, kernel, sublattice, truncation, dynamics, convolution):
+def _check_build_arguments(system, grid, inputs, kernel, tensor, truncation, dynamics):
     """The checks of :func:`build_abstraction`'s arguments, in this order (the first mistake is the one named)."""
     _check_argument_types(system, grid, inputs)
     _check_dimensions(system, grid, inputs)
-    _check_kernel_options(kernel, sublattice, truncation)
+    _check_kernel_options(kernel, tensor, truncation)
     _check_dynamics(kernel, dynamics)
-    _check_convolution(kernel, convolution)
 
 
 def _check_argument_types(system, grid, inputs) -> None:
@@ -360,13 +359,16 @@ def _check_dimensions(system, grid: Grid, inputs: InputGrid) -> None:
         raise InvalidValueError(f"grid box {grid.box!r} is not inside the state space {system.states!r}")
 
 
-def _check_kernel_options(kernel, sublattice, truncation) -> None:
-    """A known kernel, a sublattice (the tensor kernel's only) and a truncation in (0, 0.5)."""
+def _check_kernel_options(kernel, tensor, truncation) -> None:
+    """A known kernel, tensor settings (other than the default with the tensor kernel only) and a
+    truncation in (0, 0.5)."""
     if kernel not in KERNELS:
         raise InvalidValueError(f"kernel must be one of {KERNELS}, got {kernel!r}")
-    as_int("sublattice", sublattice, minimum=1)
-    if kernel == "exact" and sublattice != 1:
-        raise InvalidValueError(f"sublattice applies to kernel='tensor' only, got sublattice={sublattice} with kernel='exact'")
+    tensor = check_tensor(tensor)
+    if kernel == "exact" and tensor.sublattice != DEFAULT_TENSOR.sublattice:
+        raise InvalidValueError(f"sublattice applies to kernel='tensor' only, got {tensor!r} with kernel='exact'")
+    if kernel == "exact" and tensor.convolution != DEFAULT_TENSOR.convolution:
+        raise InvalidValueError(f"convolution applies to kernel='tensor' only, got {tensor!r} with kernel='exact'")
     if not isinstance(truncation, (int, float, np.floating)) or not 0.0 < float(truncation) < 0.5:
         raise InvalidValueError(f"truncation must be a float in (0, 0.5), got {truncation!r}")
 
@@ -379,11 +381,3 @@ def _check_dynamics(kernel, dynamics) -> None:
         raise InvalidValueError("dynamics=f is only supported with kernel='tensor'")
     if not callable(dynamics):
         raise InvalidValueError(f"dynamics must be callable f(x, u), got {type(dynamics).__name__}")
-
-
-def _check_convolution(kernel, convolution) -> None:
-    """A known convolution; other than ``"auto"`` with the tensor kernel only."""
-    if convolution not in CONVOLUTIONS:
-        raise InvalidValueError(f"convolution must be 'auto', 'separable' or 'fft', got {convolution!r}")
-    if convolution != "auto" and kernel != "tensor":
-        raise InvalidValueError("convolution applies to kernel='tensor' only")

@@ -17,7 +17,7 @@ from typing import cast
 import numpy as np
 
 from .._options import Evaluation
-from ..abstraction import RobustAbstraction, build_abstraction, build_robust_abstraction
+from ..abstraction import RobustAbstraction, TensorSettings, build_abstraction, build_robust_abstraction
 from ..roadmap import check_roadmap
 from ..similarity import check_similarity
 from ..synthesis import (
@@ -91,8 +91,8 @@ def _rebuilt_layers(restored: GridLayers) -> tuple[GridLayers, tuple[str, ...]]:
     if isinstance(old, RobustAbstraction):  # its own relation: the operator is rebuilt from the model
         rebuilt = build_robust_abstraction(old.system, old.grid, old.inputs, step_loss=old.loss_target)
         return GridLayers(rebuilt, masks=restored.masks), ()
-    ab = build_abstraction(old.system, old.grid, old.inputs, kernel=old.kernel, sublattice=old.sublattice,
-                           truncation=old.truncation)
+    ab = build_abstraction(old.system, old.grid, old.inputs, kernel=old.kernel,
+                           tensor=TensorSettings(sublattice=old.sublattice), truncation=old.truncation)
     if restored.reach_given is not None:
         return GridLayers(ab, restored.reach_given, masks=restored.masks), ()
     sim = restored.similarity

@@ -22,6 +22,7 @@ from .._options import (
     Tube,
     WaypointOperator,
 )
+from ..abstraction import TensorSettings
 from ..model import Box, LinearStochasticSystem, NonlinearStochasticSystem, RegionSet
 from ..roadmap import GoalSampler, RoadmapSampler, UniformSampler, WaypointTube
 from ..synthesis import Tolerance
@@ -101,6 +102,11 @@ class GridConfig:
     def n_cells(self) -> int:
         """Total number of grid cells."""
         return int(np.prod(self.cells))
+
+    def tensor_settings(self) -> TensorSettings:
+        """The tensor kernel's settings of the case: its ``sublattice`` (a case file does not choose
+        the convolution: the default)."""
+        return TensorSettings(sublattice=self.sublattice)
 
 
 @dataclass(frozen=True, eq=False)
