@@ -16,6 +16,7 @@ from scipy import sparse
 
 from .._memory import check_memory
 from .._options import DEFAULT_KERNEL, KERNELS, Kernel
+from .._progress import progress_bar, wants_progress
 from .._threads import blas_threads
 from .._validation import check_cells, check_index, check_index_range, readonly_array
 from ..errors import InvalidValueError, ShapeError
@@ -269,6 +270,7 @@ def build_abstraction(
     tensor: TensorSettings = DEFAULT_TENSOR,
     truncation: float = 1e-12,
     dynamics: Callable | None = None,
+    progress: bool | None = None,
 ) -> GridAbstraction:
     """Build the grid abstraction of ``system`` (eq:model_MLAbsLTI).
 
@@ -293,6 +295,12 @@ def build_abstraction(
     dynamics : callable, optional
         Tensor kernel only: deterministic map ``f(x (N, n), u (N, m)) -> (N, n)`` replacing
         ``A x + B u + c``.
+    progress : bool, optional
+        A progress bar on stderr while the kernel is built (the exact kernel's stored rows, chunk
+        by chunk; the tensor kernel's passes over the cells, one per input and axis, where it has
+        them); default: when stderr is a terminal.  Kernels built when first used (the exact
+        Kronecker kernel, rows recomputed at every sweep) and the tensor kernel of a diagonal
+        A and B have nothing to show.
 
     Returns
     -------
@@ -312,9 +320,15 @@ def build_abstraction(
     options = {"sublattice": tensor.sublattice, "convolution": tensor.convolution} if kernel == "tensor" else {}
     needed = cls.check_size(grid, inputs, noise, diagonal=diagonal, **options)
     check_memory(needed, what=f"build_abstraction(kernel={kernel!r}) on {grid.n_cells} cells x {inputs.n_inputs} inputs")
-    with blas_threads():
-        means = SuccessorMeans(system, grid, inputs, dynamics)
-        impl = cls(means, grid, inputs, noise, **options)
+    work = cls.build_work(grid, inputs, noise, diagonal=diagonal, **options)
+    bar = progress_bar(work, enabled=work > 0 and wants_progress(progress), desc=f"{kernel} kernel", unit=cls.build_unit)
+    try:
+        with blas_threads():
+            means = SuccessorMeans(system, grid, inputs, dynamics)
+            impl = cls(means, grid, inputs, noise, bar=bar, **options)
+    finally:
+        if bar is not None:
+            bar.close()
     return GridAbstraction(
         system=system,
         grid=grid,

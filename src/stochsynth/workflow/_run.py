@@ -107,7 +107,8 @@ def _build_abstraction(case: Case, inputs_box: Box | None = None,
                                         progress=case.synthesis.progress)
     box = case.system.inputs if inputs_box is None else inputs_box
     return build_abstraction(_linear(case), Grid(g.region, g.cells if cells is None else cells),
-                             InputGrid.from_box(box, g.inputs), kernel=g.kernel, tensor=g.tensor_settings())
+                             InputGrid.from_box(box, g.inputs), kernel=g.kernel, tensor=g.tensor_settings(),
+                             progress=case.synthesis.progress)
 
 
 def _nonlinear(case: Case) -> bool:
