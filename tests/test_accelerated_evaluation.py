@@ -28,10 +28,12 @@ from stochsynth.synthesis._evaluate import _components, evaluate_stationary
 from stochsynth.synthesis._operator import ProductOperator
 from stochsynth.synthesis._termination import Tolerance
 from stochsynth.synthesis._warm_start import (
+    ANDERSON_RESIDUAL,
     ROUNDING_SLACK,
     _Flat,
     is_sub_solution,
     lowered_sub_solution,
+    rounding_slack,
     solve_warm_start,
     warm_start_discount,
 )
@@ -170,9 +172,10 @@ def test_a_warm_start_that_fails_its_check_starts_from_zero(result, monkeypatch)
 # -- the solve's last iterate as a start ---------------------------------------------------------------
 
 def test_a_discounted_solve_ends_at_a_certified_start_below_the_policys_exact_values(result):
-    """The solve (discount 0.9999, a reach relation) ends below ``gamma T_pi`` of itself: lowered by a
-    few 1e-9 it passes the check, lies below the exact values of the policy's chain, and the sweeps
-    from it need fewer sweeps than from 0 for values as close to the exact ones."""
+    """The solve (the default discount of a reach relation) ends below ``gamma T_pi`` of itself:
+    lowered by ``(ANDERSON_RESIDUAL + 2 s) / (1 - gamma)`` (a few 1e-8) it passes the check, lies
+    below the exact values of the policy's chain, and the sweeps from it need fewer sweeps than
+    from 0 for values as close to the exact ones."""
     q, exact = _exact_policy_values(result)
     assert result.stats.discount < 1.0
     operator = ProductOperator(result.problem).fixed(result.policy.decisions)
@@ -181,7 +184,8 @@ def test_a_discounted_solve_ends_at_a_certified_start_below_the_policys_exact_va
     W = np.asarray(start.grid[0, q])
     assert np.all(W <= exact + 1e-12)
     solved = np.asarray(result.fixed_point_values.grid[0, q])
-    assert np.max(solved - W) < 1e-8  # the shift (ANDERSON_RESIDUAL + 2 s) / (1 - gamma)
+    shift = (ANDERSON_RESIDUAL + 2 * rounding_slack(result.problem)) / (1.0 - result.stats.discount)
+    assert shift < 1e-7 and np.max(solved - W) <= shift + 1e-15  # lowered by a few 1e-8 only
     tol = Tolerance(1e-6, 5000)
     warm = evaluate_stationary(operator, tol, solved=result.fixed_point_values, solve_discount=result.stats.discount)
     cold = evaluate_stationary(operator, tol)

@@ -33,7 +33,7 @@ REQUIRED_JSON_KEYS = {
     "not_certified_because": None,
     "probability_x0": None,
     "case": {"name", "path", "formula", "horizon", "kind", "layers", "dfa_states", "dfa_states_per_step"},
-    "bound": {"x0", "start", "value_stats", "sub_problem"},
+    "bound": {"x0", "start", "value_stats", "sub_problem", "optimum"},
     "grid": {"relation", "relation_used", "label_margins", "invariant_label_margins", "gain_choice",
              "input_share_left", "eps", "delta", "delta_source", "delta_computed", "deviation", "deviation_source",
              "K"},

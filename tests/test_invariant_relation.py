@@ -30,6 +30,8 @@ from stochsynth import (
 from stochsynth.abstraction import Grid, InputGrid, build_abstraction
 from stochsynth.similarity import reach_gain
 from stochsynth.similarity._reach_gain import place_real_poles
+from stochsynth.synthesis import Values, optimum_bounds
+from stochsynth.synthesis._optimum import _Live, guess_passes
 from stochsynth.workflow import parse_case, run_case
 
 SYS2 = LinearStochasticSystem(A=[[0.9, 0.2], [-0.1, 0.7]], B=[[0.1], [1.0]], Bw=0.2 * np.eye(2),
@@ -251,11 +253,52 @@ def test_unbounded_values_equal_an_independent_robust_dynamic_programme():
     assert np.all(ours <= V + 1e-12) and np.max((V - ours)[np.abs(centres) < 1.2]) < 0.01
 
 
+def test_the_optimums_bounds_enclose_the_independent_optimum():
+    """``optimum_bounds`` of the default (discounted) policy: the reference's optimum (the robust
+    programme above, converged from below to 1e-15) lies between the lower and the verified upper
+    bound at every cell, and both are close to it where the values matter."""
+    centres, V, _ = _reference()
+    res = synthesize(_problem())
+    q = res.initial_dfa_state([0.0])
+    bounds = optimum_bounds(res)
+    assert bounds.upper is not None and bounds.reason is None and 0 < bounds.sweeps <= max(40, res.stats.sweeps // 2)
+    lower, upper = np.asarray(bounds.lower.grid[0, q]), np.asarray(bounds.upper.grid[0, q])
+    certified = np.asarray(res.values.grid[0, q])
+    assert np.all(certified <= lower) and np.all(lower <= V + 1e-12) and np.all(V <= upper)
+    middle = np.abs(centres) < 1.2
+    assert np.max((upper - V)[middle]) < 1e-3  # informative: 1.8e-4 measured
+    low, high = bounds.at(res, [0.0])
+    assert low == pytest.approx(res.probability([0.0]), abs=1e-3) and low <= high
+    assert high >= V[np.argmin(np.abs(centres))]
+
+
+def test_a_guess_below_the_optimum_never_passes_the_check():
+    """The check of a guess ``U`` (``T*(U) <= U`` with the sweep's rounding), which makes it an upper
+    bound: the reference's optimum raised by 0.05 passes it; lowered to 1e-7 below the optimum at
+    any one cell (an ``U`` that is no upper bound) it fails."""
+    _, V, _ = _reference()
+    res = synthesize(_problem())
+    live = _Live(res.problem)
+    q = res.initial_dfa_state([0.0])
+
+    def passes(v):
+        values = Values(np.array(res.values.grid, copy=True), None)
+        values.grid[0, q] = v
+        return guess_passes(live.sweep(values), live.parts(values), live.slacks(values))
+
+    high = np.minimum(V + 0.05, 1.0)
+    assert passes(high)
+    for cell in range(0, CELLS, 3):
+        lowered = high.copy()
+        lowered[cell] = V[cell] - 1e-7
+        assert not passes(lowered), cell
+
+
 def test_unbounded_bound_is_confirmed_by_the_closed_loop():
     res = synthesize(_problem())
     for x0 in ([-1.3], [0.1], [0.8]):
         bound = res.probability(x0)
-        out = simulate(SYS1, RefinedController(res), np.array(x0), runs=3000, horizon=400,
+        out = simulate(SYS1, RefinedController(res), np.array(x0), runs=3000, horizon=1000,
                        rng=np.random.default_rng(3))
         hi = binomtest(out.successes, out.runs).proportion_ci(0.999, method="exact").high
         assert bound <= hi and out.undecided == 0

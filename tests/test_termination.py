@@ -21,6 +21,9 @@ from stochsynth.workflow import parse_case, run_case
 A1, B1, K1, SIGMA, H, U, LOW, CELLS = 0.9, 1.0, -0.6, 0.25, 0.08, 0.3, -2.0, 50
 SYS1 = ss.LinearStochasticSystem(A=[[A1]], B=[[B1]], Bw=[[SIGMA]], states=([LOW], [LOW + CELLS * H]), inputs=([-U], [U]))
 REGIONS = ss.RegionSet({"goal": {"lower": [0.93], "upper": [1.61]}, "safe": {"lower": [-1.57], "upper": [1.61]}})
+#: The discount the recordings were made with (the default of a reach relation then; it is 0.99999
+#: since): given explicitly, so the recorded numbers still apply.
+RECORDED_DISCOUNT = 0.9999
 #: Recorded floats are met from below within this (the sums of 150 values): every sweep now lowers
 #: its values by the rounding slack (docs/theory/synthesis.md section 2), which the recording
 #: predates; sweep counts exactly.
@@ -103,7 +106,8 @@ def test_synthesize_refuses_a_fixed_horizon_or_anything_but_a_tolerance(terminat
 def test_a_tolerance_gives_what_the_old_keywords_gave():
     """``tolerance=1e-10, max_iterations=20000`` and ``max_iterations=3``, with ``evaluation="sweeps"``
     (from 0: the accelerated evaluation's start changed after the recording)."""
-    tight = synthesize(_problem(), termination=Tolerance(1e-10, 20000), evaluation="sweeps", progress=False)
+    tight = synthesize(_problem(), termination=Tolerance(1e-10, 20000), evaluation="sweeps", progress=False,
+                       discount=RECORDED_DISCOUNT)
     assert tight.stats.termination == Tolerance(1e-10, 20000)
     assert (tight.stats.sweeps, tight.stats.evaluation_sweeps) == (260, 317)
     assert tight.stats.converged and tight.stats.evaluation_converged and tight.certified
@@ -112,7 +116,8 @@ def test_a_tolerance_gives_what_the_old_keywords_gave():
     assert _met_from_below(float(np.sum(tight.fixed_point_values.grid)), 95.94283352384704)
     assert _met_from_below(float(tight.values.grid[0, 0, 25]), 0.9983195664737785)
 
-    short = synthesize(_problem(), termination=Tolerance(max_sweeps=3), evaluation="sweeps", progress=False)
+    short = synthesize(_problem(), termination=Tolerance(max_sweeps=3), evaluation="sweeps", progress=False,
+                       discount=RECORDED_DISCOUNT)
     assert (short.stats.sweeps, short.stats.evaluation_sweeps) == (3, 3) and not short.stats.converged
     assert short.stats.final_change == pytest.approx(0.18778818377685708, abs=BELOW)
     assert _met_from_below(float(np.sum(short.values.grid)), 66.80389569114087)
@@ -145,7 +150,7 @@ def test_a_bounded_problem_makes_its_horizon_whatever_the_tolerance():
 def test_evaluate_policy_takes_its_synthesis_termination():
     """``tolerance=1e-10, max_sweeps=20000`` on the policy of ``tolerance=1e-9, max_iterations=5000``."""
     problem = _problem()
-    result = synthesize(problem, termination=Tolerance(1e-9, 5000), progress=False)
+    result = synthesize(problem, termination=Tolerance(1e-9, 5000), progress=False, discount=RECORDED_DISCOUNT)
     values, sweeps, converged = evaluate_policy(problem, result.policy, termination=Tolerance(1e-10, 20000),
                                                 evaluation="sweeps")
     assert (sweeps, converged) == (317, True)
@@ -169,7 +174,8 @@ def test_the_case_file_keeps_its_keys_and_gives_their_tolerance():
         "regions": {"goal": {"lower": [0.93], "upper": [1.61]}, "safe": {"lower": [-1.57], "upper": [1.61]}},
         "spec": {"formula": "safe U goal"},
         "grid": {"cells": [CELLS], "inputs": [5], "kernel": "exact"},
-        "synthesis": {"tolerance": 1e-5, "max_iterations": 7, "evaluation": "sweeps"}}, source="w")
+        "synthesis": {"tolerance": 1e-5, "max_iterations": 7, "evaluation": "sweeps",
+                      "discount": RECORDED_DISCOUNT}}, source="w")
     assert case.synthesis.termination == Tolerance(1e-5, 7)
     result = run_case(case, quiet=True).result
     assert result.stats.termination == Tolerance(1e-5, 7)

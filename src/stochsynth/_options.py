@@ -127,7 +127,7 @@ DEFAULT_TOLERANCE: float = 1e-6
 #: whose grid layer pays no delta (a reach relation): nothing else in its operator prefers an
 #: early success, and the undiscounted greedy policy may wander for thousands of steps.  The bound
 #: is always the policy's undiscounted evaluation (docs/theory/synthesis.md).
-DELTA0_POLICY_DISCOUNT: float = 0.9999
+DELTA0_POLICY_DISCOUNT: float = 0.99999
 DEFAULT_MAX_ITERATIONS: int = 1000
 DEFAULT_EVALUATION: Evaluation = "accelerated"
 #: Interpolation loss per step of the robust abstraction of a nonlinear system: the mean

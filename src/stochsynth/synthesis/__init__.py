@@ -6,6 +6,8 @@
   the stored policy's evaluation; returns a :class:`SynthesisResult`.
 * :func:`point_start` -- an exact first step from a known ``x0`` on a sub-problem's result
   (:func:`point_start_problem`); returns a :class:`PointStart`.
+* :func:`optimum_bounds` -- how far a result's certified values are from the abstraction's
+  optimum: a lower and a verified upper bound on it; returns :class:`OptimumBounds`.
 """
 
 from ._certification import Certification
@@ -13,6 +15,7 @@ from ._evaluate import evaluate_policy
 from ._grid_backup import certified_margin
 from ._layers import GridLayers
 from ._operator import Values
+from ._optimum import OptimumBounds, optimum_bounds
 from ._point_start import PointStart, first_label_state, point_start, point_start_problem
 from ._policy import Decisions, StationaryPolicy, TimeVaryingPolicy
 from ._problem import SynthesisProblem
@@ -25,6 +28,7 @@ __all__ = [
     "Decisions",
     "FixedHorizon",
     "GridLayers",
+    "OptimumBounds",
     "PointStart",
     "SolverStats",
     "Start",
@@ -39,6 +43,7 @@ __all__ = [
     "default_discount",
     "evaluate_policy",
     "first_label_state",
+    "optimum_bounds",
     "point_start",
     "point_start_problem",
     "synthesize",

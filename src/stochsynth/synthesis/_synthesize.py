@@ -140,7 +140,7 @@ def synthesize(
     discount : float, optional
         Unbounded problems: the discount in ``(0, 1]`` of the value iteration that chooses the
         stationary policy (it then prefers an early success); the bound is the policy's
-        undiscounted evaluation.  Default :func:`default_discount` (0.9999 with a reach
+        undiscounted evaluation.  Default :func:`default_discount` (0.99999 with a reach
         relation, whose delta = 0 otherwise leaves the greedy policy no reason to hurry; else 1).
         Ignored with a horizon.
     evaluation : {"accelerated", "sweeps"}

@@ -232,7 +232,7 @@ def solve_warm_start(operator: FixedPolicyOperator, solved: Values, discount: fl
     A solve discounted by ``gamma < 1`` ends with ``L = gamma T_pi(L')``, ``L' <= L`` and ``pi``
     the decisions of that sweep, so ``L <= gamma T_pi(L)``: ``L`` is a sub-solution of the
     contraction ``gamma T_pi`` up to rounding.  :func:`lowered_sub_solution` lowers it by
-    ``(ANDERSON_RESIDUAL + 2 s) / (1 - gamma)`` (about 3e-9 at ``gamma = 0.9999``) and checks it, so
+    ``(ANDERSON_RESIDUAL + 2 s) / (1 - gamma)`` (about 3e-8 at ``gamma = 0.99999``) and checks it, so
     nothing is assumed of ``L``.  Grid layers only (the solve's discount applies to the grid values,
     not to the waypoints'); one sweep.
 

@@ -27,6 +27,7 @@ def _parse_synthesis(table: Mapping, where: _Where) -> SynthesisConfig:
         threads=_positive_int(sec, "threads", where, None),
         discount=None if discount is None else float(discount),
         evaluation=cast(Evaluation, _choice(sec, "evaluation", where, EVALUATIONS, DEFAULT_EVALUATION)),
+        optimum_bound=bool(sec.get("optimum_bound", False)),
     )
 
 

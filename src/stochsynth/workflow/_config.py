@@ -208,6 +208,9 @@ class SynthesisConfig:
         library's choice (:func:`stochsynth.synthesis.default_discount`).
     evaluation : {"accelerated", "sweeps"}
         How an unbounded problem's stored policy is evaluated (:func:`stochsynth.synthesize`).
+    optimum_bound : bool
+        Also bound the abstraction's optimum (:func:`stochsynth.synthesis.optimum_bounds`): how
+        far the certified bound is from the best this abstraction could certify.
     """
 
     tolerance: float = DEFAULT_TOLERANCE
@@ -216,6 +219,7 @@ class SynthesisConfig:
     threads: int | None = None
     discount: float | None = None
     evaluation: Evaluation = DEFAULT_EVALUATION
+    optimum_bound: bool = False
 
     @property
     def termination(self) -> Tolerance:

@@ -34,7 +34,7 @@ class Timings:
 
     Attributes
     ----------
-    dfa, abstraction, quantification, waypoints, synthesis, simulation, plots : float or None
+    dfa, abstraction, quantification, waypoints, synthesis, optimum, simulation, plots : float or None
         The stages of :func:`run_case`, in order.
     total : float or None
         The whole run.
@@ -45,6 +45,7 @@ class Timings:
     quantification: float | None = None
     waypoints: float | None = None
     synthesis: float | None = None
+    optimum: float | None = None
     simulation: float | None = None
     plots: float | None = None
     total: float | None = None
@@ -159,6 +160,30 @@ class CaseReport:
 
 
 @dataclass(frozen=True)
+class OptimumReport:
+    """How far the bound is from the best this abstraction could certify (``[synthesis] optimum_bound``).
+
+    Attributes
+    ----------
+    lower, upper : float or None
+        The abstraction's optimum from x0 lies in ``[lower, upper]``
+        (:func:`stochsynth.synthesis.optimum_bounds`); ``None``: not known (see ``reason``).
+    largest_gap : float or None
+        The largest ``upper - certified value`` over the abstract states.
+    sweeps : int
+        Optimal sweeps spent on the bounds.
+    reason : str or None
+        Why a bound is missing.
+    """
+
+    lower: float | None
+    upper: float | None
+    largest_gap: float | None
+    sweeps: int
+    reason: str | None = None
+
+
+@dataclass(frozen=True)
 class BoundReport:
     """Where the bound holds and how it was made: x0, a point start, the bound over cells.
 
@@ -174,12 +199,15 @@ class BoundReport:
         a point start, whose cells carry the sub-problem's values: :attr:`sub_problem`).
     sub_problem : SubProblemReport or None
         With a point start: the sub-problem from x1, its per-cell values labelled as its own.
+    optimum : OptimumReport or None
+        With ``[synthesis] optimum_bound = true``: bounds on the abstraction's optimum.
     """
 
     x0: tuple[float, ...] | None
     start: str | None
     value_stats: ValueStats | None
     sub_problem: SubProblemReport | None
+    optimum: OptimumReport | None = None
 
 
 @dataclass(frozen=True)

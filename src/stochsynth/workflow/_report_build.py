@@ -12,6 +12,7 @@ from ._report import (
     CaseReport,
     CostReport,
     GridReport,
+    OptimumReport,
     RunReport,
     SolverReport,
     SubProblemReport,
@@ -69,7 +70,26 @@ def _bound_part(case: Case, state: _State, result: SynthesisResult) -> BoundRepo
     return BoundReport(x0=None if case.x0 is None else tuple(float(v) for v in case.x0),
                        start=None if point is None else _point_description(point),
                        value_stats=cell_stats if point is None else None,
-                       sub_problem=None if point is None else _sub_problem_description(point, cell_stats))
+                       sub_problem=None if point is None else _sub_problem_description(point, cell_stats),
+                       optimum=None if state.optimum is None else _optimum_part(case, state, result))
+
+
+def _optimum_part(case: Case, state: _State, result: SynthesisResult) -> OptimumReport:
+    """The optimum's bounds from x0 (not from a point start's x0: its first step is bounded from below only)."""
+    bounds = state.optimum
+    assert bounds is not None  # called with [synthesis] optimum_bound
+    gap = None
+    if bounds.upper is not None:
+        gap = max(float(np.max(np.asarray(u) - np.asarray(v), initial=0.0))
+                  for u, v in ((bounds.upper.grid, result.values.grid), (bounds.upper.waypoint, result.values.waypoint))
+                  if u is not None)
+    reason = bounds.reason
+    lower = upper = None
+    if state.point is not None:
+        reason = "a point start: its exact first step from x0 is a lower bound only (the bounds hold for the cells)"
+    elif case.x0 is not None:
+        lower, upper = bounds.at(result, case.x0)
+    return OptimumReport(lower=lower, upper=upper, largest_gap=gap, sweeps=bounds.sweeps, reason=reason)
 
 
 def _grid_part(case: Case, state: _State, layers: GridLayers | None) -> GridReport | None:

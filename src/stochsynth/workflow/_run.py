@@ -29,7 +29,7 @@ from ..roadmap import build_roadmap
 from ..similarity import interface_gain, quantify, reach_gain, reach_relation, waypoint_bound
 from ..simulation import simulate
 from ..spec import scltl_to_dfa
-from ..synthesis import GridLayers, SynthesisProblem, first_label_state, point_start, synthesize
+from ..synthesis import GridLayers, SynthesisProblem, first_label_state, optimum_bounds, point_start, synthesize
 from ._config import Case, GridConfig, SimulateConfig, WaypointConfig
 from ._report import RunReport, SimulationSummary
 from ._report_build import build_report
@@ -43,7 +43,7 @@ if TYPE_CHECKING:
     from ..similarity import ReachRelation, SimilarityResult
     from ..simulation import SimulationResult
     from ..spec import DFA
-    from ..synthesis import PointStart, SynthesisResult
+    from ..synthesis import OptimumBounds, PointStart, SynthesisResult
 
 __all__ = ["UNBOUNDED_SIMULATION_STEPS", "export_case", "run_case", "simulate_controller"]
 
@@ -61,6 +61,7 @@ class _State:
     eps_w_computed: float | None = None
     result: SynthesisResult | None = None
     point: PointStart | None = None
+    optimum: OptimumBounds | None = None
     simulation: SimulationResult | None = None
     summary: SimulationSummary | None = None
     reasons: list[str] = field(default_factory=list)
@@ -307,6 +308,9 @@ def run_case(case: Case, *, out=None, quiet: bool = False, threads: int | None =
                 _stage_waypoints(case, case.waypoints, state)
         with _timed(state, "synthesis", log):
             _stage_synthesis(case, state)
+        if case.synthesis.optimum_bound:
+            with _timed(state, "optimum", log):
+                state.optimum = optimum_bounds(state.synthesis_result())
         if case.simulate is not None:
             with _timed(state, "simulation", log):
                 _stage_simulation(case, case.simulate, state)

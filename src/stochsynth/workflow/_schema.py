@@ -94,6 +94,7 @@ _SYNTHESIS = {
     "threads": ("integer", False),
     "discount": ("number", False),
     "evaluation": ("string", False),
+    "optimum_bound": ("boolean", False),
 }
 _SIMULATE = {"runs": ("integer", False), "horizon": ("integer", False), "seed": ("integer", False)}
 _BOX = {"lower": ("vector", True), "upper": ("vector", True)}

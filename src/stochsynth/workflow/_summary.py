@@ -9,7 +9,7 @@ from ..synthesis import Certification
 
 if TYPE_CHECKING:
     from ..synthesis import ValueStats
-    from ._report import BoundReport, CostReport, GridReport, RunReport, SimulationSummary, WaypointReport
+    from ._report import BoundReport, CostReport, GridReport, OptimumReport, RunReport, SimulationSummary, WaypointReport
 
 __all__ = ["format_summary"]
 
@@ -163,7 +163,23 @@ def _bound_rows(r: RunReport) -> Rows:
     elif unbounded and s.evaluation_sweeps:
         rows.append(("bound holds within", f"{s.evaluation_sweeps} steps (the evaluation's sweeps: a closed loop "
                                            "simulated at least this long compares like with like)"))
+    if r.bound.optimum is not None:
+        rows.append(("abstraction's optimum", _fmt_optimum(r.bound.optimum, r.probability_x0)))
     return rows
+
+
+def _fmt_optimum(o: OptimumReport, bound: float | None) -> str:
+    """Where the best bound of this abstraction lies, beside the certified one."""
+    where = []
+    if o.lower is not None and o.upper is not None:
+        gap = "" if bound is None else f"; the bound is within {o.upper - bound:.2g} of it"
+        where.append(f"from x0 in [{o.lower:.6g}, {o.upper:.6g}]{gap}")
+    elif o.lower is not None:
+        where.append(f"from x0 at least {o.lower:.6g}")
+    if o.largest_gap is not None:
+        where.append(f"at most {o.largest_gap:.2g} above the bound at every state")
+    text = ", ".join(where) if where else "not bounded"
+    return f"{text} ({o.sweeps} sweeps)" + ("" if o.reason is None else f"; {o.reason}")
 
 
 def _cell_rows(b: BoundReport) -> Rows:
