@@ -31,6 +31,7 @@ from stochsynth.synthesis._warm_start import (
     ANDERSON_RESIDUAL,
     ROUNDING_SLACK,
     _Flat,
+    certified_warm_start,
     is_sub_solution,
     lowered_sub_solution,
     rounding_slack,
@@ -342,3 +343,16 @@ def test_progress_bars_of_the_solve_and_the_evaluation_end_near_their_sweeps(res
         last = [line for line in text.splitlines() if line.startswith(label) and "/" in line][-1]
         done, total = (int(v) for v in last.split("|")[2].split()[0].split("/"))
         assert done == sweeps and abs(total - sweeps) <= max(3, 0.05 * sweeps), (label, done, total)
+
+
+def test_the_warm_starts_accelerated_iteration_shows_a_bar(result, capsys):
+    """With progress the accelerated iteration's sweeps have their own bar (it can take most of an
+    evaluation); it counts every evaluation of the operator, and without progress nothing is shown."""
+    operator = ProductOperator(result.problem).fixed(result.policy.decisions)
+    quiet = certified_warm_start(operator, Tolerance(1e-8, 5000))
+    assert capsys.readouterr().err == ""
+    shown = certified_warm_start(operator, Tolerance(1e-8, 5000), progress=True)
+    text = capsys.readouterr().err.replace("\r", "\n")
+    last = [line for line in text.splitlines() if line.startswith("policy evaluation (warm start)") and "/" in line][-1]
+    assert int(last.split("|")[2].split()[0].split("/")[0]) == shown.sweeps
+    np.testing.assert_array_equal(shown.values.grid, quiet.values.grid)

@@ -171,7 +171,7 @@ def _accelerated(part, tolerance: Tolerance, progress: bool = False):
         remaining = np.log(tolerance.tolerance / more.final_change) / np.log(rate)
     start, warm = more.values, None
     if remaining > ACCELERATE_AFTER:
-        warm = certified_warm_start(part, tolerance, start=start)
+        warm = certified_warm_start(part, tolerance, start=start, progress=progress)
         if warm.values is not None:
             start = _larger(start, warm.values)
     run = iterate(part, Tolerance(tolerance.tolerance, budget - done), record=False, start=start,
@@ -183,7 +183,7 @@ def _seeded(part, tolerance: Tolerance, progress: bool, seed: Values, *, start: 
     """Sweeps of one component from the larger of ``start`` (default: its initial values; a
     certified start) and a certified warm start whose accelerated iteration begins at ``seed``
     (the solve's last iterate, near the policy's values): no probe."""
-    warm = certified_warm_start(part, tolerance, start=seed)
+    warm = certified_warm_start(part, tolerance, start=seed, progress=progress)
     base = part.initial() if start is None else start
     run = iterate(part, tolerance, record=False, start=base if warm.values is None else _larger(base, warm.values),
                   progress=progress, label=_LABEL)

@@ -12,6 +12,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from .._progress import progress_bar
 from ._anderson import anderson_fixed_point
 from ._grid_backup import ROUNDING_SLACK, value_rounding
 from ._operator import FixedPolicyOperator, Values
@@ -27,6 +28,9 @@ ANDERSON_MEMORY = 24
 ANDERSON_WINDOW_BYTES = 512 * 2**20
 #: Residual ``max |gamma T_pi(V) - V|`` at which the accelerated fixed point stops.
 ANDERSON_RESIDUAL = 1e-13
+#: The name of the accelerated iteration's progress bar.
+_BAR_LABEL = "policy evaluation (warm start)"
+
 
 def anderson_memory(n_values: int) -> int:
     """Differences the window keeps for ``n_values`` live values: ``ANDERSON_MEMORY`` or fewer
@@ -151,7 +155,8 @@ class _Flat:
         return np.concatenate(parts) if len(parts) > 1 else parts[0].copy()
 
 
-def certified_warm_start(operator, tolerance: Tolerance, *, start: Values | None = None) -> WarmStart:
+def certified_warm_start(operator, tolerance: Tolerance, *, start: Values | None = None,
+                         progress: bool = False) -> WarmStart:
     """A start ``W <= V_pi`` with ``W <= T_pi(W)`` for the sweeps of a stationary policy.
 
     ``V``: the Anderson-accelerated fixed point of ``gamma T_pi`` (``gamma`` of
@@ -168,20 +173,31 @@ def certified_warm_start(operator, tolerance: Tolerance, *, start: Values | None
         Its tolerance sets ``gamma``; its ``max_sweeps`` bounds the accelerated iteration.
     start : Values, optional
         Where the accelerated iteration starts (default 0); nothing is assumed of it.
+    progress : bool
+        A progress bar of the accelerated iteration's sweeps on stderr.
     """
     flat = _Flat(operator)
     gamma = warm_start_discount(tolerance.tolerance)
     if flat.size == 0:
         return WarmStart(flat.template, 0, gamma, 0.0, 0.0)
+    bar = progress_bar(tolerance.max_sweeps, enabled=progress, desc=_BAR_LABEL, unit="sweep")
 
     def F(x):
+        if bar is not None:
+            bar.update(1)
         return gamma * flat.apply(x)
 
     x0 = np.zeros(flat.size) if start is None else flat.vector(start)
-    run = anderson_fixed_point(F, x0, memory=anderson_memory(flat.size),
-                               residual_target=ANDERSON_RESIDUAL,
-                               max_evaluations=tolerance.max_sweeps)
-    W, shift = lowered_sub_solution(F, run.x, run.fx, gamma, slack=rounding_slack(_problem_of(operator)))
+    try:
+        run = anderson_fixed_point(F, x0, memory=anderson_memory(flat.size),
+                                   residual_target=ANDERSON_RESIDUAL,
+                                   max_evaluations=tolerance.max_sweeps)
+        W, shift = lowered_sub_solution(F, run.x, run.fx, gamma, slack=rounding_slack(_problem_of(operator)))
+    finally:
+        if bar is not None:  # the sweeps made are the total: the iteration stops at its residual
+            bar.total = bar.n
+            bar.refresh()
+            bar.close()
     return WarmStart(None if W is None else flat.values(W), run.evaluations + 1, gamma, shift, run.residual)
 
 
