@@ -274,8 +274,8 @@ def test_the_optimums_bounds_enclose_the_independent_optimum():
 
 def test_a_guess_below_the_optimum_never_passes_the_check():
     """The check of a guess ``U`` (``T*(U) <= U`` with the sweep's rounding), which makes it an upper
-    bound: the reference's optimum raised by 0.05 passes it; lowered to 1e-7 below the optimum at
-    any one cell (an ``U`` that is no upper bound) it fails."""
+    bound: the reference's optimum raised by 0.05 passes it; lowered to 1e-7 or 1e-12 below the
+    optimum at any one cell (an ``U`` that is no upper bound) it fails."""
     _, V, _ = _reference()
     res = synthesize(_problem())
     live = _Live(res.problem)
@@ -289,9 +289,10 @@ def test_a_guess_below_the_optimum_never_passes_the_check():
     high = np.minimum(V + 0.05, 1.0)
     assert passes(high)
     for cell in range(0, CELLS, 3):
-        lowered = high.copy()
-        lowered[cell] = V[cell] - 1e-7
-        assert not passes(lowered), cell
+        for dip in (1e-7, 1e-12):  # the second a few times the check's slack only
+            lowered = high.copy()
+            lowered[cell] = V[cell] - dip
+            assert not passes(lowered), (cell, dip)
 
 
 def test_unbounded_bound_is_confirmed_by_the_closed_loop():

@@ -69,9 +69,14 @@ class _Live:
         self.live = self.operator.live
         grid = self.operator.grid
         #: exact T*(U) <= computed T*(U) + slack: a sweep lowers its values by r, of which rounding
-        #: takes at most r / 2 (``value_rounding``), so 1.5 r; waypoints lower by ROUNDING_SLACK.
-        self.grid_slack = 0.0 if grid is None else 1.5 * grid.rounding
+        #: takes at most r / 2 (``value_rounding``), so 1.5 r, plus what the kernel subtracts of its
+        #: own (an FFT blur its error bound); waypoints lower by ROUNDING_SLACK, and a switch from a
+        #: waypoint into the grid reads grid values, so with switches it takes the grid's slack too.
+        self.grid_slack = 0.0 if grid is None else (
+            1.5 * grid.rounding + grid.abstraction.kernel_impl.expectation_shortfall())
         self.waypoint_slack = 1.5 * ROUNDING_SLACK
+        if self.operator.switches is not None:
+            self.waypoint_slack = max(self.waypoint_slack, self.grid_slack)
 
     def parts(self, values: Values) -> list[np.ndarray]:
         out = []

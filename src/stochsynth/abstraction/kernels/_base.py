@@ -224,6 +224,12 @@ class TransitionKernel(abc.ABC):
         """Shape of one array the expectation works on (memory estimates)."""
         return tuple(int(v) for v in self.grid.cells)
 
+    def expectation_shortfall(self) -> float:
+        """How far below the exact expectation of values in [0, 1] under this kernel's masses a computed
+        one may lie, beyond the rounding of :attr:`summed_terms` (0 unless a kernel subtracts a bound
+        of its own, as the FFT blur does)."""
+        return 0.0
+
     @property
     def summed_terms(self) -> int:
         """Products summed one after another for one computed expectation value, at most.

@@ -122,6 +122,11 @@ class Blur(abc.ABC):
         """One axis after the other: ``sum(2 L_i + 1)`` (an FFT blur also subtracts its own margin)."""
         return int(sum(2 * int(L) + 1 for L in self.lattice.L))
 
+    def shortfall(self) -> float:
+        """How far below the exact correlation of values in [0, 1] a blurred value may lie, beyond the
+        rounding of :attr:`summed_terms` (0: nothing is subtracted)."""
+        return 0.0
+
     @abc.abstractmethod
     def blurred(self, W: np.ndarray) -> np.ndarray:
         """``Wb`` of shape ``(..., k S_1, ..., k S_d)``; the sentinel entries are exactly 0.
@@ -412,6 +417,14 @@ class FFTBlur(Blur):
     def kernel(self, r) -> np.ndarray:
         return self.nd_kernels[tuple(int(v) for v in r)]
 
+    def shortfall(self) -> float:
+        """How far below the exact correlation of values in [0, 1] a blurred value may lie: twice the
+        largest margin (:meth:`blurred` subtracts one, the FFT errs by at most one), at the largest
+        norms such values have (``||W||_2 = sqrt(N)``, ``||W||_1 = N``)."""
+        n = self.lattice.grid.n_cells
+        padded = self._padded(np.zeros((1, n))).shape[1:]
+        return 2.0 * max(_fft_margin(K, padded, math.sqrt(n), float(n)) for K in self.nd_kernels.values())
+
     def blurred(self, W: np.ndarray) -> np.ndarray:
         """FFT correlation of the padded ``W`` with each offset's kernel, lowered by its error bound.
 
@@ -436,9 +449,7 @@ class FFTBlur(Blur):
         nonneg = bool(np.all(W >= 0.0))
         for r in np.ndindex(*(k,) * d):
             K = self.nd_kernels[r]
-            size = int(np.prod([X.shape[b + i] + K.shape[i] - 1 for i in range(d)]))  # the transforms' length
-            margin = _FFT_SAFETY * np.finfo(float).eps * math.log2(max(2, size)) * (
-                2.0 * norm2 * float(np.sum(np.abs(K))) + norm1 * float(np.sqrt(np.sum(K * K))))
+            margin = _fft_margin(K, X.shape[b:], norm2, norm1)
             flipped = K[(slice(None, None, -1),) * d].reshape((1,) * b + K.shape)
             Y = signal.fftconvolve(X, flipped, mode="same", axes=axes) - margin
             if nonneg:
@@ -452,6 +463,14 @@ class FFTBlur(Blur):
             )
             out[target] = Y
         return out
+
+
+def _fft_margin(K: np.ndarray, padded: tuple[int, ...], norm2: float, norm1: float) -> float:
+    """The FFT correlation's error bound for a row of norms ``norm2``, ``norm1`` padded to ``padded``
+    and the kernel ``K`` (docs/theory/kernels.md section 3)."""
+    size = int(np.prod([p + s - 1 for p, s in zip(padded, K.shape)]))  # the transforms' length
+    return _FFT_SAFETY * np.finfo(float).eps * math.log2(max(2, size)) * (
+        2.0 * norm2 * float(np.sum(np.abs(K))) + norm1 * float(np.sqrt(np.sum(K * K))))
 
 
 def blur_class(noise: NoiseModel, convolution: str) -> type[Blur]:

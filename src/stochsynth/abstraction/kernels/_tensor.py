@@ -123,6 +123,10 @@ class TensorKernel(TransitionKernel):
         """One axis after the other: ``sum(2 L_i + 1)`` (the blur's :attr:`~._blur.Blur.summed_terms`)."""
         return self._blur.summed_terms
 
+    def expectation_shortfall(self) -> float:
+        """The blur's :meth:`~._blur.Blur.shortfall` (an FFT blur subtracts its error bound)."""
+        return self._blur.shortfall()
+
     @property
     def deviation(self) -> np.ndarray:
         """``h/2 + h/(2k)``: the snap error plus the quantisation of the successor."""
