@@ -302,8 +302,11 @@ def test_noise_model_blocks_and_refusals():
     singular = np.array([[0.1, 0.1, 0.0], [0.1, 0.1, 0.0], [0.0, 0.0, 0.1]])
     with pytest.raises(InvalidValueError, match=r"noise covariance block on axes \(0, 1\) is singular"):
         NoiseModel(singular, 1e-9)
-    # the work estimate counts one CDF value per corner of each correlated pair
-    assert noise.cdf_evaluations(10, (5, 6, 7, 8)) == 10 * 6 * 7
+    # the work count: one CDF value per corner of each correlated pair, of the wanted cells only
+    edges = [np.sort(np.random.default_rng(0).normal(size=(10, c + 1)), axis=1) for c in (5, 6, 7, 8)]
+    assert noise.cdf_evaluations(edges) == 10 * 6 * 7
+    used = [np.arange(c)[None, :].repeat(10, 0) >= 3 for c in (5, 6, 7, 8)]  # the last 2 and 3 cells
+    assert noise.cdf_evaluations(edges, used) == 10 * 3 * 4
 
 
 # -- the rounding of the covariance and of the conditioning (docs/theory/correlated_noise.md §6) --

@@ -11,7 +11,8 @@ from scipy import special
 from .._numerics import UNIT_ROUNDOFF
 from ..errors import InvalidValueError
 
-__all__ = ["BIVARIATE_CDF_ERROR", "BIVARIATE_MARGIN", "bivariate_normal_cdf", "bivariate_rectangle_masses", "correlation_error"]
+__all__ = ["BIVARIATE_CDF_ERROR", "BIVARIATE_MARGIN", "bivariate_normal_cdf", "bivariate_rectangle_masses", "correlation_error",
+           "lattice_cdf"]
 
 #: Absolute error bound of one :func:`bivariate_normal_cdf` value, argument rounding included.
 BIVARIATE_CDF_ERROR = 4e-15
@@ -59,11 +60,56 @@ def bivariate_normal_cdf(h, k, rho: float) -> np.ndarray:
     shape = h.shape
     h = np.clip(h, -_ARG_CLIP, _ARG_CLIP).ravel() + 0.0  # + 0.0 turns -0.0 into +0.0
     k = np.clip(k, -_ARG_CLIP, _ARG_CLIP).ravel() + 0.0
+    return _phi2(h, k, rho, special.ndtr(h), special.ndtr(k)).reshape(shape)
+
+
+def _phi2(h: np.ndarray, k: np.ndarray, rho: float, ndtr_h: np.ndarray, ndtr_k: np.ndarray) -> np.ndarray:
+    """``Phi2`` of flat clipped arguments, given their normal CDF values ``ndtr_h``, ``ndtr_k``."""
     if abs(rho) < _PLACKETT_RHO:
-        out = _phi2_plackett(h, k, rho)
-    else:
-        out = _phi2_owen(h, k, rho)
-    return out.reshape(shape)
+        return _phi2_plackett(h, k, rho, ndtr_h * ndtr_k)
+    return _phi2_owen(h, k, rho, ndtr_h, ndtr_k)
+
+
+def lattice_cdf(h, k, rho: float, corners=None) -> np.ndarray:
+    """:func:`bivariate_normal_cdf` on the corner lattice ``(h[..., :, None], k[..., None, :])``.
+
+    The same values, with the normal CDF of each edge computed once (a 1-D table per edge
+    array, gathered) instead of once per corner: ``Phi(h) Phi(k)`` of Plackett's identity and
+    ``Phi(h)/2 + Phi(k)/2`` of Owen's formula are the same products and sums of the same numbers.
+
+    Parameters
+    ----------
+    h, k : array_like (..., E0), (..., E1)
+        Standardised edges (the same leading batch shape).
+    rho : float
+    corners : ndarray of bool (..., E0, E1), optional
+        Corners to evaluate; the others are 0.  Default: all.
+
+    Returns
+    -------
+    ndarray (..., E0, E1)
+    """
+    rho = float(rho)
+    if not abs(rho) < 1.0:
+        raise InvalidValueError(f"rho must lie in (-1, 1), got {rho!r}")
+    h = np.clip(np.asarray(h, dtype=float), -_ARG_CLIP, _ARG_CLIP) + 0.0
+    k = np.clip(np.asarray(k, dtype=float), -_ARG_CLIP, _ARG_CLIP) + 0.0
+    shape = h.shape + k.shape[-1:]
+    h2, k2 = h.reshape(-1, h.shape[-1]), k.reshape(-1, k.shape[-1])
+    ph, pk = special.ndtr(h2), special.ndtr(k2)
+    if corners is None:
+        full = (h2.shape[0], h2.shape[1], k2.shape[1])
+        H, K = np.broadcast_to(h2[:, :, None], full).ravel(), np.broadcast_to(k2[:, None, :], full).ravel()
+        PH, PK = np.broadcast_to(ph[:, :, None], full).ravel(), np.broadcast_to(pk[:, None, :], full).ravel()
+        return _phi2(H, K, rho, PH, PK).reshape(shape)
+    # flat corner index (b E0 + i) E1 + j: row b E0 + i of the h table, b E1 + j of the k table
+    E0, E1 = h2.shape[1], k2.shape[1]
+    flat = np.flatnonzero(corners)
+    row, j = np.divmod(flat, E1)
+    col = (row // E0) * E1 + j
+    F = np.zeros(int(np.prod(shape, dtype=np.int64)))
+    F[flat] = _phi2(h2.ravel()[row], k2.ravel()[col], rho, ph.ravel()[row], pk.ravel()[col])
+    return F.reshape(shape)
 
 
 def _plackett_rule(rho: float):
@@ -75,8 +121,8 @@ def _plackett_rule(rho: float):
     return np.sin(t) / c2, 0.5 / c2, w * top / (4.0 * math.pi)
 
 
-def _phi2_plackett(h: np.ndarray, k: np.ndarray, rho: float) -> np.ndarray:
-    out = special.ndtr(h) * special.ndtr(k)
+def _phi2_plackett(h: np.ndarray, k: np.ndarray, rho: float, out: np.ndarray) -> np.ndarray:
+    """``out`` (``Phi(h) Phi(k)``, overwritten) plus the Gauss-Legendre sum of the Plackett integral."""
     if rho == 0.0 or h.size == 0:
         return out
     a, b, w = _plackett_rule(rho)
@@ -95,7 +141,7 @@ def _phi2_plackett(h: np.ndarray, k: np.ndarray, rho: float) -> np.ndarray:
     return out
 
 
-def _phi2_owen(h: np.ndarray, k: np.ndarray, rho: float) -> np.ndarray:
+def _phi2_owen(h: np.ndarray, k: np.ndarray, rho: float, ndtr_h: np.ndarray, ndtr_k: np.ndarray) -> np.ndarray:
     """Owen (1956): ``Phi2 = Phi(h)/2 + Phi(k)/2 - T(h, a_h) - T(k, a_k) - beta``."""
     s = math.sqrt((1.0 - rho) * (1.0 + rho))
     with np.errstate(divide="ignore", invalid="ignore"):
@@ -105,17 +151,17 @@ def _phi2_owen(h: np.ndarray, k: np.ndarray, rho: float) -> np.ndarray:
     ah[both0] = 0.0
     ak[both0] = 0.0
     beta = np.where((h * k > 0.0) | ((h * k == 0.0) & (h + k >= 0.0)), 0.0, 0.5)
-    out = 0.5 * special.ndtr(h) + 0.5 * special.ndtr(k) - special.owens_t(h, ah) - special.owens_t(k, ak) - beta
+    out = 0.5 * ndtr_h + 0.5 * ndtr_k - special.owens_t(h, ah) - special.owens_t(k, ak) - beta
     out[both0] = 0.25 + math.asin(rho) / (2.0 * math.pi)
     return out
 
 
-def bivariate_rectangle_masses(cov2, edges0, edges1, *, radius: float | None = None) -> np.ndarray:
+def bivariate_rectangle_masses(cov2, edges0, edges1, *, radius: float | None = None, used=None) -> np.ndarray:
     """Sound masses of ``N(0, cov2)`` on the rectangles between consecutive edges.
 
-    One :func:`bivariate_normal_cdf` value per lattice corner, shared by the four rectangles
-    around it (inclusion-exclusion); every mass is lowered by :data:`BIVARIATE_MARGIN` and
-    clipped at 0, so none exceeds the true mass.
+    One :func:`bivariate_normal_cdf` value per lattice corner (:func:`lattice_cdf`), shared by
+    the four rectangles around it (inclusion-exclusion); every mass is lowered by
+    :data:`BIVARIATE_MARGIN` and clipped at 0, so none exceeds the true mass.
 
     Parameters
     ----------
@@ -126,6 +172,9 @@ def bivariate_rectangle_masses(cov2, edges0, edges1, *, radius: float | None = N
     radius : float, optional
         Rectangles entirely outside the ellipse ``w^T cov2^-1 w <= radius^2`` get mass 0 and
         their corners are not evaluated (together they hold at most ``exp(-radius^2 / 2)``).
+    used : pair of ndarray of bool (..., E0 - 1), (..., E1 - 1), optional
+        The cells wanted per axis; the other rectangles get mass 0 and their corners are not
+        evaluated (a wanted rectangle's mass does not depend on the others).
 
     Returns
     -------
@@ -139,25 +188,30 @@ def bivariate_rectangle_masses(cov2, edges0, edges1, *, radius: float | None = N
     batch = h.shape[:-1]
     if k.shape[:-1] != batch:
         raise InvalidValueError(f"edges0 and edges1 need the same batch shape, got {h.shape} and {k.shape}")
-    corner_shape = batch + (h.shape[-1], k.shape[-1])
-    need = None if radius is None else _inside_ellipse(h, k, rho, float(radius))
-    if need is not None and need.mean() < 0.8:  # else evaluating every corner is cheaper
-        corners = np.zeros(corner_shape, dtype=bool)
+    need = _needed_rectangles(h, k, rho, radius, used)
+    if need is not None and (used is not None or need.mean() < 0.8):  # else evaluating every corner is cheaper
+        corners = np.zeros(batch + (h.shape[-1], k.shape[-1]), dtype=bool)
         for a in (slice(None, -1), slice(1, None)):
             for b in (slice(None, -1), slice(1, None)):
                 corners[..., a, b] |= need
-        F = np.zeros(corner_shape)
-        H = np.broadcast_to(h[..., :, None], corner_shape)
-        K = np.broadcast_to(k[..., None, :], corner_shape)
-        F[corners] = bivariate_normal_cdf(H[corners], K[corners], rho)
+        F = lattice_cdf(h, k, rho, corners)
     else:
-        F = bivariate_normal_cdf(h[..., :, None], k[..., None, :], rho)
+        F = lattice_cdf(h, k, rho)
     masses = np.diff(np.diff(F, axis=-1), axis=-2)
     masses -= BIVARIATE_MARGIN + 4.0 * correlation_error(rho)
     np.maximum(masses, 0.0, out=masses)
     if need is not None:
         masses *= need
     return masses
+
+
+def _needed_rectangles(h: np.ndarray, k: np.ndarray, rho: float, radius: float | None, used) -> np.ndarray | None:
+    """The rectangles to compute: inside the ellipse (when ``radius`` is given) and wanted (``used``)."""
+    need = None if radius is None else _inside_ellipse(h, k, rho, float(radius))
+    if used is not None:
+        wanted = np.asarray(used[0], dtype=bool)[..., :, None] & np.asarray(used[1], dtype=bool)[..., None, :]
+        need = wanted if need is None else need & wanted
+    return need
 
 
 def correlation_error(rho: float) -> float:

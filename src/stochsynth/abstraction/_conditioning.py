@@ -112,21 +112,25 @@ def _chord_terms(B: np.ndarray, P: np.ndarray, t_lo: np.ndarray, t_hi: np.ndarra
     the relative :data:`_TERM_ERROR` plus ``8 * 2^-1074``.
     """
     extra_dims = (1,) * (B.ndim - 2)
-    t_lo, t_hi = t_lo.reshape(t_lo.shape + extra_dims), t_hi.reshape(t_hi.shape + extra_dims)
     with np.errstate(divide="ignore"):
         logB = np.log(B)
+    return _chord_of_logs(logB[:, :-1], logB[:, 1:], P.reshape(P.shape + extra_dims),
+                          t_lo.reshape(t_lo.shape + extra_dims), t_hi.reshape(t_hi.shape + extra_dims))
+
+
+def _chord_of_logs(L0: np.ndarray, L1: np.ndarray, P: np.ndarray, t_lo: np.ndarray, t_hi: np.ndarray) -> np.ndarray:
+    """:func:`_chord_terms` from ``log B`` at the two ends (``P``, ``t_lo``, ``t_hi`` broadcast)."""
     with np.errstate(invalid="ignore"):
-        L0 = logB[:, :-1]
-        slope = logB[:, 1:] - L0  # the chord is linear in t: its minimum is at an end
+        slope = L1 - L0  # the chord is linear in t: its minimum is at an end
         chord = np.where(slope > 0.0, t_lo, t_hi) * slope
         chord += L0
         part = np.exp(chord, out=chord)
     part = np.fmax(part, 0.0, out=part)  # NaN (a zero node mass) -> 0
-    part *= P.reshape(P.shape + extra_dims)
+    part *= P
     return part
 
 
-def _sum_down(terms: np.ndarray, starts: np.ndarray, term_error: float) -> np.ndarray:
+def _sum_down(terms: np.ndarray, starts: np.ndarray, term_error: float, counts=None) -> np.ndarray:
     """Sums of the runs ``terms[starts[i]:starts[i + 1]]`` (axis 0), never above the exact sums.
 
     Each non-negative computed term may exceed its exact value by the relative ``term_error``
@@ -136,9 +140,11 @@ def _sum_down(terms: np.ndarray, starts: np.ndarray, term_error: float) -> np.nd
     rounding), lowered by ``(8 n + 1) 2^-1074`` and clipped at 0
     (``docs/theory/correlated_noise.md``, section 6).
     Every run must be non-empty (``np.add.reduceat`` returns one term for an empty one).
+    ``counts`` (default: the run lengths) is the ``n`` of each run where terms known to be exactly 0
+    were left out of it.
     """
     summed = np.add.reduceat(terms, starts, axis=0)
-    n = np.diff(starts, append=terms.shape[0]).astype(float)
+    n = np.diff(starts, append=terms.shape[0]).astype(float) if counts is None else np.asarray(counts, dtype=float)
     shape = (-1,) + (1,) * (terms.ndim - 1)
     summed *= (1.0 - 2.0 * (term_error + (n + 4.0) * UNIT_ROUNDOFF)).reshape(shape)
     summed -= ((8.0 * n + 1.0) * _TINY).reshape(shape)
@@ -177,8 +183,8 @@ def gaussian_tv_bound(cov: np.ndarray, error: np.ndarray) -> float:
 
 
 def conditioning_rounding_loss(cov: np.ndarray, j: int, Sc: np.ndarray, c: np.ndarray, edges: list,
-                               nodes: np.ndarray) -> float:
-    """How far a rectangle mass of the computed conditional law may lie above the exact one.
+                               nodes: np.ndarray) -> np.ndarray:
+    """How far a rectangle mass of the computed conditional law may lie above the exact one, per node window.
 
     The level conditions ``N(0, cov)`` on axis ``j``: exactly, ``w_rest | w_j = v ~ N(c v, S_c)``
     with ``c = cov[rest, j] / cov[j, j]`` and ``S_c`` the Schur complement.  The computed ``Sc``
@@ -199,10 +205,15 @@ def conditioning_rounding_loss(cov: np.ndarray, j: int, Sc: np.ndarray, c: np.nd
         The axis conditioned on.
     Sc, c : ndarray
         The computed Schur complement ``(n - 1, n - 1)`` and regression coefficients ``(n - 1,)``.
-    edges : list of ndarray
-        The level's cell edges, one array per axis (``edges[j]`` not used).
-    nodes : ndarray
-        The conditioning nodes ``v``.
+    edges : list of ndarray (..., E_i)
+        The cell edges of each window, one array per axis of the level (``edges[j]`` not used).
+    nodes : ndarray (...)
+        The conditioning node ``v`` of each window (broadcast against the edges' leading shape).
+
+    Returns
+    -------
+    ndarray
+        The loss per window (the broadcast leading shape).
     """
     n = cov.shape[0]
     rest = [i for i in range(n) if i != j]
@@ -211,19 +222,19 @@ def conditioning_rounding_loss(cov: np.ndarray, j: int, Sc: np.ndarray, c: np.nd
     # subnormal each where a result underflows
     error = 4.0 * UNIT_ROUNDOFF * (np.abs(cov[np.ix_(rest, rest)]) + np.outer(a / float(cov[j, j]), a)) + 3.0 * _TINY
     tv = gaussian_tv_bound(Sc, error)
-    v_max = float(np.max(np.abs(nodes), initial=0.0))
-    faces = 0.0
+    v = np.abs(np.asarray(nodes, dtype=float))
+    faces = np.zeros(())
     for k, i in enumerate(rest):
-        e_max = float(np.max(np.abs(np.asarray(edges[i], dtype=float)), initial=0.0))
-        eps = UNIT_ROUNDOFF * (e_max + 3.01 * abs(float(c[k])) * v_max) + _TINY
+        e_max = np.max(np.abs(np.asarray(edges[i], dtype=float)), axis=-1, initial=0.0)
+        eps = UNIT_ROUNDOFF * (e_max + 3.01 * abs(float(c[k])) * v) + _TINY
         variance = float(Sc[k, k]) - float(error[k, k])
         if not variance > 0.0:
-            return math.inf
-        faces += 2.0 * eps / math.sqrt(2.0 * math.pi * variance)
+            return np.full(np.shape(faces + eps), math.inf)
+        faces = faces + 2.0 * eps / math.sqrt(2.0 * math.pi * variance)
     return (tv + faces) * (1.0 + 8.0 * UNIT_ROUNDOFF) + 4.0 * UNIT_ROUNDOFF
 
 
-def _conditioned_masses(cov: np.ndarray, edges: list, plan: list, radius: float) -> np.ndarray:
+def _conditioned_masses(cov: np.ndarray, edges: list, plan: list, radius: float, used=None) -> np.ndarray:
     """Lower bounds on the rectangle masses of ``N(0, cov)`` (3+ axes) by conditioning.
 
     ``P(w in Q) = int_{Q_j} p_j(v) B(v) dv`` with ``B(v)`` the mass of the other sides under the
@@ -231,35 +242,141 @@ def _conditioned_masses(cov: np.ndarray, edges: list, plan: list, radius: float)
     cell ``B >= B(a)^(1-t) B(b)^t`` (chord of ``log B``) and, by Jensen,
     ``int_I p_j B >= P(I) B(a)^(1 - tbar) B(b)^tbar`` with ``tbar`` the position of the
     conditional mean (taken at the worse end of its enclosure).  ``B`` at the nodes is a lower
-    bound itself (recursively, down to the exact bivariate masses).
+    bound itself (recursively, down to the exact bivariate masses).  ``used`` (per axis, the
+    cells wanted per row) restricts the work to the wanted cells (the others get 0): a cell's
+    bound reads only its own sub-intervals and inner rectangles.  ``B`` is computed once per
+    distinct node window (the node and the row's inner edges and wanted cells).
     """
     n = cov.shape[0]
     if n == 2:
-        return bivariate_rectangle_masses(cov, edges[0], edges[1], radius=radius)
-    j, extra = plan[0]
-    rest = [i for i in range(n) if i != j]
-    Sjj = float(cov[j, j])
-    sig = math.sqrt(Sjj)
-    c = cov[rest, j] / Sjj
-    Sc = cov[np.ix_(rest, rest)] - np.outer(c, cov[j, rest])  # c first: no product of two small entries
-    ej = np.asarray(edges[j], dtype=float)
-    R, E = ej.shape
-    nodes, cell = _conditioning_nodes(ej, sig, extra)
-    n_nodes = nodes.shape[1]
-    inner_edges = [(np.asarray(edges[i], dtype=float)[:, None, :] - ci * nodes[:, :, None]).reshape(R * n_nodes, -1)
-                   for i, ci in zip(rest, c)]
-    inner = _conditioned_masses(Sc, inner_edges, plan[1:], radius)
+        return bivariate_rectangle_masses(cov, edges[0], edges[1], radius=radius, used=used)
+    step = _ConditioningStep(cov, plan[0], [np.asarray(e, dtype=float) for e in edges], used)
+    inner = _conditioned_masses(step.Sc, step.inner_edges, plan[1:], radius, step.inner_used)
     # masses of the computed conditional law -> lower bounds for the exact one (the rounding of
     # Sc, c and the shifted edges)
-    inner = np.fmax(inner - conditioning_rounding_loss(cov, j, Sc, c, edges, nodes), 0.0)
-    inner = inner.reshape((R, n_nodes) + inner.shape[1:])
-    lo, hi = nodes[:, :-1], nodes[:, 1:]
-    P = normal_interval_mass(lo, hi, sig)
-    t_lo, t_hi = _conditional_position(lo / sig, hi / sig)
-    part = _chord_terms(inner, P, t_lo, t_hi)
-    # sum the sub-intervals of each cell: the cell index is monotone along a row
-    w = E - 1
-    key = (np.arange(R)[:, None] * w + cell).ravel()
-    starts = np.searchsorted(key, np.arange(R * w))
-    summed = _sum_down(part.reshape((R * (n_nodes - 1),) + inner.shape[2:]), starts, _TERM_ERROR)
-    return np.moveaxis(summed.reshape((R, w) + inner.shape[2:]), 1, 1 + j)
+    loss = conditioning_rounding_loss(cov, step.j, step.Sc, step.c, step.window_edges, step.window_nodes)
+    inner = np.fmax(inner - loss.reshape(loss.shape + (1,) * (inner.ndim - 1)), 0.0)
+    return np.moveaxis(step.cell_sums(inner), 1, 1 + step.j)
+
+
+def _conditioned_evaluations(cov: np.ndarray, edges: list, plan: list, used=None) -> int:
+    """Bivariate CDF values :func:`_conditioned_masses` computes (ellipse trimming aside): the corners
+    of the wanted rectangles of every distinct node window of the last level."""
+    if cov.shape[0] == 2:
+        return pair_corners(edges[0].shape, edges[1].shape, used)
+    step = _ConditioningStep(cov, plan[0], [np.asarray(e, dtype=float) for e in edges], used)
+    return _conditioned_evaluations(step.Sc, step.inner_edges, plan[1:], step.inner_used)
+
+
+def pair_corners(shape0: tuple, shape1: tuple, used=None) -> int:
+    """Corners of the wanted rectangles of a batch of pair windows (edges of shapes ``shape0``,
+    ``shape1``; ``used`` as in :func:`bivariate_rectangle_masses`, all when omitted)."""
+    if used is None:
+        return int(np.prod(shape0[:-1], dtype=np.int64)) * shape0[-1] * shape1[-1]
+    per_axis = []
+    for u in used:
+        u = np.asarray(u, dtype=bool)
+        edge = np.zeros(u.shape[:-1] + (u.shape[-1] + 1,), dtype=bool)
+        edge[..., :-1] |= u
+        edge[..., 1:] |= u
+        per_axis.append(edge.sum(axis=-1, dtype=np.int64))
+    return int(np.sum(per_axis[0] * per_axis[1]))
+
+
+class _ConditioningStep:
+    """One level of the conditioning bound: the axis ``j``, the conditional law, the nodes per row,
+    the wanted sub-intervals and the distinct node windows whose inner masses are needed.
+
+    Parameters
+    ----------
+    cov : ndarray (n, n)
+    axis_plan : tuple (int, int)
+        The axis conditioned on and its extra nodes (:func:`_conditioning_plan`).
+    edges : list of ndarray (R, E_i)
+    used : list of ndarray of bool (R, E_i - 1), optional
+    """
+
+    def __init__(self, cov: np.ndarray, axis_plan: tuple, edges: list, used):
+        j, extra = axis_plan
+        n = cov.shape[0]
+        self.j, self.edges = j, edges
+        rest = [i for i in range(n) if i != j]
+        Sjj = float(cov[j, j])
+        self.sig = math.sqrt(Sjj)
+        self.c = cov[rest, j] / Sjj
+        self.Sc = cov[np.ix_(rest, rest)] - np.outer(self.c, cov[j, rest])  # c first: no product of two small entries
+        ej = edges[j]
+        self.R, E = ej.shape
+        self.nodes, self.cell = _conditioning_nodes(ej, self.sig, extra)
+        # sub-intervals of positive width in wanted cells (the others' terms are exactly 0 or not wanted)
+        self.wanted = self.nodes[:, 1:] > self.nodes[:, :-1]
+        if used is not None:
+            self.wanted &= np.take_along_axis(np.asarray(used[j], dtype=bool), self.cell, axis=1)
+        inner_used = None if used is None else [np.asarray(used[i], dtype=bool) for i in rest]
+        groups = _row_groups([edges[i] for i in rest] + (inner_used or []))
+        rows, v, self.window = _node_windows(self.nodes, self.wanted, groups)
+        # per distinct window: its row's edges and its node (the rounding loss of the window)
+        self.window_edges = [np.zeros((rows.size, 0)) if i == j else edges[i][rows] for i in range(n)]
+        self.window_nodes = v
+        self.inner_edges = [edges[i][rows] - ci * v[:, None] for i, ci in zip(rest, self.c)]
+        self.inner_used = None if inner_used is None else [u[rows] for u in inner_used]
+
+    def cell_sums(self, inner: np.ndarray) -> np.ndarray:
+        """The bound per (row, cell of axis ``j``) from the inner masses of the distinct windows:
+        ``(R, E_j - 1) + inner.shape[1:]``, 0 outside the wanted cells."""
+        R, w = self.R, self.edges[self.j].shape[1] - 1
+        out = np.zeros((R * w,) + inner.shape[1:])
+        ri, mi = np.nonzero(self.wanted)
+        if ri.size == 0:
+            return out.reshape((R, w) + inner.shape[1:])
+        lo, hi = self.nodes[ri, mi], self.nodes[ri, mi + 1]
+        P = normal_interval_mass(lo, hi, self.sig)
+        t_lo, t_hi = _conditional_position(lo / self.sig, hi / self.sig)
+        with np.errstate(divide="ignore"):
+            logB = np.log(inner)
+        extra_dims = (1,) * (inner.ndim - 1)
+        part = _chord_of_logs(logB[self.window[ri, mi]], logB[self.window[ri, mi + 1]], P.reshape(P.shape + extra_dims),
+                              t_lo.reshape(t_lo.shape + extra_dims), t_hi.reshape(t_hi.shape + extra_dims))
+        # sum the sub-intervals of each cell (the cell index is monotone along a row); a cell's n
+        # counts all its sub-intervals, those of zero width (terms exactly 0) included
+        key_all = np.arange(R)[:, None] * w + self.cell
+        counts = np.bincount(key_all.ravel(), minlength=R * w)
+        present, starts = np.unique(key_all[ri, mi], return_index=True)
+        out[present] = _sum_down(part, starts, _TERM_ERROR, counts[present])
+        return out.reshape((R, w) + inner.shape[1:])
+
+
+def _row_groups(arrays: list) -> np.ndarray:
+    """Equal ids for the rows (axis 0) that are bitwise equal in every array."""
+    R = arrays[0].shape[0]
+    if R <= 1:
+        return np.zeros(R, dtype=np.int64)
+    flat = np.concatenate([np.ascontiguousarray(a).reshape(R, -1).view(np.uint8) for a in arrays], axis=1)
+    flat = np.ascontiguousarray(flat)
+    keys = flat.view(np.dtype((np.void, flat.shape[1]))).ravel()
+    return np.unique(keys, return_inverse=True)[1].reshape(R).astype(np.int64)
+
+
+def _node_windows(nodes: np.ndarray, wanted: np.ndarray, groups: np.ndarray):
+    """The distinct node windows an ``(R, nodes)`` level needs: the ends of its wanted sub-intervals,
+    one window per distinct (row group, node value) pair.
+
+    Returns the row and the node value of each distinct window, and ``(R, nodes)`` its index at
+    every node (``-1`` where no wanted sub-interval ends).
+    """
+    need = np.zeros(nodes.shape, dtype=bool)
+    need[:, :-1] |= wanted
+    need[:, 1:] |= wanted
+    rows, cols = np.nonzero(need)
+    v = nodes[rows, cols]
+    bits = v.view(np.int64)
+    order = np.lexsort((bits, groups[rows]))
+    g, b = groups[rows][order], bits[order]
+    first = np.ones(order.size, dtype=bool)
+    first[1:] = (g[1:] != g[:-1]) | (b[1:] != b[:-1])
+    inverse = np.empty(order.size, dtype=np.int64)
+    inverse[order] = np.cumsum(first) - 1
+    window = np.full(nodes.shape, -1, dtype=np.int64)
+    window[rows, cols] = inverse
+    reps = order[first]
+    return rows[reps], v[reps], window

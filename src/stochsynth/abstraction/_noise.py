@@ -18,7 +18,15 @@ from .._numerics import UNIT_ROUNDOFF, unit_scale
 from .._validation import readonly_array
 from ..errors import InvalidValueError
 from ._bivariate import bivariate_rectangle_masses
-from ._conditioning import _ROW_CHUNK_ENTRIES, _conditioned_masses, _conditioning_plan, gaussian_tv_bound
+from ._conditioning import (
+    _ROW_CHUNK_ENTRIES,
+    _conditioned_evaluations,
+    _conditioned_masses,
+    _conditioning_plan,
+    _row_groups,
+    gaussian_tv_bound,
+    pair_corners,
+)
 from ._normal import ellipse_radius, normal_interval_mass, tail_halfwidth
 
 __all__ = ["NoiseModel", "noise_blocks"]
@@ -128,7 +136,7 @@ class NoiseModel:
         """
         return tuple(tail_halfwidth(float(self.sigma[i]), float(h[i]), self.truncation) for i in range(self.dim))
 
-    def block_masses(self, block: tuple, edges: list) -> np.ndarray:
+    def block_masses(self, block: tuple, edges: list, used=None) -> np.ndarray:
         """Sound rectangle masses of one block.
 
         Parameters
@@ -137,6 +145,9 @@ class NoiseModel:
             One of :attr:`blocks`.
         edges : list of ndarray (R, E_a)
             Increasing cell edges relative to the mean, one array per axis of the block.
+        used : list of ndarray of bool (R, E_a - 1), optional
+            The cells wanted per axis and row; a correlated block computes only the rectangles of
+            wanted cells (the others get 0; the wanted ones do not depend on them).  Default: all.
 
         Returns
         -------
@@ -145,22 +156,49 @@ class NoiseModel:
         if len(block) == 1:
             e = np.asarray(edges[0], dtype=float)
             return normal_interval_mass(e[:, :-1], e[:, 1:], float(self.sigma[block[0]]))
-        # correlated: scaled by a power of two to unit size (exact: masses do not change when the
-        # covariance and the edges scale together), so that no product underflows or overflows
-        scale = self._scale[block]
-        cov = self.cov[np.ix_(block, block)] * (scale * scale)
-        edges = [np.asarray(e, dtype=float) * scale for e in edges]
+        cov, edges = self._unit_block(block, edges)
         if len(block) == 2:
             return self._for_the_exact_covariance(block, bivariate_rectangle_masses(cov, edges[0], edges[1],
-                                                                                    radius=self.radius))
-        cells = tuple(e.shape[1] - 1 for e in edges)
-        plan = _conditioning_plan(cov, cells)
+                                                                                    radius=self.radius, used=used))
+        plan = _conditioning_plan(cov, tuple(e.shape[1] - 1 for e in edges))
+        out = np.empty((edges[0].shape[0],) + tuple(e.shape[1] - 1 for e in edges))
+        for rows in self._row_chunks(edges, used, plan):
+            out[rows] = _conditioned_masses(cov, [e[rows] for e in edges], plan, self.radius,
+                                            None if used is None else [np.asarray(u)[rows] for u in used])
+        return self._for_the_exact_covariance(block, out)
+
+    def _unit_block(self, block: tuple, edges: list) -> tuple[np.ndarray, list]:
+        """A correlated block's covariance and edges scaled by a power of two to unit size (exact: masses
+        do not change when the covariance and the edges scale together), so that no product
+        underflows or overflows."""
+        scale = self._scale[block]
+        return self.cov[np.ix_(block, block)] * (scale * scale), [np.asarray(e, dtype=float) * scale for e in edges]
+
+    def _row_chunks(self, edges: list, used, plan: list) -> list:
+        """Rows of a 3+ block per chunk of the conditioning bound: at most :data:`_ROW_CHUNK_ENTRIES`
+        floats each, the rows whose inner edges are equal (they share the inner masses at the
+        common nodes, :func:`_node_windows`) in one chunk where a group fits."""
         R = edges[0].shape[0]
-        per_row = max(1, self._conditioning_entries(plan, cells))
-        step = max(1, _ROW_CHUNK_ENTRIES // per_row)
-        parts = [_conditioned_masses(cov, [e[r:r + step] for e in edges], plan, self.radius)
-                 for r in range(0, R, step)]
-        return self._for_the_exact_covariance(block, np.concatenate(parts, axis=0) if len(parts) > 1 else parts[0])
+        cells = tuple(e.shape[1] - 1 for e in edges)
+        step = max(1, _ROW_CHUNK_ENTRIES // max(1, self._conditioning_entries(plan, cells)))
+        if R <= step:
+            return [np.arange(R)]
+        rest = [i for i in range(len(edges)) if i != plan[0][0]]
+        groups = _row_groups([edges[i] for i in rest] + ([np.asarray(used[i], dtype=bool) for i in rest] if used else []))
+        order = np.argsort(groups, kind="stable")
+        sorted_groups = groups[order]
+        starts = np.flatnonzero(np.concatenate([[True], sorted_groups[1:] != sorted_groups[:-1]]))
+        chunks, s = [], 0
+        while s < R:
+            limit = s + step
+            if limit >= R:
+                end = R
+            else:
+                last = int(starts[np.searchsorted(starts, limit, side="right") - 1])
+                end = last if last > s else limit  # a group larger than a chunk is split
+            chunks.append(order[s:end])
+            s = end
+        return chunks
 
     def _total_variation_loss(self, block: tuple) -> float:
         """What a mass of ``block`` under the computed covariance may exceed the exact one by (0: exact)."""
@@ -175,13 +213,15 @@ class NoiseModel:
         loss = self._exactness_loss[block]
         return masses if loss == 0.0 else np.fmax(masses - loss, 0.0)
 
-    def window_masses(self, edges: list) -> np.ndarray:
+    def window_masses(self, edges: list, used=None) -> np.ndarray:
         """Rectangle masses of the whole window: the product over the blocks.
 
         Parameters
         ----------
         edges : list of ndarray (R, E_i)
             Cell edges relative to the mean, one array per grid axis.
+        used : list of ndarray of bool (R, E_i - 1), optional
+            The cells wanted per axis and row (:meth:`block_masses`); the others may get 0.
 
         Returns
         -------
@@ -191,32 +231,37 @@ class NoiseModel:
         R = np.asarray(edges[0]).shape[0]
         masses = np.ones((R,) + (1,) * d)
         for blk in self.blocks:
-            part = self.block_masses(blk, [edges[a] for a in blk])
+            part = self.block_masses(blk, [edges[a] for a in blk], None if used is None else [used[a] for a in blk])
             shape = [R] + [1] * d
             for a in blk:
                 shape[1 + a] = np.asarray(edges[a]).shape[1] - 1
             masses = masses * part.reshape(shape)
         return masses
 
-    def cdf_evaluations(self, n_rows: int, cells) -> int:
-        """Bivariate CDF evaluations of :meth:`window_masses` for ``n_rows`` rows (upper bound).
+    def cdf_evaluations(self, edges: list, used=None) -> int:
+        """Bivariate CDF values :meth:`window_masses` computes for these edges (and wanted cells): the
+        corners of the wanted rectangles of every pair window, one window per distinct node window
+        of the conditioning bound; the ellipse trimming evaluates fewer.
 
         Parameters
         ----------
-        n_rows : int
-            Rows (windows) computed.
-        cells : sequence of int
-            Window cells per axis.
+        edges, used :
+            As in :meth:`window_masses`.
         """
         total = 0
         for blk in self.blocks:
-            sub = tuple(int(cells[a]) for a in blk)
+            if len(blk) < 2:
+                continue
+            sub_used = None if used is None else [np.asarray(used[a], dtype=bool) for a in blk]
             if len(blk) == 2:
-                total += (sub[0] + 1) * (sub[1] + 1)
-            elif len(blk) > 2:
-                plan = _conditioning_plan(self.cov[np.ix_(blk, blk)], sub)
-                total += self._conditioning_evaluations(plan, sub)
-        return int(n_rows) * total
+                total += pair_corners(np.shape(edges[blk[0]]), np.shape(edges[blk[1]]), sub_used)
+                continue
+            cov, sub = self._unit_block(blk, [edges[a] for a in blk])
+            plan = _conditioning_plan(cov, tuple(e.shape[1] - 1 for e in sub))
+            for rows in self._row_chunks(sub, sub_used, plan):
+                total += _conditioned_evaluations(cov, [e[rows] for e in sub], plan,
+                                                  None if sub_used is None else [u[rows] for u in sub_used])
+        return int(total)
 
     def temporary_floats(self, n_rows: int, cells) -> int:
         """Floats alive at once while :meth:`window_masses` computes ``n_rows`` rows (estimate).

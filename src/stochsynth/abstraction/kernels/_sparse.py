@@ -48,8 +48,9 @@ class SparseKernel(ExactKernel):
         super().__init__(means, grid, inputs, noise)
         self.L = noise.halfwidths(grid.h)
         window = int(np.prod(self.window(grid, noise), dtype=np.int64))
-        self.stored = self.stores_rows(grid.n_cells * inputs.n_inputs * window)
+        self.stored = self.stores_rows(grid.n_cells * inputs.n_inputs * self.grid_window_cells(grid, noise))
         self._chunk = max(1, STREAM_CHUNK_ENTRIES // window)
+        self._check_work()
         self.matrices = [self._rows(u) for u in range(inputs.n_inputs)] if self.stored else None
 
     @staticmethod
@@ -57,51 +58,85 @@ class SparseKernel(ExactKernel):
         """Cells per axis of one row's window, ``2 L_i + 1``."""
         return tuple(2 * L + 1 for L in noise.halfwidths(grid.h))
 
+    @classmethod
+    def grid_window_cells(cls, grid: Grid, noise: NoiseModel) -> int:
+        """Most cells of one row's window inside the grid, ``prod_i min(2 L_i + 1, n_i)``: the entries a
+        row can store, and the only cells whose masses are computed."""
+        return int(np.prod([min(w, int(n)) for w, n in zip(cls.window(grid, noise), grid.cells)], dtype=np.int64))
+
     @staticmethod
     def stores_rows(entries: int) -> bool:
-        """Whether the rows (``N M window`` entries) are stored, within :data:`EXACT_SPARSE_BUDGET`
+        """Whether the rows (``N M`` times the in-grid window) are stored, within :data:`EXACT_SPARSE_BUDGET`
         (else recomputed at every sweep); the estimate of :meth:`check_size` and the build agree."""
         return entries <= EXACT_SPARSE_BUDGET
 
     @classmethod
     def check_size(cls, grid: Grid, inputs: InputGrid, noise: NoiseModel, **_) -> int:
-        """Refuse beyond :data:`EXACT_STREAM_BUDGET` entries or :data:`EXACT_BIVARIATE_BUDGET`
-        CDF evaluations; return the bytes to allocate."""
+        """Refuse beyond :data:`EXACT_STREAM_BUDGET` entries; return the bytes to allocate.  (The CDF
+        evaluations, :data:`EXACT_BIVARIATE_BUDGET`, are counted from the successor means, before
+        any is computed.)"""
         N, M, d = grid.n_cells, inputs.n_inputs, grid.dim
         cells = cls.window(grid, noise)
         window = int(np.prod(cells, dtype=np.int64))
-        entries = N * M * window
+        in_grid = cls.grid_window_cells(grid, noise)
+        entries = N * M * in_grid
         if entries > EXACT_STREAM_BUDGET:
             raise AbstractionSizeError(
                 f"kernel='exact' with a non-diagonal A or noise covariance needs N*M*window = "
-                f"{N}*{M}*{window} = {entries} entries per sweep (budget {EXACT_STREAM_BUDGET}; up to "
-                f"{EXACT_SPARSE_BUDGET} are stored, more are recomputed at every sweep); "
-                "use kernel='tensor' or a coarser grid"
-            )
-        n_cdf = noise.cdf_evaluations(N * M, cells)
-        if n_cdf > EXACT_BIVARIATE_BUDGET:
-            raise AbstractionSizeError(
-                f"kernel='exact' with a correlated noise covariance needs {n_cdf} bivariate CDF "
-                f"evaluations (budget {EXACT_BIVARIATE_BUDGET}); use kernel='tensor' or a coarser grid"
+                f"{N}*{M}*{in_grid} = {entries} entries per sweep (budget {EXACT_STREAM_BUDGET}; up to "
+                f"{EXACT_SPARSE_BUDGET} are stored, more are recomputed at every sweep; window: the cells of a "
+                "row's window that can lie in the grid); use kernel='tensor' or a coarser grid"
             )
         if cls.stores_rows(entries):  # one input's rows (and their pair corners) at once
-            rows, stored_window = N, window
+            rows, stored_window = N, in_grid
         else:  # chunks of rows, nothing stored
             rows, stored_window = min(N, max(1, STREAM_CHUNK_ENTRIES // window)), 1
         temporaries = rows * window * (4 * _FLOAT + 1) + noise.temporary_floats(rows, cells) * _FLOAT
         return estimate_abstraction_bytes(N, M, d, kernel="exact", window=stored_window) + temporaries
 
+    def cdf_evaluations(self) -> int:
+        """Bivariate CDF values of the build (stored rows) or of one sweep (streamed rows):
+        :meth:`NoiseModel.cdf_evaluations` of the rows' in-grid cells, batch by batch as computed."""
+        if all(len(b) < 2 for b in self.noise.blocks):
+            return 0
+        N = self.grid.n_cells
+        batches = [None] if self.stored else [np.arange(s, min(N, s + self._chunk)) for s in range(0, N, self._chunk)]
+        total = 0
+        for u in range(self.inputs.n_inputs):
+            for cells in batches:
+                _, edges, used = self._edges(self.means.of_input(u, cells))
+                total += self.noise.cdf_evaluations(edges, used)
+        return total
+
+    def _check_work(self) -> None:
+        """Refuse beyond :data:`EXACT_BIVARIATE_BUDGET` CDF evaluations, before computing any."""
+        n_cdf = self.cdf_evaluations()
+        if n_cdf > EXACT_BIVARIATE_BUDGET:
+            raise AbstractionSizeError(
+                f"kernel='exact' with a correlated noise covariance needs {n_cdf} bivariate CDF "
+                f"evaluations (budget {EXACT_BIVARIATE_BUDGET}); use kernel='tensor' or a coarser grid"
+            )
+
     @property
     def halfwidth(self) -> tuple[int, ...]:
         return tuple(int(v) for v in self.L)
 
-    def _window_masses(self, mean: np.ndarray):
-        """Per-row window start ``j0 (R, d)`` and masses ``(R, 2L_0+1, ..., 2L_{d-1}+1)``."""
+    def _edges(self, mean: np.ndarray):
+        """Per-row window start ``j0 (R, d)``, the cell edges relative to the mean per axis ``(R, 2 L_i + 2)``
+        and the window cells inside the grid per axis ``(R, 2 L_i + 1)``."""
         g = self.grid
         j0 = np.floor((mean - g.lower) / g.h).astype(np.int64) - np.asarray(self.L)
         edges = [g.lower[a] + (j0[:, a, None] + np.arange(2 * self.L[a] + 2)[None, :]) * g.h[a] - mean[:, a, None]
                  for a in range(g.dim)]
-        return j0, self.noise.window_masses(edges)
+        cell = [j0[:, a, None] + np.arange(2 * self.L[a] + 1)[None, :] for a in range(g.dim)]
+        used = [(c >= 0) & (c < int(g.cells[a])) for a, c in enumerate(cell)]
+        return j0, edges, used
+
+    def _window_masses(self, mean: np.ndarray):
+        """Per-row window start ``j0 (R, d)`` and masses ``(R, 2L_0+1, ..., 2L_{d-1}+1)`` (those of the
+        cells outside the grid, which no row stores, are not computed for correlated blocks)."""
+        j0, edges, used = self._edges(mean)
+        return j0, self.noise.window_masses(edges, used)
 
     def _rows(self, u: int, cells: np.ndarray | None = None) -> sparse.csr_matrix:
         mean = self.means.of_input(u, cells)
@@ -127,7 +162,7 @@ class SparseKernel(ExactKernel):
             P = P.copy()
         else:
             n_rows = self.grid.n_cells if cells is None else len(cells)
-            check_matrix_budget(n_rows * int(np.prod(self.window(self.grid, self.noise), dtype=np.int64)))
+            check_matrix_budget(n_rows * self.grid_window_cells(self.grid, self.noise))
             P = self._rows(u, None if cells is None else np.asarray(cells, dtype=np.int64))
         P.data[P.data <= threshold] = 0.0
         return P
