@@ -105,10 +105,10 @@ def lattice_cdf(h, k, rho: float, corners=None) -> np.ndarray:
     # flat corner index (b E0 + i) E1 + j: row b E0 + i of the h table, b E1 + j of the k table
     E0, E1 = h2.shape[1], k2.shape[1]
     flat = np.flatnonzero(corners)
-    row, j = np.divmod(flat, E1)
-    col = (row // E0) * E1 + j
+    row = flat // E1
+    col = (row // E0) * E1 + (flat - row * E1)
     F = np.zeros(int(np.prod(shape, dtype=np.int64)))
-    F[flat] = _phi2(h2.ravel()[row], k2.ravel()[col], rho, ph.ravel()[row], pk.ravel()[col])
+    F[flat] = _phi2(np.take(h2, row), np.take(k2, col), rho, np.take(ph, row), np.take(pk, col))
     return F.reshape(shape)
 
 

@@ -329,14 +329,7 @@ class _ConditioningStep:
         ri, mi = np.nonzero(self.wanted)
         if ri.size == 0:
             return out.reshape((R, w) + inner.shape[1:])
-        lo, hi = self.nodes[ri, mi], self.nodes[ri, mi + 1]
-        P = normal_interval_mass(lo, hi, self.sig)
-        t_lo, t_hi = _conditional_position(lo / self.sig, hi / self.sig)
-        with np.errstate(divide="ignore"):
-            logB = np.log(inner)
-        extra_dims = (1,) * (inner.ndim - 1)
-        part = _chord_of_logs(logB[self.window[ri, mi]], logB[self.window[ri, mi + 1]], P.reshape(P.shape + extra_dims),
-                              t_lo.reshape(t_lo.shape + extra_dims), t_hi.reshape(t_hi.shape + extra_dims))
+        part = self._terms(inner, ri, mi)
         # sum the sub-intervals of each cell (the cell index is monotone along a row); a cell's n
         # counts all its sub-intervals, those of zero width (terms exactly 0) included
         key_all = np.arange(R)[:, None] * w + self.cell
@@ -344,6 +337,23 @@ class _ConditioningStep:
         present, starts = np.unique(key_all[ri, mi], return_index=True)
         out[present] = _sum_down(part, starts, _TERM_ERROR, counts[present])
         return out.reshape((R, w) + inner.shape[1:])
+
+    def _terms(self, inner: np.ndarray, ri: np.ndarray, mi: np.ndarray) -> np.ndarray:
+        """The chord terms of the wanted sub-intervals ``(ri, mi)`` (row, position), each distinct pair of
+        end windows once: equal end windows have equal nodes, hence equal ``P(I)``, ``tbar`` and ``B``."""
+        a, b = self.window[ri, mi], self.window[ri, mi + 1]
+        pair, first, inverse = np.unique(a * inner.shape[0] + b, return_index=True, return_inverse=True)
+        if pair.size > 0.8 * a.size:  # hardly any shared: the gather would cost more than it saves
+            first, inverse = np.arange(a.size), None
+        lo, hi = self.nodes[ri[first], mi[first]], self.nodes[ri[first], mi[first] + 1]
+        P = normal_interval_mass(lo, hi, self.sig)
+        t_lo, t_hi = _conditional_position(lo / self.sig, hi / self.sig)
+        with np.errstate(divide="ignore"):
+            logB = np.log(inner)
+        extra_dims = (1,) * (inner.ndim - 1)
+        part = _chord_of_logs(logB[a[first]], logB[b[first]], P.reshape(P.shape + extra_dims),
+                              t_lo.reshape(t_lo.shape + extra_dims), t_hi.reshape(t_hi.shape + extra_dims))
+        return part if inverse is None else part[inverse.reshape(-1)]
 
 
 def _row_groups(arrays: list) -> np.ndarray:
