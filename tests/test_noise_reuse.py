@@ -230,13 +230,13 @@ def test_a_10x10x10_grid_with_8_inputs_is_within_the_budget(monkeypatch, coupled
 
     A = np.diag([0.9, 0.85, 0.8]) + (np.array([[0, 0.05, 0], [0, 0, 0.04], [0.03, 0, 0]]) if coupled else 0.0)
     system = _issue_system(A)
+    budget = sparse_kernel.EXACT_BIVARIATE_BUDGET
     monkeypatch.setattr(sparse_kernel, "EXACT_BIVARIATE_BUDGET", 0)
     with pytest.raises(Exception, match=r"needs (\d+) bivariate CDF evaluations \(budget 0\)") as info:
         build_abstraction(system, Grid(system.states, (10, 10, 10)), InputGrid.from_box(system.inputs, (2, 4)),
                           kernel="exact")
     needed = int(str(info.value).split("needs ")[1].split(" ")[0])
-    assert needed < sparse_kernel.EXACT_BIVARIATE_BUDGET or needed < 100_000_000
-    assert needed < (20_000_000 if not coupled else 100_000_000)
+    assert needed < (20_000_000 if not coupled else budget)  # 15.2 M and 87.9 M
 
 
 # ------------------------------------------------------------------------------------ end to end
