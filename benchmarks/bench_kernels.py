@@ -4,10 +4,17 @@ Usage::
 
     python benchmarks/bench_kernels.py [--repeats 3] [--old-commit f94aa4e] [--skip-old]
                                        [--out benchmarks/results/kernels.json]
+    python benchmarks/bench_kernels.py --corr3d [--repeats 5] [--before-commit 1a0a400]
+                                       [--out benchmarks/results/corr3d.md]
 
 Every build runs in a fresh interpreter (median of ``--repeats`` builds in it, peak RSS of the
 process); the old code is taken from ``git archive <old-commit>`` and run in its own
 interpreter.  The CDF micro-benchmark times both CDFs in one process on the same points.
+
+``--corr3d`` (issue 25): the exact kernel of a 3-D system with a full 3 x 3 noise factor and
+2 x 4 inputs, before (``--before-commit``, its CDF budget lifted) and after, one build per fresh
+interpreter, the two alternating ``--repeats`` times (medians; the same load on both); a stamped
+table and its JSON.
 """
 
 from __future__ import annotations
@@ -71,6 +78,45 @@ print(json.dumps({"build_s": float(np.median(times)), "builds": times, "cells": 
                   "peak_rss_mb": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024}))
 """
 
+#: Issue 25: a full 3 x 3 noise factor (correlations 0.45, 0.35, 0.55), B 3 x 2 with 2 x 4 inputs.
+ISSUE25 = {"Bw": [[0.24, 0.0, 0.0], [0.12, 0.24, 0.0], [0.096, 0.12, 0.224]], "B": [[0.5, 0.0], [0.0, 0.5], [0.3, 0.3]],
+           "counts": [2, 4]}
+DIAGONAL_A = [[0.9, 0.0, 0.0], [0.0, 0.85, 0.0], [0.0, 0.0, 0.8]]
+COUPLED_A = [[0.9, 0.05, 0.0], [0.0, 0.85, 0.04], [0.03, 0.0, 0.8]]
+CORR3D_CASES = {  # name: (cells per axis, A)
+    "8x8x8, diagonal A": (8, DIAGONAL_A),
+    "10x10x10, diagonal A": (10, DIAGONAL_A),
+    "10x10x10, coupled A": (10, COUPLED_A),
+}
+
+_CORR3D_WORKER = r"""
+import json, resource, sys, time
+import numpy as np
+from stochsynth.abstraction import Grid, InputGrid, build_abstraction
+from stochsynth.model import LinearStochasticSystem
+import stochsynth.abstraction.kernels._sparse as sparse_kernel
+spec = json.loads(sys.argv[1])
+sparse_kernel.EXACT_BIVARIATE_BUDGET = 10**12  # the code before issue 25 refuses the 10x10x10 builds
+system = LinearStochasticSystem(np.array(spec["A"]), np.array(spec["B"]), Bw=np.array(spec["Bw"]),
+                                states=([-2.0] * 3, [2.0] * 3), inputs=([-1.0] * 2, [1.0] * 2))
+grid = Grid(system.states, (spec["n"],) * 3)
+inputs = InputGrid.from_box(system.inputs, spec["counts"])
+t = time.perf_counter()
+ab = build_abstraction(system, grid, inputs, kernel="exact")
+build = time.perf_counter() - t
+kernel = ab.transition_kernel
+if hasattr(kernel, "cdf_evaluations"):
+    counted = kernel.cdf_evaluations()
+else:  # before issue 25: one CDF value per corner of every node window of every row
+    counted = kernel.noise.cdf_evaluations(grid.n_cells * inputs.n_inputs, kernel.window(grid, kernel.noise))
+W = np.random.default_rng(0).uniform(size=grid.n_cells)
+t = time.perf_counter()
+E = ab.max_expectation(W)
+sweep = time.perf_counter() - t
+print(json.dumps({"build_s": build, "sweep_s": sweep, "stored": bool(kernel.stored), "counted": int(counted),
+                  "checksum": float(np.sum(E)), "peak_rss_mb": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024}))
+"""
+
 _CDF = r"""
 import json, sys, time
 import numpy as np
@@ -116,8 +162,13 @@ def main(argv=None) -> int:
     parser.add_argument("--repeats", type=int, default=3)
     parser.add_argument("--old-commit", default="f94aa4e")
     parser.add_argument("--skip-old", action="store_true")
-    parser.add_argument("--out", type=Path, default=ROOT / "benchmarks" / "results" / "kernels.json")
+    parser.add_argument("--out", type=Path, default=None)
+    parser.add_argument("--corr3d", action="store_true", help="the 3-D correlated builds of issue 25, before and after")
+    parser.add_argument("--before-commit", default="1a0a400")
     args = parser.parse_args(argv)
+    if args.corr3d:
+        return _corr3d(args)
+    args.out = args.out or ROOT / "benchmarks" / "results" / "kernels.json"
     new_src = ROOT / "src"
     old_src = None if args.skip_old else _old_source(args.old_commit)
     results = {"machine": {"cpus": os.cpu_count(), "python": sys.version.split()[0]},
@@ -159,6 +210,58 @@ def _print_table(results: dict) -> None:
     for rho, c in results["cdf"].items():
         print(f"bivariate CDF rho={rho}: new {c['new_per_s']:.2e}/s, old (scipy Genz) {c['old_per_s']:.2e}/s, "
               f"x{c['new_per_s'] / c['old_per_s']:.0f}, max |diff| {c['max_abs_diff']:.1e}")
+
+
+def _corr3d(args) -> int:
+    """Issue 25: before and after, alternating fresh interpreters, medians; a stamped table."""
+    from _stamp import stamp
+
+    out = args.out or ROOT / "benchmarks" / "results" / "corr3d.md"
+    sources = {"before": _old_source(args.before_commit), "after": ROOT / "src"}
+    runs = {name: {side: [] for side in sources} for name in CORR3D_CASES}
+    for _ in range(args.repeats):
+        for name, (n, A) in CORR3D_CASES.items():
+            for side, src in sources.items():
+                runs[name][side].append(_run(_CORR3D_WORKER, json.dumps({**ISSUE25, "A": A, "n": n}), src))
+                print(name, side, json.dumps(runs[name][side][-1]), flush=True)
+    rows = []
+    for name, sides in runs.items():
+        med = {side: _median_run(r) for side, r in sides.items()}
+        rows.append(f"| {name} | {med['before']['counted'] / 1e6:.1f} M | {med['after']['counted'] / 1e6:.1f} M | "
+                    f"{med['before']['build_s']:.2f} | {med['after']['build_s']:.2f} | "
+                    f"{med['before']['build_s'] / med['after']['build_s']:.1f}x | "
+                    f"{_sweep(med['before'])} | {_sweep(med['after'])} | "
+                    f"{abs(med['before']['checksum'] - med['after']['checksum']):.1e} |")
+    text = "\n".join([
+        "# The exact kernel with 3-D correlated noise, before and after issue 25 (benchmarks/bench_kernels.py)", "",
+        stamp("bench_kernels.py"), "",
+        f"`python benchmarks/bench_kernels.py --corr3d --repeats {args.repeats} --before-commit {args.before_commit}`.  "
+        "3-D linear system on the box [-2, 2]^3, noise `Bw = L` with correlations 0.45 / 0.35 / 0.55 "
+        "(`ISSUE25`), `B` 3 x 2, 2 x 4 inputs, `kernel=\"exact\"`, truncation 1e-12.  One build per fresh "
+        f"interpreter, before and after alternating, median of {args.repeats}; before ran with its CDF "
+        f"budget ({100_000_000:,}) lifted where it refuses.  CDF values: what the budget counts "
+        "(before: one per corner of every node window of every row; after: the corners of the wanted "
+        "rectangles of the distinct windows).  Sweep: one `max_expectation` (stored rows; recomputed "
+        "rows when not stored).  Last column: the two sweeps' sums of values (the same kernel up to 3e-15 "
+        "per entry).", "",
+        "| case | CDF values before | after | build before [s] | after [s] | ratio | sweep before [s] | after [s] | "
+        "sum difference |",
+        "|---|---|---|---|---|---|---|---|---|", *rows, ""])
+    out.write_text(text)
+    out.with_suffix(".json").write_text(json.dumps({"cases": runs}, indent=2))
+    print(text)
+    return 0
+
+
+def _median_run(runs: list) -> dict:
+    ok = [r for r in runs if "build_s" in r]
+    if not ok:
+        raise RuntimeError(f"every run failed: {runs}")
+    return sorted(ok, key=lambda r: r["build_s"])[len(ok) // 2]
+
+
+def _sweep(run: dict) -> str:
+    return f"{run['sweep_s']:.3f}" + ("" if run["stored"] else " (recomputed)")
 
 
 if __name__ == "__main__":

@@ -99,9 +99,10 @@ def _grid_windows(rng, cov, cells, h_over_sigma, n_inputs=2):
 
 @pytest.mark.parametrize("seed", range(8))
 def test_the_wanted_cells_get_the_full_window_masses(seed):
-    """The in-grid cells, computed alone with shared windows and 1-D normal tables, get the masses
-    of the full-window computation up to the order of the same roundings (the CDF's Gauss-Legendre
-    sum and the cell sums; both bounds hold for any order), the others 0."""
+    """The in-grid cells, computed alone (cut windows, shared node windows, 1-D normal tables), get
+    the masses of the full-window computation up to the order of the same roundings (the CDF's
+    Gauss-Legendre sum and the cell sums; both bounds hold for any order) and a smaller rounding
+    loss (the faces of the cells computed); the others 0."""
     rng = np.random.default_rng(seed)
     d = 4 if seed == 7 else 3
     cov = _random_covariance(rng, d)
@@ -121,8 +122,10 @@ def test_the_wanted_cells_get_the_full_window_masses(seed):
     for a in range(1, d):
         wanted = wanted & used[a][(slice(None),) + (None,) * a + (slice(None),) + (None,) * (d - 1 - a)]
     assert np.all(ours[~wanted] == 0.0)
-    np.testing.assert_allclose(ours[wanted], reference[wanted], rtol=1e-12, atol=1e-15)
-    assert np.mean(ours[wanted] == reference[wanted]) > 0.2  # mostly the very same numbers
+    # the rounding loss of a window takes max |e_i| over the edges of the cells computed, below the
+    # whole window's: never lower, at most about 1e-15 higher (measured: 1.07e-15)
+    assert np.all(ours[wanted] >= reference[wanted] - 2e-16)
+    np.testing.assert_allclose(ours[wanted], reference[wanted], rtol=1e-12, atol=2e-15)
     # and the work: fewer CDF values than one per corner of every node window of every row
     full = noise.cdf_evaluations(edges)
     assert 0 < noise.cdf_evaluations(edges, used) < full
@@ -245,8 +248,8 @@ def test_a_10x10x10_grid_with_8_inputs_is_within_the_budget(monkeypatch, coupled
 def test_3d_correlated_values_equal_storm(tmp_path, monkeypatch, coupled):
     """The issue's system on 5 x 5 x 5 cells (windows of 7 cells: the grid clips every row), 2 x 4
     inputs: the rows equal those computed one at a time over the whole window (nothing shared, no
-    cell left out), and with eps = delta = 0 the synthesis values equal Storm's
-    ``Pmax=? [F "accept"]`` on the exported model."""
+    cell left out) up to the rounding loss, and with eps = delta = 0 the synthesis values equal
+    Storm's ``Pmax=? [F "accept"]`` on the exported model."""
     stormpy = pytest.importorskip("stormpy")
     from stormpy import environments
 
@@ -268,9 +271,9 @@ def test_3d_correlated_values_equal_storm(tmp_path, monkeypatch, coupled):
 
     monkeypatch.setattr(SparseKernel, "_window_masses", one_row_at_a_time)
     separately = build_abstraction(system, grid, inputs, kernel="exact")
-    for u in range(inputs.n_inputs):
-        diff = abstraction.transition_kernel.matrix(u, 0.0) - separately.transition_kernel.matrix(u, 0.0)
-        assert abs(diff).max() <= 1e-15
+    for u in range(inputs.n_inputs):  # never lower; higher by the smaller rounding loss of the cut windows
+        diff = (abstraction.transition_kernel.matrix(u, 0.0) - separately.transition_kernel.matrix(u, 0.0)).toarray()
+        assert -2e-16 <= diff.min() and diff.max() <= 4e-15
     monkeypatch.undo()
 
     regions = RegionSet({"goal": {"lower": [1, 1, -2], "upper": [2, 2, 0]},

@@ -172,9 +172,9 @@ def bivariate_rectangle_masses(cov2, edges0, edges1, *, radius: float | None = N
     radius : float, optional
         Rectangles entirely outside the ellipse ``w^T cov2^-1 w <= radius^2`` get mass 0 and
         their corners are not evaluated (together they hold at most ``exp(-radius^2 / 2)``).
-    used : pair of ndarray of bool (..., E0 - 1), (..., E1 - 1), optional
-        The cells wanted per axis; the other rectangles get mass 0 and their corners are not
-        evaluated (a wanted rectangle's mass does not depend on the others).
+    used : pair of (ndarray of bool (..., E0 - 1), (..., E1 - 1), or None), optional
+        The cells wanted per axis (None: all); the other rectangles get mass 0 and their corners
+        are not evaluated (a wanted rectangle's mass does not depend on the others).
 
     Returns
     -------
@@ -188,6 +188,8 @@ def bivariate_rectangle_masses(cov2, edges0, edges1, *, radius: float | None = N
     batch = h.shape[:-1]
     if k.shape[:-1] != batch:
         raise InvalidValueError(f"edges0 and edges1 need the same batch shape, got {h.shape} and {k.shape}")
+    if used is not None and used[0] is None and used[1] is None:
+        used = None
     need = _needed_rectangles(h, k, rho, radius, used)
     if need is not None and (used is not None or need.mean() < 0.8):  # else evaluating every corner is cheaper
         corners = np.zeros(batch + (h.shape[-1], k.shape[-1]), dtype=bool)
@@ -209,7 +211,9 @@ def _needed_rectangles(h: np.ndarray, k: np.ndarray, rho: float, radius: float |
     """The rectangles to compute: inside the ellipse (when ``radius`` is given) and wanted (``used``)."""
     need = None if radius is None else _inside_ellipse(h, k, rho, float(radius))
     if used is not None:
-        wanted = np.asarray(used[0], dtype=bool)[..., :, None] & np.asarray(used[1], dtype=bool)[..., None, :]
+        u0 = np.ones(h[..., 1:].shape, dtype=bool) if used[0] is None else np.asarray(used[0], dtype=bool)
+        u1 = np.ones(k[..., 1:].shape, dtype=bool) if used[1] is None else np.asarray(used[1], dtype=bool)
+        wanted = u0[..., :, None] & u1[..., None, :]
         need = wanted if need is None else need & wanted
     return need
 

@@ -271,11 +271,11 @@ def _conditioned_evaluations(cov: np.ndarray, edges: list, plan: list, used=None
 def pair_corners(shape0: tuple, shape1: tuple, used=None) -> int:
     """Corners of the wanted rectangles of a batch of pair windows (edges of shapes ``shape0``,
     ``shape1``; ``used`` as in :func:`bivariate_rectangle_masses`, all when omitted)."""
-    if used is None:
+    if used is None or all(u is None for u in used):
         return int(np.prod(shape0[:-1], dtype=np.int64)) * shape0[-1] * shape1[-1]
     per_axis = []
-    for u in used:
-        u = np.asarray(u, dtype=bool)
+    for u, shape in zip(used, (shape0, shape1)):
+        u = np.ones(shape[:-1] + (shape[-1] - 1,), dtype=bool) if u is None else np.asarray(u, dtype=bool)
         edge = np.zeros(u.shape[:-1] + (u.shape[-1] + 1,), dtype=bool)
         edge[..., :-1] |= u
         edge[..., 1:] |= u
@@ -293,7 +293,8 @@ class _ConditioningStep:
     axis_plan : tuple (int, int)
         The axis conditioned on and its extra nodes (:func:`_conditioning_plan`).
     edges : list of ndarray (R, E_i)
-    used : list of ndarray of bool (R, E_i - 1), optional
+    used : list of (ndarray of bool (R, E_i - 1) or None), optional
+        The wanted cells per axis (None: all).
     """
 
     def __init__(self, cov: np.ndarray, axis_plan: tuple, edges: list, used):
@@ -310,9 +311,12 @@ class _ConditioningStep:
         self.nodes, self.cell = _conditioning_nodes(ej, self.sig, extra)
         # sub-intervals of positive width in wanted cells (the others' terms are exactly 0 or not wanted)
         self.wanted = self.nodes[:, 1:] > self.nodes[:, :-1]
-        if used is not None:
+        used = [None] * n if used is None else list(used)
+        if used[j] is not None:
             self.wanted &= np.take_along_axis(np.asarray(used[j], dtype=bool), self.cell, axis=1)
-        inner_used = None if used is None else [np.asarray(used[i], dtype=bool) for i in rest]
+        inner_used = None if all(used[i] is None for i in rest) else [
+            np.ones(edges[i][:, 1:].shape, dtype=bool) if used[i] is None else np.asarray(used[i], dtype=bool)
+            for i in rest]
         groups = _row_groups([edges[i] for i in rest] + (inner_used or []))
         rows, v, self.window = _node_windows(self.nodes, self.wanted, groups)
         # per distinct window: its row's edges and its node (the rounding loss of the window)

@@ -161,10 +161,12 @@ class NoiseModel:
             return self._for_the_exact_covariance(block, bivariate_rectangle_masses(cov, edges[0], edges[1],
                                                                                     radius=self.radius, used=used))
         plan = _conditioning_plan(cov, tuple(e.shape[1] - 1 for e in edges))
-        out = np.empty((edges[0].shape[0],) + tuple(e.shape[1] - 1 for e in edges))
-        for rows in self._row_chunks(edges, used, plan):
-            out[rows] = _conditioned_masses(cov, [e[rows] for e in edges], plan, self.radius,
-                                            None if used is None else [np.asarray(u)[rows] for u in used])
+        out = np.zeros((edges[0].shape[0],) + tuple(e.shape[1] - 1 for e in edges))
+        for batch in _wanted_boxes(edges, used, plan[0][0]):
+            for rows in self._row_chunks(batch.edges, batch.used, plan):
+                part = _conditioned_masses(cov, [e[rows] for e in batch.edges], plan, self.radius,
+                                           None if batch.used is None else [_rows_of(u, rows) for u in batch.used])
+                out[batch.place(rows)] = part
         return self._for_the_exact_covariance(block, out)
 
     def _unit_block(self, block: tuple, edges: list) -> tuple[np.ndarray, list]:
@@ -184,7 +186,8 @@ class NoiseModel:
         if R <= step:
             return [np.arange(R)]
         rest = [i for i in range(len(edges)) if i != plan[0][0]]
-        groups = _row_groups([edges[i] for i in rest] + ([np.asarray(used[i], dtype=bool) for i in rest] if used else []))
+        groups = _row_groups([edges[i] for i in rest] + [np.asarray(used[i], dtype=bool) for i in rest
+                                                         if used is not None and used[i] is not None])
         order = np.argsort(groups, kind="stable")
         sorted_groups = groups[order]
         starts = np.flatnonzero(np.concatenate([[True], sorted_groups[1:] != sorted_groups[:-1]]))
@@ -258,9 +261,10 @@ class NoiseModel:
                 continue
             cov, sub = self._unit_block(blk, [edges[a] for a in blk])
             plan = _conditioning_plan(cov, tuple(e.shape[1] - 1 for e in sub))
-            for rows in self._row_chunks(sub, sub_used, plan):
-                total += _conditioned_evaluations(cov, [e[rows] for e in sub], plan,
-                                                  None if sub_used is None else [u[rows] for u in sub_used])
+            for batch in _wanted_boxes(sub, sub_used, plan[0][0]):
+                for rows in self._row_chunks(batch.edges, batch.used, plan):
+                    total += _conditioned_evaluations(cov, [e[rows] for e in batch.edges], plan,
+                                                      None if batch.used is None else [_rows_of(u, rows) for u in batch.used])
         return int(total)
 
     def temporary_floats(self, n_rows: int, cells) -> int:
@@ -295,3 +299,74 @@ class NoiseModel:
     def _conditioning_entries(cls, plan: list, cells: tuple) -> int:
         """Floats alive per row of the conditioning bound (the deepest level dominates)."""
         return 4 * cls._conditioning_evaluations(plan, cells)
+
+
+# --------------------------------------------------------------------------------------------
+# the wanted cells of a 3+ block as dense boxes
+# --------------------------------------------------------------------------------------------
+def _rows_of(mask, rows):
+    return None if mask is None else mask[rows]
+
+
+class _WantedBox:
+    """Rows whose wanted cells are, on every axis but the conditioning one, a run of the same length:
+    their edges cut to the runs (the dense sub-windows), the conditioning axis's wanted cells, and
+    where the sub-windows lie in the rows' windows."""
+
+    def __init__(self, rows: np.ndarray, edges: list, used, starts: list, cells: tuple):
+        self.rows, self.edges, self.used, self.starts, self.cells = rows, edges, used, starts, cells
+
+    def place(self, chunk: np.ndarray) -> tuple:
+        """Index of the chunk's sub-windows (rows ``self.rows[chunk]``) in the block's output."""
+        d = len(self.edges)
+        index = [self.rows[chunk].reshape((-1,) + (1,) * d)]
+        for a in range(d):
+            shape = [1] * (d + 1)
+            n = self.edges[a].shape[1] - 1
+            shape[1 + a] = n
+            run = np.arange(n).reshape(shape)
+            index.append(run if self.starts[a] is None else self.starts[a][chunk].reshape((-1,) + (1,) * d) + run)
+        return tuple(index)
+
+
+def _wanted_boxes(edges: list, used, j: int) -> list:
+    """The rows of a 3+ block in :class:`_WantedBox` batches (the wanted cells of every axis but ``j``
+    contiguous in each row, as in a grid; else one batch with the masks).  A cell's bound reads
+    only its own sub-intervals and inner rectangles (docs/theory/correlated_noise.md section 7), so
+    the cut windows give the wanted cells their masses; the rows wanting none are left out."""
+    R = edges[0].shape[0]
+    everything = _WantedBox(np.arange(R), edges, used, [None] * len(edges), ())
+    if used is None:
+        return [everything]
+    runs = {}
+    for i, u in enumerate(used):
+        if i == j or u is None:
+            continue
+        u = np.asarray(u, dtype=bool)
+        rises = u[:, 0].astype(np.int64) + (np.diff(u.astype(np.int8), axis=1) == 1).sum(axis=1)
+        if np.any(rises > 1):
+            return [everything]  # not one run per row: the masks
+        runs[i] = (np.argmax(u, axis=1), u.sum(axis=1))
+    if not runs:
+        return [everything]
+    keep = np.all([n > 0 for _, n in runs.values()], axis=0)
+    if used[j] is not None:
+        keep &= np.asarray(used[j], dtype=bool).any(axis=1)
+    lengths = np.stack([n for _, n in runs.values()], axis=1)[keep]
+    kept = np.flatnonzero(keep)
+    boxes = []
+    for cells in np.unique(lengths, axis=0):
+        rows = kept[np.all(lengths == cells, axis=1)]
+        sub_edges, starts = [], []
+        for i, e in enumerate(edges):
+            if i in runs:
+                first = runs[i][0][rows]
+                sub_edges.append(np.take_along_axis(e[rows], first[:, None] + np.arange(runs[i][1][rows[0]] + 1), axis=1))
+                starts.append(first)
+            else:
+                sub_edges.append(e[rows])
+                starts.append(None)
+        sub_used = [None if (i in runs or used[i] is None) else np.asarray(used[i], dtype=bool)[rows]
+                    for i in range(len(edges))]
+        boxes.append(_WantedBox(rows, sub_edges, sub_used, starts, tuple(int(c) for c in cells)))
+    return boxes
