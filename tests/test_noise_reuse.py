@@ -72,6 +72,23 @@ def _full_window_masses(cov, edges, plan, radius):
     return np.moveaxis(summed.reshape((R, E - 1) + inner.shape[2:]), 1, 1 + j)
 
 
+@pytest.mark.parametrize("rho", [-0.97, -0.6, 0.0, 0.2, 0.5, 0.8, 0.93, 0.99])
+def test_the_lattice_cdf_is_the_cdf_of_every_corner(rho):
+    """The normal CDF of each edge once, gathered per corner: bitwise the values of
+    ``bivariate_normal_cdf`` per corner (the same products and sums of the same numbers); on a
+    subset of corners, the same values up to the order of the Gauss-Legendre sum."""
+    rng = np.random.default_rng(int(100 * (rho + 1)))
+    h = np.sort(rng.uniform(-9.0, 9.0, (40, 13)), axis=1)
+    k = np.sort(rng.uniform(-9.0, 9.0, (40, 11)), axis=1)
+    h[0, 3], k[1, 2], h[2, 0] = 0.0, -0.0, 45.0  # zeros, a clipped argument
+    full = _bivariate.lattice_cdf(h, k, rho)
+    np.testing.assert_array_equal(full, bivariate_normal_cdf(h[..., :, None], k[..., None, :], rho))
+    corners = rng.uniform(size=full.shape) < 0.6
+    some = _bivariate.lattice_cdf(h, k, rho, corners)
+    assert np.all(some[~corners] == 0.0)
+    np.testing.assert_allclose(some[corners], full[corners], rtol=0.0, atol=4e-16)
+
+
 def _random_covariance(rng, d):
     """A random positive-definite covariance of ``d`` axes, largest variance in [1/4, 1) (scale 1)."""
     L = np.tril(rng.normal(size=(d, d))) + np.diag(rng.uniform(0.5, 1.5, d))
