@@ -265,6 +265,9 @@ def _conditioned_evaluations(cov: np.ndarray, edges: list, plan: list, used=None
     if cov.shape[0] == 2:
         return pair_corners(edges[0].shape, edges[1].shape, used)
     step = _ConditioningStep(cov, plan[0], [np.asarray(e, dtype=float) for e in edges], used)
+    if cov.shape[0] == 3:  # the pair's count reads the shapes only
+        shapes = [(step.window_rows.size, edges[i].shape[1]) for i in step.rest]
+        return pair_corners(shapes[0], shapes[1], step.inner_used)
     return _conditioned_evaluations(step.Sc, step.inner_edges, plan[1:], step.inner_used)
 
 
@@ -319,11 +322,21 @@ class _ConditioningStep:
             for i in rest]
         groups = _row_groups([edges[i] for i in rest] + (inner_used or []))
         rows, v, self.window = _node_windows(self.nodes, self.wanted, groups)
-        # per distinct window: its row's edges and its node (the rounding loss of the window)
-        self.window_edges = [np.zeros((rows.size, 0)) if i == j else edges[i][rows] for i in range(n)]
-        self.window_nodes = v
-        self.inner_edges = [edges[i][rows] - ci * v[:, None] for i, ci in zip(rest, self.c)]
+        # per distinct window: its row and its node (the rounding loss of the window, the inner edges)
+        self.window_rows, self.window_nodes, self.rest = rows, v, rest
         self.inner_used = None if inner_used is None else [u[rows] for u in inner_used]
+
+    @property
+    def window_edges(self) -> list:
+        """The edges of each distinct window's row, per axis (the conditioning axis's left empty)."""
+        return [np.zeros((self.window_rows.size, 0)) if i == self.j else e[self.window_rows]
+                for i, e in enumerate(self.edges)]
+
+    @property
+    def inner_edges(self) -> list:
+        """The edges of each distinct window's conditional law, ``e_i - c_i v`` per other axis."""
+        v = self.window_nodes[:, None]
+        return [self.edges[i][self.window_rows] - ci * v for i, ci in zip(self.rest, self.c)]
 
     def cell_sums(self, inner: np.ndarray) -> np.ndarray:
         """The bound per (row, cell of axis ``j``) from the inner masses of the distinct windows:
