@@ -313,8 +313,8 @@ class _WantedBox:
     their edges cut to the runs (the dense sub-windows), the conditioning axis's wanted cells, and
     where the sub-windows lie in the rows' windows."""
 
-    def __init__(self, rows: np.ndarray, edges: list, used, starts: list, cells: tuple):
-        self.rows, self.edges, self.used, self.starts, self.cells = rows, edges, used, starts, cells
+    def __init__(self, rows: np.ndarray, edges: list, used, starts: list):
+        self.rows, self.edges, self.used, self.starts = rows, edges, used, starts
 
     def place(self, chunk: np.ndarray) -> tuple:
         """Index of the chunk's sub-windows (rows ``self.rows[chunk]``) in the block's output."""
@@ -335,7 +335,7 @@ def _wanted_boxes(edges: list, used, j: int) -> list:
     only its own sub-intervals and inner rectangles (docs/theory/correlated_noise.md section 7), so
     the cut windows give the wanted cells their masses; the rows wanting none are left out."""
     R = edges[0].shape[0]
-    everything = _WantedBox(np.arange(R), edges, used, [None] * len(edges), ())
+    everything = _WantedBox(np.arange(R), edges, used, [None] * len(edges))
     if used is None:
         return [everything]
     runs = {}
@@ -368,5 +368,5 @@ def _wanted_boxes(edges: list, used, j: int) -> list:
                 starts.append(None)
         sub_used = [None if (i in runs or used[i] is None) else np.asarray(used[i], dtype=bool)[rows]
                     for i in range(len(edges))]
-        boxes.append(_WantedBox(rows, sub_edges, sub_used, starts, tuple(int(c) for c in cells)))
+        boxes.append(_WantedBox(rows, sub_edges, sub_used, starts))
     return boxes
