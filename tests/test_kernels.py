@@ -150,7 +150,7 @@ def test_correlated_work_budget_names_the_size(monkeypatch):
     sys = _system(0.9 * np.eye(3), 0.5 * np.eye(3), noise_cov=COV3)
     g = Grid(sys.states, (5, 5, 5))
     monkeypatch.setattr(mod, "EXACT_BIVARIATE_BUDGET", 1000)
-    with pytest.raises(AbstractionSizeError, match=r"needs \d+ bivariate CDF evaluations \(budget 1000\)"):
+    with pytest.raises(AbstractionSizeError, match=r"needs at least \d+ bivariate CDF evaluations \(budget 1000\)"):
         build_abstraction(sys, g, InputGrid.from_box(sys.inputs, 2), kernel="exact")
 
 

@@ -34,6 +34,7 @@ from stochsynth.abstraction._conditioning import (
 )
 from stochsynth.abstraction._noise import NoiseModel
 from stochsynth.abstraction._normal import normal_interval_mass
+from stochsynth.errors import AbstractionSizeError
 
 
 # --------------------------------------------------------------------------- the full-window path
@@ -242,21 +243,70 @@ def _issue_system(A):
     return LinearStochasticSystem(A, B, Bw=Bw, states=Box([-2.0] * 3, [2.0] * 3), inputs=Box([-1.0] * 2, [1.0] * 2))
 
 
+class _Counted(Exception):
+    """Raised in place of building the rows, once the budget check has passed: the whole count."""
+
+
 @pytest.mark.parametrize("coupled", [False, True])
 def test_a_10x10x10_grid_with_8_inputs_is_within_the_budget(monkeypatch, coupled):
-    """Counted before any is computed (the refusal names the count): 155.5 M CDF values at one per
-    corner of every node window of every row; within the 100 M budget now."""
+    """Counted before any is computed: 155.5 M CDF values at one per corner of every node window of
+    every row; within the 100 M budget now (15.2 M and 87.9 M).  A budget below the count is refused
+    with a lower bound of the count, above the budget (the count stops at the first batch beyond it)."""
     import stochsynth.abstraction.kernels._sparse as sparse_kernel
 
     A = np.diag([0.9, 0.85, 0.8]) + (np.array([[0, 0.05, 0], [0, 0, 0.04], [0.03, 0, 0]]) if coupled else 0.0)
     system = _issue_system(A)
-    budget = sparse_kernel.EXACT_BIVARIATE_BUDGET
+    grid, inputs = Grid(system.states, (10, 10, 10)), InputGrid.from_box(system.inputs, (2, 4))
+
+    def counted(self, u, bar):
+        raise _Counted(self.cdf_evaluations())
+
+    monkeypatch.setattr(sparse_kernel.SparseKernel, "_stored_rows", counted)
+    bound = 20_000_000 if not coupled else sparse_kernel.EXACT_BIVARIATE_BUDGET
+    monkeypatch.setattr(sparse_kernel, "EXACT_BIVARIATE_BUDGET", bound)
+    with pytest.raises(_Counted) as info:  # the check passed: the rows would be built now
+        build_abstraction(system, grid, inputs, kernel="exact")
+    needed = info.value.args[0]
+    assert 0 < needed <= bound
+    monkeypatch.setattr(sparse_kernel, "EXACT_BIVARIATE_BUDGET", needed - 1)
+    with pytest.raises(AbstractionSizeError,
+                       match=rf"needs at least (\d+) bivariate CDF evaluations \(budget {needed - 1}\)") as refused:
+        build_abstraction(system, grid, inputs, kernel="exact")
+    assert int(str(refused.value).split("at least ")[1].split(" ")[0]) == needed  # the last batch took it over
     monkeypatch.setattr(sparse_kernel, "EXACT_BIVARIATE_BUDGET", 0)
-    with pytest.raises(Exception, match=r"needs (\d+) bivariate CDF evaluations \(budget 0\)") as info:
-        build_abstraction(system, Grid(system.states, (10, 10, 10)), InputGrid.from_box(system.inputs, (2, 4)),
-                          kernel="exact")
-    needed = int(str(info.value).split("needs ")[1].split(" ")[0])
-    assert needed < (20_000_000 if not coupled else budget)  # 15.2 M and 87.9 M
+    with pytest.raises(AbstractionSizeError, match=r"needs at least (\d+) bivariate CDF evaluations \(budget 0\)") as refused:
+        build_abstraction(system, grid, inputs, kernel="exact")
+    assert 0 < int(str(refused.value).split("at least ")[1].split(" ")[0]) < needed  # stopped early
+
+
+def _system_4d():
+    """4-D, a full 4 x 4 noise factor, 2 x 2 inputs (the review's case of the budget regression)."""
+    d = 4
+    A = np.diag([0.9, 0.85, 0.8, 0.7]) + 0.03 * np.eye(d, k=1)
+    Bw = 0.25 * (np.tril(np.random.default_rng(0).normal(size=(d, d))) * 0.5 + np.eye(d))
+    return LinearStochasticSystem(A, np.eye(d)[:, :2] * 0.5, Bw=Bw, states=Box([-2.0] * d, [2.0] * d),
+                                  inputs=Box([-1.0] * 2, [1.0] * 2))
+
+
+@pytest.mark.parametrize("n, stored", [(6, True), (8, False)])
+def test_a_too_large_4d_build_is_refused_before_counting_everything(n, stored):
+    """6^4 cells (rows stored) and 8^4 (rows recomputed at every sweep: the count is per sweep) with 4
+    inputs need far more than the budget: refused in one line naming a lower bound of the count,
+    counted up to the first batch beyond the budget (the whole count took minutes)."""
+    import stochsynth.abstraction.kernels._sparse as sparse_kernel
+
+    system = _system_4d()
+    grid, inputs = Grid(system.states, (n,) * 4), InputGrid.from_box(system.inputs, (2, 2))
+    budget = sparse_kernel.EXACT_BIVARIATE_BUDGET
+    assert sparse_kernel.SparseKernel.build_work(grid, inputs, NoiseModel.from_noise_matrix(system.Bw, 1e-12)) == (
+        grid.n_cells * inputs.n_inputs if stored else 0)
+    per_sweep = "" if stored else " per sweep"
+    with pytest.raises(AbstractionSizeError, match=rf"needs at least (\d+) bivariate CDF evaluations{per_sweep} "
+                                                   rf"\(budget {budget}{per_sweep}") as refused:
+        build_abstraction(system, grid, inputs, kernel="exact")
+    message = str(refused.value)
+    assert "\n" not in message and ("recomputed at every sweep" in message) != stored
+    assert budget < int(message.split("at least ")[1].split(" ")[0]) < 2 * budget
 
 
 # ------------------------------------------------------------------------------------ end to end

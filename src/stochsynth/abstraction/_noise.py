@@ -241,7 +241,7 @@ class NoiseModel:
             masses = masses * part.reshape(shape)
         return masses
 
-    def cdf_evaluations(self, edges: list, used=None) -> int:
+    def cdf_evaluations(self, edges: list, used=None, limit: int | None = None) -> int:
         """Bivariate CDF values :meth:`window_masses` computes for these edges (and wanted cells): the
         corners of the wanted rectangles of every pair window, one window per distinct node window
         of the conditioning bound; the ellipse trimming evaluates fewer.
@@ -250,6 +250,8 @@ class NoiseModel:
         ----------
         edges, used :
             As in :meth:`window_masses`.
+        limit : int, optional
+            Stop counting (return the partial count, a lower bound) once it exceeds ``limit``.
         """
         total = 0
         for blk in self.blocks:
@@ -258,6 +260,8 @@ class NoiseModel:
             sub_used = None if used is None else [np.asarray(used[a], dtype=bool) for a in blk]
             if len(blk) == 2:
                 total += pair_corners(np.shape(edges[blk[0]]), np.shape(edges[blk[1]]), sub_used)
+                if limit is not None and total > limit:
+                    return int(total)
                 continue
             cov, sub = self._unit_block(blk, [edges[a] for a in blk])
             plan = _conditioning_plan(cov, tuple(e.shape[1] - 1 for e in sub))
@@ -265,6 +269,8 @@ class NoiseModel:
                 for rows in self._row_chunks(batch.edges, batch.used, plan):
                     total += _conditioned_evaluations(cov, [e[rows] for e in batch.edges], plan,
                                                       None if batch.used is None else [_rows_of(u, rows) for u in batch.used])
+                    if limit is not None and total > limit:
+                        return int(total)
         return int(total)
 
     def temporary_floats(self, n_rows: int, cells) -> int:

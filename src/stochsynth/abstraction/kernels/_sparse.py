@@ -111,10 +111,17 @@ class SparseKernel(ExactKernel):
             temporaries += N * in_grid * (_FLOAT + _INDEX)
         return estimate_abstraction_bytes(N, M, d, kernel="exact", window=in_grid if stored else 1) + temporaries
 
-    def cdf_evaluations(self) -> int:
+    def cdf_evaluations(self, limit: int | None = None) -> int:
         """Bivariate CDF values of the build (stored rows) or of one sweep (streamed rows):
         :meth:`NoiseModel.cdf_evaluations` of the rows' in-grid cells, batch by batch as computed
-        (:meth:`chunk_rows` rows at a time, stored or streamed; windows are shared within a chunk)."""
+        (:meth:`chunk_rows` rows at a time, stored or streamed; windows are shared within a chunk).
+
+        Parameters
+        ----------
+        limit : int, optional
+            Stop counting at the first batch that takes the count beyond ``limit`` and return the
+            count so far (a lower bound of the total, above ``limit``).  Default: count everything.
+        """
         if all(len(b) < 2 for b in self.noise.blocks):
             return 0
         N = self.grid.n_cells
@@ -126,16 +133,22 @@ class SparseKernel(ExactKernel):
         for u in range(self.inputs.n_inputs):
             for cells in batches:
                 _, edges, used = self._edges(self.means.of_input(u, cells))
-                total += self.noise.cdf_evaluations(edges, used)
+                total += self.noise.cdf_evaluations(edges, used, None if limit is None else limit - total)
+                if limit is not None and total > limit:
+                    return total
         return total
 
     def _check_work(self) -> None:
-        """Refuse beyond :data:`EXACT_BIVARIATE_BUDGET` CDF evaluations, before computing any."""
-        n_cdf = self.cdf_evaluations()
+        """Refuse beyond :data:`EXACT_BIVARIATE_BUDGET` CDF evaluations, before computing any (counting
+        stops at the first batch beyond the budget: a too-large build is refused quickly)."""
+        n_cdf = self.cdf_evaluations(limit=EXACT_BIVARIATE_BUDGET)
         if n_cdf > EXACT_BIVARIATE_BUDGET:
+            per_sweep = "" if self.stored else " per sweep"
+            why = "" if self.stored else "; its rows are too many to store and are recomputed at every sweep"
             raise AbstractionSizeError(
-                f"kernel='exact' with a correlated noise covariance needs {n_cdf} bivariate CDF "
-                f"evaluations (budget {EXACT_BIVARIATE_BUDGET}); use kernel='tensor' or a coarser grid"
+                f"kernel='exact' with a correlated noise covariance needs at least {n_cdf} bivariate CDF "
+                f"evaluations{per_sweep} (budget {EXACT_BIVARIATE_BUDGET}{per_sweep}{why}); "
+                "use kernel='tensor' or a coarser grid"
             )
 
     @property
