@@ -3,9 +3,10 @@ docs/theory/correlated_noise.md section 7): the cells inside the grid only, one 
 distinct (inner edges, node), the normal CDF once per edge.
 
 References: the full-window conditioning bound as it was computed before (every node of every
-row, one ``bivariate_normal_cdf`` value per corner: :func:`_full_window_masses`, built here from
-the unchanged primitives), scipy's Genz trivariate CDF (``multivariate_normal.cdf``, quasi-Monte
-Carlo with a tight tolerance), and Storm on the exported model.
+row, one ``bivariate_normal_cdf`` value per corner, the rounding loss of the chunk's maxima:
+:func:`_full_window_masses`, built here from the unchanged primitives), scipy's Genz trivariate
+CDF (``multivariate_normal.cdf``, quasi-Monte Carlo with a tight tolerance), and Storm on the
+exported model.
 """
 
 import math
@@ -15,6 +16,7 @@ import pytest
 from scipy import integrate, stats
 
 from stochsynth import Box, LinearStochasticSystem, RegionSet
+from stochsynth._numerics import UNIT_ROUNDOFF
 from stochsynth.abstraction import Grid, InputGrid, _bivariate, _noise, build_abstraction
 from stochsynth.abstraction._bivariate import (
     BIVARIATE_MARGIN,
@@ -30,11 +32,13 @@ from stochsynth.abstraction._conditioning import (
     _conditioning_nodes,
     _conditioning_plan,
     _sum_down,
-    conditioning_rounding_loss,
+    gaussian_tv_bound,
 )
 from stochsynth.abstraction._noise import NoiseModel
 from stochsynth.abstraction._normal import normal_interval_mass
 from stochsynth.errors import AbstractionSizeError
+
+_TINY = 2.0**-1074  # the smallest subnormal
 
 
 # --------------------------------------------------------------------------- the full-window path
@@ -47,9 +51,27 @@ def _full_window_pair(cov, e0, e1, radius):
     return masses * _inside_ellipse(h, k, rho, radius)
 
 
+def _chunk_wide_loss(cov, j, Sc, c, edges, nodes):
+    """The conditioning rounding loss as computed before issue 25 (``git show
+    1a0a400:src/stochsynth/abstraction/_conditioning.py``): one number for the whole chunk, from the
+    largest ``|e_i|`` of all its edges and the largest ``|v|`` of all its nodes (section 6's bound
+    with the chunk's maxima), not the per-window :func:`conditioning_rounding_loss`."""
+    rest = [i for i in range(cov.shape[0]) if i != j]
+    a = np.abs(cov[rest, j])
+    error = 4.0 * UNIT_ROUNDOFF * (np.abs(cov[np.ix_(rest, rest)]) + np.outer(a / float(cov[j, j]), a)) + 3.0 * _TINY
+    v_max = float(np.max(np.abs(nodes), initial=0.0))
+    faces = 0.0
+    for k, i in enumerate(rest):
+        eps = UNIT_ROUNDOFF * (float(np.max(np.abs(edges[i]), initial=0.0)) + 3.01 * abs(float(c[k])) * v_max) + _TINY
+        faces += 2.0 * eps / math.sqrt(2.0 * math.pi * (float(Sc[k, k]) - float(error[k, k])))
+    return (gaussian_tv_bound(Sc, error) + faces) * (1.0 + 8.0 * UNIT_ROUNDOFF) + 4.0 * UNIT_ROUNDOFF
+
+
 def _full_window_masses(cov, edges, plan, radius):
-    """The conditioning bound of every cell of every row's window, every node of every row computed
-    (as before issue 25; the rounding loss per node window, as section 6 states it)."""
+    """The conditioning bound of every cell of every row's window as computed before issue 25, the
+    rows given as one chunk: every node of every row, one ``bivariate_normal_cdf`` value per corner,
+    every sub-interval counted in its cell's sum, the rounding loss of the chunk's maxima
+    (:func:`_chunk_wide_loss`)."""
     n = cov.shape[0]
     if n == 2:
         return _full_window_pair(cov, edges[0], edges[1], radius)
@@ -63,8 +85,7 @@ def _full_window_masses(cov, edges, plan, radius):
     N = nodes.shape[1]
     inner_edges = [(edges[i][:, None, :] - ci * nodes[:, :, None]).reshape(R * N, -1) for i, ci in zip(rest, c)]
     inner = _full_window_masses(Sc, inner_edges, plan[1:], radius)
-    loss = conditioning_rounding_loss(cov, j, Sc, c, [np.repeat(e, N, axis=0) for e in edges], nodes.ravel())
-    inner = np.fmax(inner - loss.reshape((-1,) + (1,) * (inner.ndim - 1)), 0.0).reshape((R, N) + inner.shape[1:])
+    inner = np.fmax(inner - _chunk_wide_loss(cov, j, Sc, c, edges, nodes), 0.0).reshape((R, N) + inner.shape[1:])
     lo, hi = nodes[:, :-1], nodes[:, 1:]
     part = _chord_terms(inner, normal_interval_mass(lo, hi, sig), *_conditional_position(lo / sig, hi / sig))
     key = (np.arange(R)[:, None] * (E - 1) + cell).ravel()
@@ -117,10 +138,10 @@ def _grid_windows(rng, cov, cells, h_over_sigma, n_inputs=2):
 
 @pytest.mark.parametrize("seed", range(8))
 def test_the_wanted_cells_get_the_full_window_masses(seed):
-    """The in-grid cells, computed alone (cut windows, shared node windows, 1-D normal tables), get
-    the masses of the full-window computation up to the order of the same roundings (the CDF's
-    Gauss-Legendre sum and the cell sums; both bounds hold for any order) and a smaller rounding
-    loss (the faces of the cells computed); the others 0."""
+    """The in-grid cells, computed alone (cut windows, shared node windows, 1-D normal tables, the
+    rounding loss per window), against the computation before issue 25 (:func:`_full_window_masses`):
+    the same masses up to the order of the same roundings (the CDF's Gauss-Legendre sum and the
+    cell sums; both bounds hold for any order) and the smaller rounding loss; the others 0."""
     rng = np.random.default_rng(seed)
     d = 4 if seed == 7 else 3
     cov = _random_covariance(rng, d)
@@ -140,10 +161,16 @@ def test_the_wanted_cells_get_the_full_window_masses(seed):
     for a in range(1, d):
         wanted = wanted & used[a][(slice(None),) + (None,) * a + (slice(None),) + (None,) * (d - 1 - a)]
     assert np.all(ours[~wanted] == 0.0)
-    # the rounding loss of a window takes max |e_i| over the edges of the cells computed, below the
-    # whole window's: never lower, at most about 1e-15 higher (measured: 1.07e-15)
-    assert np.all(ours[wanted] >= reference[wanted] - 2e-16)
-    np.testing.assert_allclose(ours[wanted], reference[wanted], rtol=1e-12, atol=2e-15)
+    # never lower (a window's loss is at most the chunk's), but for an ulp of the summation order; in
+    # 4-D the second level's axis is cut to the grid, and its nodes outside the cut window, clipped
+    # onto its ends, count in a cell's sum (zero-width terms: 2 u each, relative, at most one per node)
+    axes, nodes = list(range(d)), 0
+    for j, extra in plan:
+        nodes += edges[axes.pop(j)].shape[1] + extra
+    lower = 0.0 if d == 3 else 2.0 * UNIT_ROUNDOFF * nodes
+    assert np.all(ours[wanted] >= reference[wanted] * (1.0 - lower) - 2e-16)
+    # higher by the chunk's loss less the window's: measured at most 5.1e-15 (seed 4)
+    np.testing.assert_allclose(ours[wanted], reference[wanted], rtol=1e-12, atol=8e-15)
     # and the work: fewer CDF values than one per corner of every node window of every row
     full = noise.cdf_evaluations(edges)
     assert 0 < noise.cdf_evaluations(edges, used) < full
@@ -195,7 +222,7 @@ def test_masses_never_exceed_an_independent_reference(case, eta):
         lo = np.array([edges[0][r, i], edges[1][r, k], edges[2][r, m]])
         hi = np.array([edges[0][r, i + 1], edges[1][r, k + 1], edges[2][r, m + 1]])
         ref, err = _quadrature_mass(model.cov, lo, hi)
-        assert ours[r, i, k, m] <= ref + err + 1e-13
+        assert ours[r, i, k, m] <= ref + err + 2e-15  # the reference's error: quad's estimate, Genz's 1e-15
     # tight where the mass is (the tolerance is per row: a tail cell may lose more, relatively)
     assert ours[r, i, k, m] >= ref * (1 - 5 * CONDITIONING_TOLERANCE) - 1e-9
     for scale in (2.0**-300, 2.0**260):
