@@ -10,6 +10,7 @@ import pytest
 
 import stochsynth as ss
 from stochsynth.abstraction import Grid, InputGrid, TensorSettings, _abstraction, build_abstraction
+from stochsynth.abstraction._noise import NoiseModel
 from stochsynth.abstraction.kernels import _sparse
 from stochsynth.model import Box, LinearStochasticSystem
 from stochsynth.workflow import load_case
@@ -75,6 +76,39 @@ def test_the_exact_bar_counts_every_stored_row_chunk_by_chunk_and_the_kernel_is_
     _assert_same_sparse_kernel(chunked, whole)
     quiet = build_abstraction(system, grid, inputs, kernel="exact", progress=False).transition_kernel
     _assert_same_sparse_kernel(quiet, whole)
+
+
+def _correlated_3d():
+    """A full 3 x 3 noise factor on 5 x 5 x 5 cells: windows of 7 cells per axis (343), 125 of them
+    in the grid at most, 2 inputs."""
+    Bw = 0.8 * np.array([[0.30, 0.0, 0.0], [0.15, 0.30, 0.0], [0.12, 0.15, 0.28]])
+    system = LinearStochasticSystem(np.diag([0.9, 0.85, 0.8]), np.array([[0.5, 0.0], [0.0, 0.5], [0.3, 0.3]]), Bw=Bw,
+                                    states=Box([-2.0] * 3, [2.0] * 3), inputs=Box([-1.0] * 2, [1.0] * 2))
+    return system, Grid(system.states, (5, 5, 5)), InputGrid.from_box(system.inputs, (1, 2))
+
+
+def test_the_exact_bar_of_3d_correlated_rows_stored_by_their_in_grid_window(monkeypatch):
+    """The storage budget, the bar's total and the build agree on the in-grid window: with room for
+    ``N M`` in-grid windows but not for ``N M`` whole ones, the rows are stored, built in chunks of
+    40 rows, the bar's ``N M`` met exactly; the same sparsity as in one go and the same masses up to
+    the order of the same roundings (the bivariate CDF's Gauss-Legendre sums, taken per batch)."""
+    system, grid, inputs = _correlated_3d()
+    N, M = grid.n_cells, inputs.n_inputs
+    noise = NoiseModel.from_noise_matrix(system.Bw, 1e-12)
+    window = int(np.prod(_sparse.SparseKernel.window(grid, noise)))
+    in_grid = _sparse.SparseKernel.grid_window_cells(grid, noise)
+    assert (window, in_grid) == (343, 125)
+    monkeypatch.setattr(_sparse, "EXACT_SPARSE_BUDGET", N * M * in_grid)  # not N M window
+    assert _sparse.SparseKernel.build_work(grid, inputs, noise) == N * M
+    whole = build_abstraction(system, grid, inputs, kernel="exact", progress=False).transition_kernel
+    monkeypatch.setattr(_sparse, "STREAM_CHUNK_ENTRIES", 40 * window)
+    bars = record_progress_bars(monkeypatch, _abstraction)
+    chunked = build_abstraction(system, grid, inputs, kernel="exact", progress=True).transition_kernel
+    assert whole.stored and chunked.stored and chunked._chunk == 40
+    assert len(bars) == 1 and bars[0].total == bars[0].n == N * M and bars[0].closed
+    for P, Q in zip(chunked.matrices, whole.matrices):
+        assert np.array_equal(P.indptr, Q.indptr) and np.array_equal(P.indices, Q.indices)
+        np.testing.assert_allclose(P.data, Q.data, rtol=4e-15, atol=0.0)
 
 
 def test_the_tensor_bar_counts_every_pass_and_the_kernel_is_the_same(monkeypatch):

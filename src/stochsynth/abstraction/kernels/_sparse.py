@@ -173,7 +173,9 @@ class SparseKernel(ExactKernel):
         return j0, self.noise.window_masses(edges, used)
 
     def _stored_rows(self, u: int, bar) -> sparse.csr_matrix:
-        """The rows of input ``u``, built :meth:`chunk_rows` at a time (the same matrix as in one go)."""
+        """The rows of input ``u``, built :meth:`chunk_rows` at a time: the same matrix as in one go, up
+        to the order of the same roundings for a block of 3+ correlated axes (the batch decides how
+        BLAS orders a bivariate CDF's Gauss-Legendre sum: an ulp on a few entries)."""
         N = self.grid.n_cells
         if self._chunk >= N:
             P = self._rows(u)
