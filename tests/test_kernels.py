@@ -273,7 +273,8 @@ def test_linear_gather_index_of_diagonal_dynamics_equals_the_per_axis_means():
 def test_the_blur_is_chosen_once_by_the_noise_and_both_blurs_agree(k):
     """A diagonal covariance gets the separable (banded) blur, a correlated one the FFT blur; forced
     onto diagonal noise the FFT blur gives the separable blur's values on every row a gather reads."""
-    from stochsynth.abstraction.kernels._blur import FFTBlur, SeparableBlur
+    from stochsynth.abstraction.kernels._blur import SeparableBlur
+    from stochsynth.abstraction.kernels._fft_blur import FFTBlur
 
     A, B = np.diag([0.9, 0.8]), np.diag([0.5, 0.7])
     diagonal = _system(A, B, noise_cov=np.diag([0.2, 0.3]))

@@ -7,7 +7,7 @@ and :class:`SparseKernel` (exact, general A or correlated noise).
 
 from ..._options import KERNELS
 from ._base import MATRIX_BUDGET, FixedInputOperator, TransitionKernel, kernel_deviation, snap_to_sublattice
-from ._blur import ND_KERNEL_BUDGET
+from ._fft_blur import ND_KERNEL_BUDGET
 from ._kronecker import KRONECKER_CACHE_BUDGET, KroneckerKernel, row_kron_index
 from ._means import SuccessorMeans
 from ._select import select_kernel

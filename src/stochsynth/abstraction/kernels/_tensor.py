@@ -24,7 +24,8 @@ from ._base import (
     snap_to_sublattice,
     window_matrix,
 )
-from ._blur import Lattice, SeparableBlur, blur_class
+from ._blur import Lattice, SeparableBlur
+from ._fft_blur import blur_class
 from ._means import SuccessorMeans
 
 __all__ = ["TensorKernel", "GATHER_CACHE_BUDGET", "CONVOLUTIONS"]
@@ -43,9 +44,9 @@ class TensorKernel(TransitionKernel):
     sub-lattice offset ``r``; entry ``S_i - 1`` (for every r) is identically 0 and is the target
     of every snapped mean too far outside the grid to reach it.
 
-    The blur is a :class:`~._blur.Blur` chosen once, at construction, by :func:`~._blur.blur_class`:
+    The blur is a :class:`~._blur.Blur` chosen once, at construction, by :func:`~._fft_blur.blur_class`:
     :class:`~._blur.SeparableBlur` (banded products on the rows the gathers read) or
-    :class:`~._blur.FFTBlur` (n-D kernels).  The snap, the gathers and the maximum over the
+    :class:`~._fft_blur.FFTBlur` (n-D kernels).  The snap, the gathers and the maximum over the
     inputs are this class's.
 
     Parameters
