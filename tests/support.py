@@ -49,6 +49,22 @@ def solve_similar(abstraction, dfa, regions, similarity, *, horizon=None, roadma
     return synthesize(problem, **options)
 
 
+def storm_pmax(abstraction, dfa, regions, directory):
+    """Storm's sound ``Pmax=? [F "accept"]`` on the exported product MDP (no mass dropped) and the export.
+
+    The caller has ``pytest.importorskip("stormpy")``-ed first (stormpy is an extra).
+    """
+    import stormpy
+    from stormpy import environments
+
+    from stochsynth.export import ExportLimits, export_prism
+
+    out = export_prism(abstraction, dfa, regions, directory, flavour="storm", limits=ExportLimits(threshold=0.0))
+    model = stormpy.build_model_from_explicit(str(out.tra), str(out.lab))
+    prop = stormpy.parse_properties('Pmax=? [F "accept"]')[0]
+    return np.array(stormpy.model_checking(model, prop, environment=environments.sound()).get_value_vector()), out
+
+
 def upper_confidence(successes: int, runs: int, level: float = LEVEL) -> float:
     """Upper end of the two-sided Clopper-Pearson interval (scipy's ``binomtest``)."""
     return float(binomtest(int(successes), int(runs)).proportion_ci(confidence_level=level, method="exact").high)

@@ -158,13 +158,11 @@ def test_correlated_work_budget_names_the_size(monkeypatch):
 @pytest.mark.parametrize("kernel", ["tensor", "exact"])
 def test_full_covariance_3d_values_equal_storm(tmp_path, kernel):
     """eps = delta = 0: synthesis values equal Storm's Pmax=? [F "accept"] on the exported model."""
-    stormpy = pytest.importorskip("stormpy")
-    from stormpy import environments
+    pytest.importorskip("stormpy")
 
-    from stochsynth.export import ExportLimits, export_prism
     from stochsynth.spec import scltl_to_dfa
     from stochsynth.synthesis import Tolerance
-    from support import solve_grid
+    from support import solve_grid, storm_pmax
 
     system = LinearStochasticSystem(0.8 * np.eye(3), 0.6 * np.eye(3), noise_cov=COV3, offset=[0.05, -0.05, 0.0],
                                     states=Box([-2] * 3, [2] * 3), inputs=Box([-1] * 3, [1] * 3))
@@ -173,10 +171,7 @@ def test_full_covariance_3d_values_equal_storm(tmp_path, kernel):
     dfa = scltl_to_dfa("!bad U goal", atoms=regions.atoms)
     grid = Grid(system.states, (5, 5, 5))
     abstraction = build_abstraction(system, grid, InputGrid.from_box(system.inputs, 2), kernel=kernel)
-    out = export_prism(abstraction, dfa, regions, tmp_path / "c3", flavour="storm", limits=ExportLimits(threshold=0.0))
-    model = stormpy.build_model_from_explicit(str(out.tra), str(out.lab))
-    prop = stormpy.parse_properties('Pmax=? [F "accept"]')[0]
-    storm = np.array(stormpy.model_checking(model, prop, environment=environments.sound()).get_value_vector())
+    storm, out = storm_pmax(abstraction, dfa, regions, tmp_path / "c3")
     result = solve_grid(abstraction, dfa, regions, eps=0.0, delta=0.0, termination=Tolerance(1e-12, 20000))
     ours = result.fixed_point_values.grid[0].T.ravel()
     np.testing.assert_allclose(storm[: out.sink], ours, atol=1e-6)

@@ -344,14 +344,12 @@ def test_3d_correlated_values_equal_storm(tmp_path, monkeypatch, coupled):
     inputs: the rows equal those computed one at a time over the whole window (nothing shared, no
     cell left out) up to the rounding loss, and with eps = delta = 0 the synthesis values equal
     Storm's ``Pmax=? [F "accept"]`` on the exported model."""
-    stormpy = pytest.importorskip("stormpy")
-    from stormpy import environments
+    pytest.importorskip("stormpy")
 
     from stochsynth.abstraction.kernels import SparseKernel
-    from stochsynth.export import ExportLimits, export_prism
     from stochsynth.spec import scltl_to_dfa
     from stochsynth.synthesis import Tolerance
-    from support import solve_grid
+    from support import solve_grid, storm_pmax
 
     A = np.diag([0.9, 0.85, 0.8]) + (np.array([[0, 0.05, 0], [0, 0, 0.04], [0.03, 0, 0]]) if coupled else 0.0)
     system = _issue_system(A)
@@ -373,10 +371,7 @@ def test_3d_correlated_values_equal_storm(tmp_path, monkeypatch, coupled):
     regions = RegionSet({"goal": {"lower": [1, 1, -2], "upper": [2, 2, 0]},
                          "bad": {"lower": [-0.5, -0.5, -0.5], "upper": [0.5, 0.5, 2]}})
     dfa = scltl_to_dfa("!bad U goal", atoms=regions.atoms)
-    out = export_prism(abstraction, dfa, regions, tmp_path / "c3", flavour="storm", limits=ExportLimits(threshold=0.0))
-    model = stormpy.build_model_from_explicit(str(out.tra), str(out.lab))
-    prop = stormpy.parse_properties('Pmax=? [F "accept"]')[0]
-    storm = np.array(stormpy.model_checking(model, prop, environment=environments.sound()).get_value_vector())
+    storm, out = storm_pmax(abstraction, dfa, regions, tmp_path / "c3")
     result = solve_grid(abstraction, dfa, regions, eps=0.0, delta=0.0, termination=Tolerance(1e-12, 20000))
     ours = result.fixed_point_values.grid[0].T.ravel()
     np.testing.assert_allclose(storm[: out.sink], ours, atol=1e-6)

@@ -9,7 +9,7 @@ from stochsynth.abstraction import Grid, InputGrid, build_abstraction
 from stochsynth.errors import SpecificationError
 from stochsynth.spec import scltl_to_dfa
 from stochsynth.synthesis import Decisions, GridLayers, Tolerance, synthesize
-from support import PHI_PD, solve_grid
+from support import PHI_PD, solve_grid, storm_pmax
 
 
 # ---------------------------------------------------------------------------------------------
@@ -189,10 +189,8 @@ def test_partial_value_iteration_mask(line_case):
 @pytest.mark.slow
 def test_values_equal_storm_on_the_exported_product(tmp_path):
     """eps = 0, delta = 0: V equals Storm's Pmax=? [F "accept"] on every product state (issue 5)."""
-    stormpy = pytest.importorskip("stormpy")
-    from stormpy import environments
+    pytest.importorskip("stormpy")
 
-    from stochsynth.export import ExportLimits, export_prism
 
     system = LinearStochasticSystem(
         0.9 * np.eye(2), 0.5 * np.eye(2), 0.5 * np.eye(2),
@@ -208,10 +206,7 @@ def test_values_equal_storm_on_the_exported_product(tmp_path):
     assert len(dfa.states) >= 3
     grid = Grid(system.states, (14, 14))
     abstraction = build_abstraction(system, grid, InputGrid.from_box(system.inputs, (3, 3)), kernel="tensor")
-    out = export_prism(abstraction, dfa, regions, tmp_path / "pd", flavour="storm", limits=ExportLimits(threshold=0.0))
-    model = stormpy.build_model_from_explicit(str(out.tra), str(out.lab))
-    prop = stormpy.parse_properties('Pmax=? [F "accept"]')[0]
-    storm = np.array(stormpy.model_checking(model, prop, environment=environments.sound()).get_value_vector())
+    storm, out = storm_pmax(abstraction, dfa, regions, tmp_path / "pd")
 
     result = solve_grid(abstraction, dfa, regions, eps=0.0, delta=0.0, termination=Tolerance(1e-12, 20000))
     ours = result.fixed_point_values.grid[0].T.ravel()  # product state s = cell * n_states + q
