@@ -30,7 +30,7 @@ from stochsynth.synthesis._termination import Tolerance
 from stochsynth.synthesis._warm_start import (
     ANDERSON_RESIDUAL,
     ROUNDING_SLACK,
-    _Flat,
+    LiveVector,
     certified_warm_start,
     is_sub_solution,
     lowered_sub_solution,
@@ -113,7 +113,7 @@ def test_accelerated_values_lie_below_and_near_the_policys_exact_values(result):
 def test_the_certificate_refuses_optimistic_candidates_and_keeps_sound_ones(result):
     q, exact = _exact_policy_values(result)
     operator = ProductOperator(result.problem).fixed(result.policy.decisions)
-    flat = _Flat(operator)
+    flat = LiveVector(operator)
     gamma = warm_start_discount(1e-6)
 
     def F(x):
@@ -143,7 +143,7 @@ def test_the_shift_does_not_depend_on_the_last_bits_of_the_operator(result):
     """A converged candidate is lowered by a constant: an operator one rounding away (another
     BLAS thread count, another machine) gives the same shift and values within 1e-14."""
     operator = ProductOperator(result.problem).fixed(result.policy.decisions)
-    flat = _Flat(operator)
+    flat = LiveVector(operator)
     gamma = warm_start_discount(1e-6)
 
     def F(x):

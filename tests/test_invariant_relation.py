@@ -31,7 +31,9 @@ from stochsynth.abstraction import Grid, InputGrid, build_abstraction
 from stochsynth.similarity import reach_gain
 from stochsynth.similarity._reach_gain import place_real_poles
 from stochsynth.synthesis import Values, optimum_bounds
-from stochsynth.synthesis._optimum import _Live, guess_passes
+from stochsynth.synthesis._operator import ProductOperator
+from stochsynth.synthesis._optimum import guess_passes, guess_slack
+from stochsynth.synthesis._warm_start import LiveVector
 from stochsynth.workflow import parse_case, run_case
 
 SYS2 = LinearStochasticSystem(A=[[0.9, 0.2], [-0.1, 0.7]], B=[[0.1], [1.0]], Bw=0.2 * np.eye(2),
@@ -278,13 +280,15 @@ def test_a_guess_below_the_optimum_never_passes_the_check():
     optimum at any one cell (an ``U`` that is no upper bound) it fails."""
     _, V, _ = _reference()
     res = synthesize(_problem())
-    live = _Live(res.problem)
+    flat = LiveVector(ProductOperator(res.problem))
+    slack = guess_slack(flat)
     q = res.initial_dfa_state([0.0])
 
     def passes(v):
         values = Values(np.array(res.values.grid, copy=True), None)
         values.grid[0, q] = v
-        return guess_passes(live.sweep(values), live.parts(values), live.slacks(values))
+        guess = flat.vector(values)
+        return guess_passes(flat.apply(guess), guess, slack)
 
     high = np.minimum(V + 0.05, 1.0)
     assert passes(high)

@@ -24,8 +24,10 @@ from stochsynth import (
     synthesize,
 )
 from stochsynth.abstraction import Grid, InputGrid, build_abstraction
-from stochsynth.synthesis import optimum_bounds
-from stochsynth.synthesis._optimum import _Live
+from stochsynth.synthesis import Values, optimum_bounds
+from stochsynth.synthesis._operator import ProductOperator
+from stochsynth.synthesis._optimum import guess_passes, guess_slack
+from stochsynth.synthesis._warm_start import LiveVector
 
 
 def _problem(convolution: str, cells: int = 30, scale: float = 1.0, rho: float = 0.05, goal=(1.0, 1.8),
@@ -48,7 +50,7 @@ def _problem(convolution: str, cells: int = 30, scale: float = 1.0, rho: float =
 
 def _optimum(problem) -> tuple[int, np.ndarray]:
     """The live DFA state and ``V*`` on the cells: policy iteration (ties keep the current input)."""
-    backup = _Live(problem).operator.grid
+    backup = ProductOperator(problem).grid
     (q,) = backup.live
     succ = backup.successors_at(None)[0][q]  # (N, n_states): the DFA states a successor cell may give
     accepting, trap = np.asarray(backup.dfa.accepting_mask), np.asarray(backup.dfa.trap_mask)
@@ -89,15 +91,13 @@ def test_the_upper_bound_lies_above_the_optimum_with_an_fft_blur():
 def test_the_check_refuses_the_optimum_lowered_by_the_fft_blurs_error():
     """``V*`` lowered by 2e-11 at every cell (no upper bound) is refused with the FFT blur's slack;
     without it (rounding only) it passed."""
-    from stochsynth.synthesis import Values
-    from stochsynth.synthesis._optimum import guess_passes
-
     problem = _problem("fft")
     q, V = _optimum(problem)
-    live = _Live(problem)
-    values = Values(np.array(live.operator.initial().grid, copy=True), None)
+    flat = LiveVector(ProductOperator(problem))
+    values = Values(np.array(flat.template.grid, copy=True), None)
     values.grid[0, q] = np.maximum(V - 2e-11, 0.0)
-    image, guess = live.sweep(values), live.parts(values)
-    assert not guess_passes(image, guess, live.slacks(values))
-    rounding_only = [1.5 * live.operator.grid.rounding]
+    guess = flat.vector(values)
+    image = flat.apply(guess)
+    assert not guess_passes(image, guess, guess_slack(flat))
+    rounding_only = np.full(guess.size, 1.5 * flat.operator.grid.rounding)
     assert guess_passes(image, guess, rounding_only)  # what the check would have accepted

@@ -86,7 +86,7 @@ class ProductOperator:
                       None if self.waypoint is None else self.waypoint.initial())
 
     def sweep(self, latest: Values, waypoint_lag, steps_to_go: int | None, *,
-              record: bool) -> tuple[np.ndarray | None, np.ndarray | None, Decisions | None]:
+              record: bool = False) -> tuple[np.ndarray | None, np.ndarray | None, Decisions | None]:
         """One sweep: live grid values ``(NR, n_live, N)``, waypoint values ``(n_states, W)``, decisions.
 
         ``waypoint_lag`` are the waypoint values ``n_s`` steps back (the latest when unbounded).

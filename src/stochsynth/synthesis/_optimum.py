@@ -18,8 +18,9 @@ import numpy as np
 from ..errors import InvalidValueError
 from ._grid_backup import ROUNDING_SLACK
 from ._operator import ProductOperator, Values
+from ._warm_start import LiveVector
 
-__all__ = ["OptimumBounds", "guess_passes", "optimum_bounds"]
+__all__ = ["OptimumBounds", "guess_passes", "guess_slack", "optimum_bounds"]
 
 #: Sweeps of the guess between two raises of its offset, and the offset's growth at each raise.
 RAISE_EVERY, RAISE_FACTOR = 10, 4.0
@@ -61,63 +62,39 @@ class OptimumBounds:
         return low, high
 
 
-class _Live:
-    """The live values of a problem as one vector, their rounding slack, and the optimal sweep."""
+def guess_slack(flat: LiveVector) -> np.ndarray:
+    """Per live value (``flat``'s order), how far below the exact ``T*(U)`` the computed one may lie.
 
-    def __init__(self, problem):
-        self.operator = ProductOperator(problem)
-        self.live = self.operator.live
-        grid = self.operator.grid
-        #: exact T*(U) <= computed T*(U) + slack: a sweep lowers its values by r, of which rounding
-        #: takes at most r / 2 (``value_rounding``), so 1.5 r, plus what the kernel subtracts of its
-        #: own (an FFT blur its error bound); waypoints lower by ROUNDING_SLACK, and a switch from a
-        #: waypoint into the grid reads grid values, so with switches it takes the grid's slack too.
-        self.grid_slack = 0.0 if grid is None else (
-            1.5 * grid.rounding + grid.abstraction.kernel_impl.expectation_shortfall())
-        self.waypoint_slack = 1.5 * ROUNDING_SLACK
-        if self.operator.switches is not None:
-            self.waypoint_slack = max(self.waypoint_slack, self.grid_slack)
-
-    def parts(self, values: Values) -> list[np.ndarray]:
-        out = []
-        if values.grid is not None:
-            out.append(values.grid[:, self.live, :])
-        if values.waypoint is not None:
-            out.append(values.waypoint[self.live])
-        return out
-
-    def slacks(self, values: Values) -> list[float]:
-        return [s for v, s in ((values.grid, self.grid_slack), (values.waypoint, self.waypoint_slack)) if v is not None]
-
-    def sweep(self, values: Values) -> list[np.ndarray]:
-        """``T*`` of ``values`` on the live states (lowered by the sweep's rounding slack)."""
-        g, w, _ = self.operator.sweep(values, values.waypoint, None, record=False)
-        return [p for p in (g, None if w is None else w[self.live]) if p is not None]
-
-    def with_parts(self, template: Values, parts: list[np.ndarray]) -> Values:
-        grid = None if template.grid is None else template.grid.copy()
-        waypoint = None if template.waypoint is None else template.waypoint.copy()
-        k = 0
-        if grid is not None:
-            grid[:, self.live, :] = parts[k]
-            k += 1
-        if waypoint is not None:
-            waypoint[self.live] = parts[k]
-        return Values(grid, waypoint)
-
-
-def guess_passes(image: list[np.ndarray], guess: list[np.ndarray], slacks: list[float]) -> bool:
-    """Whether ``T*(U) <= U`` holds exactly, from the computed ``image = T*(U)`` (each part lowered by
-    the sweep's rounding, at most ``slack`` below the exact value): ``image + slack <= U``, or
-    ``U = 1`` (``T*(U) <= 1`` always).
+    A sweep lowers its values by ``r``, of which rounding takes at most ``r / 2``
+    (``value_rounding``), so ``1.5 r``, plus what the kernel subtracts of its own (an FFT blur its
+    error bound); waypoints lower by ``ROUNDING_SLACK``, and a switch from a waypoint into the grid
+    reads grid values, so with switches they take the grid's slack too.
 
     Parameters
     ----------
-    image, guess : list of ndarray
-        The live parts of ``T*(U)`` and of ``U`` (:meth:`_Live.parts`).
-    slacks : list of float
+    flat : LiveVector
+        The live values of a :class:`ProductOperator`.
     """
-    return all(bool(np.all((u >= 1.0) | (t + s <= u))) for t, u, s in zip(image, guess, slacks))
+    operator = flat.operator
+    grid = operator.grid
+    grid_slack = 0.0 if grid is None else 1.5 * grid.rounding + grid.abstraction.kernel_impl.expectation_shortfall()
+    waypoint_slack = 1.5 * ROUNDING_SLACK
+    if operator.switches is not None:
+        waypoint_slack = max(waypoint_slack, grid_slack)
+    return np.concatenate([np.full(flat.n_grid, grid_slack), np.full(flat.n_waypoint, waypoint_slack)])
+
+
+def guess_passes(image: np.ndarray, guess: np.ndarray, slack: np.ndarray) -> bool:
+    """Whether ``T*(U) <= U`` holds exactly, from the computed ``image = T*(U)`` (each value at most
+    ``slack`` below the exact one, :func:`guess_slack`): ``image + slack <= U``, or ``U = 1``
+    (``T*(U) <= 1`` always).
+
+    Parameters
+    ----------
+    image, guess, slack : ndarray
+        The live values of ``T*(U)`` and of ``U`` (``LiveVector.vector``), and their slack.
+    """
+    return bool(np.all((guess >= 1.0) | (image + slack <= guess)))
 
 
 def _refusal(result) -> str | None:
@@ -163,31 +140,30 @@ def optimum_bounds(result, *, max_sweeps: int | None = None) -> OptimumBounds:
     refused = _refusal(result)
     if refused is not None:
         return OptimumBounds(values, None, 0, refused)
-    return _unbounded(_Live(result.problem), values, int(budget))
+    return _unbounded(LiveVector(ProductOperator(result.problem)), values, int(budget))
 
 
-def _unbounded(live: _Live, values: Values, budget: int) -> OptimumBounds:
-    slacks = live.slacks(values)
-    base = live.parts(values)
-    first = live.sweep(values)
-    lower = live.with_parts(values, [np.maximum(b, f) for b, f in zip(base, first)]).frozen()
-    offset = max(2.0 * max(float(np.max(f - b, initial=0.0)) for f, b in zip(first, base)), 1e-9)
-    guess = [np.minimum(b + offset, 1.0) for b in base]
+def _unbounded(flat: LiveVector, values: Values, budget: int) -> OptimumBounds:
+    slack = guess_slack(flat)
+    base = flat.vector(values)
+    first = flat.apply(base)
+    lower = flat.values(np.maximum(base, first)).frozen()
+    offset = max(2.0 * float(np.max(first - base, initial=0.0)), 1e-9)
+    guess = np.minimum(base + offset, 1.0)
     sweeps, since_raise, verified = 1, 0, False
     while sweeps < budget:
-        image = live.sweep(live.with_parts(values, guess))
+        image = flat.apply(guess)
         sweeps += 1
-        if not verified and guess_passes(image, guess, slacks):
+        if not verified and guess_passes(image, guess, slack):
             verified = True  # T*(guess) <= guess exactly: guess lies above V*
         if verified:  # T*(U) + slack >= exact T*(U) >= T*(V*) = V*: still above V*
-            guess = [np.minimum(u, np.minimum(t + s, 1.0)) for t, u, s in zip(image, guess, slacks)]
+            guess = np.minimum(guess, np.minimum(image + slack, 1.0))
             continue
         since_raise += 1
         if since_raise == RAISE_EVERY:  # raise the guess where it still fails the check
             offset, since_raise = offset * RAISE_FACTOR, 0
-            image = [np.where((u < 1.0) & (t + s > u), np.minimum(t + offset, 1.0), t)
-                     for t, u, s in zip(image, guess, slacks)]
+            image = np.where((guess < 1.0) & (image + slack > guess), np.minimum(image + offset, 1.0), image)
         guess = image
     if not verified:
         return OptimumBounds(lower, None, sweeps, f"no guess passed the check within {budget} sweeps")
-    return OptimumBounds(lower, live.with_parts(values, guess).frozen(), sweeps)
+    return OptimumBounds(lower, flat.values(guess).frozen(), sweeps)

@@ -19,8 +19,8 @@ from ._operator import FixedPolicyOperator, Values
 from ._problem import SynthesisProblem
 from ._termination import Tolerance
 
-__all__ = ["WarmStart", "certified_warm_start", "evaluation_window_bytes", "is_sub_solution", "lowered_sub_solution",
-           "rounding_slack", "solve_warm_start", "warm_start_discount"]
+__all__ = ["LiveVector", "WarmStart", "certified_warm_start", "evaluation_window_bytes", "is_sub_solution",
+           "lowered_sub_solution", "rounding_slack", "solve_warm_start", "warm_start_discount"]
 
 #: Differences kept by the Anderson window of the accelerated evaluation (at most).
 ANDERSON_MEMORY = 24
@@ -109,8 +109,9 @@ class WarmStart:
     residual: float
 
 
-class _Flat:
-    """The live values of a problem as one vector (grid layers, then waypoints)."""
+class LiveVector:
+    """The live values of a problem as one vector (grid layers, then waypoints), and its operator on them
+    (a policy's for the warm starts, the optimal one for :mod:`._optimum`)."""
 
     def __init__(self, operator):
         self.operator = operator
@@ -176,7 +177,7 @@ def certified_warm_start(operator, tolerance: Tolerance, *, start: Values | None
     progress : bool
         A progress bar of the accelerated iteration's sweeps on stderr.
     """
-    flat = _Flat(operator)
+    flat = LiveVector(operator)
     gamma = warm_start_discount(tolerance.tolerance)
     if flat.size == 0:
         return WarmStart(flat.template, 0, gamma, 0.0, 0.0)
@@ -263,7 +264,7 @@ def solve_warm_start(operator: FixedPolicyOperator, solved: Values, discount: fl
     """
     if not discount < 1.0 or operator.base.waypoint is not None or solved.grid is None:
         return None, 0
-    flat = _Flat(operator)
+    flat = LiveVector(operator)
     if flat.size == 0:
         return None, 0
 
