@@ -184,9 +184,9 @@ class Grid:
         """
         p = self._points(x)
         q = np.floor((p - self.lower) / self.h)
-        if not np.all(np.isfinite(q)):  # a diverged state (inf, nan) lies outside, like one far away
-            q = np.nan_to_num(q, nan=-1.0, posinf=_FAR_INDEX, neginf=-_FAR_INDEX)
-        j = np.clip(q, -_FAR_INDEX, _FAR_INDEX).astype(np.int64)
+        if not np.all(np.abs(q) < _FAR_INDEX):  # a diverged state (inf, nan, huge) lies far outside
+            q = np.clip(np.nan_to_num(q, nan=-1.0), -_FAR_INDEX, _FAR_INDEX)
+        j = q.astype(np.int64)
         j -= (p == self.upper) & (j == self._counts)  # the upper face belongs to the last cell
         return j
 
