@@ -171,6 +171,13 @@ class GridBackup:
         # a robust abstraction's operator subtracts its own rounding (docs/theory/nonlinear.md)
         self.rounding = 0.0 if layers.robust else value_rounding(self.abstraction.kernel_impl.summed_terms)
 
+    def lowered(self, out: np.ndarray) -> np.ndarray:
+        """``out`` lowered by :attr:`rounding` and clipped to [0, 1], in place: the last step of every
+        computed value (so that it lies below the exact step of what it read)."""
+        out -= self.rounding
+        np.clip(out, 0.0, 1.0, out=out)
+        return out
+
     def initial(self) -> np.ndarray:
         """``V_0``: 1 on accepting states, 0 elsewhere, shape ``(NR, n_states, N)``."""
         values = np.zeros((self.n_layers, self.dfa.n_states, self.n_cells))
@@ -270,9 +277,7 @@ class GridBackup:
             for i in range(nr):
                 picked = np.take_along_axis(M, fixed[i][None], axis=0)[0]
                 out[i] = picked - self.delta[i][fixed[i]]
-            out -= self.rounding
-            np.clip(out, 0.0, 1.0, out=out)
-            return out, fixed
+            return self.lowered(out), fixed
         choice = np.zeros(M.shape, dtype=np.int64)
         for i in range(nr):
             best = M[0] - self.delta[i, 0]
@@ -282,9 +287,7 @@ class GridBackup:
                 np.copyto(best, cand, where=better)
                 choice[i][better] = j
             out[i] = best
-        out -= self.rounding
-        np.clip(out, 0.0, 1.0, out=out)
-        return out, choice
+        return self.lowered(out), choice
 
     def fixed(self, grid_input: np.ndarray, grid_layer: np.ndarray, rows: np.ndarray | None = None) -> FixedGridStep:
         """The step under fixed inputs and layer switches (full ``(NR, n_states, N)`` arrays).
@@ -324,8 +327,7 @@ class FixedGridStep:
         for i in range(b.n_layers):
             for j, chosen in self.choices[i]:
                 np.copyto(part[i], self.operators[i].finish(prepared[j]) - b.delta[i, j], where=chosen)
-        part -= b.rounding
-        np.clip(part, 0.0, 1.0, out=part)
+        b.lowered(part)
         if b.masks is not None:
             part = np.where(b.masks[:, None, :], part, 0.0)
         if self.rows is None:
