@@ -40,12 +40,15 @@ class OptimumBounds:
         Optimal sweeps spent.
     reason : str or None
         Why there is no upper bound.
+    largest_gap : float or None
+        The largest ``upper - certified value`` over the live states (``None`` without ``upper``).
     """
 
     lower: Values
     upper: Values | None
     sweeps: int
     reason: str | None = None
+    largest_gap: float | None = None
 
     def at(self, result, x0) -> tuple[float, float | None]:
         """``(lower, upper)`` of the optimum from ``x0``: the start :meth:`SynthesisResult.start`
@@ -166,4 +169,5 @@ def _unbounded(flat: LiveVector, values: Values, budget: int) -> OptimumBounds:
         guess = image
     if not verified:
         return OptimumBounds(lower, None, sweeps, f"no guess passed the check within {budget} sweeps")
-    return OptimumBounds(lower, flat.values(guess).frozen(), sweeps)
+    return OptimumBounds(lower, flat.values(guess).frozen(), sweeps,
+                         largest_gap=float(np.max(guess - base, initial=0.0)))

@@ -78,18 +78,13 @@ def _optimum_part(case: Case, state: _State, result: SynthesisResult) -> Optimum
     """The optimum's bounds from x0 (not from a point start's x0: its first step is bounded from below only)."""
     bounds = state.optimum
     assert bounds is not None  # called with [synthesis] optimum_bound
-    gap = None
-    if bounds.upper is not None:
-        gap = max(float(np.max(np.asarray(u) - np.asarray(v), initial=0.0))
-                  for u, v in ((bounds.upper.grid, result.values.grid), (bounds.upper.waypoint, result.values.waypoint))
-                  if u is not None)
     reason = bounds.reason
     lower = upper = None
     if state.point is not None:
         reason = "a point start: its exact first step from x0 is a lower bound only (the bounds hold for the cells)"
     elif case.x0 is not None:
         lower, upper = bounds.at(result, case.x0)
-    return OptimumReport(lower=lower, upper=upper, largest_gap=gap, sweeps=bounds.sweeps, reason=reason)
+    return OptimumReport(lower=lower, upper=upper, largest_gap=bounds.largest_gap, sweeps=bounds.sweeps, reason=reason)
 
 
 def _grid_part(case: Case, state: _State, layers: GridLayers | None) -> GridReport | None:
