@@ -15,7 +15,12 @@ from stochsynth.abstraction import Grid, InputGrid, build_abstraction
 from stochsynth.abstraction.kernels import kernel_deviation
 from stochsynth.roadmap import WaypointTube, build_roadmap
 from stochsynth.similarity import reach_gain
+from stochsynth.synthesis._evaluate import evaluate_stationary
+from stochsynth.synthesis._fixed_point import iterate
+from stochsynth.synthesis._operator import ProductOperator, Values
 from stochsynth.synthesis._switch_sets import SwitchSets
+from stochsynth.synthesis._termination import Tolerance
+from stochsynth.synthesis._warm_start import solve_warm_start
 from stochsynth.workflow import load_case
 
 
@@ -76,3 +81,36 @@ def test_heterogeneous_reach_bound_is_confirmed_by_the_closed_loop(hetero_reach)
         assert bound <= binomtest(out.successes, out.runs).proportion_ci(0.999, method="exact").high
         d = out.diagnostics
         assert d["switch_relation_failures"] == 0 and d["relation_losses"].sum() == 0
+
+
+def test_the_discounted_solve_starts_the_evaluation_with_waypoints_and_stays_below_the_policys_values(hetero_reach):
+    """The solve discounts the waypoint values as the grid's, so its last iterate (lowered by a few
+    1e-8) passes the sub-solution check with waypoints too: the evaluation begins there, needs fewer
+    sweeps than from 0, and stays below the policy's values (a from-0 evaluation to 1e-12, whose
+    every iterate lies below them).  An iterate whose waypoint values were not discounted (as
+    before) fails the check at every positive waypoint value: the evaluation is then the one from 0,
+    bit for bit."""
+    _, _, _, problem = hetero_reach
+    res = synthesize(problem)
+    gamma = res.stats.discount
+    assert gamma < 1.0
+    operator = ProductOperator(problem).fixed(res.policy.decisions)
+    start, _ = solve_warm_start(operator, res.fixed_point_values, gamma)
+    assert start is not None and np.max(start.waypoint) > 0.5
+    tol = Tolerance(1e-6, 5000)
+    warm = evaluate_stationary(operator, tol, solved=res.fixed_point_values, solve_discount=gamma)
+    cold = evaluate_stationary(operator, tol)
+    assert warm.from_solve and not cold.from_solve and warm.sweeps < cold.sweeps
+    reference = iterate(operator, Tolerance(1e-12, 20_000), record=False)
+    assert reference.converged
+    for part in ("grid", "waypoint"):
+        ours, ref, first = (np.asarray(getattr(v, part)) for v in (warm.values, reference.values, start))
+        assert np.all(first <= ref + 1e-10) and np.all(ours <= ref + 1e-10), part
+        assert np.max(ref - ours) < 2e-5, part
+    fixed = res.fixed_point_values
+    undiscounted = Values(fixed.grid, np.minimum(np.asarray(fixed.waypoint) / gamma, 1.0))
+    assert solve_warm_start(operator, undiscounted, gamma) == (None, 1)
+    old = evaluate_stationary(operator, tol, solved=undiscounted, solve_discount=gamma)
+    assert not old.from_solve
+    np.testing.assert_array_equal(old.values.waypoint, cold.values.waypoint)
+    np.testing.assert_array_equal(old.values.grid, cold.values.grid)

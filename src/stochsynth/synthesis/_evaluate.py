@@ -134,7 +134,7 @@ def evaluate_stationary(operator: FixedPolicyOperator, tolerance: Tolerance, *,
         return StationaryEvaluation(run.values.frozen(), run.sweeps, run.converged, evaluation, ())
     start, sweeps = (None, 0) if solved is None else solve_warm_start(operator, solved, solve_discount)
     # the solve's iterate seeds the accelerated iteration (grid layers; with waypoints, whose
-    # coupled iteration measured no gain from it, the sweeps from 0 probe first)
+    # coupled iteration measured no gain from it, the sweeps probe from the solve's start)
     seed = solved if operator.base.waypoint is None else None
     values = operator.initial() if start is None else start
     converged, warm_starts = True, []
@@ -143,7 +143,7 @@ def evaluate_stationary(operator: FixedPolicyOperator, tolerance: Tolerance, *,
         if seed is not None:
             run, warm = _seeded(part, tolerance, progress, seed, start=values if rows is None else None)
         else:
-            run, warm = _accelerated(part, tolerance, progress)
+            run, warm = _accelerated(part, tolerance, progress, start=start)
         if warm is not None:
             warm_starts.append(warm)
             sweeps += warm.sweeps
@@ -151,11 +151,12 @@ def evaluate_stationary(operator: FixedPolicyOperator, tolerance: Tolerance, *,
     return StationaryEvaluation(values.frozen(), sweeps, converged, evaluation, tuple(warm_starts), start is not None)
 
 
-def _accelerated(part, tolerance: Tolerance, progress: bool = False):
-    """Sweeps of one component from 0, from a certified warm start when the rate says it pays."""
+def _accelerated(part, tolerance: Tolerance, progress: bool = False, *, start: Values | None = None):
+    """Sweeps of one component from ``start`` (a certified start; default 0), from a certified
+    warm start when the rate says it pays."""
     budget = tolerance.max_sweeps
     probe = iterate(part, Tolerance(tolerance.tolerance, min(PROBE_SWEEPS, budget)), record=False,
-                    progress=progress, label=_LABEL)
+                    progress=progress, label=_LABEL, start=start)
     if probe.converged or probe.sweeps >= budget:
         return probe, None
     first_change = probe.final_change

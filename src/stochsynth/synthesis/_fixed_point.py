@@ -105,8 +105,11 @@ class _Loop:
     def sweep(self, waypoint_lag, steps_to_go: int | None, *, record: bool) -> Decisions | None:
         """One sweep of the operator (discounted): the new iterate, its change, the bar; its decisions if recorded."""
         g_new, w_new, dec = self.operator.sweep(self.values, waypoint_lag, steps_to_go, record=record)
-        if self.discount != 1.0 and g_new is not None:
-            g_new *= self.discount
+        if self.discount != 1.0:
+            if g_new is not None:
+                g_new *= self.discount
+            if w_new is not None:
+                w_new = w_new * self.discount
         self.change = _change(self.values, g_new, w_new, self.live)
         self.values = _apply(self.values, g_new, w_new, self.live)
         self.sweeps += 1
@@ -183,9 +186,9 @@ def iterate(operator, termination: Termination, *, record: bool, progress: bool 
     progress : bool
         A progress bar on stderr.
     discount : float
-        Factor on the grid values of every sweep (``1``: none).  Values iterated with a
-        discount below 1 are no bound: they only choose a policy that prefers early success,
-        whose undiscounted evaluation is the bound.
+        Factor on every value of every sweep, grid and waypoint (``1``: none).  Values iterated
+        with a discount below 1 are no bound: they only choose a policy that prefers early
+        success, whose undiscounted evaluation is the bound.
     start : Values, optional
         ``V_0`` instead of ``operator.initial()`` (not copied): a certified lower bound below
         its own image, so that every iterate stays one (``_warm_start.certified_warm_start``).

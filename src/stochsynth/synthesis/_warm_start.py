@@ -250,8 +250,9 @@ def solve_warm_start(operator: FixedPolicyOperator, solved: Values, discount: fl
     the decisions of that sweep, so ``L <= gamma T_pi(L)``: ``L`` is a sub-solution of the
     contraction ``gamma T_pi`` up to rounding.  :func:`lowered_sub_solution` lowers it by
     ``(ANDERSON_RESIDUAL + 2 s) / (1 - gamma)`` (about 3e-8 at ``gamma = 0.99999``) and checks it, so
-    nothing is assumed of ``L``.  Grid layers only (the solve's discount applies to the grid values,
-    not to the waypoints'); one sweep.
+    nothing is assumed of ``L``; one sweep.  The solve discounts the waypoint values as the grid's,
+    so waypoints pass too (an iterate that discounted only the grid, as before, fails the check at
+    every positive waypoint value: the evaluation then starts from 0).
 
     Parameters
     ----------
@@ -262,7 +263,7 @@ def solve_warm_start(operator: FixedPolicyOperator, solved: Values, discount: fl
     discount : float
         The solve's discount.
     """
-    if not discount < 1.0 or operator.base.waypoint is not None or solved.grid is None:
+    if not discount < 1.0:
         return None, 0
     flat = LiveVector(operator)
     if flat.size == 0:
