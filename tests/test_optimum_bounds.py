@@ -101,3 +101,20 @@ def test_the_check_refuses_the_optimum_lowered_by_the_fft_blurs_error():
     assert not guess_passes(image, guess, guess_slack(flat))
     rounding_only = np.full(guess.size, 1.5 * flat.operator.grid.rounding)
     assert guess_passes(image, guess, rounding_only)  # what the check would have accepted
+
+
+def test_the_sweeps_show_a_bar_that_counts_them_and_change_nothing(capsys):
+    """With progress the optimum's sweeps have their bar (they can take half the solve's time); its
+    count is the bounds' own sweeps after the lower one, and the bounds are those of a quiet run."""
+    problem = _problem("fft", cells=20)
+    result = synthesize(problem, progress=False)
+    capsys.readouterr()
+    quiet = optimum_bounds(result, max_sweeps=200, progress=False)
+    assert capsys.readouterr().err == ""
+    shown = optimum_bounds(result, max_sweeps=200, progress=True)
+    text = capsys.readouterr().err.replace("\r", "\n")
+    last = [line for line in text.splitlines() if line.startswith("optimum bounds") and "/" in line][-1]
+    done, total = (int(v) for v in last.split("|")[2].split()[0].split("/"))
+    assert (done, total) == (shown.sweeps - 1, 200)
+    assert shown.upper is not None and quiet.upper is not None
+    np.testing.assert_array_equal(shown.upper.grid, quiet.upper.grid)

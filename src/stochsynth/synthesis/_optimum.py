@@ -15,6 +15,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from .._progress import progress_bar, wants_progress
 from ..errors import InvalidValueError
 from ._grid_backup import ROUNDING_SLACK
 from ._operator import ProductOperator, Values
@@ -24,6 +25,8 @@ __all__ = ["OptimumBounds", "guess_passes", "guess_slack", "optimum_bounds"]
 
 #: Sweeps of the guess between two raises of its offset, and the offset's growth at each raise.
 RAISE_EVERY, RAISE_FACTOR = 10, 4.0
+#: The name of the sweeps' progress bar.
+_BAR_LABEL = "optimum bounds"
 
 
 @dataclass(frozen=True)
@@ -113,7 +116,7 @@ def _refusal(result) -> str | None:
     return None
 
 
-def optimum_bounds(result, *, max_sweeps: int | None = None) -> OptimumBounds:
+def optimum_bounds(result, *, max_sweeps: int | None = None, progress: bool | None = None) -> OptimumBounds:
     """Bounds on the optimum of ``result``'s abstraction (the best bound it could certify).
 
     ``lower`` is one optimal sweep from the certified values and ``upper`` a verified guess:
@@ -130,6 +133,9 @@ def optimum_bounds(result, *, max_sweeps: int | None = None) -> OptimumBounds:
         robust abstraction, of waypoints, or of both; otherwise no upper bound (``reason``).
     max_sweeps : int, optional
         Optimal sweeps at most (default: half the solve's sweeps, at least 40).
+    progress : bool, optional
+        A progress bar of the sweeps on stderr (their total is ``max_sweeps``); default: when
+        stderr is a terminal.
 
     Raises
     ------
@@ -143,10 +149,16 @@ def optimum_bounds(result, *, max_sweeps: int | None = None) -> OptimumBounds:
     refused = _refusal(result)
     if refused is not None:
         return OptimumBounds(values, None, 0, refused)
-    return _unbounded(LiveVector(ProductOperator(result.problem)), values, int(budget))
+    bar = progress_bar(int(budget), enabled=wants_progress(progress), desc=_BAR_LABEL, unit="sweep")
+    try:
+        return _unbounded(LiveVector(ProductOperator(result.problem)), values, int(budget), bar)
+    finally:
+        if bar is not None:  # the last count shown, then the bar disappears
+            bar.refresh()
+            bar.close()
 
 
-def _unbounded(flat: LiveVector, values: Values, budget: int) -> OptimumBounds:
+def _unbounded(flat: LiveVector, values: Values, budget: int, bar=None) -> OptimumBounds:
     slack = guess_slack(flat)
     base = flat.vector(values)
     first = flat.apply(base)
@@ -157,6 +169,8 @@ def _unbounded(flat: LiveVector, values: Values, budget: int) -> OptimumBounds:
     while sweeps < budget:
         image = flat.apply(guess)
         sweeps += 1
+        if bar is not None:
+            bar.update(1)
         if not verified and guess_passes(image, guess, slack):
             verified = True  # T*(guess) <= guess exactly: guess lies above V*
         if verified:  # T*(U) + slack >= exact T*(U) >= T*(V*) = V*: still above V*

@@ -310,7 +310,7 @@ def run_case(case: Case, *, out=None, quiet: bool = False, threads: int | None =
             _stage_synthesis(case, state)
         if case.synthesis.optimum_bound:
             with _timed(state, "optimum", log):
-                state.optimum = optimum_bounds(state.synthesis_result())
+                state.optimum = optimum_bounds(state.synthesis_result(), progress=case.synthesis.progress)
         if case.simulate is not None:
             with _timed(state, "simulation", log):
                 _stage_simulation(case, case.simulate, state)
