@@ -185,10 +185,13 @@ def test_an_accelerated_evaluation_verifies_whatever_the_callers_blas_threads(tm
         assert report.passed and report.max_difference <= 1e-12, str(report)
 
 
-def test_a_seeded_evaluation_is_stored_and_files_without_the_flag_read_as_unseeded(tmp_path, unbounded):
-    """The synthesis's evaluation began from its solve's iterate: the file says so and verify does the
-    same, bit for bit; an older file without the key reads as unseeded and verify evaluates it from
-    0; a flag that is no boolean is a damaged file."""
+@pytest.mark.parametrize("name", ["unbounded", "hetero"])
+def test_a_seeded_evaluation_is_stored_and_files_without_the_flag_read_as_unseeded(tmp_path, request, name):
+    """The synthesis's evaluation began from its solve's iterate (with waypoints too: their values
+    are discounted as the grid's): the file says so and verify does the same, bit for bit; an older
+    file without the key reads as unseeded and verify evaluates it from 0; a flag that is no boolean
+    is a damaged file."""
+    unbounded = request.getfixturevalue(name)
     assert unbounded.stats.evaluation_seeded
     path = unbounded.save(tmp_path / "seeded.ctrl")
     assert load_controller(path).result.stats.evaluation_seeded
