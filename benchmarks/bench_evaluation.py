@@ -3,18 +3,21 @@
 Usage::
 
     python benchmarks/bench_evaluation.py [--cases car_park package_delivery ...] [--repeats 3]
-                                          [--out benchmarks/results/evaluation.md]
+                                          [--out benchmarks/results/evaluation.md] [--json FILE]
 
 Per shipped unbounded case: ``run_case`` once, then the optimal sweeps (the solve) and the stored
 stationary policy's evaluation by both methods on the same operator (the accelerated one given
 the solve's last iterate, as ``synthesize`` does), interleaved, ``--repeats`` times each; medians, sweeps, the share of the
 synthesis time the evaluation would take (optimal sweeps + evaluation), and the largest
 differences of the values (accelerated minus from 0).  Peak RSS of the process at the end.
+``--json`` writes the rows' numbers (``share``: the accelerated evaluation's share; the speed
+issue's target is at most 25% on every case, :data:`SHARE_TARGET`).
 """
 
 from __future__ import annotations
 
 import argparse
+import json
 import os
 import resource
 import statistics
@@ -33,6 +36,8 @@ from stochsynth.workflow import load_case, run_case
 
 CASES = ["car_park", "package_delivery", "package_delivery_grid_only", "package_delivery_heterogeneous",
          "package_delivery_syscore", "car_park_paper", "package_delivery_paper"]
+#: The speed issue's target: the (accelerated) evaluation's share of the synthesis on every case.
+SHARE_TARGET = 0.25
 
 
 def _interleaved(result, operator, termination, repeats: int, times: dict, outs: dict) -> None:
@@ -50,7 +55,8 @@ def _interleaved(result, operator, termination, repeats: int, times: dict, outs:
             times[method].append(time.perf_counter() - t0)
 
 
-def measure(name: str, repeats: int) -> str:
+def measure(name: str, repeats: int) -> dict:
+    """Times, sweeps, shares and value differences of one case (see the module's docstring)."""
     report = run_case(load_case(name), quiet=True)
     result = getattr(report.result, "sub_result", report.result)
     operator = ProductOperator(result.problem).fixed(result.policy.decisions)
@@ -68,11 +74,28 @@ def measure(name: str, repeats: int) -> str:
     diff = [np.asarray(getattr(fast.values, k)) - np.asarray(getattr(slow.values, k))
             for k in ("grid", "waypoint") if getattr(fast.values, k) is not None]
     up, down = max(float(d.max()) for d in diff), min(float(d.min()) for d in diff)
-    share = {m: med[m] / (solve + med[m]) for m in ("accelerated", "sweeps")}
-    mark = "*" if surrogate else ""
-    return (f"| `{name}` | {solve:.2f}{mark} | {med['sweeps']:.2f} ({slow.sweeps}) | {med['accelerated']:.2f} "
-            f"({fast.sweeps}) | {med['sweeps'] / med['accelerated']:.1f} | {100 * share['sweeps']:.0f}% -> "
-            f"{100 * share['accelerated']:.0f}% | {up:.1e} / {down:.1e} |")
+    return dict(case=name, solve_s=solve, solve_from_run=surrogate, sweeps_s=med["sweeps"], sweeps=int(slow.sweeps),
+                accelerated_s=med["accelerated"], accelerated_sweeps=int(fast.sweeps),
+                share_sweeps=med["sweeps"] / (solve + med["sweeps"]),
+                share=med["accelerated"] / (solve + med["accelerated"]), max_difference=up, min_difference=down,
+                times_s=dict(times))
+
+
+def table_row(row: dict) -> str:
+    """One markdown row of :func:`measure`'s result."""
+    mark = "*" if row["solve_from_run"] else ""
+    return (f"| `{row['case']}` | {row['solve_s']:.2f}{mark} | {row['sweeps_s']:.2f} ({row['sweeps']}) | "
+            f"{row['accelerated_s']:.2f} ({row['accelerated_sweeps']}) | {row['sweeps_s'] / row['accelerated_s']:.1f} | "
+            f"{100 * row['share_sweeps']:.0f}% -> {100 * row['share']:.0f}% | "
+            f"{row['max_difference']:.1e} / {row['min_difference']:.1e} |")
+
+
+def target_line(rows: list[dict]) -> str:
+    """The speed issue's target on ``rows`` (:func:`measure`'s results): the largest share, met or missed."""
+    worst = max(rows, key=lambda row: row["share"])
+    over = [f"`{row['case']}` {row['share']:.1%}" for row in rows if row["share"] > SHARE_TARGET]
+    return (f"largest share {worst['share']:.1%} (`{worst['case']}`) of {len(rows)} case(s) (target <= "
+            f"{SHARE_TARGET:.0%} on every case): " + ("met" if not over else "MISSED (" + ", ".join(over) + ")"))
 
 
 def main(argv=None) -> int:
@@ -80,20 +103,28 @@ def main(argv=None) -> int:
     parser.add_argument("--cases", nargs="+", default=CASES)
     parser.add_argument("--repeats", type=int, default=3)
     parser.add_argument("--out", default=None)
+    parser.add_argument("--json", default=None, help="the rows (times, sweeps, shares) as JSON")
     args = parser.parse_args(argv)
-    rows = [measure(name, args.repeats) for name in args.cases]
+    measured = [measure(name, args.repeats) for name in args.cases]
+    rows = [table_row(row) for row in measured]
     peak_mb = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
+    generated = stamp("bench_evaluation.py")
     lines = [f"# Policy evaluation: accelerated beside sweeps from 0 ({os.cpu_count()} cores, load average at the "
-             f"end {os.getloadavg()[0]:.2f}, peak RSS {peak_mb:.0f} MB)", "", stamp("bench_evaluation.py"), "",
+             f"end {os.getloadavg()[0]:.2f}, peak RSS {peak_mb:.0f} MB)", "", generated, "",
              f"Median of {args.repeats} interleaved runs of each case's optimal sweeps and of the evaluations of its "
              "stored policy (its own tolerance; * the run's own timing of the sweeps, Alg. 2's surrogate switches); "
              "share: evaluation / (optimal sweeps + evaluation).", "",
              "| case | optimal sweeps (s) | from 0: s (sweeps) | accelerated: s (sweeps) | speed-up | share of the "
-             "synthesis | values: accelerated - from 0, max / min |", "|---|---|---|---|---|---|---|", *rows]
+             "synthesis | values: accelerated - from 0, max / min |", "|---|---|---|---|---|---|---|", *rows, "",
+             f"Target (speed issue): the accelerated evaluation's {target_line(measured)}."]
     text = "\n".join(lines) + "\n"
     print(text)
     if args.out:
         Path(args.out).write_text(text, encoding="utf-8")
+    if args.json:
+        Path(args.json).write_text(json.dumps(dict(generated=generated, repeats=args.repeats, peak_mb=peak_mb,
+                                                    rows=measured), indent=1) + "\n",
+                                   encoding="utf-8")
     return 0
 
 

@@ -69,6 +69,20 @@ def measure(repeat: int) -> dict:
     return out
 
 
+def ratios(runs: dict) -> dict:
+    """Heterogeneous over grid only, medians of ``runs`` (:func:`measure`'s result or the JSON).
+
+    ``time`` and ``memory`` (peak RSS) are the targets' ratios; ``memory_net`` leaves out the
+    imports of both.
+    """
+    def med(label, key):
+        return statistics.median(r[key] for r in runs[label])
+
+    het, grid = (label for label, _, _ in RUNS)
+    return dict(time=med(het, "time_s") / med(grid, "time_s"), memory=med(het, "peak_mb") / med(grid, "peak_mb"),
+                memory_net=(med(het, "peak_mb") - med(het, "import_mb")) / (med(grid, "peak_mb") - med(grid, "import_mb")))
+
+
 def write_markdown(runs: dict, repeat: int, path: Path) -> None:
     sys.path.insert(0, str(HERE))
     from _stamp import stamp
@@ -88,9 +102,8 @@ def write_markdown(runs: dict, repeat: int, path: Path) -> None:
         lines.append(f"| {label} | {r0['relation']} | {'yes' if r0['certified'] else 'NO'} | {med(label, 'time_s'):.2f} "
                      f"({min(times):.2f}-{max(times):.2f}) | {med(label, 'peak_mb'):.0f} | {med(label, 'import_mb'):.0f} | "
                      + " / ".join(f"{b:.4f}" for b in r0["bounds"]) + " |")
-    t_ratio = med(het, "time_s") / med(grid, "time_s")
-    m_ratio = med(het, "peak_mb") / med(grid, "peak_mb")
-    m_net = (med(het, "peak_mb") - med(het, "import_mb")) / (med(grid, "peak_mb") - med(grid, "import_mb"))
+    r = ratios(runs)
+    t_ratio, m_ratio, m_net = r["time"], r["memory"], r["memory_net"]
     lines += ["", f"Time: {t_ratio:.0%} of grid only (target <= {TIME_TARGET:.0%}: "
               f"{'met' if t_ratio <= TIME_TARGET else 'MISSED'}).  Peak memory: {m_ratio:.0%} of grid only (target "
               f"<= {MEMORY_TARGET:.0%}: {'met' if m_ratio <= MEMORY_TARGET else 'MISSED'}); without the imports "

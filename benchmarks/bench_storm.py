@@ -290,14 +290,28 @@ def _report(rows, machine, args, failed) -> str:
     return "\n".join(lines) + "\n"
 
 
+def target_ratios(rows) -> dict[int, float | None]:
+    """Storm's check time over ours on each grid of :data:`TARGET_RATIOS` (``None``: not run).
+
+    Parameters
+    ----------
+    rows : list of dict
+        The ``rows`` of ``storm.json``.
+    """
+    out: dict[int, float | None] = {}
+    for n in TARGET_RATIOS:
+        row = next((r for r in rows if r["cells"] == n and "check_s" in r.get("storm", {})), None)
+        out[n] = None if row is None else row["storm"]["check_s"] / row["stochsynth"]["time_s"]
+    return out
+
+
 def _target_lines(rows) -> list[str]:
     out = []
-    for n, goal in TARGET_RATIOS.items():
-        row = next((r for r in rows if r["cells"] == n and "check_s" in r.get("storm", {})), None)
-        if row is None:
+    for n, ratio in target_ratios(rows).items():
+        goal = TARGET_RATIOS[n]
+        if ratio is None:
             out.append(f"{n}x{n}: not run")
             continue
-        ratio = row["storm"]["check_s"] / row["stochsynth"]["time_s"]
         out.append(f"{n}x{n} check / stochsynth {ratio:.0f}x {'>=' if ratio >= goal else '<'} {goal:.0f}x: "
                    + ("met" if ratio >= goal else "MISSED"))
     return out
