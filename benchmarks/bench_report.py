@@ -146,6 +146,8 @@ def write_markdown(results, path: Path) -> Path:
     """Write the benchmark report as markdown."""
     out = [f"# stochsynth benchmarks ({time.strftime('%Y-%m-%d %H:%M')})", "", stamp("run.py"), ""]
     out += _machine_lines(results) + [""]
+    if results.get("targets"):
+        out += ["## Targets (issue 25)", "", *results["targets"], ""]
     out += ["## Paper cases: ours vs the paper", ""] + _case_table(results) + [""]
     out += ["### Per phase (median seconds)", ""] + _phase_table(results) + [""]
     out += ["### Results of the runs", ""] + _info_lines(results) + [""]

@@ -1,4 +1,4 @@
-"""Benchmarks of stochsynth on the paper's cases, a naive baseline and a scaling study (issue 9).
+"""Benchmarks of stochsynth on the paper's cases, a naive baseline, a scaling study (issue 9) and the speed targets (issue 25).
 
 Usage::
 
@@ -8,9 +8,21 @@ Every measurement runs in a fresh subprocess (``--worker``), so peak resident me
 (``ru_maxrss`` at the end of the worker) and caches do not leak between cases.  "Time" is the
 whole pipeline (abstraction + quantification + roadmap + synthesis), without the Python and
 library import time, which is reported separately.  Writes ``benchmarks.json``,
-``benchmarks.md`` and ``scaling.png`` to ``--out`` (default ``benchmarks/results``), and with
-stormpy installed the side-by-side comparison with Storm (``bench_storm.py``: ``storm.md``,
-``storm.json``; 30x30 and 50x50, the quick run 30x30 only).
+``benchmarks.md`` and ``scaling.png`` to ``--out`` (default ``benchmarks/results``), and beside
+them what the targets of issue 25 are measured by, each file stamped with the commit:
+
+* with stormpy installed, the side-by-side comparison with Storm (``bench_storm.py``:
+  ``storm.md``, ``storm.json``; 30x30 and 50x50, the quick run 30x30 only, one Storm check);
+* ``stochsynth run package_delivery_syscore --json FILE`` end to end, imports included, in fresh
+  processes (``field.time_case``): ``end_to_end.md``, ``end_to_end.json``;
+* the policy evaluation's share of the synthesis (``bench_evaluation.py``: ``evaluation.md``,
+  ``evaluation.json``; the quick run on :data:`EVALUATION_QUICK` only);
+* heterogeneous against grid only (``bench_heterogeneous.py``: ``heterogeneous.md``,
+  ``heterogeneous.json``).
+
+``benchmarks.md`` opens with the section "Targets (issue 25)": per target the measured figure,
+the target, met or missed.  ``--repeat`` (default 3, quick 1) is also the repeat count of the
+end-to-end, evaluation and heterogeneous runs.
 
 Not part of the test suite; ``make bench`` runs it.
 """
@@ -42,6 +54,10 @@ BASELINE_QUICK = (30,)
 #: Grids of the Storm comparison (the speed issue's targets are at 30x30 and 50x50).
 STORM_FULL = (30, 50)
 STORM_QUICK = (30,)
+#: The speed issue's end-to-end case and its target (``stochsynth run NAME --json FILE``, seconds).
+END_TO_END_CASE, END_TO_END_TARGET_S = "package_delivery_syscore", 10.0
+#: Cases of the quick run's policy-evaluation benchmark (the full run: all of ``bench_evaluation.CASES``).
+EVALUATION_QUICK = ("car_park", "package_delivery_heterogeneous")
 
 
 # ============================================================================================
@@ -348,18 +364,136 @@ def main(argv=None) -> int:
     return drive(args)
 
 
-def bench_storm(cells, out: Path, log) -> str:
-    """Storm beside stochsynth on the same product MDP (``bench_storm.py``); a line saying how it went."""
+def bench_storm(cells, out: Path, log, *, quick: bool = False) -> tuple[str, dict]:
+    """Storm beside stochsynth on the same product MDP (``bench_storm.py``).
+
+    Returns a line saying how it went and Storm's check time over ours on the target grids
+    (``bench_storm.target_ratios``; empty when it did not run).
+    """
     import importlib.util
 
     if importlib.util.find_spec("stormpy") is None:
         log("storm: skipped (stormpy is not installed: pip install -e '.[test]')")
-        return "skipped: stormpy is not installed"
+        return "skipped: stormpy is not installed", {}
     from bench_storm import main as storm_main
+    from bench_storm import target_ratios
 
     log(f"storm: bench_storm.py on {', '.join(f'{n}x{n}' for n in cells)}")
-    code = storm_main(["--cells", *map(str, cells), "--out", str(out / "storm.md")])
-    return "agreed" if code == 0 else "FAILED: the values disagree (storm.md)"
+    code = storm_main(["--cells", *map(str, cells), "--out", str(out / "storm.md"), *(["--repeats", "1"] if quick else [])])
+    ratios = target_ratios(json.loads((out / "storm.json").read_text())["rows"])
+    return ("agreed" if code == 0 else "FAILED: the values disagree (storm.md)"), ratios
+
+
+def _bound(p) -> str:
+    return "-" if p is None else f"{p:.6f}"
+
+
+def bench_end_to_end(repeat: int, env: dict, out: Path, log) -> dict:
+    """``stochsynth run END_TO_END_CASE --json FILE`` in fresh processes (``field.time_case``).
+
+    Wall time of the whole command, imports included, and the child's peak RSS; writes
+    ``end_to_end.md`` and ``end_to_end.json``.
+    """
+    from _stamp import stamp
+    from field import time_case
+
+    log(f"end to end: stochsynth run {END_TO_END_CASE} --json FILE, {repeat} fresh process(es)")
+    try:
+        timing = time_case(END_TO_END_CASE, repeat, env)
+    except RuntimeError as exc:
+        log(f"  FAILED: {exc}")
+        return dict(case=END_TO_END_CASE, error=str(exc)[-2000:])
+    report = timing.pop("report")
+    timing.update(case=END_TO_END_CASE, target_s=END_TO_END_TARGET_S, probability_x0=report.get("probability_x0"),
+                  certified=report.get("certified"), generated=stamp("run.py"))
+    met = timing["time_s"] <= END_TO_END_TARGET_S
+    log(f"  median {timing['time_s']:.1f} s {timing['times_s']}, peak {timing['peak_mb']:.0f} MB")
+    lines = [f"# End to end: `stochsynth run {END_TO_END_CASE}`", "", timing["generated"], "",
+             f"`stochsynth run {END_TO_END_CASE} --quiet --json FILE` (benchmarks/field.py's `time_case`), "
+             f"{repeat} run(s), each in a fresh process: wall time of the whole command (imports, the synthesis, "
+             "the case's closed-loop simulation and the JSON included) and the child's peak RSS (`ru_maxrss`).", "",
+             "| time (s), median (min-max) | peak RSS (MB) | bound at x0 | certified |", "|---|---|---|---|",
+             f"| {timing['time_s']:.2f} ({min(timing['times_s']):.2f}-{max(timing['times_s']):.2f}) | "
+             f"{timing['peak_mb']:.0f} | {_bound(timing['probability_x0'])} | {'yes' if timing['certified'] else 'NO'} |",
+             "",
+             f"Target (speed issue): <= {END_TO_END_TARGET_S:g} s: {'met' if met else 'MISSED'}."]
+    (out / "end_to_end.md").write_text("\n".join(lines) + "\n")
+    (out / "end_to_end.json").write_text(json.dumps(timing, indent=1) + "\n")
+    return timing
+
+
+def bench_evaluation(cases, repeat: int, env: dict, out: Path, log) -> dict:
+    """``bench_evaluation.py`` in a fresh process (it times in its own): ``evaluation.md`` and ``.json``."""
+    log(f"policy evaluation: bench_evaluation.py on {', '.join(cases)}, {repeat} repeat(s)")
+    cmd = [sys.executable, str(HERE / "bench_evaluation.py"), "--cases", *cases, "--repeats", str(repeat),
+           "--out", str(out / "evaluation.md"), "--json", str(out / "evaluation.json")]
+    code = subprocess.run(cmd, env=env, stdout=subprocess.DEVNULL).returncode  # its stderr: the log
+    if code != 0:
+        log(f"  FAILED (exit status {code}; its error above)")
+        return dict(error=f"exit status {code}")
+    rows = json.loads((out / "evaluation.json").read_text())["rows"]
+    for row in rows:
+        log(f"  {row['case']}: evaluation {row['accelerated_s']:.2f} s, optimal sweeps {row['solve_s']:.2f} s, "
+            f"share {row['share']:.1%}")
+    return dict(rows=rows)
+
+
+def bench_heterogeneous(repeat: int, env: dict, out: Path, log) -> dict:
+    """``bench_heterogeneous.py``: ``heterogeneous.md`` and ``.json``.
+
+    In a process of its own, small when it forks its workers: a child's ``ru_maxrss`` starts at
+    its parent's resident memory, which this driver's would raise above the workers' imports.
+    """
+    from bench_heterogeneous import ratios
+
+    log(f"heterogeneous: bench_heterogeneous.py, {repeat} interleaved run(s) of each")
+    cmd = [sys.executable, str(HERE / "bench_heterogeneous.py"), "--repeat", str(repeat),
+           "--out", str(out / "heterogeneous.md")]
+    code = subprocess.run(cmd, env=env, stdout=subprocess.DEVNULL).returncode  # its stderr: the log
+    if code != 0:
+        log(f"  FAILED (exit status {code}; its error above)")
+        return dict(error=f"exit status {code}")
+    result = ratios(json.loads((out / "heterogeneous.json").read_text()))
+    log(f"  time {result['time']:.0%}, memory {result['memory']:.0%} of grid only")
+    return result
+
+
+def target_lines(results: dict, *, quick: bool) -> list[str]:
+    """One line per target of issue 25: the measured figure, the target, met or missed."""
+    from bench_evaluation import CASES as EVALUATION_CASES
+    from bench_evaluation import target_line
+    from bench_heterogeneous import MEMORY_TARGET, TIME_TARGET
+    from bench_storm import TARGET_RATIOS
+
+    def verdict(ok: bool) -> str:
+        return "met" if ok else "MISSED"
+
+    ratios = results.get("storm_ratios", {})
+    storm = []
+    for n, goal in TARGET_RATIOS.items():
+        r = ratios.get(n)
+        why = (results["storm"] if results["storm"].startswith("skipped") else
+               "not in the quick run" if quick and n not in STORM_QUICK else "see storm.md")
+        storm.append(f"{n}x{n} not run ({why})" if r is None else
+                     f"{n}x{n} {r:.0f}x (target >= {goal:.0f}x): {verdict(r >= goal)}")
+    lines = ["1. Storm's check over stochsynth's time to the certified values (`storm.md`): " + "; ".join(storm) + "."]
+    e2e = results["end_to_end"]
+    lines.append(f"2. `stochsynth run {END_TO_END_CASE} --json FILE`, fresh process, imports included "
+                 "(`end_to_end.md`): " + (f"FAILED: {e2e['error'].strip().splitlines()[-1]}" if "error" in e2e else
+                                          f"{e2e['time_s']:.1f} s, median of {len(e2e['times_s'])} run(s) (target <= "
+                                          f"{END_TO_END_TARGET_S:g} s): {verdict(e2e['time_s'] <= END_TO_END_TARGET_S)}") + ".")
+    ev = results["evaluation"]
+    subset = (f"; the quick run: {len(ev['rows'])} of its {len(EVALUATION_CASES)} cases"
+              if "rows" in ev and quick else "")
+    figure = f"FAILED ({ev['error']})" if "error" in ev else target_line(ev["rows"])
+    lines.append(f"3. Policy evaluation's share of the synthesis (`evaluation.md`, the unbounded cases of "
+                 f"bench_evaluation.py{subset}): {figure}.")
+    het = results["heterogeneous"]
+    lines.append("4. Heterogeneous against grid only (`heterogeneous.md`): " + (
+        f"FAILED ({het['error']})" if "error" in het else
+        f"time {het['time']:.0%} (target <= {TIME_TARGET:.0%}): {verdict(het['time'] <= TIME_TARGET)}; peak memory "
+        f"{het['memory']:.0%} (target <= {MEMORY_TARGET:.0%}): {verdict(het['memory'] <= MEMORY_TARGET)}") + ".")
+    return lines
 
 
 def drive(args) -> int:
@@ -389,7 +523,16 @@ def drive(args) -> int:
     log(f"scaling (F p, tensor kernel, 3 inputs per axis; memory budget {budget:.0f} MB):")
     results["scaling"] = bench_scaling(SCALING_QUICK if args.quick else SCALING_FULL, env, budget, log)
     results["memory_budget_mb"] = budget
-    results["storm"] = bench_storm(STORM_QUICK if args.quick else STORM_FULL, args.out, log)
+    results["storm"], results["storm_ratios"] = bench_storm(STORM_QUICK if args.quick else STORM_FULL, args.out, log,
+                                                            quick=args.quick)
+    results["end_to_end"] = bench_end_to_end(repeat, env, args.out, log)
+    from bench_evaluation import CASES as EVALUATION_CASES
+
+    results["evaluation"] = bench_evaluation(EVALUATION_QUICK if args.quick else EVALUATION_CASES, repeat, env,
+                                             args.out, log)
+    results["heterogeneous"] = bench_heterogeneous(repeat, env, args.out, log)
+    results["targets"] = target_lines(results, quick=args.quick)
+    log("targets (issue 25):\n" + "\n".join(results["targets"]))
     results["machine"]["load_average_end"] = os.getloadavg()
     results["wall_s"] = time.perf_counter() - t_start
     (args.out / "benchmarks.json").write_text(json.dumps(results, indent=1))
