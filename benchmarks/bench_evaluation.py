@@ -34,8 +34,11 @@ from stochsynth.synthesis._fixed_point import iterate
 from stochsynth.synthesis._operator import ProductOperator
 from stochsynth.workflow import load_case, run_case
 
+#: Every shipped unbounded case but ``package_delivery_waypoints_only`` (its roadmap reaches no
+#: goal from x0: 2 sweeps, 1 of evaluation, nothing to measure).
 CASES = ["car_park", "package_delivery", "package_delivery_grid_only", "package_delivery_heterogeneous",
-         "package_delivery_syscore", "car_park_paper", "package_delivery_paper"]
+         "package_delivery_syscore", "car_park_paper", "package_delivery_paper",
+         "package_delivery_heterogeneous_paper", "patrol_robot", "van_der_pol"]
 #: The speed issue's target: the (accelerated) evaluation's share of the synthesis on every case.
 SHARE_TARGET = 0.25
 

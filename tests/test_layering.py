@@ -14,7 +14,7 @@ from pathlib import Path
 SRC = Path(__file__).resolve().parents[1] / "src" / "stochsynth"
 
 #: Left to right: a package may import only those to its left (the shared helpers first).
-ORDER = ["errors", "_numerics", "_validation", "_options", "_threads", "_provenance", "_progress", "_memory",
+ORDER = ["errors", "_numerics", "_validation", "_options", "_allocator", "_threads", "_provenance", "_progress", "_memory",
          "model", "spec", "similarity",
          "abstraction", "roadmap", "export",
          "synthesis", "controller", "simulation", "report", "workflow", "cli", "__init__"]

@@ -12,6 +12,7 @@ from contextlib import contextmanager
 
 from threadpoolctl import threadpool_limits
 
+from ._allocator import retained_heap
 from ._validation import as_int
 
 __all__ = ["DEFAULT_THREADS", "blas_threads", "get_threads", "set_threads"]
@@ -46,7 +47,8 @@ def get_threads() -> int:
 
 @contextmanager
 def blas_threads(n: int | None = None) -> Iterator[int]:
-    """Limit BLAS to ``n`` threads (default :func:`get_threads`) inside the block.
+    """Limit BLAS to ``n`` threads (default :func:`get_threads`) inside the block, and keep the
+    heap's freed memory for the next sweep (:func:`stochsynth._allocator.retained_heap`).
 
     Nested blocks without ``n`` keep the enclosing limit (a library call inside a run keeps the
     run's choice).
@@ -62,7 +64,7 @@ def blas_threads(n: int | None = None) -> Iterator[int]:
     limit = get_threads() if n is None else n
     _depth += 1
     try:
-        with threadpool_limits(limits=limit, user_api="blas"):
+        with retained_heap(), threadpool_limits(limits=limit, user_api="blas"):
             yield limit
     finally:
         _depth -= 1
