@@ -387,8 +387,10 @@ def test_transition_matrix_matches_rows(kernel):
         Pt = ab.transition_matrix(u, threshold=1e-3)
         assert Pt.data.min() > 1e-3
         assert np.all(Pt.sum(axis=1) <= P.sum(axis=1) + 1e-15)
-    with pytest.raises(InvalidValueError, match="threshold must be finite and >= 0"):
-        ab.transition_matrix(0, threshold=-1.0)
+    for bad in (-1.0, 1.0, float("nan"), "0.1", True):  # the export's rule, one line each
+        with pytest.raises(InvalidValueError, match=r"threshold must be a float in \[0, 1\), got") as info:
+            ab.transition_matrix(0, threshold=bad)
+        assert "\n" not in str(info.value)
 
 
 def test_uncached_gather_path_matches_cached(monkeypatch):

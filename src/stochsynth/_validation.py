@@ -13,7 +13,7 @@ from numpy.typing import DTypeLike
 from .errors import InvalidValueError, ShapeError
 
 __all__ = ["as_int", "as_matrix", "as_positive_definite", "as_real", "as_vector", "check_cells", "check_index",
-           "check_index_range", "readonly_array", "require_finite"]
+           "check_index_range", "check_threshold", "readonly_array", "require_finite"]
 
 
 def require_finite(name: str, array) -> None:
@@ -147,6 +147,19 @@ def as_real(name: str, value, *, expected: str = "a real number") -> float:
     if isinstance(value, (bool, np.bool_)) or not isinstance(value, (Real, np.integer, np.floating)):
         raise InvalidValueError(f"{name} must be {expected}, got {value!r}")
     return float(value)
+
+
+def check_threshold(threshold) -> float:
+    """``threshold`` (kernel entries at or below it are dropped into the sink) as a float in ``[0, 1)``.
+
+    Parameters
+    ----------
+    threshold : float
+    """
+    t = as_real("threshold", threshold, expected="a float in [0, 1)")
+    if not (0.0 <= t < 1.0):
+        raise InvalidValueError(f"threshold must be a float in [0, 1), got {threshold!r}")
+    return t
 
 
 def check_index_range(name: str, values: np.ndarray, size: int) -> None:

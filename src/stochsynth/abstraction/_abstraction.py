@@ -18,7 +18,7 @@ from .._memory import check_memory
 from .._options import DEFAULT_KERNEL, KERNELS, Kernel
 from .._progress import progress_bar, wants_progress
 from .._threads import blas_threads
-from .._validation import check_cells, check_index, check_index_range, readonly_array
+from .._validation import check_cells, check_index, check_index_range, check_threshold, readonly_array
 from ..errors import InvalidValueError, ShapeError
 from ..model import LinearStochasticSystem
 from ._grid import Grid, InputGrid
@@ -215,7 +215,7 @@ class GridAbstraction:
         ----------
         input : int
         threshold : float
-            Finite, ``>= 0``.
+            In ``[0, 1)``.
         cells : array_like of int, optional
             Flat cell indices of the rows (default: every cell, in order).
 
@@ -224,11 +224,10 @@ class GridAbstraction:
         csr_matrix, shape (len(cells), N) or (N, N)
         """
         input = check_index("input", input, self.n_inputs)
-        if not np.isfinite(threshold) or threshold < 0.0:
-            raise InvalidValueError(f"threshold must be finite and >= 0, got {threshold!r}")
+        threshold = check_threshold(threshold)
         if cells is not None:
             cells = check_cells(cells, self.n_cells)
-        P = self.kernel_impl.matrix(input, float(threshold), cells).tocsr()
+        P = self.kernel_impl.matrix(input, threshold, cells).tocsr()
         P.eliminate_zeros()
         P.sort_indices()
         return P

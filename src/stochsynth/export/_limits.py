@@ -9,7 +9,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from .._options import DEFAULT_EXPORT_THRESHOLD
-from .._validation import as_int, as_real
+from .._validation import as_int, check_threshold
 from ..errors import InvalidValueError
 
 __all__ = ["ExportLimits", "check_chunk_cells", "check_limits", "check_threshold", "parse_size"]
@@ -47,19 +47,6 @@ def parse_size(value) -> int | None:
     if size <= 0:
         raise InvalidValueError(f"max_size must be positive, got {value!r}")
     return size
-
-
-def check_threshold(threshold) -> float:
-    """``threshold`` as a float in ``[0, 1)``.
-
-    Parameters
-    ----------
-    threshold : float
-    """
-    t = as_real("threshold", threshold, expected="a float in [0, 1)")
-    if not (0.0 <= t < 1.0):
-        raise InvalidValueError(f"threshold must be a float in [0, 1), got {threshold!r}")
-    return t
 
 
 def check_chunk_cells(chunk_cells) -> int | None:
