@@ -1,5 +1,7 @@
 """Helpers of the tests (not fixtures): building problems, checking bounds against the closed loop."""
 
+import json
+
 import numpy as np
 from scipy.stats import binomtest
 
@@ -150,3 +152,26 @@ def record_progress_bars(monkeypatch, module) -> list:
 
     monkeypatch.setattr(module, "progress_bar", make)
     return bars
+
+
+def json_dicts(tree):
+    """Every dict in a JSON tree."""
+    if isinstance(tree, dict):
+        yield tree
+        for v in tree.values():
+            yield from json_dicts(v)
+    elif isinstance(tree, list):
+        for v in tree:
+            yield from json_dicts(v)
+
+
+def resealed(path, header: dict, arrays: dict):
+    """A controller file with these contents and a valid checksum (what a tamperer would write)."""
+    from stochsynth.controller._file_format import _checksum
+
+    header = {k: v for k, v in header.items() if k != "checksum"}
+    header["checksum"] = _checksum(header, arrays)
+    members = {"header": np.frombuffer(json.dumps(header, sort_keys=True).encode(), dtype=np.uint8), **arrays}
+    with open(path, "wb") as fh:
+        np.savez(fh, **members)
+    return path

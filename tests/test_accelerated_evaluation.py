@@ -159,6 +159,22 @@ def test_the_shift_does_not_depend_on_the_last_bits_of_the_operator(result):
     assert np.max(np.abs(W1 - W2)) < 1e-14
 
 
+def test_a_candidate_with_a_nan_is_refused():
+    """A NaN is not > 0, so the check's ``W > 0`` would pass over it: a candidate that is not finite
+    is refused before anything is evaluated (a caller's ``solved`` iterate may hold one)."""
+    calls = []
+
+    def F(x):
+        calls.append(1)
+        return 0.5 * x
+
+    W = np.array([np.nan, 0.0, 0.0])
+    assert not is_sub_solution(F, W) and calls == []
+    start, _ = lowered_sub_solution(F, W, W, 0.5)
+    assert start is None
+    assert is_sub_solution(F, np.zeros(3))  # zeros pass (nothing to check)
+
+
 def test_a_warm_start_that_fails_its_check_starts_from_zero(result, monkeypatch):
     import stochsynth.synthesis._warm_start as warm_start
 

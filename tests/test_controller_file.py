@@ -38,7 +38,7 @@ from stochsynth.controller import (
 from stochsynth.errors import ControllerFileError, InvalidValueError
 from stochsynth.synthesis import point_start, point_start_problem
 from stochsynth.workflow import load_case, parse_case, run_case
-from support import car_park_regions, car_park_system
+from support import car_park_regions, car_park_system, json_dicts, resealed
 
 CAR = car_park_system()
 CAR_REGIONS = car_park_regions()
@@ -166,7 +166,7 @@ def test_verify_passes_and_fails_on_an_altered_policy(tmp_path, bounded, point):
     flat = data.reshape(-1)
     flat[np.argmax(flat != flat.max())] = flat.max()  # the first decision not already the last input
     arrays[key] = data
-    altered = _reseal(tmp_path / "altered.ctrl", file.header, arrays)
+    altered = resealed(tmp_path / "altered.ctrl", file.header, arrays)
     load_controller(altered)  # intact as a file
     report = verify_controller(altered)
     assert not report.passed and "differ" in " ".join(report.reasons)
@@ -197,16 +197,16 @@ def test_a_seeded_evaluation_is_stored_and_files_without_the_flag_read_as_unseed
     assert load_controller(path).result.stats.evaluation_seeded
     file, arrays = read_controller_file(path)
     header = json.loads(json.dumps(file.header))
-    stats = next(v["stats"] for v in _dicts(header) if "stats" in v)
+    stats = next(v["stats"] for v in json_dicts(header) if "stats" in v)
     del stats["evaluation_seeded"]
-    older = _reseal(tmp_path / "older.ctrl", header, arrays)
+    older = resealed(tmp_path / "older.ctrl", header, arrays)
     assert not load_controller(older).result.stats.evaluation_seeded
     seeded, unseeded = verify_controller(path), verify_controller(older)
     assert seeded.passed and seeded.max_difference == 0.0, str(seeded)  # the same sweeps, bit for bit
     assert unseeded.sweeps > seeded.sweeps  # from 0, as an older synthesis evaluated
     stats["evaluation_seeded"] = "yes"
     with pytest.raises(ControllerFileError, match="evaluation_seeded") as info:
-        load_controller(_reseal(tmp_path / "odd.ctrl", header, arrays))
+        load_controller(resealed(tmp_path / "odd.ctrl", header, arrays))
     assert "\n" not in str(info.value)
 
 
@@ -219,7 +219,7 @@ def test_verify_refuses_stored_values_above_the_recomputed_ones_within_the_toler
     data = arrays["values/grid/data"]
     for shift, passes in ((1e-10, False), (-1e-10, True)):
         moved = {**arrays, "values/grid/data": np.clip(np.where(data > 1e-3, data + shift, data), 0.0, 1.0)}
-        report = verify_controller(_reseal(tmp_path / f"u{shift}.ctrl", file.header, moved))
+        report = verify_controller(resealed(tmp_path / f"u{shift}.ctrl", file.header, moved))
         assert report.passed is passes, str(report)
         assert report.max_difference <= 2e-10
         assert passes or "exceed the recomputed" in " ".join(report.reasons)
@@ -228,31 +228,8 @@ def test_verify_refuses_stored_values_above_the_recomputed_ones_within_the_toler
     for shift, passes in ((1e-10, False), (-1e-10, True)):
         header = json.loads(json.dumps(file.header))
         header["point_start"]["bound"] += shift
-        report = verify_controller(_reseal(tmp_path / f"p{shift}.ctrl", header, arrays))
+        report = verify_controller(resealed(tmp_path / f"p{shift}.ctrl", header, arrays))
         assert report.passed is passes, str(report)
-
-
-def _dicts(tree):
-    """Every dict in a JSON tree."""
-    if isinstance(tree, dict):
-        yield tree
-        for v in tree.values():
-            yield from _dicts(v)
-    elif isinstance(tree, list):
-        for v in tree:
-            yield from _dicts(v)
-
-
-def _reseal(path: Path, header: dict, arrays: dict) -> Path:
-    """A controller file with these contents and a valid checksum (what a tamperer would write)."""
-    from stochsynth.controller._file_format import _checksum
-
-    header = {k: v for k, v in header.items() if k != "checksum"}
-    header["checksum"] = _checksum(header, arrays)
-    members = {"header": np.frombuffer(json.dumps(header, sort_keys=True).encode(), dtype=np.uint8), **arrays}
-    with open(path, "wb") as fh:
-        np.savez(fh, **members)
-    return path
 
 
 def test_bad_files_are_refused_in_one_line(tmp_path, unbounded):
@@ -277,17 +254,17 @@ def test_bad_files_are_refused_in_one_line(tmp_path, unbounded):
         with pytest.raises(ControllerFileError, match=match) as info:
             load_controller(bad)
         assert "\n" not in str(info.value) and str(bad) in str(info.value)
-    future = _reseal(tmp_path / "future.ctrl", {**file.header, "format_version": 99}, arrays)
+    future = resealed(tmp_path / "future.ctrl", {**file.header, "format_version": 99}, arrays)
     with pytest.raises(ControllerFileError, match="format 99.*reads format 1"):
         load_controller(future)
-    odd = _reseal(tmp_path / "odd.ctrl", {**file.header, "format_version": 99, "written_by": "someone"}, arrays)
+    odd = resealed(tmp_path / "odd.ctrl", {**file.header, "format_version": 99, "written_by": "someone"}, arrays)
     with pytest.raises(ControllerFileError, match=r"format 99 \(stochsynth \?\)"):  # not an AttributeError
         load_controller(odd)
     foreign = tmp_path / "foreign.npz"
     np.savez(foreign, values=np.zeros(3))
     with pytest.raises(ControllerFileError, match="no header"):
         load_controller(foreign)
-    other = _reseal(tmp_path / "other.ctrl", {**file.header, "format": "something-else"}, arrays)
+    other = resealed(tmp_path / "other.ctrl", {**file.header, "format": "something-else"}, arrays)
     with pytest.raises(ControllerFileError, match="format 'something-else'"):
         load_controller(other)
     with pytest.raises(ControllerFileError, match="no such controller file"):
@@ -315,7 +292,7 @@ def test_arrays_of_another_dtype_are_refused_in_one_line_naming_the_member(tmp_p
     file, arrays = read_controller_file(unbounded.save(tmp_path / "good.ctrl"))
     assert member in arrays and arrays[member].dtype != dtype
     bad = {**arrays, member: np.rint(arrays[member]).astype(dtype)}
-    path = _reseal(tmp_path / "bad.ctrl", file.header, bad)
+    path = resealed(tmp_path / "bad.ctrl", file.header, bad)
     with pytest.raises(ControllerFileError) as info:
         load_controller(path)
     message = str(info.value)
@@ -494,11 +471,11 @@ def test_tampered_files_do_not_verify_or_do_not_load(tmp_path, point, hetero, un
         bad = {k: v.copy() for k, v in arrays.items()}
         bad["values/grid/data"].reshape(-1)[0] = change
         with pytest.raises(ControllerFileError, match="outside \\[0, 1\\]"):
-            load_controller(_reseal(tmp_path / f"{name}.ctrl", file.header, bad))
+            load_controller(resealed(tmp_path / f"{name}.ctrl", file.header, bad))
     # a reach relation smaller than its kernel's deviation: the controller says so, verify fails
     bad = {k: v.copy() for k, v in arrays.items()}
     bad["relation/deviation"] = 0.5 * bad["relation/deviation"]
-    small = _reseal(tmp_path / "small.ctrl", file.header, bad)
+    small = resealed(tmp_path / "small.ctrl", file.header, bad)
     assert not load_controller(small).certification.certified
     assert not verify_controller(small).passed
     # a point start whose first input was changed (index and input together): verify fails
@@ -509,18 +486,18 @@ def test_tampered_files_do_not_verify_or_do_not_load(tmp_path, point, hetero, un
     other = next(k for k in range(points.shape[0]) if k != point.u_index)
     header["point_start"]["u_index"] = other
     bad = {**arrays, "point_start/u": np.array(points[other])}
-    report = verify_controller(_reseal(tmp_path / "p2.ctrl", header, bad))
+    report = verify_controller(resealed(tmp_path / "p2.ctrl", header, bad))
     assert not report.passed and "first input" in " ".join(report.reasons)
     # a roadmap whose edge letters were forged: verify fails
     path = hetero.save(tmp_path / "h.ctrl")
     file, arrays = read_controller_file(path)
     bad = {k: v.copy() for k, v in arrays.items()}
     bad["roadmap/edges/letters"] = (bad["roadmap/edges/letters"] + 1) % 16
-    report = verify_controller(_reseal(tmp_path / "h2.ctrl", file.header, bad))
+    report = verify_controller(resealed(tmp_path / "h2.ctrl", file.header, bad))
     assert not report.passed and "letters" in " ".join(report.reasons)
     bad = {k: v.copy() for k, v in arrays.items()}
     bad["roadmap/edges/inputs"] = -bad["roadmap/edges/inputs"]
-    assert not verify_controller(_reseal(tmp_path / "h3.ctrl", file.header, bad)).passed
+    assert not verify_controller(resealed(tmp_path / "h3.ctrl", file.header, bad)).passed
 
 
 def test_a_stored_lmi_certificate_is_checked_not_trusted(tmp_path, paper_lmi):
@@ -534,5 +511,6 @@ def test_a_stored_lmi_certificate_is_checked_not_trusted(tmp_path, paper_lmi):
     bad = {k: v.copy() for k, v in arrays.items()}
     bad["relation/delta_matrix"] = 0.5 * bad["relation/delta_matrix"]
     bad["layers/delta"] = 0.5 * bad["layers/delta"]
-    report = verify_controller(_reseal(tmp_path / "l2.ctrl", file.header, bad))
+    report = verify_controller(resealed(tmp_path / "l2.ctrl", file.header, bad))
     assert not report.passed and "delta" in " ".join(report.reasons)
+

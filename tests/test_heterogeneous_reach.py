@@ -6,6 +6,8 @@ sets (Def. 6.1), and the closed loop of the refined heterogeneous controller.
 
 from __future__ import annotations
 
+import json
+
 import numpy as np
 import pytest
 from scipy.stats import binomtest
@@ -13,6 +15,7 @@ from scipy.stats import binomtest
 from stochsynth import GridLayers, SynthesisProblem, scltl_to_dfa, simulate, synthesize
 from stochsynth.abstraction import Grid, InputGrid, build_abstraction
 from stochsynth.abstraction.kernels import kernel_deviation
+from stochsynth.controller import load_controller, read_controller_file, verify_controller
 from stochsynth.roadmap import WaypointTube, build_roadmap
 from stochsynth.similarity import reach_gain
 from stochsynth.synthesis._evaluate import evaluate_stationary
@@ -22,6 +25,7 @@ from stochsynth.synthesis._switch_sets import SwitchSets
 from stochsynth.synthesis._termination import Tolerance
 from stochsynth.synthesis._warm_start import solve_warm_start
 from stochsynth.workflow import load_case
+from support import json_dicts, resealed
 
 
 @pytest.fixture(scope="module")
@@ -108,9 +112,55 @@ def test_the_discounted_solve_starts_the_evaluation_with_waypoints_and_stays_bel
         assert np.all(first <= ref + 1e-10) and np.all(ours <= ref + 1e-10), part
         assert np.max(ref - ours) < 2e-5, part
     fixed = res.fixed_point_values
+    accepting = np.asarray(problem.dfa.accepting_mask)
+    assert np.all(np.asarray(fixed.waypoint)[accepting] == 1.0)  # the discount is on the live rows only
     undiscounted = Values(fixed.grid, np.minimum(np.asarray(fixed.waypoint) / gamma, 1.0))
     assert solve_warm_start(operator, undiscounted, gamma) == (None, 1)
     old = evaluate_stationary(operator, tol, solved=undiscounted, solve_discount=gamma)
     assert not old.from_solve
     np.testing.assert_array_equal(old.values.waypoint, cold.values.waypoint)
     np.testing.assert_array_equal(old.values.grid, cold.values.grid)
+
+
+def _grid_only_discount(self, waypoint_lag, steps_to_go, *, record):
+    """``_Loop.sweep`` before the waypoint values were discounted: the discount on the grid values only."""
+    from stochsynth.synthesis._fixed_point import _apply, _change
+
+    g_new, w_new, dec = self.operator.sweep(self.values, waypoint_lag, steps_to_go, record=record)
+    if self.discount != 1.0 and g_new is not None:
+        g_new *= self.discount
+    self.change = _change(self.values, g_new, w_new, self.live)
+    self.values = _apply(self.values, g_new, w_new, self.live)
+    self.sweeps += 1
+    return dec
+
+
+@pytest.mark.parametrize("tolerance", [1e-6, 1e-3])
+def test_an_older_heterogeneous_file_verifies_bit_for_bit(tmp_path, hetero_reach, monkeypatch, tolerance):
+    """A file written when the solve discounted the grid values only and the evaluation of a problem
+    with waypoints began at 0 (whatever ``evaluation_seeded`` said): without ``waypoints_seeded`` it
+    reads as unseeded and verify repeats that evaluation bit for bit.  Read with the new meaning, the
+    loose one's iterate passes the solve start's check and the re-evaluation differs (an independent
+    review measured 1.6e-3 at tolerance 1e-3)."""
+    from stochsynth.synthesis import _fixed_point, _synthesize
+
+    def from_zero(operator, tol, **kw):  # the evaluation of that time, with waypoints
+        kw.pop("solved", None), kw.pop("solve_discount", None)
+        return evaluate_stationary(operator, tol, **kw)
+
+    with monkeypatch.context() as m:
+        m.setattr(_fixed_point._Loop, "sweep", _grid_only_discount)
+        m.setattr(_synthesize, "evaluate_stationary", from_zero)
+        old = synthesize(hetero_reach[3], termination=Tolerance(tolerance, 10_000))
+    assert old.stats.evaluation_seeded and old.stats.discount < 1.0
+    file, arrays = read_controller_file(old.save(tmp_path / "new-key.ctrl"))
+    header = json.loads(json.dumps(file.header))
+    stats = next(v["stats"] for v in json_dicts(header) if "stats" in v)
+    assert stats.pop("waypoints_seeded") is True
+    older = resealed(tmp_path / "older.ctrl", header, arrays)
+    assert not load_controller(older).result.stats.evaluation_seeded
+    report = verify_controller(older)
+    assert report.passed and report.max_difference == 0.0, str(report)
+    if tolerance == 1e-3:
+        misread = verify_controller(tmp_path / "new-key.ctrl")
+        assert not misread.passed and misread.max_difference > 1e-4, str(misread)

@@ -225,8 +225,8 @@ def _restore(r: _Reader, header: dict) -> SynthesisResult | PointStart:
     # what the file claims, and what the rebuilt problem finds itself (a relation below the
     # kernel's deviation, an input outside the relation's box, ...)
     certification = Certification(tuple(spec["certification"])).extended(*problem.certification.reasons)
-    result = SynthesisResult(problem, policy, values, fixed, _restore_stats(spec["stats"]), certification,
-                             spec["switching"])
+    stats = _restore_stats(spec["stats"], waypoints=problem.roadmap is not None)
+    result = SynthesisResult(problem, policy, values, fixed, stats, certification, spec["switching"])
     if header["start"] != "point":
         return result
     ps = header["point_start"]

@@ -84,7 +84,8 @@ def _stats(stats: SolverStats) -> dict:
             "final_change": float(stats.final_change), "evaluation_sweeps": int(stats.evaluation_sweeps),
             "evaluation_converged": stats.evaluation_converged, "policy_gap": stats.policy_gap,
             "timings": {k: float(v) for k, v in stats.timings.items()}, "discount": float(stats.discount),
-            "evaluation_method": stats.evaluation_method, "evaluation_seeded": bool(stats.evaluation_seeded)}
+            "evaluation_method": stats.evaluation_method, "evaluation_seeded": bool(stats.evaluation_seeded),
+            "waypoints_seeded": True}
 
 
 # -- restoring --------------------------------------------------------------------------------------
@@ -132,7 +133,7 @@ def _check_decisions(path: Path, policy, problem: SynthesisProblem) -> None:
                                           f"outside {lo}..{hi - 1}")
 
 
-def _restore_stats(spec: dict) -> SolverStats:
+def _restore_stats(spec: dict, *, waypoints: bool) -> SolverStats:
     term = spec["termination"]
     method = spec.get("evaluation_method", "sweeps" if spec["evaluation_sweeps"] else None)
     if method not in (None, *EVALUATIONS):
@@ -141,12 +142,20 @@ def _restore_stats(spec: dict) -> SolverStats:
                    Tolerance(term["tolerance"], term["max_sweeps"]))
     return SolverStats(termination, spec["sweeps"], spec["converged"], spec["final_change"], spec["evaluation_sweeps"],
                        spec["evaluation_converged"], spec["policy_gap"], dict(spec["timings"]), spec["discount"],
-                       method, _seeded(spec))
+                       method, _seeded(spec, waypoints))
 
 
-def _seeded(spec: dict) -> bool:
-    """``evaluation_seeded`` (absent from files written before it existed: False)."""
+def _seeded(spec: dict, waypoints: bool) -> bool:
+    """``evaluation_seeded`` (absent from files written before it existed: False).
+
+    With waypoints, files written before ``waypoints_seeded`` existed are read as unseeded: their
+    synthesis discounted the grid values only and evaluated from 0, whatever the flag says, and so
+    does their re-evaluation then, bit for bit.
+    """
     seeded = spec.get("evaluation_seeded", False)
     if not isinstance(seeded, bool):
         raise ValueError(f"the stored evaluation_seeded {seeded!r} is not true or false")
-    return seeded
+    with_waypoints = spec.get("waypoints_seeded", False)
+    if not isinstance(with_waypoints, bool):
+        raise ValueError(f"the stored waypoints_seeded {with_waypoints!r} is not true or false")
+    return seeded and (with_waypoints or not waypoints)

@@ -108,8 +108,9 @@ class _Loop:
         if self.discount != 1.0:
             if g_new is not None:
                 g_new *= self.discount
-            if w_new is not None:
-                w_new = w_new * self.discount
+            if w_new is not None:  # the live rows (accepting ones stay 1, as the grid's)
+                w_new = w_new.copy()
+                w_new[self.live] *= self.discount
         self.change = _change(self.values, g_new, w_new, self.live)
         self.values = _apply(self.values, g_new, w_new, self.live)
         self.sweeps += 1

@@ -229,8 +229,8 @@ def lowered_sub_solution(F, x: np.ndarray, fx: np.ndarray, gamma: float, *,
 
 
 def is_sub_solution(F, W: np.ndarray, *, slack: float = ROUNDING_SLACK) -> bool:
-    """``W <= F(W) - s`` wherever ``W > 0`` (``s = slack``): then ``W`` lies below the fixed point
-    of the contraction ``F`` (one evaluation of ``F``).
+    """``W <= F(W) - s`` wherever ``W > 0`` (``s = slack``), ``W`` finite: then ``W`` lies below the
+    fixed point of the contraction ``F`` (one evaluation of ``F``, none when ``W`` is not finite).
 
     Parameters
     ----------
@@ -238,6 +238,8 @@ def is_sub_solution(F, W: np.ndarray, *, slack: float = ROUNDING_SLACK) -> bool:
     W : ndarray
     slack : float
     """
+    if not np.all(np.isfinite(W)):  # a NaN is no value (and not > 0: it would escape the check)
+        return False
     FW = F(W)
     positive = W > 0.0
     return bool(np.all(W[positive] <= FW[positive] - slack))
