@@ -196,6 +196,8 @@ def test_pole_placement_at_an_eigenvalue_of_A_and_without_controllability():
     np.testing.assert_allclose(np.sort(np.linalg.eigvals(A + B @ K).real), [0.81, 0.9], atol=1e-9)
     # x2 is not controllable (its eigenvalue 2 stays): no gain places {0.5, 0.4}
     assert place_real_poles(np.diag([0.5, 2.0]), np.array([[1.0], [0.0]]), [0.5, 0.4]) is None
+    # every null vector has x1 = 0 there: V is singular in floating point (inv raised LinAlgError)
+    assert place_real_poles(np.diag([1.1, 0.5]), np.array([[0.0], [1.0]]), [0.1, 0.09]) is None
 
 
 # -- the unbounded bound against an independent robust dynamic programme -----------------------------

@@ -141,7 +141,10 @@ def place_real_poles(A, B, poles) -> np.ndarray | None:
         V, H = pairs[:n], pairs[n:]
         cond = np.linalg.cond(V)
         if np.isfinite(cond) and cond < best_cond:
-            best, best_cond = H @ np.linalg.inv(V), cond
+            try:
+                best, best_cond = H @ np.linalg.inv(V), cond
+            except np.linalg.LinAlgError:  # V singular in floating point: a pole (A, B) cannot move
+                continue
     if best is None or not np.all(np.isfinite(best)):
         return None
     placed = np.sort(np.linalg.eigvals(A + B @ best).real)
