@@ -3,6 +3,8 @@
 * :func:`quantify` -- delta for one precision or the matrix ``delta_ij`` of a set of layers.
 * :func:`precision_for_delta` -- the inverse question for a single layer.
 * :func:`smallest_feasible_precision` -- below it no delta < 1 exists.
+* :func:`lmi_precisions` -- precisions for several layers chosen by the tool (the fallback of
+  ``[grid] relation = "auto"``), with their certified relation (:class:`PrecisionChoice`).
 * :func:`optimize_weighting` -- the weighting matrix D (eq:LMI_D) by ``P = D^{-1}``.
 * :func:`interface_gain` -- a gain K of ``u = uh + K (x - xh)`` minimising delta (searched as a
   :class:`GainSearch` says).
@@ -21,6 +23,7 @@ from ._certify import check_similarity
 from ._formulas import delta_from_r, r_from_delta
 from ._gain import interface_gain
 from ._interface import interface_input_box
+from ._precisions import PrecisionChoice, lmi_precisions
 from ._quantify import quantify
 from ._reach import InvariantBounds, ReachRelation, reach_relation
 from ._reach_gain import GainCandidate, GainChoice, reach_gain
@@ -38,6 +41,7 @@ __all__ = [
     "GainSearch",
     "InvariantBounds",
     "LmiSettings",
+    "PrecisionChoice",
     "ReachRelation",
     "SimilarityResult",
     "WaypointPrecision",
@@ -45,6 +49,7 @@ __all__ = [
     "delta_from_r",
     "interface_gain",
     "interface_input_box",
+    "lmi_precisions",
     "precision_for_delta",
     "optimize_weighting",
     "quantify",
