@@ -34,9 +34,9 @@ REQUIRED_JSON_KEYS = {
     "probability_x0": None,
     "case": {"name", "path", "formula", "horizon", "kind", "layers", "dfa_states", "dfa_states_per_step"},
     "bound": {"x0", "start", "value_stats", "sub_problem", "optimum"},
-    "grid": {"relation", "relation_used", "label_margins", "invariant_label_margins", "gain_choice",
-             "input_share_left", "eps", "delta", "delta_source", "delta_computed", "deviation", "deviation_source",
-             "K"},
+    "grid": {"relation", "relation_used", "relation_reason", "label_margins", "invariant_label_margins",
+             "gain_choice", "input_share_left", "eps", "eps_source", "precision_choice", "delta", "delta_source",
+             "delta_computed", "deviation", "deviation_source", "K"},
     "waypoints": None,  # null: the case has no waypoint layer
     "solver": {"iterations", "evaluation_sweeps", "evaluation_method", "converged"},
     "simulation": {"runs", "successes", "rate", "ci_low", "ci_high", "confidence", "horizon", "in_relation"},

@@ -220,6 +220,9 @@ class GridReport:
         The relation as the case asks for it.
     relation_used : {"lmi", "reach", "robust"}
         The relation that gave the bound (``"robust"``: a nonlinear system's robust abstraction).
+    relation_reason : str or None
+        Why ``"auto"`` used the paper's relation (``"delta = 0 refused: ..."``, the refusal of
+        every gain tried); ``None`` when it used its first choice or the case named the relation.
     label_margins : tuple of tuple of float or None
         With the reach relation: the output half-widths of the labels at steps ``0..N`` (``0``
         only, for an unbounded relation).
@@ -232,6 +235,11 @@ class GridReport:
         With an interface gain: per input axis, the share of U's width kept by the abstract inputs.
     eps : tuple of float
         Precisions of the grid layers (with the reach relation: its largest label margin).
+    eps_source : {"case file", "computed"}
+        ``"computed"``: chosen by the tool (``"auto"``) or a reach relation's margin.
+    precision_choice : str or None
+        How the tool chose the precisions (``"auto"`` falling back to the paper's relation:
+        :meth:`stochsynth.similarity.PrecisionChoice.explain`); ``None`` otherwise.
     delta : tuple of tuple of float
         The ``(NR, NR)`` delta used.
     delta_source : {"computed", "case file"}
@@ -246,11 +254,14 @@ class GridReport:
 
     relation: str
     relation_used: str
+    relation_reason: str | None
     label_margins: tuple[tuple[float, ...], ...] | None
     invariant_label_margins: tuple[float, ...] | None
     gain_choice: str | None
     input_share_left: tuple[float, ...] | None
     eps: tuple[float, ...]
+    eps_source: str
+    precision_choice: str | None
     delta: tuple[tuple[float, ...], ...]
     delta_source: str
     delta_computed: tuple[tuple[float, ...], ...] | None

@@ -97,11 +97,14 @@ def _grid_part(case: Case, state: _State, layers: GridLayers | None) -> GridRepo
     return GridReport(
         relation=g.relation,
         relation_used="robust" if layers.robust else "reach" if layers.reach is not None else "lmi",
+        relation_reason=state.relation_reason,
         label_margins=None if layers.reach is None else _nested(layers.reach.output_bounds),
         invariant_label_margins=_invariant_margins(layers),
         gain_choice=None if reach is None or reach.gain_choice is None else reach.gain_choice.explain(),
         input_share_left=_input_share_left(case, layers),
         eps=tuple(float(e) for e in layers.eps),
+        eps_source="case file" if g.relation == "lmi" else "computed",
+        precision_choice=_precision_choice(state),
         delta=_matrix(layers.delta),
         delta_source="case file" if g.delta is not None else "computed",
         delta_computed=None if state.similarity is None else _nested(state.similarity.delta_matrix),
@@ -109,6 +112,18 @@ def _grid_part(case: Case, state: _State, layers: GridLayers | None) -> GridRepo
         deviation_source=None if relation is None else ("case file" if g.deviation is not None else "computed"),
         K=None if layers.K is None else _nested(layers.K),
     )
+
+
+def _precision_choice(state: _State) -> str | None:
+    """How ``"auto"``'s fallback chose its precisions, and the bound at x0 of each relation tried."""
+    choice = state.precision_choice
+    if choice is None:
+        return None
+    text = choice.explain()
+    if state.selection:
+        tried = ", ".join(f"[{', '.join(f'{e:.4g}' for e in eps)}] {bound:.4g}" for eps, bound in state.selection)
+        text += f"; the bound at x0 with each (the largest kept): {tried}"
+    return text
 
 
 def _waypoint_part(case: Case, state: _State) -> WaypointReport | None:
@@ -147,7 +162,8 @@ def _layer_descriptions(case: Case, state: _State) -> tuple:
                 when = f"({last}) {when}"
             layers.append(f"grid {cells} ({case.grid.kernel}), reach relation (delta = 0, label margins {when})")
         else:
-            for eps in case.grid.eps:
+            used = state.similarity_used
+            for eps in case.grid.eps if used is None else used.precisions:  # the tool's precisions under "auto"
                 layers.append(f"grid {cells} ({case.grid.kernel}), eps={float(eps):g}")
     if state.roadmap is not None:
         layers.append(f"waypoints ({state.roadmap.n_waypoints}, n_s={state.roadmap.steps})")

@@ -26,7 +26,7 @@ from ..errors import CaseFileError, InfeasiblePrecisionError, InputMarginError, 
 from ..export import ExportLimits, check_limits, export_prism
 from ..model import LinearStochasticSystem, NonlinearStochasticSystem
 from ..roadmap import build_roadmap
-from ..similarity import interface_gain, quantify, reach_gain, reach_relation, waypoint_bound
+from ..similarity import interface_gain, lmi_precisions, quantify, reach_gain, reach_relation, waypoint_bound
 from ..simulation import simulate
 from ..spec import scltl_to_dfa
 from ..synthesis import GridLayers, SynthesisProblem, first_label_state, optimum_bounds, point_start, synthesize
@@ -40,7 +40,7 @@ if TYPE_CHECKING:
     from ..abstraction import GridAbstraction
     from ..model import Box
     from ..roadmap import WaypointRoadmap
-    from ..similarity import ReachRelation, SimilarityResult
+    from ..similarity import PrecisionChoice, ReachRelation, SimilarityResult
     from ..simulation import SimulationResult
     from ..spec import DFA
     from ..synthesis import OptimumBounds, PointStart, SynthesisResult
@@ -57,6 +57,9 @@ class _State:
     similarity: SimilarityResult | None = None
     similarity_used: SimilarityResult | None = None
     reach: ReachRelation | None = None
+    relation_reason: str | None = None
+    precision_choice: PrecisionChoice | None = None
+    selection: tuple[tuple[tuple[float, ...], float], ...] = ()
     roadmap: WaypointRoadmap | None = None
     eps_w_computed: float | None = None
     result: SynthesisResult | None = None
@@ -133,21 +136,48 @@ def _quantify(case: Case, grid: GridConfig, deviation, K) -> SimilarityResult:
         raise CaseFileError(f"{case.path or case.name}: [grid] K: {exc}") from exc
 
 
-def _stage_reach(case: Case, g: GridConfig, state: _State) -> None:
+def _reach(case: Case, g: GridConfig) -> ReachRelation:
     """The delta = 0 relation on the kernel's deviation and the grid's half cell, its gain chosen
     unless the case gives one: per-step error bounds for a horizon, an invariant set without."""
 
     grid = Grid(g.region, g.cells)
     deviation, initial = kernel_deviation(grid, g.kernel, g.sublattice), 0.5 * np.asarray(grid.h, float)
     steps = None if case.horizon is None else case.horizon - (1 if g.start == "point" else 0)  # a point start's grid begins at x1
+    if isinstance(g.K, str):
+        return reach_gain(_linear(case), deviation, initial, steps=steps, regions=case.regions)
+    K = None if g.K is None or not np.any(np.asarray(g.K)) else g.K
+    return reach_relation(_linear(case), deviation, initial, steps=steps, K=K)
+
+
+def _stage_reach(case: Case, g: GridConfig, state: _State) -> None:
+    """The delta = 0 relation; where ``"auto"`` finds it refused, the paper's relation instead."""
+
     try:
-        if isinstance(g.K, str):
-            state.reach = reach_gain(_linear(case), deviation, initial, steps=steps, regions=case.regions)
-        else:
-            K = None if g.K is None or not np.any(np.asarray(g.K)) else g.K
-            state.reach = reach_relation(_linear(case), deviation, initial, steps=steps, K=K)
+        state.reach = _reach(case, g)
     except (InputMarginError, InvalidValueError) as exc:
-        raise CaseFileError(f"{case.path or case.name}: [grid] relation = {g.relation!r}, K: {exc}") from exc
+        if g.relation != "auto":
+            raise CaseFileError(f"{case.path or case.name}: [grid] relation = {g.relation!r}, K: {exc}") from exc
+        _stage_fallback(case, g, state, refused=str(exc))
+
+
+def _stage_fallback(case: Case, g: GridConfig, state: _State, *, refused: str) -> None:
+    """``relation = "auto"`` with the delta = 0 relation refused: Lemma A.1's layers, their precisions
+    chosen by the tool (:func:`lmi_precisions`) and certified as a case naming them as ``eps`` is."""
+
+    where = f"{case.path or case.name}: [grid] relation = 'auto'"
+    if g.start == "point":
+        raise CaseFileError(f"{where}: the delta = 0 relation is refused ({refused}), and start = 'point' needs it "
+                            "(the paper's (eps, delta) relation has no point start)")
+    deviation = kernel_deviation(Grid(g.region, g.cells), g.kernel, g.sublattice)
+    K = g.K if isinstance(g.K, str) or (g.K is not None and np.any(g.K)) else None
+    try:
+        choice = lmi_precisions(_linear(case), deviation, K=K)
+    except (InfeasiblePrecisionError, SolverError, InvalidValueError) as exc:
+        raise CaseFileError(f"{where}: the delta = 0 relation is refused ({refused}), and the paper's (eps, delta) "
+                            f"relation too ({exc})") from exc
+    state.similarity = state.similarity_used = choice.joint
+    state.precision_choice = choice
+    state.relation_reason = f"delta = 0 refused: {refused}"
 
 
 def _stage_quantification(case: Case, g: GridConfig, state: _State) -> None:
@@ -217,6 +247,48 @@ def _stage_waypoints(case: Case, wp: WaypointConfig, state: _State) -> None:
 
 
 def _stage_synthesis(case: Case, state: _State) -> None:
+    """The synthesis; under ``"auto"``'s fallback with x0, once per candidate relation (the best kept)."""
+
+    choice = state.precision_choice
+    if choice is None or case.x0 is None or len(choice.candidates()) == 1:
+        _synthesise(case, state)
+    else:
+        _select_relation(case, state, choice.candidates())
+
+
+def _select_relation(case: Case, state: _State, candidates: tuple[SimilarityResult, ...]) -> None:
+    """Each candidate relation's synthesis (an abstraction per input box, timed with the synthesis); the
+    one whose bound at x0 is largest, certified first, is kept (each is a certified bound of its own
+    controller, so the largest is too)."""
+
+    assert case.grid is not None and case.x0 is not None  # the fallback of a [grid], with x0
+    built = {_box_key(_abstract_inputs(case, case.grid, state)): state.built_abstraction()}
+    best, tried = None, []
+    for sim in candidates:
+        state.similarity = state.similarity_used = sim
+        box = _abstract_inputs(case, case.grid, state)
+        if _box_key(box) not in built:
+            built[_box_key(box)] = _build_abstraction(case, box)
+        state.abstraction = built[_box_key(box)]
+        _synthesise(case, state)
+        result = state.synthesis_result()
+        score = (result.certified, float(result.probability(case.x0)))
+        tried.append((tuple(float(e) for e in sim.precisions), score[1]))
+        if best is None or score > best[0]:
+            best = (score, sim, state.abstraction, result)
+    assert best is not None  # at least two candidates
+    _, sim, state.abstraction, state.result = best
+    state.similarity = state.similarity_used = sim
+    state.selection = tuple(tried)
+
+
+def _box_key(box: Box | None) -> tuple | None:
+    """A box as a dictionary key (``None``: the system's input box)."""
+    return None if box is None else (tuple(np.asarray(box.lower).tolist()), tuple(np.asarray(box.upper).tolist()))
+
+
+def _synthesise(case: Case, state: _State) -> None:
+    """The synthesis problem of the stages so far, solved (and a point start's first step)."""
 
     grid = None if case.grid is None else _grid_layers(case, case.grid, state)
     operator = DEFAULT_WAYPOINT_OPERATOR if case.waypoints is None else case.waypoints.operator

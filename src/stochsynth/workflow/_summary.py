@@ -95,6 +95,8 @@ def _relation_rows(g: GridReport | None) -> Rows:
         used = {"reach": "delta = 0 (reach relation)", "lmi": "(eps, delta) of Lemma A.1",
                 "robust": "robust abstraction of a nonlinear f (the state is in its cell; every step takes the "
                           "worst mean of the cell's enclosure of f; delta = 0)"}.get(g.relation_used, "")
+        if g.relation_reason is not None:
+            used = f"the paper's (eps, delta) relation ({g.relation_reason})"
         rows.append(("relation", f"{g.relation}: {used}" if g.relation == "auto" else used))
     rows += [_margin_row(g), ("delta", _fmt_delta(g))]
     if g is not None and g.deviation is not None:
@@ -116,6 +118,8 @@ def _margin_row(g: GridReport | None) -> tuple[str, str]:
         steps = len(g.label_margins) - 1
         return ("label margins", f"step 0: {_fmt(list(g.label_margins[0]))}, step {steps}: "
                                  f"{_fmt(list(g.label_margins[-1]))} (reach relation)")
+    if g.precision_choice is not None:
+        return ("eps", f"{_fmt(list(g.eps))} (computed: {g.precision_choice})")
     return ("eps", _fmt(list(g.eps)))
 
 

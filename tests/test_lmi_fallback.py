@@ -1,0 +1,148 @@
+"""``relation = "auto"`` where the delta = 0 relation is refused: the paper's relation, precisions chosen.
+
+The refused regime: an unstable ``A`` whose input moves the state by less than a snap error per
+step (``|B| max|u| < |A| deviation``), so that no gain holds the tracking error in an invariant
+set within U (``docs/theory/reach_relation.md``, section 9).
+"""
+
+import numpy as np
+import pytest
+from scipy.stats import binomtest
+
+from stochsynth.abstraction import Grid
+from stochsynth.abstraction.kernels import kernel_deviation
+from stochsynth.errors import CaseFileError, InfeasiblePrecisionError, InvalidValueError
+from stochsynth.model import LinearStochasticSystem
+from stochsynth.similarity import lmi_precisions, quantify
+from stochsynth.workflow import format_summary, parse_case, report_to_json, run_case
+
+REFUSED = "delta = 0 refused: no interface gain gives a usable reach relation"
+
+
+def refused_data(*, relation=None, eps=None, start=None, simulate=True) -> dict:
+    """``x+ = 1.1 x + 0.1 u + 0.6 w`` on [-5, 5], U = [-1, 1], 50 exact cells (deviation 0.1: deadbeat's
+    reach 1.1 exceeds U); ``!bad U goal`` with goal [3, 4], bad [4, 5], from x0 = 1."""
+    grid = {"cells": [50], "inputs": [5], "kernel": "exact"}
+    if relation is not None:
+        grid["relation"] = relation
+    if eps is not None:
+        grid.update(eps=eps, K="auto")
+    if start is not None:
+        grid["start"] = start
+    data = {"name": "refused", "x0": [1.0],
+            "system": {"A": [[1.1]], "B": [[0.1]], "Bw": [[0.6]], "states": {"lower": [-5.0], "upper": [5.0]},
+                       "inputs": {"lower": [-1.0], "upper": [1.0]}},
+            "regions": {"goal": {"lower": [3.0], "upper": [4.0]}, "bad": {"lower": [4.0], "upper": [5.0]}},
+            "spec": {"formula": "!bad U goal"}, "grid": grid,
+            "synthesis": {"tolerance": 1e-7, "max_iterations": 3000}}
+    if simulate:
+        data["simulate"] = {"runs": 2000, "horizon": 300, "seed": 1}
+    return data
+
+
+def refused_case(**options):
+    return parse_case(refused_data(**options), source="refused")
+
+
+def _ladder():
+    """The precisions the fallback tries (its own function, on the case's system and kernel deviation)."""
+    case = refused_case()
+    choice = lmi_precisions(case.system, kernel_deviation(Grid(case.system.states, (50,)), "exact"), K="auto")
+    return [list(choice.precisions)] + [[float(s.precisions[0])] for s in choice.singles]
+
+
+def test_the_fallback_certifies_at_least_every_lmi_case_of_its_precisions_and_at_most_the_closed_loop():
+    report = run_case(refused_case(), quiet=True)
+    g = report.grid
+    assert report.certified and g.relation == "auto" and g.relation_used == "lmi"
+    assert g.relation_reason.startswith(REFUSED) and "not Schur stable" in g.relation_reason
+    assert g.eps_source == "computed" and g.delta_source == "computed" and "eps_0" in g.precision_choice
+    bound = report.probability_x0
+    assert bound > 0.2  # a bound worth having (the closed loop succeeds in about 80%)
+    ladder = _ladder()
+    assert len(ladder) == 6 and len(ladder[0]) == 5
+    independent = {}
+    for eps in ladder:  # each set of precisions the fallback chose from, as its own relation = "lmi" case
+        lmi = run_case(refused_case(eps=eps, simulate=False), quiet=True)
+        assert lmi.certified
+        independent[tuple(eps)] = lmi
+        assert bound >= lmi.probability_x0 - 1e-12, eps
+    kept = independent[tuple(g.eps)]  # the one kept is the case naming its precisions, number for number
+    assert bound == kept.probability_x0 and g.delta == kept.grid.delta and g.K == kept.grid.K
+    sim = report.simulation
+    assert bound <= binomtest(sim.successes, sim.runs).proportion_ci(0.999, method="exact").high
+    assert report.simulation_result.diagnostics["inputs_outside_U"] == 0
+
+
+def test_the_report_says_what_happened():
+    report = run_case(refused_case(simulate=False), quiet=True)
+    summary = format_summary(report)
+    row = next(line for line in summary.splitlines() if line.strip().startswith("relation"))
+    assert f"auto: the paper's (eps, delta) relation ({REFUSED}" in row
+    eps_row = next(line for line in summary.splitlines() if line.strip().startswith("eps "))
+    assert "(computed: the ladder eps = [" in eps_row and "the bound at x0 with each" in eps_row
+    data = report_to_json(report)["grid"]
+    assert data["relation_used"] == "lmi" and data["relation_reason"].startswith(REFUSED)
+    assert data["eps"] == list(report.grid.eps) and data["eps_source"] == "computed"
+
+
+def test_without_x0_the_layers_are_quantified_together():
+    data = {k: v for k, v in refused_data(simulate=False).items() if k != "x0"}
+    report = run_case(parse_case(data), quiet=True)
+    assert report.grid.relation_used == "lmi" and report.certified and len(report.grid.eps) == 5
+    assert report.probability_x0 is None and "the bound at x0" not in report.grid.precision_choice
+
+
+def test_an_explicit_reach_relation_and_a_point_start_still_refuse_in_one_line():
+    with pytest.raises(CaseFileError, match=r"relation = 'reach', K: no interface gain") as info:
+        run_case(refused_case(relation="reach"), quiet=True)
+    assert "\n" not in str(info.value)
+    with pytest.raises(CaseFileError, match=r"relation = 'auto': the delta = 0 relation is refused \(no interface "
+                                            r"gain.*start = 'point' needs it") as info:
+        run_case(refused_case(start="point"), quiet=True)
+    assert "\n" not in str(info.value)
+
+
+def test_both_relations_impossible_is_one_line_naming_both_reasons():
+    # axis 1: unstable, no input and no noise: no gain stabilises it, no noise shift can pull it back
+    data = refused_data(simulate=False)
+    data.update(x0=[0.0, 0.0], regions={"goal": {"lower": [3.0, -1.0], "upper": [4.0, 1.0]},
+                                         "bad": {"lower": [4.0, -1.0], "upper": [5.0, 1.0]}})
+    data["grid"] = {"cells": [20, 20], "inputs": [3], "kernel": "exact"}
+    data["system"] = {"A": [[1.1, 0.0], [0.0, 0.5]], "B": [[0.0], [1.0]], "Bw": [[0.0], [0.6]],
+                      "states": {"lower": [-5.0, -5.0], "upper": [5.0, 5.0]}, "inputs": {"lower": [-1.0], "upper": [1.0]}}
+    with pytest.raises(CaseFileError) as info:
+        run_case(parse_case(data), quiet=True)
+    message = str(info.value)
+    assert "\n" not in message
+    assert "[grid] relation = 'auto': the delta = 0 relation is refused (no interface gain" in message
+    assert "not Schur stable" in message
+    assert "and the paper's (eps, delta) relation too (no precision is certified by Lemma A.1" in message
+
+
+def test_the_ladder_spans_twice_the_smallest_certified_precision_each_rung_certified():
+    case = refused_case()
+    deviation = [0.1]
+    choice = lmi_precisions(case.system, deviation, K="auto")
+    eps = np.asarray(choice.precisions)
+    np.testing.assert_allclose(eps / choice.smallest, 2.0 ** (np.arange(5) / 4), rtol=1e-12)
+    # no precision much below eps_0 is certified; eps_0 is (with the gain chosen for it)
+    assert choice.smallest <= 0.1 * 1.02
+    for single in choice.singles:
+        again = quantify(case.system, deviation, single.precisions, K=single.K)
+        np.testing.assert_array_equal(again.delta_matrix, single.delta_matrix)
+    assert choice.joint.delta_matrix.shape == (5, 5) and np.all(choice.joint.delta_matrix < 1)
+    assert choice.candidates() == (choice.joint, *choice.singles)
+    one = lmi_precisions(case.system, deviation, K="auto", rungs=1)
+    assert one.precisions == (one.smallest,) and one.candidates() == (one.joint,)
+
+
+def test_lmi_precisions_refuses_bad_options_and_an_impossible_relation_in_one_line():
+    s = LinearStochasticSystem(A=[[1.1]], B=[[0.1]], Bw=[[0.3]], states=([-5.0], [5.0]), inputs=([-1.0], [1.0]))
+    for kwargs, fragment in (({"K": "lqr"}, "K must be 'auto'"), ({"rungs": 0}, "rungs must be"),
+                             ({"span": 0.5}, "span must be"), ({"ceiling": -1.0}, "ceiling must be")):
+        with pytest.raises(InvalidValueError, match=fragment):
+            lmi_precisions(s, [0.1], **{"K": "auto", **kwargs})
+    with pytest.raises(InfeasiblePrecisionError, match=r"no precision up to 0\.05 \(the ceiling\) .*the given K") as info:
+        lmi_precisions(s, [0.1], K=[[0.0]], ceiling=0.05)  # below the deviation
+    assert "\n" not in str(info.value) and info.value.smallest_feasible == np.inf
