@@ -1,8 +1,9 @@
-"""``relation = "auto"`` where the delta = 0 relation is refused: the paper's relation, precisions chosen.
+"""``relation = "auto"`` and the paper's relation: instead of a refused delta = 0 relation, beside a weak one.
 
 The refused regime: an unstable ``A`` whose input moves the state by less than a snap error per
 step (``|B| max|u| < |A| deviation``), so that no gain holds the tracking error in an invariant
-set within U (``docs/theory/reach_relation.md``, section 9).
+set within U; with a horizon the same system has a delta = 0 relation, whose per-step error boxes
+grow past the regions (weak).  ``docs/theory/reach_relation.md``, section 9.
 """
 
 import numpy as np
@@ -17,11 +18,12 @@ from stochsynth.similarity import lmi_precisions, quantify
 from stochsynth.workflow import format_summary, parse_case, report_to_json, run_case
 
 REFUSED = "delta = 0 refused: no interface gain gives a usable reach relation"
+WEAK = "delta = 0's label margins take 1.54 times the narrowest region's width"
 
 
-def refused_data(*, relation=None, eps=None, start=None, simulate=True) -> dict:
+def refused_data(*, relation=None, eps=None, start=None, simulate=True, x0=1.0, horizon=None) -> dict:
     """``x+ = 1.1 x + 0.1 u + 0.6 w`` on [-5, 5], U = [-1, 1], 50 exact cells (deviation 0.1: deadbeat's
-    reach 1.1 exceeds U); ``!bad U goal`` with goal [3, 4], bad [4, 5], from x0 = 1."""
+    reach 1.1 exceeds U); ``!bad U goal`` with goal [3, 4], bad [4, 5]."""
     grid = {"cells": [50], "inputs": [5], "kernel": "exact"}
     if relation is not None:
         grid["relation"] = relation
@@ -29,14 +31,16 @@ def refused_data(*, relation=None, eps=None, start=None, simulate=True) -> dict:
         grid.update(eps=eps, K="auto")
     if start is not None:
         grid["start"] = start
-    data = {"name": "refused", "x0": [1.0],
+    data = {"name": "refused", "x0": [x0],
             "system": {"A": [[1.1]], "B": [[0.1]], "Bw": [[0.6]], "states": {"lower": [-5.0], "upper": [5.0]},
                        "inputs": {"lower": [-1.0], "upper": [1.0]}},
             "regions": {"goal": {"lower": [3.0], "upper": [4.0]}, "bad": {"lower": [4.0], "upper": [5.0]}},
             "spec": {"formula": "!bad U goal"}, "grid": grid,
             "synthesis": {"tolerance": 1e-7, "max_iterations": 3000}}
+    if horizon is not None:
+        data["spec"]["horizon"] = horizon
     if simulate:
-        data["simulate"] = {"runs": 2000, "horizon": 300, "seed": 1}
+        data["simulate"] = {"runs": 2000, "horizon": 300 if horizon is None else horizon, "seed": 1}
     return data
 
 
@@ -51,27 +55,62 @@ def _ladder():
     return [list(choice.precisions)] + [[float(s.precisions[0])] for s in choice.singles]
 
 
-def test_the_fallback_certifies_at_least_every_lmi_case_of_its_precisions_and_at_most_the_closed_loop():
-    report = run_case(refused_case(), quiet=True)
+@pytest.mark.parametrize(("options", "reason", "lowest"), [({}, REFUSED, 0.2), ({"x0": 2.5, "horizon": 5}, WEAK, 0.45)],
+                         ids=["refused", "weak"])
+def test_auto_certifies_at_least_every_relation_it_chose_from_and_at_most_the_closed_loop(options, reason, lowest):
+    report = run_case(refused_case(**options), quiet=True)
     g = report.grid
     assert report.certified and g.relation == "auto" and g.relation_used == "lmi"
-    assert g.relation_reason.startswith(REFUSED) and "not Schur stable" in g.relation_reason
+    assert g.relation_reason.startswith(reason)
     assert g.eps_source == "computed" and g.delta_source == "computed" and "eps_0" in g.precision_choice
     bound = report.probability_x0
-    assert bound > 0.2  # a bound worth having (the closed loop succeeds in about 80%)
+    assert bound > lowest  # a bound worth having (the closed loop: about 80% and 90%)
     ladder = _ladder()
     assert len(ladder) == 6 and len(ladder[0]) == 5
     independent = {}
-    for eps in ladder:  # each set of precisions the fallback chose from, as its own relation = "lmi" case
-        lmi = run_case(refused_case(eps=eps, simulate=False), quiet=True)
+    for eps in ladder:  # each set of precisions it chose from, as its own relation = "lmi" case
+        lmi = run_case(refused_case(eps=eps, simulate=False, **options), quiet=True)
         assert lmi.certified
         independent[tuple(eps)] = lmi
         assert bound >= lmi.probability_x0 - 1e-12, eps
     kept = independent[tuple(g.eps)]  # the one kept is the case naming its precisions, number for number
     assert bound == kept.probability_x0 and g.delta == kept.grid.delta and g.K == kept.grid.K
+    if reason == WEAK:  # and the delta = 0 relation it was computed beside, as its own case
+        reach = run_case(refused_case(relation="reach", simulate=False, **options), quiet=True)
+        assert reach.certified and reach.grid.relation_used == "reach" and bound > reach.probability_x0 + 0.1
+        assert f"delta = 0 {reach.probability_x0:.4g}" in g.precision_choice
     sim = report.simulation
     assert bound <= binomtest(sim.successes, sim.runs).proportion_ci(0.999, method="exact").high
     assert report.simulation_result.diagnostics["inputs_outside_U"] == 0
+
+
+def test_a_delta_0_relation_that_is_not_weak_is_computed_alone():
+    report = run_case(refused_case(x0=2.5, horizon=3, simulate=False), quiet=True)  # margins 0.36 of the goal's 1
+    g = report.grid
+    assert g.relation_used == "reach" and g.relation_reason is None and g.precision_choice is None
+
+
+def test_beside_a_weak_delta_0_relation_that_certifies_more_it_is_kept():
+    """Section 9's plane with a horizon of 10: delta = 0's margins 0.60 at step 10 (1.2 of the goal's width)."""
+    data = {"name": "plane", "x0": [2.5, -0.5],
+            "system": {"A": [[1.02, 0.0], [0.0, 1.02]], "B": [[0.045, 0.0], [0.0, 0.045]],
+                       "Bw": [[0.3, 0.0], [0.0, 0.3]], "states": {"lower": [-5.0, -5.0], "upper": [5.0, 5.0]},
+                       "inputs": {"lower": [-1.0, -1.0], "upper": [1.0, 1.0]}},
+            "regions": {"p1": {"lower": [3.0, -1.0], "upper": [5.0, 0.0]}, "p2": {"lower": [3.0, 0.0], "upper": [5.0, 1.0]}},
+            "spec": {"formula": "!p2 U p1", "horizon": 10},
+            "grid": {"cells": [101, 101], "inputs": [3, 3], "kernel": "exact"}}
+    report = run_case(parse_case(data), quiet=True)
+    g = report.grid
+    assert g.relation_used == "reach" and g.relation_reason.startswith("delta = 0's label margins take 1.2 times")
+    reach = run_case(parse_case({**data, "grid": {**data["grid"], "relation": "reach"}}), quiet=True)
+    assert report.probability_x0 == reach.probability_x0 > 0.15
+    tried = g.precision_choice.split("the bound at x0 with each (the largest kept): ")[1].split(", [")
+    bounds = [float(item.rsplit(" ", 1)[1]) for item in tried]
+    assert len(bounds) == 7 and tried[0].startswith("delta = 0 ") and max(bounds) == bounds[0] > bounds[1]
+    summary = format_summary(report)
+    assert "auto: delta = 0 (reach relation) (delta = 0's label margins" in summary
+    row = next(line for line in summary.splitlines() if line.strip().startswith("paper's relation"))
+    assert "computed beside it: the ladder eps = [" in row
 
 
 def test_the_report_says_what_happened():

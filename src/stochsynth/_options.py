@@ -60,8 +60,9 @@ __all__ = [
 ]
 
 Kernel = Literal["tensor", "exact"]
-#: ``"auto"``: the tightest relation the tool can prove (today the delta = 0 reach relation with
-#: a chosen gain); ``"lmi"``: the paper's (eps, delta) relations of Lemma A.1; ``"reach"``: delta = 0.
+#: ``"auto"``: the tightest relation the tool can prove (the delta = 0 reach relation with a chosen
+#: gain; the paper's relation, precisions chosen, where that is refused or its margins outgrow the
+#: regions); ``"lmi"``: the paper's (eps, delta) relations of Lemma A.1; ``"reach"``: delta = 0.
 Relation = Literal["auto", "lmi", "reach"]
 #: Where a case's bound at x0 comes from: x0's grid cell, or an exact first step from x0
 #: (:func:`stochsynth.synthesis.point_start`; reach relation only).

@@ -73,6 +73,14 @@ class GainChoice:
     input_share_left: np.ndarray
     region_scale: np.ndarray
 
+    @property
+    def margin_share(self) -> float:
+        """``max_k 2 r_k / L_k`` of the chosen gain: the largest share of the narrowest region's width on
+        an output axis that the label margins take (at least 1: that region has no robust interior at
+        the relation's widest step)."""
+        margins = np.asarray(self.chosen.label_margins, dtype=float)
+        return float(np.max(2.0 * margins / self.region_scale, initial=0.0))
+
     def explain(self) -> str:
         """One line: the gain chosen, its margins and the input reserve, and how many were tried."""
         c = self.chosen

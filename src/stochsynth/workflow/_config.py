@@ -51,7 +51,9 @@ class GridConfig:
         ``"lmi"``: (eps, delta) relations of Lemma A.1 (the paper; the default when ``eps`` is
         named); ``"reach"``: delta = 0 with per-step error bounds, or an invariant error set for
         unbounded specifications (:func:`stochsynth.reach_relation`); ``"auto"`` (the default):
-        the tightest the tool can prove, today the reach relation with a chosen gain.
+        the tightest the tool can prove: the reach relation with a chosen gain, and the paper's
+        relation with precisions chosen by the tool instead where the reach relation is refused, or
+        beside it where its label margins outgrow the narrowest region (the larger bound at x0 kept).
     eps : ndarray, shape (NR,)
         One output precision per homogeneous layer (``[0.0]``, unused, with ``"reach"``).
     delta : ndarray, shape (NR, NR) or None

@@ -221,8 +221,10 @@ class GridReport:
     relation_used : {"lmi", "reach", "robust"}
         The relation that gave the bound (``"robust"``: a nonlinear system's robust abstraction).
     relation_reason : str or None
-        Why ``"auto"`` used the paper's relation (``"delta = 0 refused: ..."``, the refusal of
-        every gain tried); ``None`` when it used its first choice or the case named the relation.
+        Why ``"auto"`` computed the paper's relation: instead of the delta = 0 one
+        (``"delta = 0 refused: ..."``, the refusal of every gain tried), or beside it
+        (``"delta = 0's label margins take ... times the narrowest region's width ..."``, the larger
+        bound at x0 kept); ``None`` when it computed only the delta = 0 relation, or the case named one.
     label_margins : tuple of tuple of float or None
         With the reach relation: the output half-widths of the labels at steps ``0..N`` (``0``
         only, for an unbounded relation).
@@ -238,8 +240,9 @@ class GridReport:
     eps_source : {"case file", "computed"}
         ``"computed"``: chosen by the tool (``"auto"``) or a reach relation's margin.
     precision_choice : str or None
-        How the tool chose the precisions (``"auto"`` falling back to the paper's relation:
-        :meth:`stochsynth.similarity.PrecisionChoice.explain`); ``None`` otherwise.
+        With ``relation_reason``: how the tool chose the paper's precisions
+        (:meth:`stochsynth.similarity.PrecisionChoice.explain`) and the bound at x0 of every relation
+        tried; ``None`` otherwise.
     delta : tuple of tuple of float
         The ``(NR, NR)`` delta used.
     delta_source : {"computed", "case file"}

@@ -26,11 +26,12 @@ from ..errors import CaseFileError, InfeasiblePrecisionError, InputMarginError, 
 from ..export import ExportLimits, check_limits, export_prism
 from ..model import LinearStochasticSystem, NonlinearStochasticSystem
 from ..roadmap import build_roadmap
-from ..similarity import interface_gain, lmi_precisions, quantify, reach_gain, reach_relation, waypoint_bound
+from ..similarity import ReachRelation, interface_gain, quantify, reach_gain, reach_relation, waypoint_bound
 from ..simulation import simulate
 from ..spec import scltl_to_dfa
 from ..synthesis import GridLayers, SynthesisProblem, first_label_state, optimum_bounds, point_start, synthesize
 from ._config import Case, GridConfig, SimulateConfig, WaypointConfig
+from ._relation_choice import beside_choice, fallback_choice
 from ._report import RunReport, SimulationSummary
 from ._report_build import build_report
 from ._report_files import write_json
@@ -40,7 +41,7 @@ if TYPE_CHECKING:
     from ..abstraction import GridAbstraction
     from ..model import Box
     from ..roadmap import WaypointRoadmap
-    from ..similarity import PrecisionChoice, ReachRelation, SimilarityResult
+    from ..similarity import PrecisionChoice, SimilarityResult
     from ..simulation import SimulationResult
     from ..spec import DFA
     from ..synthesis import OptimumBounds, PointStart, SynthesisResult
@@ -59,7 +60,7 @@ class _State:
     reach: ReachRelation | None = None
     relation_reason: str | None = None
     precision_choice: PrecisionChoice | None = None
-    selection: tuple[tuple[tuple[float, ...], float], ...] = ()
+    selection: tuple[tuple[str, float], ...] = ()
     roadmap: WaypointRoadmap | None = None
     eps_w_computed: float | None = None
     result: SynthesisResult | None = None
@@ -150,34 +151,21 @@ def _reach(case: Case, g: GridConfig) -> ReachRelation:
 
 
 def _stage_reach(case: Case, g: GridConfig, state: _State) -> None:
-    """The delta = 0 relation; where ``"auto"`` finds it refused, the paper's relation instead."""
+    """The delta = 0 relation; under ``"auto"`` the paper's relation instead where it is refused, or
+    beside it where it is weak (the synthesis keeps the larger bound at x0)."""
 
     try:
         state.reach = _reach(case, g)
     except (InputMarginError, InvalidValueError) as exc:
         if g.relation != "auto":
             raise CaseFileError(f"{case.path or case.name}: [grid] relation = {g.relation!r}, K: {exc}") from exc
-        _stage_fallback(case, g, state, refused=str(exc))
-
-
-def _stage_fallback(case: Case, g: GridConfig, state: _State, *, refused: str) -> None:
-    """``relation = "auto"`` with the delta = 0 relation refused: Lemma A.1's layers, their precisions
-    chosen by the tool (:func:`lmi_precisions`) and certified as a case naming them as ``eps`` is."""
-
-    where = f"{case.path or case.name}: [grid] relation = 'auto'"
-    if g.start == "point":
-        raise CaseFileError(f"{where}: the delta = 0 relation is refused ({refused}), and start = 'point' needs it "
-                            "(the paper's (eps, delta) relation has no point start)")
-    deviation = kernel_deviation(Grid(g.region, g.cells), g.kernel, g.sublattice)
-    K = g.K if isinstance(g.K, str) or (g.K is not None and np.any(g.K)) else None
-    try:
-        choice = lmi_precisions(_linear(case), deviation, K=K)
-    except (InfeasiblePrecisionError, SolverError, InvalidValueError) as exc:
-        raise CaseFileError(f"{where}: the delta = 0 relation is refused ({refused}), and the paper's (eps, delta) "
-                            f"relation too ({exc})") from exc
-    state.similarity = state.similarity_used = choice.joint
-    state.precision_choice = choice
-    state.relation_reason = f"delta = 0 refused: {refused}"
+        state.precision_choice = fallback_choice(case, g, refused=str(exc))
+        state.similarity = state.similarity_used = state.precision_choice.joint
+        state.relation_reason = f"delta = 0 refused: {exc}"
+        return
+    beside = beside_choice(case, g, state.reach)
+    if beside is not None:
+        state.precision_choice, state.relation_reason = beside
 
 
 def _stage_quantification(case: Case, g: GridConfig, state: _State) -> None:
@@ -247,16 +235,26 @@ def _stage_waypoints(case: Case, wp: WaypointConfig, state: _State) -> None:
 
 
 def _stage_synthesis(case: Case, state: _State) -> None:
-    """The synthesis; under ``"auto"``'s fallback with x0, once per candidate relation (the best kept)."""
+    """The synthesis; under ``"auto"`` with the paper's relation computed and x0, once per candidate
+    relation (the best kept)."""
 
     choice = state.precision_choice
-    if choice is None or case.x0 is None or len(choice.candidates()) == 1:
+    candidates = () if choice is None else ((state.reach,) if state.reach is not None else ()) + choice.candidates()
+    if len(candidates) < 2 or case.x0 is None:
         _synthesise(case, state)
     else:
-        _select_relation(case, state, choice.candidates())
+        _select_relation(case, state, candidates)
 
 
-def _select_relation(case: Case, state: _State, candidates: tuple[SimilarityResult, ...]) -> None:
+def _use(state: _State, relation: ReachRelation | SimilarityResult) -> None:
+    """Make ``relation`` the grid layers' relation of the next synthesis."""
+    if isinstance(relation, ReachRelation):
+        state.reach, state.similarity, state.similarity_used = relation, None, None
+    else:
+        state.reach, state.similarity, state.similarity_used = None, relation, relation
+
+
+def _select_relation(case: Case, state: _State, candidates: tuple[ReachRelation | SimilarityResult, ...]) -> None:
     """Each candidate relation's synthesis (an abstraction per input box, timed with the synthesis); the
     one whose bound at x0 is largest, certified first, is kept (each is a certified bound of its own
     controller, so the largest is too)."""
@@ -264,8 +262,8 @@ def _select_relation(case: Case, state: _State, candidates: tuple[SimilarityResu
     assert case.grid is not None and case.x0 is not None  # the fallback of a [grid], with x0
     built = {_box_key(_abstract_inputs(case, case.grid, state)): state.built_abstraction()}
     best, tried = None, []
-    for sim in candidates:
-        state.similarity = state.similarity_used = sim
+    for relation in candidates:
+        _use(state, relation)
         box = _abstract_inputs(case, case.grid, state)
         if _box_key(box) not in built:
             built[_box_key(box)] = _build_abstraction(case, box)
@@ -273,12 +271,16 @@ def _select_relation(case: Case, state: _State, candidates: tuple[SimilarityResu
         _synthesise(case, state)
         result = state.synthesis_result()
         score = (result.certified, float(result.probability(case.x0)))
-        tried.append((tuple(float(e) for e in sim.precisions), score[1]))
+        label = ("delta = 0" if isinstance(relation, ReachRelation)
+                 else "[" + ", ".join(f"{float(e):.4g}" for e in relation.precisions) + "]")
+        tried.append((label, score[1]))
         if best is None or score > best[0]:
-            best = (score, sim, state.abstraction, result)
+            best = (score, relation, state.abstraction, result)
+        if score == (True, 1.0):  # certified 1: none can do better
+            break
     assert best is not None  # at least two candidates
-    _, sim, state.abstraction, state.result = best
-    state.similarity = state.similarity_used = sim
+    _, relation, state.abstraction, state.result = best
+    _use(state, relation)
     state.selection = tuple(tried)
 
 

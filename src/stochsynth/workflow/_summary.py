@@ -95,10 +95,13 @@ def _relation_rows(g: GridReport | None) -> Rows:
         used = {"reach": "delta = 0 (reach relation)", "lmi": "(eps, delta) of Lemma A.1",
                 "robust": "robust abstraction of a nonlinear f (the state is in its cell; every step takes the "
                           "worst mean of the cell's enclosure of f; delta = 0)"}.get(g.relation_used, "")
-        if g.relation_reason is not None:
-            used = f"the paper's (eps, delta) relation ({g.relation_reason})"
+        if g.relation_reason is not None:  # "auto" chose between the two
+            used = {"reach": "delta = 0 (reach relation)", "lmi": "the paper's (eps, delta) relation"}[g.relation_used]
+            used += f" ({g.relation_reason})"
         rows.append(("relation", f"{g.relation}: {used}" if g.relation == "auto" else used))
     rows += [_margin_row(g), ("delta", _fmt_delta(g))]
+    if g is not None and g.precision_choice is not None and g.relation_used != "lmi":
+        rows.append(("paper's relation", f"computed beside it: {g.precision_choice}"))
     if g is not None and g.deviation is not None:
         rows.append(("deviation", f"{[round(float(v), 8) for v in g.deviation]} ({g.deviation_source})"))
     return rows

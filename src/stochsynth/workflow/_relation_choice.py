@@ -1,0 +1,79 @@
+"""``[grid] relation = "auto"``: when the paper's (eps, delta) relation is computed, instead of the
+delta = 0 relation (refused) or beside it (weak), and with which precisions.
+
+Theory and measurements: ``docs/theory/reach_relation.md``, section 9.
+"""
+
+from __future__ import annotations
+
+from typing import TYPE_CHECKING
+
+import numpy as np
+
+from ..abstraction import Grid
+from ..abstraction.kernels import kernel_deviation
+from ..errors import CaseFileError, InfeasiblePrecisionError, InvalidValueError, SolverError
+from ..model import LinearStochasticSystem
+from ..similarity import lmi_precisions
+
+if TYPE_CHECKING:
+    from ..similarity import PrecisionChoice, ReachRelation
+    from ._config import Case, GridConfig
+
+__all__: list[str] = []  # the run's stages only
+
+#: A delta = 0 relation whose label margins take at least this share of the narrowest region's width
+#: on an output axis (``GainChoice.margin_share``: that region has no robust interior at its widest
+#: step) gets the paper's relation computed beside it; below it the paper's relation was measured
+#: to certify less (section 9).
+WEAK_MARGIN_SHARE = 1.0
+
+
+def _precisions(case: Case, g: GridConfig) -> PrecisionChoice:
+    """:func:`lmi_precisions` on the kernel's deviation with the case's gain (``"auto"``: chosen per
+    quantification); raises the similarity's errors."""
+    assert isinstance(case.system, LinearStochasticSystem)  # the reader keeps a nonlinear system out
+    deviation = kernel_deviation(Grid(g.region, g.cells), g.kernel, g.sublattice)
+    K = g.K if isinstance(g.K, str) or (g.K is not None and np.any(g.K)) else None
+    return lmi_precisions(case.system, deviation, K=K)
+
+
+def fallback_choice(case: Case, g: GridConfig, *, refused: str) -> PrecisionChoice:
+    """The paper's relation where the delta = 0 relation is refused (``refused``: why).
+
+    Raises
+    ------
+    CaseFileError
+        One line naming both reasons, when the paper's relation is not certified either, or when the
+        case asks for a point start (delta = 0 only).
+    """
+    where = f"{case.path or case.name}: [grid] relation = 'auto'"
+    if g.start == "point":
+        raise CaseFileError(f"{where}: the delta = 0 relation is refused ({refused}), and start = 'point' needs it "
+                            "(the paper's (eps, delta) relation has no point start)")
+    try:
+        return _precisions(case, g)
+    except (InfeasiblePrecisionError, SolverError, InvalidValueError) as exc:
+        raise CaseFileError(f"{where}: the delta = 0 relation is refused ({refused}), and the paper's (eps, delta) "
+                            f"relation too ({exc})") from exc
+
+
+def beside_choice(case: Case, g: GridConfig, reach: ReachRelation) -> tuple[PrecisionChoice, str] | None:
+    """The paper's relation beside a weak delta = 0 relation, and why; ``None`` where it is not tried.
+
+    Tried under ``"auto"`` with a gain the tool chose, a cell start and an x0 (the bound the
+    candidates are compared by), when the relation's ``margin_share`` is at least
+    :data:`WEAK_MARGIN_SHARE`; a paper's relation that is not certified leaves the delta = 0 one alone.
+    """
+    choice = reach.gain_choice
+    if g.relation != "auto" or choice is None or g.start == "point" or case.x0 is None:
+        return None
+    share = choice.margin_share
+    if share < WEAK_MARGIN_SHARE:
+        return None
+    try:
+        precisions = _precisions(case, g)
+    except (InfeasiblePrecisionError, SolverError, InvalidValueError):
+        return None
+    return precisions, (f"delta = 0's label margins take {share:.3g} times the narrowest region's width, so the "
+                        "paper's relation was computed beside it; the larger bound at x0 kept")
