@@ -85,7 +85,9 @@ def test_auto_certifies_at_least_every_relation_it_chose_from_and_at_most_the_cl
 
 
 def test_a_delta_0_relation_that_is_not_weak_is_computed_alone():
-    report = run_case(refused_case(x0=2.5, horizon=3, simulate=False), quiet=True)  # margins 0.36 of the goal's 1
+    data = refused_data(simulate=False)
+    data["system"]["A"] = [[0.9]]  # stable: deadbeat's reach 0.9 fits U, margins 0.1 of the goal's width 1
+    report = run_case(parse_case(data), quiet=True)
     g = report.grid
     assert g.relation_used == "reach" and g.relation_reason is None and g.precision_choice is None
 

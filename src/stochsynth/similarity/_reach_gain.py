@@ -76,7 +76,7 @@ class GainChoice:
     @property
     def margin_share(self) -> float:
         """``max_k 2 r_k / L_k`` of the chosen gain: the largest share of the narrowest region's width on
-        an output axis that the label margins take (at least 1: that region has no robust interior at
+        an output axis that the label margins take (at 1 or more that region has no robust interior at
         the relation's widest step)."""
         margins = np.asarray(self.chosen.label_margins, dtype=float)
         return float(np.max(2.0 * margins / self.region_scale, initial=0.0))

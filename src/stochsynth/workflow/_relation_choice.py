@@ -23,10 +23,12 @@ if TYPE_CHECKING:
 __all__: list[str] = []  # the run's stages only
 
 #: A delta = 0 relation whose label margins take at least this share of the narrowest region's width
-#: on an output axis (``GainChoice.margin_share``: that region has no robust interior at its widest
-#: step) gets the paper's relation computed beside it; below it the paper's relation was measured
-#: to certify less (section 9).
-WEAK_MARGIN_SHARE = 1.0
+#: on an output axis (``GainChoice.margin_share``; at 1 that region has no robust interior at the
+#: relation's widest step) gets the paper's relation computed beside it.  Measured (section 9,
+#: ``benchmarks/results/fallback.md``): at shares of 0.66 to 36 the paper's relation certified more
+#: in 6 of 9 cases; at 0.2 and 0.25 less (0.038 against 0.234, 0.575 against 0.687); the shipped
+#: cases lie at 0.007 to 0.209.
+WEAK_MARGIN_SHARE = 0.5
 
 
 def _precisions(case: Case, g: GridConfig) -> PrecisionChoice:
