@@ -255,9 +255,9 @@ def _use(state: _State, relation: ReachRelation | SimilarityResult) -> None:
 
 
 def _select_relation(case: Case, state: _State, candidates: tuple[ReachRelation | SimilarityResult, ...]) -> None:
-    """Each candidate relation's synthesis (an abstraction per input box, timed with the synthesis); the
-    one whose bound at x0 is largest, certified first, is kept (each is a certified bound of its own
-    controller, so the largest is too)."""
+    """Each candidate relation's synthesis (an abstraction per input box, timed with the synthesis; the
+    best's and the last one kept for the next); the one whose bound at x0 is largest, certified first,
+    is kept (each is a certified bound of its own controller, so the largest is too)."""
 
     assert case.grid is not None and case.x0 is not None  # the fallback of a [grid], with x0
     built = {_box_key(_abstract_inputs(case, case.grid, state)): state.built_abstraction()}
@@ -265,9 +265,11 @@ def _select_relation(case: Case, state: _State, candidates: tuple[ReachRelation 
     for relation in candidates:
         _use(state, relation)
         box = _abstract_inputs(case, case.grid, state)
-        if _box_key(box) not in built:
-            built[_box_key(box)] = _build_abstraction(case, box)
-        state.abstraction = built[_box_key(box)]
+        cached = built.get(_box_key(box))
+        state.abstraction = cached if cached is not None else _build_abstraction(case, box)
+        built = {_box_key(box): state.abstraction}
+        if best is not None:
+            built[best[4]] = best[2]
         _synthesise(case, state)
         result = state.synthesis_result()
         score = (result.certified, float(result.probability(case.x0)))
@@ -275,11 +277,11 @@ def _select_relation(case: Case, state: _State, candidates: tuple[ReachRelation 
                  else "[" + ", ".join(f"{float(e):.4g}" for e in relation.precisions) + "]")
         tried.append((label, score[1]))
         if best is None or score > best[0]:
-            best = (score, relation, state.abstraction, result)
+            best = (score, relation, state.abstraction, result, _box_key(box))
         if score == (True, 1.0):  # certified 1: none can do better
             break
     assert best is not None  # at least two candidates
-    _, relation, state.abstraction, state.result = best
+    _, relation, state.abstraction, state.result, _ = best
     _use(state, relation)
     state.selection = tuple(tried)
 
