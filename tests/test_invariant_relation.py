@@ -338,7 +338,12 @@ def test_auto_certifies_at_least_the_papers_relation_and_at_most_the_closed_loop
     rng = np.random.default_rng(100 + seed)
     base = _random_case(rng)
     report = run_case(parse_case(base, source="random"), quiet=True)
-    assert report.grid.relation == "auto" and report.grid.relation_used == "reach" and report.certified
+    assert report.grid.relation == "auto" and report.certified
+    # the paper's relation is used only where it was computed beside a weak delta = 0 one and certified more
+    g = report.grid
+    assert g.relation_used == "reach" or g.relation_reason.startswith("delta = 0's label margins take")
+    alone = run_case(parse_case({**base, "grid": {**base["grid"], "relation": "reach"}}, source="random"), quiet=True)
+    assert alone.grid.relation_used == "reach" and report.probability_x0 >= alone.probability_x0
     sim = report.simulation
     hi = binomtest(sim.successes, sim.runs).proportion_ci(0.999, method="exact").high
     assert report.probability_x0 <= hi
