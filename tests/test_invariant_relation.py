@@ -196,6 +196,8 @@ def test_pole_placement_at_an_eigenvalue_of_A_and_without_controllability():
     np.testing.assert_allclose(np.sort(np.linalg.eigvals(A + B @ K).real), [0.81, 0.9], atol=1e-9)
     # x2 is not controllable (its eigenvalue 2 stays): no gain places {0.5, 0.4}
     assert place_real_poles(np.diag([0.5, 2.0]), np.array([[1.0], [0.0]]), [0.5, 0.4]) is None
+    # every null vector has x1 = 0 there: V is singular in floating point (inv raised LinAlgError)
+    assert place_real_poles(np.diag([1.1, 0.5]), np.array([[0.0], [1.0]]), [0.1, 0.09]) is None
 
 
 # -- the unbounded bound against an independent robust dynamic programme -----------------------------
@@ -336,7 +338,12 @@ def test_auto_certifies_at_least_the_papers_relation_and_at_most_the_closed_loop
     rng = np.random.default_rng(100 + seed)
     base = _random_case(rng)
     report = run_case(parse_case(base, source="random"), quiet=True)
-    assert report.grid.relation == "auto" and report.grid.relation_used == "reach" and report.certified
+    assert report.grid.relation == "auto" and report.certified
+    # the paper's relation is used only where it was computed beside a weak delta = 0 one and certified more
+    g = report.grid
+    assert g.relation_used == "reach" or g.relation_reason.startswith("delta = 0's label margins take")
+    alone = run_case(parse_case({**base, "grid": {**base["grid"], "relation": "reach"}}, source="random"), quiet=True)
+    assert alone.grid.relation_used == "reach" and report.probability_x0 >= alone.probability_x0
     sim = report.simulation
     hi = binomtest(sim.successes, sim.runs).proportion_ci(0.999, method="exact").high
     assert report.probability_x0 <= hi

@@ -73,6 +73,14 @@ class GainChoice:
     input_share_left: np.ndarray
     region_scale: np.ndarray
 
+    @property
+    def margin_share(self) -> float:
+        """``max_k 2 r_k / L_k`` of the chosen gain: the largest share of the narrowest region's width on
+        an output axis that the label margins take (at 1 or more that region has no robust interior at
+        the relation's widest step)."""
+        margins = np.asarray(self.chosen.label_margins, dtype=float)
+        return float(np.max(2.0 * margins / self.region_scale, initial=0.0))
+
     def explain(self) -> str:
         """One line: the gain chosen, its margins and the input reserve, and how many were tried."""
         c = self.chosen
@@ -141,7 +149,10 @@ def place_real_poles(A, B, poles) -> np.ndarray | None:
         V, H = pairs[:n], pairs[n:]
         cond = np.linalg.cond(V)
         if np.isfinite(cond) and cond < best_cond:
-            best, best_cond = H @ np.linalg.inv(V), cond
+            try:
+                best, best_cond = H @ np.linalg.inv(V), cond
+            except np.linalg.LinAlgError:  # V singular in floating point: a pole (A, B) cannot move
+                continue
     if best is None or not np.all(np.isfinite(best)):
         return None
     placed = np.sort(np.linalg.eigvals(A + B @ best).real)

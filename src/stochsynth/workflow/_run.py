@@ -26,11 +26,12 @@ from ..errors import CaseFileError, InfeasiblePrecisionError, InputMarginError, 
 from ..export import ExportLimits, check_limits, export_prism
 from ..model import LinearStochasticSystem, NonlinearStochasticSystem
 from ..roadmap import build_roadmap
-from ..similarity import interface_gain, quantify, reach_gain, reach_relation, waypoint_bound
+from ..similarity import ReachRelation, interface_gain, quantify, reach_gain, reach_relation, waypoint_bound
 from ..simulation import simulate
 from ..spec import scltl_to_dfa
 from ..synthesis import GridLayers, SynthesisProblem, first_label_state, optimum_bounds, point_start, synthesize
 from ._config import Case, GridConfig, SimulateConfig, WaypointConfig
+from ._relation_choice import beside_choice, fallback_choice
 from ._report import RunReport, SimulationSummary
 from ._report_build import build_report
 from ._report_files import write_json
@@ -40,7 +41,7 @@ if TYPE_CHECKING:
     from ..abstraction import GridAbstraction
     from ..model import Box
     from ..roadmap import WaypointRoadmap
-    from ..similarity import ReachRelation, SimilarityResult
+    from ..similarity import PrecisionChoice, SimilarityResult
     from ..simulation import SimulationResult
     from ..spec import DFA
     from ..synthesis import OptimumBounds, PointStart, SynthesisResult
@@ -57,6 +58,9 @@ class _State:
     similarity: SimilarityResult | None = None
     similarity_used: SimilarityResult | None = None
     reach: ReachRelation | None = None
+    relation_reason: str | None = None
+    precision_choice: PrecisionChoice | None = None
+    selection: tuple[tuple[str, float], ...] = ()
     roadmap: WaypointRoadmap | None = None
     eps_w_computed: float | None = None
     result: SynthesisResult | None = None
@@ -133,21 +137,35 @@ def _quantify(case: Case, grid: GridConfig, deviation, K) -> SimilarityResult:
         raise CaseFileError(f"{case.path or case.name}: [grid] K: {exc}") from exc
 
 
-def _stage_reach(case: Case, g: GridConfig, state: _State) -> None:
+def _reach(case: Case, g: GridConfig) -> ReachRelation:
     """The delta = 0 relation on the kernel's deviation and the grid's half cell, its gain chosen
     unless the case gives one: per-step error bounds for a horizon, an invariant set without."""
 
     grid = Grid(g.region, g.cells)
     deviation, initial = kernel_deviation(grid, g.kernel, g.sublattice), 0.5 * np.asarray(grid.h, float)
     steps = None if case.horizon is None else case.horizon - (1 if g.start == "point" else 0)  # a point start's grid begins at x1
+    if isinstance(g.K, str):
+        return reach_gain(_linear(case), deviation, initial, steps=steps, regions=case.regions)
+    K = None if g.K is None or not np.any(np.asarray(g.K)) else g.K
+    return reach_relation(_linear(case), deviation, initial, steps=steps, K=K)
+
+
+def _stage_reach(case: Case, g: GridConfig, state: _State) -> None:
+    """The delta = 0 relation; under ``"auto"`` the paper's relation instead where it is refused, or
+    beside it where it is weak (the synthesis keeps the larger bound at x0)."""
+
     try:
-        if isinstance(g.K, str):
-            state.reach = reach_gain(_linear(case), deviation, initial, steps=steps, regions=case.regions)
-        else:
-            K = None if g.K is None or not np.any(np.asarray(g.K)) else g.K
-            state.reach = reach_relation(_linear(case), deviation, initial, steps=steps, K=K)
+        state.reach = _reach(case, g)
     except (InputMarginError, InvalidValueError) as exc:
-        raise CaseFileError(f"{case.path or case.name}: [grid] relation = {g.relation!r}, K: {exc}") from exc
+        if g.relation != "auto":
+            raise CaseFileError(f"{case.path or case.name}: [grid] relation = {g.relation!r}, K: {exc}") from exc
+        state.precision_choice = fallback_choice(case, g, refused=str(exc))
+        state.similarity = state.similarity_used = state.precision_choice.joint
+        state.relation_reason = f"delta = 0 refused: {exc}"
+        return
+    beside = beside_choice(case, g, state.reach)
+    if beside is not None:
+        state.precision_choice, state.relation_reason = beside
 
 
 def _stage_quantification(case: Case, g: GridConfig, state: _State) -> None:
@@ -217,6 +235,64 @@ def _stage_waypoints(case: Case, wp: WaypointConfig, state: _State) -> None:
 
 
 def _stage_synthesis(case: Case, state: _State) -> None:
+    """The synthesis; under ``"auto"`` with the paper's relation computed and x0, once per candidate
+    relation (the best kept)."""
+
+    choice = state.precision_choice
+    candidates = () if choice is None else ((state.reach,) if state.reach is not None else ()) + choice.candidates()
+    if len(candidates) < 2 or case.x0 is None:
+        _synthesise(case, state)
+    else:
+        _select_relation(case, state, candidates)
+
+
+def _use(state: _State, relation: ReachRelation | SimilarityResult) -> None:
+    """Make ``relation`` the grid layers' relation of the next synthesis."""
+    if isinstance(relation, ReachRelation):
+        state.reach, state.similarity, state.similarity_used = relation, None, None
+    else:
+        state.reach, state.similarity, state.similarity_used = None, relation, relation
+
+
+def _select_relation(case: Case, state: _State, candidates: tuple[ReachRelation | SimilarityResult, ...]) -> None:
+    """Each candidate relation's synthesis (an abstraction per input box, timed with the synthesis; the
+    best's and the last one kept for the next); the one whose bound at x0 is largest, certified first,
+    is kept (each is a certified bound of its own controller, so the largest is too)."""
+
+    assert case.grid is not None and case.x0 is not None  # the fallback of a [grid], with x0
+    built = {_box_key(_abstract_inputs(case, case.grid, state)): state.built_abstraction()}
+    best, tried = None, []
+    for relation in candidates:
+        _use(state, relation)
+        box = _abstract_inputs(case, case.grid, state)
+        cached = built.get(_box_key(box))
+        state.abstraction = cached if cached is not None else _build_abstraction(case, box)
+        built = {_box_key(box): state.abstraction}
+        if best is not None:
+            built[best[4]] = best[2]
+        _synthesise(case, state)
+        result = state.synthesis_result()
+        score = (result.certified, float(result.probability(case.x0)))
+        label = ("delta = 0" if isinstance(relation, ReachRelation)
+                 else "[" + ", ".join(f"{float(e):.4g}" for e in relation.precisions) + "]")
+        tried.append((label, score[1]))
+        if best is None or score > best[0]:
+            best = (score, relation, state.abstraction, result, _box_key(box))
+        if score == (True, 1.0):  # certified 1: none can do better
+            break
+    assert best is not None  # at least two candidates
+    _, relation, state.abstraction, state.result, _ = best
+    _use(state, relation)
+    state.selection = tuple(tried)
+
+
+def _box_key(box: Box | None) -> tuple | None:
+    """A box as a dictionary key (``None``: the system's input box)."""
+    return None if box is None else (tuple(np.asarray(box.lower).tolist()), tuple(np.asarray(box.upper).tolist()))
+
+
+def _synthesise(case: Case, state: _State) -> None:
+    """The synthesis problem of the stages so far, solved (and a point start's first step)."""
 
     grid = None if case.grid is None else _grid_layers(case, case.grid, state)
     operator = DEFAULT_WAYPOINT_OPERATOR if case.waypoints is None else case.waypoints.operator
