@@ -106,7 +106,7 @@ def test_beside_a_weak_delta_0_relation_that_certifies_more_it_is_kept():
     assert g.relation_used == "reach" and g.relation_reason.startswith("delta = 0's label margins take 1.2 times")
     reach = run_case(parse_case({**data, "grid": {**data["grid"], "relation": "reach"}}), quiet=True)
     assert report.probability_x0 == reach.probability_x0 > 0.15
-    tried = g.precision_choice.split("the bound at x0 with each (the largest kept): ")[1].split(", [")
+    tried = g.precision_choice.split("the bound at x0 with each (the largest certified one kept): ")[1].split(", [")
     bounds = [float(item.rsplit(" ", 1)[1]) for item in tried]
     assert len(bounds) == 7 and tried[0].startswith("delta = 0 ") and max(bounds) == bounds[0] > bounds[1]
     summary = format_summary(report)
@@ -181,9 +181,30 @@ def test_the_ladder_spans_twice_the_smallest_certified_precision_each_rung_certi
 def test_lmi_precisions_refuses_bad_options_and_an_impossible_relation_in_one_line():
     s = LinearStochasticSystem(A=[[1.1]], B=[[0.1]], Bw=[[0.3]], states=([-5.0], [5.0]), inputs=([-1.0], [1.0]))
     for kwargs, fragment in (({"K": "lqr"}, "K must be 'auto'"), ({"rungs": 0}, "rungs must be"),
-                             ({"span": 0.5}, "span must be"), ({"ceiling": -1.0}, "ceiling must be")):
-        with pytest.raises(InvalidValueError, match=fragment):
+                             ({"rungs": None}, "rungs must be"), ({"rungs": True}, "rungs must be"),
+                             ({"rungs": float("nan")}, "rungs must be"), ({"rungs": float("inf")}, "rungs must be"),
+                             ({"span": 0.5}, "span must be"), ({"span": "2"}, "span must be"),
+                             ({"span": None}, "span must be"), ({"ceiling": -1.0}, "ceiling must be"),
+                             ({"ceiling": "1"}, "ceiling must be")):
+        with pytest.raises(InvalidValueError, match=fragment) as bad:
             lmi_precisions(s, [0.1], **{"K": "auto", **kwargs})
+        assert "\n" not in str(bad.value)
     with pytest.raises(InfeasiblePrecisionError, match=r"no precision up to 0\.05 \(the ceiling\) .*the given K") as info:
         lmi_precisions(s, [0.1], K=[[0.0]], ceiling=0.05)  # below the deviation
     assert "\n" not in str(info.value) and info.value.smallest_feasible == np.inf
+
+
+def test_a_roadmap_without_waypoints_beside_the_grid_simulates():
+    """A waypoint layer whose roadmap keeps no waypoint (here its tubes are too wide for this line)
+    leaves the grid alone: the heterogeneous controller runs (its waypoint-to-grid table has no
+    column; reading it for every run raised numpy's IndexError), with the grid's bound and closed loop."""
+    from stochsynth.simulation import simulate
+
+    data = refused_data(simulate=False, eps=[0.10009765625])
+    data["waypoints"] = {"samples": 30, "steps": 3, "delta": 0.05, "K": [[-2.0]]}
+    report = run_case(parse_case(data, source="no-waypoints"), quiet=True)
+    assert report.result.problem.roadmap.n_waypoints == 0 and report.certified
+    out = simulate(report.result.problem.system, report.result.controller(), np.array([1.0]), runs=400,
+                   horizon=300, rng=np.random.default_rng(0))
+    assert out.successes > 0  # undecided runs (the undiscounted policy dawdles) count as failures here
+    assert report.probability_x0 <= binomtest(out.successes, out.runs).proportion_ci(0.999, method="exact").high

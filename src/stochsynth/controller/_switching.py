@@ -78,7 +78,10 @@ class HeterogeneousSwitching:
     def _waypoint_to_grid(self, state, idx, t, x, table) -> None:
         mem, _ = self.waypoint_mode.memory(state)
         ready = (state.mode[idx] == WAYPOINT_MODE) & ~state.switched[idx] & (mem.step[idx] == 0)
-        layer = np.where(ready, np.asarray(table[state.q[idx], mem.node[idx]], dtype=np.int64), -1)
+        layer = np.full(idx.shape, -1, dtype=np.int64)
+        if ready.any():  # read only the runs at a waypoint (a roadmap may have none: the table is empty)
+            at = idx[ready]
+            layer[ready] = np.asarray(table[state.q[at], mem.node[at]], dtype=np.int64)
         go = layer >= 0
         if not go.any():
             return

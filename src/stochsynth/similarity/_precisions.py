@@ -18,6 +18,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from .._validation import as_int, as_real
 from ..errors import InfeasiblePrecisionError, InvalidValueError, SolverError
 from ..model import LinearStochasticSystem
 from ._checks import check_deviation, check_K, check_system
@@ -57,6 +58,8 @@ class PrecisionChoice:
         The ladder's largest precision over ``eps_0`` (before rungs above ``ceiling`` are dropped).
     ceiling : float
         No rung above it is tried (an output error this large leaves no label certain).
+    gain_chosen : bool
+        ``K = "auto"``: every quantification chose its own gain (else all use the given one).
     """
 
     precisions: tuple[float, ...]
@@ -65,6 +68,7 @@ class PrecisionChoice:
     smallest: float
     span: float
     ceiling: float
+    gain_chosen: bool = True
 
     def candidates(self) -> tuple[SimilarityResult, ...]:
         """The relations to try: the layers together, then every rung alone (the first rung alone is
@@ -78,8 +82,9 @@ class PrecisionChoice:
         together = ", ".join(f"{d:.4g}" for d in np.diag(self.joint.delta_matrix))
         alone = ", ".join(f"{float(s.precisions[0]):.4g} -> {float(s.delta_matrix[0, 0]):.4g}" for s in self.singles)
         chosen = ", ".join(f"{e:.4g}" for e in self.precisions)
+        each = "each its own gain" if self.gain_chosen else "the case's gain"
         return (f"the ladder eps = [{chosen}] from eps_0 = {self.smallest:.4g} (the smallest precision certified) to "
-                f"{self.span:g} eps_0; together (one gain) delta_ii = [{together}]; alone (each its own gain) {alone}")
+                f"{self.span:g} eps_0; together (one gain) delta_ii = [{together}]; alone ({each}) {alone}")
 
 
 class _Layers:
@@ -170,13 +175,17 @@ def _joint(layers: _Layers, rungs: list[float]) -> tuple[list[float], Similarity
     return rungs, single
 
 
-def _check_ladder(rungs, span, ceiling) -> None:
-    if int(rungs) != rungs or rungs < 1:
-        raise InvalidValueError(f"rungs must be an integer >= 1, got {rungs!r}")
-    if not (math.isfinite(span) and span >= 1):
+def _check_ladder(rungs, span, ceiling) -> tuple[int, float, float | None]:
+    n = as_int("rungs", rungs, minimum=1, expected="an integer >= 1")
+    s = as_real("span", span, expected="a finite number >= 1")
+    if not (math.isfinite(s) and s >= 1):
         raise InvalidValueError(f"span must be a finite number >= 1, got {span!r}")
-    if ceiling is not None and not (math.isfinite(ceiling) and ceiling > 0):
+    if ceiling is None:
+        return n, s, None
+    c = as_real("ceiling", ceiling, expected="a finite number > 0")
+    if not (math.isfinite(c) and c > 0):
         raise InvalidValueError(f"ceiling must be a finite number > 0, got {ceiling!r}")
+    return n, s, c
 
 
 def lmi_precisions(system, deviation, *, K, rungs: int = DEFAULT_PRECISION_RUNGS,
@@ -232,13 +241,14 @@ def lmi_precisions(system, deviation, *, K, rungs: int = DEFAULT_PRECISION_RUNGS
     if isinstance(K, str) and K != "auto":
         raise InvalidValueError(f"K must be 'auto', a matrix or None, got {K!r}")
     K = K if isinstance(K, str) else check_K(system, K)
-    _check_ladder(rungs, span, ceiling)
-    top = _output_diameter(system) if ceiling is None else float(ceiling)
+    rungs, span, ceiling = _check_ladder(rungs, span, ceiling)
+    top = _output_diameter(system) if ceiling is None else ceiling
     layers = _Layers(system, deviation, K, lmi)
     name = "the output diameter of X" if ceiling is None else "the ceiling"
     eps0 = _smallest(layers, _output_lower_bound(system, deviation), top, name)
-    n = int(rungs)
-    ladder = [eps0] + [e for k in range(1, n) if (e := eps0 * float(span) ** (k / (n - 1))) <= top]
+    n = rungs
+    ladder = [eps0] + [e for k in range(1, n) if (e := eps0 * span ** (k / (n - 1))) <= top]
     kept, joint = _joint(layers, ladder)
     singles = tuple(s for e in ladder if (s := layers.single(e)) is not None)
-    return PrecisionChoice(tuple(float(e) for e in kept), joint, singles, float(eps0), float(span), top)
+    return PrecisionChoice(tuple(float(e) for e in kept), joint, singles, float(eps0), span, top,
+                           gain_chosen=isinstance(K, str))

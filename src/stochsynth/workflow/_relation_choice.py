@@ -60,12 +60,13 @@ def fallback_choice(case: Case, g: GridConfig, *, refused: str) -> PrecisionChoi
                             f"relation too ({exc})") from exc
 
 
-def beside_choice(case: Case, g: GridConfig, reach: ReachRelation) -> tuple[PrecisionChoice, str] | None:
+def beside_choice(case: Case, g: GridConfig, reach: ReachRelation) -> tuple[PrecisionChoice | None, str] | None:
     """The paper's relation beside a weak delta = 0 relation, and why; ``None`` where it is not tried.
 
     Tried under ``"auto"`` with a gain the tool chose, a cell start and an x0 (the bound the
     candidates are compared by), when the relation's ``margin_share`` is at least
-    :data:`WEAK_MARGIN_SHARE`; a paper's relation that is not certified leaves the delta = 0 one alone.
+    :data:`WEAK_MARGIN_SHARE`; a paper's relation that is not certified leaves the delta = 0 one alone
+    (``(None, why)``: the report says it was tried).
     """
     choice = reach.gain_choice
     if g.relation != "auto" or choice is None or g.start == "point" or case.x0 is None:
@@ -73,9 +74,9 @@ def beside_choice(case: Case, g: GridConfig, reach: ReachRelation) -> tuple[Prec
     share = choice.margin_share
     if share < WEAK_MARGIN_SHARE:
         return None
+    weak = f"delta = 0's label margins take {share:.3g} times the narrowest region's width, so the paper's relation"
     try:
         precisions = _precisions(case, g)
-    except (InfeasiblePrecisionError, SolverError, InvalidValueError):
-        return None
-    return precisions, (f"delta = 0's label margins take {share:.3g} times the narrowest region's width, so the "
-                        "paper's relation was computed beside it; the larger bound at x0 kept")
+    except (InfeasiblePrecisionError, SolverError, InvalidValueError) as exc:
+        return None, f"{weak} was tried beside it, not certified ({exc}); delta = 0 kept"
+    return precisions, f"{weak} was computed beside it; the larger bound at x0 kept"

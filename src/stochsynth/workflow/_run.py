@@ -275,7 +275,7 @@ def _select_relation(case: Case, state: _State, candidates: tuple[ReachRelation 
         score = (result.certified, float(result.probability(case.x0)))
         label = ("delta = 0" if isinstance(relation, ReachRelation)
                  else "[" + ", ".join(f"{float(e):.4g}" for e in relation.precisions) + "]")
-        tried.append((label, score[1]))
+        tried.append((label if result.certified else f"{label} (not certified)", score[1]))
         if best is None or score > best[0]:
             best = (score, relation, state.abstraction, result, _box_key(box))
         if score == (True, 1.0):  # certified 1: none can do better
