@@ -257,11 +257,13 @@ def test_slice_share_is_the_share_of_the_bounds_at_points_of_the_slice():
 
 
 # ------------------------------------------------------------------------------------------
-# the full shipped cases (each < 60 s on the development machine)
+# the full shipped cases (each < 60 s on the development machine); van_der_pol's full case (600 x 600
+# cells, 70 s of the suite's 10 minutes) is measured against its target by benchmarks/field.py
+# (docs/field_benchmarks.md: 0.7812 >= 0.5) and reduced in tests/test_nonlinear.py
 # ------------------------------------------------------------------------------------------
 @pytest.mark.slow
 @pytest.mark.parametrize("name", ["bas4d", "bas4d_variance", "integrator_chain_2", "integrator_chain_3",
-                                  "package_delivery_syscore", "van_der_pol", "patrol_robot"])
+                                  "package_delivery_syscore", "patrol_robot"])
 def test_full_case_bound_within_closed_loop(name):
     run = _run(name, reduced=False)
     assert run["certified"], run["reasons"]
@@ -277,7 +279,5 @@ def test_full_case_bound_within_closed_loop(name):
         assert run["share"] >= 0.35  # of the 3-D box: 0.369
     if name == "package_delivery_syscore":
         assert run["probability_x0"] >= 0.995  # issue target (the (eps, delta) relation of SySCoRe: 0.535)
-    if name == "van_der_pol":
-        assert run["probability_x0"] >= 0.5  # issue 22's target (closed loop about 0.8)
     if name == "patrol_robot":
         assert run["probability_x0"] >= 0.99 and run["share"] >= 0.8  # share of X certified >= 0.8
