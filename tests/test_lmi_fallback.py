@@ -208,3 +208,31 @@ def test_a_roadmap_without_waypoints_beside_the_grid_simulates():
                    horizon=300, rng=np.random.default_rng(0))
     assert out.successes > 0  # undecided runs (the undiscounted policy dawdles) count as failures here
     assert report.probability_x0 <= binomtest(out.successes, out.runs).proportion_ci(0.999, method="exact").high
+
+
+def test_a_candidate_without_memory_is_skipped_and_said_the_first_is_not(monkeypatch):
+    """A later candidate whose abstraction would not fit the memory (``MemoryBudgetError``) is skipped
+    and the report says so; the run keeps the best of the others, as certified as before.  Without a
+    candidate done yet the error stands (nothing to keep)."""
+    from stochsynth.errors import MemoryBudgetError
+    from stochsynth.workflow import _run
+
+    reference = run_case(refused_case(simulate=False), quiet=True)
+    real, calls = _run._build_abstraction, []
+
+    def second_too_large(case, box=None, cells=None):
+        calls.append(box)
+        if len(calls) == 2:
+            raise MemoryBudgetError("the abstraction needs about 9 GB, 1 GB available")
+        return real(case, box, cells)
+
+    monkeypatch.setattr(_run, "_build_abstraction", second_too_large)
+    report = run_case(refused_case(simulate=False), quiet=True)
+    assert report.certified and report.grid.relation_used == "lmi"
+    assert "(skipped: the abstraction needs about 9 GB" in report.grid.precision_choice
+    assert report.probability_x0 <= reference.probability_x0 + 1e-12  # one candidate fewer
+    calls.clear()
+    monkeypatch.setattr(_run, "_build_abstraction", lambda *a, **k: (_ for _ in ()).throw(
+        MemoryBudgetError("the abstraction needs about 9 GB, 1 GB available")))
+    with pytest.raises(MemoryBudgetError, match="9 GB"):
+        run_case(refused_case(simulate=False), quiet=True)

@@ -121,7 +121,7 @@ def _precision_choice(state: _State) -> str | None:
         return None
     text = choice.explain()
     if state.selection:
-        tried = ", ".join(f"{label} {bound:.4g}" for label, bound in state.selection)
+        tried = ", ".join(label if bound is None else f"{label} {bound:.4g}" for label, bound in state.selection)
         text += f"; the bound at x0 with each (the largest certified one kept): {tried}"
     return text
 

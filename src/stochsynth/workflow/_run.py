@@ -22,7 +22,14 @@ from .._threads import blas_threads
 from ..abstraction import Grid, InputGrid, RobustAbstraction, build_abstraction, build_robust_abstraction
 from ..abstraction.kernels import kernel_deviation
 from ..controller import load_controller
-from ..errors import CaseFileError, InfeasiblePrecisionError, InputMarginError, InvalidValueError, SolverError
+from ..errors import (
+    CaseFileError,
+    InfeasiblePrecisionError,
+    InputMarginError,
+    InvalidValueError,
+    MemoryBudgetError,
+    SolverError,
+)
 from ..export import ExportLimits, check_limits, export_prism
 from ..model import LinearStochasticSystem, NonlinearStochasticSystem
 from ..roadmap import build_roadmap
@@ -60,7 +67,7 @@ class _State:
     reach: ReachRelation | None = None
     relation_reason: str | None = None
     precision_choice: PrecisionChoice | None = None
-    selection: tuple[tuple[str, float], ...] = ()
+    selection: tuple[tuple[str, float | None], ...] = ()
     roadmap: WaypointRoadmap | None = None
     eps_w_computed: float | None = None
     result: SynthesisResult | None = None
@@ -265,16 +272,24 @@ def _select_relation(case: Case, state: _State, candidates: tuple[ReachRelation 
     for relation in candidates:
         _use(state, relation)
         box = _abstract_inputs(case, case.grid, state)
-        cached = built.get(_box_key(box))
-        state.abstraction = cached if cached is not None else _build_abstraction(case, box)
-        built = {_box_key(box): state.abstraction}
-        if best is not None:
-            built[best[4]] = best[2]
-        _synthesise(case, state)
-        result = state.synthesis_result()
-        score = (result.certified, float(result.probability(case.x0)))
+        key = _box_key(box)
         label = ("delta = 0" if isinstance(relation, ReachRelation)
                  else "[" + ", ".join(f"{float(e):.4g}" for e in relation.precisions) + "]")
+        if best is not None:  # only the best's abstraction and result stay while the next is built
+            state.result = state.abstraction = None
+            built = {k: v for k, v in built.items() if k in (key, best[4])}
+        try:
+            cached = built.get(key)
+            state.abstraction = cached if cached is not None else _build_abstraction(case, box)
+            built[key] = state.abstraction
+            _synthesise(case, state)
+        except MemoryBudgetError as exc:  # the candidates so far stand; this one is said to be skipped
+            if best is None:
+                raise
+            tried.append((f"{label} (skipped: {exc})", None))
+            continue
+        result = state.synthesis_result()
+        score = (result.certified, float(result.probability(case.x0)))
         tried.append((label if result.certified else f"{label} (not certified)", score[1]))
         if best is None or score > best[0]:
             best = (score, relation, state.abstraction, result, _box_key(box))
