@@ -16,7 +16,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from .._progress import progress_bar, wants_progress
-from ..errors import InvalidValueError
+from .._validation import as_int
 from ._grid_backup import ROUNDING_SLACK
 from ._operator import ProductOperator, Values
 from ._warm_start import LiveVector
@@ -142,16 +142,15 @@ def optimum_bounds(result, *, max_sweeps: int | None = None, progress: bool | No
     InvalidValueError
         ``max_sweeps`` not a positive integer.
     """
-    budget = max(40, result.stats.sweeps // 2) if max_sweeps is None else max_sweeps
-    if isinstance(budget, bool) or not isinstance(budget, (int, np.integer)) or budget < 1:
-        raise InvalidValueError(f"max_sweeps must be a positive integer, got {max_sweeps!r}")
+    budget = (max(40, result.stats.sweeps // 2) if max_sweeps is None else
+              as_int("max_sweeps", max_sweeps, minimum=1, expected="a positive integer"))
     values = result.values
     refused = _refusal(result)
     if refused is not None:
         return OptimumBounds(values, None, 0, refused)
-    bar = progress_bar(int(budget), enabled=wants_progress(progress), desc=_BAR_LABEL, unit="sweep")
+    bar = progress_bar(budget, enabled=wants_progress(progress), desc=_BAR_LABEL, unit="sweep")
     try:
-        return _unbounded(LiveVector(ProductOperator(result.problem)), values, int(budget), bar)
+        return _unbounded(LiveVector(ProductOperator(result.problem)), values, budget, bar)
     finally:
         if bar is not None:  # the last count shown, then the bar disappears
             bar.refresh()
