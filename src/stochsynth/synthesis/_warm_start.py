@@ -252,9 +252,10 @@ def solve_warm_start(operator: FixedPolicyOperator, solved: Values, discount: fl
     the decisions of that sweep, so ``L <= gamma T_pi(L)``: ``L`` is a sub-solution of the
     contraction ``gamma T_pi`` up to rounding.  :func:`lowered_sub_solution` lowers it by
     ``(ANDERSON_RESIDUAL + 2 s) / (1 - gamma)`` (about 3e-8 at ``gamma = 0.99999``) and checks it, so
-    nothing is assumed of ``L``; one sweep.  The solve discounts the waypoint values as the grid's,
-    so waypoints pass too (an iterate that discounted only the grid, as before, fails the check at
-    every positive waypoint value: the evaluation then starts from 0).
+    nothing is assumed of ``L``; one sweep.  The solve discounts the live waypoint values as the
+    grid's, so waypoints pass too.  An iterate that discounted only the grid (controller files
+    without ``waypoints_seeded``) may pass the check as well; such files are read as unseeded, so
+    their re-evaluation starts from 0 as their synthesis did.
 
     Parameters
     ----------
