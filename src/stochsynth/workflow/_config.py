@@ -22,7 +22,8 @@ from .._options import (
     Tube,
     WaypointOperator,
 )
-from ..abstraction import TensorSettings
+from ..abstraction import Grid, TensorSettings
+from ..abstraction.kernels import kernel_deviation
 from ..model import Box, LinearStochasticSystem, NonlinearStochasticSystem, RegionSet
 from ..roadmap import GoalSampler, RoadmapSampler, UniformSampler, WaypointTube
 from ..synthesis import Tolerance
@@ -109,6 +110,17 @@ class GridConfig:
         """The tensor kernel's settings of the case: its ``sublattice`` (a case file does not choose
         the convolution: the default)."""
         return TensorSettings(sublattice=self.sublattice)
+
+    def kernel_deviation(self) -> np.ndarray:
+        """The deviation of the kernel this grid names, on its cells (what every relation is computed for)."""
+        return kernel_deviation(Grid(self.region, self.cells), self.kernel, self.sublattice)
+
+    def given_gain(self):
+        """``K`` as the relations take it: ``"auto"``, a matrix with a nonzero entry, or ``None`` (none
+        given, or all zeros: no feedback)."""
+        if isinstance(self.K, str):
+            return self.K
+        return None if self.K is None or not np.any(np.asarray(self.K)) else self.K
 
 
 @dataclass(frozen=True, eq=False)

@@ -8,10 +8,6 @@ from __future__ import annotations
 
 from typing import TYPE_CHECKING
 
-import numpy as np
-
-from ..abstraction import Grid
-from ..abstraction.kernels import kernel_deviation
 from ..errors import CaseFileError, InfeasiblePrecisionError, InvalidValueError, SolverError
 from ..model import LinearStochasticSystem
 from ..similarity import lmi_precisions
@@ -35,9 +31,7 @@ def _precisions(case: Case, g: GridConfig) -> PrecisionChoice:
     """:func:`lmi_precisions` on the kernel's deviation with the case's gain (``"auto"``: chosen per
     quantification); raises the similarity's errors."""
     assert isinstance(case.system, LinearStochasticSystem)  # the reader keeps a nonlinear system out
-    deviation = kernel_deviation(Grid(g.region, g.cells), g.kernel, g.sublattice)
-    K = g.K if isinstance(g.K, str) or (g.K is not None and np.any(g.K)) else None
-    return lmi_precisions(case.system, deviation, K=K)
+    return lmi_precisions(case.system, g.kernel_deviation(), K=g.given_gain())
 
 
 def fallback_choice(case: Case, g: GridConfig, *, refused: str) -> PrecisionChoice:

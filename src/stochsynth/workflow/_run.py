@@ -20,7 +20,6 @@ import numpy as np
 from .._options import DEFAULT_WAYPOINT_OPERATOR, Switching
 from .._threads import blas_threads
 from ..abstraction import Grid, InputGrid, RobustAbstraction, build_abstraction, build_robust_abstraction
-from ..abstraction.kernels import kernel_deviation
 from ..controller import load_controller
 from ..errors import (
     CaseFileError,
@@ -148,12 +147,11 @@ def _reach(case: Case, g: GridConfig) -> ReachRelation:
     """The delta = 0 relation on the kernel's deviation and the grid's half cell, its gain chosen
     unless the case gives one: per-step error bounds for a horizon, an invariant set without."""
 
-    grid = Grid(g.region, g.cells)
-    deviation, initial = kernel_deviation(grid, g.kernel, g.sublattice), 0.5 * np.asarray(grid.h, float)
+    deviation, initial = g.kernel_deviation(), 0.5 * np.asarray(Grid(g.region, g.cells).h, float)
     steps = None if case.horizon is None else case.horizon - (1 if g.start == "point" else 0)  # a point start's grid begins at x1
-    if isinstance(g.K, str):
+    K = g.given_gain()
+    if isinstance(K, str):
         return reach_gain(_linear(case), deviation, initial, steps=steps, regions=case.regions)
-    K = None if g.K is None or not np.any(np.asarray(g.K)) else g.K
     return reach_relation(_linear(case), deviation, initial, steps=steps, K=K)
 
 
@@ -186,7 +184,7 @@ def _stage_quantification(case: Case, g: GridConfig, state: _State) -> None:
     if np.any(g.eps == 0):
         return
     K = g.K
-    kernel_dev = kernel_deviation(Grid(g.region, g.cells), g.kernel, g.sublattice)
+    kernel_dev = g.kernel_deviation()
     try:
         state.similarity = _quantify(case, g, kernel_dev, K)
     except (InfeasiblePrecisionError, SolverError) as exc:
