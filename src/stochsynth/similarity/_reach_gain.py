@@ -78,8 +78,7 @@ class GainChoice:
         """``max_k 2 r_k / L_k`` of the chosen gain: the largest share of the narrowest region's width on
         an output axis that the label margins take (at 1 or more that region has no robust interior at
         the relation's widest step)."""
-        margins = np.asarray(self.chosen.label_margins, dtype=float)
-        return float(np.max(2.0 * margins / self.region_scale, initial=0.0))
+        return _margin_share(np.asarray(self.chosen.label_margins, dtype=float), self.region_scale)
 
     def explain(self) -> str:
         """One line: the gain chosen, its margins and the input reserve, and how many were tried."""
@@ -194,8 +193,13 @@ def _try(system, deviation, initial, steps, name, K, scale, halfwidth) -> tuple[
     reach = np.asarray(rel.input_reach, dtype=float)
     with np.errstate(divide="ignore", invalid="ignore"):
         used = np.where(halfwidth > 0, reach / halfwidth, np.where(reach > 0, np.inf, 0.0))
-    score = float(np.max(2.0 * margins / scale, initial=0.0) + np.max(used, initial=0.0))
+    score = _margin_share(margins, scale) + float(np.max(used, initial=0.0))
     return GainCandidate(name, K, score, np.asarray(margins), reach), rel
+
+
+def _margin_share(margins: np.ndarray, scale: np.ndarray) -> float:
+    """``max_k 2 r_k / L_k``: the largest share of the narrowest region's width the margins take."""
+    return float(np.max(2.0 * margins / scale, initial=0.0))
 
 
 def reach_gain(system: LinearStochasticSystem, deviation, initial, *, steps: int | None, regions=None,
