@@ -22,11 +22,10 @@ from .._validation import as_int, as_real
 from ..errors import InfeasiblePrecisionError, InvalidValueError, SolverError
 from ..model import LinearStochasticSystem
 from ._checks import check_deviation, check_K, check_system
-from ._formulas import deviation_vertices
 from ._gain import interface_gain
 from ._quantify import quantify
 from ._result import SimilarityResult
-from ._search import bisect_smallest
+from ._search import bisect_smallest, largest_deviation_norm
 from ._settings import DEFAULT_LMI, LmiSettings, check_lmi
 
 __all__ = ["DEFAULT_PRECISION_RUNGS", "DEFAULT_PRECISION_SPAN", "PrecisionChoice", "lmi_precisions"]
@@ -127,10 +126,11 @@ class _Layers:
 
 
 def _output_lower_bound(system: LinearStochasticSystem, deviation: np.ndarray) -> float:
-    """``max ||C beta||`` over the deviation box: ``||beta||_D`` is at least this for every D with
-    ``C^T C <= D``, and no precision below ``max ||beta||_D`` is feasible (a bisection bracket only)."""
-    verts = deviation_vertices(deviation)
-    return float(np.max(np.linalg.norm(verts @ np.asarray(system.C, dtype=float).T, axis=-1)))
+    """``max ||C beta||`` over the deviation box (:func:`largest_deviation_norm` with ``D = C^T C``):
+    ``||beta||_D`` is at least this for every D with ``C^T C <= D``, and no precision below
+    ``max ||beta||_D`` is feasible (a bisection bracket only)."""
+    C = np.asarray(system.C, dtype=float)
+    return largest_deviation_norm(C.T @ C, deviation)
 
 
 def _output_diameter(system: LinearStochasticSystem) -> float:
