@@ -13,7 +13,7 @@ from collections.abc import Callable, Iterator
 from contextlib import contextmanager, suppress
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import TYPE_CHECKING
+from typing import TYPE_CHECKING, NamedTuple
 
 import numpy as np
 
@@ -259,14 +259,27 @@ def _use(state: _State, relation: ReachRelation | SimilarityResult) -> None:
         state.reach, state.similarity, state.similarity_used = None, relation, relation
 
 
+class _Kept(NamedTuple):
+    """The best candidate of :func:`_select_relation` so far."""
+
+    score: tuple[bool, float]  # (certified, bound at x0)
+    relation: ReachRelation | SimilarityResult
+    abstraction: GridAbstraction | RobustAbstraction
+    result: SynthesisResult
+    box: tuple | None  # its _box_key
+
+
 def _select_relation(case: Case, state: _State, candidates: tuple[ReachRelation | SimilarityResult, ...]) -> None:
-    """Each candidate relation's synthesis (an abstraction per input box, timed with the synthesis; the
-    best's and the last one kept for the next); the one whose bound at x0 is largest, certified first,
-    is kept (each is a certified bound of its own controller, so the largest is too)."""
+    """Each candidate relation's synthesis (an abstraction per input box, timed with the synthesis;
+    while the next is built only the best's abstraction and result are kept, and the current box's
+    if it was built before); the one whose bound at x0 is largest, certified first, is kept (each is a
+    certified bound of its own controller, so the largest is too).  A later candidate that does not
+    fit the memory is skipped and said."""
 
     assert case.grid is not None and case.x0 is not None  # the fallback of a [grid], with x0
     built = {_box_key(_abstract_inputs(case, case.grid, state)): state.built_abstraction()}
-    best, tried = None, []
+    best: _Kept | None = None
+    tried: list[tuple[str, float | None]] = []
     for relation in candidates:
         _use(state, relation)
         box = _abstract_inputs(case, case.grid, state)
@@ -275,7 +288,7 @@ def _select_relation(case: Case, state: _State, candidates: tuple[ReachRelation 
                  else "[" + ", ".join(f"{float(e):.4g}" for e in relation.precisions) + "]")
         if best is not None:  # only the best's abstraction and result stay while the next is built
             state.result = state.abstraction = None
-            built = {k: v for k, v in built.items() if k in (key, best[4])}
+            built = {k: v for k, v in built.items() if k in (key, best.box)}
         try:
             cached = built.get(key)
             state.abstraction = cached if cached is not None else _build_abstraction(case, box)
@@ -289,13 +302,13 @@ def _select_relation(case: Case, state: _State, candidates: tuple[ReachRelation 
         result = state.synthesis_result()
         score = (result.certified, float(result.probability(case.x0)))
         tried.append((label if result.certified else f"{label} (not certified)", score[1]))
-        if best is None or score > best[0]:
-            best = (score, relation, state.abstraction, result, _box_key(box))
+        if best is None or score > best.score:
+            best = _Kept(score, relation, state.abstraction, result, key)
         if score == (True, 1.0):  # certified 1: none can do better
             break
-    assert best is not None  # at least two candidates
-    _, relation, state.abstraction, state.result, _ = best
-    _use(state, relation)
+    assert best is not None  # the first candidate ran (its failure is raised)
+    state.abstraction, state.result = best.abstraction, best.result
+    _use(state, best.relation)
     state.selection = tuple(tried)
 
 
