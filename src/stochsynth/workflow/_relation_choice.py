@@ -6,14 +6,19 @@ Theory and measurements: ``docs/theory/reach_relation.md``, section 9.
 
 from __future__ import annotations
 
-from typing import TYPE_CHECKING
+from typing import TYPE_CHECKING, NamedTuple
+
+import numpy as np
 
 from ..errors import CaseFileError, InfeasiblePrecisionError, InvalidValueError, SolverError
 from ..model import LinearStochasticSystem
 from ..similarity import lmi_precisions
 
 if TYPE_CHECKING:
-    from ..similarity import PrecisionChoice, ReachRelation
+    from ..abstraction import GridAbstraction, RobustAbstraction
+    from ..model import Box
+    from ..similarity import PrecisionChoice, ReachRelation, SimilarityResult
+    from ..synthesis import SynthesisResult
     from ._config import Case, GridConfig
 
 __all__: list[str] = []  # the run's stages only
@@ -74,3 +79,18 @@ def beside_choice(case: Case, g: GridConfig, reach: ReachRelation) -> tuple[Prec
     except (InfeasiblePrecisionError, SolverError, InvalidValueError) as exc:
         return None, f"{weak} was tried beside it, not certified ({exc}); delta = 0 kept"
     return precisions, f"{weak} was computed beside it; the larger bound at x0 kept"
+
+
+class Kept(NamedTuple):
+    """The best candidate of ``_run._select_relation`` so far."""
+
+    score: tuple[bool, float]  # (certified, bound at x0)
+    relation: ReachRelation | SimilarityResult
+    abstraction: GridAbstraction | RobustAbstraction
+    result: SynthesisResult
+    box: tuple | None  # its box_key
+
+
+def box_key(box: Box | None) -> tuple | None:
+    """A box as a dictionary key (``None``: the system's input box)."""
+    return None if box is None else (tuple(np.asarray(box.lower).tolist()), tuple(np.asarray(box.upper).tolist()))

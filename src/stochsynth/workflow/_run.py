@@ -13,7 +13,7 @@ from collections.abc import Callable, Iterator
 from contextlib import contextmanager, suppress
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import TYPE_CHECKING, NamedTuple
+from typing import TYPE_CHECKING
 
 import numpy as np
 
@@ -37,7 +37,7 @@ from ..simulation import simulate
 from ..spec import scltl_to_dfa
 from ..synthesis import GridLayers, SynthesisProblem, first_label_state, optimum_bounds, point_start, synthesize
 from ._config import Case, GridConfig, SimulateConfig, WaypointConfig
-from ._relation_choice import beside_choice, fallback_choice
+from ._relation_choice import Kept, beside_choice, box_key, fallback_choice
 from ._report import RunReport, SimulationSummary
 from ._report_build import build_report
 from ._report_files import write_json
@@ -259,16 +259,6 @@ def _use(state: _State, relation: ReachRelation | SimilarityResult) -> None:
         state.reach, state.similarity, state.similarity_used = None, relation, relation
 
 
-class _Kept(NamedTuple):
-    """The best candidate of :func:`_select_relation` so far."""
-
-    score: tuple[bool, float]  # (certified, bound at x0)
-    relation: ReachRelation | SimilarityResult
-    abstraction: GridAbstraction | RobustAbstraction
-    result: SynthesisResult
-    box: tuple | None  # its _box_key
-
-
 def _select_relation(case: Case, state: _State, candidates: tuple[ReachRelation | SimilarityResult, ...]) -> None:
     """Each candidate relation's synthesis (an abstraction per input box, timed with the synthesis;
     while the next is built only the best's abstraction and result are kept, and the current box's
@@ -277,13 +267,13 @@ def _select_relation(case: Case, state: _State, candidates: tuple[ReachRelation 
     fit the memory is skipped and said."""
 
     assert case.grid is not None and case.x0 is not None  # the fallback of a [grid], with x0
-    built = {_box_key(_abstract_inputs(case, case.grid, state)): state.built_abstraction()}
-    best: _Kept | None = None
+    built = {box_key(_abstract_inputs(case, case.grid, state)): state.built_abstraction()}
+    best: Kept | None = None
     tried: list[tuple[str, float | None]] = []
     for relation in candidates:
         _use(state, relation)
         box = _abstract_inputs(case, case.grid, state)
-        key = _box_key(box)
+        key = box_key(box)
         label = ("delta = 0" if isinstance(relation, ReachRelation)
                  else "[" + ", ".join(f"{float(e):.4g}" for e in relation.precisions) + "]")
         if best is not None:  # only the best's abstraction and result stay while the next is built
@@ -303,18 +293,13 @@ def _select_relation(case: Case, state: _State, candidates: tuple[ReachRelation 
         score = (result.certified, float(result.probability(case.x0)))
         tried.append((label if result.certified else f"{label} (not certified)", score[1]))
         if best is None or score > best.score:
-            best = _Kept(score, relation, state.abstraction, result, key)
+            best = Kept(score, relation, state.abstraction, result, key)
         if score == (True, 1.0):  # certified 1: none can do better
             break
     assert best is not None  # the first candidate ran (its failure is raised)
     state.abstraction, state.result = best.abstraction, best.result
     _use(state, best.relation)
     state.selection = tuple(tried)
-
-
-def _box_key(box: Box | None) -> tuple | None:
-    """A box as a dictionary key (``None``: the system's input box)."""
-    return None if box is None else (tuple(np.asarray(box.lower).tolist()), tuple(np.asarray(box.upper).tolist()))
 
 
 def _synthesise(case: Case, state: _State) -> None:
