@@ -245,3 +245,38 @@ def test_switch_sets_equal_the_all_pairs_definition():
         got = set(zip(sets.related[k][0].tolist(), sets.related[k][1].tolist()))
         assert got == set(zip(ww.tolist(), cc.tolist()))
         assert np.all(np.diff(sets.related[k][0]) >= 0)
+
+
+def test_fixed_switches_equal_the_reductions_over_every_pair():
+    """A policy's switches gathered over its own pairs give the switching sets' full reductions
+    (eq:V_switch1, eq:V_switch2 with the decisions fixed) bit for bit, on two layers."""
+    from types import SimpleNamespace
+
+    from stochsynth.model import Box
+    from stochsynth.synthesis._switch_sets import FixedSwitches
+
+    rng = np.random.default_rng(11)
+    grid = Grid(Box([-2.0, -1.0], [3.0, 2.0]), (37, 23))
+    points = rng.uniform([-2, -1], [3, 2], size=(25, 2))
+    roadmap = SimpleNamespace(points=points, Dw=np.eye(2), eps_w=0.6, n_waypoints=25)
+    layers = SimpleNamespace(grid=grid, eps=np.array([0.05, 0.1]), D=np.eye(2), reach=None)
+    sets = SwitchSets.build(layers, roadmap)
+    assert sets.to_grid.any() and all(c.size for c, _ in sets.to_waypoint)
+    n_live, n_w, n_cells = 3, 25, grid.n_cells
+    for _ in range(5):
+        g_step = rng.uniform(-0.1, 1.0, size=(2, n_live, n_cells))
+        e_live = rng.uniform(0.0, 1.0, size=(n_live, n_w))
+        g_to_w = np.where(rng.random((2, n_live, n_cells)) < 0.3, rng.integers(0, n_w, (2, n_live, n_cells)), -1)
+        w_to_g = rng.integers(-1, 2, size=(n_live, n_w))
+        # the full reductions, as the operator computed them before the gathers
+        want_g = np.empty_like(g_step)
+        for i in range(2):
+            picked = np.take_along_axis(e_live, np.maximum(g_to_w[i], 0), axis=1)
+            want_g[i] = np.where(g_to_w[i] >= 0, picked, g_step[i])
+        want_w = e_live.copy()
+        for i in range(2):
+            via = np.maximum(sets.worst_related_cell(g_step[i], i), 0.0)
+            want_w = np.where(w_to_g == i, via, want_w)
+        got_g, got_w = FixedSwitches.of(sets, g_to_w, w_to_g).apply(g_step.copy(), e_live)
+        assert np.array_equal(got_g, want_g) and np.array_equal(got_w, want_w)
+        assert np.any(want_w != e_live)  # some switch into a grid layer changed a value

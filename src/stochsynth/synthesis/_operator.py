@@ -20,7 +20,7 @@ import numpy as np
 from .._validation import readonly_array
 from ._grid_backup import GridBackup
 from ._policy import Decisions
-from ._switch_sets import SwitchSets
+from ._switch_sets import FixedSwitches, SwitchSets
 from ._waypoint_backup import WaypointBackup
 
 if TYPE_CHECKING:
@@ -207,6 +207,10 @@ class FixedPolicyOperator:
         self.g_to_w = None if decisions.grid_to_waypoint is None else np.asarray(decisions.grid_to_waypoint)[:, live, :]
         self.w_to_g = None if decisions.waypoint_to_grid is None else np.asarray(decisions.waypoint_to_grid)[live]
         self.edge = None if decisions.waypoint_edge is None else np.asarray(decisions.waypoint_edge, dtype=np.int64)
+        self.switches = None
+        if base.switches is not None:
+            assert self.g_to_w is not None and self.w_to_g is not None  # recorded with the switches
+            self.switches = FixedSwitches.of(base.switches, self.g_to_w, self.w_to_g)
 
     lag = 1
     live = property(lambda self: self.base.live)
@@ -226,20 +230,9 @@ class FixedPolicyOperator:
         if base.waypoint is not None:
             assert latest.waypoint is not None and self.edge is not None  # as for the grid part
             w_new = base.waypoint.fixed(latest.waypoint, self.edge)
-        if base.switches is not None:
-            # switches exist with grid layers and waypoints only, whose policies record them
-            assert g_new is not None and w_new is not None and self.g_to_w is not None and self.w_to_g is not None
-            e_live = w_new[live]
-            g_step = g_new
-            g_new = np.empty_like(g_step)
-            for i in range(g_step.shape[0]):
-                wp = self.g_to_w[i]
-                picked = np.take_along_axis(e_live, np.maximum(wp, 0), axis=1) if e_live.shape[1] else g_step[i]
-                g_new[i] = np.where(wp >= 0, picked, g_step[i])
-            w_live = e_live.copy()
-            for i in range(g_step.shape[0]):
-                via = np.maximum(base.switches.worst_related_cell(g_step[i], i), 0.0)
-                w_live = np.where(self.w_to_g == i, via, w_live)
+        if self.switches is not None:
+            assert g_new is not None and w_new is not None  # switches exist with grid layers and waypoints only
+            g_new, w_live = self.switches.apply(g_new, w_new[live])
             w_new = w_new.copy()
             w_new[live] = w_live
         return g_new, w_new, None

@@ -21,7 +21,7 @@ import numpy as np
 from ..model.geometry import RADIUS_SLACK, Ellipsoid, axis_reach, half_cell_norm, norm_ratio
 from ._waypoint_backup import Groups
 
-__all__ = ["SwitchSets"]
+__all__ = ["FixedSwitches", "SwitchSets"]
 
 
 def _candidate_pairs(grid, points: np.ndarray, reach: np.ndarray, chunk: int):
@@ -167,3 +167,78 @@ class SwitchSets:
         _, cells = self.related[layer]
         out = self._by_waypoint[layer].min(Vg_live_i[:, cells], fill=np.inf)
         return np.where(self.to_grid[layer][None, :] & np.isfinite(out), out, -1.0)
+
+
+def _exclusive_cumsum(n: np.ndarray) -> np.ndarray:
+    return np.cumsum(n) - n
+
+
+@dataclass(frozen=True, eq=False)
+class FixedSwitches:
+    """The switches of a stationary policy as gathers over only the pairs it switches.
+
+    The same values as the switching sets' reductions over every pair (a copy and a minimum over
+    the same cells, bit for bit), at the cost of the pairs the policy uses.
+
+    Attributes
+    ----------
+    to_waypoint : tuple of (positions, sources) per layer
+        Flat ``(live q, cell)`` positions that switch to a waypoint and the flat ``(live q,
+        waypoint)`` edge value each takes.
+    to_grid : tuple of (targets, allowed, gather, starts) per layer
+        Flat ``(live q, waypoint)`` positions that switch into the layer (their value 0 unless
+        allowed), the allowed ones, the flat ``(live q, cell)`` values of their related cells and
+        where each one's cells start.
+    """
+
+    to_waypoint: tuple[tuple[np.ndarray, np.ndarray], ...]
+    to_grid: tuple[tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray], ...]
+
+    @classmethod
+    def of(cls, sets: SwitchSets, grid_to_waypoint: np.ndarray, waypoint_to_grid: np.ndarray) -> FixedSwitches:
+        """The gathers of the live decisions ``grid_to_waypoint`` ``(NR, n_live, N)`` and
+        ``waypoint_to_grid`` ``(n_live, W)`` (-1: no switch).
+
+        Parameters
+        ----------
+        sets : SwitchSets
+        grid_to_waypoint, waypoint_to_grid : ndarray of int
+        """
+        n_layers, _, n_cells = grid_to_waypoint.shape
+        n_w = waypoint_to_grid.shape[1]
+        to_waypoint = []
+        for i in range(n_layers):
+            chosen = grid_to_waypoint[i].reshape(-1)
+            positions = np.flatnonzero(chosen >= 0)
+            to_waypoint.append((positions, (positions // n_cells) * n_w + chosen[positions]))
+        to_grid = []
+        for i in range(n_layers):
+            targets = np.flatnonzero(np.asarray(waypoint_to_grid).reshape(-1) == i)
+            q, w = np.divmod(targets, n_w) if n_w else (targets, targets)
+            groups, cells = sets._by_waypoint[i], sets.related[i][1]
+            count, first = np.zeros(n_w, np.int64), np.zeros(n_w, np.int64)
+            count[groups.heads] = np.diff(np.r_[groups.starts, cells.size])
+            first[groups.heads] = groups.starts
+            allowed = sets.to_grid[i][w] & (count[w] > 0)
+            q, w = q[allowed], w[allowed]
+            n = count[w]
+            offsets = np.repeat(first[w] - _exclusive_cumsum(n), n) + np.arange(int(n.sum()))
+            gather = np.repeat(q, n) * n_cells + cells[offsets]
+            to_grid.append((targets, targets[allowed], gather, _exclusive_cumsum(n)))
+        return cls(tuple(to_waypoint), tuple(to_grid))
+
+    def apply(self, g_step: np.ndarray, e_live: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """The grid values ``(NR, n_live, N)`` after the switches (``g_step`` raised in place) and the
+        live waypoint values ``(n_live, W)``, from the grid step ``g_step`` and the edges' ``e_live``."""
+        g_step = np.ascontiguousarray(g_step)  # the same array when contiguous
+        g_flat = g_step.reshape(g_step.shape[0], -1)  # a view
+        w_live = np.array(e_live, order="C")
+        w_flat = w_live.reshape(-1)
+        for i, (targets, allowed, gather, starts) in enumerate(self.to_grid):
+            w_flat[targets] = 0.0  # no related cell allowed: 0, as the full reduction's -1 clipped
+            if allowed.size:
+                w_flat[allowed] = np.maximum(np.minimum.reduceat(g_flat[i][gather], starts), 0.0)
+        e_flat = np.ascontiguousarray(e_live).reshape(-1)
+        for i, (positions, sources) in enumerate(self.to_waypoint):  # after the reads of the grid step
+            g_flat[i][positions] = e_flat[sources]
+        return g_step, w_live
