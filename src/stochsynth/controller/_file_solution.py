@@ -85,7 +85,7 @@ def _stats(stats: SolverStats) -> dict:
             "evaluation_converged": stats.evaluation_converged, "policy_gap": stats.policy_gap,
             "timings": {k: float(v) for k, v in stats.timings.items()}, "discount": float(stats.discount),
             "evaluation_method": stats.evaluation_method, "evaluation_seeded": bool(stats.evaluation_seeded),
-            "waypoints_seeded": True}
+            "waypoints_seeded": True, "unique_fixed_point_start": bool(stats.unique_fixed_point_start)}
 
 
 # -- restoring --------------------------------------------------------------------------------------
@@ -142,7 +142,15 @@ def _restore_stats(spec: dict, *, waypoints: bool) -> SolverStats:
                    Tolerance(term["tolerance"], term["max_sweeps"]))
     return SolverStats(termination, spec["sweeps"], spec["converged"], spec["final_change"], spec["evaluation_sweeps"],
                        spec["evaluation_converged"], spec["policy_gap"], dict(spec["timings"]), spec["discount"],
-                       method, _seeded(spec, waypoints))
+                       method, _seeded(spec, waypoints), _flag(spec, "unique_fixed_point_start"))
+
+
+def _flag(spec: dict, key: str) -> bool:
+    """A true-or-false entry of the stats (absent from files written before it existed: False)."""
+    value = spec.get(key, False)
+    if not isinstance(value, bool):
+        raise ValueError(f"the stored {key} {value!r} is not true or false")
+    return value
 
 
 def _seeded(spec: dict, waypoints: bool) -> bool:
@@ -152,10 +160,4 @@ def _seeded(spec: dict, waypoints: bool) -> bool:
     synthesis discounted the grid values only and evaluated from 0, whatever the flag says, and so
     does their re-evaluation then, bit for bit.
     """
-    seeded = spec.get("evaluation_seeded", False)
-    if not isinstance(seeded, bool):
-        raise ValueError(f"the stored evaluation_seeded {seeded!r} is not true or false")
-    with_waypoints = spec.get("waypoints_seeded", False)
-    if not isinstance(with_waypoints, bool):
-        raise ValueError(f"the stored waypoints_seeded {with_waypoints!r} is not true or false")
-    return seeded and (with_waypoints or not waypoints)
+    return _flag(spec, "evaluation_seeded") and (_flag(spec, "waypoints_seeded") or not waypoints)

@@ -148,7 +148,8 @@ def verify_controller(path, *, tolerance: float = VERIFY_TOLERANCE) -> VerifyRep
     seeded = result.stats.evaluation_seeded  # the solve's stored last iterate, checked again, not trusted
     values, sweeps, _ = evaluate_policy(problem, result.policy, termination=result.stats.termination,
                                         evaluation=method, solved=result.fixed_point_values if seeded else None,
-                                        solve_discount=result.stats.discount)
+                                        solve_discount=result.stats.discount,
+                                        unique_start=result.stats.unique_fixed_point_start)
     diff, excess = _differences(values, result.values)
     if not diff <= tolerance:  # NaN included
         reasons.append(f"the stored policy's values differ from the stored certified values by up to {diff:.3g}")

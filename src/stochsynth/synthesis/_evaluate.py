@@ -23,7 +23,7 @@ from ._operator import FixedPolicyOperator, ProductOperator, Values
 from ._policy import StationaryPolicy, TimeVaryingPolicy
 from ._problem import SynthesisProblem
 from ._termination import Termination, Tolerance, check_tolerance
-from ._warm_start import WarmStart, certified_warm_start, solve_warm_start
+from ._warm_start import WarmStart, certified_warm_start, solve_warm_start, unique_fixed_point_start
 
 __all__ = ["StationaryEvaluation", "evaluate_policy", "evaluate_stationary"]
 
@@ -102,7 +102,8 @@ def _components(operator: FixedPolicyOperator) -> list[np.ndarray | None]:
 
 def evaluate_stationary(operator: FixedPolicyOperator, tolerance: Tolerance, *,
                         evaluation: Evaluation = DEFAULT_EVALUATION, progress: bool = False,
-                        solved: Values | None = None, solve_discount: float = 1.0) -> StationaryEvaluation:
+                        solved: Values | None = None, solve_discount: float = 1.0,
+                        unique_start: bool = True) -> StationaryEvaluation:
     """The certified values of a stationary policy: sweeps of ``T_pi`` until a change ``<= tolerance``.
 
     With ``"accelerated"``, per DFA component: :data:`PROBE_SWEEPS` sweeps from 0, a few more
@@ -126,12 +127,19 @@ def evaluate_stationary(operator: FixedPolicyOperator, tolerance: Tolerance, *,
     solved, solve_discount : Values, float, optional
         The last iterate of the solve that chose the policy, and its discount: with
         ``"accelerated"``, the sweeps begin at :func:`solve_warm_start` where it passes its check.
+    unique_start : bool
+        With an undiscounted solve, begin the sweeps at :func:`unique_fixed_point_start` where it
+        passes its check (no warm start then); ``False`` repeats evaluations made before it existed.
     """
     if evaluation not in EVALUATIONS:
         raise InvalidValueError(f"evaluation must be one of {EVALUATIONS}, got {evaluation!r}")
     if evaluation == "sweeps":
         run = iterate(operator, tolerance, record=False, progress=progress, label=_LABEL)
         return StationaryEvaluation(run.values.frozen(), run.sweeps, run.converged, evaluation, ())
+    if solved is not None and solve_discount == 1.0 and unique_start:
+        first, sweeps = unique_fixed_point_start(operator, solved)
+        if first is not None:
+            return _from_certified(operator, tolerance, progress, first, sweeps)
     start, sweeps = (None, 0) if solved is None else solve_warm_start(operator, solved, solve_discount)
     # the solve's iterate seeds the accelerated iteration (grid layers; with waypoints, whose
     # coupled iteration measured no gain from it, the sweeps probe from the solve's start)
@@ -149,6 +157,18 @@ def evaluate_stationary(operator: FixedPolicyOperator, tolerance: Tolerance, *,
             sweeps += warm.sweeps
         values, sweeps, converged = run.values, sweeps + run.sweeps, converged and run.converged
     return StationaryEvaluation(values.frozen(), sweeps, converged, evaluation, tuple(warm_starts), start is not None)
+
+
+def _from_certified(operator: FixedPolicyOperator, tolerance: Tolerance, progress: bool, start: Values,
+                    sweeps: int) -> StationaryEvaluation:
+    """Sweeps from the certified ``start`` (near ``V_pi``), one DFA component at a time, no warm start."""
+    values, converged = start, True
+    for rows in _components(operator):
+        part = operator if rows is None else _ComponentOperator(operator, rows, values)
+        run = iterate(part, tolerance, record=False, progress=progress, label=_LABEL,
+                      start=values if rows is None else None)
+        values, sweeps, converged = run.values, sweeps + run.sweeps, converged and run.converged
+    return StationaryEvaluation(values.frozen(), sweeps, converged, "accelerated", (), True)
 
 
 def _accelerated(part, tolerance: Tolerance, progress: bool = False, *, start: Values | None = None):
@@ -204,7 +224,8 @@ def _larger(a: Values, b: Values) -> Values:
 
 def evaluate_policy(problem: SynthesisProblem, policy: StationaryPolicy | TimeVaryingPolicy, *,
                     termination: Termination, evaluation: Evaluation = DEFAULT_EVALUATION,
-                    solved: Values | None = None, solve_discount: float = 1.0) -> tuple[Values, int, bool]:
+                    solved: Values | None = None, solve_discount: float = 1.0,
+                    unique_start: bool = True) -> tuple[Values, int, bool]:
     """The values of ``policy`` on ``problem``: ``(values, sweeps, converged)``.
 
     Parameters
@@ -223,6 +244,9 @@ def evaluate_policy(problem: SynthesisProblem, policy: StationaryPolicy | TimeVa
         A stationary policy's synthesis's last iterate and discount (:func:`evaluate_stationary`;
         nothing is assumed of them): given where :attr:`SolverStats.evaluation_seeded`, the values
         are those of the synthesis.
+    unique_start : bool
+        As :func:`evaluate_stationary` (:attr:`SolverStats.unique_fixed_point_start` repeats a
+        synthesis).
 
     Raises
     ------
@@ -231,17 +255,17 @@ def evaluate_policy(problem: SynthesisProblem, policy: StationaryPolicy | TimeVa
         waypoints (not supported), or an unbounded problem without a :class:`Tolerance`.
     """
     with blas_threads():  # the threads of the synthesis, so that the sums round alike
-        return _evaluate_policy(problem, policy, termination, evaluation, solved, solve_discount)
+        return _evaluate_policy(problem, policy, termination, evaluation, solved, solve_discount, unique_start)
 
 
 def _evaluate_policy(problem, policy, termination, evaluation, solved=None,
-                     solve_discount=1.0) -> tuple[Values, int, bool]:
+                     solve_discount=1.0, unique_start=True) -> tuple[Values, int, bool]:
     operator = ProductOperator(problem)
     if problem.horizon is None:
         if not isinstance(policy, StationaryPolicy):
             raise InvalidValueError("an unbounded problem is evaluated with a stationary policy")
         out = evaluate_stationary(operator.fixed(policy.decisions), check_tolerance(termination), evaluation=evaluation,
-                                  solved=solved, solve_discount=solve_discount)
+                                  solved=solved, solve_discount=solve_discount, unique_start=unique_start)
         return out.values, out.sweeps, out.converged
     if not isinstance(policy, TimeVaryingPolicy) or policy.horizon != problem.horizon:
         raise InvalidValueError(f"a {problem.horizon}-step problem is evaluated with a time-varying policy of "

@@ -90,6 +90,10 @@ class SolverStats:
         The accelerated evaluation was given the solve's last iterate (:attr:`SynthesisResult.fixed_point_values`):
         its sweeps began there where it passed its check, or it seeded the accelerated iteration
         (docs/theory/synthesis.md section 7).  Re-evaluations give it again, to agree bit for bit.
+    unique_fixed_point_start : bool
+        An undiscounted solve's last iterate could begin the sweeps where every step of the policy
+        loses mass (:func:`~stochsynth.synthesis._warm_start.unique_fixed_point_start`); ``False``
+        for controller files written before, whose re-evaluation repeats their synthesis.
     """
 
     termination: FixedHorizon | Tolerance
@@ -103,6 +107,7 @@ class SolverStats:
     discount: float = 1.0
     evaluation_method: str | None = None
     evaluation_seeded: bool = False
+    unique_fixed_point_start: bool = False
 
 
 @dataclass(frozen=True)

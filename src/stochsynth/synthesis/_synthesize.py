@@ -320,6 +320,6 @@ def _solve(problem: SynthesisProblem, switching: str, surrogate: GridAbstraction
     timings["total"] = time.perf_counter() - t_start
     stats = SolverStats(termination, run.sweeps, run.converged, run.final_change, certified.sweeps,
                         certified.converged, certified.gap, dict(timings), settings.discount, certified.method,
-                        certified.seeded)
+                        certified.seeded, certified.seeded)
     return SynthesisResult(problem, policy, certified.values, iterated.fixed_point, stats, certified.certification,
                            _switching_used(problem, switching), operator.switches)

@@ -4,6 +4,8 @@ A start ``W`` is used only after the computed check ``W <= gamma T_pi(W) - s`` (
 slack): then ``W`` lies below the fixed point of the contraction ``gamma T_pi``, hence below
 ``V_pi``.  Candidates: an Anderson-accelerated fixed point of ``gamma T_pi``
 (:func:`certified_warm_start`), or a discounted solve's last iterate (:func:`solve_warm_start`).
+Where every step of the policy loses mass, ``T_pi`` has one fixed point, and an undiscounted
+solve's last iterate is used after the check ``W <= T_pi(W)`` (:func:`unique_fixed_point_start`).
 """
 
 from __future__ import annotations
@@ -20,7 +22,8 @@ from ._problem import SynthesisProblem
 from ._termination import Tolerance
 
 __all__ = ["LiveVector", "WarmStart", "certified_warm_start", "evaluation_window_bytes", "is_sub_solution",
-           "lowered_sub_solution", "rounding_slack", "solve_warm_start", "warm_start_discount"]
+           "loses_mass_every_step", "lowered_sub_solution", "rounding_slack", "solve_warm_start",
+           "unique_fixed_point_start", "warm_start_discount"]
 
 #: Differences kept by the Anderson window of the accelerated evaluation (at most).
 ANDERSON_MEMORY = 24
@@ -278,6 +281,57 @@ def solve_warm_start(operator: FixedPolicyOperator, solved: Values, discount: fl
     x = flat.vector(solved)
     W, _ = lowered_sub_solution(F, x, x, discount, slack=rounding_slack(_problem_of(operator)))
     return (None if W is None else flat.values(W)), 1
+
+
+def loses_mass_every_step(operator: FixedPolicyOperator) -> bool:
+    """Every step of ``T_pi`` loses mass: each grid step subtracts a ``delta > 0`` (of the layer
+    switch the policy makes there; no robust layer) and each waypoint edge continues with a
+    probability ``< 1``.  Then ``T_pi`` has one fixed point in [0, 1] (docs/theory/synthesis.md
+    section 7), so every ``W`` with ``0 <= W <= T_pi(W)`` lies below ``V_pi``.
+
+    Parameters
+    ----------
+    operator : FixedPolicyOperator
+    """
+    base = operator.base
+    if base.grid is not None:
+        if base.problem.grid is None or base.problem.grid.robust:
+            return False
+        assert operator.decisions.grid_layer is not None  # a grid policy decides its layers
+        layer = np.asarray(operator.decisions.grid_layer)[:, base.live, :]
+        if not all(np.all(base.grid.delta[i][layer[i]] > 0.0) for i in range(base.grid.n_layers)):
+            return False
+    return base.waypoint is None or bool(np.all(base.waypoint.p_edge < 1.0))
+
+
+def unique_fixed_point_start(operator: FixedPolicyOperator, solved: Values) -> tuple[Values | None, int]:
+    """``T_pi(W)`` for ``W`` the undiscounted solve's last iterate (clipped to [0, 1]) where every
+    step loses mass and ``W <= T_pi(W)`` is computed to hold (or ``None``), and the sweeps spent.
+
+    An undiscounted solve from 0 increases, ``L' <= L``, and its last sweep recorded the decisions
+    ``pi`` with ``L = T_pi(L')``, so ``L <= T_pi(L)``: a sub-solution of ``T_pi``.  That alone does
+    not place it below ``V_pi`` (the least fixed point), but when :func:`loses_mass_every_step`
+    holds ``T_pi`` has one fixed point and ``W <= T_pi^k(W) <= T_pi^k(1) -> V_pi``.  The check is
+    computed with the sweep's own lowering (every computed value lies below the exact step of what
+    it read), so nothing is assumed of ``solved``; the sweep of the check is the start returned
+    (below ``T_pi(V_pi) = V_pi`` too).  One sweep.
+
+    Parameters
+    ----------
+    operator : FixedPolicyOperator
+        ``T_pi`` of the decisions the solve recorded.
+    solved : Values
+        The solve's last iterate.
+    """
+    flat = LiveVector(operator)
+    if flat.size == 0 or not loses_mass_every_step(operator):
+        return None, 0
+    W = np.clip(flat.vector(solved), 0.0, 1.0)
+    if not np.all(np.isfinite(W)):  # a NaN is no value (and clips to NaN)
+        return None, 0
+    FW = flat.apply(W)
+    positive = W > 0.0
+    return (flat.values(FW) if bool(np.all(W[positive] <= FW[positive])) else None), 1
 
 
 def _problem_of(operator) -> SynthesisProblem | None:

@@ -1,0 +1,167 @@
+"""An undiscounted solve's iterate starts the evaluation where every step of the policy loses mass.
+
+With ``delta > 0`` on every grid step and every waypoint edge continuing with probability below 1,
+``T_pi`` has one fixed point (docs/theory/synthesis.md section 7), so a computed sub-solution lies
+below the policy's values.  References: the policy's exact values, from its Markov chain written
+out here with scipy.stats.norm (exact cell masses, the (eps, delta) relation's label margin) and
+iterated to its fixed point; the sweeps from 0 and from 1 (which bracket the fixed point).
+"""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+from scipy.stats import norm
+
+from stochsynth import GridLayers, LinearStochasticSystem, RegionSet, SynthesisProblem, scltl_to_dfa, synthesize
+from stochsynth.abstraction import Grid, InputGrid, build_abstraction
+from stochsynth.controller import load_controller, read_controller_file, verify_controller
+from stochsynth.similarity import quantify
+from stochsynth.synthesis import Tolerance, evaluate_policy
+from stochsynth.synthesis._evaluate import evaluate_stationary
+from stochsynth.synthesis._operator import ProductOperator, Values
+from stochsynth.synthesis._warm_start import LiveVector, loses_mass_every_step, unique_fixed_point_start
+from support import grid_layers, json_dicts, resealed
+
+A1, B1, SIGMA, H, U, LOW, CELLS, EPS = 0.9, 1.0, 0.25, 0.08, 0.3, -2.0, 50, 0.045
+SYS1 = LinearStochasticSystem(A=[[A1]], B=[[B1]], Bw=[[SIGMA]], states=([LOW], [LOW + CELLS * H]), inputs=([-U], [U]))
+GOAL, SAFE = (0.93, 1.61), (-1.57, 1.61)
+REGIONS = RegionSet({"goal": {"lower": [GOAL[0]], "upper": [GOAL[1]]},
+                     "safe": {"lower": [SAFE[0]], "upper": [SAFE[1]]}})
+
+
+def _problem(delta=None):
+    """Lemma A.1's delta at EPS (certified), or a given one."""
+    ab = build_abstraction(SYS1, Grid(SYS1.states, (CELLS,)), InputGrid.from_box(SYS1.inputs, [5]), kernel="exact")
+    layers = (GridLayers(ab, quantify(SYS1, ab.deviation, EPS)) if delta is None else
+              grid_layers(ab, eps=[EPS], delta=[[delta]]))
+    return SynthesisProblem(SYS1, scltl_to_dfa("safe U goal", atoms=REGIONS.atoms), REGIONS, grid=layers)
+
+
+@pytest.fixture(scope="module")
+def result():
+    return synthesize(_problem(), progress=False)
+
+
+def _exact_policy_values(result):
+    """``V = max(0, P W(V) - delta)`` of the policy's chain (``safe U goal``, labels within EPS),
+    iterated from 0 to its fixed point, written out here (delta: the problem's)."""
+    delta = float(np.asarray(result.problem.grid.delta)[0, 0])
+    assert delta > 0.01
+    centres = LOW + H * (np.arange(CELLS) + 0.5)
+    edges = LOW + H * np.arange(CELLS + 1)
+    q = result.initial_dfa_state([0.0])
+    inputs = np.asarray(result.problem.grid.abstraction.inputs.points)[:, 0]
+    chosen = inputs[np.asarray(result.policy.decisions.grid_input[0, q], dtype=int)]
+    mean = A1 * centres + B1 * chosen
+    P = np.diff(norm.cdf((edges[None, :] - mean[:, None]) / SIGMA), axis=-1)
+    lo, hi = centres - EPS, centres + EPS
+    goal = (lo >= GOAL[0]) & (hi <= GOAL[1])
+    trap = (hi > SAFE[1]) | ((lo < SAFE[0]) & ~((lo >= GOAL[0]) & (hi <= GOAL[1])))  # some point unsafe, not goal
+    live = ~goal & ~trap
+    V = np.zeros(CELLS)
+    for _ in range(20000):
+        W = np.where(goal, 1.0, np.where(live, V, 0.0))
+        V = np.clip(P @ W - delta, 0.0, 1.0)
+    assert np.max(np.abs(np.clip(P @ np.where(goal, 1.0, np.where(live, V, 0.0)) - delta, 0, 1) - V)) < 1e-15
+    return q, V
+
+
+def test_the_solve_iterate_starts_the_evaluation_below_the_policys_exact_values(result):
+    q, exact = _exact_policy_values(result)
+    assert result.stats.discount == 1.0 and result.stats.unique_fixed_point_start
+    operator = ProductOperator(result.problem).fixed(result.policy.decisions)
+    assert loses_mass_every_step(operator)
+    start, sweeps = unique_fixed_point_start(operator, result.fixed_point_values)
+    assert start is not None and sweeps == 1
+    assert np.all(np.asarray(start.grid[0, q]) <= exact + 1e-12)
+    tol = Tolerance(1e-6, 5000)
+    warm = evaluate_stationary(operator, tol, solved=result.fixed_point_values, solve_discount=1.0)
+    before = evaluate_stationary(operator, tol, solved=result.fixed_point_values, solve_discount=1.0,
+                                 unique_start=False)
+    assert warm.from_solve and not warm.warm_starts and not before.from_solve
+    ours = np.asarray(warm.values.grid[0, q])
+    assert np.all(ours <= exact + 1e-12) and np.max(exact - ours) < 1e-5
+    assert np.all(ours >= np.asarray(before.values.grid[0, q]) - 1e-7)  # as tight as before
+    assert warm.sweeps <= 3 < before.sweeps
+    assert np.array_equal(np.asarray(result.values.grid), np.asarray(warm.values.grid))  # what synthesize reports
+
+
+def test_the_sweeps_from_zero_and_from_one_meet_one_fixed_point(result):
+    """The uniqueness the start rests on, numerically: from 1 the sweeps come down to the values
+    the sweeps from 0 come up to (on a lossless chain from 1 they would stay at 1 on closed sets)."""
+    operator = ProductOperator(result.problem).fixed(result.policy.decisions)
+    flat = LiveVector(operator)
+    low, high = np.zeros(flat.size), np.ones(flat.size)
+    for _ in range(3000):
+        low, high = flat.apply(low), flat.apply(high)
+    assert np.all(low <= high) and np.max(high - low) < 1e-9 and np.max(low) > 0.5
+
+
+@pytest.mark.parametrize("kind", ["exact + 1e-4", "ones", "exact * (1 + 1e-3)"])
+def test_an_optimistic_iterate_is_refused_and_the_evaluation_stays_below_the_exact_values(result, kind):
+    q, exact = _exact_policy_values(result)
+    operator = ProductOperator(result.problem).fixed(result.policy.decisions)
+    bad = {"exact + 1e-4": np.minimum(exact + 1e-4, 1.0), "ones": np.ones(CELLS),
+           "exact * (1 + 1e-3)": np.minimum(exact * (1 + 1e-3), 1.0)}[kind]
+    grid = np.array(result.fixed_point_values.grid)
+    grid[0, q] = bad
+    optimistic = Values(grid, None)
+    assert unique_fixed_point_start(operator, optimistic) == (None, 1)
+    out = evaluate_stationary(operator, Tolerance(1e-6, 5000), solved=optimistic, solve_discount=1.0)
+    assert np.all(np.asarray(out.values.grid[0, q]) <= exact + 1e-12)
+
+
+def test_a_step_without_loss_keeps_the_earlier_starts():
+    lossless = synthesize(_problem(delta=0.0), progress=False)
+    operator = ProductOperator(lossless.problem).fixed(lossless.policy.decisions)
+    assert not loses_mass_every_step(operator)
+    assert unique_fixed_point_start(operator, lossless.fixed_point_values) == (None, 0)
+    out = evaluate_stationary(operator, Tolerance(1e-6, 5000), solved=lossless.fixed_point_values, solve_discount=1.0)
+    assert not out.from_solve and len(out.warm_starts) == 1
+
+
+def test_with_waypoints_every_edge_must_lose_too(hetero_roadmap_case):
+    from support import solve_similar
+
+    case, dfa, abstraction, roadmap, sim = hetero_roadmap_case
+    het = solve_similar(abstraction, dfa, case.regions, sim, roadmap=roadmap)
+    operator = ProductOperator(het.problem).fixed(het.policy.decisions)
+    assert float(np.min(sim.delta)) > 0 and loses_mass_every_step(operator)
+    assert het.stats.evaluation_sweeps <= 3
+    long, _, converged = evaluate_policy(het.problem, het.policy, termination=Tolerance(1e-12, 20000),
+                                         evaluation="sweeps")
+    assert converged
+    for kind in ("grid", "waypoint"):
+        ours, ref = np.asarray(getattr(het.values, kind)), np.asarray(getattr(long, kind))
+        assert np.all(ours <= ref + 1e-9) and np.max(ref - ours) < 1e-4
+    operator.base.waypoint.p_edge = np.ones_like(operator.base.waypoint.p_edge)  # an edge that cannot fail
+    assert not loses_mass_every_step(operator)
+
+
+def test_an_older_file_verifies_bit_for_bit_and_the_key_matters(tmp_path, result, monkeypatch):
+    """A file written before the unique start existed (evaluated by the warm starts, no key) reads
+    without it, and verify repeats that evaluation bit for bit; read with the key, its values differ."""
+    from stochsynth.synthesis import _synthesize
+
+    def earlier(operator, tol, **kw):
+        return evaluate_stationary(operator, tol, **kw, unique_start=False)
+
+    with monkeypatch.context() as m:
+        m.setattr(_synthesize, "evaluate_stationary", earlier)
+        old = synthesize(_problem(), progress=False)
+    path = old.save(tmp_path / "with-key.ctrl")
+    file, arrays = read_controller_file(path)
+    header = json.loads(json.dumps(file.header))
+    stats = next(v["stats"] for v in json_dicts(header) if "stats" in v)
+    assert stats.pop("unique_fixed_point_start") is True
+    older = resealed(tmp_path / "older.ctrl", header, arrays)
+    assert not load_controller(older).result.stats.unique_fixed_point_start
+    report = verify_controller(older)
+    assert report.passed and report.max_difference == 0.0, str(report)
+    misread = verify_controller(path)
+    assert not misread.passed and misread.max_difference > 1e-9, str(misread)
+    fresh = verify_controller(result.save(tmp_path / "fresh.ctrl"))
+    assert fresh.passed and fresh.max_difference == 0.0, str(fresh)
