@@ -229,9 +229,13 @@ def test_an_optimistic_solve_iterate_is_refused_and_the_evaluation_stays_below_t
 
 
 @pytest.mark.parametrize("seed_kind", ["solve", "noise", "ones"])
-def test_an_undiscounted_solve_seeds_the_accelerated_iteration_and_is_trusted_for_nothing(result, seed_kind):
-    """With discount 1 the solve's iterate only seeds Anderson's iteration; whatever it holds, the
-    values stay below the policy's exact values, and a good seed needs fewer sweeps than none."""
+@pytest.mark.parametrize("unique_start", [False, True])
+def test_an_undiscounted_solve_seeds_the_accelerated_iteration_and_is_trusted_for_nothing(result, seed_kind,
+                                                                                          unique_start):
+    """With discount 1 and no unique start the solve's iterate only seeds Anderson's iteration;
+    with it (this kernel's rows lose mass: noise), a good iterate starts the sweeps and a bad one
+    fails its check.  Whatever it holds, the values stay below the policy's exact values, and a
+    good seed needs fewer sweeps than none."""
     q, exact = _exact_policy_values(result)
     operator = ProductOperator(result.problem).fixed(result.policy.decisions)
     grid = np.array(result.fixed_point_values.grid)
@@ -241,11 +245,14 @@ def test_an_undiscounted_solve_seeds_the_accelerated_iteration_and_is_trusted_fo
         grid[0, q] = 1.0
     seed = type(result.fixed_point_values)(grid, None)
     tol = Tolerance(1e-6, 5000)
-    out = evaluate_stationary(operator, tol, solved=seed, solve_discount=1.0)
-    assert not out.from_solve and len(out.warm_starts) == 1
+    out = evaluate_stationary(operator, tol, solved=seed, solve_discount=1.0, unique_start=unique_start)
+    if unique_start and seed_kind == "solve":
+        assert out.from_solve
+    else:
+        assert not out.from_solve and len(out.warm_starts) == 1
     ours = np.asarray(out.values.grid[0, q])
     assert np.all(ours <= exact + 1e-12) and np.max(exact - ours) < 1e-5
-    if seed_kind == "solve":
+    if seed_kind == "solve" and not unique_start:  # (with it, this discounted iterate rises from V_gamma)
         assert out.sweeps < evaluate_stationary(operator, tol).sweeps
 
 

@@ -14,7 +14,7 @@ from stochsynth.roadmap import UniformSampler, WaypointTube
 from stochsynth.roadmap._waypoints import build_roadmap
 from stochsynth.simulation import simulate
 from stochsynth.spec import scltl_to_dfa
-from stochsynth.synthesis import SynthesisProblem, Tolerance, evaluate_policy, synthesize
+from stochsynth.synthesis import SynthesisProblem, Tolerance, evaluate_policy, optimum_bounds, synthesize
 from stochsynth.synthesis._switch_sets import SwitchSets
 from stochsynth.synthesis._waypoint_backup import Groups
 from support import assert_bound_below_interval, solve_similar
@@ -49,8 +49,13 @@ def test_stored_policy_is_evaluated_by_its_own_operator(hetero_roadmap_case, het
     live = dfa.live_indices
     tol = het.stats.termination.tolerance
     assert het.stats.evaluation_sweeps > 0
-    assert np.all(het.values.grid <= het.fixed_point_values.grid + tol)
-    assert np.all(het.values.waypoint[live] <= het.fixed_point_values.waypoint[live] + tol)
+    # the evaluation goes on rising above the solve's last iterate (which lies below V_pi), but
+    # never above the abstraction's optimum: a verified upper bound of it
+    bounds = optimum_bounds(het)
+    assert bounds.upper is not None
+    assert np.all(het.values.grid <= bounds.upper.grid) and np.all(het.values.waypoint <= bounds.upper.waypoint)
+    assert np.max(het.values.grid - het.fixed_point_values.grid) < 10 * tol
+    assert np.max(het.values.waypoint[live] - het.fixed_point_values.waypoint[live]) < 10 * tol
     assert het.stats.policy_gap < 1e-4
     x0 = np.array([-12.0, 0.0])
     s = het.start(x0)

@@ -49,7 +49,6 @@ def _exact_policy_values(result):
     """``V = max(0, P W(V) - delta)`` of the policy's chain (``safe U goal``, labels within EPS),
     iterated from 0 to its fixed point, written out here (delta: the problem's)."""
     delta = float(np.asarray(result.problem.grid.delta)[0, 0])
-    assert delta > 0.01
     centres = LOW + H * (np.arange(CELLS) + 0.5)
     edges = LOW + H * np.arange(CELLS + 1)
     q = result.initial_dfa_state([0.0])
@@ -71,6 +70,7 @@ def _exact_policy_values(result):
 
 def test_the_solve_iterate_starts_the_evaluation_below_the_policys_exact_values(result):
     q, exact = _exact_policy_values(result)
+    assert float(np.asarray(result.problem.grid.delta)[0, 0]) > 0.01  # Lemma A.1's
     assert result.stats.discount == 1.0 and result.stats.unique_fixed_point_start
     operator = ProductOperator(result.problem).fixed(result.policy.decisions)
     assert loses_mass_every_step(operator)
@@ -114,13 +114,41 @@ def test_an_optimistic_iterate_is_refused_and_the_evaluation_stays_below_the_exa
     assert np.all(np.asarray(out.values.grid[0, q]) <= exact + 1e-12)
 
 
-def test_a_step_without_loss_keeps_the_earlier_starts():
-    lossless = synthesize(_problem(delta=0.0), progress=False)
+def test_noise_alone_makes_a_delta_zero_step_lose_mass(result):
+    """delta = 0: the kernel's rows keep less than 1 inside the grid, so the start is taken, and
+    the values stay below the exact chain's, as close to them as the warm starts' alone."""
+    lossless_relation = synthesize(_problem(delta=0.0), progress=False)
+    q, exact = _exact_policy_values(lossless_relation)
+    operator = ProductOperator(lossless_relation.problem).fixed(lossless_relation.policy.decisions)
+    assert loses_mass_every_step(operator)
+    out = evaluate_stationary(operator, Tolerance(1e-6, 5000), solved=lossless_relation.fixed_point_values,
+                              solve_discount=1.0)
+    before = evaluate_stationary(operator, Tolerance(1e-6, 5000), solved=lossless_relation.fixed_point_values,
+                                 solve_discount=1.0, unique_start=False)
+    # a slow chain (rate 0.98): the sweeps from the solve's iterate stop 5e-5 below V_pi, more than a
+    # warm start's shift (3e-6), so the warm start is built too and the larger kept
+    assert out.from_solve and len(out.warm_starts) == 1 and out.warm_starts[0].values is not None
+    ours = np.asarray(out.values.grid[0, q])
+    assert np.all(ours <= exact + 1e-12) and np.max(exact - ours) < 2e-5
+    assert np.all(ours >= np.asarray(before.values.grid[0, q]) - 1e-9)
+
+
+def test_a_step_without_noise_or_delta_keeps_the_earlier_starts():
+    still = LinearStochasticSystem(A=[[A1]], B=[[B1]], Bw=[[0.0]], states=SYS1.states, inputs=SYS1.inputs)
+    ab = build_abstraction(still, Grid(still.states, (CELLS,)), InputGrid.from_box(still.inputs, [5]), kernel="exact")
+    problem = SynthesisProblem(still, scltl_to_dfa("safe U goal", atoms=REGIONS.atoms), REGIONS,
+                               grid=grid_layers(ab, eps=[EPS], delta=[[0.0]]))
+    lossless = synthesize(problem, progress=False)
     operator = ProductOperator(lossless.problem).fixed(lossless.policy.decisions)
     assert not loses_mass_every_step(operator)
     assert unique_fixed_point_start(operator, lossless.fixed_point_values) == (None, 0)
     out = evaluate_stationary(operator, Tolerance(1e-6, 5000), solved=lossless.fixed_point_values, solve_discount=1.0)
-    assert not out.from_solve and len(out.warm_starts) == 1
+    assert not out.from_solve
+    # the reason: a deterministic step that stays in the grid keeps every constant a sub-solution
+    flat = LiveVector(operator)
+    ones = np.ones(flat.size)
+    kept = flat.apply(ones) >= 1.0 - 1e-12
+    assert kept.any() and np.max(lossless.values.grid) <= 1.0
 
 
 def test_with_waypoints_every_edge_must_lose_too(hetero_roadmap_case):

@@ -23,7 +23,13 @@ from ._operator import FixedPolicyOperator, ProductOperator, Values
 from ._policy import StationaryPolicy, TimeVaryingPolicy
 from ._problem import SynthesisProblem
 from ._termination import Termination, Tolerance, check_tolerance
-from ._warm_start import WarmStart, certified_warm_start, solve_warm_start, unique_fixed_point_start
+from ._warm_start import (
+    WarmStart,
+    certified_warm_start,
+    solve_warm_start,
+    unique_fixed_point_start,
+    warm_start_shift,
+)
 
 __all__ = ["StationaryEvaluation", "evaluate_policy", "evaluate_stationary"]
 
@@ -136,11 +142,13 @@ def evaluate_stationary(operator: FixedPolicyOperator, tolerance: Tolerance, *,
     if evaluation == "sweeps":
         run = iterate(operator, tolerance, record=False, progress=progress, label=_LABEL)
         return StationaryEvaluation(run.values.frozen(), run.sweeps, run.converged, evaluation, ())
+    checked = 0  # the sweeps of a failed check count too
     if solved is not None and solve_discount == 1.0 and unique_start:
-        first, sweeps = unique_fixed_point_start(operator, solved)
+        first, checked = unique_fixed_point_start(operator, solved)
         if first is not None:
-            return _from_certified(operator, tolerance, progress, first, sweeps)
+            return _from_certified(operator, tolerance, progress, first, checked)
     start, sweeps = (None, 0) if solved is None else solve_warm_start(operator, solved, solve_discount)
+    sweeps += checked
     # the solve's iterate seeds the accelerated iteration (grid layers; with waypoints, whose
     # coupled iteration measured no gain from it, the sweeps probe from the solve's start)
     seed = solved if operator.base.waypoint is None else None
@@ -161,14 +169,37 @@ def evaluate_stationary(operator: FixedPolicyOperator, tolerance: Tolerance, *,
 
 def _from_certified(operator: FixedPolicyOperator, tolerance: Tolerance, progress: bool, start: Values,
                     sweeps: int) -> StationaryEvaluation:
-    """Sweeps from the certified ``start`` (near ``V_pi``), one DFA component at a time, no warm start."""
-    values, converged = start, True
+    """Sweeps from the certified ``start`` (near ``V_pi``), one DFA component at a time, as
+    :func:`_accelerated` makes them (a warm start where many sweeps are predicted to remain).
+
+    Where they end without one, one more sweep measures the rate ``rho`` of the last two changes; a
+    component whose sweeps would still rise by more than a warm start lies below ``V_pi`` (the
+    rise ``c rho / (1 - rho)`` after the last change ``c`` against :func:`warm_start_shift`: a
+    slow chain) also gets :func:`certified_warm_start`, seeded at its values, and its sweeps go
+    on from the larger of the two."""
+    values, converged, warm_starts = start, True, []
+    shift = warm_start_shift(tolerance, operator.base.problem)
     for rows in _components(operator):
         part = operator if rows is None else _ComponentOperator(operator, rows, values)
-        run = iterate(part, tolerance, record=False, progress=progress, label=_LABEL,
-                      start=values if rows is None else None)
-        values, sweeps, converged = run.values, sweeps + run.sweeps, converged and run.converged
-    return StationaryEvaluation(values.frozen(), sweeps, converged, "accelerated", (), True)
+        run, warm = _accelerated(part, tolerance, progress, start=values if rows is None else None)
+        sweeps += run.sweeps + (0 if warm is None else warm.sweeps)
+        if warm is not None:
+            warm_starts.append(warm)
+        elif run.converged and run.final_change > 0.0:
+            more = iterate(part, Tolerance(tolerance.tolerance, 1), record=False, start=run.values)
+            sweeps += more.sweeps
+            rho = more.final_change / run.final_change
+            run = more
+            if rho >= 1.0 or more.final_change * rho / (1.0 - rho) > shift:
+                warm = certified_warm_start(part, tolerance, start=more.values, progress=progress)
+                warm_starts.append(warm)
+                sweeps += warm.sweeps
+                if warm.values is not None:
+                    run = iterate(part, tolerance, record=False, progress=progress, label=_LABEL,
+                                  start=_larger(more.values, warm.values))
+                    sweeps += run.sweeps
+        values, converged = run.values, converged and run.converged
+    return StationaryEvaluation(values.frozen(), sweeps, converged, "accelerated", tuple(warm_starts), True)
 
 
 def _accelerated(part, tolerance: Tolerance, progress: bool = False, *, start: Values | None = None):

@@ -23,7 +23,7 @@ from ._termination import Tolerance
 
 __all__ = ["LiveVector", "WarmStart", "certified_warm_start", "evaluation_window_bytes", "is_sub_solution",
            "loses_mass_every_step", "lowered_sub_solution", "rounding_slack", "solve_warm_start",
-           "unique_fixed_point_start", "warm_start_discount"]
+           "unique_fixed_point_start", "warm_start_discount", "warm_start_shift"]
 
 #: Differences kept by the Anderson window of the accelerated evaluation (at most).
 ANDERSON_MEMORY = 24
@@ -71,6 +71,19 @@ def rounding_slack(problem: SynthesisProblem | None) -> float:
     if problem is None or problem.grid is None:
         return ROUNDING_SLACK
     return value_rounding(problem.grid.abstraction.kernel_impl.summed_terms)
+
+
+def warm_start_shift(tolerance: Tolerance, problem: SynthesisProblem | None) -> float:
+    """How far :func:`certified_warm_start` lowers a converged candidate: ``(ANDERSON_RESIDUAL + 2 s)
+    / (1 - gamma)`` (``s`` :func:`rounding_slack`, ``gamma`` :func:`warm_start_discount`), at least
+    how far its start lies below ``V_pi``.
+
+    Parameters
+    ----------
+    tolerance : Tolerance
+    problem : SynthesisProblem or None
+    """
+    return (ANDERSON_RESIDUAL + 2.0 * rounding_slack(problem)) / (1.0 - warm_start_discount(tolerance.tolerance))
 
 
 def warm_start_discount(tolerance: float) -> float:
@@ -284,10 +297,15 @@ def solve_warm_start(operator: FixedPolicyOperator, solved: Values, discount: fl
 
 
 def loses_mass_every_step(operator: FixedPolicyOperator) -> bool:
-    """Every step of ``T_pi`` loses mass: each grid step subtracts a ``delta > 0`` (of the layer
-    switch the policy makes there; no robust layer) and each waypoint edge continues with a
-    probability ``< 1``.  Then ``T_pi`` has one fixed point in [0, 1] (docs/theory/synthesis.md
-    section 7), so every ``W`` with ``0 <= W <= T_pi(W)`` lies below ``V_pi``.
+    """Every step of ``T_pi`` loses mass, so that ``T_pi`` has one fixed point in [0, 1]
+    (docs/theory/synthesis.md section 7) and every ``W`` with ``0 <= W <= T_pi(W)`` lies below
+    ``V_pi``.
+
+    A grid step loses mass when its kernel has noise (a per-axis ``sigma > 0``: the stored masses
+    are lower bounds of the cells' Gaussian masses, and the grid is bounded, so every row sums to
+    less than 1), or else when it subtracts a ``delta > 0`` (of the layer switch the policy makes
+    there); a robust layer is not taken.  A waypoint edge loses mass when it continues with a
+    probability ``< 1``.
 
     Parameters
     ----------
@@ -297,11 +315,18 @@ def loses_mass_every_step(operator: FixedPolicyOperator) -> bool:
     if base.grid is not None:
         if base.problem.grid is None or base.problem.grid.robust:
             return False
-        assert operator.decisions.grid_layer is not None  # a grid policy decides its layers
-        layer = np.asarray(operator.decisions.grid_layer)[:, base.live, :]
-        if not all(np.all(base.grid.delta[i][layer[i]] > 0.0) for i in range(base.grid.n_layers)):
+        noisy = bool(np.any(np.asarray(base.grid.abstraction.kernel_impl.noise.sigma) > 0.0))
+        if not noisy and not _every_delta_positive(operator):
             return False
     return base.waypoint is None or bool(np.all(base.waypoint.p_edge < 1.0))
+
+
+def _every_delta_positive(operator: FixedPolicyOperator) -> bool:
+    """``delta_ij > 0`` for every layer switch ``i -> j`` the policy makes at a live state."""
+    base = operator.base
+    assert base.grid is not None and operator.decisions.grid_layer is not None  # a grid policy decides its layers
+    layer = np.asarray(operator.decisions.grid_layer)[:, base.live, :]
+    return all(bool(np.all(base.grid.delta[i][layer[i]] > 0.0)) for i in range(base.grid.n_layers))
 
 
 def unique_fixed_point_start(operator: FixedPolicyOperator, solved: Values) -> tuple[Values | None, int]:
