@@ -18,6 +18,7 @@ from scipy.stats import norm
 from stochsynth import GridLayers, LinearStochasticSystem, RegionSet, SynthesisProblem, scltl_to_dfa, synthesize
 from stochsynth.abstraction import Grid, InputGrid, build_abstraction
 from stochsynth.controller import load_controller, read_controller_file, verify_controller
+from stochsynth.errors import ControllerFileError
 from stochsynth.similarity import quantify
 from stochsynth.synthesis import Tolerance, evaluate_policy
 from stochsynth.synthesis._evaluate import evaluate_stationary
@@ -123,11 +124,16 @@ def test_a_step_without_loss_keeps_the_earlier_starts():
     assert not out.from_solve and len(out.warm_starts) == 1
 
 
-def test_with_waypoints_every_edge_must_lose_too(hetero_roadmap_case):
+@pytest.fixture(scope="module")
+def het(hetero_roadmap_case):
     from support import solve_similar
 
     case, dfa, abstraction, roadmap, sim = hetero_roadmap_case
-    het = solve_similar(abstraction, dfa, case.regions, sim, roadmap=roadmap)
+    return solve_similar(abstraction, dfa, case.regions, sim, roadmap=roadmap)
+
+
+def test_with_waypoints_every_edge_must_lose_too(hetero_roadmap_case, het):
+    sim = hetero_roadmap_case[4]
     operator = ProductOperator(het.problem).fixed(het.policy.decisions)
     assert float(np.min(sim.delta)) > 0 and loses_mass_every_step(operator)
     assert het.stats.evaluation_sweeps <= 3
@@ -165,3 +171,24 @@ def test_an_older_file_verifies_bit_for_bit_and_the_key_matters(tmp_path, result
     assert not misread.passed and misread.max_difference > 1e-9, str(misread)
     fresh = verify_controller(result.save(tmp_path / "fresh.ctrl"))
     assert fresh.passed and fresh.max_difference == 0.0, str(fresh)
+
+
+def test_a_stored_iterate_without_the_problems_parts_or_shapes_is_refused_at_loading(tmp_path, het):
+    """The undiscounted evaluation with waypoints now starts from the stored solve iterate: one
+    without its waypoint part (or of another shape) is a damaged file, refused in one line, not a
+    ValueError out of ``verify_controller``'s evaluation."""
+    assert het.stats.discount == 1.0 and het.stats.evaluation_seeded and het.stats.unique_fixed_point_start
+    file, arrays = read_controller_file(het.save(tmp_path / "het.ctrl"))
+    header = json.loads(json.dumps(file.header))
+    spec = next(v for v in json_dicts(header) if isinstance(v.get("fixed_point"), list))
+    assert spec["fixed_point"] == ["grid", "waypoint"]
+    spec["fixed_point"] = ["grid"]
+    no_waypoints = resealed(tmp_path / "no-waypoints.ctrl", header,
+                            {k: v for k, v in arrays.items() if not k.startswith("fixed_point/waypoint/")})
+    narrow = {**arrays, "fixed_point/waypoint/data": arrays["fixed_point/waypoint/data"][..., :-1],
+              "fixed_point/waypoint/shape": arrays["fixed_point/waypoint/shape"] - np.array([0, 1])}
+    narrow = resealed(tmp_path / "narrow.ctrl", file.header, narrow)
+    for path, got in ((no_waypoints, "None"), (narrow, "(")):
+        with pytest.raises(ControllerFileError, match="damaged controller file: fixed_point/waypoint has shape") as info:
+            load_controller(path)
+        assert "\n" not in str(info.value) and f"shape {got}" in str(info.value)

@@ -24,7 +24,7 @@ from ._file_format import _HEADER, CONTROLLER_FORMAT, CONTROLLER_FORMAT_VERSION,
 from ._file_members import _Reader
 from ._file_problem import _restore_dfa, _restore_layers, _restore_regions, _restore_system
 from ._file_roadmap import _restore_roadmap
-from ._file_solution import _check_decisions, _restore_decisions, _restore_stats, _restore_values
+from ._file_solution import _check_decisions, _check_value_shapes, _restore_decisions, _restore_stats, _restore_values
 from ._point_start import PointStartController
 
 __all__ = ["ControllerFile", "load_controller", "read_controller_file", "restore_result"]
@@ -222,6 +222,8 @@ def _restore(r: _Reader, header: dict) -> SynthesisResult | PointStart:
     fixed = values if spec["fixed_point_is_values"] else _restore_values(r, "fixed_point", spec["fixed_point"],
                                                                              accepting)
     _check_decisions(r.path, policy, problem)
+    _check_value_shapes(r.path, "values", values, problem)
+    _check_value_shapes(r.path, "fixed_point", fixed, problem)
     # what the file claims, and what the rebuilt problem finds itself (a relation below the
     # kernel's deviation, an input outside the relation's box, ...)
     certification = Certification(tuple(spec["certification"])).extended(*problem.certification.reasons)

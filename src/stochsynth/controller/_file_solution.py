@@ -116,6 +116,21 @@ def _restore_values(r: _Reader, prefix: str, names: list[str], accepting: np.nda
     return Values(grid=out.get("grid"), waypoint=out.get("waypoint"))  # read-only already
 
 
+def _check_value_shapes(path: Path, prefix: str, values: Values, problem: SynthesisProblem) -> None:
+    """The stored values hold the parts of the problem, each of its shape (``(NR, n_states, N)``,
+    ``(n_states, W)``): a solve iterate of another shape, or without the waypoints' part, would
+    otherwise reach the evaluation that ``verify`` starts from it."""
+    n_states = problem.dfa.n_states
+    want = {"grid": None if problem.grid is None else (problem.grid.n_layers, n_states, problem.grid.grid.n_cells),
+            "waypoint": None if problem.roadmap is None else (n_states, int(problem.roadmap.n_waypoints))}
+    for name, shape in want.items():
+        arr = getattr(values, name)
+        got = None if arr is None else tuple(arr.shape)
+        if got != shape:
+            raise ControllerFileError(f"{path}: damaged controller file: {prefix}/{name} has shape {got}, the "
+                                      f"stored problem's is {shape}")
+
+
 def _check_decisions(path: Path, policy, problem: SynthesisProblem) -> None:
     """Every stored decision indexes what it selects (an input, a layer, a waypoint, an edge)."""
     nr = 0 if problem.grid is None else problem.grid.n_layers
