@@ -168,6 +168,25 @@ def test_gain_choice_takes_deadbeat_where_B_allows_and_records_every_candidate()
     assert "deadbeat" in choice.explain()
 
 
+def test_the_output_range_of_the_state_box_is_that_of_its_corners_for_a_rotated_C():
+    """``|C| width(X)`` (one helper): the gain choice's region scale without regions, and the norm that
+    tops ``lmi_precisions``' search, against the outputs of the box's corners (its image's extremes)."""
+    from stochsynth.similarity._checks import output_widths
+    from stochsynth.similarity._precisions import _output_diameter
+
+    c, s_ = np.cos(np.pi / 6), np.sin(np.pi / 6)
+    C = np.array([[c, -s_], [s_, c]])
+    s = LinearStochasticSystem(A=0.9 * np.eye(2), B=0.5 * np.eye(2), Bw=0.7 * np.eye(2), C=C,
+                               states=([-5.0, -2.0], [5.0, 3.0]), inputs=([-1, -1], [1, 1]))
+    outputs = np.array([C @ np.array(v) for v in itertools.product((-5.0, 5.0), (-2.0, 3.0))])
+    independent = outputs.max(axis=0) - outputs.min(axis=0)  # 10 cos + 5 sin, 10 sin + 5 cos
+    np.testing.assert_allclose(independent, [10 * c + 5 * s_, 10 * s_ + 5 * c], rtol=1e-14)
+    np.testing.assert_allclose(output_widths(s), independent, rtol=1e-14)
+    choice = reach_gain(s, [0.0353, 0.0353], [0.0177, 0.0177], steps=None).gain_choice
+    np.testing.assert_allclose(choice.region_scale, independent, rtol=1e-14)
+    assert _output_diameter(s) == pytest.approx(float(np.linalg.norm(independent)), rel=1e-14)
+
+
 @pytest.mark.parametrize(("n", "m"), [(2, 1), (3, 1), (4, 1), (2, 2), (3, 2), (4, 2)])
 def test_pole_placement_places_the_poles(n, m):
     rng = np.random.default_rng(10 * n + m)

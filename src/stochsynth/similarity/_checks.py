@@ -17,6 +17,7 @@ __all__ = [
     "check_K",
     "check_system",
     "default_D",
+    "output_widths",
 ]
 
 
@@ -86,3 +87,10 @@ def default_D(system) -> np.ndarray | None:
     if float(np.linalg.eigvalsh(G)[0]) <= 1e-9 * max(1.0, float(np.linalg.norm(G, 2))):
         return None
     return dominate_output(G, system.C)
+
+
+def output_widths(system) -> np.ndarray:
+    """``|C| width(X)``: per output axis, the width of the bounding box of ``{C x : x in X}`` (the
+    output range of the state box; exact, as each output is a linear form on a box)."""
+    width = np.asarray(system.states.upper, dtype=float) - np.asarray(system.states.lower, dtype=float)
+    return np.abs(np.asarray(system.C, dtype=float)) @ width

@@ -21,7 +21,7 @@ import numpy as np
 from .._validation import as_int, as_real
 from ..errors import InfeasiblePrecisionError, InvalidValueError, SolverError
 from ..model import LinearStochasticSystem
-from ._checks import check_deviation, check_K, check_system
+from ._checks import check_deviation, check_K, check_system, output_widths
 from ._gain import interface_gain
 from ._quantify import quantify
 from ._result import SimilarityResult
@@ -134,9 +134,9 @@ def _output_lower_bound(system: LinearStochasticSystem, deviation: np.ndarray) -
 
 
 def _output_diameter(system: LinearStochasticSystem) -> float:
-    """``|| |C| width(X) ||``: at least the largest output distance of two states of X."""
-    width = np.asarray(system.states.upper, dtype=float) - np.asarray(system.states.lower, dtype=float)
-    return float(np.linalg.norm(np.abs(np.asarray(system.C, dtype=float)) @ width))
+    """``|| |C| width(X) ||`` (:func:`output_widths`): at least the largest output distance of two
+    states of X."""
+    return float(np.linalg.norm(output_widths(system)))
 
 
 def _smallest(layers: _Layers, lower: float, ceiling: float, name: str) -> float:

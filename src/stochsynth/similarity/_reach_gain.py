@@ -17,6 +17,7 @@ from scipy.linalg import null_space, solve_discrete_are
 
 from ..errors import InputMarginError, InvalidValueError
 from ..model import LinearStochasticSystem
+from ._checks import output_widths
 from ._reach import ReachRelation, reach_relation
 
 __all__ = ["DEFAULT_LQR_INPUT_WEIGHTS", "DEFAULT_POLE_RADII", "GainCandidate", "GainChoice", "reach_gain"]
@@ -91,7 +92,8 @@ class GainChoice:
 
 
 def _region_scale(system: LinearStochasticSystem, regions) -> np.ndarray:
-    """Per output axis, the narrowest finite width of a region (else the output range of X)."""
+    """Per output axis, the narrowest finite width of a region (else the output range of X,
+    :func:`output_widths`)."""
     p = system.p
     widths = np.full(p, np.inf)
     for region in () if regions is None else regions:
@@ -99,9 +101,7 @@ def _region_scale(system: LinearStochasticSystem, regions) -> np.ndarray:
         w = upper - lower
         ok = np.isfinite(w) & (w > 0)
         widths[ok] = np.minimum(widths[ok], w[ok])
-    C = np.asarray(system.C, dtype=float)
-    box_range = 2.0 * (np.abs(C) @ (0.5 * (np.asarray(system.states.upper) - np.asarray(system.states.lower))))
-    widths = np.where(np.isfinite(widths), widths, box_range)
+    widths = np.where(np.isfinite(widths), widths, output_widths(system))
     return np.where(widths > 0, widths, 1.0)
 
 
