@@ -144,16 +144,27 @@ def test_an_explicit_reach_relation_and_a_point_start_still_refuse_in_one_line()
     assert "\n" not in str(info.value)
 
 
-def test_both_relations_impossible_is_one_line_naming_both_reasons():
-    # axis 1: unstable, no input and no noise: no gain stabilises it, no noise shift can pull it back
+def uncontrollable_data(*, a=1.1, cells=(20, 20), x0=(0.0, 0.0), horizon=None, relation=None) -> dict:
+    """``x+ = (a x_1, 0.5 x_2 + u + 0.6 w)`` on [-5, 5]^2, U = [-1, 1], exact cells; ``!bad U goal`` with
+    goal [3, 4] x [-1, 1], bad [4, 5] x [-1, 1].  For ``a > 1`` axis 1 is unstable with no input and
+    no noise: no gain makes ``A + B K`` Schur stable (its eigenvalue ``a`` stays), so Lemma A.1
+    certifies no precision, and without a horizon no invariant delta = 0 relation exists either."""
     data = refused_data(simulate=False)
-    data.update(x0=[0.0, 0.0], regions={"goal": {"lower": [3.0, -1.0], "upper": [4.0, 1.0]},
-                                         "bad": {"lower": [4.0, -1.0], "upper": [5.0, 1.0]}})
-    data["grid"] = {"cells": [20, 20], "inputs": [3], "kernel": "exact"}
-    data["system"] = {"A": [[1.1, 0.0], [0.0, 0.5]], "B": [[0.0], [1.0]], "Bw": [[0.0], [0.6]],
+    data.update(x0=list(x0), regions={"goal": {"lower": [3.0, -1.0], "upper": [4.0, 1.0]},
+                                      "bad": {"lower": [4.0, -1.0], "upper": [5.0, 1.0]}})
+    data["grid"] = {"cells": list(cells), "inputs": [3], "kernel": "exact"}
+    if relation is not None:
+        data["grid"]["relation"] = relation
+    data["system"] = {"A": [[a, 0.0], [0.0, 0.5]], "B": [[0.0], [1.0]], "Bw": [[0.0], [0.6]],
                       "states": {"lower": [-5.0, -5.0], "upper": [5.0, 5.0]}, "inputs": {"lower": [-1.0], "upper": [1.0]}}
+    if horizon is not None:
+        data["spec"]["horizon"] = horizon
+    return data
+
+
+def test_both_relations_impossible_is_one_line_naming_both_reasons():
     with pytest.raises(CaseFileError) as info:
-        run_case(parse_case(data), quiet=True)
+        run_case(parse_case(uncontrollable_data()), quiet=True)
     message = str(info.value)
     assert "\n" not in message
     assert "[grid] relation = 'auto': the delta = 0 relation is refused (no interface gain" in message
@@ -236,3 +247,29 @@ def test_a_candidate_without_memory_is_skipped_and_said_the_first_is_not(monkeyp
         MemoryBudgetError("the abstraction needs about 9 GB, 1 GB available")))
     with pytest.raises(MemoryBudgetError, match="9 GB"):
         run_case(refused_case(simulate=False), quiet=True)
+
+
+def test_beside_a_weak_delta_0_relation_a_paper_relation_not_certified_leaves_delta_0_alone():
+    """Axis 1 grows by a = 1.05 with no input (:func:`uncontrollable_data`): within 5 steps the delta = 0
+    relation exists, its axis-1 margin ``r_{k+1} = a r_k + 0.05`` from half a cell, 0.05, reaching
+    0.34 at step 5 (0.68 of the goal's width 1: weak), while the paper's relation is not certified
+    (no gain moves the eigenvalue 1.05).  The run keeps delta = 0, with the bound of the delta = 0
+    relation run alone, and says why."""
+    options = {"a": 1.05, "cells": (100, 20), "x0": (2.8, 0.0), "horizon": 5}
+    report = run_case(parse_case(uncontrollable_data(**options)), quiet=True)
+    r = 0.05
+    for _ in range(5):
+        r = 1.05 * r + 0.05
+    share = 2 * r / 1.0
+    assert 0.5 <= share < 1  # weak, with a robust interior of the goal left
+    g = report.grid
+    assert g.relation == "auto" and g.relation_used == "reach" and g.precision_choice is None
+    assert g.relation_reason.startswith(f"delta = 0's label margins take {share:.3g} times the narrowest region's "
+                                        "width, so the paper's relation was tried beside it, not certified (no "
+                                        "precision is certified by Lemma A.1")
+    assert g.relation_reason.endswith("); delta = 0 kept")
+    alone = run_case(parse_case(uncontrollable_data(relation="reach", **options)), quiet=True)
+    assert alone.grid.relation_used == "reach" and alone.grid.relation_reason is None
+    assert report.certified and alone.certified and report.probability_x0 == alone.probability_x0 > 0.5
+    row = next(line for line in format_summary(report).splitlines() if line.strip().startswith("relation"))
+    assert "auto: delta = 0 (reach relation) (delta = 0's label margins take 0.68 times" in row
