@@ -97,7 +97,7 @@ def refused_row(data: dict, runs: int) -> str:
     kept = ", ".join(f"{e:.4g}" for e in report.grid.eps)
     return (f"| {data['name']}, x0 {tuple(data['x0'])} | {report.probability_x0:.4f} (eps [{kept}]) | {tried} | "
             f"{sim.rate:.3f} [{sim.ci_low:.3f}, {sim.ci_high:.3f}] | {wall:.1f} ({t.quantification:.1f} + "
-            f"{t.synthesis:.1f}) |")
+            f"{t.abstraction + t.synthesis:.1f} + {t.relation_selection or 0.0:.1f}) |")
 
 
 def margin_share(case) -> float | None:
@@ -148,7 +148,8 @@ def main(argv=None) -> int:
              "The fallback's bound at x0 and the precisions it kept; the bound of each relation it chose from, run "
              "as its own `relation = \"lmi\"` case (`K = \"auto\"`: the ladder together, then each rung alone); the "
              f"closed loop of the fallback's controller ({args.runs} runs, 300 steps, 99% Clopper-Pearson); the "
-             "fallback's run in seconds (quantification + synthesis of every candidate).", "",
+             "fallback's run in seconds (quantification + the kept candidate's abstraction and synthesis + the "
+             "relation selection: the other candidates' abstractions and syntheses).", "",
              "| case | fallback | each candidate as an `lmi` case | closed loop | time (s) |", "|---|---|---|---|---|"]
     for data in refused:
         print(f"[fallback] {data['name']} {data['x0']}", file=sys.stderr, flush=True)

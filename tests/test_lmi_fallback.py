@@ -273,3 +273,50 @@ def test_beside_a_weak_delta_0_relation_a_paper_relation_not_certified_leaves_de
     assert report.certified and alone.certified and report.probability_x0 == alone.probability_x0 > 0.5
     row = next(line for line in format_summary(report).splitlines() if line.strip().startswith("relation"))
     assert "auto: delta = 0 (reach relation) (delta = 0's label margins take 0.68 times" in row
+    assert report.cost.timings_s.relation_selection is None  # one candidate: nothing selected
+
+
+@pytest.mark.parametrize(("options", "tried"), [({}, 6), ({"x0": 2.5, "horizon": 5}, 7)], ids=["refused", "weak"])
+def test_the_relation_selection_has_its_own_timing_the_kept_candidate_the_abstraction_and_synthesis(
+        monkeypatch, options, tried):
+    """Auto tries the ladder's candidates (beside delta = 0 where it is weak): ``abstraction`` and
+    ``synthesis`` are the kept one's (its build and its synthesis as timed here, inside the run's own
+    timers; the joint ladder's, built by the abstraction stage where delta = 0 is refused, by the
+    selection where delta = 0 comes first), and ``relation_selection`` at least every other build
+    and synthesis timed here; the stages add up to at most ``total``.  Each synthesis is made 0.1 s
+    longer, so that one and all of them differ by far more than the timers' overhead."""
+    import time
+
+    from stochsynth.workflow import _run
+
+    builds, syntheses = [], {}  # in call order; per candidate's precisions
+
+    def build(*args, real=_run._build_abstraction):
+        start = time.perf_counter()
+        value = real(*args)
+        builds.append(time.perf_counter() - start)
+        return value
+
+    def synthesise(case, state, real=_run._synthesise):
+        start = time.perf_counter()
+        real(case, state)
+        time.sleep(0.1)
+        key = "delta = 0" if state.reach is not None else tuple(state.similarity_used.precisions)
+        syntheses[key] = time.perf_counter() - start
+
+    monkeypatch.setattr(_run, "_build_abstraction", build)
+    monkeypatch.setattr(_run, "_synthesise", synthesise)
+    report = run_case(refused_case(simulate=False, **options), quiet=True)
+    t, kept = report.cost.timings_s, list(syntheses).index(tuple(report.grid.eps))
+    assert report.grid.relation_used == "lmi" and len(syntheses) == tried  # the ladder, its 5 rungs (, delta = 0)
+    assert len(builds) == tried  # each gain leaves uhat its own input box (the abstraction stage's: the first's)
+    assert kept == tried - 6  # the joint ladder's: refused, the first candidate; weak, the second (after delta = 0)
+    slack = 0.05  # the run's timers around ours
+    assert list(syntheses.values())[kept] <= t.synthesis <= list(syntheses.values())[kept] + slack
+    assert builds[kept] <= t.abstraction <= builds[kept] + slack
+    assert t.relation_selection >= sum(builds) + sum(syntheses.values()) - t.abstraction - t.synthesis > 0.5
+    stages = [getattr(t, name) for name in ("dfa", "quantification", "abstraction", "synthesis", "relation_selection")]
+    assert None not in stages and sum(stages) <= t.total
+    assert report_to_json(report)["cost"]["timings_s"]["relation_selection"] == t.relation_selection
+    row = next(line for line in format_summary(report).splitlines() if "time relation selection" in line)
+    assert row.split() == ["time", "relation", "selection", f"{t.relation_selection:.3f}", "s"]

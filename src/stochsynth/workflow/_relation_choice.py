@@ -1,12 +1,15 @@
 """``[grid] relation = "auto"``: when the paper's (eps, delta) relation is computed, instead of the
-delta = 0 relation (refused) or beside it (weak), and with which precisions.
+delta = 0 relation (refused) or beside it (weak), and with which precisions; the record of the
+selection among the candidates (:class:`Kept`) and what it cost (:func:`split_timings`).
 
 Theory and measurements: ``docs/theory/reach_relation.md``, section 9.
 """
 
 from __future__ import annotations
 
-from typing import TYPE_CHECKING, NamedTuple
+import time
+from collections.abc import Callable
+from typing import TYPE_CHECKING, NamedTuple, TypeVar
 
 import numpy as np
 
@@ -22,6 +25,8 @@ if TYPE_CHECKING:
     from ._config import Case, GridConfig
 
 __all__: list[str] = []  # the run's stages only
+
+_T = TypeVar("_T")
 
 #: A delta = 0 relation whose label margins take at least this share of the narrowest region's width
 #: on an output axis (``GainChoice.margin_share``; at 1 that region has no robust interior at the
@@ -89,8 +94,34 @@ class Kept(NamedTuple):
     abstraction: GridAbstraction | RobustAbstraction
     result: SynthesisResult
     box: tuple | None  # its box_key
+    seconds: tuple[float, float]  # building its abstraction (whichever candidate built it), its synthesis
 
 
 def box_key(box: Box | None) -> tuple | None:
     """A box as a dictionary key (``None``: the system's input box)."""
     return None if box is None else (tuple(np.asarray(box.lower).tolist()), tuple(np.asarray(box.upper).tolist()))
+
+
+def timed(call: Callable[..., _T], *args) -> tuple[_T, float]:
+    """``call(*args)`` and its wall-clock seconds."""
+    start = time.perf_counter()
+    value = call(*args)
+    return value, time.perf_counter() - start
+
+
+def split_timings(timings: dict[str, float], kept: tuple[float, float] | None, log: Callable[[str], None]) -> None:
+    """Split a relation selection's time (``kept``: the kept candidate's abstraction and synthesis
+    seconds; ``None``: no selection ran, nothing changes).
+
+    ``abstraction`` and ``synthesis`` become the kept candidate's own, and ``relation_selection``
+    the rest of the two stages: the abstractions and syntheses of the candidates not kept (what
+    ``"auto"`` cost beyond its choice).  Their sum stays that of the two stages as measured, so
+    the stages still add up to at most ``total``.
+    """
+    if kept is None:
+        return
+    spent = timings["abstraction"] + timings["synthesis"]
+    timings["abstraction"], timings["synthesis"] = kept
+    timings["relation_selection"] = max(spent - sum(kept), 0.0)
+    log(f"relation selection: {timings['relation_selection']:.2f} s of the abstraction and synthesis on the "
+        f"candidates not kept (the kept one's: {kept[0]:.2f} s and {kept[1]:.2f} s)")

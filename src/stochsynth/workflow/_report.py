@@ -35,9 +35,15 @@ class Timings:
     Attributes
     ----------
     dfa, abstraction, quantification, waypoints, synthesis, optimum, simulation, plots : float or None
-        The stages of :func:`run_case`, in order.
+        The stages of :func:`run_case`, in order.  After a relation selection, ``abstraction`` and
+        ``synthesis`` are those of the relation kept.
+    relation_selection : float or None
+        ``[grid] relation = "auto"`` comparing candidate relations by their bound at x0: the
+        abstractions and syntheses of the candidates not kept (what the choice cost beyond the
+        relation kept; every candidate's quantification is in ``quantification``); ``None`` when no
+        selection ran.
     total : float or None
-        The whole run.
+        The whole run, at least the sum of the stages (they do not overlap).
     """
 
     dfa: float | None = None
@@ -45,6 +51,7 @@ class Timings:
     quantification: float | None = None
     waypoints: float | None = None
     synthesis: float | None = None
+    relation_selection: float | None = None
     optimum: float | None = None
     simulation: float | None = None
     plots: float | None = None

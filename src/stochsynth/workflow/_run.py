@@ -37,7 +37,7 @@ from ..simulation import simulate
 from ..spec import scltl_to_dfa
 from ..synthesis import GridLayers, SynthesisProblem, first_label_state, optimum_bounds, point_start, synthesize
 from ._config import Case, GridConfig, SimulateConfig, WaypointConfig
-from ._relation_choice import Kept, beside_choice, box_key, fallback_choice
+from ._relation_choice import Kept, beside_choice, box_key, fallback_choice, split_timings, timed
 from ._report import RunReport, SimulationSummary
 from ._report_build import build_report
 from ._report_files import write_json
@@ -67,6 +67,7 @@ class _State:
     relation_reason: str | None = None
     precision_choice: PrecisionChoice | None = None
     selection: tuple[tuple[str, float | None], ...] = ()
+    kept_seconds: tuple[float, float] | None = None  # a selection's kept candidate: abstraction, synthesis
     roadmap: WaypointRoadmap | None = None
     eps_w_computed: float | None = None
     result: SynthesisResult | None = None
@@ -260,14 +261,15 @@ def _use(state: _State, relation: ReachRelation | SimilarityResult) -> None:
 
 
 def _select_relation(case: Case, state: _State, candidates: tuple[ReachRelation | SimilarityResult, ...]) -> None:
-    """Each candidate relation's synthesis (an abstraction per input box, timed with the synthesis;
-    while the next is built only the best's abstraction and result are kept, and the current box's
-    if it was built before); the one whose bound at x0 is largest, certified first, is kept (each is a
-    certified bound of its own controller, so the largest is too).  A later candidate that does not
-    fit the memory is skipped and said."""
+    """Each candidate relation's synthesis (an abstraction per input box; while the next is built only
+    the best's abstraction and result are kept, and the current box's if it was built before); the one
+    whose bound at x0 is largest, certified first, is kept (each is a certified bound of its own
+    controller, so the largest is too).  A later candidate that does not fit the memory is skipped
+    and said.  The kept one's build and synthesis seconds go to ``state.kept_seconds`` (the report's
+    ``relation_selection`` is the rest, :func:`split_timings`)."""
 
     assert case.grid is not None and case.x0 is not None  # the fallback of a [grid], with x0
-    built = {box_key(_abstract_inputs(case, case.grid, state)): state.built_abstraction()}
+    built = {box_key(_abstract_inputs(case, case.grid, state)): (state.built_abstraction(), state.timings["abstraction"])}
     best: Kept | None = None
     tried: list[tuple[str, float | None]] = []
     for relation in candidates:
@@ -280,10 +282,9 @@ def _select_relation(case: Case, state: _State, candidates: tuple[ReachRelation 
             state.result = state.abstraction = None
             built = {k: v for k, v in built.items() if k in (key, best.box)}
         try:
-            cached = built.get(key)
-            state.abstraction = cached if cached is not None else _build_abstraction(case, box)
-            built[key] = state.abstraction
-            _synthesise(case, state)
+            built[key] = built[key] if key in built else timed(_build_abstraction, case, box)
+            state.abstraction, build_s = built[key]
+            synthesis_s = timed(_synthesise, case, state)[1]
         except MemoryBudgetError as exc:  # the candidates so far stand; this one is said to be skipped
             if best is None:
                 raise
@@ -293,13 +294,13 @@ def _select_relation(case: Case, state: _State, candidates: tuple[ReachRelation 
         score = (result.certified, float(result.probability(case.x0)))
         tried.append((label if result.certified else f"{label} (not certified)", score[1]))
         if best is None or score > best.score:
-            best = Kept(score, relation, state.abstraction, result, key)
+            best = Kept(score, relation, state.abstraction, result, key, (build_s, synthesis_s))
         if score == (True, 1.0):  # certified 1: none can do better
             break
     assert best is not None  # the first candidate ran (its failure is raised)
     state.abstraction, state.result = best.abstraction, best.result
     _use(state, best.relation)
-    state.selection = tuple(tried)
+    state.selection, state.kept_seconds = tuple(tried), best.seconds
 
 
 def _synthesise(case: Case, state: _State) -> None:
@@ -395,6 +396,7 @@ def run_case(case: Case, *, out=None, quiet: bool = False, threads: int | None =
                 _stage_waypoints(case, case.waypoints, state)
         with _timed(state, "synthesis", log):
             _stage_synthesis(case, state)
+        split_timings(state.timings, state.kept_seconds, log)
         if case.synthesis.optimum_bound:
             with _timed(state, "optimum", log):
                 state.optimum = optimum_bounds(state.synthesis_result(), progress=case.synthesis.progress)

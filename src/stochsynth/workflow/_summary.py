@@ -204,7 +204,7 @@ def _cell_rows(b: BoundReport) -> Rows:
 
 def _cost_rows(c: CostReport) -> Rows:
     """Seconds per phase that ran, and the peak memory."""
-    rows = [(f"time {f.name}", f"{value:.3f} s") for f in fields(c.timings_s)
+    rows = [(f"time {f.name.replace('_', ' ')}", f"{value:.3f} s") for f in fields(c.timings_s)
             if (value := getattr(c.timings_s, f.name)) is not None]
     return [*rows, ("peak memory", f"{c.peak_memory_mb:.1f} MB")]
 
