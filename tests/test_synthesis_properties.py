@@ -7,7 +7,7 @@ from hypothesis import strategies as st
 from stochsynth.abstraction import Grid, InputGrid, build_abstraction
 from stochsynth.model import LinearStochasticSystem, RegionSet
 from stochsynth.spec import scltl_to_dfa
-from stochsynth.synthesis import Tolerance
+from stochsynth.synthesis import Tolerance, evaluate_policy
 from support import solve_grid
 
 FORMULAS = ("F a", "!b U a", "F (a & F b)", "!b U (a & X a)")
@@ -58,7 +58,12 @@ def test_longer_horizons_never_lower_the_bound_and_stay_below_the_unbounded_one(
     unbounded = solve_grid(abstraction, dfa, regions, eps=eps, delta=delta, termination=Tolerance(1e-12, 5000))
     assert np.all(short.values.grid <= longer.values.grid + 1e-12)
     assert np.all(longer.values.grid <= unbounded.fixed_point_values.grid + 1e-9)
-    # the certified (evaluated) stationary bound never exceeds the optimal fixed point
-    assert np.all(unbounded.values.grid <= unbounded.fixed_point_values.grid + 1e-9)
+    # the certified (evaluated) stationary bound never exceeds the policy's own values: the sweeps
+    # from 0 run until nothing changes, each a lower bound of them, the last one within ~1e-10
+    # (the optimal fixed point is no such bound: a solve out of sweeps stops below the optimum,
+    # and the evaluation from its iterate goes on rising)
+    own, _, _ = evaluate_policy(unbounded.problem, unbounded.policy, termination=Tolerance(0.0, 100_000),
+                                evaluation="sweeps")
+    assert np.all(unbounded.values.grid <= own.grid + 1e-9)
     x0 = abstraction.grid.centers()[abstraction.grid.n_cells // 2]
     assert short.probability(x0) <= longer.probability(x0) + 1e-12

@@ -220,3 +220,41 @@ def test_a_stored_iterate_without_the_problems_parts_or_shapes_is_refused_at_loa
         with pytest.raises(ControllerFileError, match="damaged controller file: fixed_point/waypoint has shape") as info:
             load_controller(path)
         assert "\n" not in str(info.value) and f"shape {got}" in str(info.value)
+
+
+def test_verify_allows_no_stored_value_above_a_recomputed_zero(tmp_path):
+    """The verify margin (half the rounding slack) is earned by the lowering of values above 0; a
+    recomputed 0 may be exactly 0, so a stored value above it is refused (found by a review: 5e-14
+    passed), while the same raise of a value above 0 still passes."""
+    from stochsynth.model import BoxRegion
+    from stochsynth.synthesis._grid_backup import certified_margin
+
+    plane = LinearStochasticSystem(A=0.8 * np.eye(2), B=np.eye(2), Bw=0.2 * np.eye(2), states=([-2, -2], [2, 2]),
+                                   inputs=([-0.3, -0.3], [0.3, 0.3]))
+    regions = RegionSet([BoxRegion("p1", [1, -2], [2, -1]), BoxRegion("p2", [-0.5, -0.5], [0.5, 0.5])])
+    ab = build_abstraction(plane, Grid(plane.states, (16, 16)), InputGrid.from_box(plane.inputs, [3, 3]),
+                           kernel="exact")
+    problem = SynthesisProblem(plane, scltl_to_dfa("!p2 U p1", atoms=regions.atoms), regions,
+                               grid=GridLayers(ab, quantify(plane, ab.deviation, 0.2)))
+    result = synthesize(problem, progress=False)
+    assert result.certified
+    path = result.save(tmp_path / "fresh.ctrl")
+    assert verify_controller(path).passed
+    file, arrays = read_controller_file(path)
+    margin = certified_margin(result.problem)
+    assert margin > 0
+    rows = list(arrays["values/grid/rows"])
+    data = np.asarray(arrays["values/grid/data"])
+    row = rows.index(int(result.dfa.live_indices[0]))
+    zero, positive = data[0, row] == 0.0, (data[0, row] > 0.0) & (data[0, row] < 0.5)
+    assert zero.any() and positive.any()
+    for kind, where in (("zero", zero), ("positive", positive)):
+        raised = data.copy()
+        raised[0, row, np.flatnonzero(where)[0]] += 0.8 * margin
+        crafted = resealed(tmp_path / f"{kind}.ctrl", json.loads(json.dumps(file.header)),
+                           dict(arrays) | {"values/grid/data": raised})
+        report = verify_controller(crafted)
+        if kind == "zero":
+            assert not report.passed and "exceed the recomputed ones" in str(report), str(report)
+        else:
+            assert report.passed, str(report)

@@ -102,14 +102,16 @@ def _rebuilt_layers(restored: GridLayers) -> tuple[GridLayers, tuple[str, ...]]:
     return GridLayers(ab, eps=restored.eps, delta=restored.delta, D=restored.D, K=restored.K, masks=restored.masks), ()
 
 
-def _differences(recomputed: Values, stored: Values) -> tuple[float, float]:
-    """``max |recomputed - stored|`` and ``max(stored - recomputed)`` over every value (0 when none)."""
+def _differences(recomputed: Values, stored: Values, margin: float) -> tuple[float, float]:
+    """``max |recomputed - stored|`` and ``max(stored - recomputed - allowed)`` over every value (0
+    when none), ``allowed`` the ``margin`` where the recomputed value is above 0 and 0 where it is
+    0: a sweep that clips to 0 may have an exact value of 0, below which no stored value lies."""
     largest = excess = 0.0
     for x, y in ((recomputed.grid, stored.grid), (recomputed.waypoint, stored.waypoint)):
         if x is not None and y is not None:
-            d = np.asarray(y) - np.asarray(x)
-            largest = max(largest, float(np.max(np.abs(d), initial=0.0)))
-            excess = max(excess, float(np.max(d, initial=0.0)))
+            x, y = np.asarray(x), np.asarray(y)
+            largest = max(largest, float(np.max(np.abs(y - x), initial=0.0)))
+            excess = max(excess, float(np.max(y - x - np.where(x > 0.0, margin, 0.0), initial=0.0)))
     return largest, excess
 
 
@@ -150,13 +152,14 @@ def verify_controller(path, *, tolerance: float = VERIFY_TOLERANCE) -> VerifyRep
                                         evaluation=method, solved=result.fixed_point_values if seeded else None,
                                         solve_discount=result.stats.discount,
                                         unique_start=result.stats.unique_fixed_point_start)
-    diff, excess = _differences(values, result.values)
+    margin = certified_margin(problem)  # the recomputed values lie this far below the policy's, at least
+    diff, excess = _differences(values, result.values, margin)
     if not diff <= tolerance:  # NaN included
         reasons.append(f"the stored policy's values differ from the stored certified values by up to {diff:.3g}")
-    margin = certified_margin(problem)  # the recomputed values lie this far below the policy's, at least
-    if diff <= tolerance and not excess <= margin:
-        reasons.append(f"the stored certified values exceed the recomputed ones by up to {excess:.3g} (more than "
-                       f"{margin:.1g}): they are above what the re-evaluation certifies")
+    if diff <= tolerance and not excess <= 0.0:
+        reasons.append(f"the stored certified values exceed the recomputed ones by {excess:.3g} more than allowed "
+                       f"({margin:.1g} where the recomputed value is above 0, nothing where it is 0): they are "
+                       "above what the re-evaluation certifies")
     if not file.certified:
         reasons.append("the file's bound was not certified: " + "; ".join(file.header["certification"]))
     reasons += [f"the rebuilt problem is not certified: {why}" for why in problem.certification.reasons]
