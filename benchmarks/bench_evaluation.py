@@ -43,14 +43,25 @@ CASES = ["car_park", "package_delivery", "package_delivery_grid_only", "package_
 SHARE_TARGET = 0.25
 
 
+def _solve_operator(result) -> ProductOperator:
+    """The operator of the solve: with Alg. 2's surrogate switches, their fixed layers (the recorded
+    layer decisions of the live states, which the solve took from them)."""
+    if result.switching != "surrogate":
+        return ProductOperator(result.problem)
+    live = result.problem.dfa.live_indices
+    fixed = np.asarray(result.policy.decisions.grid_layer)[:, live, :].astype(np.int64)
+    return ProductOperator(result.problem, fixed_layer=fixed)
+
+
 def _interleaved(result, operator, termination, repeats: int, times: dict, outs: dict) -> None:
     """Each method once per round, ``repeats`` rounds; times and the last outputs by method."""
     for _ in range(repeats):
         for method in times:
             t0 = time.perf_counter()
             if method == "solve":
-                iterate(ProductOperator(result.problem), termination, record=True, discount=result.stats.discount)
+                run = iterate(_solve_operator(result), termination, record=True, discount=result.stats.discount)
                 times[method].append(time.perf_counter() - t0)
+                assert run.sweeps == result.stats.sweeps, (run.sweeps, result.stats.sweeps)  # the same solve
                 continue
             given = {} if method == "sweeps" else {"solved": result.fixed_point_values,
                                                     "solve_discount": result.stats.discount}
@@ -64,20 +75,19 @@ def measure(name: str, repeats: int) -> dict:
     result = getattr(report.result, "sub_result", report.result)
     operator = ProductOperator(result.problem).fixed(result.policy.decisions)
     termination = result.stats.termination
-    # the optimal sweeps are timed in the same loop (Alg. 2's surrogate switches aside: its fixed
-    # layers come from a second abstraction, so that case keeps its run's own timing, marked *)
-    surrogate = result.switching == "surrogate"
-    times: dict[str, list[float]] = {"accelerated": [], "sweeps": []} | ({} if surrogate else {"solve": []})
+    # the optimal sweeps are timed in the same loop (with Alg. 2's surrogate switches, on their
+    # fixed layers; building them from the second abstraction stays outside, as the labelling)
+    times: dict[str, list[float]] = {"accelerated": [], "sweeps": [], "solve": []}
     outs = {}
     with blas_threads(None):  # the library's thread count, as in run_case
         _interleaved(result, operator, termination, repeats, times, outs)
     med = {m: statistics.median(t) for m, t in times.items()}
-    solve = result.stats.timings["sweeps"] if surrogate else med.pop("solve")
+    solve = med.pop("solve")
     fast, slow = outs["accelerated"], outs["sweeps"]
     diff = [np.asarray(getattr(fast.values, k)) - np.asarray(getattr(slow.values, k))
             for k in ("grid", "waypoint") if getattr(fast.values, k) is not None]
     up, down = max(float(d.max()) for d in diff), min(float(d.min()) for d in diff)
-    return dict(case=name, solve_s=solve, solve_from_run=surrogate, sweeps_s=med["sweeps"], sweeps=int(slow.sweeps),
+    return dict(case=name, solve_s=solve, sweeps_s=med["sweeps"], sweeps=int(slow.sweeps),
                 accelerated_s=med["accelerated"], accelerated_sweeps=int(fast.sweeps),
                 share_sweeps=med["sweeps"] / (solve + med["sweeps"]),
                 share=med["accelerated"] / (solve + med["accelerated"]), max_difference=up, min_difference=down,
@@ -86,8 +96,7 @@ def measure(name: str, repeats: int) -> dict:
 
 def table_row(row: dict) -> str:
     """One markdown row of :func:`measure`'s result."""
-    mark = "*" if row["solve_from_run"] else ""
-    return (f"| `{row['case']}` | {row['solve_s']:.2f}{mark} | {row['sweeps_s']:.2f} ({row['sweeps']}) | "
+    return (f"| `{row['case']}` | {row['solve_s']:.2f} | {row['sweeps_s']:.2f} ({row['sweeps']}) | "
             f"{row['accelerated_s']:.2f} ({row['accelerated_sweeps']}) | {row['sweeps_s'] / row['accelerated_s']:.1f} | "
             f"{100 * row['share_sweeps']:.0f}% -> {100 * row['share']:.0f}% | "
             f"{row['max_difference']:.1e} / {row['min_difference']:.1e} |")
@@ -115,7 +124,7 @@ def main(argv=None) -> int:
     lines = [f"# Policy evaluation: accelerated beside sweeps from 0 ({os.cpu_count()} cores, load average at the "
              f"end {os.getloadavg()[0]:.2f}, peak RSS {peak_mb:.0f} MB)", "", generated, "",
              f"Median of {args.repeats} interleaved runs of each case's optimal sweeps and of the evaluations of its "
-             "stored policy (its own tolerance; * the run's own timing of the sweeps, Alg. 2's surrogate switches); "
+             "stored policy (its own tolerance; with Alg. 2's surrogate switches, the sweeps on their fixed layers); "
              "share: evaluation / (optimal sweeps + evaluation).", "",
              "| case | optimal sweeps (s) | from 0: s (sweeps) | accelerated: s (sweeps) | speed-up | share of the "
              "synthesis | values: accelerated - from 0, max / min |", "|---|---|---|---|---|---|---|", *rows, "",

@@ -86,7 +86,7 @@ def test_the_solve_iterate_starts_the_evaluation_below_the_policys_exact_values(
     ours = np.asarray(warm.values.grid[0, q])
     assert np.all(ours <= exact + 1e-12) and np.max(exact - ours) < 1e-5
     assert np.all(ours >= np.asarray(before.values.grid[0, q]) - 1e-7)  # as tight as before
-    assert warm.sweeps <= 3 < before.sweeps
+    assert warm.sweeps <= 6 < before.sweeps
     assert np.array_equal(np.asarray(result.values.grid), np.asarray(warm.values.grid))  # what synthesize reports
 
 
@@ -126,11 +126,11 @@ def test_noise_alone_makes_a_delta_zero_step_lose_mass(result):
                               solve_discount=1.0)
     before = evaluate_stationary(operator, Tolerance(1e-6, 5000), solved=lossless_relation.fixed_point_values,
                                  solve_discount=1.0, unique_start=False)
-    # a slow chain (rate 0.98): the sweeps from the solve's iterate stop 5e-5 below V_pi, more than a
-    # warm start's shift (3e-6), so the warm start is built too and the larger kept
-    assert out.from_solve and len(out.warm_starts) == 1 and out.warm_starts[0].values is not None
+    # a slow chain (rate 0.98): the sweeps from the solve's iterate stop 5e-5 below V_pi; the
+    # certified extrapolations close that in a few sweeps, as close as the warm starts alone
+    assert out.from_solve and not out.warm_starts and out.sweeps < before.sweeps
     ours = np.asarray(out.values.grid[0, q])
-    assert np.all(ours <= exact + 1e-12) and np.max(exact - ours) < 2e-5
+    assert np.all(ours <= exact + 1e-12) and np.max(exact - ours) < 1e-5
     assert np.all(ours >= np.asarray(before.values.grid[0, q]) - 1e-9)
 
 
@@ -164,7 +164,7 @@ def test_with_waypoints_every_edge_must_lose_too(hetero_roadmap_case, het):
     sim = hetero_roadmap_case[4]
     operator = ProductOperator(het.problem).fixed(het.policy.decisions)
     assert float(np.min(sim.delta)) > 0 and loses_mass_every_step(operator)
-    assert het.stats.evaluation_sweeps <= 3
+    assert het.stats.evaluation_sweeps <= 8
     long, _, converged = evaluate_policy(het.problem, het.policy, termination=Tolerance(1e-12, 20000),
                                          evaluation="sweeps")
     assert converged
@@ -258,3 +258,68 @@ def test_verify_allows_no_stored_value_above_a_recomputed_zero(tmp_path):
             assert not report.passed and "exceed the recomputed ones" in str(report), str(report)
         else:
             assert report.passed, str(report)
+
+
+# -- the certified extrapolation --------------------------------------------------------------------
+
+
+class _Linear:
+    """``x -> min(b + Q x, 1)`` on one live DFA state (the operator interface the sweeps use)."""
+
+    live = np.array([0])
+
+    def __init__(self, Q, b):
+        self.Q, self.b = Q, b
+
+    def initial(self):
+        return Values(np.zeros((1, 1, self.b.size)), None)
+
+    def sweep(self, latest, waypoint_lag, steps_to_go, *, record=False):
+        return np.minimum(self.b + self.Q @ latest.grid[0, 0], 1.0)[None, None, :], None, None
+
+
+def _two_sweeps(op, k=30):
+    """The last two of ``k`` sweeps from 0."""
+    x = prev = op.initial()
+    for _ in range(k):
+        prev = Values(x.grid.copy(), None)
+        x = Values(op.sweep(x, None, None)[0], None)
+    return prev, x
+
+
+@pytest.mark.parametrize("seed", range(6))
+def test_the_extrapolation_stays_below_the_fixed_point_and_closes_most_of_the_gap(seed):
+    """A substochastic chain (one fixed point, solved exactly by numpy): from two sweeps of a slow
+    iteration the extrapolated values never pass the fixed point and end far closer to it; with a
+    fast mode beside the slow one the first candidates may fail their checks, never the bound."""
+    from stochsynth.synthesis._extrapolation import extrapolate
+
+    rng = np.random.default_rng(seed)
+    n = 40
+    Q = rng.random((n, n)) * (rng.random((n, n)) < 0.2)
+    Q *= (0.97 + 0.02 * rng.random(n))[:, None] / np.maximum(Q.sum(axis=1, keepdims=True), 1e-300)
+    b = 0.002 * rng.random(n) * (rng.random(n) < 0.3)
+    exact = np.linalg.solve(np.eye(n) - Q, b)
+    assert exact.max() < 1.0
+    op = _Linear(Q, b)
+    prev, x = _two_sweeps(op)
+    after = Values(op.sweep(Values(x.grid.copy(), None), None, None)[0], None)
+    rho = np.max(np.abs(after.grid - x.grid)) / np.max(np.abs(x.grid - prev.grid))
+    out = extrapolate(op, x, after, rho, target=1e-9)
+    got = out.values.grid[0, 0]
+    assert np.all(got <= exact + 1e-15)
+    gap_before, gap_after = np.max(exact - after.grid[0, 0]), np.max(exact - got)
+    assert out.rounds >= 1 and gap_after < 0.2 * gap_before, (gap_before, gap_after, out)
+
+
+def test_an_extrapolation_past_the_fixed_point_is_refused():
+    """A rate that overstates the rise: every candidate lies above the fixed point somewhere, fails
+    its check, and the sweeps' own values come back unchanged."""
+    from stochsynth.synthesis._extrapolation import extrapolate
+
+    Q = np.array([[0.5, 0.0], [0.0, 0.5]])
+    b = np.array([0.1, 0.2])
+    op = _Linear(Q, b)
+    prev, x = _two_sweeps(op, 3)
+    out = extrapolate(op, prev, x, 0.99, target=0.0)  # the true rate is 0.5
+    assert out.rounds == 0 and np.array_equal(out.values.grid, x.grid)

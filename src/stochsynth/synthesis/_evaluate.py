@@ -18,6 +18,7 @@ import numpy as np
 from .._options import DEFAULT_EVALUATION, EVALUATIONS, Evaluation
 from .._threads import blas_threads
 from ..errors import InvalidValueError
+from ._extrapolation import extrapolate
 from ._fixed_point import iterate
 from ._operator import FixedPolicyOperator, ProductOperator, Values
 from ._policy import StationaryPolicy, TimeVaryingPolicy
@@ -172,11 +173,11 @@ def _from_certified(operator: FixedPolicyOperator, tolerance: Tolerance, progres
     """Sweeps from the certified ``start`` (near ``V_pi``), one DFA component at a time, as
     :func:`_accelerated` makes them (a warm start where many sweeps are predicted to remain).
 
-    Where they end without one, one more sweep measures the rate ``rho`` of the last two changes; a
-    component whose sweeps would still rise by more than a warm start lies below ``V_pi`` (the
-    rise ``c rho / (1 - rho)`` after the last change ``c`` against :func:`warm_start_shift`: a
-    slow chain) also gets :func:`certified_warm_start`, seeded at its values, and its sweeps go
-    on from the larger of the two."""
+    Where they end without one, one more sweep measures the rate ``rho`` of the last two changes:
+    the sweeps stopped about ``c rho / (1 - rho)`` below ``V_pi`` (``c`` the last change); where
+    that exceeds the tolerance, certified extrapolations (:func:`extrapolate`) close it, and where
+    they stop short of a warm start's shift (:func:`warm_start_shift`), :func:`certified_warm_start`
+    is built too, seeded at their values, and the sweeps go on from the larger of the two."""
     values, converged, warm_starts = start, True, []
     shift = warm_start_shift(tolerance, operator.base.problem)
     for rows in _components(operator):
@@ -186,20 +187,28 @@ def _from_certified(operator: FixedPolicyOperator, tolerance: Tolerance, progres
         if warm is not None:
             warm_starts.append(warm)
         elif run.converged and run.final_change > 0.0:
+            previous = _copy(run.values)
             more = iterate(part, Tolerance(tolerance.tolerance, 1), record=False, start=run.values)
-            sweeps += more.sweeps
-            rho = more.final_change / run.final_change
-            run = more
-            if rho >= 1.0 or more.final_change * rho / (1.0 - rho) > shift:
-                warm = certified_warm_start(part, tolerance, start=more.values, progress=progress)
+            ahead = extrapolate(part, previous, more.values, more.final_change / run.final_change,
+                                target=tolerance.tolerance)
+            sweeps += more.sweeps + ahead.sweeps
+            run = iterate(part, tolerance, record=False, progress=progress, label=_LABEL, start=ahead.values)
+            sweeps += run.sweeps
+            if ahead.rise > shift:
+                warm = certified_warm_start(part, tolerance, start=run.values, progress=progress)
                 warm_starts.append(warm)
                 sweeps += warm.sweeps
                 if warm.values is not None:
                     run = iterate(part, tolerance, record=False, progress=progress, label=_LABEL,
-                                  start=_larger(more.values, warm.values))
+                                  start=_larger(run.values, warm.values))
                     sweeps += run.sweeps
         values, converged = run.values, converged and run.converged
     return StationaryEvaluation(values.frozen(), sweeps, converged, "accelerated", tuple(warm_starts), True)
+
+
+def _copy(values: Values) -> Values:
+    return Values(None if values.grid is None else values.grid.copy(),
+                  None if values.waypoint is None else values.waypoint.copy())
 
 
 def _accelerated(part, tolerance: Tolerance, progress: bool = False, *, start: Values | None = None):
