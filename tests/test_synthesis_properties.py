@@ -59,11 +59,11 @@ def test_longer_horizons_never_lower_the_bound_and_stay_below_the_unbounded_one(
     assert np.all(short.values.grid <= longer.values.grid + 1e-12)
     assert np.all(longer.values.grid <= unbounded.fixed_point_values.grid + 1e-9)
     # the certified (evaluated) stationary bound never exceeds the policy's own values: the sweeps
-    # from 0 run until nothing changes, each a lower bound of them, the last one within ~1e-10
+    # from 0 run until nothing changes, each a lower bound of them
     # (the optimal fixed point is no such bound: a solve out of sweeps stops below the optimum,
     # and the evaluation from its iterate goes on rising)
     own, _, _ = evaluate_policy(unbounded.problem, unbounded.policy, termination=Tolerance(0.0, 100_000),
                                 evaluation="sweeps")
-    assert np.all(unbounded.values.grid <= own.grid + 1e-9)
+    assert np.all(unbounded.values.grid <= own.grid + 1e-12)
     x0 = abstraction.grid.centers()[abstraction.grid.n_cells // 2]
     assert short.probability(x0) <= longer.probability(x0) + 1e-12

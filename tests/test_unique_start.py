@@ -134,8 +134,11 @@ def test_noise_alone_makes_a_delta_zero_step_lose_mass(result):
     assert np.all(ours >= np.asarray(before.values.grid[0, q]) - 1e-9)
 
 
-def test_a_step_without_noise_or_delta_keeps_the_earlier_starts():
-    still = LinearStochasticSystem(A=[[A1]], B=[[B1]], Bw=[[0.0]], states=SYS1.states, inputs=SYS1.inputs)
+@pytest.mark.parametrize("bw", [0.0, 1e-300])
+def test_a_step_without_noise_or_delta_keeps_the_earlier_starts(bw):
+    """No noise (or one whose variance underflows to 0, found by a review: the rows then sum to
+    exactly 1) and delta = 0: no loss, no unique start."""
+    still = LinearStochasticSystem(A=[[A1]], B=[[B1]], Bw=[[bw]], states=SYS1.states, inputs=SYS1.inputs)
     ab = build_abstraction(still, Grid(still.states, (CELLS,)), InputGrid.from_box(still.inputs, [5]), kernel="exact")
     problem = SynthesisProblem(still, scltl_to_dfa("safe U goal", atoms=REGIONS.atoms), REGIONS,
                                grid=grid_layers(ab, eps=[EPS], delta=[[0.0]]))
@@ -165,12 +168,12 @@ def test_with_waypoints_every_edge_must_lose_too(hetero_roadmap_case, het):
     operator = ProductOperator(het.problem).fixed(het.policy.decisions)
     assert float(np.min(sim.delta)) > 0 and loses_mass_every_step(operator)
     assert het.stats.evaluation_sweeps <= 8
-    long, _, converged = evaluate_policy(het.problem, het.policy, termination=Tolerance(1e-12, 20000),
+    long, _, converged = evaluate_policy(het.problem, het.policy, termination=Tolerance(0.0, 20000),
                                          evaluation="sweeps")
     assert converged
     for kind in ("grid", "waypoint"):
         ours, ref = np.asarray(getattr(het.values, kind)), np.asarray(getattr(long, kind))
-        assert np.all(ours <= ref + 1e-9) and np.max(ref - ours) < 1e-4
+        assert np.all(ours <= ref + 1e-12) and np.max(ref - ours) < 1e-4
     operator.base.waypoint.p_edge = np.ones_like(operator.base.waypoint.p_edge)  # an edge that cannot fail
     assert not loses_mass_every_step(operator)
 
@@ -305,7 +308,7 @@ def test_the_extrapolation_stays_below_the_fixed_point_and_closes_most_of_the_ga
     prev, x = _two_sweeps(op)
     after = Values(op.sweep(Values(x.grid.copy(), None), None, None)[0], None)
     rho = np.max(np.abs(after.grid - x.grid)) / np.max(np.abs(x.grid - prev.grid))
-    out = extrapolate(op, x, after, rho, target=1e-9)
+    out = extrapolate(op, x, after, rho, target=1e-9, max_sweeps=100)
     got = out.values.grid[0, 0]
     assert np.all(got <= exact + 1e-15)
     gap_before, gap_after = np.max(exact - after.grid[0, 0]), np.max(exact - got)
@@ -321,5 +324,5 @@ def test_an_extrapolation_past_the_fixed_point_is_refused():
     b = np.array([0.1, 0.2])
     op = _Linear(Q, b)
     prev, x = _two_sweeps(op, 3)
-    out = extrapolate(op, prev, x, 0.99, target=0.0)  # the true rate is 0.5
+    out = extrapolate(op, prev, x, 0.99, target=0.0, max_sweeps=100)  # the true rate is 0.5
     assert out.rounds == 0 and np.array_equal(out.values.grid, x.grid)

@@ -186,21 +186,26 @@ def _from_certified(operator: FixedPolicyOperator, tolerance: Tolerance, progres
         sweeps += run.sweeps + (0 if warm is None else warm.sweeps)
         if warm is not None:
             warm_starts.append(warm)
-        elif run.converged and run.final_change > 0.0:
+        elif run.converged and run.final_change > 0.0 and tolerance.max_sweeps - run.sweeps > 2:
+            left = tolerance.max_sweeps - run.sweeps  # the component's budget, as _accelerated's
             previous = _copy(run.values)
             more = iterate(part, Tolerance(tolerance.tolerance, 1), record=False, start=run.values)
             ahead = extrapolate(part, previous, more.values, more.final_change / run.final_change,
-                                target=tolerance.tolerance)
-            sweeps += more.sweeps + ahead.sweeps
-            run = iterate(part, tolerance, record=False, progress=progress, label=_LABEL, start=ahead.values)
-            sweeps += run.sweeps
-            if ahead.rise > shift:
-                warm = certified_warm_start(part, tolerance, start=run.values, progress=progress)
+                                target=tolerance.tolerance, max_sweeps=left - 2)
+            left -= more.sweeps + ahead.sweeps
+            run = iterate(part, Tolerance(tolerance.tolerance, left), record=False, progress=progress,
+                          label=_LABEL, start=ahead.values)
+            left -= run.sweeps
+            sweeps += more.sweeps + ahead.sweeps + run.sweeps
+            if ahead.rise > shift and left > 2:
+                warm = certified_warm_start(part, Tolerance(tolerance.tolerance, left - 2), start=run.values,
+                                            progress=progress)
                 warm_starts.append(warm)
+                left -= warm.sweeps
                 sweeps += warm.sweeps
-                if warm.values is not None:
-                    run = iterate(part, tolerance, record=False, progress=progress, label=_LABEL,
-                                  start=_larger(run.values, warm.values))
+                if warm.values is not None and left >= 1:
+                    run = iterate(part, Tolerance(tolerance.tolerance, left), record=False, progress=progress,
+                                  label=_LABEL, start=_larger(run.values, warm.values))
                     sweeps += run.sweeps
         values, converged = run.values, converged and run.converged
     return StationaryEvaluation(values.frozen(), sweeps, converged, "accelerated", tuple(warm_starts), True)

@@ -13,7 +13,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from ._operator import Values
-from ._warm_start import LiveVector
+from ._warm_start import LiveVector, below_image
 
 __all__ = ["Extrapolation", "extrapolate"]
 
@@ -43,9 +43,11 @@ class Extrapolation:
     rise: float
 
 
-def extrapolate(part, previous: Values, latest: Values, rho: float, *, target: float) -> Extrapolation:
+def extrapolate(part, previous: Values, latest: Values, rho: float, *, target: float,
+                max_sweeps: int) -> Extrapolation:
     """Rounds of a candidate, its check and one sweep, from two successive certified sweeps, until
-    the predicted rise is at most ``target`` or no candidate passes.
+    the predicted rise is at most ``target``, no candidate passes, or another round could exceed
+    ``max_sweeps``.
 
     Parameters
     ----------
@@ -57,6 +59,8 @@ def extrapolate(part, previous: Values, latest: Values, rho: float, *, target: f
         The rate of their sweeps (the ratio of the last two changes).
     target : float
         The predicted rise at which to stop.
+    max_sweeps : int
+        Sweeps at most (a round takes up to ``len(THETAS) + 1``).
     """
     flat = LiveVector(part)
     x = flat.vector(latest)
@@ -64,15 +68,15 @@ def extrapolate(part, previous: Values, latest: Values, rho: float, *, target: f
     sweeps = rounds = 0
     while True:
         rise = _rise(d, rho)
-        if rise <= target or not np.isfinite(rise) or rounds == MAX_ROUNDS:
+        if (rise <= target or not np.isfinite(rise) or rounds == MAX_ROUNDS
+                or sweeps + len(THETAS) + 1 > max_sweeps):
             break
         passed = None
         for theta in THETAS:
             W = np.clip(x + (theta * rho / (1.0 - rho)) * d, 0.0, 1.0)
             FW = flat.apply(W)
             sweeps += 1
-            positive = W > 0.0
-            if bool(np.all(W[positive] <= FW[positive])):
+            if below_image(W, FW):
                 passed = W, FW
                 break
         if passed is None:

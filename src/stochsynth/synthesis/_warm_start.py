@@ -21,8 +21,8 @@ from ._operator import FixedPolicyOperator, Values
 from ._problem import SynthesisProblem
 from ._termination import Tolerance
 
-__all__ = ["LiveVector", "WarmStart", "certified_warm_start", "evaluation_window_bytes", "is_sub_solution",
-           "loses_mass_every_step", "lowered_sub_solution", "rounding_slack", "solve_warm_start",
+__all__ = ["LiveVector", "WarmStart", "below_image", "certified_warm_start", "evaluation_window_bytes",
+           "is_sub_solution", "loses_mass_every_step", "lowered_sub_solution", "rounding_slack", "solve_warm_start",
            "unique_fixed_point_start", "warm_start_discount", "warm_start_shift"]
 
 #: Differences kept by the Anderson window of the accelerated evaluation (at most).
@@ -256,7 +256,19 @@ def is_sub_solution(F, W: np.ndarray, *, slack: float = ROUNDING_SLACK) -> bool:
     """
     if not np.all(np.isfinite(W)):  # a NaN is no value (and not > 0: it would escape the check)
         return False
-    FW = F(W)
+    return below_image(W, F(W), slack=slack)
+
+
+def below_image(W: np.ndarray, FW: np.ndarray, *, slack: float = 0.0) -> bool:
+    """``W <= F(W) - slack`` wherever ``W > 0``, given the computed image ``FW = F(W)``: the check of
+    every certified start (with ``slack = 0`` where ``T_pi`` has one fixed point,
+    :func:`unique_fixed_point_start`).
+
+    Parameters
+    ----------
+    W, FW : ndarray
+    slack : float
+    """
     positive = W > 0.0
     return bool(np.all(W[positive] <= FW[positive] - slack))
 
@@ -355,8 +367,7 @@ def unique_fixed_point_start(operator: FixedPolicyOperator, solved: Values) -> t
     if not np.all(np.isfinite(W)):  # a NaN is no value (and clips to NaN)
         return None, 0
     FW = flat.apply(W)
-    positive = W > 0.0
-    return (flat.values(FW) if bool(np.all(W[positive] <= FW[positive])) else None), 1
+    return (flat.values(FW) if below_image(W, FW) else None), 1
 
 
 def _problem_of(operator) -> SynthesisProblem | None:
