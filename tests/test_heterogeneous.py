@@ -285,3 +285,25 @@ def test_fixed_switches_equal_the_reductions_over_every_pair():
         got_g, got_w = FixedSwitches.of(sets, g_to_w, w_to_g).apply(g_step.copy(), e_live)
         assert np.array_equal(got_g, want_g) and np.array_equal(got_w, want_w)
         assert np.any(want_w != e_live)  # some switch into a grid layer changed a value
+
+
+def test_best_waypoint_over_the_distinct_sets_equals_the_reduction_over_every_pair():
+    """The maximum per distinct set of waypoints, looked up per cell, is the maximum over each
+    cell's own pairs (eq:V_switch2's grid -> waypoint switch), with the same first maximiser."""
+    from types import SimpleNamespace
+
+    from stochsynth.model import Box
+
+    rng = np.random.default_rng(13)
+    grid = Grid(Box([-2.0, -1.0], [3.0, 2.0]), (37, 23))
+    points = rng.uniform([-2, -1], [3, 2], size=(130, 2))  # more than 64 waypoints: several mask words
+    roadmap = SimpleNamespace(points=points, Dw=np.eye(2), eps_w=0.7, n_waypoints=130)
+    layers = SimpleNamespace(grid=grid, eps=np.array([0.05, 0.1]), D=np.eye(2), reach=None)
+    sets = SwitchSets.build(layers, roadmap)
+    Vw = np.round(rng.uniform(0, 1, size=(3, 130)), 1)  # ties: the first maximiser must agree
+    for i in range(2):
+        cells, wps = sets.to_waypoint[i]
+        want_v, want_a = Groups.of(cells, grid.n_cells).max(Vw[:, wps], fill=-1.0, items=wps, return_arg=True)
+        got_v, got_a = sets.best_waypoint(Vw, i)
+        assert np.array_equal(got_v, want_v) and np.array_equal(got_a, want_a)
+        assert np.array_equal(sets.best_waypoint(Vw, i, return_arg=False), want_v)

@@ -80,6 +80,46 @@ def _cat(parts) -> np.ndarray:
 
 
 @dataclass(frozen=True, eq=False)
+class _CellSets:
+    """The distinct sets of waypoints a cell may switch to (a few hundred where tens of thousands of
+    cells have one): a maximum per set, then per cell a look-up.
+
+    Attributes
+    ----------
+    waypoints : ndarray of int
+        The waypoints of every distinct set, set after set, each ascending.
+    groups : Groups
+        The sets' positions in ``waypoints``.
+    cells : ndarray of int
+        The cells with a set.
+    set_of_cell : ndarray of int
+        The set of each of them.
+    """
+
+    waypoints: np.ndarray
+    groups: Groups
+    cells: np.ndarray
+    set_of_cell: np.ndarray
+
+    @classmethod
+    def of(cls, cells: np.ndarray, waypoints: np.ndarray, n_waypoints: int) -> _CellSets:
+        """From the pairs ``(cells[k], waypoints[k])`` sorted by cell, then waypoint."""
+        by_cell = Groups.of(cells, max(int(cells.max(initial=-1)) + 1, 0))
+        n_words = max(1, -(-int(n_waypoints) // 64))
+        words = np.zeros((by_cell.heads.size, n_words), dtype=np.uint64)
+        if cells.size:
+            bit = np.left_shift(np.uint64(1), (waypoints % 64).astype(np.uint64))
+            for j in range(n_words):  # each set as a bit mask over the waypoints
+                words[:, j] = np.bitwise_or.reduceat(np.where(waypoints // 64 == j, bit, np.uint64(0)),
+                                                     by_cell.starts)
+        masks, set_of_cell = np.unique(words, axis=0, return_inverse=True)
+        bits = np.unpackbits(masks.view(np.uint8), axis=1, bitorder="little")
+        owner, members = np.nonzero(bits)  # set by set, each ascending
+        return cls(members.astype(np.int64), Groups.of(owner, masks.shape[0]), by_cell.heads,
+                   np.asarray(set_of_cell, dtype=np.int64).ravel())
+
+
+@dataclass(frozen=True, eq=False)
 class SwitchSets:
     """The switching sets of Def. 6.1 for every grid layer.
 
@@ -100,11 +140,11 @@ class SwitchSets:
     related: tuple[tuple[np.ndarray, np.ndarray], ...]
     n_cells: int = 0
     n_waypoints: int = 0
-    _by_cell: tuple[Groups, ...] = field(init=False, repr=False)
+    _by_cell: tuple[_CellSets, ...] = field(init=False, repr=False)
     _by_waypoint: tuple[Groups, ...] = field(init=False, repr=False)
 
     def __post_init__(self):
-        object.__setattr__(self, "_by_cell", tuple(Groups.of(c, self.n_cells) for c, _ in self.to_waypoint))
+        object.__setattr__(self, "_by_cell", tuple(_CellSets.of(c, w, self.n_waypoints) for c, w in self.to_waypoint))
         object.__setattr__(self, "_by_waypoint", tuple(Groups.of(w, self.n_waypoints) for w, _ in self.related))
 
     @classmethod
@@ -158,9 +198,18 @@ class SwitchSets:
         return cls(tuple(to_wp_sorted), to_grid, tuple(rel), grid.n_cells, n_w)
 
     def best_waypoint(self, Vw_live: np.ndarray, layer: int, *, return_arg: bool = True):
-        """``max_{w : R_i(xhat) in E(x_w)} Vw[q, w]`` per live q and cell (-1: none) [and the w]."""
-        _, wps = self.to_waypoint[layer]
-        return self._by_cell[layer].max(Vw_live[:, wps], fill=-1.0, items=wps, return_arg=return_arg)
+        """``max_{w : R_i(xhat) in E(x_w)} Vw[q, w]`` per live q and cell (-1: none) [and the w, the
+        first maximiser in the order of the waypoints]."""
+        sets = self._by_cell[layer]
+        out = np.full((Vw_live.shape[0], self.n_cells), -1.0)
+        if not return_arg:
+            out[:, sets.cells] = sets.groups.max(Vw_live[:, sets.waypoints], fill=-1.0)[:, sets.set_of_cell]
+            return out
+        best, arg = sets.groups.max(Vw_live[:, sets.waypoints], fill=-1.0, items=sets.waypoints, return_arg=True)
+        out[:, sets.cells] = best[:, sets.set_of_cell]
+        chosen = np.full(out.shape, -1, dtype=np.int64)
+        chosen[:, sets.cells] = arg[:, sets.set_of_cell]
+        return out, chosen
 
     def worst_related_cell(self, Vg_live_i: np.ndarray, layer: int) -> np.ndarray:
         """``min_{xhat in A_i(x_w)} V_i[q, xhat]`` per live q and waypoint (-1 where not allowed)."""
