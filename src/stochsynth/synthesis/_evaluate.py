@@ -136,7 +136,8 @@ def evaluate_stationary(operator: FixedPolicyOperator, tolerance: Tolerance, *,
         ``"accelerated"``, the sweeps begin at :func:`solve_warm_start` where it passes its check.
     unique_start : bool
         With an undiscounted solve, begin the sweeps at :func:`unique_fixed_point_start` where it
-        passes its check (no warm start then); ``False`` repeats evaluations made before it existed.
+        passes its check (then :func:`_from_certified`); ``False`` repeats evaluations made before
+        it existed.
     """
     if evaluation not in EVALUATIONS:
         raise InvalidValueError(f"evaluation must be one of {EVALUATIONS}, got {evaluation!r}")
@@ -187,33 +188,39 @@ def _from_certified(operator: FixedPolicyOperator, tolerance: Tolerance, progres
         if warm is not None:
             warm_starts.append(warm)
         elif run.converged and run.final_change > 0.0 and tolerance.max_sweeps - run.sweeps > 2:
-            left = tolerance.max_sweeps - run.sweeps  # the component's budget, as _accelerated's
-            previous = _copy(run.values)
-            more = iterate(part, Tolerance(tolerance.tolerance, 1), record=False, start=run.values)
-            ahead = extrapolate(part, previous, more.values, more.final_change / run.final_change,
-                                target=tolerance.tolerance, max_sweeps=left - 2)
-            left -= more.sweeps + ahead.sweeps
-            run = iterate(part, Tolerance(tolerance.tolerance, left), record=False, progress=progress,
-                          label=_LABEL, start=ahead.values)
-            left -= run.sweeps
-            sweeps += more.sweeps + ahead.sweeps + run.sweeps
-            if ahead.rise > shift and left > 2:
-                warm = certified_warm_start(part, Tolerance(tolerance.tolerance, left - 2), start=run.values,
-                                            progress=progress)
+            run, more, warm = _close_the_rest(part, run, tolerance, shift, progress)
+            sweeps += more
+            if warm is not None:
                 warm_starts.append(warm)
-                left -= warm.sweeps
-                sweeps += warm.sweeps
-                if warm.values is not None and left >= 1:
-                    run = iterate(part, Tolerance(tolerance.tolerance, left), record=False, progress=progress,
-                                  label=_LABEL, start=_larger(run.values, warm.values))
-                    sweeps += run.sweeps
         values, converged = run.values, converged and run.converged
     return StationaryEvaluation(values.frozen(), sweeps, converged, "accelerated", tuple(warm_starts), True)
 
 
-def _copy(values: Values) -> Values:
-    return Values(None if values.grid is None else values.grid.copy(),
-                  None if values.waypoint is None else values.waypoint.copy())
+def _close_the_rest(part, run, tolerance: Tolerance, shift: float, progress: bool):
+    """After sweeps that met the tolerance with budget left: one more sweep for the rate, the
+    extrapolations, the sweeps to the tolerance, and the warm start where the extrapolation stopped
+    short of its shift; within what is left of the component's ``max_sweeps``.  Returns the last
+    run, the sweeps spent and the warm start (or ``None``)."""
+    left = tolerance.max_sweeps - run.sweeps  # the component's budget, as _accelerated's
+    previous = run.values.copy()
+    more = iterate(part, Tolerance(tolerance.tolerance, 1), record=False, start=run.values)
+    ahead = extrapolate(part, previous, more.values, more.final_change / run.final_change,
+                        target=tolerance.tolerance, max_sweeps=left - 2)
+    left -= more.sweeps + ahead.sweeps
+    run = iterate(part, Tolerance(tolerance.tolerance, left), record=False, progress=progress, label=_LABEL,
+                  start=ahead.values)
+    left -= run.sweeps
+    spent = more.sweeps + ahead.sweeps + run.sweeps
+    if not (ahead.rise > shift and left > 2):
+        return run, spent, None
+    warm = certified_warm_start(part, Tolerance(tolerance.tolerance, left - 2), start=run.values, progress=progress)
+    left -= warm.sweeps
+    spent += warm.sweeps
+    if warm.values is not None and left >= 1:
+        run = iterate(part, Tolerance(tolerance.tolerance, left), record=False, progress=progress, label=_LABEL,
+                      start=_larger(run.values, warm.values))
+        spent += run.sweeps
+    return run, spent, warm
 
 
 def _accelerated(part, tolerance: Tolerance, progress: bool = False, *, start: Values | None = None):

@@ -44,6 +44,11 @@ class Values:
     grid: np.ndarray | None = None
     waypoint: np.ndarray | None = None
 
+    def copy(self) -> Values:
+        """A copy with its own arrays."""
+        return Values(None if self.grid is None else self.grid.copy(),
+                      None if self.waypoint is None else self.waypoint.copy())
+
     def frozen(self) -> Values:
         """A copy whose arrays are read-only."""
         return Values(None if self.grid is None else readonly_array(self.grid),

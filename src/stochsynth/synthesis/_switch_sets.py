@@ -105,15 +105,12 @@ class _CellSets:
     def of(cls, cells: np.ndarray, waypoints: np.ndarray, n_waypoints: int) -> _CellSets:
         """From the pairs ``(cells[k], waypoints[k])`` sorted by cell, then waypoint."""
         by_cell = Groups.of(cells, max(int(cells.max(initial=-1)) + 1, 0))
-        n_words = max(1, -(-int(n_waypoints) // 64))
-        words = np.zeros((by_cell.heads.size, n_words), dtype=np.uint64)
-        if cells.size:
-            bit = np.left_shift(np.uint64(1), (waypoints % 64).astype(np.uint64))
-            for j in range(n_words):  # each set as a bit mask over the waypoints
-                words[:, j] = np.bitwise_or.reduceat(np.where(waypoints // 64 == j, bit, np.uint64(0)),
-                                                     by_cell.starts)
-        masks, set_of_cell = np.unique(words, axis=0, return_inverse=True)
-        bits = np.unpackbits(masks.view(np.uint8), axis=1, bitorder="little")
+        masks = np.zeros((by_cell.heads.size, max(1, -(-int(n_waypoints) // 8))), dtype=np.uint8)
+        head_of_pair = np.repeat(np.arange(by_cell.heads.size), np.diff(np.r_[by_cell.starts, cells.size]))
+        # each set as a bit mask over the waypoints, a byte per 8 of them (no word order to depend on)
+        np.bitwise_or.at(masks, (head_of_pair, waypoints // 8), np.left_shift(1, waypoints % 8).astype(np.uint8))
+        masks, set_of_cell = np.unique(masks, axis=0, return_inverse=True)
+        bits = np.unpackbits(masks, axis=1, bitorder="little")
         owner, members = np.nonzero(bits)  # set by set, each ascending
         return cls(members.astype(np.int64), Groups.of(owner, masks.shape[0]), by_cell.heads,
                    np.asarray(set_of_cell, dtype=np.int64).ravel())

@@ -325,7 +325,7 @@ def loses_mass_every_step(operator: FixedPolicyOperator) -> bool:
     """
     base = operator.base
     if base.grid is not None:
-        if base.problem.grid is None or base.problem.grid.robust:
+        if base.grid.layers.robust:
             return False
         noisy = bool(np.any(np.asarray(base.grid.abstraction.kernel_impl.noise.sigma) > 0.0))
         if not noisy and not _every_delta_positive(operator):
