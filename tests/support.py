@@ -165,6 +165,15 @@ def json_dicts(tree):
             yield from json_dicts(v)
 
 
+def stored_stats(path):
+    """A controller file's header (a copy to edit), the solver stats inside it, and its arrays."""
+    from stochsynth.controller import read_controller_file
+
+    file, arrays = read_controller_file(path)
+    header = json.loads(json.dumps(file.header))
+    return header, next(v["stats"] for v in json_dicts(header) if "stats" in v), arrays
+
+
 def resealed(path, header: dict, arrays: dict):
     """A controller file with these contents and a valid checksum (what a tamperer would write)."""
     from stochsynth.controller._file_format import _checksum

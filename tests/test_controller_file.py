@@ -38,7 +38,7 @@ from stochsynth.controller import (
 from stochsynth.errors import ControllerFileError, InvalidValueError
 from stochsynth.synthesis import point_start, point_start_problem
 from stochsynth.workflow import load_case, parse_case, run_case
-from support import car_park_regions, car_park_system, json_dicts, resealed
+from support import car_park_regions, car_park_system, resealed, stored_stats
 
 CAR = car_park_system()
 CAR_REGIONS = car_park_regions()
@@ -195,9 +195,7 @@ def test_a_seeded_evaluation_is_stored_and_files_without_the_flag_read_as_unseed
     assert unbounded.stats.evaluation_seeded
     path = unbounded.save(tmp_path / "seeded.ctrl")
     assert load_controller(path).result.stats.evaluation_seeded
-    file, arrays = read_controller_file(path)
-    header = json.loads(json.dumps(file.header))
-    stats = next(v["stats"] for v in json_dicts(header) if "stats" in v)
+    header, stats, arrays = stored_stats(path)
     del stats["evaluation_seeded"]
     older = resealed(tmp_path / "older.ctrl", header, arrays)
     assert not load_controller(older).result.stats.evaluation_seeded

@@ -6,8 +6,6 @@ sets (Def. 6.1), and the closed loop of the refined heterogeneous controller.
 
 from __future__ import annotations
 
-import json
-
 import numpy as np
 import pytest
 from scipy.stats import binomtest
@@ -15,7 +13,7 @@ from scipy.stats import binomtest
 from stochsynth import GridLayers, SynthesisProblem, scltl_to_dfa, simulate, synthesize
 from stochsynth.abstraction import Grid, InputGrid, build_abstraction
 from stochsynth.abstraction.kernels import kernel_deviation
-from stochsynth.controller import load_controller, read_controller_file, verify_controller
+from stochsynth.controller import load_controller, verify_controller
 from stochsynth.roadmap import WaypointTube, build_roadmap
 from stochsynth.similarity import reach_gain
 from stochsynth.synthesis._evaluate import evaluate_stationary
@@ -25,7 +23,7 @@ from stochsynth.synthesis._switch_sets import SwitchSets
 from stochsynth.synthesis._termination import Tolerance
 from stochsynth.synthesis._warm_start import solve_warm_start
 from stochsynth.workflow import load_case
-from support import json_dicts, resealed
+from support import resealed, stored_stats
 
 
 @pytest.fixture(scope="module")
@@ -153,9 +151,7 @@ def test_an_older_heterogeneous_file_verifies_bit_for_bit(tmp_path, hetero_reach
         m.setattr(_synthesize, "evaluate_stationary", from_zero)
         old = synthesize(hetero_reach[3], termination=Tolerance(tolerance, 10_000))
     assert old.stats.evaluation_seeded and old.stats.discount < 1.0
-    file, arrays = read_controller_file(old.save(tmp_path / "new-key.ctrl"))
-    header = json.loads(json.dumps(file.header))
-    stats = next(v["stats"] for v in json_dicts(header) if "stats" in v)
+    header, stats, arrays = stored_stats(old.save(tmp_path / "new-key.ctrl"))
     assert stats.pop("waypoints_seeded") is True
     older = resealed(tmp_path / "older.ctrl", header, arrays)
     assert not load_controller(older).result.stats.evaluation_seeded

@@ -24,7 +24,7 @@ from stochsynth.synthesis import Tolerance, evaluate_policy
 from stochsynth.synthesis._evaluate import evaluate_stationary
 from stochsynth.synthesis._operator import ProductOperator, Values
 from stochsynth.synthesis._warm_start import LiveVector, loses_mass_every_step, unique_fixed_point_start
-from support import grid_layers, json_dicts, resealed
+from support import grid_layers, json_dicts, resealed, stored_stats
 
 A1, B1, SIGMA, H, U, LOW, CELLS, EPS = 0.9, 1.0, 0.25, 0.08, 0.3, -2.0, 50, 0.045
 SYS1 = LinearStochasticSystem(A=[[A1]], B=[[B1]], Bw=[[SIGMA]], states=([LOW], [LOW + CELLS * H]), inputs=([-U], [U]))
@@ -190,9 +190,7 @@ def test_an_older_file_verifies_bit_for_bit_and_the_key_matters(tmp_path, result
         m.setattr(_synthesize, "evaluate_stationary", earlier)
         old = synthesize(_problem(), progress=False)
     path = old.save(tmp_path / "with-key.ctrl")
-    file, arrays = read_controller_file(path)
-    header = json.loads(json.dumps(file.header))
-    stats = next(v["stats"] for v in json_dicts(header) if "stats" in v)
+    header, stats, arrays = stored_stats(path)
     assert stats.pop("unique_fixed_point_start") is True
     older = resealed(tmp_path / "older.ctrl", header, arrays)
     assert not load_controller(older).result.stats.unique_fixed_point_start
